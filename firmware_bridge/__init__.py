@@ -1,0 +1,1 @@
+"""cvarl.firmware_bridge."""

@@ -1,0 +1,1 @@
+"""cvarl.shared."""

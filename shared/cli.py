@@ -1,0 +1,76 @@
+"""The single command-line entry point ``cvarl``.
+
+Each role's folder that offers commands has a ``commands`` module with a
+``register(subparsers)`` function; it adds its subcommands and sets ``handler`` on each, a
+function ``handler(args) -> int``. This module finds those modules by name, so ``shared``
+imports no other folder and a robot without the trainer's folder still gets its own
+commands.
+
+Example:
+    cvarl --log-format json identify data.npz --l-max 8 --criterion aic
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import logging
+import sys
+from collections.abc import Sequence
+
+from cvarl.shared.errors import CvarlError
+from cvarl.shared.logs import configure_logging
+
+__all__ = ["build_parser", "main"]
+
+logger = logging.getLogger(__name__)
+
+COMMAND_FOLDERS = ("offboard", "onboard", "sim", "firmware_bridge")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the ``cvarl`` parser with every installed role's subcommands.
+
+    Returns:
+        The top-level parser; each subcommand's parser sets ``handler``.
+    """
+    parser = argparse.ArgumentParser(
+        prog="cvarl",
+        description="Camera robots that build their own RL state space by CVA.",
+    )
+    parser.add_argument(
+        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+    )
+    parser.add_argument("--log-format", default="text", choices=("text", "json"))
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for folder in COMMAND_FOLDERS:
+        name = f"cvarl.{folder}.commands"
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name).register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``cvarl`` with the given arguments.
+
+    Args:
+        argv: Arguments without the program name; ``None`` reads ``sys.argv``.
+
+    Returns:
+        The process exit status: 0 on success, 2 on a usage or input error.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level, args.log_format)
+    try:
+        return int(args.handler(args))
+    except (CvarlError, FileNotFoundError) as err:
+        logger.error("%s: %s", args.command, err)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

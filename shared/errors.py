@@ -1,0 +1,40 @@
+"""The exception hierarchy of cvarl.
+
+Each class also subclasses the matching builtin, so a caller can catch either the cvarl
+class or the builtin (``except ValueError`` still works).
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BundleError",
+    "ConfigError",
+    "CvarlError",
+    "IdentificationError",
+    "LinkError",
+    "SchemaError",
+]
+
+
+class CvarlError(Exception):
+    """Base of every error cvarl raises."""
+
+
+class ConfigError(CvarlError, ValueError):
+    """A configuration value or key is missing, unknown or out of range."""
+
+
+class SchemaError(CvarlError, ValueError):
+    """An undecodable message, a missing field or an unknown schema version."""
+
+
+class IdentificationError(CvarlError, ValueError):
+    """Data that CVA identification cannot use (too short, singular, mis-shaped)."""
+
+
+class BundleError(CvarlError, ValueError):
+    """A model bundle fails its checksum, signature or shape checks."""
+
+
+class LinkError(CvarlError, OSError):
+    """A bad frame, CRC or reply timeout on the MCU link."""
