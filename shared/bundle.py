@@ -1,0 +1,548 @@
+"""The model bundle: a signed, self-describing msgpack file holding a robot's policy.
+
+A bundle is one msgpack map (keys sorted, so the encoding is canonical)::
+
+    format      1
+    version     int >= 1, the model version, increasing per robot
+    robot       robot id the model was fitted for (models are per robot)
+    task        task name, for example "shoot"
+    created_s   creation time, seconds since the epoch
+    objects     [estimator, ...]  one per observed object, in state-layout order
+    actions     [[v, phi], ...]   the action table (default cvarl.shared.actions.ACTION_TABLE)
+    q_table     array (n_states, n_actions) float64
+    metrics     {str: float | int | str}
+    key_id      str or nil, names the trainer key
+    sha256      hex digest of the canonical encoding of every other field but signature
+    signature   Ed25519 signature (64 bytes) of the manifest, see :func:`bundle_manifest`
+
+An estimator (one object's CVA state map; Uchibe et al. 1998, §2) is a map::
+
+    object str, kind str (cvarl.shared.features kind), m int (inputs), q int (features),
+    l int (lag), n int (state dimension), U_n array (n, l*(m+q)), p_mean array (l*(m+q),),
+    edges array (n, E) (per-element bin edges, strictly increasing along each row),
+    visibility_values int (2: "not visible", "warming up")
+
+Arrays are stored as ``{"dtype": "<f8", "shape": [d0, d1, ...], "data": bytes}`` with the
+data in C order, little-endian float64. The canonical encoding is
+``msgpack.packb(fields, use_bin_type=True)`` with every map's keys sorted.
+
+The signature is over the manifest ``msgpack([format, robot, version, sha256])``, so it pins
+the content (by its sha256), the robot and the version (a verifier rejects older versions).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from numpy.typing import NDArray
+
+from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.errors import BundleError
+from cvarl.shared.features import FEATURE_NAMES
+
+__all__ = [
+    "BUNDLE_FORMAT",
+    "Estimator",
+    "ModelBundle",
+    "bundle_manifest",
+    "bundle_sha256",
+    "decode_bundle",
+    "encode_bundle",
+    "generate_keypair",
+    "layout_state_count",
+    "load_private_key",
+    "load_public_key",
+    "make_bundle",
+    "read_bundle",
+    "save_private_key",
+    "save_public_key",
+    "sign_bundle",
+    "verify_bundle",
+    "write_bundle",
+]
+
+BUNDLE_FORMAT = 1
+
+
+def _array(name: str, value: Any, ndim: int) -> NDArray[np.float64]:
+    """Return ``value`` as a read-only finite float64 array of ``ndim`` dimensions."""
+    try:
+        arr = np.array(value, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as err:
+        raise BundleError(f"{name}: expected a float array, got {type(value).__name__}") from err
+    if arr.ndim != ndim:
+        raise BundleError(f"{name}: expected {ndim} dimensions, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise BundleError(f"{name}: expected finite numbers, found NaN or inf")
+    arr.setflags(write=False)
+    return arr
+
+
+def _int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise BundleError(f"{name}: expected an int >= {minimum}, got {value!r}")
+
+
+def _str(name: str, value: Any) -> None:
+    if not isinstance(value, str) or not value:
+        raise BundleError(f"{name}: expected a non-empty string, got {value!r}")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Estimator:
+    """One object's state estimator: mu = U_n (p - p_mean), quantized by ``edges``.
+
+    Attributes:
+        object: The object's name (a key of the feature maps), for example ``ball``.
+        kind: Its feature kind, one of :data:`cvarl.shared.features.FEATURE_NAMES`.
+        m: Number of inputs (2: v, phi).
+        q: Number of features of the kind.
+        l: Lag (past horizon) in samples.
+        n: State dimension.
+        U_n: The state map, shape (n, l*(m+q)).
+        p_mean: Centring of the past vector, shape (l*(m+q),).
+        edges: Per-element quantizer bin edges, shape (n, E), strictly increasing per row;
+            E edges make B = E + 1 bins.
+        visibility_values: The extra values of the object's discrete state (2).
+    """
+
+    object: str
+    kind: str
+    m: int
+    q: int
+    l: int
+    n: int
+    U_n: NDArray[np.float64]
+    p_mean: NDArray[np.float64]
+    edges: NDArray[np.float64]
+    visibility_values: int = 2
+
+    def __post_init__(self) -> None:
+        where = f"estimator {self.object!r}"
+        _str(f"{where}.object", self.object)
+        if self.kind not in FEATURE_NAMES:
+            raise BundleError(
+                f"{where}.kind: expected one of {sorted(FEATURE_NAMES)}, got {self.kind!r}"
+            )
+        for name in ("m", "q", "l", "n"):
+            _int(f"{where}.{name}", getattr(self, name), 1)
+        if self.q != len(FEATURE_NAMES[self.kind]):
+            raise BundleError(
+                f"{where}.q: a {self.kind} has {len(FEATURE_NAMES[self.kind])} features, "
+                f"got q={self.q}"
+            )
+        if self.visibility_values != 2:
+            raise BundleError(
+                f"{where}.visibility_values: expected 2, got {self.visibility_values}"
+            )
+        width = self.l * (self.m + self.q)
+        U_n = _array(f"{where}.U_n", self.U_n, 2)
+        p_mean = _array(f"{where}.p_mean", self.p_mean, 1)
+        edges = _array(f"{where}.edges", self.edges, 2)
+        if U_n.shape != (self.n, width):
+            raise BundleError(f"{where}.U_n: expected shape ({self.n}, {width}), got {U_n.shape}")
+        if p_mean.shape != (width,):
+            raise BundleError(f"{where}.p_mean: expected shape ({width},), got {p_mean.shape}")
+        if edges.shape[0] != self.n or edges.shape[1] < 1:
+            raise BundleError(f"{where}.edges: expected shape ({self.n}, E>=1), got {edges.shape}")
+        if (np.diff(edges, axis=1) <= 0).any():
+            raise BundleError(f"{where}.edges: every row must be strictly increasing")
+        object.__setattr__(self, "U_n", U_n)
+        object.__setattr__(self, "p_mean", p_mean)
+        object.__setattr__(self, "edges", edges)
+
+    @property
+    def bins(self) -> int:
+        """B, the number of bins per state element (E + 1)."""
+        return int(self.edges.shape[1]) + 1
+
+    @property
+    def cardinality(self) -> int:
+        """Number of discrete values of this object: B**n + 2."""
+        return self.bins**self.n + self.visibility_values
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Estimator):
+            return NotImplemented
+        return _canonical(_estimator_fields(self)) == _canonical(_estimator_fields(other))
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def layout_state_count(objects: Sequence[Estimator]) -> int:
+    """Return the number of discrete states of a layout: the product of cardinalities."""
+    return math.prod(est.cardinality for est in objects)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ModelBundle:
+    """A robot's model: estimators, action table and Q-table, with checksum and signature.
+
+    Construction checks types, finite values and each array's rank; the Q-table's shape
+    against the layout is checked by :func:`verify_bundle` (so a mis-shaped bundle can be
+    decoded and rejected with its reason).
+    """
+
+    version: int
+    robot: str
+    task: str
+    created_s: float
+    objects: tuple[Estimator, ...]
+    q_table: NDArray[np.float64]
+    actions: tuple[tuple[int, int], ...] = ACTION_TABLE
+    metrics: Mapping[str, float | int | str] = field(default_factory=dict)
+    format: int = BUNDLE_FORMAT
+    key_id: str | None = None
+    sha256: str = ""
+    signature: bytes = b""
+
+    def __post_init__(self) -> None:
+        if self.format != BUNDLE_FORMAT:
+            raise BundleError(
+                f"bundle format {self.format!r}: this build reads format {BUNDLE_FORMAT}"
+            )
+        _int("bundle.version", self.version, 1)
+        _str("bundle.robot", self.robot)
+        _str("bundle.task", self.task)
+        if isinstance(self.created_s, bool) or not isinstance(self.created_s, int | float):
+            raise BundleError(f"bundle.created_s: expected a number, got {self.created_s!r}")
+        if not math.isfinite(self.created_s):
+            raise BundleError("bundle.created_s: expected a finite number")
+        objects = tuple(self.objects)
+        if not objects or not all(isinstance(o, Estimator) for o in objects):
+            raise BundleError("bundle.objects: expected a non-empty list of estimators")
+        names = [o.object for o in objects]
+        if len(set(names)) != len(names):
+            raise BundleError(f"bundle.objects: object names must be unique, got {names}")
+        actions = tuple(tuple(a) for a in self.actions)
+        if not actions or not all(
+            len(a) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in a)
+            for a in actions
+        ):
+            raise BundleError(f"bundle.actions: expected a list of [v, phi] ints, got {actions}")
+        q_table = _array("bundle.q_table", self.q_table, 2)
+        metrics = dict(self.metrics)
+        for key, value in metrics.items():
+            if not isinstance(key, str) or not isinstance(value, int | float | str):
+                raise BundleError(f"bundle.metrics[{key!r}]: expected str -> number or str")
+            if isinstance(value, float) and not math.isfinite(value):
+                raise BundleError(f"bundle.metrics[{key!r}]: expected a finite number")
+        if self.key_id is not None and not isinstance(self.key_id, str):
+            raise BundleError(f"bundle.key_id: expected a string or None, got {self.key_id!r}")
+        if not isinstance(self.sha256, str) or not isinstance(self.signature, bytes):
+            raise BundleError("bundle.sha256 / signature: expected a hex string and bytes")
+        object.__setattr__(self, "objects", objects)
+        object.__setattr__(self, "actions", actions)
+        object.__setattr__(self, "q_table", q_table)
+        object.__setattr__(self, "metrics", metrics)
+        object.__setattr__(self, "created_s", float(self.created_s))
+
+    @property
+    def n_states(self) -> int:
+        """Number of discrete states of the layout (product of object cardinalities)."""
+        return layout_state_count(self.objects)
+
+    @property
+    def n_actions(self) -> int:
+        """Number of actions in the table."""
+        return len(self.actions)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, ModelBundle):
+            return NotImplemented
+        return encode_bundle(self) == encode_bundle(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def make_bundle(
+    *,
+    version: int,
+    robot: str,
+    task: str,
+    objects: Sequence[Estimator],
+    q_table: NDArray[np.float64],
+    actions: Sequence[Sequence[int]] = ACTION_TABLE,
+    metrics: Mapping[str, float | int | str] | None = None,
+    key_id: str | None = None,
+    created_s: float | None = None,
+) -> ModelBundle:
+    """Build an unsigned bundle (``created_s`` defaults to now); sign it with sign_bundle."""
+    return ModelBundle(
+        version=version,
+        robot=robot,
+        task=task,
+        created_s=time.time() if created_s is None else created_s,
+        objects=tuple(objects),
+        q_table=q_table,
+        actions=tuple(tuple(a) for a in actions),
+        metrics=dict(metrics or {}),
+        key_id=key_id,
+    )
+
+
+def _pack_array(arr: NDArray[np.float64]) -> dict[str, Any]:
+    data = np.ascontiguousarray(arr, dtype="<f8")
+    return {"data": data.tobytes(), "dtype": "<f8", "shape": list(data.shape)}
+
+
+def _unpack_array(name: str, value: Any) -> NDArray[np.float64]:
+    if isinstance(value, list):
+        return np.asarray(value, dtype=np.float64)
+    if not isinstance(value, dict) or set(value) != {"data", "dtype", "shape"}:
+        raise BundleError(f"{name}: expected an array map {{dtype, shape, data}} or nested lists")
+    if value["dtype"] != "<f8" or not isinstance(value["data"], bytes):
+        raise BundleError(f"{name}: expected dtype '<f8' with bytes data, got {value['dtype']!r}")
+    shape = value["shape"]
+    if not isinstance(shape, list) or not all(isinstance(d, int) and d >= 0 for d in shape):
+        raise BundleError(f"{name}: bad shape {shape!r}")
+    if math.prod(shape) * 8 != len(value["data"]):
+        raise BundleError(
+            f"{name}: shape {shape} needs {math.prod(shape) * 8} bytes, got {len(value['data'])}"
+        )
+    return np.frombuffer(value["data"], dtype="<f8").reshape(shape).astype(np.float64)
+
+
+def _estimator_fields(est: Estimator) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in fields(est):
+        value = getattr(est, f.name)
+        out[f.name] = _pack_array(value) if isinstance(value, np.ndarray) else value
+    return out
+
+
+def _content_fields(bundle: ModelBundle) -> dict[str, Any]:
+    """Every field but sha256 and signature, as plain msgpack-able values."""
+    return {
+        "actions": [list(a) for a in bundle.actions],
+        "created_s": bundle.created_s,
+        "format": bundle.format,
+        "key_id": bundle.key_id,
+        "metrics": dict(bundle.metrics),
+        "objects": [_estimator_fields(o) for o in bundle.objects],
+        "q_table": _pack_array(bundle.q_table),
+        "robot": bundle.robot,
+        "task": bundle.task,
+        "version": bundle.version,
+    }
+
+
+def _sorted(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _sorted(value[k]) for k in sorted(value)}
+    if isinstance(value, list | tuple):
+        return [_sorted(v) for v in value]
+    return value
+
+
+def _canonical(value: Any) -> bytes:
+    return msgpack.packb(_sorted(value), use_bin_type=True)
+
+
+def bundle_sha256(bundle: ModelBundle) -> str:
+    """Return the hex sha256 of the canonical encoding of the bundle's content fields."""
+    return hashlib.sha256(_canonical(_content_fields(bundle))).hexdigest()
+
+
+def bundle_manifest(bundle: ModelBundle) -> bytes:
+    """Return the bytes the signature covers: msgpack [format, robot, version, sha256]."""
+    return msgpack.packb(
+        [bundle.format, bundle.robot, bundle.version, bundle.sha256], use_bin_type=True
+    )
+
+
+def sign_bundle(bundle: ModelBundle, private_key: Ed25519PrivateKey) -> ModelBundle:
+    """Return the bundle with its sha256 computed and its manifest signed.
+
+    Args:
+        bundle: A bundle; any earlier sha256/signature is replaced.
+        private_key: The trainer's Ed25519 key.
+    """
+    digest = replace(bundle, sha256=bundle_sha256(bundle), signature=b"")
+    return replace(digest, signature=private_key.sign(bundle_manifest(digest)))
+
+
+def encode_bundle(bundle: ModelBundle) -> bytes:
+    """Encode a bundle as canonical msgpack bytes (signed or not)."""
+    return _canonical(
+        {**_content_fields(bundle), "sha256": bundle.sha256, "signature": bundle.signature}
+    )
+
+
+_BUNDLE_KEYS = frozenset(
+    {"actions", "created_s", "format", "metrics", "objects", "q_table", "robot", "task"}
+    | {"version", "sha256", "signature"}
+)
+_ESTIMATOR_KEYS = frozenset(f.name for f in fields(Estimator)) - {"visibility_values"}
+
+
+def decode_bundle(data: bytes) -> ModelBundle:
+    """Decode bundle bytes and check their schema and array shapes (not the signature).
+
+    Raises:
+        BundleError: If the bytes are not a bundle map, a field is missing or mistyped, or
+            an estimator's arrays have the wrong shape.
+    """
+    try:
+        raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False)
+    except (ValueError, msgpack.UnpackException) as err:
+        raise BundleError(f"bundle: not msgpack ({err}); expected a cvarl model bundle") from err
+    if not isinstance(raw, dict):
+        raise BundleError(f"bundle: expected a msgpack map, got {type(raw).__name__}")
+    missing = sorted(_BUNDLE_KEYS - set(raw))
+    if missing:
+        raise BundleError(f"bundle: missing field(s) {missing}")
+    if raw["format"] != BUNDLE_FORMAT:
+        raise BundleError(f"bundle format {raw['format']!r}: this build reads {BUNDLE_FORMAT}")
+    if not isinstance(raw["objects"], list) or not isinstance(raw["actions"], list):
+        raise BundleError("bundle: objects and actions must be arrays")
+    objects = []
+    for i, obj in enumerate(raw["objects"]):
+        if not isinstance(obj, dict) or _ESTIMATOR_KEYS - set(obj):
+            raise BundleError(f"bundle.objects[{i}]: expected fields {sorted(_ESTIMATOR_KEYS)}")
+        values = {k: obj[k] for k in obj if k in _ESTIMATOR_KEYS | {"visibility_values"}}
+        for name in ("U_n", "p_mean", "edges"):
+            values[name] = _unpack_array(f"bundle.objects[{i}].{name}", obj[name])
+        try:
+            objects.append(Estimator(**values))
+        except TypeError as err:
+            raise BundleError(f"bundle.objects[{i}]: {err}") from err
+    if not isinstance(raw["actions"], list) or not all(isinstance(a, list) for a in raw["actions"]):
+        raise BundleError("bundle.actions: expected a list of [v, phi]")
+    if not isinstance(raw["metrics"], dict):
+        raise BundleError("bundle.metrics: expected a map")
+    try:
+        return ModelBundle(
+            format=raw["format"],
+            version=raw["version"],
+            robot=raw["robot"],
+            task=raw["task"],
+            created_s=raw["created_s"],
+            objects=tuple(objects),
+            actions=tuple(tuple(a) for a in raw["actions"]),
+            q_table=_unpack_array("bundle.q_table", raw["q_table"]),
+            metrics=raw["metrics"],
+            key_id=raw.get("key_id"),
+            sha256=raw["sha256"],
+            signature=raw["signature"],
+        )
+    except TypeError as err:
+        raise BundleError(f"bundle: {err}") from err
+
+
+def verify_bundle(
+    bundle: ModelBundle, public_key: Ed25519PublicKey, *, robot: str | None = None
+) -> None:
+    """Check a bundle's robot, Q-table shape, sha256 and signature.
+
+    Args:
+        bundle: A decoded bundle.
+        public_key: The trainer's Ed25519 public key.
+        robot: The robot that will run it; ``None`` skips the check.
+
+    Raises:
+        BundleError: With the reason, checked in this order: absent signature, bad sha256,
+            bad signature, wrong robot, wrong shape.
+    """
+    if not bundle.signature:
+        raise BundleError(
+            f"bundle v{bundle.version}: absent signature; sign it with the trainer key"
+        )
+    if bundle.sha256 != bundle_sha256(bundle):
+        raise BundleError(
+            f"bundle v{bundle.version}: bad sha256: content does not match its digest "
+            "(tampered or corrupted)"
+        )
+    try:
+        public_key.verify(bundle.signature, bundle_manifest(bundle))
+    except InvalidSignature as err:
+        raise BundleError(
+            f"bundle v{bundle.version}: bad signature: not signed by the configured trainer key"
+        ) from err
+    if robot is not None and bundle.robot != robot:
+        raise BundleError(
+            f"bundle v{bundle.version}: wrong robot: made for {bundle.robot!r}, this is "
+            f"{robot!r}; models are per robot, push the model fitted for {robot!r}"
+        )
+    expected = (bundle.n_states, bundle.n_actions)
+    if bundle.q_table.shape != expected:
+        raise BundleError(
+            f"bundle v{bundle.version}: wrong shape: q_table is {bundle.q_table.shape}, the "
+            f"layout has {expected[0]} states and {expected[1]} actions"
+        )
+
+
+def write_bundle(path: str | Path, bundle: ModelBundle) -> None:
+    """Write a bundle file (plain write; the robot installs with its own atomic writer)."""
+    Path(path).write_bytes(encode_bundle(bundle))
+
+
+def read_bundle(path: str | Path) -> ModelBundle:
+    """Read and decode a bundle file (schema and shapes checked, not the signature)."""
+    return decode_bundle(Path(path).read_bytes())
+
+
+def generate_keypair() -> tuple[Ed25519PrivateKey, Ed25519PublicKey]:
+    """Return a new Ed25519 (private, public) key pair for signing bundles."""
+    private = Ed25519PrivateKey.generate()
+    return private, private.public_key()
+
+
+def save_private_key(path: str | Path, key: Ed25519PrivateKey) -> None:
+    """Write a private key as unencrypted PKCS#8 PEM, readable by the owner only."""
+    pem = key.private_bytes(
+        serialization.Encoding.PEM,
+        serialization.PrivateFormat.PKCS8,
+        serialization.NoEncryption(),
+    )
+    target = Path(path)
+    target.touch(mode=0o600, exist_ok=True)
+    target.chmod(0o600)
+    target.write_bytes(pem)
+
+
+def save_public_key(path: str | Path, key: Ed25519PublicKey) -> None:
+    """Write a public key as SubjectPublicKeyInfo PEM."""
+    Path(path).write_bytes(
+        key.public_bytes(
+            serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+        )
+    )
+
+
+def load_private_key(path: str | Path) -> Ed25519PrivateKey:
+    """Load an Ed25519 private key from a PEM file.
+
+    Raises:
+        BundleError: If the file is not an Ed25519 private key.
+    """
+    key = serialization.load_pem_private_key(Path(path).read_bytes(), password=None)
+    if not isinstance(key, Ed25519PrivateKey):
+        raise BundleError(f"{path}: expected an Ed25519 private key, got {type(key).__name__}")
+    return key
+
+
+def load_public_key(path: str | Path) -> Ed25519PublicKey:
+    """Load an Ed25519 public key from a PEM file.
+
+    Raises:
+        BundleError: If the file is not an Ed25519 public key.
+    """
+    try:
+        key = serialization.load_pem_public_key(Path(path).read_bytes())
+    except ValueError as err:
+        raise BundleError(f"{path}: not a PEM public key: {err}") from err
+    if not isinstance(key, Ed25519PublicKey):
+        raise BundleError(f"{path}: expected an Ed25519 public key, got {type(key).__name__}")
+    return key

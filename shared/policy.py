@@ -1,0 +1,296 @@
+"""The state pipeline: history -> canonical state -> discrete state -> action.
+
+The same code runs on the robot and in training, so a model behaves alike on both.
+
+Per object (Uchibe et al. 1998, §2.2, eq. 5), the past vector at step t is
+
+    p(t) = [u(t-1); u(t-2); ...; u(t-l); y(t-1); y(t-2); ...; y(t-l)]
+
+(inputs first, newest first, then outputs newest first), u = (v, phi) and y the object's
+q image features. The canonical state is mu(t) = U_n (p(t) - p_mean), shape (n,).
+
+Each element is quantized by its row of bin edges (the paper: edges [-1, 1], 3 bins
+mu_i < -1, -1 <= mu_i < 1, mu_i >= 1), and the element bins are combined in mixed radix
+``sum_i bin_i * B**i`` (B = E + 1 bins). Two values follow the B**n of the quantizer:
+``B**n`` means "not visible in the current frame" and ``B**n + 1`` "warming up" (fewer than
+l pairs of history, or a pair in the window where the object was not visible). The state
+of several objects is the mixed-radix index over objects in layout order,
+``sum_j value_j * prod_{i<j} card_i``.
+
+Timing of one step t::
+
+    s = policy.state(ys)          # ys: this frame's features y(t); uses pairs t-1..t-l
+    a = policy.act(ys)            # greedy action of q_table[s] (calls state itself)
+    ... apply a ...
+    policy.push(a, ys)            # append (u(t), y(t)) for the next step
+
+:meth:`Policy.act` does not push; the caller pushes after applying the action, so an
+explorer (or a trainer replaying logged data) can push the action it really applied.
+
+The hot path allocates no arrays per step: the history lives in preallocated ring buffers.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.shared.bundle import Estimator, ModelBundle
+
+__all__ = ["ObjectState", "Policy", "StatePipeline"]
+
+
+class ObjectState:
+    """The history of one object and its discrete state.
+
+    Args:
+        est: The object's estimator (lag l, state map U_n, centring, bin edges).
+    """
+
+    def __init__(self, est: Estimator) -> None:
+        self.est = est
+        self.l = est.l
+        self.m = est.m
+        self.q = est.q
+        self.bins = est.bins
+        #: B**n, the first of the two visibility values.
+        self.not_visible = self.bins**est.n
+        self.warming_up = self.not_visible + 1
+        self.cardinality = self.not_visible + 2
+        self._U_n = np.ascontiguousarray(est.U_n)
+        self._p_mean = np.ascontiguousarray(est.p_mean)
+        self._edges = [tuple(float(e) for e in row) for row in est.edges]
+        self._radix = [self.bins**i for i in range(est.n)]
+        self._u = np.zeros((self.l, self.m))
+        self._y = np.zeros((self.l, self.q))
+        self._visible = np.zeros(self.l, dtype=bool)
+        self._p = np.zeros(self.l * (self.m + self.q))
+        self._centred = np.zeros_like(self._p)
+        self._mu = np.zeros(est.n)
+        self._head = 0
+        self._count = 0
+        self._invisible_in_window = 0
+
+    def reset(self) -> None:
+        """Forget the history (start of an episode)."""
+        self._head = 0
+        self._count = 0
+        self._visible[:] = False
+        self._invisible_in_window = 0
+
+    @property
+    def history_len(self) -> int:
+        """Number of (u, y) pairs held, at most l."""
+        return self._count
+
+    def push(self, u: NDArray[np.float64] | Sequence[float], y: NDArray[np.float64]) -> None:
+        """Append the pair (u(t), y(t)) once the action of step t is chosen.
+
+        Args:
+            u: The command (v, phi), shape (m,).
+            y: The object's features at step t, shape (q,); any NaN means not visible.
+        """
+        slot = self._head
+        if self._count == self.l and not self._visible[slot]:
+            self._invisible_in_window -= 1
+        self._u[slot] = u
+        self._y[slot] = y
+        visible = not np.isnan(self._y[slot]).any()
+        self._visible[slot] = visible
+        if not visible:
+            self._invisible_in_window += 1
+        self._head = (slot + 1) % self.l
+        if self._count < self.l:
+            self._count += 1
+
+    def _ready(self) -> bool:
+        return self._count == self.l and self._invisible_in_window == 0
+
+    def mu(self) -> NDArray[np.float64]:
+        """Return the canonical state U_n (p(t) - p_mean) at the current step, shape (n,).
+
+        The array is a buffer reused by the next call; copy it to keep it. It is all NaN
+        while fewer than l pairs are held; NaN features in the window propagate to it.
+        """
+        if self._count < self.l:
+            self._mu[:] = np.nan
+            return self._mu
+        m, q, l = self.m, self.q, self.l
+        p = self._p
+        for k in range(l):
+            slot = (self._head - 1 - k) % l
+            p[k * m : (k + 1) * m] = self._u[slot]
+            p[l * m + k * q : l * m + (k + 1) * q] = self._y[slot]
+        np.subtract(p, self._p_mean, out=self._centred)
+        np.dot(self._U_n, self._centred, out=self._mu)
+        return self._mu
+
+    def discrete(self, y_now: NDArray[np.float64]) -> int:
+        """Return the object's discrete value at the current step.
+
+        Args:
+            y_now: The current frame's features, shape (q,); NaN means not visible.
+
+        Returns:
+            ``B**n`` if not visible now, ``B**n + 1`` while warming up, else the
+            mixed-radix index of the element bins (0 .. B**n - 1).
+        """
+        if np.isnan(y_now).any():
+            return self.not_visible
+        if not self._ready():
+            return self.warming_up
+        mu = self.mu()
+        index = 0
+        for i, row in enumerate(self._edges):
+            index += bisect.bisect_right(row, float(mu[i])) * self._radix[i]
+        return index
+
+
+class StatePipeline:
+    """The joint discrete state of several objects in layout order.
+
+    Args:
+        estimators: One estimator per object, in state-layout order.
+    """
+
+    def __init__(self, estimators: Sequence[Estimator]) -> None:
+        if not estimators:
+            raise ValueError("StatePipeline: expected at least one estimator")
+        self.objects = [ObjectState(est) for est in estimators]
+        self.names = [est.object for est in estimators]
+        self.cardinalities = [obj.cardinality for obj in self.objects]
+        self._radix = [1]
+        for card in self.cardinalities[:-1]:
+            self._radix.append(self._radix[-1] * card)
+        self.n_states = self._radix[-1] * self.cardinalities[-1]
+
+    def reset(self) -> None:
+        """Forget every object's history."""
+        for obj in self.objects:
+            obj.reset()
+
+    def _get(self, ys: Mapping[str, NDArray[np.float64]], name: str) -> NDArray[np.float64]:
+        try:
+            return ys[name]
+        except KeyError:
+            raise KeyError(
+                f"features of object {name!r} missing: the model's layout is {self.names}, "
+                f"got {sorted(ys)}"
+            ) from None
+
+    def values(self, y_now: Mapping[str, NDArray[np.float64]]) -> tuple[int, ...]:
+        """Return each object's discrete value at the current step, in layout order."""
+        return tuple(
+            obj.discrete(self._get(y_now, name))
+            for obj, name in zip(self.objects, self.names, strict=True)
+        )
+
+    def state(self, y_now: Mapping[str, NDArray[np.float64]]) -> int:
+        """Return the joint discrete state of the current step.
+
+        Args:
+            y_now: The current frame's features by object name (NaN rows: not visible).
+        """
+        index = 0
+        for obj, name, radix in zip(self.objects, self.names, self._radix, strict=True):
+            index += obj.discrete(self._get(y_now, name)) * radix
+        return index
+
+    def push(
+        self, u: NDArray[np.float64] | Sequence[float], ys: Mapping[str, NDArray[np.float64]]
+    ) -> None:
+        """Append (u(t), y(t)) to every object's history."""
+        for obj, name in zip(self.objects, self.names, strict=True):
+            obj.push(u, self._get(ys, name))
+
+    def encode_state(self, values: Sequence[int]) -> int:
+        """Return the joint state index of per-object values (layout order).
+
+        Raises:
+            ValueError: If the count or a value is out of range.
+        """
+        if len(values) != len(self.objects):
+            raise ValueError(f"encode_state: expected {len(self.objects)} values, got {values}")
+        index = 0
+        for value, card, radix in zip(values, self.cardinalities, self._radix, strict=True):
+            if not 0 <= value < card:
+                raise ValueError(f"encode_state: value {value} outside 0..{card - 1}")
+            index += value * radix
+        return index
+
+    def decode_state(self, index: int) -> tuple[int, ...]:
+        """Return the per-object values of a joint state index (inverse of encode_state).
+
+        Raises:
+            ValueError: If ``index`` is outside 0..n_states-1.
+        """
+        if not 0 <= index < self.n_states:
+            raise ValueError(f"decode_state: index {index} outside 0..{self.n_states - 1}")
+        values = []
+        for card in self.cardinalities:
+            index, value = divmod(index, card)
+            values.append(value)
+        return tuple(values)
+
+
+class Policy:
+    """The greedy policy of a model bundle over the state pipeline.
+
+    Args:
+        bundle: A verified bundle (its Q-table shape must match the layout).
+        rng: Random generator for tie-breaking; a fresh unseeded one when ``None``.
+    """
+
+    def __init__(self, bundle: ModelBundle, rng: np.random.Generator | None = None) -> None:
+        self.bundle = bundle
+        self.pipeline = StatePipeline(bundle.objects)
+        expected = (self.pipeline.n_states, bundle.n_actions)
+        if bundle.q_table.shape != expected:
+            raise ValueError(f"Policy: q_table is {bundle.q_table.shape}, expected {expected}")
+        self._q = bundle.q_table
+        self._actions = np.asarray(bundle.actions, dtype=np.float64)
+        self._rng = rng if rng is not None else np.random.default_rng()
+        #: The state of the last :meth:`act` call, ``None`` before the first.
+        self.last_state: int | None = None
+
+    @property
+    def version(self) -> int:
+        """The bundle's model version."""
+        return self.bundle.version
+
+    def reset(self) -> None:
+        """Forget the history (start of an episode)."""
+        self.pipeline.reset()
+        self.last_state = None
+
+    def state(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
+        """Return the discrete state of the current frame's features."""
+        return self.pipeline.state(ys)
+
+    def act(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
+        """Return argmax_a Q(state, a), ties broken at random; does not push.
+
+        Args:
+            ys: The current frame's features by object name.
+        """
+        state = self.pipeline.state(ys)
+        self.last_state = state
+        row = self._q[state]
+        best = int(row.argmax())
+        top = row[best]
+        ties = int(np.count_nonzero(row == top))
+        if ties == 1:
+            return best
+        pick = int(self._rng.integers(ties))
+        return int(np.flatnonzero(row == top)[pick])
+
+    def action_vector(self, action: int) -> NDArray[np.float64]:
+        """Return (v, phi) of an action index of the bundle's table, shape (2,)."""
+        return self._actions[action]
+
+    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
+        """Append (u(t), y(t)) after the action of step t was applied."""
+        self.pipeline.push(self._actions[action], ys)

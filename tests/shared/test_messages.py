@@ -1,0 +1,185 @@
+import contextlib
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cvarl.shared.errors import SchemaError
+from cvarl.shared.keys import Keys
+from cvarl.shared.messages import (
+    Ack,
+    ModelQuery,
+    ModelReply,
+    ObjectFeatures,
+    ObsAction,
+    Telemetry,
+    decode,
+    encode,
+)
+
+
+def obs(**changes):
+    values = dict(
+        robot="r1",
+        boot="b0",
+        seq=41,
+        t_s=12.5,
+        action=1,
+        u=(1.0, 1.0),
+        mode="greedy",
+        model_version=3,
+        state=17,
+        objects={
+            "ball": ObjectFeatures(kind="ball", y=(320.5, 240.0)),
+            "goal": ObjectFeatures(kind="goal", y=None),
+        },
+    )
+    values.update(changes)
+    return ObsAction(**values)
+
+
+TELEMETRY = Telemetry(
+    robot="r1",
+    boot="b0",
+    t_s=1.0,
+    frames=10,
+    loop_hz=30.0,
+    loop_ms_median=1.2,
+    loop_ms_p99=3.0,
+    missed_deadlines=0,
+    model_version=0,
+    mode="explore",
+    camera_ok=True,
+    link_ok=False,
+    stop_reason="link fault",
+    spool_records=5,
+    spool_dropped_segments=0,
+    rejected_messages=1,
+)
+
+MESSAGES = [
+    obs(),
+    obs(reward=1.0, event="goal", state=None),
+    TELEMETRY,
+    Ack(robot="r1", boot="b0", seq=7),
+    ModelQuery(op="status"),
+    ModelQuery(op="push", bundle=b"\x00\x01"),
+    ModelQuery(op="rollback", version=2),
+    ModelReply(
+        robot="r1", op="push", ok=False, reason="bad sha256", active_version=2, versions=(1, 2)
+    ),
+]
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=lambda m: type(m).__name__)
+def test_round_trip(message):
+    data = encode(message)
+    raw = msgpack.unpackb(data)
+    assert raw["v"] == 1 and raw["type"] == message.TYPE
+    assert decode(data, type(message)) == message
+
+
+def test_obs_wire_layout_is_documented():
+    raw = msgpack.unpackb(encode(obs()))
+    assert raw["objects"] == {
+        "ball": {"kind": "ball", "y": [320.5, 240.0]},
+        "goal": {"kind": "goal", "y": None},
+    }
+    assert raw["u"] == [1.0, 1.0] and raw["seq"] == 41
+
+
+def test_features_array_round_trip():
+    y = np.array([1.0, np.nan])
+    assert ObjectFeatures.from_array("ball", y).y is None
+    feats = obs().features()
+    np.testing.assert_array_equal(feats["ball"], [320.5, 240.0])
+    assert np.isnan(feats["goal"]).all() and feats["goal"].shape == (8,)
+
+
+def wire(message, **changes):
+    raw = msgpack.unpackb(encode(message))
+    raw.update(changes)
+    return msgpack.packb(raw)
+
+
+@pytest.mark.parametrize(
+    "data,message",
+    [
+        (wire(obs(), v=2), "unknown schema version 2"),
+        (wire(obs(), v=None), "unknown schema version"),
+        (wire(obs(), type="ack"), "expected type 'obs'"),
+        (wire(obs(), seq="1"), "seq: expected an int"),
+        (wire(obs(), seq=True), "seq: expected an int"),
+        (wire(obs(), seq=-1), ">= 0"),
+        (wire(obs(), t_s=math.nan), "t_s: expected a finite number"),
+        (wire(obs(), t_s=math.inf), "finite"),
+        (wire(obs(), u=[1.0]), r"u: expected \[v, phi\]"),
+        (wire(obs(), objects={"ball": {"kind": "ball", "y": [1.0]}}), "expected 2 numbers"),
+        (wire(obs(), objects={"ball": {"kind": "ball", "y": [1.0, math.nan]}}), "finite"),
+        (wire(obs(), objects={"ball": {"kind": "cat", "y": None}}), "kind"),
+        (wire(obs(), objects=[1]), "objects: expected a map"),
+        (wire(TELEMETRY, camera_ok=1), "camera_ok: expected a bool"),
+        (wire(ModelQuery(op="status"), op="delete"), "op: expected one of"),
+        (wire(ModelQuery(op="status"), op="push"), "needs a bundle"),
+        (
+            wire(
+                ModelReply(robot="r", op="status", ok=True, reason="", active_version=None),
+                versions=[0],
+            ),
+            "versions",
+        ),
+        (b"\xc1\xc1", "not msgpack"),
+        (msgpack.packb([1, 2]), "expected a msgpack map"),
+    ],
+)
+def test_decode_rejects(data, message):
+    try:
+        tag = msgpack.unpackb(data).get("type")
+    except Exception:
+        tag = None
+    cls = {c.TYPE: c for c in (Telemetry, ModelQuery, ModelReply)}.get(tag, ObsAction)
+    with pytest.raises(SchemaError, match=message):
+        decode(data, cls)
+
+
+def test_missing_field():
+    raw = msgpack.unpackb(encode(obs()))
+    del raw["boot"]
+    with pytest.raises(SchemaError, match="missing field 'boot'"):
+        decode(msgpack.packb(raw), ObsAction)
+    raw = msgpack.unpackb(encode(obs()))
+    del raw["reward"]  # optional fields may be absent
+    assert decode(msgpack.packb(raw), ObsAction).reward is None
+
+
+def test_construction_validates_too():
+    with pytest.raises(SchemaError, match="finite"):
+        obs(t_s=float("nan"))
+
+
+@given(st.binary(max_size=200))
+def test_arbitrary_bytes_never_crash(data):
+    for cls in (ObsAction, Telemetry, Ack, ModelQuery, ModelReply):
+        with contextlib.suppress(SchemaError):
+            decode(data, cls)
+
+
+def test_keys():
+    keys = Keys()
+    assert keys.obs("r1") == "cvarl/robot/r1/obs"
+    assert keys.telemetry("r1") == "cvarl/robot/r1/telemetry"
+    assert keys.alive("r1") == "cvarl/robot/r1/alive"
+    assert keys.model("r1") == "cvarl/robot/r1/model"
+    assert keys.ack("r1") == "cvarl/trainer/ack/r1"
+    assert Keys(prefix="lab/x").all_obs() == "lab/x/robot/*/obs"
+    assert keys.robot_of("cvarl/robot/r7/obs") == "r7"
+    for bad in ("", "a/b", "r*", "r$"):
+        with pytest.raises(ValueError, match="key chunk"):
+            keys.obs(bad)
+    with pytest.raises(ValueError, match="prefix"):
+        Keys(prefix="a//b")
+    with pytest.raises(ValueError, match="starting with"):
+        keys.robot_of("other/robot/r1/obs")
