@@ -1,0 +1,424 @@
+"""An emulator of the motor MCU on the far end of a pty, speaking the real protocol.
+
+It does what PROTOCOL.md asks of firmware: answers HELLO, applies DRIVE until its TTL
+expires, ACKs DRIVE, HEARTBEAT and STOP, sends TELEMETRY every ``telemetry_interval_ms`` and
+at once when it stops the motors itself, and applies STOP when no valid DRIVE or HEARTBEAT
+arrived within ``deadman_ms``. The applied command is readable from any thread, so the
+simulator can drive a simulated robot with it.
+
+Example:
+    >>> with Emulator(link_path="/tmp/ttyMCU") as mcu:  # doctest: +SKIP
+    ...     with MotorLink(LinkConfig(port=mcu.port_path)) as link:
+    ...         link.drive(1, 0)
+    ...     mcu.applied()
+
+From a shell: ``cvarl firmware emulate --link /tmp/ttyMCU``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import threading
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from cvarl.firmware_bridge.errors import LinkConfigError, MotorLinkError
+from cvarl.firmware_bridge.protocol import (
+    ACK_NO_SESSION,
+    ACK_OK,
+    FAULT_RX_ERRORS,
+    STATE_DEADMAN,
+    STATE_DRIVING,
+    STATE_NAMES,
+    STATE_STOPPED,
+    STATE_TTL_EXPIRED,
+    Ack,
+    Drive,
+    Frame,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    HelloReply,
+    Message,
+    Stop,
+    Telemetry,
+    encode_frame,
+)
+from cvarl.firmware_bridge.wakeup import Wakeup
+
+__all__ = ["AppliedCommand", "Emulator", "EmulatorConfig", "EmulatorStats"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class EmulatorConfig:
+    """Settings of the emulated MCU.
+
+    Attributes:
+        deadman_ms: Stop when no valid DRIVE or HEARTBEAT arrived for this long.
+        telemetry_interval_ms: Period of TELEMETRY while a session is open.
+        battery_mv: Battery voltage reported in TELEMETRY.
+        fw_major: Firmware major version reported in HELLO_REPLY.
+        fw_minor: Firmware minor version reported in HELLO_REPLY.
+    """
+
+    deadman_ms: int = 250
+    telemetry_interval_ms: int = 50
+    battery_mv: int = 12000
+    fw_major: int = 1
+    fw_minor: int = 0
+
+    def __post_init__(self) -> None:
+        for name, low, high in (
+            ("deadman_ms", 10, 60000),
+            ("telemetry_interval_ms", 5, 60000),
+            ("battery_mv", 0, 0xFFFF),
+            ("fw_major", 0, 0xFF),
+            ("fw_minor", 0, 0xFF),
+        ):
+            value = getattr(self, name)
+            if type(value) is not int or not low <= value <= high:
+                raise LinkConfigError(
+                    f"emulator.{name}: expected an int in {low}..{high}, got {value!r}"
+                )
+
+
+@dataclass(frozen=True)
+class AppliedCommand:
+    """The command the emulated MCU applies to its motors.
+
+    Attributes:
+        v: Drive velocity command, -1, 0, 1.
+        phi: Steering command, -1, 0, 1.
+        state: One of protocol.STATE_* (why the command is what it is).
+        seq: Seq of the last DRIVE applied, 0 before any.
+        since_s: ``time.monotonic()`` when this command took effect.
+    """
+
+    v: int
+    phi: int
+    state: int
+    seq: int
+    since_s: float
+
+    @property
+    def state_name(self) -> str:
+        """The state as a word: driving, stopped, deadman or ttl_expired."""
+        return STATE_NAMES[self.state]
+
+
+@dataclass(frozen=True)
+class EmulatorStats:
+    """Counters of the emulated MCU.
+
+    Attributes:
+        frames_received: Valid frames decoded.
+        frames_sent: Frames written to the host.
+        tx_dropped: Frames not written because nobody drained the pty.
+        rejected: Dropped spans by reason (protocol.FRAME_ERROR_REASONS).
+        unexpected: Valid frames of an MCU-to-host type received from the host.
+        deadman_trips: Times the deadman stopped the motors.
+        ttl_expiries: Times a DRIVE's TTL stopped the motors.
+        last_alive_s: ``time.monotonic()`` of the last accepted DRIVE or HEARTBEAT.
+    """
+
+    frames_received: int
+    frames_sent: int
+    tx_dropped: int
+    rejected: dict[str, int]
+    unexpected: int
+    deadman_trips: int
+    ttl_expiries: int
+    last_alive_s: float | None
+
+
+class Emulator:
+    """The MCU side of the protocol, running on its own thread behind a pty.
+
+    Args:
+        config: MCU settings; defaults to :class:`EmulatorConfig()`.
+        link_path: If given, a symlink made at this path to the pty on ``start()`` (an
+            existing one is replaced atomically) and removed on ``stop()``.
+    """
+
+    _wakeup: Wakeup  # made by open() / start()
+
+    def __init__(self, config: EmulatorConfig | None = None, *, link_path: str | None = None):
+        self.config = config or EmulatorConfig()
+        self.link_path = link_path
+        self._cond = threading.Condition()
+        self._command = AppliedCommand(0, 0, STATE_STOPPED, 0, time.monotonic())
+        self._fault_flags = 0
+        self._thread: threading.Thread | None = None
+        self._stopping = False
+        self._master = self._slave = -1
+        self._device_path = ""
+        self._decoder = FrameDecoder()
+        self._reset_counters()
+
+    def _reset_counters(self) -> None:
+        self._session = False
+        self._tx_seq = 0
+        self._drive_seq = 0
+        self._last_alive: float | None = None
+        self._silent = False
+        self._expiry_s = 0.0
+        self._frames_sent = 0
+        self._tx_dropped = 0
+        self._unexpected = 0
+        self._deadman_trips = 0
+        self._ttl_expiries = 0
+        self._resyncs_reported = 0
+        self._boot_s = time.monotonic()
+
+    def __str__(self) -> str:
+        return f"Emulator({self.port_path or 'not started'})"
+
+    def __enter__(self) -> Emulator:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def device_path(self) -> str:
+        """The pty's slave device, e.g. ``/dev/pts/7`` ("" before ``start()``)."""
+        return self._device_path
+
+    @property
+    def port_path(self) -> str:
+        """The path a host opens: ``link_path`` if given, else ``device_path``."""
+        if not self._device_path:
+            return ""
+        return self.link_path or self._device_path
+
+    def start(self) -> None:
+        """Create the pty, make the symlink and start answering.
+
+        Raises:
+            MotorLinkError: If already started.
+        """
+        if self._thread is not None:
+            raise MotorLinkError(f"{self}: start() called twice; create a new Emulator")
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line editing, before any host opens it
+        os.set_blocking(self._master, False)
+        self._device_path = os.ttyname(self._slave)
+        self._wakeup = Wakeup()
+        if self.link_path:
+            temp = f"{self.link_path}.{os.getpid()}.tmp"
+            os.symlink(self._device_path, temp)
+            os.replace(temp, self.link_path)
+        self._reset_counters()
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name=f"emulator {self}", daemon=True)
+        self._thread.start()
+        logger.info("%s started on %s", self, self._device_path)
+
+    def stop(self) -> None:
+        """Stop answering and close the pty: to the host this is an unplugged cable."""
+        thread = self._thread
+        if thread is None or self._stopping:
+            return
+        self._stopping = True
+        self._wakeup.set()
+        thread.join(timeout=5.0)
+        link = self.link_path
+        if link and os.path.islink(link) and os.readlink(link) == self._device_path:
+            os.unlink(link)
+        os.close(self._master)
+        os.close(self._slave)
+        self._wakeup.close()
+        logger.info("%s stopped", self)
+
+    def applied(self) -> tuple[int, int]:
+        """Return the applied (v, phi); safe from any thread."""
+        with self._cond:
+            return self._command.v, self._command.phi
+
+    def command(self) -> AppliedCommand:
+        """Return the applied command with its state, seq and time; safe from any thread."""
+        with self._cond:
+            return self._command
+
+    def wait_for(
+        self, predicate: Callable[[AppliedCommand], bool], timeout_s: float
+    ) -> AppliedCommand | None:
+        """Wait until the applied command satisfies ``predicate``.
+
+        Args:
+            predicate: Called with each new :class:`AppliedCommand`, under a lock.
+            timeout_s: Longest wait in s.
+
+        Returns:
+            The first command satisfying it, or None on timeout.
+        """
+        with self._cond:
+            if self._cond.wait_for(lambda: predicate(self._command), timeout_s):
+                return self._command
+            return None
+
+    def set_fault_flags(self, flags: int) -> None:
+        """Set the FAULT_* bits reported in TELEMETRY (emulates a driver or battery fault).
+
+        Args:
+            flags: OR of protocol.FAULT_* bits, 0..255.
+        """
+        if type(flags) is not int or not 0 <= flags <= 0xFF:
+            raise ValueError(f"{self}: fault flags expected an int in 0..255, got {flags!r}")
+        with self._cond:
+            self._fault_flags = flags
+
+    def stats(self) -> EmulatorStats:
+        """Return a snapshot of the counters."""
+        with self._cond:
+            return EmulatorStats(
+                frames_received=self._decoder.frames,
+                frames_sent=self._frames_sent,
+                tx_dropped=self._tx_dropped,
+                rejected=self._decoder.rejected(),
+                unexpected=self._unexpected,
+                deadman_trips=self._deadman_trips,
+                ttl_expiries=self._ttl_expiries,
+                last_alive_s=self._last_alive,
+            )
+
+    def _run(self) -> None:
+        next_telemetry_s = 0.0
+        while not self._stopping:
+            now = time.monotonic()
+            if self._expire(now):
+                next_telemetry_s = now  # report a stop the MCU decided at once
+            if self._session and now >= next_telemetry_s:
+                self._send_telemetry(now)
+                next_telemetry_s = now + self.config.telemetry_interval_ms / 1000
+            deadline = self._next_deadline(next_telemetry_s)
+            timeout_s = None if deadline is None else max(0.0, deadline - time.monotonic())
+            ready, _, _ = select.select([self._master, self._wakeup], [], [], timeout_s)
+            if self._wakeup in ready:
+                self._wakeup.drain()
+            if self._master in ready:
+                try:
+                    data = os.read(self._master, 4096)
+                except BlockingIOError:
+                    continue
+                except OSError as err:  # EIO while no slave is open
+                    logger.debug("%s read: %s", self, err)
+                    time.sleep(0.01)
+                    continue
+                received_s = time.monotonic()
+                for frame in self._decoder.feed(data):
+                    if self._handle(frame, received_s):
+                        next_telemetry_s = received_s
+
+    def _next_deadline(self, next_telemetry_s: float) -> float | None:
+        deadlines = []
+        if self._session:
+            deadlines.append(next_telemetry_s)
+        if self._last_alive is not None and not self._silent:
+            deadlines.append(self._last_alive + self.config.deadman_ms / 1000)
+        if self._command.state == STATE_DRIVING:
+            deadlines.append(self._expiry_s)
+        return min(deadlines) if deadlines else None
+
+    def _expire(self, now: float) -> bool:
+        """Apply a TTL expiry or the deadman if due; return True if either stopped."""
+        alive_until = (
+            None
+            if self._last_alive is None or self._silent
+            else self._last_alive + self.config.deadman_ms / 1000
+        )
+        driving = self._command.state == STATE_DRIVING
+        if (
+            driving
+            and now >= self._expiry_s
+            and (alive_until is None or self._expiry_s <= alive_until)
+        ):
+            self._ttl_expiries += 1
+            self._apply(0, 0, STATE_TTL_EXPIRED, now)
+            logger.info("%s DRIVE seq %d expired after its TTL: stopped", self, self._drive_seq)
+            return True
+        if alive_until is not None and now >= alive_until:
+            self._silent = True
+            self._deadman_trips += 1
+            self._apply(0, 0, STATE_DEADMAN, now)
+            logger.warning(
+                "%s deadman: no DRIVE or HEARTBEAT for %d ms: stopped",
+                self,
+                self.config.deadman_ms,
+            )
+            return True
+        return False
+
+    def _apply(self, v: int, phi: int, state: int, now: float) -> None:
+        with self._cond:
+            self._command = AppliedCommand(v, phi, state, self._drive_seq, now)
+            self._cond.notify_all()
+
+    def _handle(self, frame: Frame, now: float) -> bool:
+        """Act on one frame from the host; return True if telemetry should go at once."""
+        message = frame.message
+        if isinstance(message, Hello):
+            self._session = True
+            self._last_alive = None
+            self._silent = False
+            self._apply(0, 0, STATE_STOPPED, now)
+            cfg = self.config
+            self._send(HelloReply(message.nonce, cfg.fw_major, cfg.fw_minor, cfg.deadman_ms))
+            logger.info("%s session opened by HELLO", self)
+            return True
+        if isinstance(message, Stop):
+            self._apply(0, 0, STATE_STOPPED, now)
+        elif isinstance(message, Drive | Heartbeat):
+            if not self._session:
+                self._send(Ack(frame.seq, ACK_NO_SESSION))
+                return False
+            self._last_alive = now
+            self._silent = False
+            if isinstance(message, Drive):
+                self._drive_seq = frame.seq
+                self._expiry_s = now + message.ttl_ms / 1000
+                self._apply(message.v, message.phi, STATE_DRIVING, now)
+        else:
+            self._unexpected += 1
+            return False
+        self._send(Ack(frame.seq, ACK_OK if self._session else ACK_NO_SESSION))
+        return False
+
+    def _send_telemetry(self, now: float) -> None:
+        resyncs = self._decoder.resyncs
+        with self._cond:
+            command = self._command
+            flags = self._fault_flags
+        if resyncs != self._resyncs_reported:
+            flags |= FAULT_RX_ERRORS
+            self._resyncs_reported = resyncs
+        self._send(
+            Telemetry(
+                v=command.v,
+                phi=command.phi,
+                state=command.state,
+                fault_flags=flags,
+                battery_mv=self.config.battery_mv,
+                uptime_ms=int((now - self._boot_s) * 1000) & 0xFFFFFFFF,
+                applied_seq=command.seq,
+            )
+        )
+
+    def _send(self, message: Message) -> None:
+        frame = encode_frame(message, self._next_seq())
+        try:
+            os.write(self._master, frame)
+            self._frames_sent += 1
+        except BlockingIOError:
+            self._tx_dropped += 1  # nobody drains the pty: drop, as a UART would
+
+    def _next_seq(self) -> int:
+        self._tx_seq = (self._tx_seq + 1) & 0xFFFF
+        return self._tx_seq

@@ -1,0 +1,36 @@
+"""The exceptions of the firmware bridge.
+
+``firmware_bridge`` imports only the standard library and pyserial (DESIGN.md), so it cannot
+use ``cvarl.shared.errors``; its classes subclass the matching builtin instead, so a caller
+can catch either the class here or ``ValueError`` / ``OSError``.
+"""
+
+from __future__ import annotations
+
+__all__ = ["FirmwareBridgeError", "FrameError", "LinkConfigError", "MotorLinkError"]
+
+
+class FirmwareBridgeError(Exception):
+    """Base of every error the firmware bridge raises."""
+
+
+class FrameError(FirmwareBridgeError, ValueError):
+    """A byte span that is not a valid frame of the protocol.
+
+    Attributes:
+        reason: A short machine-readable cause, one of :data:`FRAME_ERROR_REASONS` in
+            ``protocol``: ``"short"``, ``"oversize"``, ``"crc"``, ``"cobs"``,
+            ``"version"``, ``"type"``, ``"length"`` or ``"value"``.
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+class LinkConfigError(FirmwareBridgeError, ValueError):
+    """A link or emulator configuration value is out of range."""
+
+
+class MotorLinkError(FirmwareBridgeError, OSError):
+    """The link to the motor MCU is used wrongly (not open, already closed)."""

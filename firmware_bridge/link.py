@@ -1,0 +1,577 @@
+"""The host side of the motor link: pyserial, heartbeat, ACK tracking and reconnect.
+
+One I/O thread owns the port. The caller's control loop calls :meth:`MotorLink.drive` once
+per control step; the call only hands the command to that thread and returns its seq, so it
+never blocks on the port, a reconnect or a backoff. The thread sends the newest command at
+once (an older one not yet sent is superseded), a HEARTBEAT whenever nothing was sent for
+``heartbeat_interval_ms``, reads ACK and TELEMETRY, and reconnects with exponential backoff
+when the port errors, vanishes, or an ACK or HELLO_REPLY does not come in time. ``close()``
+sends STOP. The motors' own safety is the MCU's deadman and each DRIVE's TTL (PROTOCOL.md):
+if the control loop stops calling ``drive()``, the motors stop after the TTL even though
+heartbeats go on.
+
+Example:
+    >>> config = LinkConfig(port="/dev/serial/by-id/usb-cvarl-mcu", control_hz=30)  # doctest: +SKIP
+    >>> with MotorLink(config) as link:  # doctest: +SKIP
+    ...     link.wait_connected(2.0)
+    ...     seq = link.drive(1, 0)
+    ...     link.stats().rtt_ms_median
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import random
+import select
+import statistics
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import serial
+
+from cvarl.firmware_bridge.errors import LinkConfigError, MotorLinkError
+from cvarl.firmware_bridge.protocol import (
+    ACK_NO_SESSION,
+    FAULT_FLAG_NAMES,
+    MAX_TTL_MS,
+    STATE_DEADMAN,
+    Ack,
+    Drive,
+    Frame,
+    FrameDecoder,
+    Heartbeat,
+    Hello,
+    HelloReply,
+    Message,
+    Stop,
+    Telemetry,
+    encode_frame,
+)
+from cvarl.firmware_bridge.wakeup import Wakeup
+
+__all__ = ["LinkConfig", "LinkStats", "MotorLink"]
+
+logger = logging.getLogger(__name__)
+
+_TTL_PERIODS = 3  # default DRIVE TTL: this many control periods
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkConfig:
+    """Settings of the host side of the motor link.
+
+    Attributes:
+        port: Serial device path (prefer /dev/serial/by-id/...), or a pty / symlink.
+        baud: Baud rate.
+        control_hz: The caller's control rate; sets the default DRIVE TTL.
+        ttl_ms: Time-to-live of each DRIVE; None means 3 control periods (100 ms at 30 Hz).
+        heartbeat_interval_ms: Send HEARTBEAT when nothing was sent for this long.
+        ack_timeout_ms: Declare the link lost when a frame stays unacknowledged this long.
+        hello_timeout_ms: Give up a connect attempt when HELLO_REPLY takes longer.
+        reconnect_initial_ms: First delay before reconnecting; doubles per failed try.
+        reconnect_max_ms: Longest delay between reconnect attempts.
+        write_timeout_ms: pyserial write timeout.
+        stop_timeout_ms: On close, wait this long for the STOP's ACK.
+    """
+
+    port: str = "/dev/ttyACM0"
+    baud: int = 115200
+    control_hz: float = 30.0
+    ttl_ms: int | None = None
+    heartbeat_interval_ms: int = 100
+    ack_timeout_ms: int = 300
+    hello_timeout_ms: int = 300
+    reconnect_initial_ms: int = 50
+    reconnect_max_ms: int = 1000
+    write_timeout_ms: int = 50
+    stop_timeout_ms: int = 200
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.port, str) or not self.port:
+            raise LinkConfigError(f"link.port: expected a device path, got {self.port!r}")
+        if type(self.control_hz) not in (int, float) or not 0 < self.control_hz <= 1000:
+            raise LinkConfigError(
+                f"link.control_hz: expected 0 < hz <= 1000, got {self.control_hz!r}"
+            )
+        checks = [
+            ("baud", self.baud, 50, 4_000_000),
+            ("heartbeat_interval_ms", self.heartbeat_interval_ms, 1, 60_000),
+            ("ack_timeout_ms", self.ack_timeout_ms, 1, 60_000),
+            ("hello_timeout_ms", self.hello_timeout_ms, 1, 60_000),
+            ("reconnect_initial_ms", self.reconnect_initial_ms, 1, 60_000),
+            ("reconnect_max_ms", self.reconnect_max_ms, self.reconnect_initial_ms, 600_000),
+            ("write_timeout_ms", self.write_timeout_ms, 1, 60_000),
+            ("stop_timeout_ms", self.stop_timeout_ms, 0, 60_000),
+        ]
+        if self.ttl_ms is not None:
+            checks.append(("ttl_ms", self.ttl_ms, 1, MAX_TTL_MS))
+        for name, value, low, high in checks:
+            if type(value) is not int or not low <= value <= high:
+                raise LinkConfigError(
+                    f"link.{name}: expected an int in {low}..{high}, got {value!r}"
+                )
+
+    @property
+    def drive_ttl_ms(self) -> int:
+        """The TTL ``drive()`` sends by default, in ms."""
+        if self.ttl_ms is not None:
+            return self.ttl_ms
+        return min(MAX_TTL_MS, math.ceil(_TTL_PERIODS * 1000 / self.control_hz))
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """A snapshot of the link's counters.
+
+    Attributes:
+        connected: A session with the MCU is open.
+        frames_sent: Frames written (HELLO, DRIVE, HEARTBEAT, STOP).
+        drives_sent: DRIVE frames written.
+        heartbeats_sent: HEARTBEAT frames written.
+        acked: ACKs matched to a frame sent.
+        frames_received: Valid frames decoded from the MCU.
+        crc_errors: Spans dropped for a bad CRC.
+        resyncs: Spans dropped for any reason (the decoder resynchronised).
+        rx_rejected: Spans dropped, by reason.
+        reconnects: Sessions opened after the first one.
+        ack_timeouts: Sessions ended because an ACK did not come.
+        drives_superseded: Commands replaced by a newer one before they were sent.
+        drives_dropped: Commands given while disconnected and stale when it came back.
+        rtt_ms_last: Last send-to-ACK time in ms (None before any).
+        rtt_ms_median: Median over the last 1000 ACKs.
+        rtt_ms_p99: 99th percentile over the last 1000 ACKs.
+        telemetry_age_ms: Time since the last TELEMETRY in ms (None before any).
+    """
+
+    connected: bool
+    frames_sent: int
+    drives_sent: int
+    heartbeats_sent: int
+    acked: int
+    frames_received: int
+    crc_errors: int
+    resyncs: int
+    rx_rejected: dict[str, int]
+    reconnects: int
+    ack_timeouts: int
+    drives_superseded: int
+    drives_dropped: int
+    rtt_ms_last: float | None
+    rtt_ms_median: float | None
+    rtt_ms_p99: float | None
+    telemetry_age_ms: float | None
+
+
+class _SessionEndedError(Exception):
+    """Internal: the current session ended; the message says why."""
+
+
+class MotorLink:
+    """The serial link to the motor MCU.
+
+    Use it as a context manager, or call ``open()`` and ``close()``. ``open()`` returns at
+    once; the link connects (and reconnects) in the background.
+
+    Args:
+        config: Port and timing settings.
+    """
+
+    _wakeup: Wakeup  # made by open() / start()
+
+    def __init__(self, config: LinkConfig) -> None:
+        self.config = config
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._closing = False
+        self._seq = 0
+        self._pending: tuple[Message, int, float] | None = None
+        self._connected = False
+        self._fault: str | None = "not open"
+        self._telemetry: Telemetry | None = None
+        self._telemetry_s = 0.0
+        self._mcu: HelloReply | None = None
+        self._sessions = 0
+        self._rtts_ms: deque[float] = deque(maxlen=1000)
+        self._counts = dict.fromkeys(
+            (
+                "frames_sent",
+                "drives_sent",
+                "heartbeats_sent",
+                "acked",
+                "frames_received",
+                "ack_timeouts",
+                "drives_superseded",
+                "drives_dropped",
+            ),
+            0,
+        )
+        self._decoder = FrameDecoder()  # used by the I/O thread only
+        self._rx_rejected = self._decoder.rejected()
+
+    def __str__(self) -> str:
+        return f"MotorLink({self.config.port})"
+
+    def __enter__(self) -> MotorLink:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Start the I/O thread, which connects in the background.
+
+        Raises:
+            MotorLinkError: If the link was opened before.
+        """
+        if self._thread is not None:
+            raise MotorLinkError(f"{self}: open() called twice; create a new MotorLink")
+        self._wakeup = Wakeup()
+        with self._cond:
+            self._fault = "connecting"
+        self._thread = threading.Thread(target=self._run, name=f"{self}", daemon=True)
+        self._thread.start()
+        logger.info("%s opened: %s", self, self.config)
+
+    def close(self) -> None:
+        """Send STOP if connected, wait for its ACK (``stop_timeout_ms``), close the port."""
+        thread = self._thread
+        if thread is None or self._closing:
+            return
+        self._closing = True
+        self._wakeup.set()
+        cfg = self.config
+        thread.join(timeout=(cfg.stop_timeout_ms + 2 * cfg.write_timeout_ms) / 1000 + 2.0)
+        if thread.is_alive():
+            logger.error("%s: I/O thread did not stop; leaving it (daemon)", self)
+        else:
+            self._wakeup.close()
+        with self._cond:
+            self._connected = False
+            self._fault = "closed"
+            self._cond.notify_all()
+        logger.info("%s closed", self)
+
+    @property
+    def connected(self) -> bool:
+        """Whether a session with the MCU is open now."""
+        with self._cond:
+            return self._connected
+
+    @property
+    def fault(self) -> str | None:
+        """What is wrong, in words, or None when connected and the MCU reports no fault."""
+        with self._cond:
+            if not self._connected:
+                return self._fault or "not connected"
+            telemetry = self._telemetry
+        if telemetry is None:
+            return None
+        problems = [name for bit, name in FAULT_FLAG_NAMES.items() if telemetry.fault_flags & bit]
+        if telemetry.state == STATE_DEADMAN:
+            problems.insert(0, "deadman stopped the motors (no DRIVE or HEARTBEAT in time)")
+        return f"MCU: {', '.join(problems)}" if problems else None
+
+    def wait_connected(self, timeout_s: float) -> bool:
+        """Wait until a session is open.
+
+        Args:
+            timeout_s: Longest wait in s.
+
+        Returns:
+            Whether the link is connected.
+        """
+        with self._cond:
+            return self._cond.wait_for(lambda: self._connected, timeout_s)
+
+    def drive(self, v: int, phi: int, ttl_ms: int | None = None) -> int:
+        """Command (v, phi) for one control step; returns at once.
+
+        Args:
+            v: Drive velocity command, -1, 0 or 1.
+            phi: Steering command, -1, 0 or 1 (+1 steers left).
+            ttl_ms: The MCU stops after this long unless renewed; default
+                ``config.drive_ttl_ms``.
+
+        Returns:
+            The frame's seq, as the MCU's ACK and TELEMETRY ``applied_seq`` will name it.
+
+        Raises:
+            ValueError: If a value is out of range.
+            MotorLinkError: If the link is not open.
+        """
+        return self._enqueue(Drive(v, phi, self.config.drive_ttl_ms if ttl_ms is None else ttl_ms))
+
+    def stop(self) -> int:
+        """Command STOP now; returns at once with the frame's seq.
+
+        Raises:
+            MotorLinkError: If the link is not open.
+        """
+        return self._enqueue(Stop())
+
+    def telemetry(self) -> Telemetry | None:
+        """Return the last TELEMETRY from the MCU, or None before any."""
+        with self._cond:
+            return self._telemetry
+
+    def mcu_info(self) -> HelloReply | None:
+        """Return the MCU's HELLO_REPLY of the current or last session, or None."""
+        with self._cond:
+            return self._mcu
+
+    def stats(self) -> LinkStats:
+        """Return a snapshot of the counters and round-trip times."""
+        with self._cond:
+            rtts = sorted(self._rtts_ms)
+            counts = dict(self._counts)
+            rejected = dict(self._rx_rejected)
+            age_ms = (
+                None if self._telemetry is None else (time.monotonic() - self._telemetry_s) * 1000
+            )
+            return LinkStats(
+                connected=self._connected,
+                crc_errors=rejected.get("crc", 0),
+                resyncs=sum(rejected.values()),
+                rx_rejected=rejected,
+                reconnects=max(0, self._sessions - 1),
+                rtt_ms_last=self._rtts_ms[-1] if rtts else None,
+                rtt_ms_median=statistics.median(rtts) if rtts else None,
+                rtt_ms_p99=rtts[min(len(rtts) - 1, int(0.99 * len(rtts)))] if rtts else None,
+                telemetry_age_ms=age_ms,
+                **counts,
+            )
+
+    def _enqueue(self, message: Message) -> int:
+        if self._thread is None or self._closing:
+            raise MotorLinkError(
+                f"{self}: not open; call open() first or use 'with MotorLink(config) as link:'"
+            )
+        with self._cond:
+            seq = self._next_seq()
+            if self._pending is not None:
+                self._counts["drives_superseded"] += 1
+            self._pending = (message, seq, time.monotonic())
+        self._wakeup.set()
+        return seq
+
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) & 0xFFFF
+        return self._seq
+
+    def _run(self) -> None:
+        cfg = self.config
+        delay_s = cfg.reconnect_initial_ms / 1000
+        reported = ""
+        while not self._closing:
+            before = self._sessions
+            reason = self._connect_and_serve()
+            if self._closing:
+                break
+            with self._cond:
+                self._connected = False
+                self._fault = reason
+                self._cond.notify_all()
+            if reason != reported:
+                logger.warning("%s disconnected: %s", self, reason)
+                reported = reason
+            if self._sessions > before:
+                delay_s = cfg.reconnect_initial_ms / 1000
+            self._wakeup.wait(delay_s)
+            if self._sessions == before:
+                delay_s = min(2 * delay_s, cfg.reconnect_max_ms / 1000)
+
+    def _connect_and_serve(self) -> str:
+        cfg = self.config
+        try:
+            port = serial.Serial(
+                cfg.port,
+                cfg.baud,
+                timeout=0,
+                write_timeout=cfg.write_timeout_ms / 1000,
+                exclusive=True,
+            )
+        except (OSError, ValueError) as err:
+            return (
+                f"cannot open {cfg.port}: {err}; check the cable and the path, "
+                f"or run 'cvarl firmware ping --port {cfg.port}'"
+            )
+        try:
+            self._serve(port)
+        except _SessionEndedError as ended:
+            return str(ended)
+        except OSError as err:
+            return f"port error on {cfg.port}: {err}; reconnecting"
+        finally:
+            try:
+                port.close()
+            except OSError as err:
+                logger.debug("%s close: %s", self, err)
+        return "closed"
+
+    def _serve(self, port: serial.Serial) -> None:
+        """Run one session on an open port until it ends or the link closes."""
+        cfg = self.config
+        session = _Session(port, random.getrandbits(32))
+        self._decoder.reset()
+        port.write(b"\x00")  # end any partial frame the MCU holds
+        with self._cond:
+            hello_seq = self._next_seq()
+        self._send(session, Hello(session.nonce), hello_seq, track=False)
+        hello_deadline = time.monotonic() + cfg.hello_timeout_ms / 1000
+        heartbeat_s = cfg.heartbeat_interval_ms / 1000
+        ack_timeout_s = cfg.ack_timeout_ms / 1000
+        while not self._closing:
+            now = time.monotonic()
+            if not session.established and now >= hello_deadline:
+                raise _SessionEndedError(
+                    f"no HELLO_REPLY on {cfg.port} within {cfg.hello_timeout_ms} ms "
+                    f"(protocol version 1); check the baud rate ({cfg.baud}), the cable and "
+                    "the firmware"
+                )
+            if session.outstanding:
+                first_seq, first_s = next(iter(session.outstanding.items()))
+                if now - first_s >= ack_timeout_s:
+                    with self._cond:
+                        self._counts["ack_timeouts"] += 1
+                    raise _SessionEndedError(
+                        f"no ACK for seq {first_seq} within {cfg.ack_timeout_ms} ms; check the "
+                        f"cable or run 'cvarl firmware ping --port {cfg.port}'"
+                    )
+            if session.established:
+                self._send_due(session, now, heartbeat_s)
+                deadline = session.last_tx_s + heartbeat_s
+            else:
+                deadline = hello_deadline
+            if session.outstanding:
+                deadline = min(deadline, next(iter(session.outstanding.values())) + ack_timeout_s)
+            self._poll(session, deadline - time.monotonic())
+        if session.established:
+            self._stop_on_close(session)
+
+    def _send_due(self, session: _Session, now: float, heartbeat_s: float) -> None:
+        with self._cond:
+            pending, self._pending = self._pending, None
+        if pending is not None:
+            message, seq, _ = pending
+            self._send(session, message, seq)
+        elif now - session.last_tx_s >= heartbeat_s:
+            with self._cond:
+                seq = self._next_seq()
+            self._send(session, Heartbeat(), seq)
+
+    def _send(self, session: _Session, message: Message, seq: int, *, track: bool = True) -> None:
+        frame = encode_frame(message, seq)
+        sent_s = time.monotonic()
+        session.port.write(frame)
+        session.last_tx_s = sent_s
+        if track:
+            session.outstanding[seq] = sent_s
+        with self._cond:
+            self._counts["frames_sent"] += 1
+            if isinstance(message, Drive):
+                self._counts["drives_sent"] += 1
+            elif isinstance(message, Heartbeat):
+                self._counts["heartbeats_sent"] += 1
+
+    def _poll(self, session: _Session, timeout_s: float) -> None:
+        """Wait for bytes or a wake-up, then handle every frame that arrived."""
+        fd = session.port.fileno()
+        ready, _, _ = select.select([fd, self._wakeup], [], [], max(0.0, timeout_s))
+        if self._wakeup in ready:
+            self._wakeup.drain()
+        if fd not in ready:
+            return
+        data = session.port.read(max(1, session.port.in_waiting))
+        received_s = time.monotonic()
+        resyncs = self._decoder.resyncs
+        frames = self._decoder.feed(data)
+        with self._cond:
+            if self._decoder.resyncs != resyncs:
+                self._rx_rejected = self._decoder.rejected()
+            self._counts["frames_received"] += len(frames)
+        for frame in frames:
+            self._on_frame(session, frame, received_s)
+
+    def _on_frame(self, session: _Session, frame: Frame, received_s: float) -> None:
+        message = frame.message
+        if isinstance(message, Ack):
+            if message.status == ACK_NO_SESSION:
+                raise _SessionEndedError(
+                    "MCU answered NO_SESSION (did it reboot?); opening a new session"
+                )
+            sent_s = session.outstanding.pop(message.acked_seq, None)
+            if sent_s is None:
+                return
+            for older in [s for s, t in session.outstanding.items() if t <= sent_s]:
+                del session.outstanding[older]  # lost on the way; this later ACK proves the link
+            with self._cond:
+                self._counts["acked"] += 1
+                self._rtts_ms.append((received_s - sent_s) * 1000)
+        elif isinstance(message, Telemetry):
+            with self._cond:
+                self._telemetry = message
+                self._telemetry_s = received_s
+        elif isinstance(message, HelloReply) and message.nonce == session.nonce:
+            self._on_hello_reply(session, message, received_s)
+
+    def _on_hello_reply(self, session: _Session, reply: HelloReply, received_s: float) -> None:
+        cfg = self.config
+        session.established = True
+        with self._cond:
+            self._connected = True
+            self._fault = None
+            self._mcu = reply
+            self._sessions += 1
+            if self._pending is not None:
+                message, _, queued_s = self._pending
+                if isinstance(message, Drive) and received_s - queued_s > message.ttl_ms / 1000:
+                    self._pending = None
+                    self._counts["drives_dropped"] += 1
+            self._cond.notify_all()
+        logger.info(
+            "%s connected: MCU firmware %d.%d, deadman %d ms",
+            self,
+            reply.fw_major,
+            reply.fw_minor,
+            reply.deadman_ms,
+        )
+        if 2 * cfg.heartbeat_interval_ms > reply.deadman_ms:
+            logger.warning(
+                "%s: heartbeat_interval_ms %d is more than half the MCU deadman (%d ms); "
+                "one lost heartbeat will stop the motors",
+                self,
+                cfg.heartbeat_interval_ms,
+                reply.deadman_ms,
+            )
+
+    def _stop_on_close(self, session: _Session) -> None:
+        with self._cond:
+            self._pending = None
+            seq = self._next_seq()
+        try:
+            self._send(session, Stop(), seq)
+            deadline = time.monotonic() + self.config.stop_timeout_ms / 1000
+            while seq in session.outstanding and time.monotonic() < deadline:
+                self._poll(session, deadline - time.monotonic())
+        except (OSError, _SessionEndedError) as err:
+            logger.warning("%s: STOP on close failed: %s", self, err)
+            return
+        if seq in session.outstanding:
+            logger.warning("%s: STOP on close sent, no ACK; the MCU deadman will stop it", self)
+        else:
+            logger.info("%s: STOP on close acknowledged", self)
+
+
+class _Session:
+    """Per-connection state, owned by the I/O thread."""
+
+    def __init__(self, port: serial.Serial, nonce: int) -> None:
+        self.port = port
+        self.nonce = nonce
+        self.established = False
+        self.last_tx_s = time.monotonic()
+        self.outstanding: dict[int, float] = {}

@@ -1,0 +1,526 @@
+"""The serial protocol between the host and the motor MCU: pure encode and decode, no I/O.
+
+A frame on the wire is ``COBS(body) ‖ CRC trailer (3 bytes) ‖ 0x00``. The body is
+``version (u8) ‖ type (u8) ‖ seq (u16 LE) ‖ payload`` with a fixed payload layout per type.
+The CRC is CRC-16/IBM-3740 (also known as CRC-16/CCITT-FALSE) over the COBS-stuffed bytes,
+sent as three bytes of 7, 7 and 2 bits, each with bit 7 set, so that no byte of a frame but
+its delimiter is 0x00. PROTOCOL.md is the byte-exact specification; this module implements
+it and the tests check one against the other.
+
+Why the CRC covers the stuffed bytes: a bit flipped on the wire inside a COBS code byte moves
+the decoded zeros around and turns one wire error into many body errors, which a CRC over
+the body misses with probability 2**-16. Over the stuffed bytes, every wire error of up to
+three bits is detected (CRC-16/IBM-3740 has Hamming distance 4 below 32751 bits).
+
+Example:
+    >>> frame = encode_frame(Drive(v=1, phi=-1, ttl_ms=100), seq=7)
+    >>> decode_frame(frame[:-1])
+    Frame(seq=7, message=Drive(v=1, phi=-1, ttl_ms=100))
+
+References:
+    S. Cheshire and M. Baker, "Consistent Overhead Byte Stuffing", IEEE/ACM Trans.
+    Networking 7(2), 1999. The CRC parameters follow the Williams model as catalogued in
+    Greg Cook's "Catalogue of parametrised CRC algorithms" (CRC-16/IBM-3740).
+"""
+
+from __future__ import annotations
+
+import binascii
+import struct
+from dataclasses import dataclass, fields
+from typing import ClassVar
+
+from cvarl.firmware_bridge.errors import FrameError
+
+__all__ = [
+    "ACK_NO_SESSION",
+    "ACK_OK",
+    "CRC_CHECK_VALUE",
+    "FAULT_FLAG_NAMES",
+    "FAULT_LOW_BATTERY",
+    "FAULT_MOTOR",
+    "FAULT_RX_ERRORS",
+    "FRAME_ERROR_REASONS",
+    "MAX_FRAME_BYTES",
+    "MAX_TTL_MS",
+    "PROTOCOL_VERSION",
+    "STATE_DEADMAN",
+    "STATE_DRIVING",
+    "STATE_NAMES",
+    "STATE_STOPPED",
+    "STATE_TTL_EXPIRED",
+    "Ack",
+    "Drive",
+    "Frame",
+    "FrameDecoder",
+    "Heartbeat",
+    "Hello",
+    "HelloReply",
+    "Message",
+    "Stop",
+    "Telemetry",
+    "cobs_decode",
+    "cobs_encode",
+    "crc16",
+    "decode_frame",
+    "encode_frame",
+]
+
+PROTOCOL_VERSION = 1
+#: Longest span between two delimiters a receiver accepts (stuffed body + trailer).
+MAX_FRAME_BYTES = 64
+#: Longest time-to-live a DRIVE may carry.
+MAX_TTL_MS = 1000
+#: CRC-16/IBM-3740 of the ASCII bytes "123456789".
+CRC_CHECK_VALUE = 0x29B1
+
+ACK_OK = 0
+ACK_NO_SESSION = 1
+
+STATE_DRIVING = 0
+STATE_STOPPED = 1
+STATE_DEADMAN = 2
+STATE_TTL_EXPIRED = 3
+STATE_NAMES: dict[int, str] = {
+    STATE_DRIVING: "driving",
+    STATE_STOPPED: "stopped",
+    STATE_DEADMAN: "deadman",
+    STATE_TTL_EXPIRED: "ttl_expired",
+}
+
+FAULT_LOW_BATTERY = 0x01
+FAULT_MOTOR = 0x02
+FAULT_RX_ERRORS = 0x04
+FAULT_FLAG_NAMES: dict[int, str] = {
+    FAULT_LOW_BATTERY: "low_battery",
+    FAULT_MOTOR: "motor_fault",
+    FAULT_RX_ERRORS: "rx_errors",
+}
+
+FRAME_ERROR_REASONS = ("short", "oversize", "crc", "cobs", "version", "type", "length", "value")
+
+_HEADER = "<BBH"
+_TRAILER_BYTES = 3
+_MIN_FRAME_BYTES = 1 + 4 + _TRAILER_BYTES  # shortest body (header only) is 4 bytes
+
+
+def crc16(data: bytes) -> int:
+    """Return the CRC-16/IBM-3740 of ``data``.
+
+    Parameters (Williams model): width 16, poly 0x1021, init 0xFFFF, refin false, refout
+    false, xorout 0x0000, check 0x29B1, residue 0x0000. ``binascii.crc_hqx`` computes
+    exactly this register update in C.
+
+    Args:
+        data: The bytes to check.
+
+    Returns:
+        The CRC, 0..0xFFFF.
+    """
+    return binascii.crc_hqx(data, 0xFFFF)
+
+
+def cobs_encode(data: bytes) -> bytes:
+    """Stuff ``data`` by Consistent Overhead Byte Stuffing (Cheshire and Baker, 1999).
+
+    Args:
+        data: Any bytes.
+
+    Returns:
+        The stuffed bytes, free of 0x00, without the delimiter; one byte longer than
+        ``data`` for inputs under 254 bytes.
+    """
+    out = bytearray()
+    pieces = bytes(data).split(b"\x00")
+    last = len(pieces) - 1
+    for index, piece in enumerate(pieces):
+        start = 0
+        while len(piece) - start >= 254:
+            out.append(0xFF)
+            out += piece[start : start + 254]
+            start += 254
+        rest = piece[start:]
+        if index == last and not rest and piece:
+            break  # a final full block needs no empty group after it
+        out.append(len(rest) + 1)
+        out += rest
+    return bytes(out)
+
+
+def cobs_decode(data: bytes) -> bytes:
+    """Undo :func:`cobs_encode`, strictly.
+
+    Args:
+        data: Stuffed bytes without the delimiter.
+
+    Returns:
+        The original bytes.
+
+    Raises:
+        FrameError: With reason ``"cobs"`` if ``data`` is empty, holds a 0x00, or a code
+            byte points past its end.
+    """
+    n = len(data)
+    if n == 0 or 0 in data:
+        raise FrameError("cobs", f"COBS: {n} stuffed bytes empty or holding 0x00")
+    groups: list[bytes] = []
+    full_block = False
+    i = 0
+    while i < n:
+        code = data[i]
+        end = i + code
+        if end > n:
+            raise FrameError(
+                "cobs", f"COBS: code byte {code} at offset {i} points past the end ({n} bytes)"
+            )
+        groups.append(data[i + 1 : end])
+        full_block = full_block or code == 0xFF
+        i = end
+    if not full_block:
+        return b"\x00".join(groups)
+    # Rare for this protocol's short frames: a 0xFF group carries no implied zero after it.
+    out = bytearray()
+    i = 0
+    for group in groups:
+        out += group
+        i += len(group) + 1
+        if len(group) != 0xFE and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+class Message:
+    """Base of the protocol's messages; each subclass is a frozen dataclass.
+
+    Attributes:
+        TYPE: The type byte on the wire.
+        LAYOUT: ``struct`` format of the payload (little-endian, after the header).
+    """
+
+    __slots__ = ()
+    TYPE: ClassVar[int]
+    LAYOUT: ClassVar[str]
+
+
+def _is_unit(value: object) -> bool:
+    return type(value) is int and -1 <= value <= 1
+
+
+def _check_range(cls: type, name: str, value: int, low: int, high: int) -> None:
+    if type(value) is not int or not low <= value <= high:
+        raise FrameError(
+            "value", f"{cls.__name__}.{name}: expected an int in {low}..{high}, got {value!r}"
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Hello(Message):
+    """Host to MCU on connect: opens a session; the MCU stops and answers HelloReply.
+
+    Attributes:
+        nonce: Random u32 the reply echoes, so a stale reply is not taken for this one.
+    """
+
+    TYPE: ClassVar[int] = 0x01
+    LAYOUT: ClassVar[str] = "I"
+    nonce: int
+
+    def __post_init__(self) -> None:
+        _check_range(Hello, "nonce", self.nonce, 0, 0xFFFFFFFF)
+
+
+@dataclass(frozen=True, slots=True)
+class Drive(Message):
+    """Host to MCU: apply (v, phi) for ``ttl_ms``, then stop unless renewed.
+
+    Attributes:
+        v: Drive velocity command, one of -1, 0, 1 (shared.actions).
+        phi: Steering command, one of -1, 0, 1; +1 steers left.
+        ttl_ms: Time-to-live in ms, 1..MAX_TTL_MS.
+    """
+
+    TYPE: ClassVar[int] = 0x02
+    LAYOUT: ClassVar[str] = "bbH"
+    v: int
+    phi: int
+    ttl_ms: int
+
+    def __post_init__(self) -> None:
+        if not _is_unit(self.v) or not _is_unit(self.phi):
+            raise FrameError(
+                "value", f"Drive: expected v and phi in -1, 0, 1, got v={self.v!r} phi={self.phi!r}"
+            )
+        ttl_ms = self.ttl_ms
+        if type(ttl_ms) is not int or not 1 <= ttl_ms <= MAX_TTL_MS:
+            _check_range(Drive, "ttl_ms", ttl_ms, 1, MAX_TTL_MS)
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat(Message):
+    """Host to MCU: the host is alive; resets the MCU's deadman, changes no command."""
+
+    TYPE: ClassVar[int] = 0x03
+    LAYOUT: ClassVar[str] = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Stop(Message):
+    """Host to MCU: stop the motors now."""
+
+    TYPE: ClassVar[int] = 0x04
+    LAYOUT: ClassVar[str] = ""
+
+
+@dataclass(frozen=True, slots=True)
+class HelloReply(Message):
+    """MCU to host: answer to Hello; the session is open.
+
+    Attributes:
+        nonce: The Hello's nonce.
+        fw_major: Firmware major version.
+        fw_minor: Firmware minor version.
+        deadman_ms: The MCU's deadman deadline in ms.
+    """
+
+    TYPE: ClassVar[int] = 0x81
+    LAYOUT: ClassVar[str] = "IBBH"
+    nonce: int
+    fw_major: int
+    fw_minor: int
+    deadman_ms: int
+
+    def __post_init__(self) -> None:
+        _check_range(HelloReply, "nonce", self.nonce, 0, 0xFFFFFFFF)
+        _check_range(HelloReply, "fw_major", self.fw_major, 0, 0xFF)
+        _check_range(HelloReply, "fw_minor", self.fw_minor, 0, 0xFF)
+        _check_range(HelloReply, "deadman_ms", self.deadman_ms, 1, 0xFFFF)
+
+
+@dataclass(frozen=True, slots=True)
+class Ack(Message):
+    """MCU to host: a DRIVE, HEARTBEAT or STOP arrived.
+
+    Attributes:
+        acked_seq: The seq of the frame acknowledged.
+        status: ACK_OK, or ACK_NO_SESSION when no Hello opened a session (MCU rebooted).
+    """
+
+    TYPE: ClassVar[int] = 0x82
+    LAYOUT: ClassVar[str] = "HB"
+    acked_seq: int
+    status: int
+
+    def __post_init__(self) -> None:
+        _check_range(Ack, "acked_seq", self.acked_seq, 0, 0xFFFF)
+        _check_range(Ack, "status", self.status, ACK_OK, ACK_NO_SESSION)
+
+
+@dataclass(frozen=True, slots=True)
+class Telemetry(Message):
+    """MCU to host, periodically and on every stop the MCU decides itself.
+
+    Attributes:
+        v: Applied drive velocity command, -1, 0, 1.
+        phi: Applied steering command, -1, 0, 1.
+        state: Why the command is what it is: STATE_DRIVING, STATE_STOPPED (by STOP, Hello
+            or boot), STATE_DEADMAN or STATE_TTL_EXPIRED.
+        fault_flags: OR of FAULT_* bits.
+        battery_mv: Battery voltage in mV.
+        uptime_ms: Time since the MCU booted in ms, wrapping at 2**32.
+        applied_seq: Seq of the last DRIVE applied (0 before any).
+    """
+
+    TYPE: ClassVar[int] = 0x83
+    LAYOUT: ClassVar[str] = "bbBBHIH"
+    v: int
+    phi: int
+    state: int
+    fault_flags: int
+    battery_mv: int
+    uptime_ms: int
+    applied_seq: int
+
+    def __post_init__(self) -> None:
+        if not _is_unit(self.v) or not _is_unit(self.phi):
+            raise FrameError(
+                "value",
+                f"Telemetry: expected v and phi in -1, 0, 1, got v={self.v!r} phi={self.phi!r}",
+            )
+        _check_range(Telemetry, "state", self.state, STATE_DRIVING, STATE_TTL_EXPIRED)
+        _check_range(Telemetry, "fault_flags", self.fault_flags, 0, 0xFF)
+        _check_range(Telemetry, "battery_mv", self.battery_mv, 0, 0xFFFF)
+        _check_range(Telemetry, "uptime_ms", self.uptime_ms, 0, 0xFFFFFFFF)
+        _check_range(Telemetry, "applied_seq", self.applied_seq, 0, 0xFFFF)
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """A decoded frame: the sender's sequence number and the message.
+
+    Attributes:
+        seq: The sender's u16 sequence number.
+        message: The message.
+    """
+
+    seq: int
+    message: Message
+
+
+_MESSAGE_TYPES: tuple[type[Message], ...] = (
+    Hello,
+    Drive,
+    Heartbeat,
+    Stop,
+    HelloReply,
+    Ack,
+    Telemetry,
+)
+_BY_TYPE: dict[int, tuple[type[Message], struct.Struct]] = {
+    cls.TYPE: (cls, struct.Struct(_HEADER + cls.LAYOUT)) for cls in _MESSAGE_TYPES
+}
+_FIELD_NAMES: dict[type[Message], tuple[str, ...]] = {
+    cls: tuple(f.name for f in fields(cls))
+    for cls in _MESSAGE_TYPES  # type: ignore[arg-type]
+}
+
+
+def encode_frame(message: Message, seq: int) -> bytes:
+    """Encode one message as a complete wire frame, delimiter included.
+
+    Args:
+        message: Any protocol message.
+        seq: The sender's sequence number, 0..65535.
+
+    Returns:
+        The bytes to write.
+
+    Raises:
+        ValueError: If ``seq`` is out of range or ``message`` is not a protocol message.
+    """
+    entry = _BY_TYPE.get(getattr(message, "TYPE", -1))
+    if entry is None or not isinstance(message, entry[0]):
+        raise ValueError(f"encode_frame: expected a protocol message, got {message!r}")
+    if not isinstance(seq, int) or not 0 <= seq <= 0xFFFF:
+        raise ValueError(f"encode_frame: seq expected an int in 0..65535, got {seq!r}")
+    cls, layout = entry
+    values = [getattr(message, name) for name in _FIELD_NAMES[cls]]
+    stuffed = cobs_encode(layout.pack(PROTOCOL_VERSION, cls.TYPE, seq, *values))
+    crc = crc16(stuffed)
+    trailer = bytes((0x80 | (crc & 0x7F), 0x80 | ((crc >> 7) & 0x7F), 0x80 | (crc >> 14)))
+    return stuffed + trailer + b"\x00"
+
+
+def decode_frame(span: bytes) -> Frame:
+    """Decode the bytes between two delimiters.
+
+    Checks, in this order: length, trailer form and CRC, COBS, version, type, payload
+    length, field values.
+
+    Args:
+        span: The bytes of one frame, without the 0x00 delimiter.
+
+    Returns:
+        The frame.
+
+    Raises:
+        FrameError: Naming the first check that failed in ``reason``.
+    """
+    n = len(span)
+    if n > MAX_FRAME_BYTES:
+        raise FrameError("oversize", f"frame of {n} bytes: expected at most {MAX_FRAME_BYTES}")
+    if n < _MIN_FRAME_BYTES:
+        raise FrameError("short", f"frame of {n} bytes: expected at least {_MIN_FRAME_BYTES}")
+    t0, t1, t2 = span[-3], span[-2], span[-1]
+    if not (t0 & 0x80 and t1 & 0x80 and t2 & 0xFC == 0x80):
+        raise FrameError(
+            "crc", f"CRC trailer {t0:02x} {t1:02x} {t2:02x}: expected 1xxxxxxx 1xxxxxxx 100000xx"
+        )
+    sent = (t0 & 0x7F) | ((t1 & 0x7F) << 7) | ((t2 & 0x03) << 14)
+    stuffed = span[:-3]
+    computed = crc16(stuffed)
+    if computed != sent:
+        raise FrameError("crc", f"CRC mismatch: frame says {sent:#06x}, bytes give {computed:#06x}")
+    body = cobs_decode(stuffed)
+    if len(body) < 4:
+        raise FrameError("short", f"body of {len(body)} bytes: expected a 4-byte header")
+    if body[0] != PROTOCOL_VERSION:
+        raise FrameError(
+            "version", f"protocol version {body[0]}: expected {PROTOCOL_VERSION}; update firmware"
+        )
+    entry = _BY_TYPE.get(body[1])
+    if entry is None:
+        raise FrameError("type", f"message type {body[1]:#04x}: not defined in version 1")
+    cls, layout = entry
+    if len(body) != layout.size:
+        raise FrameError(
+            "length", f"{cls.__name__} body of {len(body)} bytes: expected {layout.size}"
+        )
+    values = layout.unpack(body)
+    return Frame(seq=values[2], message=cls(*values[3:]))
+
+
+class FrameDecoder:
+    """Split a byte stream into frames, dropping and counting every bad span.
+
+    Feed it whatever the port returns; it never raises on input bytes. A bad span (any
+    :data:`FRAME_ERROR_REASONS`) is dropped and decoding resumes after the next 0x00; a span
+    growing past MAX_FRAME_BYTES is dropped as it grows, counted once as ``"oversize"``.
+    """
+
+    def __init__(self) -> None:
+        self._tail = b""
+        self._discarding = False
+        self._frames = 0
+        self._rejected = dict.fromkeys(FRAME_ERROR_REASONS, 0)
+
+    def feed(self, data: bytes) -> list[Frame]:
+        """Consume bytes and return the frames they complete, in order.
+
+        Args:
+            data: Any bytes from the stream.
+
+        Returns:
+            The valid frames whose delimiter was in ``data``.
+        """
+        if not data:
+            return []
+        parts = (self._tail + bytes(data)).split(b"\x00")
+        tail = parts.pop()
+        frames: list[Frame] = []
+        for part in parts:
+            if self._discarding:
+                self._discarding = False  # the end of an oversize span, already counted
+                continue
+            if not part:
+                continue  # back-to-back delimiters are allowed, e.g. a flush on connect
+            try:
+                frames.append(decode_frame(part))
+            except FrameError as err:
+                self._rejected[err.reason] += 1
+        if len(tail) > MAX_FRAME_BYTES:
+            if not self._discarding:
+                self._rejected["oversize"] += 1
+                self._discarding = True
+            tail = b""
+        self._tail = tail
+        self._frames += len(frames)
+        return frames
+
+    def reset(self) -> None:
+        """Forget a partial frame, e.g. after reopening the port; the counters stay."""
+        self._tail = b""
+        self._discarding = False
+
+    @property
+    def frames(self) -> int:
+        """Valid frames decoded so far."""
+        return self._frames
+
+    @property
+    def resyncs(self) -> int:
+        """Spans dropped so far (the decoder resynchronised at the next delimiter)."""
+        return sum(self._rejected.values())
+
+    def rejected(self) -> dict[str, int]:
+        """Return dropped spans so far by reason (a copy, every reason present)."""
+        return dict(self._rejected)
