@@ -3,8 +3,9 @@
 It does what PROTOCOL.md asks of firmware: answers HELLO, applies DRIVE until its TTL
 expires, ACKs DRIVE, HEARTBEAT and STOP, sends TELEMETRY every ``telemetry_interval_ms`` and
 at once when it stops the motors itself, and applies STOP when no valid DRIVE or HEARTBEAT
-arrived within ``deadman_ms``. The applied command is readable from any thread, so the
-simulator can drive a simulated robot with it.
+arrived within ``deadman_ms`` (state DEADMAN, unless the host had stopped the motors
+itself). The applied command is readable from any thread, so the simulator can drive a
+simulated robot with it.
 
 Example:
     >>> with Emulator(link_path="/tmp/ttyMCU") as mcu:  # doctest: +SKIP
@@ -346,6 +347,8 @@ class Emulator:
             return True
         if alive_until is not None and now >= alive_until:
             self._silent = True
+            if self._command.state == STATE_STOPPED:
+                return False  # the host stopped the motors itself: silence is no fault
             self._deadman_trips += 1
             self._apply(0, 0, STATE_DEADMAN, now)
             logger.warning(

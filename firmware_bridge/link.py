@@ -232,9 +232,9 @@ class MotorLink:
         self._wakeup = Wakeup()
         with self._cond:
             self._fault = "connecting"
+        logger.info("%s opening: %s", self, self.config)
         self._thread = threading.Thread(target=self._run, name=f"{self}", daemon=True)
         self._thread.start()
-        logger.info("%s opened: %s", self, self.config)
 
     def close(self) -> None:
         """Send STOP if connected, wait for its ACK (``stop_timeout_ms``), close the port."""

@@ -1,0 +1,138 @@
+"""The ``cvarl firmware`` commands: an MCU emulator on a pty, and a ping of a real port.
+
+Examples:
+    cvarl firmware emulate --link /tmp/ttyMCU --deadman-ms 250
+    cvarl firmware ping --port /dev/serial/by-id/usb-cvarl-mcu --count 20
+
+``ping`` opens a session, which stops the motors (HELLO stops them), counts HEARTBEAT round
+trips and closes with STOP. The port is opened exclusively, so it fails clearly while the
+onboard agent holds the port.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+from cvarl.firmware_bridge.emulator import Emulator, EmulatorConfig
+from cvarl.firmware_bridge.errors import LinkConfigError
+from cvarl.firmware_bridge.link import LinkConfig, MotorLink
+from cvarl.firmware_bridge.protocol import FAULT_FLAG_NAMES, STATE_NAMES
+
+__all__ = ["register"]
+
+logger = logging.getLogger(__name__)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``firmware emulate`` and ``firmware ping`` to the ``cvarl`` parser.
+
+    Args:
+        subparsers: The top-level parser's subparsers.
+    """
+    group = subparsers.add_parser(
+        "firmware",
+        help="motor MCU link: emulator and ping",
+        description="The serial link to the motor MCU: run an emulator on a pty, or ping a port.",
+    )
+    commands = group.add_subparsers(dest="firmware_command", metavar="COMMAND", required=True)
+
+    emulate = commands.add_parser(
+        "emulate",
+        help="run the MCU emulator on a new pty",
+        description="Emulate the motor MCU on a new pty until Ctrl-C; print applied commands.",
+    )
+    emulate.add_argument("--link", metavar="PATH", help="make a symlink to the pty at PATH")
+    emulate.add_argument("--deadman-ms", type=int, default=EmulatorConfig.deadman_ms)
+    emulate.add_argument(
+        "--telemetry-interval-ms", type=int, default=EmulatorConfig.telemetry_interval_ms
+    )
+    emulate.add_argument("--battery-mv", type=int, default=EmulatorConfig.battery_mv)
+    emulate.add_argument(
+        "--duration-s", type=float, default=None, help="stop after this long (default: never)"
+    )
+    emulate.set_defaults(handler=run_emulate)
+
+    ping = commands.add_parser(
+        "ping",
+        help="check the MCU on a serial port",
+        description="Open a session with the MCU on PORT and time HEARTBEAT -> ACK round trips.",
+    )
+    ping.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyACM0")
+    ping.add_argument("--baud", type=int, default=LinkConfig.baud)
+    ping.add_argument("--count", type=int, default=10, help="round trips to time")
+    ping.add_argument("--interval-ms", type=int, default=20, help="time between heartbeats")
+    ping.add_argument("--timeout-ms", type=int, default=2000, help="give up after this long")
+    ping.set_defaults(handler=run_ping)
+
+
+def run_emulate(args: argparse.Namespace) -> int:
+    """Run the emulator until Ctrl-C or ``--duration-s``; print each change of command."""
+    try:
+        config = EmulatorConfig(
+            deadman_ms=args.deadman_ms,
+            telemetry_interval_ms=args.telemetry_interval_ms,
+            battery_mv=args.battery_mv,
+        )
+    except LinkConfigError as err:
+        logger.error("firmware emulate: %s", err)
+        return 2
+    with Emulator(config, link_path=args.link) as mcu:
+        where = f" (symlink {args.link})" if args.link else ""
+        print(f"emulating the motor MCU on {mcu.device_path}{where}; Ctrl-C stops", flush=True)
+        end_s = None if args.duration_s is None else time.monotonic() + args.duration_s
+        shown: tuple[int, int, int] | None = None
+        while end_s is None or time.monotonic() < end_s:
+            wait_s = 1.0 if end_s is None else max(0.0, min(1.0, end_s - time.monotonic()))
+            command = mcu.wait_for(lambda c, key=shown: (c.v, c.phi, c.state) != key, wait_s)
+            if command is not None:
+                shown = (command.v, command.phi, command.state)
+                print(
+                    f"applied v={command.v:+d} phi={command.phi:+d} "
+                    f"({command.state_name}, DRIVE seq {command.seq})",
+                    flush=True,
+                )
+    return 0
+
+
+def run_ping(args: argparse.Namespace) -> int:
+    """Connect, time ``--count`` heartbeat round trips, print them; 0 if all came back."""
+    try:
+        config = LinkConfig(
+            port=args.port,
+            baud=args.baud,
+            heartbeat_interval_ms=args.interval_ms,
+            hello_timeout_ms=min(args.timeout_ms, 60_000),
+        )
+    except LinkConfigError as err:
+        logger.error("firmware ping: %s", err)
+        return 2
+    end_s = time.monotonic() + args.timeout_ms / 1000
+    with MotorLink(config) as link:
+        if not link.wait_connected(args.timeout_ms / 1000):
+            print(f"no MCU on {args.port}: {link.fault}")
+            return 1
+        info = link.mcu_info()
+        if info is not None:
+            print(
+                f"MCU on {args.port}: firmware {info.fw_major}.{info.fw_minor}, "
+                f"deadman {info.deadman_ms} ms"
+            )
+        while link.stats().acked < args.count and time.monotonic() < end_s:
+            time.sleep(args.interval_ms / 1000)
+        stats = link.stats()
+        telemetry = link.telemetry()
+    if stats.rtt_ms_median is not None:
+        print(
+            f"{stats.acked}/{args.count} acked, round trip median {stats.rtt_ms_median:.3f} ms, "
+            f"p99 {stats.rtt_ms_p99:.3f} ms, {stats.resyncs} bad frames received"
+        )
+    if telemetry is not None:
+        faults = [name for bit, name in FAULT_FLAG_NAMES.items() if telemetry.fault_flags & bit]
+        print(
+            f"telemetry: v={telemetry.v:+d} phi={telemetry.phi:+d} "
+            f"({STATE_NAMES[telemetry.state]}), battery {telemetry.battery_mv} mV, "
+            f"faults {', '.join(faults) or 'none'}, uptime {telemetry.uptime_ms / 1000:.1f} s"
+        )
+    return 0 if stats.acked >= args.count else 1
