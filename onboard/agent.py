@@ -1,0 +1,342 @@
+"""The onboard control loop: camera -> blobs -> state pipeline -> action -> DRIVE -> records.
+
+One step per frame (:meth:`Agent.step`):
+
+1. take the next frame (waiting at most ``camera.stall_timeout_ms``);
+2. extract each object's features (:class:`~cvarl.onboard.blobs.BlobExtractor`);
+3. pick the action: greedy on the active model's Q-table
+   (:class:`~cvarl.shared.policy.Policy`, the same code as in training); with no model,
+   explore (random actions held for random durations, the paper's data collection) or
+   stop, as ``agent.no_model`` says;
+4. send it to the motors (``drive(v, phi)``; the firmware bridge's ``MotorLink`` returns at
+   once);
+5. push (u(t), y(t)) into the policy's history, and hand the ObsAction to the stream (a
+   queue put: spooling and Zenoh happen on the stream's threads); at ``agent.telemetry_hz``
+   also a Telemetry.
+
+Failsafe: no frame within the stall timeout, or a link fault, commands STOP, sets the mode
+to ``failsafe`` and puts the reason in telemetry (``stop_reason``). The robot resumes when
+frames and the link are back; the policy's history restarts (warming up) after a gap.
+
+A model swap (push or rollback, done on the stream's model thread) replaces the manager's
+``policy`` reference; the loop sees it at its next frame and replays its last few (action,
+features) pairs into the new policy, so the new model acts from that frame on without
+another warm-up.
+
+Example:
+    cvarl onboard --config deploy/robots/r1.toml
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.onboard.blobs import BlobExtractor
+from cvarl.onboard.camera import Camera, CameraError, FrameGrabber
+from cvarl.onboard.config import OnboardConfig
+from cvarl.onboard.models import ModelManager
+from cvarl.onboard.stream import Stream
+from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.messages import ObjectFeatures, ObsAction, Telemetry, encode
+from cvarl.shared.policy import Policy
+
+__all__ = ["STOP_ACTION", "Agent", "Explorer", "Motors"]
+
+logger = logging.getLogger(__name__)
+
+#: Index of (0, 0) in the action table.
+STOP_ACTION = ACTION_TABLE.index((0, 0))
+_HISTORY = 32
+_TIMING_WINDOW = 512
+
+
+class Motors(Protocol):
+    """What the loop needs of the motor link (``cvarl.firmware_bridge.link.MotorLink``)."""
+
+    def drive(self, v: int, phi: int) -> int:
+        """Command (v, phi) for one step; returns at once."""
+        ...
+
+    def stop(self) -> int:
+        """Command STOP now; returns at once."""
+        ...
+
+    @property
+    def fault(self) -> str | None:
+        """What is wrong with the link, or None."""
+        ...
+
+
+class Explorer:
+    """Random actions held for random durations (the paper's data collection, §4).
+
+    Args:
+        rng: Random generator.
+        hold_min_s: Shortest hold.
+        hold_max_s: Longest hold.
+        n_actions: Size of the action table.
+    """
+
+    def __init__(
+        self, rng: np.random.Generator, hold_min_s: float, hold_max_s: float, n_actions: int
+    ) -> None:
+        self._rng = rng
+        self._lo, self._hi = hold_min_s, hold_max_s
+        self._n = n_actions
+        self._action = STOP_ACTION
+        self._until_s = -np.inf
+
+    def act(self, t_s: float) -> int:
+        """Return the action to apply at time ``t_s``, drawing a new one when the hold ends."""
+        if t_s >= self._until_s:
+            self._action = int(self._rng.integers(self._n))
+            self._until_s = t_s + float(self._rng.uniform(self._lo, self._hi))
+        return self._action
+
+
+class _Timing:
+    """Step times of the last steps, for telemetry."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_ms = period_s * 1000.0
+        self._ms = np.zeros(_TIMING_WINDOW)
+        self._n = 0
+        self.missed = 0
+
+    def add(self, ms: float) -> None:
+        self._ms[self._n % _TIMING_WINDOW] = ms
+        self._n += 1
+        if ms > self.period_ms:
+            self.missed += 1
+
+    def summary(self) -> tuple[float, float]:
+        window = self._ms[: min(self._n, _TIMING_WINDOW)]
+        if not len(window):
+            return 0.0, 0.0
+        return float(np.median(window)), float(np.percentile(window, 99))
+
+
+class Agent:
+    """The robot's control loop.
+
+    Args:
+        config: The robot's config.
+        camera: An opened camera.
+        motors: The motor link (opened).
+        models: The model manager (its ``policy`` is the active model).
+        stream: The Zenoh stream (started), or ``None`` to run without a network.
+        threaded_camera: Read the camera on a thread of its own (real devices); a frame
+            source that steps a simulation is read in lockstep instead.
+        boot: This run's boot id; a random hex id by default.
+        clock: Monotonic clock in seconds.
+    """
+
+    def __init__(
+        self,
+        config: OnboardConfig,
+        *,
+        camera: Camera,
+        motors: Motors,
+        models: ModelManager,
+        stream: Stream | None,
+        threaded_camera: bool = True,
+        boot: str | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config
+        self.robot = config.robot
+        self.camera = camera
+        self.motors = motors
+        self.models = models
+        self.stream = stream
+        self.boot = boot or secrets.token_hex(8)
+        self._clock = clock
+        cam = config.camera
+        self.extractor = BlobExtractor(config.blobs, width_px=cam.width_px, height_px=cam.height_px)
+        self._kinds = {name: c.kind for name, c in config.blobs.colors().items()}
+        self._grabber = FrameGrabber(camera).start() if threaded_camera else None
+        self._stall_s = cam.stall_timeout_ms / 1000.0
+        rng = np.random.default_rng(config.agent.seed)
+        a = config.agent
+        self._explorer = Explorer(
+            rng, a.explore_hold_min_s, a.explore_hold_max_s, len(ACTION_TABLE)
+        )
+        self._policy: Policy | None = None
+        self._history: deque[tuple[int, dict[str, NDArray[np.float64]]]] = deque(maxlen=_HISTORY)
+        self._timing = _Timing(1.0 / cam.fps)
+        self._telemetry_period_s = 1.0 / a.telemetry_hz
+        self._next_telemetry_s = 0.0
+        self._last_frame_s = clock()
+        self._frames_in_period = 0
+        self._period_start_s = self._last_frame_s
+        self.seq = 0
+        self.frames = 0
+        self.mode = "stop"
+        self.stop_reason: str | None = None
+        self.camera_ok = True
+        self.link_ok = True
+        self.last_obs: ObsAction | None = None
+
+    def __repr__(self) -> str:
+        return f"Agent({self.robot!r}, boot={self.boot})"
+
+    def close(self) -> None:
+        """Stop the camera thread and command STOP."""
+        if self._grabber is not None:
+            self._grabber.stop()
+        self._stop_motors()
+
+    def _stop_motors(self) -> None:
+        try:
+            self.motors.stop()
+        except OSError as err:
+            logger.warning("%s: STOP not sent: %s", self, err)
+
+    def _next_frame(self) -> tuple[NDArray[np.uint8], float] | None:
+        if self._grabber is not None:
+            return self._grabber.next(self._stall_s)
+        try:
+            return self.camera.read()
+        except CameraError as err:
+            logger.warning("%s: %s", self, err)
+            return None
+
+    def _failsafe(self, reason: str, now_s: float) -> None:
+        if self.stop_reason != reason:
+            logger.warning("%s: failsafe STOP: %s", self, reason)
+        self.stop_reason = reason
+        self.mode = "failsafe"
+        self._stop_motors()
+        if self._policy is not None:
+            self._policy.reset()
+        self._history.clear()
+        self._maybe_telemetry(now_s)
+
+    def step(self) -> ObsAction | None:
+        """Run one control step; return the ObsAction, or None when the failsafe held."""
+        got = self._next_frame()
+        now_s = self._clock()
+        if got is None:
+            self.camera_ok = now_s - self._last_frame_s <= self._stall_s
+            if not self.camera_ok:
+                gap_ms = (now_s - self._last_frame_s) * 1000
+                self._failsafe(f"camera: no frame for {gap_ms:.0f} ms", now_s)
+            return None
+        frame, t_s = got
+        start_s = self._clock()
+        self._last_frame_s = start_s
+        self.camera_ok = True
+        fault = self.motors.fault
+        self.link_ok = fault is None
+        if fault is not None:
+            self._failsafe(f"link: {fault}", start_s)
+            return None
+        ys = self.extractor.extract(frame)
+        policy = self._active_policy()
+        state = None
+        if policy is not None:
+            action = policy.act(ys)
+            state = policy.last_state
+            mode = "greedy"
+        elif self.config.agent.no_model == "explore":
+            action, mode = self._explorer.act(start_s), "explore"
+        else:
+            action, mode = STOP_ACTION, "stop"
+        v, phi = ACTION_TABLE[action]
+        try:
+            self.motors.drive(v, phi)
+        except OSError as err:
+            self._failsafe(f"link: {err}", start_s)
+            return None
+        self._timing.add((self._clock() - start_s) * 1000.0)
+        if policy is not None:
+            policy.push(action, ys)
+        self._history.append((action, ys))
+        self.mode, self.stop_reason = mode, None
+        obs = ObsAction(
+            robot=self.robot,
+            boot=self.boot,
+            seq=self.seq,
+            t_s=float(t_s),
+            action=action,
+            u=(float(v), float(phi)),
+            mode=mode,
+            model_version=0 if policy is None else policy.version,
+            state=state,
+            objects={n: ObjectFeatures.from_array(self._kinds[n], y) for n, y in ys.items()},
+        )
+        if self.stream is not None:
+            self.stream.submit_obs(self.boot, self.seq, encode(obs))
+        self.seq += 1
+        self.frames += 1
+        self._frames_in_period += 1
+        self.last_obs = obs
+        self._maybe_telemetry(self._clock())
+        return obs
+
+    def _active_policy(self) -> Policy | None:
+        policy = self.models.policy
+        if policy is not self._policy:
+            if policy is not None:
+                policy.reset()
+                for action, ys in self._history:
+                    policy.push(action, ys)
+                logger.info("%s: now acting on model v%d", self, policy.version)
+            self._policy = policy
+        return policy
+
+    def telemetry(self, now_s: float) -> Telemetry:
+        """Return the current Telemetry."""
+        median_ms, p99_ms = self._timing.summary()
+        elapsed_s = max(now_s - self._period_start_s, 1e-9)
+        stats = self.stream.spool_stats if self.stream is not None else None
+        rejected = self.models.rejected + (self.stream.rejected if self.stream else 0)
+        return Telemetry(
+            robot=self.robot,
+            boot=self.boot,
+            t_s=now_s,
+            frames=self.frames,
+            loop_hz=self._frames_in_period / elapsed_s,
+            loop_ms_median=median_ms,
+            loop_ms_p99=p99_ms,
+            missed_deadlines=self._timing.missed,
+            model_version=self.models.active_version,
+            mode=self.mode,
+            camera_ok=self.camera_ok,
+            link_ok=self.link_ok,
+            stop_reason=self.stop_reason,
+            spool_records=stats.records if stats else 0,
+            spool_dropped_segments=stats.dropped_segments if stats else 0,
+            rejected_messages=rejected,
+        )
+
+    def _maybe_telemetry(self, now_s: float) -> None:
+        if now_s < self._next_telemetry_s:
+            return
+        self._next_telemetry_s = now_s + self._telemetry_period_s
+        if self.stream is not None:
+            self.stream.submit_telemetry(encode(self.telemetry(now_s)))
+        self._frames_in_period = 0
+        self._period_start_s = now_s
+
+    def run(self, *, max_frames: int = 0, should_stop: Callable[[], bool] = lambda: False) -> int:
+        """Run steps until ``should_stop()`` or ``max_frames`` ObsActions (0: no limit).
+
+        Returns:
+            The number of ObsActions produced.
+        """
+        start = self.frames
+        try:
+            while not should_stop() and (max_frames == 0 or self.frames - start < max_frames):
+                self.step()
+        finally:
+            self._stop_motors()
+        return self.frames - start

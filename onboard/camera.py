@@ -1,0 +1,270 @@
+"""Cameras: frames with a timestamp, from OpenCV devices, video files, image folders or code.
+
+Every camera has ``open()``/``close()``, is a context manager, and ``read()`` returns
+``(frame_bgr, t_s)`` (uint8, shape (height_px, width_px, 3); t_s on the monotonic clock or
+the source's own clock) or raises :class:`CameraError`. :class:`StallDetector` turns the
+time since the last good frame into a camera-health flag.
+
+- :class:`OpenCVCamera`: a device index (``"0"``) or a video file, through ``cv2.VideoCapture``.
+- :class:`FolderCamera`: a folder of PNG/JPEG images, read in name order and looped
+  (recorded frames replayed through the real pipeline).
+- :class:`SourceCamera`: any object with ``read() -> (frame_bgr, t_s)``, for example the
+  simulator's ``SimFrameSource``.
+
+:func:`open_camera` picks one from ``camera.source``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.onboard.config import CameraConfig
+from cvarl.shared.errors import CvarlError
+
+__all__ = [
+    "Camera",
+    "CameraError",
+    "FolderCamera",
+    "FrameGrabber",
+    "FrameSource",
+    "OpenCVCamera",
+    "SourceCamera",
+    "StallDetector",
+    "open_camera",
+]
+
+logger = logging.getLogger(__name__)
+
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+
+
+class CameraError(CvarlError, OSError):
+    """A camera could not be opened or gave no frame."""
+
+
+class FrameSource(Protocol):
+    """Anything that serves frames: ``read() -> (frame_bgr, t_s)``."""
+
+    def read(self) -> tuple[NDArray[np.uint8], float]:
+        """Return the next frame and its time in seconds."""
+        ...
+
+
+class Camera:
+    """Base of the cameras: open/close, context manager, size check on every frame.
+
+    Args:
+        config: Size and rate.
+    """
+
+    def __init__(self, config: CameraConfig) -> None:
+        self.config = config
+        self._open = False
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.config.source!r})"
+
+    def open(self) -> Camera:
+        """Open the device; idempotent."""
+        if not self._open:
+            self._open_device()
+            self._open = True
+        return self
+
+    def close(self) -> None:
+        """Release the device; idempotent."""
+        if self._open:
+            self._close_device()
+            self._open = False
+
+    def __enter__(self) -> Camera:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def read(self) -> tuple[NDArray[np.uint8], float]:
+        """Return the next frame (resized to the configured size) and its time.
+
+        Raises:
+            CameraError: If the camera is closed or gives no frame.
+        """
+        if not self._open:
+            raise CameraError(f"{self}: read on a closed camera; call open() first")
+        frame, t_s = self._read_frame()
+        size = (self.config.width_px, self.config.height_px)
+        if frame.ndim == 2:
+            frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+        if (frame.shape[1], frame.shape[0]) != size:
+            frame = cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
+        return frame, t_s
+
+    def _open_device(self) -> None:
+        """Open the underlying device."""
+
+    def _close_device(self) -> None:
+        """Close the underlying device."""
+
+    def _read_frame(self) -> tuple[NDArray[np.uint8], float]:
+        raise NotImplementedError
+
+
+class OpenCVCamera(Camera):
+    """A V4L2 device index or a video file through ``cv2.VideoCapture``."""
+
+    def _open_device(self) -> None:
+        source = self.config.source
+        target: int | str = int(source) if source.isdigit() else source
+        self._cap = cv2.VideoCapture(target)
+        if not self._cap.isOpened():
+            raise CameraError(
+                f"{self}: cannot open; check the device index or path (ls /dev/video*)"
+            )
+        if isinstance(target, int):
+            self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.config.width_px)
+            self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.config.height_px)
+            self._cap.set(cv2.CAP_PROP_FPS, self.config.fps)
+
+    def _close_device(self) -> None:
+        self._cap.release()
+
+    def _read_frame(self) -> tuple[NDArray[np.uint8], float]:
+        ok, frame = self._cap.read()
+        if not ok or frame is None:
+            raise CameraError(f"{self}: no frame (end of file or device gone)")
+        return frame, time.monotonic()
+
+
+class FolderCamera(Camera):
+    """A folder of images read in name order, looped forever."""
+
+    def _open_device(self) -> None:
+        folder = Path(self.config.source)
+        self._paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
+        if not self._paths:
+            raise CameraError(f"{self}: no {'/'.join(_IMAGE_SUFFIXES)} images in {folder}")
+        self._next = 0
+
+    def _read_frame(self) -> tuple[NDArray[np.uint8], float]:
+        path = self._paths[self._next]
+        self._next = (self._next + 1) % len(self._paths)
+        frame = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if frame is None:
+            raise CameraError(f"{self}: cannot decode {path}")
+        return frame, time.monotonic()
+
+
+class SourceCamera(Camera):
+    """Frames from an object with ``read() -> (frame_bgr, t_s)`` (the simulator's renderer).
+
+    Args:
+        source: The frame source.
+        config: Size and rate.
+    """
+
+    def __init__(self, source: FrameSource, config: CameraConfig) -> None:
+        super().__init__(config)
+        self.source = source
+
+    def __repr__(self) -> str:
+        return f"SourceCamera({type(self.source).__name__})"
+
+    def _read_frame(self) -> tuple[NDArray[np.uint8], float]:
+        try:
+            return self.source.read()
+        except (OSError, RuntimeError, ValueError) as err:
+            raise CameraError(f"{self}: frame source failed: {err}") from err
+
+
+def open_camera(config: CameraConfig) -> Camera:
+    """Return the (unopened) camera for ``config.source``: a folder, a device or a file."""
+    source = config.source
+    if not source.isdigit() and Path(source).is_dir():
+        return FolderCamera(config)
+    return OpenCVCamera(config)
+
+
+class StallDetector:
+    """Camera health: stalled when no good frame arrived within ``timeout_ms``.
+
+    Args:
+        timeout_ms: Longest gap between good frames.
+    """
+
+    def __init__(self, timeout_ms: float) -> None:
+        self.timeout_s = timeout_ms / 1000.0
+        self._last_s: float | None = None
+
+    def frame(self, now_s: float) -> None:
+        """Record a good frame at ``now_s`` (monotonic seconds)."""
+        self._last_s = now_s
+
+    def start(self, now_s: float) -> None:
+        """Start the clock (the first frame is due within the timeout)."""
+        self._last_s = now_s
+
+    def stalled(self, now_s: float) -> bool:
+        """Return True when the last good frame is older than the timeout."""
+        return self._last_s is None or now_s - self._last_s > self.timeout_s
+
+
+class FrameGrabber:
+    """Read a camera on a thread of its own; the loop waits for the next frame with a timeout.
+
+    A device that hangs inside ``read()`` then stalls the grabber, not the control loop,
+    which sees no frame within its timeout and stops the motors.
+
+    Args:
+        camera: An opened camera.
+    """
+
+    def __init__(self, camera: Camera) -> None:
+        self.camera = camera
+        self._cond = threading.Condition()
+        self._latest: tuple[NDArray[np.uint8], float] | None = None
+        self._count = 0
+        self._taken = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="cvarl-camera", daemon=True)
+        #: The last read error, ``None`` after a good frame.
+        self.error: str | None = None
+
+    def start(self) -> FrameGrabber:
+        """Start reading."""
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop reading (the camera stays open)."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self.camera.read()
+            except CameraError as err:
+                self.error = str(err)
+                self._stop.wait(0.05)
+                continue
+            with self._cond:
+                self._latest = frame
+                self._count += 1
+                self.error = None
+                self._cond.notify_all()
+
+    def next(self, timeout_s: float) -> tuple[NDArray[np.uint8], float] | None:
+        """Return the newest frame not yet returned, waiting up to ``timeout_s``; or None."""
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._count > self._taken, timeout_s):
+                return None
+            self._taken = self._count
+            return self._latest

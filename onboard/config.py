@@ -1,0 +1,200 @@
+"""The onboard agent's configuration: one TOML file per robot (deploy/robots/*.toml).
+
+Tables: ``[camera]``, ``[blobs]`` (with ``[blobs.ball]`` etc.), ``[link]`` (the firmware
+bridge's :class:`~cvarl.firmware_bridge.link.LinkConfig`), ``[zenoh]``, ``[models]``,
+``[spool]`` and ``[agent]``, plus the top-level ``robot`` id. Every key has a default but
+``robot``; unknown keys are rejected by their dotted name.
+
+Example:
+    cvarl onboard --config deploy/robots/r1.toml
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from cvarl.firmware_bridge.link import LinkConfig
+from cvarl.onboard.blobs import BlobsConfig
+from cvarl.shared.errors import ConfigError
+from cvarl.shared.keys import DEFAULT_PREFIX, check_chunk
+
+__all__ = [
+    "AgentConfig",
+    "CameraConfig",
+    "ModelsConfig",
+    "OnboardConfig",
+    "SpoolConfig",
+    "ZenohConfig",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraConfig:
+    """Where frames come from.
+
+    Attributes:
+        source: A device index (``"0"``), a video file, or a folder of images (sorted by
+            name, looped); the simulator passes a frame source object in code instead.
+        width_px: Frame width; frames of another size are resized.
+        height_px: Frame height.
+        fps: Frame rate asked of the device, and the control rate.
+        stall_timeout_ms: No frame for this long sends STOP and marks the camera stalled.
+    """
+
+    source: str = "0"
+    width_px: int = 640
+    height_px: int = 480
+    fps: float = 30.0
+    stall_timeout_ms: float = 500.0
+
+    def __post_init__(self) -> None:
+        if self.width_px <= 0 or self.height_px <= 0:
+            raise ConfigError(
+                f"camera.width_px/height_px: expected > 0, got {self.width_px}x{self.height_px}"
+            )
+        if self.fps <= 0:
+            raise ConfigError(f"camera.fps: expected > 0, got {self.fps}")
+        if self.stall_timeout_ms <= 0:
+            raise ConfigError(f"camera.stall_timeout_ms: expected > 0, got {self.stall_timeout_ms}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ZenohConfig:
+    """The Zenoh session.
+
+    Attributes:
+        config_file: A Zenoh JSON5 config file; the keys below override it.
+        mode: ``client`` (recommended, through a router) or ``peer``.
+        connect: Endpoints to connect to, for example ``tcp/10.0.0.2:7447``.
+        listen: Endpoints to listen on.
+        multicast_scouting: Off by default (../shared/PITFALLS.md).
+        prefix: Leading key chunk(s) of every key.
+        retry_s: Seconds between attempts to open the session while it fails.
+    """
+
+    config_file: str = ""
+    mode: str = "client"
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    listen: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    prefix: str = DEFAULT_PREFIX
+    retry_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("client", "peer"):
+            raise ConfigError(f"zenoh.mode: expected 'client' or 'peer', got {self.mode!r}")
+        if self.retry_s <= 0:
+            raise ConfigError(f"zenoh.retry_s: expected > 0, got {self.retry_s}")
+        for chunk in self.prefix.split("/"):
+            try:
+                check_chunk(chunk, "zenoh.prefix chunk")
+            except ValueError as err:
+                raise ConfigError(str(err)) from err
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelsConfig:
+    """Model install and rollback.
+
+    Attributes:
+        dir: Folder of installed bundles and the active-version record.
+        trainer_public_key: PEM file of the trainer's Ed25519 public key.
+        keep: Installed versions kept for rollback.
+    """
+
+    dir: str = "/var/lib/cvarl/models"
+    trainer_public_key: str = "/etc/cvarl/trainer.pub"
+    keep: int = 5
+
+    def __post_init__(self) -> None:
+        if self.keep < 2:
+            raise ConfigError(f"models.keep: expected >= 2 (rollback needs one), got {self.keep}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SpoolConfig:
+    """The durable spool of ObsAction records.
+
+    Attributes:
+        dir: Spool folder.
+        segment_records: Records per segment file.
+        max_bytes: Bound on disk use; the oldest segment is dropped past it.
+        resend_after_s: Records unacked for this long are sent again (while a trainer
+            subscribes).
+        resend_batch: Records resent per pass.
+    """
+
+    dir: str = "/var/lib/cvarl/spool"
+    segment_records: int = 500
+    max_bytes: int = 256 << 20
+    resend_after_s: float = 2.0
+    resend_batch: int = 2000
+
+    def __post_init__(self) -> None:
+        if self.segment_records < 1 or self.max_bytes < 1 or self.resend_batch < 1:
+            raise ConfigError(
+                "spool.segment_records, spool.max_bytes, spool.resend_batch: expected >= 1"
+            )
+        if self.resend_after_s <= 0:
+            raise ConfigError(f"spool.resend_after_s: expected > 0, got {self.resend_after_s}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentConfig:
+    """The control loop.
+
+    Attributes:
+        no_model: What to do without an active model: ``explore`` (random actions held
+            for random durations, the paper's data collection) or ``stop``.
+        explore_hold_min_s: Shortest hold of an exploring action.
+        explore_hold_max_s: Longest hold.
+        telemetry_hz: Telemetry rate.
+        seed: Seed of the explorer and the tie-breaking; none draws one.
+        max_frames: Stop after this many frames (0: run until stopped).
+    """
+
+    no_model: str = "explore"
+    explore_hold_min_s: float = 0.2
+    explore_hold_max_s: float = 1.5
+    telemetry_hz: float = 2.0
+    seed: int | None = None
+    max_frames: int = 0
+
+    def __post_init__(self) -> None:
+        if self.no_model not in ("explore", "stop"):
+            raise ConfigError(
+                f"agent.no_model: expected 'explore' or 'stop', got {self.no_model!r}"
+            )
+        if not 0 < self.explore_hold_min_s <= self.explore_hold_max_s:
+            raise ConfigError(
+                "agent.explore_hold_min_s/max_s: expected 0 < min <= max, got "
+                f"{self.explore_hold_min_s}, {self.explore_hold_max_s}"
+            )
+        if self.telemetry_hz <= 0:
+            raise ConfigError(f"agent.telemetry_hz: expected > 0, got {self.telemetry_hz}")
+        if self.max_frames < 0:
+            raise ConfigError(f"agent.max_frames: expected >= 0, got {self.max_frames}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OnboardConfig:
+    """Everything ``cvarl onboard`` needs.
+
+    Attributes:
+        robot: This robot's id (one Zenoh key chunk).
+    """
+
+    robot: str
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    blobs: BlobsConfig = field(default_factory=BlobsConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    models: ModelsConfig = field(default_factory=ModelsConfig)
+    spool: SpoolConfig = field(default_factory=SpoolConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+
+    def __post_init__(self) -> None:
+        try:
+            check_chunk(self.robot, "robot")
+        except ValueError as err:
+            raise ConfigError(str(err)) from err

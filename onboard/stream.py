@@ -1,0 +1,281 @@
+"""The robot's Zenoh side: obs and telemetry publishers, liveliness, model queryable, acks.
+
+Nothing here runs on the control loop's thread but :meth:`Stream.submit_obs` and
+:meth:`Stream.submit_telemetry`, which only put into a queue and return. The rest runs on
+threads of its own (../shared/PITFALLS.md: never block a Zenoh callback, a slow queryable
+serialises later queries, BLOCK can hold a put for 5 s):
+
+- *connector*: opens the session (retrying every ``zenoh.retry_s`` while no router
+  answers: a client cannot open without one) and declares the publishers, the liveliness
+  token ``<p>/robot/<id>/alive``, the ack subscriber and the model queryable;
+- *worker*: appends each submitted ObsAction to the :class:`~cvarl.onboard.spool.Spool`
+  (before publishing it), publishes it with congestion control BLOCK, applies acks
+  (releasing spool segments), fsyncs the spool once a second, and, while a subscriber
+  matches the obs key, resends records left unacked for ``spool.resend_after_s`` (the
+  trainer deduplicates by (robot, boot, seq));
+- *models*: answers model queries (verify + install can take milliseconds) and replies.
+
+Zenoh callbacks only enqueue.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from cvarl.onboard.config import SpoolConfig, ZenohConfig
+from cvarl.onboard.models import ModelManager
+from cvarl.onboard.spool import Spool, SpoolStats
+from cvarl.shared.errors import SchemaError
+from cvarl.shared.keys import Keys
+from cvarl.shared.messages import Ack, decode, encode
+
+__all__ = ["Stream", "zenoh_config"]
+
+logger = logging.getLogger(__name__)
+
+_SYNC_INTERVAL_S = 1.0
+_QUEUE_MAX = 100_000
+
+
+def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
+    """Build a Zenoh config from a file (if any) and the robot's overrides."""
+    conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(cfg.mode))
+    if cfg.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    if cfg.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    return conf
+
+
+class Stream:
+    """Publish a robot's records and serve its model queryable, off the control loop.
+
+    Args:
+        robot: Robot id.
+        zenoh_cfg: Session settings.
+        spool_cfg: Resend settings.
+        spool: An opened spool (owned by the worker thread from :meth:`start` on).
+        models: The model manager the queryable drives.
+    """
+
+    def __init__(
+        self,
+        *,
+        robot: str,
+        zenoh_cfg: ZenohConfig,
+        spool_cfg: SpoolConfig,
+        spool: Spool,
+        models: ModelManager,
+    ) -> None:
+        self.robot = robot
+        self.keys = Keys(prefix=zenoh_cfg.prefix)
+        self._zcfg = zenoh_cfg
+        self._scfg = spool_cfg
+        self.spool = spool
+        self.models = models
+        self._out: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=_QUEUE_MAX)
+        self._queries: queue.Queue[Any] = queue.Queue()
+        self._stop = threading.Event()
+        self._connected = threading.Event()
+        self._session: zenoh.Session | None = None
+        self._obs_pub: Any = None
+        self._tel_pub: Any = None
+        self._declared: list[Any] = []
+        self._threads: list[threading.Thread] = []
+        self._last_ack_progress_s = time.monotonic()
+        self._last_resend_s = 0.0
+        self._resend_more = False
+        #: Counters read by telemetry (written by this stream's threads only).
+        self.published = 0
+        self.resent = 0
+        self.queue_drops = 0
+        self.rejected = 0
+        self.spool_stats: SpoolStats = spool.stats()
+
+    def __repr__(self) -> str:
+        return f"Stream({self.robot!r})"
+
+    @property
+    def connected(self) -> bool:
+        """True once the session is open and everything is declared."""
+        return self._connected.is_set()
+
+    def wait_connected(self, timeout_s: float) -> bool:
+        """Wait until connected; return whether it happened within ``timeout_s``."""
+        return self._connected.wait(timeout_s)
+
+    def start(self) -> Stream:
+        """Start the connector, worker and model threads."""
+        for name, target in (
+            ("connector", self._connect_loop),
+            ("worker", self._work_loop),
+            ("models", self._model_loop),
+        ):
+            thread = threading.Thread(target=target, name=f"cvarl-{name}", daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        return self
+
+    def close(self) -> None:
+        """Stop the threads, flush the queue into the spool, close the session."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=10.0)
+        self._threads.clear()
+        session = self._session
+        self._session = None
+        self._connected.clear()
+        if session is not None:
+            for entity in reversed(self._declared):
+                entity.undeclare()
+            self._declared.clear()
+            session.close()
+
+    def __enter__(self) -> Stream:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- called by the control loop: never blocks -----------------------------------------
+
+    def submit_obs(self, boot: str, seq: int, payload: bytes) -> None:
+        """Queue an encoded ObsAction for the spool and the network; never blocks."""
+        try:
+            self._out.put_nowait(("obs", (boot, seq, payload)))
+        except queue.Full:
+            self.queue_drops += 1
+
+    def submit_telemetry(self, payload: bytes) -> None:
+        """Queue an encoded Telemetry for the network; never blocks."""
+        try:
+            self._out.put_nowait(("telemetry", payload))
+        except queue.Full:
+            self.queue_drops += 1
+
+    # -- threads --------------------------------------------------------------------------
+
+    def _connect_loop(self) -> None:
+        conf = zenoh_config(self._zcfg)
+        while not self._stop.is_set():
+            try:
+                session = zenoh.open(conf)
+            except zenoh.ZError as err:
+                logger.warning("%s: zenoh open failed (%s); retrying", self, err)
+                self._stop.wait(self._zcfg.retry_s)
+                continue
+            self._declare(session)
+            self._session = session
+            self._connected.set()
+            logger.info("%s: zenoh session open (%s)", self, self._zcfg.mode)
+            return
+
+    def _declare(self, session: zenoh.Session) -> None:
+        k, rid = self.keys, self.robot
+        self._obs_pub = session.declare_publisher(
+            k.obs(rid), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self._tel_pub = session.declare_publisher(
+            k.telemetry(rid), congestion_control=zenoh.CongestionControl.DROP
+        )
+        self._declared = [
+            self._obs_pub,
+            self._tel_pub,
+            session.liveliness().declare_token(k.alive(rid)),
+            session.declare_subscriber(k.ack(rid), self._on_ack),
+            session.declare_queryable(k.model(rid), self._on_query),
+        ]
+
+    def _on_ack(self, sample: zenoh.Sample) -> None:
+        try:
+            self._out.put_nowait(("ack", sample.payload.to_bytes()))
+        except queue.Full:
+            self.queue_drops += 1
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        self._queries.put(query)
+
+    def _model_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                query = self._queries.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            with query:
+                payload = query.payload
+                reply = self.models.handle_payload(b"" if payload is None else payload.to_bytes())
+                query.reply(self.keys.model(self.robot), encode(reply))
+
+    def _work_loop(self) -> None:
+        next_sync_s = time.monotonic() + _SYNC_INTERVAL_S
+        while True:
+            try:
+                kind, item = self._out.get(timeout=0.1)
+            except queue.Empty:
+                if self._stop.is_set():
+                    break
+                kind, item = "", None
+            if kind == "obs":
+                self._obs(*item)
+            elif kind == "telemetry":
+                if self._tel_pub is not None:
+                    self._tel_pub.put(item)
+            elif kind == "ack":
+                self._ack(item)
+            now = time.monotonic()
+            if now >= next_sync_s:
+                self.spool.sync()
+                next_sync_s = now + _SYNC_INTERVAL_S
+                self._maybe_resend(now)
+                self.spool_stats = self.spool.stats()
+        self.spool.sync()
+        self.spool_stats = self.spool.stats()
+
+    def _obs(self, boot: str, seq: int, payload: bytes) -> None:
+        self.spool.append(boot, seq, payload)
+        if self._obs_pub is not None:
+            self._obs_pub.put(payload)
+            self.published += 1
+
+    def _ack(self, payload: bytes) -> None:
+        try:
+            ack = decode(payload, Ack)
+        except SchemaError as err:
+            self.rejected += 1
+            logger.warning("%s: rejected ack: %s", self, err)
+            return
+        if ack.robot != self.robot:
+            self.rejected += 1
+            logger.warning("%s: ack for robot %r ignored", self, ack.robot)
+            return
+        if ack.seq > self.spool.acked(ack.boot):
+            self.spool.ack(ack.boot, ack.seq)
+            self._last_ack_progress_s = time.monotonic()
+            self.spool_stats = self.spool.stats()
+
+    def _maybe_resend(self, now_s: float) -> None:
+        pub = self._obs_pub
+        if pub is None or not pub.matching_status.matching:
+            return
+        after = self._scfg.resend_after_s
+        stalled = now_s - self._last_ack_progress_s >= after or self._resend_more
+        if not stalled or now_s - self._last_resend_s < after:
+            return
+        self._last_resend_s = now_s
+        count = 0
+        for _boot, _seq, payload in self.spool.pending(limit=self._scfg.resend_batch):
+            pub.put(payload)
+            count += 1
+        self._resend_more = count == self._scfg.resend_batch
+        if count:
+            self.resent += count
+            logger.info("%s: resent %d unacked records", self, count)
