@@ -1,0 +1,319 @@
+"""Gymnasium envs: the paper's shooting and passing tasks, single-learner views of a World.
+
+Registered on ``import cvarl.sim``:
+
+- ``cvarl/Shoot-v0``: the learner (robot 0), the ball and the goal. The ball starts
+  rolling slowly across in front of the learner ("passed back"; starts from
+  :class:`~cvarl.sim.config.ShootStarts`). Reward 1 and termination on a goal;
+  termination with 0 when the ball touches a wall outside the mouth (``ball_out``).
+  Observed objects: ball, goal, line.
+- ``cvarl/Pass-v0``: the learner, the ball and a moving receiver (robot 1, scripted by
+  ``env.receiver_behavior``). Reward 1 and termination when the ball, once the learner
+  has touched it, reaches the receiver (``pass``); -0.8 and termination when the learner
+  collides with the receiver (``collision``); ``ball_out`` ends it with 0. Observed
+  objects: ball, robot.
+
+Both truncate after ``env.max_steps`` control steps (``timeout``). Actions: Discrete(7),
+indices into :data:`cvarl.shared.actions.ACTION_TABLE`. Observation: a dict per object,
+``{"visible": 0 or 1, "features": float64 (q,)}`` in image pixels in the order of
+:data:`cvarl.shared.features.FEATURE_NAMES` (zeros when not visible: a Box cannot hold
+NaN). For learners, ``env.unwrapped.features()`` returns the same as object name ->
+float64 vector with a NaN row when not visible, without recomputing anything.
+
+``info`` carries ground truth: ``pose`` (learner x_m, y_m, heading_rad), ``ball``
+(x_m, y_m, vx_mps, vy_mps), ``other`` (the receiver's pose, or ``None``), ``goal``
+(x_m, y_left_m, y_right_m, height_m, depth_m), ``step``, ``touched`` (the learner has
+touched the ball this episode) and ``event``: ``None``, ``"goal"``, ``"pass"``,
+``"collision"``, ``"ball_out"`` or ``"timeout"``.
+
+``reset(seed=..., options={"difficulty": d})`` draws the start from the easy (d = 0, near
+the goal or the receiver) and default (d = 1, the default) distributions interpolated by d.
+``render_mode="rgb_array"`` makes ``render()`` return the learner's camera frame (BGR).
+
+Example:
+    import gymnasium, cvarl.sim
+    env = gymnasium.make("cvarl/Shoot-v0")
+    obs, info = env.reset(seed=0, options={"difficulty": 0.5})
+    obs, reward, terminated, truncated, info = env.step(0)
+    y = env.unwrapped.features()   # {"ball": (2,), "goal": (8,), "line": (4,)}
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.features import FEATURE_NAMES
+from cvarl.sim.behaviors import Behavior, make_behavior
+from cvarl.sim.config import PassStarts, ShootStarts, SimConfig, interpolate_starts
+from cvarl.sim.world import OBJECTS, StepEvents, World, features_to_arrays
+
+__all__ = ["PassEnv", "ShootEnv", "SoccerEnv", "register_envs"]
+
+_MARGIN_M = 0.35
+_MAX_TRIES = 1000
+#: Slack of the observation bounds: clipped coordinates land on the border up to rounding.
+_ROUNDING_PX = 1e-3
+
+
+def _feature_bounds(name: str, width_px: int, height_px: int) -> tuple[NDArray, NDArray]:
+    """Return the Box bounds of an object's features: the image, padded for rounding."""
+    lo, x_hi, y_hi = (
+        -0.5 - _ROUNDING_PX,
+        width_px - 0.5 + _ROUNDING_PX,
+        height_px - 0.5 + _ROUNDING_PX,
+    )
+    if name == "robot":
+        return np.array([lo, 0.0, 0.0]), np.array([x_hi, width_px + 1.0, height_px + 1.0])
+    n = len(FEATURE_NAMES[name]) // 2
+    return np.array([lo, lo] * n), np.array([x_hi, y_hi] * n)
+
+
+class SoccerEnv(gym.Env, abc.ABC):
+    """The shared machinery of the single-learner envs (the learner is robot 0).
+
+    Args:
+        config: Simulator settings; default :class:`~cvarl.sim.config.SimConfig`.
+        render_mode: ``None`` or ``"rgb_array"``.
+        objects: Objects the learner observes; default the task's.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 30}
+    task_objects: ClassVar[tuple[str, ...]] = OBJECTS
+    n_robots: ClassVar[int] = 1
+
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        render_mode: str | None = None,
+        objects: Sequence[str] | None = None,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        self.config = config or SimConfig()
+        self.render_mode = render_mode
+        self.objects = tuple(objects) if objects is not None else self.task_objects
+        unknown = sorted(set(self.objects) - set(OBJECTS))
+        if unknown:
+            raise ValueError(f"objects: unknown {unknown}; expected some of {OBJECTS}")
+        self.world = World(self.config, n_robots=self.n_robots)
+        cam = self.config.camera
+        self._bounds = {n: _feature_bounds(n, cam.width_px, cam.height_px) for n in self.objects}
+        self._clip = cam.noise_px > 0
+        self.observation_space = spaces.Dict(
+            {
+                name: spaces.Dict(
+                    {
+                        "visible": spaces.Discrete(2),
+                        "features": spaces.Box(lo, hi, dtype=np.float64),
+                    }
+                )
+                for name, (lo, hi) in self._bounds.items()
+            }
+        )
+        self.action_space = spaces.Discrete(len(ACTION_TABLE))
+        self._zeros = {name: (0.0,) * len(FEATURE_NAMES[name]) for name in self.objects}
+        self._feats: dict[str, tuple[float, ...] | None] = {}
+        self._touched = False
+        self._done = False
+
+    # -- task hooks -------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def _sample_start(
+        self, difficulty: float
+    ) -> tuple[list[tuple[float, float, float]], tuple[float, float, float, float]]:
+        """Draw robot poses and the ball state for a start at ``difficulty``."""
+
+    @abc.abstractmethod
+    def _judge(self, events: StepEvents) -> tuple[float, str | None]:
+        """Return the step's reward and terminal event (``None``: the episode goes on)."""
+
+    def _others_act(self) -> dict[int, int]:
+        """Return the scripted robots' commands (none in the base)."""
+        return {}
+
+    # -- gymnasium API ----------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+        """Start an episode; ``options={"difficulty": d}`` with d in [0, 1] (default 1)."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        difficulty = float(options.pop("difficulty", 1.0))
+        if options:
+            raise ValueError(f"options: unknown {sorted(options)}; expected 'difficulty'")
+        robots, ball = self._sample_start(difficulty)
+        self.world.reset(robots=robots, ball=ball, seed=int(self.np_random.integers(2**31 - 1)))
+        self._reset_others()
+        self._touched = False
+        self._done = False
+        self._feats = self.world.observe_tuples(0, self.objects)
+        return self._obs(), self._info(None)
+
+    def _reset_others(self) -> None:
+        """Reset the scripted robots' behaviours (none in the base)."""
+
+    def step(
+        self, action: int
+    ) -> tuple[dict[str, dict[str, Any]], float, bool, bool, dict[str, Any]]:
+        """Apply one action for one control step (1 / control_hz seconds)."""
+        if self._done:
+            raise RuntimeError(f"{type(self).__name__}: episode is over; call reset()")
+        commands = self._others_act()
+        commands[0] = int(action)
+        events = self.world.step(commands)
+        if 0 in events.touches:
+            self._touched = True
+        reward, event = self._judge(events)
+        terminated = event is not None
+        truncated = not terminated and self.world.steps >= self.config.env.max_steps
+        if truncated:
+            event = "timeout"
+        self._done = terminated or truncated
+        self._feats = self.world.observe_tuples(0, self.objects)
+        return self._obs(), reward, terminated, truncated, self._info(event)
+
+    def features(self) -> dict[str, NDArray[np.float64]]:
+        """Return the learner's current features: name -> float64 (q,), NaN when not visible."""
+        return features_to_arrays(self._feats)
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """Return the learner's camera frame (BGR uint8, H x W x 3) in ``rgb_array`` mode."""
+        if self.render_mode != "rgb_array":
+            return None
+        return self.world.render(0)
+
+    def _obs(self) -> dict[str, dict[str, Any]]:
+        obs = {}
+        for name, feats in self._feats.items():
+            if feats is None:
+                obs[name] = {"visible": 0, "features": np.array(self._zeros[name])}
+            else:
+                arr = np.array(feats)
+                if self._clip:
+                    lo, hi = self._bounds[name]
+                    arr = np.clip(arr, lo, hi)
+                obs[name] = {"visible": 1, "features": arr}
+        return obs
+
+    def _info(self, event: str | None) -> dict[str, Any]:
+        info = self.world.truth(0)
+        info["event"] = event
+        info["touched"] = self._touched
+        return info
+
+    # -- start helpers ----------------------------------------------------------------------
+
+    def _uniform(self, pair: tuple[float, float]) -> float:
+        return float(self.np_random.uniform(pair[0], pair[1]))
+
+    def _inside(self, *points: tuple[float, float]) -> bool:
+        return all(self.world.field.inside(x, y, _MARGIN_M) for x, y in points)
+
+
+class ShootEnv(SoccerEnv):
+    """``cvarl/Shoot-v0``: shoot a slowly rolling ball into the goal (reward 1)."""
+
+    task_objects: ClassVar[tuple[str, ...]] = ("ball", "goal", "line")
+    n_robots: ClassVar[int] = 1
+
+    def _sample_start(
+        self, difficulty: float
+    ) -> tuple[list[tuple[float, float, float]], tuple[float, float, float, float]]:
+        starts = self.config.starts
+        s: ShootStarts = interpolate_starts(starts.shoot_easy, starts.shoot_default, difficulty)
+        gx = self.world.field.half_length_m
+        for _ in range(_MAX_TRIES):
+            dist, bearing = self._uniform(s.ball_distance_m), self._uniform(s.ball_bearing_rad)
+            side = 1.0 if self.np_random.random() < 0.5 else -1.0
+            bx, by = gx - dist * math.cos(bearing), side * dist * math.sin(bearing)
+            ex, ey = (gx - bx) / dist, -by / dist
+            nx, ny = -ey, ex
+            behind, offset = self._uniform(s.robot_behind_m), self._uniform(s.robot_side_m)
+            rx, ry = bx - behind * ex + offset * nx, by - behind * ey + offset * ny
+            heading = math.atan2(by - ry, bx - rx) + self._uniform(s.heading_error_rad)
+            speed, cross = self._uniform(s.ball_speed_mps), self._uniform(s.ball_cross_rad)
+            across = 1.0 if self.np_random.random() < 0.5 else -1.0
+            dx = math.cos(cross) * across * nx - math.sin(cross) * ex
+            dy = math.cos(cross) * across * ny - math.sin(cross) * ey
+            if self._inside((bx, by), (rx, ry)):
+                return [(rx, ry, heading)], (bx, by, speed * dx, speed * dy)
+        raise RuntimeError(f"starts.shoot: no start inside the field in {_MAX_TRIES} draws")
+
+    def _judge(self, events: StepEvents) -> tuple[float, str | None]:
+        if events.goal:
+            return 1.0, "goal"
+        if events.ball_out:
+            return 0.0, "ball_out"
+        return 0.0, None
+
+
+class PassEnv(SoccerEnv):
+    """``cvarl/Pass-v0``: kick the ball into a moving receiver (1), avoid hitting it (-0.8)."""
+
+    task_objects: ClassVar[tuple[str, ...]] = ("ball", "robot")
+    n_robots: ClassVar[int] = 2
+
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        render_mode: str | None = None,
+        objects: Sequence[str] | None = None,
+    ) -> None:
+        super().__init__(config, render_mode, objects)
+        self.receiver: Behavior = make_behavior(self.config.env.receiver_behavior, self.config)
+
+    def _reset_others(self) -> None:
+        self.receiver.reset(int(self.np_random.integers(2**31 - 1)))
+
+    def _others_act(self) -> dict[int, int]:
+        return {1: self.receiver.act(self.world.truth(1))}
+
+    def _sample_start(
+        self, difficulty: float
+    ) -> tuple[list[tuple[float, float, float]], tuple[float, float, float, float]]:
+        starts = self.config.starts
+        s: PassStarts = interpolate_starts(starts.pass_easy, starts.pass_default, difficulty)
+        f = self.world.field
+        for _ in range(_MAX_TRIES):
+            lx = self._uniform((-f.half_length_m + 1.0, f.half_length_m - 1.0))
+            ly = self._uniform((-f.half_width_m + 1.0, f.half_width_m - 1.0))
+            direction = self._uniform((-math.pi, math.pi))
+            dist = self._uniform(s.receiver_distance_m)
+            ox, oy = lx + dist * math.cos(direction), ly + dist * math.sin(direction)
+            frac, side = self._uniform(s.ball_fraction), self._uniform(s.ball_side_m)
+            nx, ny = -math.sin(direction), math.cos(direction)
+            bx = lx + frac * (ox - lx) + side * nx
+            by = ly + frac * (oy - ly) + side * ny
+            heading = math.atan2(by - ly, bx - lx) + self._uniform(s.heading_error_rad)
+            speed, angle = self._uniform(s.ball_speed_mps), self._uniform((-math.pi, math.pi))
+            if self._inside((lx, ly), (ox, oy), (bx, by)):
+                robots = [(lx, ly, heading), (ox, oy, direction + math.pi)]
+                return robots, (bx, by, speed * math.cos(angle), speed * math.sin(angle))
+        raise RuntimeError(f"starts.pass: no start inside the field in {_MAX_TRIES} draws")
+
+    def _judge(self, events: StepEvents) -> tuple[float, str | None]:
+        if any(0 in pair for pair in events.collisions):
+            return -0.8, "collision"
+        if self._touched and 1 in events.touches:
+            return 1.0, "pass"
+        if events.ball_out:
+            return 0.0, "ball_out"
+        return 0.0, None
+
+
+def register_envs() -> None:
+    """Register ``cvarl/Shoot-v0`` and ``cvarl/Pass-v0`` with Gymnasium (idempotent)."""
+    for env_id, entry in (("cvarl/Shoot-v0", "ShootEnv"), ("cvarl/Pass-v0", "PassEnv")):
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=f"cvarl.sim.envs:{entry}")
