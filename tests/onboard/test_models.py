@@ -1,0 +1,113 @@
+import json
+
+import msgpack
+import numpy as np
+import pytest
+from bundle_factory import random_bundle
+
+from cvarl.onboard.models import ModelManager, ModelStore
+from cvarl.shared.bundle import encode_bundle, generate_keypair
+from cvarl.shared.errors import BundleError
+from cvarl.shared.messages import ModelQuery, encode
+
+OBSERVED = {"ball": "ball", "goal": "goal", "line": "line", "robot": "robot"}
+
+
+def store_at(path, keys, **kw):
+    return ModelStore(path, robot="r1", public_key=keys[1], observed=OBSERVED, **kw).open()
+
+
+def signed(keys, version, **kw):
+    return encode_bundle(random_bundle(key=keys[0], version=version, seed=version, **kw))
+
+
+def tampered(keys):
+    raw = msgpack.unpackb(signed(keys, 9))
+    raw["task"] = "pass"
+    return msgpack.packb(raw)
+
+
+def test_install_activate_and_restart(tmp_path, keys):
+    store = store_at(tmp_path, keys)
+    assert store.active is None and store.versions() == ()
+    store.install(signed(keys, 1))
+    store.install(signed(keys, 2))
+    assert store.active.version == 2 and store.versions() == (1, 2)
+    assert json.loads((tmp_path / "active.json").read_text()) == {"active": 2, "highest": 2}
+    assert not list(tmp_path.glob(".*tmp"))
+    again = store_at(tmp_path, keys)
+    assert again.active.version == 2 and again.active == store.active
+
+
+@pytest.mark.parametrize(
+    "data,reason",
+    [
+        (lambda k: signed(k, 5, robot="r2"), "wrong robot"),
+        (lambda k: encode_bundle(random_bundle(version=5)), "absent signature"),
+        (lambda k: tampered(k), "bad sha256"),
+        (lambda k: signed((generate_keypair()[0], None), 5), "bad signature"),
+        (lambda k: signed(k, 5, q_table=np.zeros((3, 7))), "wrong shape"),
+        (lambda k: b"not a bundle", "not msgpack"),
+        (lambda k: signed(k, 1), "older version"),
+    ],
+)
+def test_rejected_bundle_leaves_active_alone(tmp_path, keys, data, reason):
+    store = store_at(tmp_path, keys)
+    store.install(signed(keys, 1))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    manager = ModelManager(store)
+    reply = manager.handle(ModelQuery(op="push", bundle=data(keys)))
+    assert not reply.ok and reason in reply.reason
+    assert reply.active_version == 1 and manager.active_version == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    assert manager.rejected == 1
+
+
+def test_layout_must_match_observed_objects(tmp_path, keys):
+    store = ModelStore(tmp_path, robot="r1", public_key=keys[1], observed={"ball": "ball"}).open()
+    with pytest.raises(BundleError, match="does not extract"):
+        store.install(signed(keys, 1))
+
+
+def test_keep_last_five_and_rollback(tmp_path, keys):
+    store = store_at(tmp_path, keys)
+    for version in range(1, 9):
+        store.install(signed(keys, version))
+    assert store.versions() == (4, 5, 6, 7, 8)
+    assert store.rollback().version == 7
+    assert store.rollback().version == 6
+    assert store.rollback(8).version == 8
+    assert store.rollback(4).version == 4
+    with pytest.raises(BundleError, match="no version below"):
+        store.rollback()
+    with pytest.raises(BundleError, match="not installed"):
+        store.rollback(2)
+    assert store_at(tmp_path, keys).active.version == 4  # restart keeps the rollback
+    store.install(signed(keys, 9))  # pruning never removes the active one
+    assert store.versions() == (5, 6, 7, 8, 9)
+    with pytest.raises(BundleError, match="older version"):
+        store.install(signed(keys, 8))
+
+
+def test_damaged_active_falls_back(tmp_path, keys):
+    store = store_at(tmp_path, keys)
+    store.install(signed(keys, 1))
+    store.install(signed(keys, 2))
+    (tmp_path / "v000002.bundle").write_bytes(b"\x00" * 10)
+    again = store_at(tmp_path, keys)
+    assert again.active.version == 1
+    assert json.loads((tmp_path / "active.json").read_text())["active"] == 1
+
+
+def test_manager_queries(tmp_path, keys):
+    manager = ModelManager(store_at(tmp_path, keys), rng=np.random.default_rng(0))
+    status = manager.handle_payload(encode(ModelQuery(op="status")))
+    assert status.ok and status.active_version is None and manager.policy is None
+    reply = manager.handle_payload(encode(ModelQuery(op="push", bundle=signed(keys, 3))))
+    assert reply.ok and reply.active_version == 3 and reply.versions == (3,)
+    assert manager.policy.version == 3
+    manager.handle(ModelQuery(op="push", bundle=signed(keys, 4)))
+    reply = manager.handle(ModelQuery(op="rollback"))
+    assert reply.ok and reply.active_version == 3 and manager.policy.version == 3
+    bad = manager.handle_payload(b"\x93garbage")
+    assert not bad.ok and "bad query" in bad.reason
