@@ -6,8 +6,9 @@ One step per frame (:meth:`Agent.step`):
 2. extract each object's features (:class:`~cvarl.onboard.blobs.BlobExtractor`);
 3. pick the action: greedy on the active model's Q-table
    (:class:`~cvarl.shared.policy.Policy`, the same code as in training); with no model,
-   explore (random actions held for random durations, the paper's data collection) or
-   stop, as ``agent.no_model`` says;
+   explore (random actions held for random durations, the paper's data collection, timed
+   on the frames' clock so a simulation explores alike at any speed) or stop, as
+   ``agent.no_model`` says;
 4. send it to the motors (``drive(v, phi)``; the firmware bridge's ``MotorLink`` returns at
    once);
 5. push (u(t), y(t)) into the policy's history, and hand the ObsAction to the stream (a
@@ -247,7 +248,7 @@ class Agent:
             state = policy.last_state
             mode = "greedy"
         elif self.config.agent.no_model == "explore":
-            action, mode = self._explorer.act(start_s), "explore"
+            action, mode = self._explorer.act(float(t_s)), "explore"
         else:
             action, mode = STOP_ACTION, "stop"
         v, phi = ACTION_TABLE[action]

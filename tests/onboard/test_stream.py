@@ -1,0 +1,179 @@
+import threading
+import time
+
+import pytest
+import zenoh
+from bundle_factory import random_bundle
+from conftest import free_port, zconf
+
+from cvarl.onboard.config import SpoolConfig, ZenohConfig
+from cvarl.onboard.models import ModelManager, ModelStore
+from cvarl.onboard.spool import Spool
+from cvarl.onboard.stream import Stream
+from cvarl.shared.bundle import encode_bundle
+from cvarl.shared.keys import Keys
+from cvarl.shared.messages import (
+    Ack,
+    ModelQuery,
+    ModelReply,
+    ObjectFeatures,
+    ObsAction,
+    decode,
+    encode,
+)
+
+pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(60)]
+KEYS = Keys()
+
+
+def obs_bytes(seq, boot="b1"):
+    return encode(
+        ObsAction(
+            robot="r1",
+            boot=boot,
+            seq=seq,
+            t_s=seq / 30,
+            action=3,
+            u=(0.0, 0.0),
+            mode="explore",
+            objects={"ball": ObjectFeatures(kind="ball", y=(1.0, 2.0))},
+        )
+    )
+
+
+def make_stream(tmp_path, keys, endpoint, **spool_kw):
+    store = ModelStore(tmp_path / "models", robot="r1", public_key=keys[1]).open()
+    spool = Spool(tmp_path / "spool", segment_records=100).open()
+    return Stream(
+        robot="r1",
+        zenoh_cfg=ZenohConfig(connect=(endpoint,), retry_s=0.2),
+        spool_cfg=SpoolConfig(resend_after_s=0.3, **spool_kw),
+        spool=spool,
+        models=ModelManager(store),
+    )
+
+
+class Trainer:
+    """A minimal trainer: stores seqs by (boot, seq), acks the highest contiguous one."""
+
+    def __init__(self, session):
+        self.session = session
+        self.seqs = set()
+        self.received = 0
+        self.lock = threading.Lock()
+        self.sub = session.declare_subscriber(KEYS.obs("r1"), self._on)
+
+    def _on(self, sample):
+        msg = decode(sample.payload.to_bytes(), ObsAction)
+        with self.lock:
+            self.seqs.add(msg.seq)
+            self.received += 1
+
+    def ack(self):
+        with self.lock:
+            top = -1
+            while top + 1 in self.seqs:
+                top += 1
+        if top >= 0:
+            self.session.put(KEYS.ack("r1"), encode(Ack(robot="r1", boot="b1", seq=top)))
+        return top
+
+
+def wait(predicate, timeout_s, step=None):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if step:
+            step()
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_obs_published_in_order_and_decodable(tmp_path, keys, router, client):
+    got = []
+    sub = client.declare_subscriber(
+        KEYS.obs("r1"), lambda s: got.append(decode(s.payload.to_bytes(), ObsAction))
+    )
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        assert stream.wait_connected(5.0)
+        assert wait(lambda: stream._obs_pub.matching_status.matching, 5.0)
+        for seq in range(200):
+            stream.submit_obs("b1", seq, obs_bytes(seq))
+        assert wait(lambda: len(got) >= 200, 10.0)
+    sub.undeclare()
+    assert [m.seq for m in got[:200]] == list(range(200))
+    assert got[0].objects["ball"].y == (1.0, 2.0)
+
+
+def test_spool_resends_after_outage_exactly_once(tmp_path, keys, router, client):
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        assert stream.wait_connected(5.0)
+        start = time.perf_counter()
+        for seq in range(1000):  # no trainer yet: nobody hears these
+            stream.submit_obs("b1", seq, obs_bytes(seq))
+        assert time.perf_counter() - start < 0.5  # submit never waits
+        assert wait(lambda: stream.spool_stats.records == 1000, 10.0)
+        trainer = Trainer(client)
+        for seq in range(1000, 1100):  # live records while the trainer catches up
+            stream.submit_obs("b1", seq, obs_bytes(seq))
+        assert wait(lambda: trainer.ack() == 1099 and stream.spool_stats.records == 0, 20.0)
+        assert trainer.seqs == set(range(1100))
+        assert stream.spool.stats().segments == 0
+        assert stream.resent >= 1000
+        trainer.sub.undeclare()
+
+
+def test_model_queryable_status_push_rollback(tmp_path, keys, router, client):
+    def ask(query):
+        replies = list(client.get(KEYS.model("r1"), payload=encode(query), timeout=5.0))
+        assert len(replies) == 1
+        return decode(replies[0].ok.payload.to_bytes(), ModelReply)
+
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        assert stream.wait_connected(5.0)
+        time.sleep(0.2)
+        assert ask(ModelQuery(op="status")).active_version is None
+        for version in (1, 2):
+            bundle = encode_bundle(random_bundle(key=keys[0], version=version))
+            reply = ask(ModelQuery(op="push", bundle=bundle))
+            assert reply.ok and reply.active_version == version
+        bad = ask(ModelQuery(op="push", bundle=encode_bundle(random_bundle(version=3))))
+        assert not bad.ok and "absent signature" in bad.reason and bad.active_version == 2
+        back = ask(ModelQuery(op="rollback"))
+        assert back.ok and back.active_version == 1 and back.versions == (1, 2)
+        assert stream.models.policy.version == 1
+
+
+def test_liveliness_token(tmp_path, keys, router, client):
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        assert stream.wait_connected(5.0)
+        time.sleep(0.2)
+        alive = [str(r.ok.key_expr) for r in client.liveliness().get(KEYS.all_alive(), timeout=2.0)]
+        assert alive == [KEYS.alive("r1")]
+
+
+def test_starts_without_router_and_catches_up(tmp_path, keys):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with make_stream(tmp_path, keys, endpoint) as stream:
+        for seq in range(50):
+            stream.submit_obs("b1", seq, obs_bytes(seq))
+        assert wait(lambda: stream.spool_stats.records == 50, 5.0)
+        assert not stream.connected
+        with (
+            zenoh.open(zconf("router", listen=[endpoint])),
+            zenoh.open(zconf("client", connect=[endpoint])) as c,
+        ):
+            assert stream.wait_connected(10.0)
+            trainer = Trainer(c)
+            assert wait(lambda: trainer.ack() == 49 and stream.spool_stats.records == 0, 15.0)
+            trainer.sub.undeclare()
+
+
+def test_bad_ack_counted_and_ignored(tmp_path, keys, router, client):
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        assert stream.wait_connected(5.0)
+        time.sleep(0.2)
+        client.put(KEYS.ack("r1"), b"\x01\x02")
+        client.put(KEYS.ack("r1"), encode(Ack(robot="r9", boot="b1", seq=3)))
+        assert wait(lambda: stream.rejected == 2, 5.0)
