@@ -6,7 +6,7 @@ Per object (Uchibe et al. 1998, §4; layouts in :mod:`cvarl.shared.features`):
 |---------|--------|---------------------|
 | `ball`  | red    | centre (x_c, y_c) of the blob |
 | `goal`  | blue   | corners UL, BL, UR, BR = argmin(x+y), argmin(x-y), argmax(x-y), argmax(x+y) |
-| `line`  | white  | end points of the blob's principal axis, left then right |
+| `line`  | white  | end points along the blob's principal axis, left then right |
 | `robot` | yellow | bounding box: centre x, width, height |
 
 Each object has an HSV box from config (OpenCV ranges: H 0..179, S and V 0..255; a box
@@ -283,18 +283,17 @@ class BlobExtractor:
         return np.concatenate((ul, bl, ur, br)) + np.tile((ox, oy), 4)
 
     def _line(self, blob: NDArray[np.uint8], ox: int, oy: int) -> NDArray[np.float64]:
-        ys, xs = np.nonzero(blob)
-        pts = np.column_stack((xs, ys)).astype(np.float64)
-        centre = pts.mean(axis=0)
-        _, _, vt = np.linalg.svd(pts - centre, full_matrices=False)
-        axis = vt[0]
-        t = (pts - centre) @ axis
-        a = centre + axis * t.min()
-        b = centre + axis * t.max()
+        m = cv2.moments(blob, binaryImage=True)
+        cx, cy = m["m10"] / m["m00"], m["m01"] / m["m00"]
+        angle = 0.5 * np.arctan2(2.0 * m["mu11"], m["mu20"] - m["mu02"])
+        axis = np.array([np.cos(angle), np.sin(angle)])
+        pts = self._outline(blob)
+        t = (pts - (cx, cy)) @ axis
+        a = np.array([cx, cy]) + axis * t.min()
+        b = np.array([cx, cy]) + axis * t.max()
         if a[0] > b[0]:
             a, b = b, a
         return np.array([ox + a[0], oy + a[1], ox + b[0], oy + b[1]])
-
 
 def _refined_polygon(blob: NDArray[np.uint8]) -> NDArray[np.float64]:
     """Return a blob's outline polygon with sub-pixel vertices, shape (K, 2).
@@ -310,8 +309,10 @@ def _refined_polygon(blob: NDArray[np.uint8]) -> NDArray[np.float64]:
     pts = contour.astype(np.float64)
     centre = pts.mean(axis=0)
     approx = cv2.approxPolyDP(contour.reshape(-1, 1, 2), 1.0, True).reshape(-1, 2)
-    index = {(int(x), int(y)): i for i, (x, y) in reversed(list(enumerate(contour)))}
-    corners = sorted(index[(int(x), int(y))] for x, y in approx)
+    keys = contour[:, 0].astype(np.int64) * 65536 + contour[:, 1]
+    order = np.argsort(keys, kind="stable")
+    found = np.searchsorted(keys[order], approx[:, 0].astype(np.int64) * 65536 + approx[:, 1])
+    corners = sorted(set(order[found].tolist()))
     raster = pts[corners] + np.sign(pts[corners] - centre) * 0.5
     if len(corners) < 3:
         return raster

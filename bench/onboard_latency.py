@@ -1,0 +1,162 @@
+"""Onboard latency: frame (640 x 480 BGR) -> features -> action -> DRIVE bytes, per stage.
+
+Frames are rendered by the simulator from random poses facing the goal (ball, goal, line
+and the other robot in view in most of them) and cycled. Stages:
+
+- ``features``: :meth:`cvarl.onboard.blobs.BlobExtractor.extract`;
+- ``action``: state + greedy action + history push (:class:`cvarl.shared.policy.Policy`,
+  a ball + goal model with l = 3, n = 2 each);
+- ``drive``: the DRIVE frame's bytes (:func:`cvarl.firmware_bridge.protocol.encode_frame`);
+- ``record`` (not in the total): building and encoding the ObsAction for the stream.
+
+The peer is the naive pipeline of ../shared/PITFALLS.md (full-frame HSV, four inRange
+masks, a 3x3 opening each, connected components) on the same frames; the ratio is
+naive / ours. OpenCV runs on one thread and the process is pinned to one core.
+
+Example:
+    .venv/bin/python bench/onboard_latency.py --frames 5000 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+
+import cv2
+import numpy as np
+
+from cvarl.firmware_bridge.protocol import Drive, encode_frame
+from cvarl.onboard.blobs import BlobExtractor, BlobsConfig, hsv_mask
+from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.bundle import Estimator, layout_state_count, make_bundle
+from cvarl.shared.features import FEATURE_NAMES
+from cvarl.shared.messages import ObjectFeatures, ObsAction, encode
+from cvarl.shared.policy import Policy
+from cvarl.sim.world import World
+
+
+def render_frames(count: int, seed: int) -> list[np.ndarray]:
+    """Render ``count`` frames from random poses roughly facing the goal."""
+    world = World(n_robots=2)
+    rng = np.random.default_rng(seed)
+    frames = []
+    for _ in range(count):
+        x, y = rng.uniform(-3.0, 3.2), rng.uniform(-1.8, 1.8)
+        h = math.atan2(-y, 4.11 - x) + rng.uniform(-0.5, 0.5)
+        d = rng.uniform(0.5, 4.0)
+        ball = (x + d * math.cos(h), y + d * math.sin(h), 0.0, 0.0)
+        other = (min(x + rng.uniform(1.0, 3.0), 3.5), float(np.clip(y + rng.uniform(-1, 1), -2, 2)))
+        world.reset(robots=[(x, y, h), (*other, rng.uniform(-3, 3))], ball=ball)
+        frames.append(world.render(0))
+    return frames
+
+
+def make_policy(seed: int) -> Policy:
+    """A ball + goal policy with random state maps and Q-table."""
+    rng = np.random.default_rng(seed)
+    objects = []
+    for name in ("ball", "goal"):
+        q, l, n = len(FEATURE_NAMES[name]), 3, 2
+        objects.append(
+            Estimator(
+                object=name, kind=name, m=2, q=q, l=l, n=n,
+                U_n=rng.normal(size=(n, l * (2 + q))) * 0.01,
+                p_mean=np.full(l * (2 + q), 100.0),
+                edges=np.tile([-1.0, 1.0], (n, 1)),
+            )
+        )  # fmt: skip
+    q_table = rng.normal(size=(layout_state_count(objects), len(ACTION_TABLE)))
+    bundle = make_bundle(version=1, robot="bench", task="shoot", objects=objects, q_table=q_table)
+    return Policy(bundle, rng=rng)
+
+
+def naive_features(frame: np.ndarray, config: BlobsConfig, kernel: np.ndarray) -> int:
+    """The naive full-frame pipeline (PITFALLS.md), the peer; returns the blob count."""
+    hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
+    found = 0
+    for color in config.colors().values():
+        mask = cv2.morphologyEx(hsv_mask(hsv, color), cv2.MORPH_OPEN, kernel)
+        found += cv2.connectedComponentsWithStats(mask, connectivity=8)[0] - 1
+    return found
+
+
+def summary(ms: list[float]) -> dict[str, float]:
+    """Median and p99 of a list of milliseconds."""
+    arr = np.asarray(ms)
+    return {"median": float(np.median(arr)), "p99": float(np.percentile(arr, 99))}
+
+
+def main() -> None:
+    """Run the benchmark and print the table (and the JSON line with --json)."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--frames", type=int, default=5000, help="frames timed (default 5000)")
+    parser.add_argument("--distinct", type=int, default=200, help="distinct rendered frames")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="last line: JSON of the figures")
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    frames = render_frames(args.distinct, args.seed)
+    config = BlobsConfig()
+    extractor = BlobExtractor(config, width_px=640, height_px=480)
+    policy = make_policy(args.seed)
+    kinds = {name: c.kind for name, c in config.colors().items()}
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+    stages: dict[str, list[float]] = {"features": [], "action": [], "drive": [], "record": []}
+    totals, naive = [], []
+    clock = time.perf_counter
+    for i in range(args.frames):
+        frame = frames[i % len(frames)]
+        t0 = clock()
+        ys = extractor.extract(frame)
+        t1 = clock()
+        action = policy.act(ys)
+        policy.push(action, ys)
+        t2 = clock()
+        v, phi = ACTION_TABLE[action]
+        encode_frame(Drive(v, phi, 100), seq=i & 0xFFFF)
+        t3 = clock()
+        obs = ObsAction(
+            robot="bench", boot="b", seq=i, t_s=i / 30, action=action, u=(float(v), float(phi)),
+            mode="greedy", model_version=1, state=policy.last_state,
+            objects={n: ObjectFeatures.from_array(kinds[n], y) for n, y in ys.items()},
+        )  # fmt: skip
+        encode(obs)
+        t4 = clock()
+        for name, a, b in (("features", t0, t1), ("action", t1, t2), ("drive", t2, t3)):
+            stages[name].append((b - a) * 1e3)
+        stages["record"].append((t4 - t3) * 1e3)
+        totals.append((t3 - t0) * 1e3)
+        if i % 5 == 0:
+            n0 = clock()
+            naive_features(frame, config, kernel)
+            naive.append((clock() - n0) * 1e3)
+    figures = {
+        "total_ms_median": summary(totals)["median"],
+        "total_ms_p99": summary(totals)["p99"],
+        "stages": {name: summary(ms) for name, ms in stages.items()},
+        "naive_features": summary(naive),
+        "features_speedup_vs_naive": summary(naive)["median"]
+        / summary(stages["features"])["median"],
+        "frames": args.frames,
+    }
+    print(f"onboard latency over {args.frames} frames (640x480 BGR, 1 core), ms")
+    print(f"{'stage':<22}{'median':>10}{'p99':>10}")
+    for name, s in figures["stages"].items():
+        print(f"{name:<22}{s['median']:>10.3f}{s['p99']:>10.3f}")
+    total = (figures["total_ms_median"], figures["total_ms_p99"])
+    print(f"{'total (frame->DRIVE)':<22}{total[0]:>10.3f}{total[1]:>10.3f}")
+    n = figures["naive_features"]
+    print(f"{'naive features (peer)':<22}{n['median']:>10.3f}{n['p99']:>10.3f}")
+    print(f"features speed-up vs naive: {figures['features_speedup_vs_naive']:.2f}x (median)")
+    print("goal: total median <= 3 ms, p99 <= 8 ms")
+    if args.json:
+        print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
