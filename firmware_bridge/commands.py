@@ -125,7 +125,8 @@ def run_ping(args: argparse.Namespace) -> int:
         telemetry = link.telemetry()
     if stats.rtt_ms_median is not None:
         print(
-            f"{stats.acked}/{args.count} acked, round trip median {stats.rtt_ms_median:.3f} ms, "
+            f"{stats.acked} heartbeats acked (wanted {args.count}), "
+            f"round trip median {stats.rtt_ms_median:.3f} ms, "
             f"p99 {stats.rtt_ms_p99:.3f} ms, {stats.resyncs} bad frames received"
         )
     if telemetry is not None:

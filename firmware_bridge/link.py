@@ -433,14 +433,7 @@ class MotorLink:
                     "the firmware"
                 )
             if session.outstanding:
-                first_seq, first_s = next(iter(session.outstanding.items()))
-                if now - first_s >= ack_timeout_s:
-                    with self._cond:
-                        self._counts["ack_timeouts"] += 1
-                    raise _SessionEndedError(
-                        f"no ACK for seq {first_seq} within {cfg.ack_timeout_ms} ms; check the "
-                        f"cable or run 'cvarl firmware ping --port {cfg.port}'"
-                    )
+                self._check_acks(session, now, ack_timeout_s)
             if session.established:
                 self._send_due(session, now, heartbeat_s)
                 deadline = session.last_tx_s + heartbeat_s
@@ -451,6 +444,22 @@ class MotorLink:
             self._poll(session, deadline - time.monotonic())
         if session.established:
             self._stop_on_close(session)
+
+    def _check_acks(self, session: _Session, now: float, ack_timeout_s: float) -> None:
+        """End the session if the oldest un-ACKed frame is older than the ACK timeout."""
+        first_seq, first_s = next(iter(session.outstanding.items()))
+        if now - first_s < ack_timeout_s:
+            return
+        with self._cond:
+            self._counts["ack_timeouts"] += 1
+        if session.last_rx_s is None:
+            heard = "nothing from the MCU this session"
+        else:
+            heard = f"last frame from the MCU {(now - session.last_rx_s) * 1000:.0f} ms ago"
+        raise _SessionEndedError(
+            f"no ACK for seq {first_seq} within {self.config.ack_timeout_ms} ms ({heard}); "
+            f"check the cable or run 'cvarl firmware ping --port {self.config.port}'"
+        )
 
     def _send_due(self, session: _Session, now: float, heartbeat_s: float) -> None:
         with self._cond:
@@ -487,6 +496,7 @@ class MotorLink:
             return
         data = session.port.read(max(1, session.port.in_waiting))
         received_s = time.monotonic()
+        session.last_rx_s = received_s
         resyncs = self._decoder.resyncs
         frames = self._decoder.feed(data)
         with self._cond:
@@ -574,4 +584,5 @@ class _Session:
         self.nonce = nonce
         self.established = False
         self.last_tx_s = time.monotonic()
+        self.last_rx_s: float | None = None
         self.outstanding: dict[int, float] = {}

@@ -160,11 +160,36 @@ def cobs_decode(data: bytes) -> bytes:
         FrameError: With reason ``"cobs"`` if ``data`` is empty, holds a 0x00, or a code
             byte points past its end.
     """
+    return bytes(_unstuff(data))
+
+
+def _unstuff(data: bytes) -> bytearray:
+    # Fast path: the output is ``data`` without its first byte, with each later code byte
+    # turned into the 0x00 it stands for. A 0xFF code (no implied zero) takes the general path.
     n = len(data)
     if n == 0 or 0 in data:
         raise FrameError("cobs", f"COBS: {n} stuffed bytes empty or holding 0x00")
-    groups: list[bytes] = []
-    full_block = False
+    out = bytearray(data)
+    i = 0
+    while True:
+        code = data[i]
+        end = i + code
+        if end >= n:
+            if end > n:
+                raise FrameError(
+                    "cobs", f"COBS: code byte {code} at offset {i} points past the end ({n} bytes)"
+                )
+            del out[0]
+            return out
+        if code == 0xFF:
+            return _unstuff_with_full_blocks(data)
+        out[end] = 0
+        i = end
+
+
+def _unstuff_with_full_blocks(data: bytes) -> bytearray:
+    out = bytearray()
+    n = len(data)
     i = 0
     while i < n:
         code = data[i]
@@ -173,20 +198,11 @@ def cobs_decode(data: bytes) -> bytes:
             raise FrameError(
                 "cobs", f"COBS: code byte {code} at offset {i} points past the end ({n} bytes)"
             )
-        groups.append(data[i + 1 : end])
-        full_block = full_block or code == 0xFF
+        out += data[i + 1 : end]
         i = end
-    if not full_block:
-        return b"\x00".join(groups)
-    # Rare for this protocol's short frames: a 0xFF group carries no implied zero after it.
-    out = bytearray()
-    i = 0
-    for group in groups:
-        out += group
-        i += len(group) + 1
-        if len(group) != 0xFE and i < n:
+        if code != 0xFF and i < n:
             out.append(0)
-    return bytes(out)
+    return out
 
 
 class Message:
@@ -311,6 +327,8 @@ class Ack(Message):
     status: int
 
     def __post_init__(self) -> None:
+        if type(self.acked_seq) is int and 0 <= self.acked_seq <= 0xFFFF and self.status in (0, 1):
+            return
         _check_range(Ack, "acked_seq", self.acked_seq, 0, 0xFFFF)
         _check_range(Ack, "status", self.status, ACK_OK, ACK_NO_SESSION)
 
@@ -341,6 +359,19 @@ class Telemetry(Message):
     applied_seq: int
 
     def __post_init__(self) -> None:
+        if (
+            _is_unit(self.v)
+            and _is_unit(self.phi)
+            and type(self.state) is int
+            and STATE_DRIVING <= self.state <= STATE_TTL_EXPIRED
+            and type(self.uptime_ms) is int
+            and 0 <= self.uptime_ms <= 0xFFFFFFFF
+            and all(type(x) is int for x in (self.fault_flags, self.battery_mv, self.applied_seq))
+            and 0 <= self.fault_flags <= 0xFF
+            and 0 <= self.battery_mv <= 0xFFFF
+            and 0 <= self.applied_seq <= 0xFFFF
+        ):
+            return  # the common case, checked in one expression (the parser's hot path)
         if not _is_unit(self.v) or not _is_unit(self.phi):
             raise FrameError(
                 "value",
@@ -430,17 +461,15 @@ def decode_frame(span: bytes) -> Frame:
         raise FrameError("oversize", f"frame of {n} bytes: expected at most {MAX_FRAME_BYTES}")
     if n < _MIN_FRAME_BYTES:
         raise FrameError("short", f"frame of {n} bytes: expected at least {_MIN_FRAME_BYTES}")
-    t0, t1, t2 = span[-3], span[-2], span[-1]
-    if not (t0 & 0x80 and t1 & 0x80 and t2 & 0xFC == 0x80):
-        raise FrameError(
-            "crc", f"CRC trailer {t0:02x} {t1:02x} {t2:02x}: expected 1xxxxxxx 1xxxxxxx 100000xx"
-        )
-    sent = (t0 & 0x7F) | ((t1 & 0x7F) << 7) | ((t2 & 0x03) << 14)
     stuffed = span[:-3]
-    computed = crc16(stuffed)
-    if computed != sent:
-        raise FrameError("crc", f"CRC mismatch: frame says {sent:#06x}, bytes give {computed:#06x}")
-    body = cobs_decode(stuffed)
+    crc = binascii.crc_hqx(stuffed, 0xFFFF)
+    if (
+        span[-3] != 0x80 | (crc & 0x7F)
+        or span[-2] != 0x80 | ((crc >> 7) & 0x7F)
+        or span[-1] != 0x80 | (crc >> 14)
+    ):
+        raise _crc_error(span[-3:], crc)
+    body = _unstuff(stuffed)
     if len(body) < 4:
         raise FrameError("short", f"body of {len(body)} bytes: expected a 4-byte header")
     if body[0] != PROTOCOL_VERSION:
@@ -457,6 +486,16 @@ def decode_frame(span: bytes) -> Frame:
         )
     values = layout.unpack(body)
     return Frame(seq=values[2], message=cls(*values[3:]))
+
+
+def _crc_error(trailer: bytes, computed: int) -> FrameError:
+    t0, t1, t2 = trailer
+    if not (t0 & 0x80 and t1 & 0x80 and t2 & 0xFC == 0x80):
+        return FrameError(
+            "crc", f"CRC trailer {t0:02x} {t1:02x} {t2:02x}: expected 1xxxxxxx 1xxxxxxx 100000xx"
+        )
+    sent = (t0 & 0x7F) | ((t1 & 0x7F) << 7) | ((t2 & 0x03) << 14)
+    return FrameError("crc", f"CRC mismatch: frame says {sent:#06x}, bytes give {computed:#06x}")
 
 
 class FrameDecoder:

@@ -35,6 +35,7 @@ class RawHost:
         self.port = serial.Serial(path, 115200, timeout=0.02, exclusive=True)
         self.decoder = FrameDecoder()
         self.seq = 0
+        self.history = []  # every frame received, matched or not
 
     def send(self, message) -> int:
         self.seq += 1
@@ -49,9 +50,14 @@ class RawHost:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             for frame in self.decoder.feed(self.port.read(4096)):
+                self.history.append(frame)
                 if predicate(frame):
                     return frame
         return None
+
+    def find(self, predicate):
+        """Return the first frame received so far satisfying ``predicate``, or None."""
+        return next((frame for frame in self.history if predicate(frame)), None)
 
     def hello(self, nonce: int = 0xC0FFEE) -> HelloReply:
         self.send(Hello(nonce))

@@ -130,8 +130,12 @@ def test_bad_frames_are_counted_and_never_applied(mcu, raw_host):
         "type": 1,
         "value": 1,
     }
-    tele = raw_host.receive(lambda f: isinstance(f.message, Telemetry) and f.message.fault_flags)
-    assert tele.message.fault_flags & 0x04  # RX_ERRORS reported
+
+    def rx_errors(frame):
+        return isinstance(frame.message, Telemetry) and frame.message.fault_flags & 0x04
+
+    tele = raw_host.find(rx_errors) or raw_host.receive(rx_errors)
+    assert tele is not None  # RX_ERRORS reported
     seq = raw_host.send(Drive(1, 1, 500))  # and it resynchronised
     assert raw_host.receive(_ack_of(seq)) is not None and mcu.applied() == (1, 1)
 
