@@ -44,6 +44,11 @@ __all__ = [
 
 #: Look-ahead of the kicker's pure pursuit along its kicking line.
 _LOOKAHEAD_M = 0.35
+#: The kicker is lined up within this heading error and lateral offset from its line.
+_ALIGN_RAD = 0.15
+_ALIGN_M = 0.2
+#: Heading tolerance while driving through the ball at the target.
+_AIM_RAD = 0.05
 
 FORWARD, FORWARD_LEFT, FORWARD_RIGHT, STOP, BACKWARD, BACKWARD_LEFT, BACKWARD_RIGHT = range(7)
 
@@ -140,15 +145,17 @@ class Kicker:
     """A hand-coded true-state kicker: gets behind the ball and pushes it at a target.
 
     It predicts where the rolling ball will be when it gets there (constant rolling
-    deceleration), drives to a point ``behind_m`` behind that spot on the target line, and
+    deceleration), drives onto the line from the target through that spot, and
     once it is behind the ball and lined up drives through the ball towards the target.
+    Until then it follows the line by pure pursuit, keeping its front off the ball.
 
     Args:
         target: ``"goal"`` (the goal-mouth centre: the shooter) or ``"other"`` (the other
             robot: the passer).
         speed_mps: The robot's top speed, for the interception time.
         decel_mps2: The ball's rolling deceleration, for its prediction.
-        behind_m: How far behind the ball the approach point lies.
+        contact_m: Distance from the robot's centre to the ball's centre when its front
+            touches the ball (half the robot's length plus the ball's radius).
         wait_after_kick: Stop while the ball rolls towards the target (a passer lets it
             arrive rolling instead of chasing it).
 
@@ -162,7 +169,7 @@ class Kicker:
         *,
         speed_mps: float = 0.6,
         decel_mps2: float = 0.15,
-        behind_m: float = 0.45,
+        contact_m: float = 0.325,
         wait_after_kick: bool = False,
     ) -> None:
         if target not in ("goal", "other"):
@@ -170,7 +177,7 @@ class Kicker:
         self.target = target
         self.speed_mps = speed_mps
         self.decel_mps2 = decel_mps2
-        self.behind_m = behind_m
+        self.contact_m = contact_m
         self.wait_after_kick = wait_after_kick
 
     def reset(self, seed: int | None = None) -> None:
@@ -189,7 +196,8 @@ class Kicker:
         """Return the next action of the approach-and-push controller."""
         pose, ball = truth["pose"], truth["ball"]
         if self.target == "goal":
-            tx, ty = truth["goal"]["x_m"], 0.0
+            # Aim behind the goal line, so a ball lying in the mouth is still pushed in.
+            tx, ty = truth["goal"]["x_m"] + truth["goal"]["depth_m"], 0.0
         else:
             if truth["other"] is None:
                 return STOP
@@ -205,16 +213,21 @@ class Kicker:
         lateral = wx * -ey + wy * ex
         if self.wait_after_kick and ball[2] * ex + ball[3] * ey > 0.25 and behind > 0:
             return STOP
-        if behind < 0.12:
-            # In front of or beside the ball: go round it on the near side, well clear.
+        heading_err = _wrap(math.atan2(ey, ex) - pose[2])
+        c = self.contact_m
+        if behind < 0.6 * c:
+            # Beside or in front of the ball: go round it on the near side, well clear.
             side = 1.0 if lateral >= 0 else -1.0
-            ax = bx - self.behind_m * ex + side * -ey * self.behind_m
-            ay = by - self.behind_m * ey + side * ex * self.behind_m
+            ax = bx - (c + 0.15) * ex + side * -ey * (c + 0.1)
+            ay = by - (c + 0.15) * ey + side * ex * (c + 0.1)
             return steer_to(pose, ax, ay)
-        # Pure pursuit along the line through the ball to the target: the carrot runs ahead of
-        # the robot but stays behind the ball while the robot is off the line.
-        carrot = max(behind - _LOOKAHEAD_M, 1.5 * abs(lateral) - 0.05, -0.3)
-        return steer_to(pose, bx - carrot * ex, by - carrot * ey, tolerance_rad=0.06)
+        if abs(heading_err) < _ALIGN_RAD and abs(lateral) < _ALIGN_M:
+            # Lined up: drive through the ball at the target.
+            return steer_to(pose, tx, ty, tolerance_rad=_AIM_RAD)
+        # Pure pursuit along the line through the ball to the target; the carrot runs ahead
+        # of the robot but keeps its front off the ball until it is lined up.
+        carrot = max(behind - _LOOKAHEAD_M, c + 1.5 * abs(lateral))
+        return steer_to(pose, bx - carrot * ex, by - carrot * ey, tolerance_rad=0.05)
 
 
 def _kicker(target: str, wait_after_kick: bool) -> Callable[[SimConfig], Behavior]:
@@ -223,6 +236,7 @@ def _kicker(target: str, wait_after_kick: bool) -> Callable[[SimConfig], Behavio
             target,
             speed_mps=config.robot.max_speed_mps,
             decel_mps2=config.ball.rolling_decel_mps2,
+            contact_m=config.robot.length_m / 2 + config.ball.radius_m,
             wait_after_kick=wait_after_kick,
         )
 
