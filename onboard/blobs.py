@@ -295,6 +295,7 @@ class BlobExtractor:
             a, b = b, a
         return np.array([ox + a[0], oy + a[1], ox + b[0], oy + b[1]])
 
+
 def _refined_polygon(blob: NDArray[np.uint8]) -> NDArray[np.float64]:
     """Return a blob's outline polygon with sub-pixel vertices, shape (K, 2).
 
