@@ -27,7 +27,8 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from cvarl.firmware_bridge.errors import LinkConfigError, MotorLinkError
+from cvarl.firmware_bridge.checks import check_int_fields
+from cvarl.firmware_bridge.errors import MotorLinkError
 from cvarl.firmware_bridge.protocol import (
     ACK_NO_SESSION,
     ACK_OK,
@@ -75,18 +76,17 @@ class EmulatorConfig:
     fw_minor: int = 0
 
     def __post_init__(self) -> None:
-        for name, low, high in (
-            ("deadman_ms", 10, 60000),
-            ("telemetry_interval_ms", 5, 60000),
-            ("battery_mv", 0, 0xFFFF),
-            ("fw_major", 0, 0xFF),
-            ("fw_minor", 0, 0xFF),
-        ):
-            value = getattr(self, name)
-            if type(value) is not int or not low <= value <= high:
-                raise LinkConfigError(
-                    f"emulator.{name}: expected an int in {low}..{high}, got {value!r}"
-                )
+        check_int_fields(
+            self,
+            "emulator",
+            (
+                ("deadman_ms", 10, 60000),
+                ("telemetry_interval_ms", 5, 60000),
+                ("battery_mv", 0, 0xFFFF),
+                ("fw_major", 0, 0xFF),
+                ("fw_minor", 0, 0xFF),
+            ),
+        )
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import serial
 
+from cvarl.firmware_bridge.checks import check_int_fields
 from cvarl.firmware_bridge.errors import LinkConfigError, MotorLinkError
 from cvarl.firmware_bridge.protocol import (
     ACK_NO_SESSION,
@@ -96,23 +97,19 @@ class LinkConfig:
             raise LinkConfigError(
                 f"link.control_hz: expected 0 < hz <= 1000, got {self.control_hz!r}"
             )
-        checks = [
-            ("baud", self.baud, 50, 4_000_000),
-            ("heartbeat_interval_ms", self.heartbeat_interval_ms, 1, 60_000),
-            ("ack_timeout_ms", self.ack_timeout_ms, 1, 60_000),
-            ("hello_timeout_ms", self.hello_timeout_ms, 1, 60_000),
-            ("reconnect_initial_ms", self.reconnect_initial_ms, 1, 60_000),
-            ("reconnect_max_ms", self.reconnect_max_ms, self.reconnect_initial_ms, 600_000),
-            ("write_timeout_ms", self.write_timeout_ms, 1, 60_000),
-            ("stop_timeout_ms", self.stop_timeout_ms, 0, 60_000),
+        bounds = [
+            ("baud", 50, 4_000_000),
+            ("heartbeat_interval_ms", 1, 60_000),
+            ("ack_timeout_ms", 1, 60_000),
+            ("hello_timeout_ms", 1, 60_000),
+            ("reconnect_initial_ms", 1, 60_000),
+            ("write_timeout_ms", 1, 60_000),
+            ("stop_timeout_ms", 0, 60_000),
         ]
         if self.ttl_ms is not None:
-            checks.append(("ttl_ms", self.ttl_ms, 1, MAX_TTL_MS))
-        for name, value, low, high in checks:
-            if type(value) is not int or not low <= value <= high:
-                raise LinkConfigError(
-                    f"link.{name}: expected an int in {low}..{high}, got {value!r}"
-                )
+            bounds.append(("ttl_ms", 1, MAX_TTL_MS))
+        check_int_fields(self, "link", bounds)
+        check_int_fields(self, "link", [("reconnect_max_ms", self.reconnect_initial_ms, 600_000)])
 
     @property
     def drive_ttl_ms(self) -> int:
@@ -427,6 +424,8 @@ class MotorLink:
         while not self._closing:
             now = time.monotonic()
             if not session.established and now >= hello_deadline:
+                self._poll(session, 0.0)  # read what already came before giving up
+            if not session.established and now >= hello_deadline:
                 raise _SessionEndedError(
                     f"no HELLO_REPLY on {cfg.port} within {cfg.hello_timeout_ms} ms "
                     f"(protocol version 1); check the baud rate ({cfg.baud}), the cable and "
@@ -447,6 +446,12 @@ class MotorLink:
 
     def _check_acks(self, session: _Session, now: float, ack_timeout_s: float) -> None:
         """End the session if the oldest un-ACKed frame is older than the ACK timeout."""
+        first_seq, first_s = next(iter(session.outstanding.items()))
+        if now - first_s < ack_timeout_s:
+            return
+        self._poll(session, 0.0)  # this thread may have been late: read what already came
+        if not session.outstanding:
+            return
         first_seq, first_s = next(iter(session.outstanding.items()))
         if now - first_s < ack_timeout_s:
             return
@@ -525,7 +530,11 @@ class MotorLink:
             with self._cond:
                 self._telemetry = message
                 self._telemetry_s = received_s
-        elif isinstance(message, HelloReply) and message.nonce == session.nonce:
+        elif (
+            isinstance(message, HelloReply)
+            and message.nonce == session.nonce
+            and not session.established
+        ):
             self._on_hello_reply(session, message, received_s)
 
     def _on_hello_reply(self, session: _Session, reply: HelloReply, received_s: float) -> None:
@@ -535,6 +544,7 @@ class MotorLink:
             self._connected = True
             self._fault = None
             self._mcu = reply
+            self._telemetry = None  # the last session's may be stale
             self._sessions += 1
             if self._pending is not None:
                 message, _, queued_s = self._pending

@@ -176,15 +176,19 @@ def _unstuff(data: bytes) -> bytearray:
         end = i + code
         if end >= n:
             if end > n:
-                raise FrameError(
-                    "cobs", f"COBS: code byte {code} at offset {i} points past the end ({n} bytes)"
-                )
+                raise _past_end(code, i, n)
             del out[0]
             return out
         if code == 0xFF:
             return _unstuff_with_full_blocks(data)
         out[end] = 0
         i = end
+
+
+def _past_end(code: int, offset: int, n: int) -> FrameError:
+    return FrameError(
+        "cobs", f"COBS: code byte {code} at offset {offset} points past the end ({n} bytes)"
+    )
 
 
 def _unstuff_with_full_blocks(data: bytes) -> bytearray:
@@ -195,9 +199,7 @@ def _unstuff_with_full_blocks(data: bytes) -> bytearray:
         code = data[i]
         end = i + code
         if end > n:
-            raise FrameError(
-                "cobs", f"COBS: code byte {code} at offset {i} points past the end ({n} bytes)"
-            )
+            raise _past_end(code, i, n)
         out += data[i + 1 : end]
         i = end
         if code != 0xFF and i < n:
