@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.onboard.blobs import BlobExtractor
-from cvarl.onboard.camera import Camera, CameraError, FrameGrabber
+from cvarl.onboard.camera import Camera, CameraError, FrameGrabber, StallDetector
 from cvarl.onboard.config import OnboardConfig
 from cvarl.onboard.models import ModelManager
 from cvarl.onboard.stream import Stream
@@ -175,9 +175,10 @@ class Agent:
         self._timing = _Timing(1.0 / cam.fps)
         self._telemetry_period_s = 1.0 / a.telemetry_hz
         self._next_telemetry_s = 0.0
-        self._last_frame_s = clock()
+        self._stall = StallDetector(cam.stall_timeout_ms)
+        self._stall.start(clock())
         self._frames_in_period = 0
-        self._period_start_s = self._last_frame_s
+        self._period_start_s = clock()
         self.seq = 0
         self.frames = 0
         self.mode = "stop"
@@ -226,14 +227,14 @@ class Agent:
         got = self._next_frame()
         now_s = self._clock()
         if got is None:
-            self.camera_ok = now_s - self._last_frame_s <= self._stall_s
+            self.camera_ok = not self._stall.stalled(now_s)
             if not self.camera_ok:
-                gap_ms = (now_s - self._last_frame_s) * 1000
+                gap_ms = self._stall.gap_s(now_s) * 1000
                 self._failsafe(f"camera: no frame for {gap_ms:.0f} ms", now_s)
             return None
         frame, t_s = got
         start_s = self._clock()
-        self._last_frame_s = start_s
+        self._stall.frame(start_s)
         self.camera_ok = True
         fault = self.motors.fault
         self.link_ok = fault is None

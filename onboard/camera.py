@@ -211,9 +211,13 @@ class StallDetector:
         """Start the clock (the first frame is due within the timeout)."""
         self._last_s = now_s
 
+    def gap_s(self, now_s: float) -> float:
+        """Return the seconds since the last good frame (or the start)."""
+        return float("inf") if self._last_s is None else now_s - self._last_s
+
     def stalled(self, now_s: float) -> bool:
         """Return True when the last good frame is older than the timeout."""
-        return self._last_s is None or now_s - self._last_s > self.timeout_s
+        return self.gap_s(now_s) > self.timeout_s
 
 
 class FrameGrabber:
