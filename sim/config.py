@@ -317,7 +317,7 @@ class CollectConfig:
     """Data collection for CVA identification (:func:`cvarl.sim.collect.collect`)."""
 
     #: An episode resets the world after this many steps (or on a goal or ball_out).
-    episode_steps: int = 300
+    episode_steps: int = 200
     #: The ball is re-launched after resting this many steps (keeps its dynamics excited).
     relaunch_after_rest_steps: int = 20
     #: Speed of a re-launch or of the ball at an episode start.
