@@ -43,19 +43,18 @@ def percentile(values: list[float], fraction: float) -> float:
     return ordered[min(len(ordered) - 1, int(fraction * len(ordered)))]
 
 
-def link_rtt_ms(samples: int, interval_s: float) -> list[float]:
-    """DRIVE -> ACK times in ms as MotorLink measures them, one DRIVE per interval."""
+def link_rtt_ms(samples: int, interval_s: float) -> tuple[float, float, int]:
+    """MotorLink's own DRIVE -> ACK median and p99 in ms over its last 1000 ACKs, and acks."""
     with Emulator() as mcu, MotorLink(LinkConfig(port=mcu.port_path)) as link:
         if not link.wait_connected(5.0):
             raise SystemExit(f"bench: the link did not connect: {link.fault}")
-        rtts = []
         for step in range(samples):
             link.drive(1, (step % 3) - 1)
             time.sleep(interval_s)
-            last = link.stats().rtt_ms_last
-            if last is not None:
-                rtts.append(last)
-        return rtts
+        stats = link.stats()
+        if stats.rtt_ms_median is None or stats.rtt_ms_p99 is None or stats.reconnects:
+            raise SystemExit(f"bench: the link lost its session: {stats}")
+        return stats.rtt_ms_median, stats.rtt_ms_p99, stats.acked
 
 
 def raw_rtt_ms(samples: int) -> list[float]:
@@ -109,21 +108,23 @@ def parser_frames_per_s(frames: int, repeats: int) -> tuple[float, float]:
 def main() -> None:
     """Measure and print the figures; with --json the last line is one JSON object."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--samples", type=int, default=1000, help="round trips to time")
+    parser.add_argument(
+        "--samples", type=int, default=1000, help="round trips to time (the link keeps 1000)"
+    )
     parser.add_argument("--interval-ms", type=float, default=5.0, help="time between DRIVEs")
     parser.add_argument("--parser-frames", type=int, default=60000)
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
     args = parser.parse_args()
 
-    link = link_rtt_ms(args.samples, args.interval_ms / 1000)
+    link_median, link_p99, acked = link_rtt_ms(args.samples, args.interval_ms / 1000)
     raw = raw_rtt_ms(args.samples)
     cpu_rate, wall_rate = parser_frames_per_s(args.parser_frames, repeats=5)
     drive_bytes = len(encode_frame(Drive(1, -1, 100), 7))
     ack_bytes = len(encode_frame(Ack(7, 0), 3))
     wire_ms = (drive_bytes + ack_bytes) * BITS_PER_BYTE / BAUD * 1000
     figures = {
-        "rtt_ms_median": round(statistics.median(link), 4),
-        "rtt_ms_p99": round(percentile(link, 0.99), 4),
+        "rtt_ms_median": round(link_median, 4),
+        "rtt_ms_p99": round(link_p99, 4),
         "parser_frames_per_s": round(cpu_rate),
         "parser_frames_per_wall_s": round(wall_rate),
         "raw_rtt_ms_median": round(statistics.median(raw), 4),
@@ -131,7 +132,7 @@ def main() -> None:
         "drive_frame_bytes": drive_bytes,
         "drive_wire_ms_115200": round(drive_bytes * BITS_PER_BYTE / BAUD * 1000, 3),
         "drive_ack_wire_ms_115200": round(wire_ms, 3),
-        "samples": len(link),
+        "samples": acked,
     }
     ratio = figures["rtt_ms_median"] / figures["raw_rtt_ms_median"]
     rows = [
