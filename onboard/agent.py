@@ -318,6 +318,7 @@ class Agent:
             spool_records=stats.records if stats else 0,
             spool_dropped_segments=stats.dropped_segments if stats else 0,
             rejected_messages=rejected,
+            spool_first_seq=self.stream.spool_first_seq if self.stream is not None else None,
         )
 
     def _maybe_telemetry(self, now_s: float) -> None:

@@ -100,6 +100,9 @@ class Stream:
         self.queue_drops = 0
         self.rejected = 0
         self.spool_stats: SpoolStats = spool.stats()
+        #: Lowest seq of the current boot still held, ``None`` when none.
+        self.spool_first_seq: int | None = None
+        self._boot: str | None = None
 
     def __repr__(self) -> str:
         return f"Stream({self.robot!r})"
@@ -236,11 +239,17 @@ class Stream:
                 self.spool.sync()
                 next_sync_s = now + _SYNC_INTERVAL_S
                 self._maybe_resend(now)
-                self.spool_stats = self.spool.stats()
+                self._refresh_stats()
         self.spool.sync()
+        self._refresh_stats()
+
+    def _refresh_stats(self) -> None:
         self.spool_stats = self.spool.stats()
+        if self._boot is not None:
+            self.spool_first_seq = self.spool.first_seq(self._boot)
 
     def _obs(self, boot: str, seq: int, payload: bytes) -> None:
+        self._boot = boot
         self.spool.append(boot, seq, payload)
         if self._obs_pub is not None:
             self._obs_pub.put(payload)
@@ -260,7 +269,7 @@ class Stream:
         if ack.seq > self.spool.acked(ack.boot):
             self.spool.ack(ack.boot, ack.seq)
             self._last_ack_progress_s = time.monotonic()
-            self.spool_stats = self.spool.stats()
+            self._refresh_stats()
 
     def _maybe_resend(self, now_s: float) -> None:
         pub = self._obs_pub

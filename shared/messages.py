@@ -283,6 +283,9 @@ class Telemetry(Message):
         spool_records: Records held in the spool, not yet acknowledged.
         spool_dropped_segments: Segments dropped because the spool was full, since boot.
         rejected_messages: Malformed messages received and rejected, since boot.
+        spool_first_seq: Lowest seq of this boot the spool still holds, ``None`` when it
+            holds none; seqs below it that the trainer lacks were dropped (spool full) and
+            will never come, so the trainer may move its contiguous ack past that gap.
     """
 
     TYPE: ClassVar[str] = "telemetry"
@@ -303,6 +306,7 @@ class Telemetry(Message):
         "spool_records": "int",
         "spool_dropped_segments": "int",
         "rejected_messages": "int",
+        "spool_first_seq": "int?",
     }
 
     robot: str
@@ -321,6 +325,7 @@ class Telemetry(Message):
     spool_records: int
     spool_dropped_segments: int
     rejected_messages: int
+    spool_first_seq: int | None = None
 
 
 @dataclass(frozen=True, kw_only=True)

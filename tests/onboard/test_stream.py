@@ -41,9 +41,9 @@ def obs_bytes(seq, boot="b1"):
     )
 
 
-def make_stream(tmp_path, keys, endpoint, **spool_kw):
+def make_stream(tmp_path, keys, endpoint, max_bytes=64 << 20, **spool_kw):
     store = ModelStore(tmp_path / "models", robot="r1", public_key=keys[1]).open()
-    spool = Spool(tmp_path / "spool", segment_records=100).open()
+    spool = Spool(tmp_path / "spool", segment_records=100, max_bytes=max_bytes).open()
     return Stream(
         robot="r1",
         zenoh_cfg=ZenohConfig(connect=(endpoint,), retry_s=0.2),
@@ -114,14 +114,25 @@ def test_spool_resends_after_outage_exactly_once(tmp_path, keys, router, client)
             stream.submit_obs("b1", seq, obs_bytes(seq))
         assert time.perf_counter() - start < 0.5  # submit never waits
         assert wait(lambda: stream.spool_stats.records == 1000, 10.0)
+        assert stream.spool_first_seq == 0
         trainer = Trainer(client)
         for seq in range(1000, 1100):  # live records while the trainer catches up
             stream.submit_obs("b1", seq, obs_bytes(seq))
         assert wait(lambda: trainer.ack() == 1099 and stream.spool_stats.records == 0, 20.0)
         assert trainer.seqs == set(range(1100))
         assert stream.spool.stats().segments == 0
-        assert stream.resent >= 1000
+        assert stream.resent >= 1000 and stream.spool_first_seq is None
         trainer.sub.undeclare()
+
+
+def test_full_spool_drops_oldest_and_reports_the_gap(tmp_path, keys):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # no router: nothing is ever acked
+    size = len(obs_bytes(0)) + 16
+    with make_stream(tmp_path, keys, endpoint, max_bytes=350 * size) as stream:
+        for seq in range(1000):
+            stream.submit_obs("b1", seq, obs_bytes(seq))
+        assert wait(lambda: stream.spool_first_seq == 700, 10.0)
+        assert stream.spool_stats.dropped_segments == 7 and stream.spool_stats.records == 300
 
 
 def test_model_queryable_status_push_rollback(tmp_path, keys, router, client):
