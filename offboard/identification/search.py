@@ -1,0 +1,350 @@
+"""Fitting a CVA model and choosing its lag l and order n (Uchibe et al. 1998, §2.2-2.3).
+
+:func:`fit_cva` identifies a model for one lag l: canonical analysis of the past against
+the future (Larimore's CVA by default), then for every order n <= min(l(m+q), kq) a
+least-squares fit of y(t) on [mu_1..n(t); u(t)] scored by an information criterion.
+The canonical variates are computed once per l; the order search regresses on their
+prefixes through one QR factorisation, so all n cost about as much as one.
+
+:func:`identify` runs the paper's §2.3 lag procedure: grow l from 1 and stop when the
+criterion no longer decreases. All lags are scored on one common set of samples (those
+with a full past of ``l_max`` steps), because criterion values over different samples do
+not compare. The paper also stops as soon as log|R| < 0 (``lag_rule="paper"``); that
+threshold depends on the units of y (pixels or metres move it), so the default rule
+(``lag_rule="aic"``) keeps only the criterion test, which is unit-free: on common samples,
+scaling y by a diagonal D shifts every log|R| by the same 2 log|D|.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.offboard.identification.canonical import CanonicalAnalysis, canonical_analysis
+from cvarl.offboard.identification.criteria import (
+    CRITERIA,
+    information_criterion,
+    parameter_count,
+)
+from cvarl.offboard.identification.model import CVAModel
+from cvarl.offboard.identification.windows import (
+    Record,
+    check_record,
+    past_matrix,
+    stack_rows,
+    window_mask,
+)
+from cvarl.shared.errors import IdentificationError
+
+__all__ = ["LAG_RULES", "VARIANTS", "IdentificationResult", "TableRow", "fit_cva", "identify"]
+
+VARIANTS = ("larimore", "plain")
+LAG_RULES = ("aic", "paper")
+
+
+@dataclass(frozen=True)
+class TableRow:
+    """One (l, n) pair tried by :func:`identify`."""
+
+    l: int
+    n: int
+    logdet_R: float
+    aic: float
+
+
+@dataclass(frozen=True)
+class IdentificationResult:
+    """The outcome of :func:`identify`.
+
+    Attributes:
+        model: The chosen model, refitted on every window usable for its lag.
+        table: Every (l, n, log|R|, criterion) pair tried, on the common samples.
+        n_samples: Number of common samples the table was scored on.
+        criterion: The information criterion used.
+        lag_rule: The rule that stopped the lag search.
+    """
+
+    model: CVAModel
+    table: tuple[TableRow, ...]
+    n_samples: int
+    criterion: str
+    lag_rule: str
+
+    def format_table(self, true_order: int | None = None) -> str:
+        """Return the table as text, the chosen pair marked with ``*``."""
+        head = f"{'l':>3} {'n':>3} {'log|R|':>10} {self.criterion.upper():>12}"
+        lines = [head + ("  true n" if true_order is not None else "")]
+        for row in self.table:
+            chosen = (row.l, row.n) == (self.model.l, self.model.n)
+            mark = " *" if chosen else "  "
+            line = f"{row.l:>3} {row.n:>3} {row.logdet_R:>10.4f} {row.aic:>12.2f}{mark}"
+            if true_order is not None and row.n == true_order:
+                line += "  <- true"
+            lines.append(line)
+        return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class _LagFit:
+    """The canonical analysis of one lag and the windows it used."""
+
+    l: int
+    k: int
+    analysis: CanonicalAnalysis
+    past: NDArray[np.float64]
+    n_max: int
+
+
+def _check_options(criterion: str, variant: str) -> None:
+    if criterion not in CRITERIA:
+        raise IdentificationError(f"criterion: expected one of {CRITERIA}, got {criterion!r}")
+    if variant not in VARIANTS:
+        raise IdentificationError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+
+
+def _analyse_lag(record: Record, l: int, k: int, variant: str) -> _LagFit:
+    """Run the canonical analysis for lag l and future horizon k on all usable windows."""
+    return _analyse_windows(record, l, k, variant, _window_rows(record, l, k))
+
+
+def _window_rows(record: Record, l: int, k: int) -> NDArray[np.intp]:
+    """Rows t whose window t-l .. t+k-1 is usable, checking there are enough of them."""
+    if l < 1 or k < 1:
+        raise IdentificationError(f"l and k: expected >= 1, got l={l}, k={k}")
+    rows = np.flatnonzero(window_mask(record, -l, k - 1))
+    need = 2 * (2 * (l * (record.m + record.q) + k * (record.q + record.m)) + 1)
+    if rows.size < need:
+        raise IdentificationError(
+            f"too few usable windows for l={l}, k={k}: got {rows.size}, need at least {need} "
+            f"(each window spans {l + k} consecutive visible rows of one episode); record "
+            f"more data or lower l and k"
+        )
+    return rows
+
+
+def _analyse_windows(
+    record: Record, l: int, k: int, variant: str, rows: NDArray[np.intp]
+) -> _LagFit:
+    past = past_matrix(record, rows, l)
+    future = stack_rows(record.y, rows, range(k))
+    future_u = stack_rows(record.u, rows, range(k)) if variant == "larimore" else None
+    analysis = canonical_analysis(past, future, future_u)
+    n_max = min(l * (record.m + record.q), k * record.q)
+    return _LagFit(l=l, k=k, analysis=analysis, past=past, n_max=n_max)
+
+
+def _regression_rows(record: Record, l: int) -> NDArray[np.intp]:
+    """Rows t whose rows t-l .. t are all visible in one episode (p(t) and y(t) exist)."""
+    return np.flatnonzero(window_mask(record, -l, 0))
+
+
+def _residual_sums(record: Record, fit: _LagFit, rows: NDArray[np.intp]) -> NDArray[np.float64]:
+    """Return sum of e e' for n = 1 .. n_max, regressing y(t) on [1; u(t); z_1..n(t)].
+
+    The canonical variates z come from ``fit``; the regression is fitted on ``rows``.
+    """
+    m, q = record.m, record.q
+    if rows.size <= 1 + m + fit.n_max + q:
+        raise IdentificationError(
+            f"too few samples to score orders up to {fit.n_max}: got {rows.size}, need more than "
+            f"{1 + m + fit.n_max + q}; record more data or lower l"
+        )
+    z = (past_matrix(record, rows, fit.l) - fit.analysis.p_mean) @ fit.analysis.J[: fit.n_max].T
+    X = np.column_stack([np.ones(rows.size), record.u[rows], z])
+    Q, _ = np.linalg.qr(X)
+    Y = record.y[rows]
+    G = Q.T @ Y
+    E = Y - Q @ G
+    # Residuals of the nested regressions, summed from the full one outwards (stable).
+    tail = np.zeros((q, q))
+    sums = np.empty((fit.n_max, q, q))
+    for n in range(fit.n_max, 0, -1):
+        sums[n - 1] = E.T @ E + tail
+        g = G[1 + m + n - 1]
+        tail = tail + np.outer(g, g)
+    return sums
+
+
+def _order_logdets(
+    record: Record, l: int, k: int, variant: str, rows: NDArray[np.intp]
+) -> NDArray[np.float64]:
+    """Return log|R(n)| for n = 1 .. n_max, the one-step residual covariance on ``rows``."""
+    fit = _analyse_lag(record, l, k, variant)
+    sign, logdet = np.linalg.slogdet(_residual_sums(record, fit, rows) / rows.size)
+    return np.where(sign > 0, logdet, -np.inf)
+
+
+def _criterion_values(
+    logdets: NDArray[np.float64], criterion: str, n_samples: int, m: int, q: int
+) -> dict[int, float]:
+    return {
+        n: information_criterion(criterion, n_samples, float(ld), parameter_count(n, m, q))
+        for n, ld in enumerate(logdets, start=1)
+    }
+
+
+def _build_model(
+    record: Record, fit: _LagFit, n: int, criterion: str, variant: str, aic: dict[int, float]
+) -> CVAModel:
+    """Whiten the first n canonical variates and fit the state-space matrices."""
+    m, q, l = record.m, record.q, fit.l
+    if not 1 <= n <= fit.n_max:
+        raise IdentificationError(
+            f"n={n}: expected 1 <= n <= min(l(m+q), kq) = {fit.n_max} for l={l}, k={fit.k}"
+        )
+    J_n = fit.analysis.J[:n]
+    z = (fit.past - fit.analysis.p_mean) @ J_n.T
+    # Lower-triangular whitening keeps the canonical order (a Gram-Schmidt of the variates)
+    # and makes E{mu mu^T} = I_n on the fitting windows; for plain CCA it is the identity.
+    L = np.linalg.cholesky(z.T @ z / z.shape[0])
+    U_n = np.linalg.solve(L, J_n)
+    rows = _regression_rows(record, l)
+    mu = (past_matrix(record, rows, l) - fit.analysis.p_mean) @ U_n.T
+    mu_next = (past_matrix(record, rows + 1, l) - fit.analysis.p_mean) @ U_n.T
+    X = np.column_stack([np.ones(rows.size), mu, record.u[rows]])
+    targets = np.column_stack([mu_next, record.y[rows]])
+    theta, *_ = np.linalg.lstsq(X, targets, rcond=None)
+    theta = theta.T
+    eps = record.y[rows] - X @ theta[n:].T
+    R = eps.T @ eps / rows.size
+    return CVAModel(
+        l=l,
+        k=fit.k,
+        n=n,
+        m=m,
+        q=q,
+        U_n=U_n,
+        p_mean=fit.analysis.p_mean,
+        A=theta[:n, 1 : 1 + n],
+        B=theta[:n, 1 + n :],
+        C=theta[n:, 1 : 1 + n],
+        D=theta[n:, 1 + n :],
+        c_mu=theta[:n, 0],
+        c_y=theta[n:, 0],
+        R=R,
+        logdet_R=float(np.linalg.slogdet(R)[1]),
+        aic=aic,
+        criterion=criterion,
+        canonical_correlations=fit.analysis.correlations,
+        variant=variant,
+        n_samples=int(rows.size),
+    )
+
+
+def fit_cva(
+    u: NDArray[np.floating],
+    y: NDArray[np.floating],
+    l: int = 2,
+    k: int | None = None,
+    n: int | None = None,
+    criterion: str = "aic",
+    episode: NDArray[np.integer] | None = None,
+    *,
+    variant: str = "larimore",
+) -> CVAModel:
+    """Identify a local predictive model of one object by canonical variate analysis.
+
+    Args:
+        u: Inputs, shape (N, m): motor commands, e.g. v, phi in {-1, 0, 1}.
+        y: Outputs, shape (N, q): image features in px; an all-NaN row marks "not visible".
+        l: Past horizon in samples (l >= 1).
+        k: Future horizon in samples; defaults to l.
+        n: State dimension; None chooses it by ``criterion`` over
+            1 <= n <= min(l(m+q), kq).
+        criterion: ``aic`` (the paper's, default), ``aicc`` or ``bic``.
+        episode: Optional episode ids, shape (N,); no window spans two episodes.
+        variant: ``larimore`` (default) removes the future inputs' effect from past and
+            future before the canonical analysis, as Larimore's CVA does; robots hold
+            actions over several frames, so past and future inputs correlate and plain
+            CCA takes that correlation for state and overestimates n. ``plain`` is the
+            paper's literal CCA of past and future.
+
+    Returns:
+        The identified :class:`CVAModel`; ``model.aic`` holds the criterion for every n,
+        scored on all rows with a full past.
+
+    Raises:
+        IdentificationError: On malformed data, too few usable windows, constant inputs
+            or outputs, or an unknown option.
+
+    References:
+        Larimore (1990), "Canonical variate analysis in identification, filtering, and
+        adaptive control"; Van Overschee & De Moor (1996), §3.3; Uchibe et al. (1998).
+    """
+    _check_options(criterion, variant)
+    record = check_record(u, y, episode)
+    k = l if k is None else k
+    fit = _analyse_lag(record, l, k, variant)
+    rows = _regression_rows(record, l)
+    values = _criterion_values(
+        _order_logdets(record, l, k, variant, rows), criterion, rows.size, record.m, record.q
+    )
+    chosen = min(values, key=values.__getitem__) if n is None else n
+    return _build_model(record, fit, chosen, criterion, variant, values)
+
+
+def identify(
+    u: NDArray[np.floating],
+    y: NDArray[np.floating],
+    l_max: int = 8,
+    criterion: str = "aic",
+    episode: NDArray[np.integer] | None = None,
+    *,
+    lag_rule: str = "aic",
+    variant: str = "larimore",
+    k: int | None = None,
+) -> IdentificationResult:
+    """Choose the lag l and order n of a CVA model by the paper's §2.3 procedure.
+
+    For l = 1, 2, ...: identify, take n*(l) = argmin criterion(n); stop when the
+    criterion at n*(l) is not lower than at l-1 (choose l-1), or at ``l_max``. With
+    ``lag_rule="paper"`` also stop as soon as log|R(n*)| < 0 (choose that l).
+
+    Args:
+        u: Inputs, shape (N, m).
+        y: Outputs, shape (N, q); all-NaN rows mark "not visible".
+        l_max: Largest lag tried.
+        criterion: ``aic``, ``aicc`` or ``bic``.
+        episode: Optional episode ids, shape (N,).
+        lag_rule: ``aic`` (default, unit-free) or ``paper`` (adds the log|R| < 0 stop).
+        variant: ``larimore`` (default) or ``plain``; see :func:`fit_cva`.
+        k: Future horizon for every l; defaults to k = l.
+
+    Returns:
+        The chosen model and the table of every (l, n) tried.
+
+    Raises:
+        IdentificationError: On malformed data, too little data for ``l_max``, or an
+            unknown option.
+    """
+    _check_options(criterion, variant)
+    if lag_rule not in LAG_RULES:
+        raise IdentificationError(f"lag_rule: expected one of {LAG_RULES}, got {lag_rule!r}")
+    if l_max < 1:
+        raise IdentificationError(f"l_max: expected >= 1, got {l_max}")
+    record = check_record(u, y, episode)
+    common = _regression_rows(record, l_max)
+    table: list[TableRow] = []
+    best: tuple[float, int, int] | None = None
+    for l in range(1, l_max + 1):
+        logdets = _order_logdets(record, l, l if k is None else k, variant, common)
+        values = _criterion_values(logdets, criterion, common.size, record.m, record.q)
+        table.extend(TableRow(l, n, float(logdets[n - 1]), values[n]) for n in values)
+        n_star = min(values, key=values.__getitem__)
+        if best is not None and values[n_star] >= best[0]:
+            break
+        best = (values[n_star], l, n_star)
+        if lag_rule == "paper" and logdets[n_star - 1] < 0:
+            break
+    assert best is not None  # the loop runs at least once: l_max >= 1
+    _, l_star, n_star = best
+    model = fit_cva(u, y, l_star, k, n_star, criterion, episode, variant=variant)
+    return IdentificationResult(
+        model=model,
+        table=tuple(table),
+        n_samples=int(common.size),
+        criterion=criterion,
+        lag_rule=lag_rule,
+    )
