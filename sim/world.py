@@ -57,6 +57,8 @@ OBJECTS: tuple[str, ...] = tuple(FEATURE_NAMES)
 _STOP = 3
 _WALL_RADIUS_M = 0.05
 _TOUCH_SLACK_M = 0.01
+#: The goal's sides and back are a net: they absorb most of the ball's speed.
+_NET_ELASTICITY = 0.1
 
 Pose = tuple[float, float, float]
 BallState = tuple[float, float, float, float]
@@ -197,10 +199,10 @@ class World:
         space.gravity = (0.0, 0.0)
         space.collision_slop = 0.001  # metres; pymunk's default 0.1 assumes pixels
         for a, b in self.field.walls:
-            self._add_wall(space, a, b, centre=(0.0, 0.0))
+            self._add_wall(space, a, b, centre=(0.0, 0.0), elasticity=1.0)
         goal_centre = (self.field.half_length_m + cfg.field.goal_depth_m / 2, 0.0)
         for a, b in self.field.goal_box:
-            self._add_wall(space, a, b, centre=goal_centre)
+            self._add_wall(space, a, b, centre=goal_centre, elasticity=_NET_ELASTICITY)
         bc = cfg.ball
         self._ball = pymunk.Body(bc.mass_kg, pymunk.moment_for_circle(bc.mass_kg, 0, bc.radius_m))
         self._ball.position = (ball[0], ball[1])
@@ -244,8 +246,12 @@ class World:
         b: tuple[float, float],
         *,
         centre: tuple[float, float],
+        elasticity: float,
     ) -> None:
-        """Add a wall whose inner face lies on the segment a-b (shifted away from ``centre``)."""
+        """Add a wall whose inner face lies on the segment a-b (shifted away from ``centre``).
+
+        The ball's restitution against it is ``elasticity`` times the ball's own.
+        """
         dx, dy = b[0] - a[0], b[1] - a[1]
         n = math.hypot(dx, dy)
         nx, ny = dy / n, -dx / n
@@ -259,7 +265,7 @@ class World:
             (b[0] + r * nx, b[1] + r * ny),
             r,
         )
-        seg.elasticity, seg.friction = 1.0, 0.5
+        seg.elasticity, seg.friction = elasticity, 0.5
         space.add(seg)
 
     def _require_reset(self) -> pymunk.Space:
