@@ -1,0 +1,109 @@
+"""Command-line subcommands of the offboard side: ``identify`` and ``demo``.
+
+Examples:
+    cvarl identify data.npz --l-max 8 --criterion aic
+    cvarl demo --order 4 --outputs 4 --seed 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from cvarl.offboard.cva import identify
+from cvarl.offboard.identification.criteria import CRITERIA
+from cvarl.offboard.identification.search import LAG_RULES, VARIANTS
+from cvarl.offboard.systems import held_random_inputs, random_system, simulate
+from cvarl.shared.errors import IdentificationError
+
+__all__ = ["register"]
+
+logger = logging.getLogger(__name__)
+
+
+def _add_identification_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--l-max", type=int, default=8, help="largest lag tried (default 8)")
+    parser.add_argument("--criterion", choices=CRITERIA, default="aic", help="order criterion")
+    parser.add_argument("--lag-rule", choices=LAG_RULES, default="aic", help="lag stop rule")
+    parser.add_argument("--variant", choices=VARIANTS, default="larimore", help="CVA variant")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the offboard subcommands to the ``cvarl`` parser."""
+    parser = subparsers.add_parser(
+        "identify",
+        help="identify a CVA model from recorded u, y",
+        description="Read arrays u (N, m), y (N, q) and optional episode (N,) from an .npz "
+        "file and print every (l, n, log|R|, criterion) tried, the chosen pair marked.",
+    )
+    parser.add_argument("data", type=Path, help=".npz file with arrays u, y [, episode]")
+    _add_identification_options(parser)
+    parser.set_defaults(handler=_identify)
+
+    demo = subparsers.add_parser(
+        "demo",
+        help="identify a generated system of known order and print the table",
+        description="Generate data from a random stable system of known order, driven by "
+        "held random commands in {-1, 0, 1}, identify it and print the table beside the "
+        "true order.",
+    )
+    demo.add_argument("--order", type=int, default=4, help="true order (default 4)")
+    demo.add_argument("--outputs", type=int, default=4, help="number of outputs q (default 4)")
+    demo.add_argument("--samples", type=int, default=5000, help="N (default 5000)")
+    demo.add_argument("--noise", type=float, default=0.02, help="noise/signal ratio")
+    demo.add_argument("--seed", type=int, default=1)
+    _add_identification_options(demo)
+    demo.set_defaults(handler=_demo, l_max=6)
+
+
+def _print_result(args: argparse.Namespace, u, y, episode, true_order: int | None) -> int:
+    result = identify(
+        u,
+        y,
+        l_max=args.l_max,
+        criterion=args.criterion,
+        episode=episode,
+        lag_rule=args.lag_rule,
+        variant=args.variant,
+    )
+    model = result.model
+    print(f"N = {len(u)}, m = {model.m}, q = {model.q}; scored on {result.n_samples} samples")
+    print(result.format_table(true_order))
+    print(f"chosen: l = {model.l}, n = {model.n}, log|R| = {model.logdet_R:.4f}")
+    if true_order is not None:
+        verdict = "recovered" if model.n == true_order else "missed"
+        print(f"true order {true_order}: {verdict}")
+    return 0
+
+
+def _load_record(path: Path) -> dict[str, np.ndarray]:
+    """Read the arrays of an .npz record, raising IdentificationError on a bad file."""
+    try:
+        with np.load(path) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError) as err:
+        raise IdentificationError(f"{path}: not a readable .npz file: {err}") from err
+    missing = {"u", "y"} - set(arrays)
+    if missing:
+        raise IdentificationError(
+            f"{path}: missing array(s) {sorted(missing)}; expected u (N, m), y (N, q) and "
+            f"optionally episode (N,), got {sorted(arrays)}"
+        )
+    return arrays
+
+
+def _identify(args: argparse.Namespace) -> int:
+    arrays = _load_record(args.data)
+    return _print_result(args, arrays["u"], arrays["y"], arrays.get("episode"), None)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    rng = np.random.default_rng(args.seed)
+    system = random_system(args.order, 2, args.outputs, rng)
+    u = held_random_inputs(args.samples, 2, rng)
+    y = simulate(system, u, rng, noise_ratio=args.noise)
+    print(f"system: order {args.order}, m = 2 inputs in {{-1, 0, 1}}, q = {args.outputs}")
+    return _print_result(args, u, y, None, args.order)
