@@ -1,0 +1,83 @@
+import math
+
+import gymnasium as gym
+import pytest
+
+import cvarl.sim  # noqa: F401
+from cvarl.shared.errors import ConfigError
+from cvarl.sim.behaviors import BEHAVIORS, MoveToBall, RandomHeld, make_behavior
+from cvarl.sim.world import World
+
+
+def score(name, episodes=500):
+    env = gym.make("cvarl/Shoot-v0")
+    policy = make_behavior(name)
+    goals = 0
+    for seed in range(episodes):
+        _, info = env.reset(seed=seed)
+        policy.reset(seed)
+        while True:
+            _, reward, term, trunc, info = env.step(policy.act(info))
+            if term or trunc:
+                break
+        goals += reward == 1.0
+    return goals / episodes
+
+
+def test_hand_coded_shooter_scores_at_least_95_percent_and_do_nothing_is_the_floor():
+    shooter, floor = score("shooter"), score("do_nothing", episodes=100)
+    print(f"\nshooter {shooter:.1%} on 500 default starts; do-nothing {floor:.1%} on 100")
+    assert shooter >= 0.95
+    assert floor < 0.2
+
+
+@pytest.mark.parametrize("name", sorted(BEHAVIORS))
+def test_every_behaviour_returns_valid_actions(name):
+    world = World(n_robots=2)
+    world.reset(robots=[(0.0, 0.0, 0.0), (1.5, 1.0, 3.0)], ball=(1.0, 0.2, 0.1, 0.0))
+    agent = make_behavior(name)
+    agent.reset(0)
+    for _ in range(100):
+        action = agent.act(world.truth(0))
+        assert 0 <= action < 7
+        world.step({0: action})
+
+
+def test_random_held_is_seeded_and_holds():
+    a, b = RandomHeld(hold_steps=(4, 4)), RandomHeld(hold_steps=(4, 4))
+    a.reset(11)
+    b.reset(11)
+    seq = [a.act() for _ in range(40)]
+    assert seq == [b.act() for _ in range(40)]
+    assert all(len(set(seq[i : i + 4])) == 1 for i in range(0, 40, 4))
+    with pytest.raises(ConfigError, match="hold_steps"):
+        RandomHeld(hold_steps=(0, 3))
+
+
+def test_move_to_ball_reaches_the_ball():
+    world = World(n_robots=1)
+    world.reset(robots=[(-2.0, -1.0, 1.5)], ball=(0.5, 0.5, 0.0, 0.0))
+    agent = MoveToBall()
+    touched = False
+    for _ in range(300):
+        touched |= 0 in world.step({0: agent.act(world.truth(0))}).touches
+    assert touched
+
+
+def test_passer_sends_the_ball_rolling_to_the_other_robot():
+    world = World(n_robots=2)
+    world.reset(robots=[(-2.0, 0.0, 0.0), (1.0, 0.0, math.pi)], ball=(-1.2, 0.3, 0.0, 0.0))
+    passer = make_behavior("passer")
+    arrived = None
+    for _ in range(600):
+        events = world.step({0: passer.act(world.truth(0))})
+        if 1 in events.touches:
+            arrived = world.ball_state()
+            break
+    assert arrived is not None
+    assert math.hypot(arrived[2], arrived[3]) > 0.05  # still rolling when it arrives
+
+
+def test_unknown_behaviour():
+    with pytest.raises(ConfigError, match="expected one of"):
+        make_behavior("dribbler")
