@@ -27,7 +27,7 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from cvarl.firmware_bridge.checks import check_int_fields
+from cvarl.firmware_bridge.config import EmulatorConfig
 from cvarl.firmware_bridge.errors import MotorLinkError
 from cvarl.firmware_bridge.protocol import (
     ACK_NO_SESSION,
@@ -55,38 +55,6 @@ from cvarl.firmware_bridge.wakeup import Wakeup
 __all__ = ["AppliedCommand", "Emulator", "EmulatorConfig", "EmulatorStats"]
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True, kw_only=True)
-class EmulatorConfig:
-    """Settings of the emulated MCU.
-
-    Attributes:
-        deadman_ms: Stop when no valid DRIVE or HEARTBEAT arrived for this long.
-        telemetry_interval_ms: Period of TELEMETRY while a session is open.
-        battery_mv: Battery voltage reported in TELEMETRY.
-        fw_major: Firmware major version reported in HELLO_REPLY.
-        fw_minor: Firmware minor version reported in HELLO_REPLY.
-    """
-
-    deadman_ms: int = 250
-    telemetry_interval_ms: int = 50
-    battery_mv: int = 12000
-    fw_major: int = 1
-    fw_minor: int = 0
-
-    def __post_init__(self) -> None:
-        check_int_fields(
-            self,
-            "emulator",
-            (
-                ("deadman_ms", 10, 60000),
-                ("telemetry_interval_ms", 5, 60000),
-                ("battery_mv", 0, 0xFFFF),
-                ("fw_major", 0, 0xFF),
-                ("fw_minor", 0, 0xFF),
-            ),
-        )
 
 
 @dataclass(frozen=True)

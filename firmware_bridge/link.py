@@ -21,23 +21,20 @@ Example:
 from __future__ import annotations
 
 import logging
-import math
 import random
 import select
 import statistics
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
 
 import serial
 
-from cvarl.firmware_bridge.checks import check_int_fields
-from cvarl.firmware_bridge.errors import LinkConfigError, MotorLinkError
+from cvarl.firmware_bridge.config import LinkConfig
+from cvarl.firmware_bridge.errors import MotorLinkError
 from cvarl.firmware_bridge.protocol import (
     ACK_NO_SESSION,
     FAULT_FLAG_NAMES,
-    MAX_TTL_MS,
     STATE_DEADMAN,
     Ack,
     Drive,
@@ -51,115 +48,23 @@ from cvarl.firmware_bridge.protocol import (
     Telemetry,
     encode_frame,
 )
+from cvarl.firmware_bridge.stats import LinkStats
 from cvarl.firmware_bridge.wakeup import Wakeup
 
 __all__ = ["LinkConfig", "LinkStats", "MotorLink"]
 
 logger = logging.getLogger(__name__)
 
-_TTL_PERIODS = 3  # default DRIVE TTL: this many control periods
-
-
-@dataclass(frozen=True, kw_only=True)
-class LinkConfig:
-    """Settings of the host side of the motor link.
-
-    Attributes:
-        port: Serial device path (prefer /dev/serial/by-id/...), or a pty / symlink.
-        baud: Baud rate.
-        control_hz: The caller's control rate; sets the default DRIVE TTL.
-        ttl_ms: Time-to-live of each DRIVE; None means 3 control periods (100 ms at 30 Hz).
-        heartbeat_interval_ms: Send HEARTBEAT when nothing was sent for this long.
-        ack_timeout_ms: Declare the link lost when a frame stays unacknowledged this long.
-        hello_timeout_ms: Give up a connect attempt when HELLO_REPLY takes longer.
-        reconnect_initial_ms: First delay before reconnecting; doubles per failed try.
-        reconnect_max_ms: Longest delay between reconnect attempts.
-        write_timeout_ms: pyserial write timeout.
-        stop_timeout_ms: On close, wait this long for the STOP's ACK.
-    """
-
-    port: str = "/dev/ttyACM0"
-    baud: int = 115200
-    control_hz: float = 30.0
-    ttl_ms: int | None = None
-    heartbeat_interval_ms: int = 100
-    ack_timeout_ms: int = 300
-    hello_timeout_ms: int = 300
-    reconnect_initial_ms: int = 50
-    reconnect_max_ms: int = 1000
-    write_timeout_ms: int = 50
-    stop_timeout_ms: int = 200
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.port, str) or not self.port:
-            raise LinkConfigError(f"link.port: expected a device path, got {self.port!r}")
-        if type(self.control_hz) not in (int, float) or not 0 < self.control_hz <= 1000:
-            raise LinkConfigError(
-                f"link.control_hz: expected 0 < hz <= 1000, got {self.control_hz!r}"
-            )
-        bounds = [
-            ("baud", 50, 4_000_000),
-            ("heartbeat_interval_ms", 1, 60_000),
-            ("ack_timeout_ms", 1, 60_000),
-            ("hello_timeout_ms", 1, 60_000),
-            ("reconnect_initial_ms", 1, 60_000),
-            ("write_timeout_ms", 1, 60_000),
-            ("stop_timeout_ms", 0, 60_000),
-        ]
-        if self.ttl_ms is not None:
-            bounds.append(("ttl_ms", 1, MAX_TTL_MS))
-        check_int_fields(self, "link", bounds)
-        check_int_fields(self, "link", [("reconnect_max_ms", self.reconnect_initial_ms, 600_000)])
-
-    @property
-    def drive_ttl_ms(self) -> int:
-        """The TTL ``drive()`` sends by default, in ms."""
-        if self.ttl_ms is not None:
-            return self.ttl_ms
-        return min(MAX_TTL_MS, math.ceil(_TTL_PERIODS * 1000 / self.control_hz))
-
-
-@dataclass(frozen=True)
-class LinkStats:
-    """A snapshot of the link's counters.
-
-    Attributes:
-        connected: A session with the MCU is open.
-        frames_sent: Frames written (HELLO, DRIVE, HEARTBEAT, STOP).
-        drives_sent: DRIVE frames written.
-        heartbeats_sent: HEARTBEAT frames written.
-        acked: ACKs matched to a frame sent.
-        frames_received: Valid frames decoded from the MCU.
-        crc_errors: Spans dropped for a bad CRC.
-        resyncs: Spans dropped for any reason (the decoder resynchronised).
-        rx_rejected: Spans dropped, by reason.
-        reconnects: Sessions opened after the first one.
-        ack_timeouts: Sessions ended because an ACK did not come.
-        drives_superseded: Commands replaced by a newer one before they were sent.
-        drives_dropped: Commands given while disconnected and stale when it came back.
-        rtt_ms_last: Last send-to-ACK time in ms (None before any).
-        rtt_ms_median: Median over the last 1000 ACKs.
-        rtt_ms_p99: 99th percentile over the last 1000 ACKs.
-        telemetry_age_ms: Time since the last TELEMETRY in ms (None before any).
-    """
-
-    connected: bool
-    frames_sent: int
-    drives_sent: int
-    heartbeats_sent: int
-    acked: int
-    frames_received: int
-    crc_errors: int
-    resyncs: int
-    rx_rejected: dict[str, int]
-    reconnects: int
-    ack_timeouts: int
-    drives_superseded: int
-    drives_dropped: int
-    rtt_ms_last: float | None
-    rtt_ms_median: float | None
-    rtt_ms_p99: float | None
-    telemetry_age_ms: float | None
+_COUNTERS = (
+    "frames_sent",
+    "drives_sent",
+    "heartbeats_sent",
+    "acked",
+    "frames_received",
+    "ack_timeouts",
+    "drives_superseded",
+    "drives_dropped",
+)
 
 
 class _SessionEndedError(Exception):
@@ -192,19 +97,7 @@ class MotorLink:
         self._mcu: HelloReply | None = None
         self._sessions = 0
         self._rtts_ms: deque[float] = deque(maxlen=1000)
-        self._counts = dict.fromkeys(
-            (
-                "frames_sent",
-                "drives_sent",
-                "heartbeats_sent",
-                "acked",
-                "frames_received",
-                "ack_timeouts",
-                "drives_superseded",
-                "drives_dropped",
-            ),
-            0,
-        )
+        self._counts = dict.fromkeys(_COUNTERS, 0)
         self._decoder = FrameDecoder()  # used by the I/O thread only
         self._rx_rejected = self._decoder.rejected()
 

@@ -17,10 +17,7 @@ Example:
     >>> decode_frame(frame[:-1])
     Frame(seq=7, message=Drive(v=1, phi=-1, ttl_ms=100))
 
-References:
-    S. Cheshire and M. Baker, "Consistent Overhead Byte Stuffing", IEEE/ACM Trans.
-    Networking 7(2), 1999. The CRC parameters follow the Williams model as catalogued in
-    Greg Cook's "Catalogue of parametrised CRC algorithms" (CRC-16/IBM-3740).
+COBS and the CRC live in ``framing`` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -31,6 +28,7 @@ from dataclasses import dataclass, fields
 from typing import ClassVar
 
 from cvarl.firmware_bridge.errors import FrameError
+from cvarl.firmware_bridge.framing import CRC_CHECK_VALUE, cobs_decode, cobs_encode, crc16, unstuff
 
 __all__ = [
     "ACK_NO_SESSION",
@@ -71,8 +69,6 @@ PROTOCOL_VERSION = 1
 MAX_FRAME_BYTES = 64
 #: Longest time-to-live a DRIVE may carry.
 MAX_TTL_MS = 1000
-#: CRC-16/IBM-3740 of the ASCII bytes "123456789".
-CRC_CHECK_VALUE = 0x29B1
 
 ACK_OK = 0
 ACK_NO_SESSION = 1
@@ -102,109 +98,6 @@ FRAME_ERROR_REASONS = ("short", "oversize", "crc", "cobs", "version", "type", "l
 _HEADER = "<BBH"
 _TRAILER_BYTES = 3
 _MIN_FRAME_BYTES = 1 + 4 + _TRAILER_BYTES  # shortest body (header only) is 4 bytes
-
-
-def crc16(data: bytes) -> int:
-    """Return the CRC-16/IBM-3740 of ``data``.
-
-    Parameters (Williams model): width 16, poly 0x1021, init 0xFFFF, refin false, refout
-    false, xorout 0x0000, check 0x29B1, residue 0x0000. ``binascii.crc_hqx`` computes
-    exactly this register update in C.
-
-    Args:
-        data: The bytes to check.
-
-    Returns:
-        The CRC, 0..0xFFFF.
-    """
-    return binascii.crc_hqx(data, 0xFFFF)
-
-
-def cobs_encode(data: bytes) -> bytes:
-    """Stuff ``data`` by Consistent Overhead Byte Stuffing (Cheshire and Baker, 1999).
-
-    Args:
-        data: Any bytes.
-
-    Returns:
-        The stuffed bytes, free of 0x00, without the delimiter; one byte longer than
-        ``data`` for inputs under 254 bytes.
-    """
-    out = bytearray()
-    pieces = bytes(data).split(b"\x00")
-    last = len(pieces) - 1
-    for index, piece in enumerate(pieces):
-        start = 0
-        while len(piece) - start >= 254:
-            out.append(0xFF)
-            out += piece[start : start + 254]
-            start += 254
-        rest = piece[start:]
-        if index == last and not rest and piece:
-            break  # a final full block needs no empty group after it
-        out.append(len(rest) + 1)
-        out += rest
-    return bytes(out)
-
-
-def cobs_decode(data: bytes) -> bytes:
-    """Undo :func:`cobs_encode`, strictly.
-
-    Args:
-        data: Stuffed bytes without the delimiter.
-
-    Returns:
-        The original bytes.
-
-    Raises:
-        FrameError: With reason ``"cobs"`` if ``data`` is empty, holds a 0x00, or a code
-            byte points past its end.
-    """
-    return bytes(_unstuff(data))
-
-
-def _unstuff(data: bytes) -> bytearray:
-    # Fast path: the output is ``data`` without its first byte, with each later code byte
-    # turned into the 0x00 it stands for. A 0xFF code (no implied zero) takes the general path.
-    n = len(data)
-    if n == 0 or 0 in data:
-        raise FrameError("cobs", f"COBS: {n} stuffed bytes empty or holding 0x00")
-    out = bytearray(data)
-    i = 0
-    while True:
-        code = data[i]
-        end = i + code
-        if end >= n:
-            if end > n:
-                raise _past_end(code, i, n)
-            del out[0]
-            return out
-        if code == 0xFF:
-            return _unstuff_with_full_blocks(data)
-        out[end] = 0
-        i = end
-
-
-def _past_end(code: int, offset: int, n: int) -> FrameError:
-    return FrameError(
-        "cobs", f"COBS: code byte {code} at offset {offset} points past the end ({n} bytes)"
-    )
-
-
-def _unstuff_with_full_blocks(data: bytes) -> bytearray:
-    out = bytearray()
-    n = len(data)
-    i = 0
-    while i < n:
-        code = data[i]
-        end = i + code
-        if end > n:
-            raise _past_end(code, i, n)
-        out += data[i + 1 : end]
-        i = end
-        if code != 0xFF and i < n:
-            out.append(0)
-    return out
 
 
 class Message:
@@ -471,7 +364,7 @@ def decode_frame(span: bytes) -> Frame:
         or span[-1] != 0x80 | (crc >> 14)
     ):
         raise _crc_error(span[-3:], crc)
-    body = _unstuff(stuffed)
+    body = unstuff(stuffed)
     if len(body) < 4:
         raise FrameError("short", f"body of {len(body)} bytes: expected a 4-byte header")
     if body[0] != PROTOCOL_VERSION:
