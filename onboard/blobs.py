@@ -26,7 +26,7 @@ about 15 px at the image border can still lose its tip by more than 3 px.
 
 Speed (../shared/PITFALLS.md measured 7 ms for the naive 640 x 480 pipeline): the frame is
 first thresholded at a coarse scale (``detect_scale``); each object's full-resolution work
-is done only in the region of interest around its coarse blob.
+is done only in the region of interest around its largest coarse blob.
 """
 
 from __future__ import annotations
@@ -209,11 +209,13 @@ class BlobExtractor:
     def _coarse_roi(
         self, small_hsv: NDArray[np.uint8], color: ColorConfig, s: int
     ) -> tuple[int, int, int, int] | None:
-        """Return the full-size (x0, y0, x1, y1) around all the coarse blob pixels, or None."""
+        """Return the full-size (x0, y0, x1, y1) around the largest coarse blob, or None."""
         mask = hsv_mask(small_hsv, color)
-        x, y, w, h = cv2.boundingRect(mask)
-        if w == 0:
+        count, _labels, stats, _c = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if count <= 1:
             return None
+        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        x, y, w, h = (int(v) for v in stats[best, :4])
         pad = 2 * s
         return (
             max(x * s - pad, 0),
@@ -235,6 +237,8 @@ class BlobExtractor:
         kernel = self._kernels.get(name)
         if kernel is not None:
             mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+        if color.kind != "ball":
+            return self._by_outline(mask, name, color, x0, y0)
         count, labels, stats, _centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if count <= 1:
             return self._nan[name]
@@ -243,15 +247,27 @@ class BlobExtractor:
             return self._nan[name]
         bx, by, bw, bh = (int(v) for v in stats[best, :4])
         blob = (labels[by : by + bh, bx : bx + bw] == best).astype(np.uint8)
-        ox, oy = x0 + bx, y0 + by
-        kind = color.kind
-        if kind == "ball":
-            return self._ball(blob, ox, oy)
-        if kind == "goal":
-            return self._goal(blob, ox, oy)
-        if kind == "line":
-            return self._line(blob, ox, oy)
-        return np.array([ox + (bw - 1) / 2.0, float(bw), float(bh)])
+        return self._ball(blob, x0 + bx, y0 + by)
+
+    def _by_outline(
+        self, mask: NDArray[np.uint8], name: str, color: ColorConfig, x0: int, y0: int
+    ) -> NDArray[np.float64]:
+        """Goal, line and robot features from the largest outer contour (no label image)."""
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        if not contours:
+            return self._nan[name]
+        # Pixel count of a blob ~ its outline polygon's area + half its perimeter.
+        areas = [cv2.contourArea(c) + 0.5 * len(c) for c in contours]
+        best = int(np.argmax(areas))
+        if areas[best] < color.min_area_px:
+            return self._nan[name]
+        contour = contours[best].reshape(-1, 2)
+        if color.kind == "goal":
+            return self._goal(contour, x0, y0)
+        if color.kind == "line":
+            return self._line(contour, x0, y0)
+        bx, _by, bw, bh = cv2.boundingRect(contour)
+        return np.array([x0 + bx + (bw - 1) / 2.0, float(bw), float(bh)])
 
     def _outline(self, blob: NDArray[np.uint8]) -> NDArray[np.float64]:
         contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -275,29 +291,35 @@ class BlobExtractor:
         m = cv2.moments(blob, binaryImage=True)
         return np.array([ox + m["m10"] / m["m00"], oy + m["m01"] / m["m00"]])
 
-    def _goal(self, blob: NDArray[np.uint8], ox: int, oy: int) -> NDArray[np.float64]:
-        pts = _refined_polygon(blob)
+    def _goal(self, contour: NDArray[np.int32], ox: int, oy: int) -> NDArray[np.float64]:
+        pts = _refined_polygon(contour)
         s, d = pts[:, 0] + pts[:, 1], pts[:, 0] - pts[:, 1]
         ul, br = pts[np.argmin(s)], pts[np.argmax(s)]
         bl, ur = pts[np.argmin(d)], pts[np.argmax(d)]
         return np.concatenate((ul, bl, ur, br)) + np.tile((ox, oy), 4)
 
-    def _line(self, blob: NDArray[np.uint8], ox: int, oy: int) -> NDArray[np.float64]:
-        m = cv2.moments(blob, binaryImage=True)
-        cx, cy = m["m10"] / m["m00"], m["m01"] / m["m00"]
-        angle = 0.5 * np.arctan2(2.0 * m["mu11"], m["mu20"] - m["mu02"])
+    def _line(self, contour: NDArray[np.int32], ox: int, oy: int) -> NDArray[np.float64]:
+        pts = contour.astype(np.float64)
+        m = cv2.moments(contour)
+        if m["m00"] <= 0:  # a 1-px thin outline has no area: use its points' moments
+            centre = pts.mean(axis=0)
+            cov = np.cov((pts - centre).T)
+            mu20, mu02, mu11 = cov[0, 0], cov[1, 1], cov[0, 1]
+        else:
+            centre = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+            mu20, mu02, mu11 = m["mu20"], m["mu02"], m["mu11"]
+        angle = 0.5 * np.arctan2(2.0 * mu11, mu20 - mu02)
         axis = np.array([np.cos(angle), np.sin(angle)])
-        pts = self._outline(blob)
-        t = (pts - (cx, cy)) @ axis
-        a = np.array([cx, cy]) + axis * t.min()
-        b = np.array([cx, cy]) + axis * t.max()
+        t = (pts - centre) @ axis
+        a = centre + axis * t.min()
+        b = centre + axis * t.max()
         if a[0] > b[0]:
             a, b = b, a
         return np.array([ox + a[0], oy + a[1], ox + b[0], oy + b[1]])
 
 
-def _refined_polygon(blob: NDArray[np.uint8]) -> NDArray[np.float64]:
-    """Return a blob's outline polygon with sub-pixel vertices, shape (K, 2).
+def _refined_polygon(contour: NDArray[np.int32]) -> NDArray[np.float64]:
+    """Return a blob's outline (its boundary pixels, (N, 2)) as sub-pixel vertices (K, 2).
 
     The outline is simplified (Douglas-Peucker, 1 px); a line is fitted to the boundary
     pixels of each side, moved out by half a pixel (boundary pixel centres lie inside the
@@ -305,8 +327,6 @@ def _refined_polygon(blob: NDArray[np.uint8]) -> NDArray[np.float64]:
     off is thereby restored. A vertex whose sides are near parallel or whose intersection
     lands far from the raster vertex keeps the raster vertex, moved out by half a pixel.
     """
-    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    contour = max(contours, key=len).reshape(-1, 2)
     pts = contour.astype(np.float64)
     centre = pts.mean(axis=0)
     approx = cv2.approxPolyDP(contour.reshape(-1, 1, 2), 1.0, True).reshape(-1, 2)
