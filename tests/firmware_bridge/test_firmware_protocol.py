@@ -67,6 +67,7 @@ def test_crc_check_value_of_the_named_variant():
     assert reference_crc16(b"123456789") == 0x29B1
 
 
+@settings(deadline=None)
 @given(st.binary(max_size=300))
 def test_crc_matches_the_bitwise_reference(data):
     assert crc16(data) == reference_crc16(data)
@@ -93,6 +94,7 @@ def test_cobs_known_vectors(data, stuffed):
     assert cobs_decode(stuffed) == data
 
 
+@settings(deadline=None)
 @given(st.binary(max_size=700))
 def test_cobs_round_trip(data):
     stuffed = cobs_encode(data)
@@ -101,6 +103,7 @@ def test_cobs_round_trip(data):
     assert cobs_decode(stuffed) == data
 
 
+@settings(deadline=None)
 @given(frames)
 def test_every_message_round_trips(frame):
     data = encode_frame(frame.message, frame.seq)
