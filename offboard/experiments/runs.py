@@ -1,0 +1,110 @@
+"""Run folders and parallel work with a progress bar, shared by the experiments.
+
+A run folder holds ``config.json`` (every setting and the seed), ``results.json`` (every
+figure) and the PNG plots of one experiment run.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+from tqdm import tqdm
+
+__all__ = ["default_processes", "parallel_map", "prepare_run_folder", "to_jsonable", "write_json"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def to_jsonable(value: Any) -> Any:
+    """Return ``value`` with numpy scalars and arrays turned into plain JSON types."""
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: Path, value: Any) -> None:
+    """Write ``value`` as indented JSON, atomically (temp file, then rename)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(to_jsonable(value), indent=2) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def prepare_run_folder(out: Path, experiment: str, config: Mapping[str, Any]) -> Path:
+    """Create the run folder and write its ``config.json``.
+
+    Args:
+        out: The folder (created with parents if missing).
+        experiment: The experiment's name, e.g. ``table2``.
+        config: Every setting of the run, the seed included.
+
+    Returns:
+        The folder.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(
+        out / "config.json",
+        {
+            "experiment": experiment,
+            "config": dict(config),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "python": sys.version.split()[0],
+            "machine": platform.machine(),
+            "cpus": os.cpu_count(),
+        },
+    )
+    return out
+
+
+def default_processes() -> int:
+    """Return the worker count: every core this process may use."""
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+def parallel_map(
+    fn: Callable[[T], R], tasks: Sequence[T] | Iterable[T], *, processes: int, desc: str
+) -> list[R]:
+    """Map ``fn`` over ``tasks`` in worker processes, in order, with a progress bar.
+
+    Args:
+        fn: A picklable function of one task.
+        tasks: The tasks.
+        processes: Worker count; 1 runs in this process (easier to debug and profile).
+        desc: The progress bar's label.
+
+    Returns:
+        The results in task order.
+    """
+    items = list(tasks)
+    bar = tqdm(total=len(items), desc=desc, file=sys.stderr, disable=None)
+    results: list[R] = []
+    try:
+        if processes <= 1:
+            for item in items:
+                results.append(fn(item))
+                bar.update()
+            return results
+        with multiprocessing.get_context("fork").Pool(processes) as pool:
+            for result in pool.imap(fn, items):
+                results.append(result)
+                bar.update()
+        return results
+    finally:
+        bar.close()
