@@ -1,0 +1,111 @@
+"""The ``cvarl sim`` commands: collect identification data, render a frame, score a policy.
+
+Examples:
+    cvarl sim collect --steps 20000 --seed 0 --other move_to_ball --out runs/ball.npz
+    cvarl sim render --env cvarl/Pass-v0 --seed 3 --out frame.png
+    cvarl sim score --env cvarl/Shoot-v0 --policy shooter --episodes 500
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import cv2
+import gymnasium as gym
+import numpy as np
+
+import cvarl.sim  # noqa: F401  (registers the envs)
+from cvarl.shared.config import load_toml
+from cvarl.shared.errors import ConfigError
+from cvarl.sim.behaviors import BEHAVIORS, make_behavior
+from cvarl.sim.collect import collect
+from cvarl.sim.config import SimConfig
+
+__all__ = ["register"]
+
+logger = logging.getLogger(__name__)
+
+ENV_IDS = ("cvarl/Shoot-v0", "cvarl/Pass-v0")
+
+
+def _config(args: argparse.Namespace) -> SimConfig:
+    return load_toml(args.config, SimConfig) if args.config else SimConfig()
+
+
+def _collect(args: argparse.Namespace) -> int:
+    other = None if args.other == "none" else args.other
+    data = collect(
+        args.steps, seed=args.seed, other=other, hold_steps=tuple(args.hold), config=_config(args)
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    data.save(args.out)
+    seen = ", ".join(f"{k} {100 * (~np.isnan(v[:, 0])).mean():.0f}%" for k, v in data.y.items())
+    print(f"{args.out}: {args.steps} rows, {data.episode[-1] + 1} episodes; visible: {seen}")
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    env = gym.make(args.env, config=_config(args), render_mode="rgb_array")
+    env.reset(seed=args.seed)
+    for _ in range(args.steps):
+        env.step(3)
+    if not cv2.imwrite(str(args.out), env.render()):
+        raise ConfigError(f"--out {args.out}: OpenCV could not write it; use a .png path")
+    print(f"{args.out}: {args.env} seed {args.seed}, the learner's camera")
+    return 0
+
+
+def _score(args: argparse.Namespace) -> int:
+    config = _config(args)
+    env = gym.make(args.env, config=config)
+    policy = make_behavior(args.policy, config)
+    events: dict[str, int] = {}
+    total = 0.0
+    for seed in range(args.seed, args.seed + args.episodes):
+        _, info = env.reset(seed=seed, options={"difficulty": args.difficulty})
+        policy.reset(seed)
+        while True:
+            _, reward, term, trunc, info = env.step(policy.act(info))
+            total += float(reward)
+            if term or trunc:
+                break
+        events[str(info["event"])] = events.get(str(info["event"]), 0) + 1
+    print(f"{args.policy} on {args.env}, {args.episodes} episodes, difficulty {args.difficulty}")
+    for event, count in sorted(events.items()):
+        print(f"  {event:<10}{count:>6}  {100 * count / args.episodes:5.1f}%")
+    print(f"  mean return {total / args.episodes:.3f}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``cvarl sim collect|render|score`` to the ``cvarl`` parser."""
+    sim = subparsers.add_parser("sim", help="the simulated soccer world")
+    sim_sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
+
+    def add(name: str, help_text: str) -> argparse.ArgumentParser:
+        parser = sim_sub.add_parser(name, help=help_text)
+        parser.add_argument("-c", "--config", type=Path, help="a SimConfig TOML file")
+        parser.add_argument("--seed", type=int, default=0)
+        return parser
+
+    p = add("collect", "record (u, y) of a learner exploring with held random actions")
+    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--other", default="random_walk", choices=[*sorted(BEHAVIORS), "none"])
+    p.add_argument("--hold", type=int, nargs=2, default=(3, 15), metavar=("LO", "HI"))
+    p.add_argument("--out", type=Path, required=True, help="the .npz file to write")
+    p.set_defaults(handler=_collect)
+
+    p = add("render", "write the learner's camera frame (PNG) of an env's start")
+    p.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS)
+    p.add_argument("--steps", type=int, default=0, help="stop steps before rendering")
+    p.add_argument("--out", type=Path, required=True)
+    p.set_defaults(handler=_render)
+
+    p = add("score", "score a scripted policy on an env's seeded starts")
+    p.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS)
+    p.add_argument("--policy", default="shooter", choices=sorted(BEHAVIORS))
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--difficulty", type=float, default=1.0)
+    p.set_defaults(handler=_score)
