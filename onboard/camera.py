@@ -5,9 +5,10 @@ Every camera has ``open()``/``close()``, is a context manager, and ``read()`` re
 the source's own clock) or raises :class:`CameraError`. :class:`StallDetector` turns the
 time since the last good frame into a camera-health flag.
 
-- :class:`OpenCVCamera`: a device index (``"0"``) or a video file, through ``cv2.VideoCapture``.
+- :class:`OpenCVCamera`: a device index (``"0"``) or a video file, through
+  ``cv2.VideoCapture``; a file is played at ``camera.fps``.
 - :class:`FolderCamera`: a folder of PNG/JPEG images, read in name order and looped
-  (recorded frames replayed through the real pipeline).
+  (recorded frames replayed through the real pipeline), at ``camera.fps``.
 - :class:`SourceCamera`: any object with ``read() -> (frame_bgr, t_s)``, for example the
   simulator's ``SimFrameSource``.
 
@@ -65,9 +66,13 @@ class Camera:
         config: Size and rate.
     """
 
+    #: Recorded sources (files, folders) are paced at ``config.fps``; devices pace themselves.
+    paced = False
+
     def __init__(self, config: CameraConfig) -> None:
         self.config = config
         self._open = False
+        self._next_s = 0.0
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config.source!r})"
@@ -99,6 +104,8 @@ class Camera:
         """
         if not self._open:
             raise CameraError(f"{self}: read on a closed camera; call open() first")
+        if self.paced:
+            self._pace()
         frame, t_s = self._read_frame()
         size = (self.config.width_px, self.config.height_px)
         if frame.ndim == 2:
@@ -106,6 +113,13 @@ class Camera:
         if (frame.shape[1], frame.shape[0]) != size:
             frame = cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
         return frame, t_s
+
+    def _pace(self) -> None:
+        now = time.monotonic()
+        if self._next_s > now:
+            time.sleep(self._next_s - now)
+            now = self._next_s
+        self._next_s = max(self._next_s + 1.0 / self.config.fps, now)
 
     def _open_device(self) -> None:
         """Open the underlying device."""
@@ -128,6 +142,7 @@ class OpenCVCamera(Camera):
             raise CameraError(
                 f"{self}: cannot open; check the device index or path (ls /dev/video*)"
             )
+        self.paced = not isinstance(target, int)
         if isinstance(target, int):
             self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.config.width_px)
             self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.config.height_px)
@@ -144,7 +159,9 @@ class OpenCVCamera(Camera):
 
 
 class FolderCamera(Camera):
-    """A folder of images read in name order, looped forever."""
+    """A folder of images read in name order, looped forever, at ``config.fps``."""
+
+    paced = True
 
     def _open_device(self) -> None:
         folder = Path(self.config.source)

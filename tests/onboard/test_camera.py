@@ -106,3 +106,12 @@ def test_stall_detector():
     assert not stall.stalled(10.4) and stall.stalled(10.6)
     stall.frame(10.6)
     assert not stall.stalled(11.0) and stall.gap_s(11.0) == pytest.approx(0.4)
+
+
+def test_recorded_sources_play_at_the_configured_rate(tmp_path):
+    cv2.imwrite(str(tmp_path / "a.png"), frames(1)[0])
+    with FolderCamera(CameraConfig(source=str(tmp_path), fps=50.0)) as camera:
+        start = time.monotonic()
+        for _ in range(11):
+            camera.read()
+        assert 0.18 < time.monotonic() - start < 0.6  # 10 periods of 20 ms
