@@ -139,6 +139,8 @@ class Camera:
         self._st, self._ct = math.sin(config.tilt_down_rad), math.cos(config.tilt_down_rad)
         self._near = config.near_m
         self._offset, self._height = config.offset_m, config.height_m
+        ul, bl, ur, br = field.goal_corners
+        self._goal_loop = (ul, bl, br, ur)
         self.set_pose(0.0, 0.0, 0.0)
 
     def set_pose(self, x_m: float, y_m: float, heading_rad: float) -> None:
@@ -257,17 +259,30 @@ class Camera:
 
     def goal(self) -> tuple[float, ...] | None:
         """Return the goal's (x_ul, y_ul, x_bl, y_bl, x_ur, y_ur, x_br, y_br), or ``None``."""
-        ul, bl, ur, br = self.field.goal_corners
-        poly = self.image_polygon((ul, bl, br, ur))
+        cam = [self.to_camera(*p) for p in self._goal_loop]
+        near = self._near
+        if all(p[2] < near for p in cam):
+            return None
+        poly = self._clip_image(self._clip_near(cam), 0.0)
         if len(poly) < 3:
             return None
-        s_min = min(poly, key=lambda p: p[0] + p[1])
-        s_max = max(poly, key=lambda p: p[0] + p[1])
-        d_min = min(poly, key=lambda p: p[0] - p[1])
-        d_max = max(poly, key=lambda p: p[0] - p[1])
-        if s_max[0] + s_max[1] - s_min[0] - s_min[1] <= 0:
+        # Extremes along the diagonals, as a blob extractor reads corners off a mask.
+        s_lo = s_hi = d_lo = d_hi = poly[0]
+        s_min = s_max = poly[0][0] + poly[0][1]
+        d_min = d_max = poly[0][0] - poly[0][1]
+        for p in poly:
+            s, d = p[0] + p[1], p[0] - p[1]
+            if s < s_min:
+                s_min, s_lo = s, p
+            elif s > s_max:
+                s_max, s_hi = s, p
+            if d < d_min:
+                d_min, d_lo = d, p
+            elif d > d_max:
+                d_max, d_hi = d, p
+        if s_max <= s_min:
             return None
-        return (*s_min, *d_min, *d_max, *s_max)
+        return (s_lo[0], s_lo[1], d_lo[0], d_lo[1], d_hi[0], d_hi[1], s_hi[0], s_hi[1])
 
     def line(self) -> tuple[float, float, float, float] | None:
         """Return the observed line's visible end points (x_l, y_l, x_r, y_r), or ``None``."""

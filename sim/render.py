@@ -28,7 +28,7 @@ from cvarl.sim.camera import COLORS_BGR, Camera
 if TYPE_CHECKING:
     from cvarl.sim.world import World
 
-__all__ = ["SimFrameSource", "render_frame"]
+__all__ = ["SimFrameSource", "blank_frame", "render_frame"]
 
 _SHIFT = 4
 _SCALE = 1 << _SHIFT
@@ -42,11 +42,20 @@ def _fill(img: NDArray[np.uint8], poly: Sequence[tuple[float, float]], color: tu
         cv2.fillPoly(img, [pts], color, cv2.LINE_8, _SHIFT)
 
 
+def blank_frame(camera: Camera) -> NDArray[np.uint8]:
+    """Return a frame of the camera's size filled with the sky colour."""
+    cfg = camera.config
+    img = np.empty((cfg.height_px, cfg.width_px, 3), dtype=np.uint8)
+    img[:] = COLORS_BGR["sky"]
+    return img
+
+
 def render_frame(
     camera: Camera,
     *,
     ball: tuple[float, float, float],
     robots: Sequence[tuple[float, float, float, float, float, float]] = (),
+    background: NDArray[np.uint8] | None = None,
 ) -> NDArray[np.uint8]:
     """Render the camera's view of the field, the ball and some robots.
 
@@ -54,13 +63,14 @@ def render_frame(
         camera: A posed camera (:meth:`Camera.set_pose` already called).
         ball: (x_m, y_m, radius_m) of the ball.
         robots: Boxes (x_m, y_m, heading_rad, half_length_m, half_width_m, height_m) to draw.
+        background: A :func:`blank_frame` to start from (copied, not changed); filling a
+            frame with a colour costs more than copying one, so callers keep one.
 
     Returns:
         A BGR uint8 image of shape (height_px, width_px, 3).
     """
-    cfg, field = camera.config, camera.field
-    img = np.empty((cfg.height_px, cfg.width_px, 3), dtype=np.uint8)
-    img[:] = COLORS_BGR["sky"]
+    field = camera.field
+    img = (background if background is not None else blank_frame(camera)).copy()
     _fill(
         img,
         camera.image_polygon([(x, y, 0.0) for x, y in field.boundary], _PAD_PX),

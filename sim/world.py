@@ -47,7 +47,7 @@ from cvarl.shared.features import FEATURE_NAMES
 from cvarl.sim.camera import Camera
 from cvarl.sim.config import CameraConfig, SimConfig
 from cvarl.sim.field import Field
-from cvarl.sim.render import render_frame
+from cvarl.sim.render import blank_frame, render_frame
 
 __all__ = ["OBJECTS", "StepEvents", "World"]
 
@@ -136,6 +136,7 @@ class World:
         ]
         self.field = Field(config.field)
         self.cameras = [Camera(c, self.field) for c in camera_configs]
+        self._backgrounds = [blank_frame(cam) for cam in self.cameras]
         r = config.robot
         self._half_l, self._half_w, self._height = r.length_m / 2, r.width_m / 2, r.height_m
         self._dt = 1.0 / config.physics.control_hz
@@ -530,7 +531,9 @@ class World:
         ids = [i for i in range(self.n_robots) if i != robot_id] if other_ids is None else other_ids
         boxes = [(*self.robot_pose(i), self._half_l, self._half_w, self._height) for i in ids]
         bx, by = self._ball_xy
-        return render_frame(cam, ball=(bx, by, self._radius), robots=boxes)
+        return render_frame(
+            cam, ball=(bx, by, self._radius), robots=boxes, background=self._backgrounds[robot_id]
+        )
 
 
 _NAN_ROWS = {name: (math.nan,) * len(names) for name, names in FEATURE_NAMES.items()}
