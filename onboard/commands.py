@@ -125,8 +125,6 @@ def main_calibrate(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.image}: not an image OpenCV can read")
     blobs = load_config(args.calibrate_config).blobs if args.calibrate_config else BlobsConfig()
     colors = blobs.colors()
-    for name, path in write_masks(image, colors, args.out).items():
-        print(f"{name}: mask written to {path}")
     samples: dict[str, list[tuple[int, int, int, int]]] = {}
     for text in args.sample:
         name, box = parse_sample(text)
@@ -135,6 +133,8 @@ def main_calibrate(args: argparse.Namespace) -> int:
                 f"--sample {text!r}: unknown object; expected one of {sorted(colors)}"
             )
         samples.setdefault(name, []).append(box)
+    for name, path in write_masks(image, colors, args.out).items():
+        print(f"{name}: mask written to {path}")
     suggested = dict(colors)
     for name, boxes in samples.items():
         suggested[name] = suggest_color(image, colors[name].kind, boxes)

@@ -79,7 +79,11 @@ def test_calibrate_cli_writes_masks(tmp_path, capsys):
     mask = cv2.imread(str(out / "ball_suggested_mask.png"), cv2.IMREAD_GRAYSCALE)
     assert mask[240, 320] == 255 and mask[10, 10] == 0
     assert (out / "goal_mask.png").exists()
-    assert main(["onboard", "calibrate", str(image), "--sample", "cat:1,1"]) == 2
+    other = tmp_path / "other"
+    assert (
+        main(["onboard", "calibrate", str(image), "--sample", "cat:1,1", "--out", str(other)]) == 2
+    )
+    assert not other.exists()  # bad samples are refused before anything is written
 
 
 @pytest.mark.zenoh
