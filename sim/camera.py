@@ -326,16 +326,23 @@ class Camera:
         b = (u0 + hi * du, v0 + hi * dv)
         return (*a, *b) if a[0] <= b[0] else (*b, *a)
 
-    def box_polygon(
+    def _box_corners(
         self, x_m: float, y_m: float, heading_rad: float, half_l: float, half_w: float, h: float
-    ) -> list[Point2]:
-        """Return the image outline of a box on the floor, clipped to the image (may be empty)."""
+    ) -> list[Point3]:
         s, c = math.sin(heading_rad), math.cos(heading_rad)
         base = [
             (x_m + c * a - s * b, y_m + s * a + c * b)
             for a, b in ((half_l, half_w), (half_l, -half_w), (-half_l, -half_w), (-half_l, half_w))
         ]
-        cam = [self.to_camera(px, py, z) for z in (0.0, h) for px, py in base]
+        return [self.to_camera(px, py, z) for z in (0.0, h) for px, py in base]
+
+    def box_polygon(
+        self, x_m: float, y_m: float, heading_rad: float, half_l: float, half_w: float, h: float
+    ) -> list[Point2]:
+        """Return the image outline of a box on the floor, clipped to the image (may be empty)."""
+        return self._box_outline(self._box_corners(x_m, y_m, heading_rad, half_l, half_w, h))
+
+    def _box_outline(self, cam: list[Point3]) -> list[Point2]:
         near = self._near
         fx, fy, cx, cy = self.fx, self.fy, self.cx, self.cy
         pts = [(cx + fx * r / f, cy + fy * d / f) for r, d, f in cam if f >= near]
@@ -359,7 +366,22 @@ class Camera:
         self, x_m: float, y_m: float, heading_rad: float, half_l: float, half_w: float, h: float
     ) -> tuple[float, float, float] | None:
         """Return another robot's (x_c, width, height) of its visible body, or ``None``."""
-        poly = self.box_polygon(x_m, y_m, heading_rad, half_l, half_w, h)
+        cam = self._box_corners(x_m, y_m, heading_rad, half_l, half_w, h)
+        near = self._near
+        if all(p[2] < near for p in cam):
+            return None
+        if all(p[2] >= near for p in cam):
+            # Fast path: all corners in front; the outline's box is the corners' box.
+            fx, fy, cx, cy = self.fx, self.fy, self.cx, self.cy
+            us = [cx + fx * r / f for r, _, f in cam]
+            vs = [cy + fy * d / f for _, d, f in cam]
+            u0, u1, v0, v1 = min(us), max(us), min(vs), max(vs)
+            if u1 < self.x_min or u0 > self.x_max or v1 < self.y_min or v0 > self.y_max:
+                return None
+            inside = u0 >= self.x_min and u1 <= self.x_max and v0 >= self.y_min and v1 <= self.y_max
+            if inside:
+                return ((u0 + u1) / 2, u1 - u0, v1 - v0)
+        poly = self._box_outline(cam)
         if len(poly) < 3:
             return None
         us = [p[0] for p in poly]
