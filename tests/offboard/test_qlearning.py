@@ -1,0 +1,95 @@
+import numpy as np
+import pytest
+
+from cvarl.offboard.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
+from cvarl.shared.errors import ConfigError
+
+GAMMA = 0.9
+
+
+def _chain_step(state, action, rng):
+    # A 3-state chain: action 0 moves right (reaching state 2 pays 1 and ends), action 1
+    # stays; in state 1, action 0 slips back to state 0 with probability 0.2.
+    if action == 1:
+        return state, 0.0, False
+    if state == 1 and rng.random() < 0.2:
+        return 0, 0.0, False
+    if state == 1:
+        return 2, 1.0, True
+    return state + 1, 0.0, False
+
+
+def _optimal_q():
+    # Bellman optimality solved by hand: V1 = 0.8 + 0.2 * 0.9 V0, V0 = 0.9 V1.
+    v1 = 0.8 / (1 - 0.2 * GAMMA * GAMMA)
+    v0 = GAMMA * v1
+    return np.array([[GAMMA * v1, GAMMA * v0], [0.8 + 0.2 * GAMMA * v0, GAMMA * v1]])
+
+
+def _x(state):
+    return np.array([state])
+
+
+def test_online_q_learning_converges_to_the_optimal_values():
+    rng = np.random.default_rng(0)
+    cfg = LearnerConfig(
+        n_features=2, n_actions=2, gamma=GAMMA, alpha=1.0, alpha_decay=0.7, epsilon=1.0
+    )
+    agent = SparseQ(cfg, rng)
+    for _ in range(3000):
+        state, done = 0, False
+        while not done:
+            action, greedy = agent.choose(_x(state))
+            nxt, reward, done = _chain_step(state, action, rng)
+            agent.update(_x(state), action, reward, 1, None if done else _x(nxt), greedy=greedy)
+            state = nxt
+    np.testing.assert_allclose(agent.table([_x(0), _x(1)]), _optimal_q(), atol=0.02)
+
+
+def test_offline_sweeps_over_logged_transitions_converge_too():
+    rng = np.random.default_rng(1)
+    logged = []
+    for _ in range(400):
+        state, done = 0, False
+        while not done:
+            action = int(rng.integers(2))
+            nxt, reward, done = _chain_step(state, action, rng)
+            logged.append(Transition(_x(state), action, reward, 1, _x(nxt), done))
+            state = nxt
+    cfg = LearnerConfig(n_features=2, n_actions=2, gamma=GAMMA, alpha=0.02)
+    agent = SparseQ(cfg, rng)
+    learn_offline(agent, logged, sweeps=60)
+    np.testing.assert_allclose(agent.table([_x(0), _x(1)]), _optimal_q(), atol=0.03)
+
+
+def test_held_action_discounts_by_its_duration():
+    cfg = LearnerConfig(n_features=2, n_actions=1, gamma=0.5, alpha=1.0)
+    agent = SparseQ(cfg, np.random.default_rng(0))
+    agent.W[1, 0] = 8.0
+    agent.update(_x(0), 0, 0.25, 3, _x(1), greedy=True)
+    assert agent.values(_x(0))[0] == pytest.approx(0.25 + 0.5**3 * 8.0)
+
+
+def test_traces_spread_the_td_error_and_an_exploratory_action_cuts_them():
+    cfg = LearnerConfig(n_features=3, n_actions=1, gamma=1.0, alpha=1.0, trace_lambda=0.5)
+    agent = SparseQ(cfg, np.random.default_rng(0))
+    agent.update(_x(0), 0, 0.0, 1, _x(1), greedy=True)
+    agent.update(_x(1), 0, 1.0, 1, None, greedy=True)
+    assert agent.values(_x(1))[0] == pytest.approx(1.0)
+    assert agent.values(_x(0))[0] == pytest.approx(0.5)
+    agent.update(_x(2), 0, 0.0, 1, _x(0), greedy=False)
+    agent.update(_x(0), 0, 0.0, 1, None, greedy=True)
+    assert agent.values(_x(2))[0] == pytest.approx(0.5)  # no trace survived the cut
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"gamma": 1.5}, r"learner\.gamma: expected in \[0, 1\], got 1\.5"),
+        ({"alpha": 0.0}, r"learner\.alpha: expected in \(0, 1\]"),
+        ({"n_features": 0}, r"learner\.n_features / n_actions: expected >= 1"),
+    ],
+)
+def test_bad_settings_are_rejected(kwargs, message):
+    with pytest.raises(ConfigError, match=message):
+        LearnerConfig(**{"n_features": 4, **kwargs})
