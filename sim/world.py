@@ -33,8 +33,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from types import MappingProxyType
+from typing import NamedTuple
 
 import numpy as np
 import pymunk
@@ -64,8 +64,7 @@ Pose = tuple[float, float, float]
 BallState = tuple[float, float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class StepEvents:
+class StepEvents(NamedTuple):
     """What happened during one control step.
 
     Attributes:
@@ -131,6 +130,7 @@ class World:
                 f"got {len(camera_configs)}"
             )
         self.n_robots = n_robots
+        self._ids = frozenset(range(n_robots))
         self._default_other = [
             next((i for i in range(n_robots) if i != rid), None) for rid in range(n_robots)
         ]
@@ -209,6 +209,7 @@ class World:
         self._ball.position = (ball[0], ball[1])
         self._ball.velocity = (ball[2], ball[3])
         self._ball_xy = (float(ball[0]), float(ball[1]))
+        self._ball_state = (float(ball[0]), float(ball[1]), float(ball[2]), float(ball[3]))
         shape = pymunk.Circle(self._ball, bc.radius_m)
         shape.elasticity, shape.friction = bc.elasticity, bc.friction
         space.add(self._ball, shape)
@@ -290,14 +291,15 @@ class World:
         """
         self._require_reset()
         dt, motion, ptrs, n = self._dt, self._motion, self._robot_ptrs, self.n_robots
-        for rid, action in commands.items():
-            if not 0 <= rid < n:
-                raise IndexError(f"commands: robot id {rid}: expected 0..{n - 1}")
-            if not 0 <= action < len(motion):
-                raise IndexError(f"commands[{rid}]: action {action}: expected 0..6")
+        if not self._ids.issuperset(commands):
+            bad = sorted(set(commands) - self._ids)
+            raise IndexError(f"commands: robot id {bad[0]}: expected 0..{n - 1}")
         prev = self._poses
         for rid in range(n):
-            speed, yaw = motion[commands.get(rid, _STOP)]
+            action = commands.get(rid, _STOP)
+            if not 0 <= action < 7:
+                raise IndexError(f"commands[{rid}]: action {action}: expected 0..6")
+            speed, yaw = motion[action]
             mid = prev[rid][2] + 0.5 * yaw * dt
             _cp.cpBodySetVelocity(ptrs[rid], (speed * math.cos(mid), speed * math.sin(mid)))
             _cp.cpBodySetAngularVelocity(ptrs[rid], yaw)
@@ -371,10 +373,11 @@ class World:
         if speed > 0.0:
             left = speed - self._decel_step
             if left <= self._rest_speed:
-                _cp.cpBodySetVelocity(ptr, (0.0, 0.0))
+                vx = vy = 0.0
             else:
                 k = left / speed
-                _cp.cpBodySetVelocity(ptr, (vx * k, vy * k))
+                vx, vy = vx * k, vy * k
+            _cp.cpBodySetVelocity(ptr, (vx, vy))
         _cp.cpBodySetAngularVelocity(ptr, 0.0)
         goal = False
         if not self._scored and field.scored(x, y, r):
@@ -384,10 +387,12 @@ class World:
             if not field.inside(x, y, r - _WALL_RADIUS_M):
                 # Squeezed through by a kinematic robot: put it back against the wall.
                 x, y = field.clamp_inside(x, y, r)
+                vx = vy = 0.0
                 _cp.cpBodySetPosition(ptr, (x, y))
                 _cp.cpBodySetVelocity(ptr, (0.0, 0.0))
             ball_out = self._ball_out_on_wall and field.touches_wall(x, y, r)
         self._ball_xy = (x, y)
+        self._ball_state = (x, y, vx, vy)
         touches = tuple(rid for rid in range(self.n_robots) if self._touching(rid, x, y))
         self.steps += 1
         return StepEvents(
@@ -416,9 +421,7 @@ class World:
     def ball_state(self) -> BallState:
         """Return the ball's (x_m, y_m, vx_mps, vy_mps)."""
         self._require_reset()
-        p = _cp.cpBodyGetPosition(self._ball_ptr)
-        v = _cp.cpBodyGetVelocity(self._ball_ptr)
-        return (p.x, p.y, v.x, v.y)
+        return self._ball_state
 
     def set_ball(self, state: BallState) -> None:
         """Move the ball and set its velocity (a re-launch or a referee's placement)."""
@@ -426,6 +429,7 @@ class World:
         _cp.cpBodySetPosition(self._ball_ptr, (state[0], state[1]))
         _cp.cpBodySetVelocity(self._ball_ptr, (state[2], state[3]))
         self._ball_xy = (state[0], state[1])
+        self._ball_state = (float(state[0]), float(state[1]), float(state[2]), float(state[3]))
         self._scored = self.field.scored(state[0], state[1], self._radius)
 
     def default_other(self, robot_id: int) -> int | None:
@@ -443,11 +447,12 @@ class World:
             ``{"pose": (x, y, heading), "ball": (x, y, vx, vy), "other": pose or None,
             "goal": {x_m, y_left_m, y_right_m, height_m, depth_m}, "step": int}``.
         """
-        other = self.default_other(robot_id) if other_id is None else other_id
+        self._require_reset()
+        other = self._default_other[robot_id] if other_id is None else other_id
         return {
-            "pose": self.robot_pose(robot_id),
-            "ball": self.ball_state(),
-            "other": None if other is None else self.robot_pose(other),
+            "pose": self._poses[robot_id],
+            "ball": self._ball_state,
+            "other": None if other is None else self._poses[other],
             "goal": self.goal_truth,
             "step": self.steps,
         }
