@@ -127,35 +127,32 @@ def collect(
     agent = make_behavior(other, config) if other else None
     cc = config.collect
 
-    u = np.empty((n_steps, 2))
-    actions = np.empty(n_steps, dtype=np.int64)
-    y = {name: np.full((n_steps, len(FEATURE_NAMES[name])), np.nan) for name in objects}
-    episode = np.empty(n_steps, dtype=np.int64)
-    truth = {"pose": np.empty((n_steps, 3)), "ball": np.empty((n_steps, 4))}
-    truth["other"] = np.full((n_steps, 3), np.nan)
+    seen: dict[str, list[tuple[float, ...] | None]] = {name: [] for name in objects}
+    actions: list[int] = []
+    episode: list[int] = []
+    poses: list[tuple[float, float, float]] = []
+    balls: list[tuple[float, float, float, float]] = []
+    others: list[tuple[float, float, float]] = []
 
     episode_id, t_episode, at_rest = -1, cc.episode_steps, 0
-    for t in range(n_steps):
+    for _ in range(n_steps):
         if t_episode >= cc.episode_steps:
             episode_id += 1
             t_episode, at_rest = 0, 0
             _start(world, rng, config, two=agent is not None)
             if agent is not None:
                 agent.reset(int(rng.integers(2**31 - 1)))
-        feats = world.observe_tuples(0, objects)
-        for name, value in feats.items():
-            if value is not None:
-                y[name][t] = value
-        truth["pose"][t] = world.robot_pose(0)
+        for name, value in world.observe_tuples(0, objects).items():
+            seen[name].append(value)
+        poses.append(world.robot_pose(0))
         ball = world.ball_state()
-        truth["ball"][t] = ball
+        balls.append(ball)
         commands = {0: learner.act()}
         if agent is not None:
-            truth["other"][t] = world.robot_pose(1)
+            others.append(world.robot_pose(1))
             commands[1] = agent.act(world.truth(1))
-        actions[t] = commands[0]
-        u[t] = ACTION_TABLE[commands[0]]
-        episode[t] = episode_id
+        actions.append(commands[0])
+        episode.append(episode_id)
         events = world.step(commands)
         t_episode += 1
         at_rest = at_rest + 1 if ball[2] == 0.0 and ball[3] == 0.0 else 0
@@ -164,7 +161,28 @@ def collect(
         elif at_rest >= cc.relaunch_after_rest_steps:
             world.set_ball((ball[0], ball[1], *_launch(rng, cc.launch_speed_mps)))
             at_rest = 0
-    return Collected(u=u, actions=actions, y=y, episode=episode, truth=truth)
+    index = np.asarray(actions, dtype=np.int64)
+    return Collected(
+        u=np.asarray(ACTION_TABLE, dtype=np.float64)[index],
+        actions=index,
+        y={name: _rows(values, len(FEATURE_NAMES[name])) for name, values in seen.items()},
+        episode=np.asarray(episode, dtype=np.int64),
+        truth={
+            "pose": np.asarray(poses, dtype=np.float64),
+            "ball": np.asarray(balls, dtype=np.float64),
+            "other": np.asarray(others, dtype=np.float64).reshape(-1, 3)
+            if others
+            else np.full((n_steps, 3), np.nan),
+        },
+    )
+
+
+def _rows(values: list[tuple[float, ...] | None], q: int) -> NDArray[np.float64]:
+    """Stack per-step features into (N, q), NaN rows where ``None``."""
+    nan_row = (math.nan,) * q
+    return np.asarray([nan_row if v is None else v for v in values], dtype=np.float64).reshape(
+        -1, q
+    )
 
 
 def _launch(rng: np.random.Generator, speed_mps: tuple[float, float]) -> tuple[float, float]:
