@@ -172,6 +172,16 @@ def recovery(result: SizeResult, name: str, max_true: int | None = None) -> floa
     return sum(true == chosen for true, chosen in pairs) / len(pairs) if pairs else float("nan")
 
 
+def misses(result: SizeResult, name: str) -> tuple[int, int]:
+    """Return (over-selected, under-selected) case counts of one method (failures excluded)."""
+    pairs = [
+        (true, chosen)
+        for true, chosen in zip(result.true_orders, result.stats[name].chosen, strict=True)
+        if chosen is not None
+    ]
+    return sum(c > t for t, c in pairs), sum(c < t for t, c in pairs)
+
+
 def figures(result: SizeResult, args: argparse.Namespace) -> dict[str, float | int]:
     """The JSON figures of one size."""
     medians = {name: statistics.median(s.seconds) for name, s in result.stats.items()}
@@ -186,6 +196,8 @@ def figures(result: SizeResult, args: argparse.Namespace) -> dict[str, float | i
         "sippy_median_s": medians["sippy"],
         "cvarl_identify_median_s": medians["cvarl_identify"],
         "speed_ratio": medians["sippy"] / medians["cvarl_fit"],
+        "cvarl_over_under": misses(result, "cvarl_fit"),
+        "sippy_over_under": misses(result, "sippy"),
         "sippy_failures": result.stats["sippy"].failures,
         "cvarl_failures": result.stats["cvarl_fit"].failures,
     }
@@ -195,7 +207,7 @@ def format_table(results: list[SizeResult], args: argparse.Namespace) -> str:
     """The readable table: one row per (N, method)."""
     head = (
         f"{'N':>7} {'cases':>5}  {'method':<22} {'recovery':>8} {f'rec n<={args.l}':>9} "
-        f"{'median s':>9} {'SIPPY/this':>10} {'failed':>6}"
+        f"{'over/under':>10} {'median s':>9} {'SIPPY/this':>10} {'failed':>6}"
     )
     lines = [head, "-" * len(head)]
     for result in results:
@@ -204,9 +216,11 @@ def format_table(results: list[SizeResult], args: argparse.Namespace) -> str:
             stats = result.stats[name]
             median_s = statistics.median(stats.seconds)
             ratio = "" if name == "sippy" else f"{sippy_s / median_s:.1f}x"
+            over, under = misses(result, name)
             lines.append(
                 f"{result.n_samples:>7} {len(result.true_orders):>5}  {LABELS[name]:<22} "
                 f"{recovery(result, name):>8.0%} {recovery(result, name, args.l):>9.0%} "
+                f"{f'{over}/{under}':>10} "
                 f"{median_s:>9.4f} {ratio:>10} {stats.failures:>6}"
             )
     return "\n".join(lines)
