@@ -90,7 +90,7 @@ class Field:
         )
 
     def robot_may_stand(self, x: float, y: float) -> bool:
-        """Return whether a robot's body may cover (x, y): inside the walls or the goal box."""
+        """Return whether (x, y) lies inside the walls or the goal box (robots may cover it)."""
         return self.inside(x, y) or (
             self.half_length_m <= x <= self.half_length_m + self.config.goal_depth_m
             and abs(y) <= self.goal_half_width_m

@@ -188,10 +188,21 @@ class World:
             seed: Seeds the pixel-noise generator (only used when camera noise is on).
 
         Raises:
-            ConfigError: If the number of poses differs from ``n_robots``.
+            ConfigError: If the number of poses differs from ``n_robots``, a robot's body
+                would cross a wall or a post, or the ball lies outside the field.
         """
         if len(robots) != self.n_robots:
             raise ConfigError(f"robots: expected {self.n_robots} poses, got {len(robots)}")
+        for rid, (x, y, heading) in enumerate(robots):
+            if not self._may_stand(x, y, heading):
+                raise ConfigError(
+                    f"robots[{rid}]: pose ({x:.3f}, {y:.3f}, {heading:.3f}) puts the body "
+                    "through a wall or a post; place it inside the field"
+                )
+        if not self.field.robot_may_stand(ball[0], ball[1]):
+            raise ConfigError(
+                f"ball: ({ball[0]:.3f}, {ball[1]:.3f}) is outside the field and the goal"
+            )
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         cfg = self.config

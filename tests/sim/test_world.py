@@ -171,6 +171,20 @@ def test_world_errors(kwargs, match):
         World(**kwargs)
 
 
+@pytest.mark.parametrize(
+    ("robots", "ball", "match"),
+    [
+        ([(4.0, 1.5, 0.0)], (0.0, 0.0, 0.0, 0.0), r"robots\[0\]: pose .* through a wall"),
+        ([(4.0, 0.75, 0.0)], (0.0, 0.0, 0.0, 0.0), "or a post"),
+        ([(0.0, 0.0, 0.0)], (9.0, 0.0, 0.0, 0.0), "outside the field"),
+        ([(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], (2.0, 0.0, 0.0, 0.0), "expected 1 poses"),
+    ],
+)
+def test_reset_rejects_bad_starts(robots, ball, match):
+    with pytest.raises(ConfigError, match=match):
+        World(n_robots=1).reset(robots=robots, ball=ball)
+
+
 def test_step_errors():
     world = World(n_robots=1)
     with pytest.raises(RuntimeError, match="call reset"):
