@@ -9,9 +9,10 @@ Registered on ``import cvarl.sim``:
   Observed objects: ball, goal, line.
 - ``cvarl/Pass-v0``: the learner, the ball and a moving receiver (robot 1, scripted by
   ``env.receiver_behavior``). Reward 1 and termination when the ball, once the learner
-  has touched it, reaches the receiver (``pass``); -0.8 and termination when the learner
-  collides with the receiver (``collision``); ``ball_out`` ends it with 0. Observed
-  objects: ball, robot.
+  has touched it, reaches the receiver still rolling (``pass``); -0.8 and termination
+  when the learner, driving (v != 0), collides with the receiver (``collision``; a
+  receiver bumping into a stopped learner is put back and play goes on); ``ball_out``
+  ends it with 0. Observed objects: ball, robot.
 
 Both truncate after ``env.max_steps`` control steps (``timeout``). Actions: Discrete(7),
 indices into :data:`cvarl.shared.actions.ACTION_TABLE`. Observation: a dict per object,
@@ -60,6 +61,8 @@ __all__ = ["PassEnv", "ShootEnv", "SoccerEnv", "register_envs"]
 
 _MARGIN_M = 0.35
 _MAX_TRIES = 1000
+#: A pass is a ball still rolling at least this fast when it reaches the receiver.
+_PASS_SPEED_MPS = 0.02
 #: Slack of the observation bounds: clipped coordinates land on the border up to rounding.
 _ROUNDING_PX = 1e-3
 
@@ -124,6 +127,7 @@ class SoccerEnv(gym.Env, abc.ABC):
         self._feats: dict[str, tuple[float, ...] | None] = {}
         self._touched = False
         self._done = False
+        self._action = 3
 
     # -- task hooks -------------------------------------------------------------------------
 
@@ -169,8 +173,9 @@ class SoccerEnv(gym.Env, abc.ABC):
         """Apply one action for one control step (1 / control_hz seconds)."""
         if self._done:
             raise RuntimeError(f"{type(self).__name__}: episode is over; call reset()")
+        self._action = int(action)
         commands = self._others_act()
-        commands[0] = int(action)
+        commands[0] = self._action
         events = self.world.step(commands)
         if 0 in events.touches:
             self._touched = True
@@ -303,10 +308,12 @@ class PassEnv(SoccerEnv):
         raise RuntimeError(f"starts.pass: no start inside the field in {_MAX_TRIES} draws")
 
     def _judge(self, events: StepEvents) -> tuple[float, str | None]:
-        if any(0 in pair for pair in events.collisions):
+        if ACTION_TABLE[self._action][0] != 0 and any(0 in pair for pair in events.collisions):
             return -0.8, "collision"
         if self._touched and 1 in events.touches:
-            return 1.0, "pass"
+            _, _, vx, vy = self.world.ball_state()
+            if math.hypot(vx, vy) >= _PASS_SPEED_MPS:
+                return 1.0, "pass"
         if events.ball_out:
             return 0.0, "ball_out"
         return 0.0, None
