@@ -40,6 +40,7 @@ __all__ = [
     "RandomHeld",
     "Stationary",
     "make_behavior",
+    "steer_to",
 ]
 
 #: Look-ahead of the kicker's pure pursuit along its kicking line.

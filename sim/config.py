@@ -80,7 +80,8 @@ class FieldConfig:
     #: White line width: a guess (MSL lines are 5 cm later on).
     line_width_m: float = 0.05
     #: White floor lines (x0, y0, x1, y1) in metres. Default: the goal line along the goal
-    #: end (the observed "line"), then the halfway line.
+    #: end (the observed "line"), then the halfway line; they are absolute coordinates of the
+    #: default field, so set them again when changing its size.
     lines_m: tuple[tuple[float, float, float, float], ...] = (
         (4.085, -2.2875, 4.085, 2.2875),
         (0.0, -2.2875, 0.0, 2.2875),
@@ -105,6 +106,13 @@ class FieldConfig:
                 f"field.lines_m: expected [[x0, y0, x1, y1], ...], got {self.lines_m}"
             )
         object.__setattr__(self, "lines_m", lines)
+        hl, hw = self.length_m / 2, self.width_m / 2
+        for i, (x0, y0, x1, y1) in enumerate(lines):
+            if max(abs(x0), abs(x1)) > hl or max(abs(y0), abs(y1)) > hw:
+                raise ConfigError(
+                    f"field.lines_m[{i}]: ({x0}, {y0}, {x1}, {y1}) leaves the "
+                    f"{self.length_m} x {self.width_m} m field; keep |x| <= {hl}, |y| <= {hw}"
+                )
         if not 0 <= self.observed_line < len(lines):
             raise ConfigError(
                 f"field.observed_line: expected 0..{len(lines) - 1}, got {self.observed_line}"

@@ -20,6 +20,7 @@ from cvarl.sim.config import (
         (lambda: FieldConfig(length_m=0), "field.length_m: expected > 0"),
         (lambda: FieldConfig(goal_width_m=4.5), "field.goal_width_m"),
         (lambda: FieldConfig(observed_line=5), "field.observed_line: expected 0..1"),
+        (lambda: FieldConfig(length_m=6.0), r"field.lines_m\[0\].*leaves the 6.0 x 4.575 m"),
         (lambda: BallConfig(elasticity=1.5), "ball.elasticity"),
         (lambda: CameraConfig(hfov_rad=4.0), "camera.hfov_rad"),
         (lambda: PhysicsConfig(substeps=0), "physics.substeps"),
