@@ -49,7 +49,7 @@ from cvarl.sim.config import CameraConfig, SimConfig
 from cvarl.sim.field import Field
 from cvarl.sim.render import blank_frame, render_frame
 
-__all__ = ["OBJECTS", "StepEvents", "World"]
+__all__ = ["OBJECTS", "StepEvents", "World", "features_to_arrays"]
 
 #: Object kinds a robot observes, in this order.
 OBJECTS: tuple[str, ...] = tuple(FEATURE_NAMES)
