@@ -6,11 +6,12 @@ import pytest
 import cvarl.sim  # noqa: F401
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.behaviors import BEHAVIORS, MoveToBall, RandomHeld, make_behavior
+from cvarl.sim.config import EnvConfig, SimConfig
 from cvarl.sim.world import World
 
 
-def score(name, episodes=500):
-    env = gym.make("cvarl/Shoot-v0")
+def score(name, episodes=500, max_steps=900):
+    env = gym.make("cvarl/Shoot-v0", config=SimConfig(env=EnvConfig(max_steps=max_steps)))
     policy = make_behavior(name)
     goals = 0
     for seed in range(episodes):
@@ -25,8 +26,9 @@ def score(name, episodes=500):
 
 
 def test_hand_coded_shooter_scores_at_least_95_percent_and_do_nothing_is_the_floor():
-    shooter, floor = score("shooter"), score("do_nothing", episodes=100)
-    print(f"\nshooter {shooter:.1%} on 500 default starts; do-nothing {floor:.1%} on 100")
+    # Doing nothing, the world is still once the ball stops (within 2 s): 75 steps decide it.
+    shooter, floor = score("shooter"), score("do_nothing", max_steps=75)
+    print(f"\non 500 default starts: shooter {shooter:.1%}, do-nothing {floor:.1%}")
     assert shooter >= 0.95
     assert floor < 0.2
 
