@@ -187,22 +187,20 @@ class World:
             ball: (x_m, y_m, vx_mps, vy_mps).
             seed: Seeds the pixel-noise generator (only used when camera noise is on).
 
+        Poses are not checked against the walls, so a frame can be rendered from anywhere;
+        in play, a robot through a wall stays blocked until it drives clear, a ball beyond
+        the goal line between the posts counts as in the goal, and any other ball outside
+        the walls is put back inside on the first step.
+
         Raises:
-            ConfigError: If the number of poses differs from ``n_robots``, a robot's body
-                would cross a wall or a post, or the ball lies outside the field.
+            ConfigError: If the number of poses differs from ``n_robots`` or a value is not
+                finite.
         """
         if len(robots) != self.n_robots:
             raise ConfigError(f"robots: expected {self.n_robots} poses, got {len(robots)}")
-        for rid, (x, y, heading) in enumerate(robots):
-            if not self._may_stand(x, y, heading):
-                raise ConfigError(
-                    f"robots[{rid}]: pose ({x:.3f}, {y:.3f}, {heading:.3f}) puts the body "
-                    "through a wall or a post; place it inside the field"
-                )
-        if not self.field.robot_may_stand(ball[0], ball[1]):
-            raise ConfigError(
-                f"ball: ({ball[0]:.3f}, {ball[1]:.3f}) is outside the field and the goal"
-            )
+        values = [v for pose in robots for v in pose] + list(ball)
+        if not all(math.isfinite(v) for v in values):
+            raise ConfigError(f"reset: robots {list(robots)} and ball {ball} must be finite")
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         cfg = self.config

@@ -63,6 +63,13 @@ def test_ball_out_when_touching_a_wall():
     assert any(world.step({}).ball_out for _ in range(60))
 
 
+def test_ball_placed_outside_is_put_back():
+    world = ball_world((0.0, 3.0, 0.0, 0.5), ball_out_on_wall=False)
+    world.step({})
+    x, y = world.ball_state()[:2]
+    assert world.field.inside(x, y, 0.1 - 1e-9) and world.ball_state()[2:] == (0.0, 0.0)
+
+
 def test_robot_is_held_by_the_wall():
     world = ball_world((0.0, 0.0, 0.0, 0.0), robots=[(-3.5, 0.0, math.pi)])
     blocked = [world.step({0: FORWARD}).blocked for _ in range(60)]
@@ -174,9 +181,8 @@ def test_world_errors(kwargs, match):
 @pytest.mark.parametrize(
     ("robots", "ball", "match"),
     [
-        ([(4.0, 1.5, 0.0)], (0.0, 0.0, 0.0, 0.0), r"robots\[0\]: pose .* through a wall"),
-        ([(4.0, 0.75, 0.0)], (0.0, 0.0, 0.0, 0.0), "or a post"),
-        ([(0.0, 0.0, 0.0)], (9.0, 0.0, 0.0, 0.0), "outside the field"),
+        ([(0.0, math.nan, 0.0)], (0.0, 0.0, 0.0, 0.0), "must be finite"),
+        ([(0.0, 0.0, 0.0)], (math.inf, 0.0, 0.0, 0.0), "must be finite"),
         ([(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], (2.0, 0.0, 0.0, 0.0), "expected 1 poses"),
     ],
 )
