@@ -12,6 +12,11 @@ first projected onto the orthogonal complement of the future-input rows (P/U⊥,
 Van Overschee & De Moor 1996, §3.3; Larimore 1990), so the correlation that a future
 input explains (an action held over the past and the future) is not taken for state.
 
+:func:`canonical_weights` works on the covariance of the stacked [p; f; u_f] windows
+(one pass over the data, see :mod:`~cvarl.offboard.identification.moments`): the
+projection is then a Schur complement of covariance blocks. :func:`canonical_analysis`
+is the same analysis of data matrices.
+
 Numerics: columns are scaled to unit variance first (CCA is invariant to it, and it makes
 the eigenvalue floor unit-free); inverse square roots come from a symmetric
 eigendecomposition with eigenvalues floored at ``eig_floor`` times the largest. No explicit
@@ -27,7 +32,10 @@ from numpy.typing import NDArray
 
 from cvarl.shared.errors import IdentificationError
 
-__all__ = ["CanonicalAnalysis", "canonical_analysis", "inverse_sqrt"]
+__all__ = ["CanonicalAnalysis", "canonical_analysis", "canonical_weights", "inverse_sqrt"]
+
+#: A column is dead when its variance is at most this times its mean square.
+_DEAD_RATIO = 1e-14
 
 
 @dataclass(frozen=True)
@@ -63,24 +71,79 @@ def inverse_sqrt(S: NDArray[np.float64], eig_floor: float) -> NDArray[np.float64
     return (V / np.sqrt(w)) @ V.T
 
 
-def _project_out(X: NDArray[np.float64], Uf: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Return X minus its least-squares projection on the columns of Uf."""
-    coef, *_ = np.linalg.lstsq(Uf, X, rcond=None)
-    return X - Uf @ coef
+def _dead_columns(variance: NDArray[np.float64], second: NDArray[np.float64]) -> NDArray[np.intp]:
+    """Return the columns whose variance is at rounding level of their mean square.
+
+    A variance below ``_DEAD_RATIO`` times the column's mean square (a standard deviation
+    below about 1e-7 of its RMS) is what a constant column leaves after centring, or a
+    column inside the span of the future inputs after the projection.
+    """
+    return np.flatnonzero(variance <= _DEAD_RATIO * second)
 
 
-def _unit_scale(X: NDArray[np.float64], what: str) -> NDArray[np.float64]:
-    """Return the column standard deviations of X, raising if a column is constant."""
-    std = X.std(axis=0)
-    scale = np.abs(X).max(axis=0)
-    dead = std <= 1e-12 * np.maximum(scale, np.finfo(float).tiny)
-    if dead.any():
+def _raise_dead(dead: NDArray[np.intp], what: str) -> None:
+    if dead.size:
         raise IdentificationError(
-            f"{what}: column(s) {np.flatnonzero(dead).tolist()} have no variance over the "
+            f"{what}: column(s) {dead.tolist()} have no variance over the "
             f"fitting windows, so the covariance is singular; vary the inputs (hold random "
             f"actions for random durations) or drop features that never change"
         )
-    return std
+
+
+def canonical_weights(
+    cov: NDArray[np.float64],
+    second: NDArray[np.float64],
+    past: NDArray[np.intp],
+    future: NDArray[np.intp],
+    future_inputs: NDArray[np.intp] | None = None,
+    *,
+    eig_floor: float = 1e-10,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Canonical analysis from the covariance of stacked [past; future; future inputs].
+
+    The projection onto the orthogonal complement of the future inputs is the Schur
+    complement S - S_.u Suu^-1/2 Suu^-1/2 S_u. (with the floored inverse square root).
+
+    Args:
+        cov: Covariance of the stacked vectors over the windows, shape (D, D).
+        second: Mean square of each stacked column, shape (D,) (the dead-column scale).
+        past: Columns of cov holding the past vector p(t), in its order (r of them).
+        future: Columns holding the future outputs f(t) (kq of them).
+        future_inputs: Columns holding the future inputs, or None for plain CCA.
+        eig_floor: Relative eigenvalue floor for the inverse square roots.
+
+    Returns:
+        (J, correlations): weights, shape (r, r), in the coordinates of cov's columns,
+        and canonical correlations, shape (min(r, kq),), descending.
+
+    Raises:
+        IdentificationError: If a past or future column has no variance (after removing
+            the future inputs' effect).
+    """
+    both = np.concatenate([past, future])
+    S = cov[np.ix_(both, both)]
+    if future_inputs is not None:
+        u_var = np.diag(cov)[future_inputs]
+        u_std = np.sqrt(np.where(u_var > 0, u_var, 1.0))
+        Suu = cov[np.ix_(future_inputs, future_inputs)] / np.outer(u_std, u_std)
+        explained = inverse_sqrt(Suu, eig_floor) @ (
+            cov[np.ix_(future_inputs, both)] / u_std[:, None]
+        )
+        S = S - explained.T @ explained
+        past_what = "past vector (after removing the future inputs' effect)"
+    else:
+        past_what = "past vector"
+    r = past.size
+    variance = np.diag(S)
+    _raise_dead(_dead_columns(variance[:r], second[past]), past_what)
+    _raise_dead(_dead_columns(variance[r:], second[future]), "future outputs")
+    std = np.sqrt(variance)
+    Sn = S / np.outer(std, std)
+    Wp = inverse_sqrt(Sn[:r, :r], eig_floor)
+    Wf = inverse_sqrt(Sn[r:, r:], eig_floor)
+    Uaux, s, _ = np.linalg.svd(Wp @ Sn[:r, r:] @ Wf)
+    J = (Uaux.T @ Wp) / std[:r]
+    return J, np.clip(s, 0.0, 1.0)
 
 
 def canonical_analysis(
@@ -105,20 +168,20 @@ def canonical_analysis(
         IdentificationError: If a past or future column has no variance (after removing
             the future inputs' effect).
     """
-    p_mean = P.mean(axis=0)
-    Pc, Fc = P - p_mean, F - F.mean(axis=0)
-    if Uf is not None:
-        Uc = Uf - Uf.mean(axis=0)
-        Pc, Fc = _project_out(Pc, Uc), _project_out(Fc, Uc)
-        past_what = "past vector (after removing the future inputs' effect)"
-    else:
-        past_what = "past vector"
-    p_std = _unit_scale(Pc, past_what)
-    f_std = _unit_scale(Fc, "future outputs")
-    Pn, Fn = Pc / p_std, Fc / f_std
-    n = P.shape[0]
-    Wp = inverse_sqrt(Pn.T @ Pn / n, eig_floor)
-    Wf = inverse_sqrt(Fn.T @ Fn / n, eig_floor)
-    Uaux, s, _ = np.linalg.svd(Wp @ (Pn.T @ Fn / n) @ Wf)
-    J = (Uaux.T @ Wp) / p_std
-    return CanonicalAnalysis(J=J, correlations=np.clip(s, 0.0, 1.0), p_mean=p_mean)
+    blocks = [P, F] if Uf is None else [P, F, Uf]
+    Z = np.concatenate(blocks, axis=1)
+    mean = Z.mean(axis=0)
+    Zc = Z - mean
+    cov = Zc.T @ Zc / Z.shape[0]
+    r, f = P.shape[1], F.shape[1]
+    columns = np.arange(Z.shape[1])
+    future_inputs = None if Uf is None else columns[r + f :]
+    J, correlations = canonical_weights(
+        cov,
+        np.mean(Z * Z, axis=0),
+        columns[:r],
+        columns[r : r + f],
+        future_inputs,
+        eig_floor=eig_floor,
+    )
+    return CanonicalAnalysis(J=J, correlations=correlations, p_mean=mean[:r])

@@ -21,21 +21,17 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import solve_triangular
 
-from cvarl.offboard.identification.canonical import CanonicalAnalysis, canonical_analysis
+from cvarl.offboard.identification.canonical import canonical_weights
 from cvarl.offboard.identification.criteria import (
     CRITERIA,
     information_criterion,
     parameter_count,
 )
 from cvarl.offboard.identification.model import CVAModel
-from cvarl.offboard.identification.windows import (
-    Record,
-    check_record,
-    past_matrix,
-    stack_rows,
-    window_mask,
-)
+from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
+from cvarl.offboard.identification.windows import Record, check_record, window_mask
 from cvarl.shared.errors import IdentificationError
 
 __all__ = ["LAG_RULES", "VARIANTS", "IdentificationResult", "TableRow", "fit_cva", "identify"]
@@ -88,12 +84,24 @@ class IdentificationResult:
 
 @dataclass(frozen=True)
 class _LagFit:
-    """The canonical analysis of one lag and the windows it used."""
+    """The canonical analysis of one lag, in scaled channel units (see ``Channels``).
+
+    Attributes:
+        l: Past horizon.
+        k: Future horizon.
+        J: Canonical weights on the scaled past vector, shape (r, r).
+        correlations: Canonical correlations, descending.
+        p_mean: Mean scaled past vector over the CVA windows, shape (r,).
+        past_cov: Covariance of the scaled past vector over the CVA windows, shape (r, r).
+        n_max: Largest order scored, min(l(m+q), kq).
+    """
 
     l: int
     k: int
-    analysis: CanonicalAnalysis
-    past: NDArray[np.float64]
+    J: NDArray[np.float64]
+    correlations: NDArray[np.float64]
+    p_mean: NDArray[np.float64]
+    past_cov: NDArray[np.float64]
     n_max: int
 
 
@@ -102,11 +110,6 @@ def _check_options(criterion: str, variant: str) -> None:
         raise IdentificationError(f"criterion: expected one of {CRITERIA}, got {criterion!r}")
     if variant not in VARIANTS:
         raise IdentificationError(f"variant: expected one of {VARIANTS}, got {variant!r}")
-
-
-def _analyse_lag(record: Record, l: int, k: int, variant: str) -> _LagFit:
-    """Run the canonical analysis for lag l and future horizon k on all usable windows."""
-    return _analyse_windows(record, l, k, variant, _window_rows(record, l, k))
 
 
 def _window_rows(record: Record, l: int, k: int) -> NDArray[np.intp]:
@@ -124,15 +127,23 @@ def _window_rows(record: Record, l: int, k: int) -> NDArray[np.intp]:
     return rows
 
 
-def _analyse_windows(
-    record: Record, l: int, k: int, variant: str, rows: NDArray[np.intp]
-) -> _LagFit:
-    past = past_matrix(record, rows, l)
-    future = stack_rows(record.y, rows, range(k))
-    future_u = stack_rows(record.u, rows, range(k)) if variant == "larimore" else None
-    analysis = canonical_analysis(past, future, future_u)
-    n_max = min(l * (record.m + record.q), k * record.q)
-    return _LagFit(l=l, k=k, analysis=analysis, past=past, n_max=n_max)
+def _analyse_lag(record: Record, channels: Channels, l: int, k: int, variant: str) -> _LagFit:
+    """Run the canonical analysis for lag l and future horizon k on all usable windows."""
+    moments = lagged_moments(channels, _window_rows(record, l, k), -l, k - 1)
+    past = moments.past(l)
+    future_inputs = moments.columns(range(k), True) if variant == "larimore" else None
+    J, correlations = canonical_weights(
+        moments.cov, moments.second, past, moments.columns(range(k), False), future_inputs
+    )
+    return _LagFit(
+        l=l,
+        k=k,
+        J=J,
+        correlations=correlations,
+        p_mean=moments.mean[past],
+        past_cov=moments.cov[np.ix_(past, past)],
+        n_max=min(l * (record.m + record.q), k * record.q),
+    )
 
 
 def _regression_rows(record: Record, l: int) -> NDArray[np.intp]:
@@ -140,39 +151,56 @@ def _regression_rows(record: Record, l: int) -> NDArray[np.intp]:
     return np.flatnonzero(window_mask(record, -l, 0))
 
 
-def _residual_sums(record: Record, fit: _LagFit, rows: NDArray[np.intp]) -> NDArray[np.float64]:
-    """Return sum of e e' for n = 1 .. n_max, regressing y(t) on [1; u(t); z_1..n(t)].
+def _selection(moments: LaggedMoments, columns: NDArray[np.intp]) -> NDArray[np.float64]:
+    """Return the matrix that picks the given columns of h(t)."""
+    M = np.zeros((columns.size, moments.cov.shape[0]))
+    M[np.arange(columns.size), columns] = 1.0
+    return M
 
-    The canonical variates z come from ``fit``; the regression is fitted on ``rows``.
-    """
-    m, q = record.m, record.q
-    if rows.size <= 1 + m + fit.n_max + q:
+
+def _cholesky(S: NDArray[np.float64], what: str) -> NDArray[np.float64]:
+    try:
+        return np.linalg.cholesky(S)
+    except np.linalg.LinAlgError as err:
         raise IdentificationError(
-            f"too few samples to score orders up to {fit.n_max}: got {rows.size}, need more than "
-            f"{1 + m + fit.n_max + q}; record more data or lower l"
+            f"{what}: the regressors are linearly dependent over the scoring rows, so the "
+            f"least squares has no unique solution; vary the inputs or record more data"
+        ) from err
+
+
+def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> NDArray[np.float64]:
+    """Return log|R(n)| for n = 1 .. n_max, regressing y(t) on [1; u(t); z_1..n(t)].
+
+    The canonical variates z = J p come from ``fit``; the regressions are fitted on the
+    rows of ``moments`` (whose lags must cover -l .. 0), all from one covariance: with
+    Cxx = L L^T over x = [u; z], b_i the rows of L^-1 Cxy, the residual covariance of
+    order n is Cyy - sum_{i < m+n} b_i b_i^T, summed from the full regression outwards.
+    R is in the units of y.
+    """
+    m, q = channels.m, channels.d - channels.m
+    if moments.n_rows <= 1 + m + fit.n_max + q:
+        raise IdentificationError(
+            f"too few samples to score orders up to {fit.n_max}: got {moments.n_rows}, need "
+            f"more than {1 + m + fit.n_max + q}; record more data or lower l"
         )
-    z = (past_matrix(record, rows, fit.l) - fit.analysis.p_mean) @ fit.analysis.J[: fit.n_max].T
-    X = np.column_stack([np.ones(rows.size), record.u[rows], z])
-    Q, _ = np.linalg.qr(X)
-    Y = record.y[rows]
-    G = Q.T @ Y
-    E = Y - Q @ G
-    # Residuals of the nested regressions, summed from the full one outwards (stable).
-    tail = np.zeros((q, q))
-    sums = np.empty((fit.n_max, q, q))
-    for n in range(fit.n_max, 0, -1):
-        sums[n - 1] = E.T @ E + tail
-        g = G[1 + m + n - 1]
-        tail = tail + np.outer(g, g)
-    return sums
-
-
-def _order_logdets(
-    record: Record, l: int, k: int, variant: str, rows: NDArray[np.intp]
-) -> NDArray[np.float64]:
-    """Return log|R(n)| for n = 1 .. n_max, the one-step residual covariance on ``rows``."""
-    fit = _analyse_lag(record, l, k, variant)
-    sign, logdet = np.linalg.slogdet(_residual_sums(record, fit, rows) / rows.size)
+    u_now, y_now = moments.columns([0], True), moments.columns([0], False)
+    M = np.concatenate(
+        [
+            _selection(moments, u_now),
+            fit.J[: fit.n_max] @ _selection(moments, moments.past(fit.l)),
+            _selection(moments, y_now),
+        ]
+    )
+    _, C = moments.mapped(M, np.zeros(M.shape[0]))
+    p = m + fit.n_max
+    L = _cholesky(C[:p, :p], f"order search at l={fit.l}")
+    B = solve_triangular(L, C[:p, p:], lower=True)
+    outer = B[:, :, None] * B[:, None, :]
+    tails = np.cumsum(outer[::-1], axis=0)[::-1]  # tails[i] = sum over rows i.. of B
+    full = C[p:, p:] - B.T @ B
+    sums = full + np.concatenate([tails[m + 1 :], np.zeros((1, q, q))])
+    sign, logdet = np.linalg.slogdet(sums)
+    logdet = logdet + 2.0 * np.log(channels.scale[m:]).sum()
     return np.where(sign > 0, logdet, -np.inf)
 
 
@@ -186,51 +214,88 @@ def _criterion_values(
 
 
 def _build_model(
-    record: Record, fit: _LagFit, n: int, criterion: str, variant: str, aic: dict[int, float]
+    fit: _LagFit,
+    moments: LaggedMoments,
+    channels: Channels,
+    n: int,
+    criterion: str,
+    variant: str,
+    aic: dict[int, float],
 ) -> CVAModel:
-    """Whiten the first n canonical variates and fit the state-space matrices."""
-    m, q, l = record.m, record.q, fit.l
+    """Whiten the first n canonical variates and fit the state-space matrices.
+
+    The least squares for [mu(t+1); y(t)] on [1; mu(t); u(t)] is solved from the moments
+    of the regression rows (lags -l .. 0: p(t+1) lies inside them), in the units of u, y.
+    """
+    m, q, l = channels.m, channels.d - channels.m, fit.l
     if not 1 <= n <= fit.n_max:
         raise IdentificationError(
             f"n={n}: expected 1 <= n <= min(l(m+q), kq) = {fit.n_max} for l={l}, k={fit.k}"
         )
-    J_n = fit.analysis.J[:n]
-    z = (fit.past - fit.analysis.p_mean) @ J_n.T
+    J_n = fit.J[:n]
     # Lower-triangular whitening keeps the canonical order (a Gram-Schmidt of the variates)
     # and makes E{mu mu^T} = I_n on the fitting windows; for plain CCA it is the identity.
-    L = np.linalg.cholesky(z.T @ z / z.shape[0])
-    U_n = np.linalg.solve(L, J_n)
-    rows = _regression_rows(record, l)
-    mu = (past_matrix(record, rows, l) - fit.analysis.p_mean) @ U_n.T
-    mu_next = (past_matrix(record, rows + 1, l) - fit.analysis.p_mean) @ U_n.T
-    X = np.column_stack([np.ones(rows.size), mu, record.u[rows]])
-    targets = np.column_stack([mu_next, record.y[rows]])
-    theta, *_ = np.linalg.lstsq(X, targets, rcond=None)
-    theta = theta.T
-    eps = record.y[rows] - X @ theta[n:].T
-    R = eps.T @ eps / rows.size
+    U_s = solve_triangular(
+        _cholesky(J_n @ fit.past_cov @ J_n.T, "state whitening"), J_n, lower=True
+    )
+    u_now, y_now = moments.columns([0], True), moments.columns([0], False)
+    mu_offset = -U_s @ fit.p_mean
+    M = np.concatenate(
+        [
+            U_s @ _selection(moments, moments.past(l)),
+            channels.scale[:m, None] * _selection(moments, u_now),
+            U_s @ _selection(moments, moments.past(l, shift=1)),
+            channels.scale[m:, None] * _selection(moments, y_now),
+        ]
+    )
+    offset = np.concatenate([mu_offset, channels.offset[:m], mu_offset, channels.offset[m:]])
+    mean, C = moments.mapped(M, offset)
+    p = n + m
+    L = _cholesky(C[:p, :p], f"model fit at l={l}, n={n}")
+    B = solve_triangular(L, C[:p, p:], lower=True)
+    coef = solve_triangular(L.T, B, lower=False).T  # rows: targets [mu(t+1); y(t)]
+    intercept = mean[p:] - coef @ mean[:p]
+    R = C[p + n :, p + n :] - B[:, n:].T @ B[:, n:]
+    past_channels = moments.past(l) % channels.d
     return CVAModel(
         l=l,
         k=fit.k,
         n=n,
         m=m,
         q=q,
-        U_n=U_n,
-        p_mean=fit.analysis.p_mean,
-        A=theta[:n, 1 : 1 + n],
-        B=theta[:n, 1 + n :],
-        C=theta[n:, 1 : 1 + n],
-        D=theta[n:, 1 + n :],
-        c_mu=theta[:n, 0],
-        c_y=theta[n:, 0],
+        U_n=U_s / channels.scale[past_channels],
+        p_mean=fit.p_mean * channels.scale[past_channels] + channels.offset[past_channels],
+        A=coef[:n, :n],
+        B=coef[:n, n:],
+        C=coef[n:, :n],
+        D=coef[n:, n:],
+        c_mu=intercept[:n],
+        c_y=intercept[n:],
         R=R,
         logdet_R=float(np.linalg.slogdet(R)[1]),
         aic=aic,
         criterion=criterion,
-        canonical_correlations=fit.analysis.correlations,
+        canonical_correlations=fit.correlations,
         variant=variant,
-        n_samples=int(rows.size),
+        n_samples=moments.n_rows,
     )
+
+
+def _fit_lag(
+    record: Record,
+    channels: Channels,
+    fit: _LagFit,
+    n: int | None,
+    criterion: str,
+    variant: str,
+) -> CVAModel:
+    """Score every order of one lag on its regression rows and build the chosen model."""
+    moments = lagged_moments(channels, _regression_rows(record, fit.l), -fit.l, 0)
+    values = _criterion_values(
+        _order_logdets(fit, moments, channels), criterion, moments.n_rows, record.m, record.q
+    )
+    chosen = min(values, key=values.__getitem__) if n is None else n
+    return _build_model(fit, moments, channels, chosen, criterion, variant, values)
 
 
 def fit_cva(
@@ -275,14 +340,9 @@ def fit_cva(
     """
     _check_options(criterion, variant)
     record = check_record(u, y, episode)
-    k = l if k is None else k
-    fit = _analyse_lag(record, l, k, variant)
-    rows = _regression_rows(record, l)
-    values = _criterion_values(
-        _order_logdets(record, l, k, variant, rows), criterion, rows.size, record.m, record.q
-    )
-    chosen = min(values, key=values.__getitem__) if n is None else n
-    return _build_model(record, fit, chosen, criterion, variant, values)
+    channels = Channels.of(record)
+    fit = _analyse_lag(record, channels, l, l if k is None else k, variant)
+    return _fit_lag(record, channels, fit, n, criterion, variant)
 
 
 def identify(
@@ -325,12 +385,15 @@ def identify(
     if l_max < 1:
         raise IdentificationError(f"l_max: expected >= 1, got {l_max}")
     record = check_record(u, y, episode)
-    common = _regression_rows(record, l_max)
+    channels = Channels.of(record)
+    common = lagged_moments(channels, _regression_rows(record, l_max), -l_max, 0)
     table: list[TableRow] = []
+    fits: dict[int, _LagFit] = {}
     best: tuple[float, int, int] | None = None
     for l in range(1, l_max + 1):
-        logdets = _order_logdets(record, l, l if k is None else k, variant, common)
-        values = _criterion_values(logdets, criterion, common.size, record.m, record.q)
+        fits[l] = _analyse_lag(record, channels, l, l if k is None else k, variant)
+        logdets = _order_logdets(fits[l], common, channels)
+        values = _criterion_values(logdets, criterion, common.n_rows, record.m, record.q)
         table.extend(TableRow(l, n, float(logdets[n - 1]), values[n]) for n in values)
         n_star = min(values, key=values.__getitem__)
         if best is not None and values[n_star] >= best[0]:
@@ -340,11 +403,10 @@ def identify(
             break
     assert best is not None  # the loop runs at least once: l_max >= 1
     _, l_star, n_star = best
-    model = fit_cva(u, y, l_star, k, n_star, criterion, episode, variant=variant)
     return IdentificationResult(
-        model=model,
+        model=_fit_lag(record, channels, fits[l_star], n_star, criterion, variant),
         table=tuple(table),
-        n_samples=int(common.size),
+        n_samples=common.n_rows,
         criterion=criterion,
         lag_rule=lag_rule,
     )

@@ -1,0 +1,159 @@
+"""Sample moments of lagged windows: the one pass over the data that CVA needs.
+
+Every quantity of :mod:`~cvarl.offboard.identification.search` (the canonical analysis,
+the order regressions, the model's least squares) is a function of the mean and
+covariance of the stacked window h(t) = [x(t+first); ...; x(t+last)], x(t) = [u(t); y(t)],
+over a set of rows t. This module computes them in one pass (windows taken with a strided
+view over rows, accumulated in chunks) and maps them through linear functions of h(t).
+
+Numerics: the channels of x are centred and scaled to unit variance over the visible rows
+before the products are summed (:class:`Channels`), so the covariance (the raw second
+moment minus the outer product of the mean) loses no digits to large means, such as
+image features in pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.offboard.identification.windows import Record
+
+__all__ = ["Channels", "LaggedMoments", "lagged_moments"]
+
+_CHUNK_ROWS = 8192
+
+
+@dataclass(frozen=True)
+class Channels:
+    """The channels x(t) = [u(t); y(t)] of a record, centred and scaled.
+
+    Attributes:
+        x: Scaled channels, shape (N, m + q): (x - offset) / scale; rows that are not
+            visible hold zeros (no usable window touches them).
+        offset: Channel means over the visible rows, shape (m + q,).
+        scale: Channel standard deviations over the visible rows (1 where a channel is
+            constant), shape (m + q,).
+        m: Number of inputs (the first m channels).
+    """
+
+    x: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    m: int
+
+    @classmethod
+    def of(cls, record: Record) -> Channels:
+        """Return the scaled channels of a record."""
+        x = np.concatenate([record.u, record.y], axis=1)
+        seen = x[record.visible]
+        offset = seen.mean(axis=0) if seen.size else np.zeros(x.shape[1])
+        scale = seen.std(axis=0) if seen.size else np.ones(x.shape[1])
+        scale = np.where(scale > 0, scale, 1.0)
+        scaled = (x - offset) / scale
+        scaled[~record.visible] = 0.0
+        return cls(x=np.ascontiguousarray(scaled), offset=offset, scale=scale, m=record.m)
+
+    @property
+    def d(self) -> int:
+        """Number of channels m + q."""
+        return self.x.shape[1]
+
+
+@dataclass(frozen=True)
+class LaggedMoments:
+    """Mean and covariance of h(t) = [x(t+first); ...; x(t+last)] over a set of rows.
+
+    Column ``(lag - first) * d + c`` of h holds channel c of x(t + lag).
+
+    Attributes:
+        first: Offset of the first lag in the window.
+        last: Offset of the last lag.
+        d: Channels per lag.
+        m: Inputs among the channels (channels 0 .. m-1 are u, the rest y).
+        n_rows: Number of rows t the moments are taken over.
+        mean: Mean of h, shape (D,).
+        cov: Covariance of h (normalised by ``n_rows``), shape (D, D).
+        second: Mean of h h^T's diagonal, shape (D,): the scale of each column.
+    """
+
+    first: int
+    last: int
+    d: int
+    m: int
+    n_rows: int
+    mean: NDArray[np.float64]
+    cov: NDArray[np.float64]
+    second: NDArray[np.float64]
+
+    def columns(self, lags: range | list[int], inputs: bool) -> NDArray[np.intp]:
+        """Return the columns of the inputs (or outputs) at the given lags, lag-major.
+
+        Args:
+            lags: Lags, each in first .. last.
+            inputs: True for the m input channels, False for the q output channels.
+        """
+        channels = np.arange(self.m) if inputs else np.arange(self.m, self.d)
+        return np.concatenate([(lag - self.first) * self.d + channels for lag in lags])
+
+    def past(self, l: int, shift: int = 0) -> NDArray[np.intp]:
+        """Return the columns of p(t + shift) = [u(t+shift-1..t+shift-l); y(...)]."""
+        lags = range(shift - 1, shift - l - 1, -1)
+        return np.concatenate([self.columns(lags, True), self.columns(lags, False)])
+
+    def mapped(
+        self, M: NDArray[np.float64], offset: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return the mean and covariance of v(t) = M h(t) + offset over the same rows."""
+        return M @ self.mean + offset, M @ self.cov @ M.T
+
+
+def _windows(x: NDArray[np.float64], rows: NDArray[np.intp], first: int, last: int) -> NDArray:
+    """Return h(t) for the given rows, shape (len(rows), (last - first + 1) * d)."""
+    n_rows, d = x.shape
+    span = last - first + 1
+    view = np.lib.stride_tricks.as_strided(
+        x,
+        shape=(n_rows - span + 1, span * d),
+        strides=(x.strides[0], x.strides[1]),
+        writeable=False,
+    )
+    return view[rows + first]
+
+
+def lagged_moments(
+    channels: Channels, rows: NDArray[np.intp], first: int, last: int
+) -> LaggedMoments:
+    """Return the moments of the stacked windows h(t) over ``rows``.
+
+    Args:
+        channels: The record's scaled channels.
+        rows: Rows t, each with rows t+first .. t+last inside the record (non-empty).
+        first: Offset of the first lag (e.g. -l).
+        last: Offset of the last lag (e.g. k - 1).
+
+    Returns:
+        The moments, in scaled channel units.
+    """
+    width = (last - first + 1) * channels.d
+    gram = np.zeros((width, width))
+    total = np.zeros(width)
+    for start in range(0, rows.size, _CHUNK_ROWS):
+        h = _windows(channels.x, rows[start : start + _CHUNK_ROWS], first, last)
+        gram += h.T @ h
+        total += h.sum(axis=0)
+    n_rows = int(rows.size)
+    mean = total / max(n_rows, 1)
+    cov = gram / max(n_rows, 1) - np.outer(mean, mean)
+    return LaggedMoments(
+        first=first,
+        last=last,
+        d=channels.d,
+        m=channels.m,
+        n_rows=n_rows,
+        mean=mean,
+        cov=(cov + cov.T) / 2,
+        second=np.diag(gram) / max(n_rows, 1),
+    )
