@@ -48,12 +48,14 @@ class Channels:
     def of(cls, record: Record) -> Channels:
         """Return the scaled channels of a record."""
         x = np.concatenate([record.u, record.y], axis=1)
-        seen = x[record.visible]
-        offset = seen.mean(axis=0) if seen.size else np.zeros(x.shape[1])
-        scale = seen.std(axis=0) if seen.size else np.ones(x.shape[1])
-        scale = np.where(scale > 0, scale, 1.0)
-        scaled = (x - offset) / scale
+        x[~record.visible] = 0.0
+        weight = record.visible / max(int(record.visible.sum()), 1)
+        offset = weight @ x
+        scaled = x - offset
         scaled[~record.visible] = 0.0
+        scale = np.sqrt(weight @ (scaled * scaled))
+        scale = np.where(scale > 0, scale, 1.0)
+        scaled /= scale
         return cls(x=np.ascontiguousarray(scaled), offset=offset, scale=scale, m=record.m)
 
     @property
@@ -143,7 +145,7 @@ def lagged_moments(
     for start in range(0, rows.size, _CHUNK_ROWS):
         h = _windows(channels.x, rows[start : start + _CHUNK_ROWS], first, last)
         gram += h.T @ h
-        total += h.sum(axis=0)
+        total += np.ones(h.shape[0]) @ h  # a BLAS product: faster than a reduction
     n_rows = int(rows.size)
     mean = total / max(n_rows, 1)
     cov = gram / max(n_rows, 1) - np.outer(mean, mean)
