@@ -54,7 +54,11 @@ class Channels:
         scaled = x - offset
         scaled[~record.visible] = 0.0
         scale = np.sqrt(weight @ (scaled * scaled))
-        scale = np.where(scale > 0, scale, 1.0)
+        # A constant channel (up to rounding of its mean) becomes exactly zero, so the
+        # canonical analysis sees it as constant and says so.
+        constant = scale <= 1e-12 * np.maximum(np.abs(x).max(axis=0, initial=0.0), 1e-300)
+        scaled[:, constant] = 0.0
+        scale = np.where(constant, 1.0, scale)
         scaled /= scale
         return cls(x=np.ascontiguousarray(scaled), offset=offset, scale=scale, m=record.m)
 
@@ -112,17 +116,50 @@ class LaggedMoments:
         return M @ self.mean + offset, M @ self.cov @ M.T
 
 
-def _windows(x: NDArray[np.float64], rows: NDArray[np.intp], first: int, last: int) -> NDArray:
-    """Return h(t) for the given rows, shape (len(rows), (last - first + 1) * d)."""
+def _window_view(x: NDArray[np.float64], span: int) -> NDArray[np.float64]:
+    """Return a read-only view whose row s is [x(s); ...; x(s + span - 1)]."""
     n_rows, d = x.shape
-    span = last - first + 1
-    view = np.lib.stride_tricks.as_strided(
-        x,
-        shape=(n_rows - span + 1, span * d),
-        strides=(x.strides[0], x.strides[1]),
-        writeable=False,
+    return np.lib.stride_tricks.as_strided(
+        x, shape=(n_rows - span + 1, span * d), strides=x.strides, writeable=False
     )
-    return view[rows + first]
+
+
+def _gram(
+    x: NDArray[np.float64], rows: NDArray[np.intp], first: int, span: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return (sum of h h^T, sum of h) over ``rows`` for windows of ``span`` lags from ``first``.
+
+    The windows of consecutive rows overlap, so the Gram matrix is block Toeplitz up to
+    the ends of each run of consecutive rows: block (i, i+D) = sum_t x(t+first+i)
+    x(t+first+i+D)^T is block (i-1, i-1+D) plus the products one row past each run's end
+    minus those at its start. One product of x(t+first) with the whole window gives the
+    first block row; the other rows cost two products over the run ends each, so the pass
+    costs about 2/span of forming h^T h.
+    """
+    d = x.shape[1]
+    view = _window_view(x, span)
+    top = np.zeros((d, span * d))
+    total = np.zeros(span * d)
+    for start in range(0, rows.size, _CHUNK_ROWS):
+        chunk = rows[start : start + _CHUNK_ROWS] + first
+        h = view[chunk]
+        top += x[chunk].T @ h
+        total += np.ones(chunk.size) @ h  # a BLAS product: faster than a reduction
+    run_starts = rows[np.r_[True, np.diff(rows) != 1]] + first
+    run_ends = rows[np.r_[np.diff(rows) != 1, True]] + first
+    gram = np.zeros((span * d, span * d))
+    gram[:d] = top
+    for i in range(1, span):
+        width = (span - i) * d
+        tail = _window_view(x, span - i)  # lags i .. span-1 of the window
+        into = x[run_ends + i].T @ tail[run_ends + i]
+        out = x[run_starts + i - 1].T @ tail[run_starts + i - 1]
+        gram[i * d : (i + 1) * d, i * d :] = (
+            gram[(i - 1) * d : i * d, (i - 1) * d : (i - 1) * d + width] + into - out
+        )
+    for i in range(span - 1):
+        gram[(i + 1) * d :, i * d : (i + 1) * d] = gram[i * d : (i + 1) * d, (i + 1) * d :].T
+    return gram, total
 
 
 def lagged_moments(
@@ -132,20 +169,18 @@ def lagged_moments(
 
     Args:
         channels: The record's scaled channels.
-        rows: Rows t, each with rows t+first .. t+last inside the record (non-empty).
+        rows: Sorted rows t, each with rows t+first .. t+last inside the record.
         first: Offset of the first lag (e.g. -l).
         last: Offset of the last lag (e.g. k - 1).
 
     Returns:
         The moments, in scaled channel units.
     """
-    width = (last - first + 1) * channels.d
-    gram = np.zeros((width, width))
-    total = np.zeros(width)
-    for start in range(0, rows.size, _CHUNK_ROWS):
-        h = _windows(channels.x, rows[start : start + _CHUNK_ROWS], first, last)
-        gram += h.T @ h
-        total += np.ones(h.shape[0]) @ h  # a BLAS product: faster than a reduction
+    if rows.size:
+        gram, total = _gram(channels.x, rows, first, last - first + 1)
+    else:
+        width = (last - first + 1) * channels.d
+        gram, total = np.zeros((width, width)), np.zeros(width)
     n_rows = int(rows.size)
     mean = total / max(n_rows, 1)
     cov = gram / max(n_rows, 1) - np.outer(mean, mean)

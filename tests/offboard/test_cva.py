@@ -3,6 +3,7 @@ import pytest
 
 from cvarl.offboard.cva import fit_cva, identify
 from cvarl.offboard.identification.canonical import canonical_analysis
+from cvarl.offboard.identification.moments import Channels, lagged_moments
 from cvarl.offboard.identification.windows import check_record, past_matrix, stack_rows, window_mask
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
 from cvarl.shared.errors import IdentificationError
@@ -171,3 +172,28 @@ def test_bad_input_names_the_problem(u, y, kwargs, message):
         fit_cva(u, y, **kwargs)
     with pytest.raises(ValueError):
         fit_cva(u, y, **kwargs)
+
+
+def test_lagged_moments_equal_the_moments_of_explicit_windows():
+    rng = np.random.default_rng(4)
+    u = rng.integers(-1, 2, size=(700, 2)).astype(float)
+    y = 300.0 + rng.standard_normal((700, 3)).cumsum(axis=0)  # large means, as in pixels
+    y[[50, 51, 300, 420]] = np.nan
+    episode = (np.arange(700) >= 500).astype(int)
+    record = check_record(u, y, episode)
+    channels = Channels.of(record)
+    for first, last in [(-3, 2), (-1, 0), (-4, 0), (0, 0)]:
+        rows = np.flatnonzero(window_mask(record, first, last))
+        moments = lagged_moments(channels, rows, first, last)
+        x = np.concatenate([u, y], axis=1)
+        h = stack_rows((x - channels.offset) / channels.scale, rows, range(first, last + 1))
+        np.testing.assert_allclose(moments.mean, h.mean(axis=0), atol=1e-12)
+        np.testing.assert_allclose(moments.cov, np.cov(h.T, bias=True), atol=1e-11)
+        assert moments.n_rows == rows.size
+
+
+def test_constant_non_integer_input_is_reported_as_constant():
+    u = np.full((400, 2), 0.1)
+    u[:, 1] = np.random.default_rng(0).integers(-1, 2, size=400)
+    with pytest.raises(IdentificationError, match=r"column\(s\) \[0, 2\] have no variance"):
+        fit_cva(u, np.random.default_rng(1).standard_normal((400, 2)))
