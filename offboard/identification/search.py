@@ -3,8 +3,12 @@
 :func:`fit_cva` identifies a model for one lag l: canonical analysis of the past against
 the future (Larimore's CVA by default), then for every order n <= min(l(m+q), kq) a
 least-squares fit of y(t) on [mu_1..n(t); u(t)] scored by an information criterion.
-The canonical variates are computed once per l; the order search regresses on their
-prefixes through one QR factorisation, so all n cost about as much as one.
+Everything comes from the moments of the stacked windows
+(:mod:`~cvarl.offboard.identification.moments`): one pass over the CVA windows of a lag
+gives the canonical analysis, one pass over the regression rows gives the order search
+(the nested regressions on prefixes of the variates share one Cholesky factor, so all n
+cost about as much as one) and the model's least squares. :func:`identify` analyses each
+lag once and builds the chosen model from that analysis.
 
 :func:`identify` runs the paper's §2.3 lag procedure: grow l from 1 and stop when the
 criterion no longer decreases. All lags are scored on one common set of samples (those
