@@ -3,6 +3,7 @@
 Examples:
     cvarl identify data.npz --l-max 8 --criterion aic
     cvarl demo --order 4 --outputs 4 --seed 1
+    cvarl experiment table2 --out runs/table2 --seed 0
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from cvarl.offboard.cva import identify
+from cvarl.offboard.experiments import table1, table2
 from cvarl.offboard.identification.criteria import CRITERIA
 from cvarl.offboard.identification.search import LAG_RULES, VARIANTS
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
@@ -57,6 +59,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--seed", type=int, default=1)
     _add_identification_options(demo)
     demo.set_defaults(handler=_demo, l_max=6)
+
+    experiment = subparsers.add_parser(
+        "experiment", help="reproduce the paper's tables", description="The paper's experiments."
+    )
+    tables = experiment.add_subparsers(dest="experiment", metavar="TABLE", required=True)
+    for name, module, text in (
+        ("table1", table1, "identify line, goal, ball and two robots (the paper's Table 1)"),
+        ("table2", table2, "learn to shoot and to pass per state representation (Table 2)"),
+    ):
+        table = tables.add_parser(name, help=text, description=module.__doc__.splitlines()[0])
+        module.add_arguments(table)
+        table.set_defaults(handler=module.run)
 
 
 def _print_result(args: argparse.Namespace, u, y, episode, true_order: int | None) -> int:

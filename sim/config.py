@@ -180,8 +180,10 @@ class RobotConfig:
 class CameraConfig:
     """The onboard pinhole camera (one per robot)."""
 
-    #: "Camera 0.4-0.6 m high" (issue): 0.5 m.
-    height_m: float = 0.5
+    #: "Camera 0.4-0.6 m high" (issue): 0.6 m. Not 0.5 m: at the goal's own height the
+    #: goal's top corners sit on the horizon row for every pose, so two features are always
+    #: equal and their prediction-error covariance is singular (log|R| = -inf).
+    height_m: float = 0.6
     #: Forward offset of the camera from the robot's centre: a guess (mast at the centre).
     offset_m: float = 0.0
     #: The paper, §5.2: "the tilt angle is about -26 deg"; positive here means down.

@@ -146,7 +146,8 @@ def test_sim_ball_and_goal_match_projected_truth():
     for x, y, h, rng in sim_poses(100, seed=7):
         # The other robot stands behind the learner (out of view): nothing occludes.
         behind = (x - 1.0 * math.cos(h), y - 1.0 * math.sin(h))
-        d, side = rng.uniform(0.4, 6.0), rng.uniform(-0.6, 0.6)
+        # Bearing within +-0.45 rad of the 0.58 rad half field of view: the ball is whole.
+        d, side = rng.uniform(0.4, 6.0), rng.uniform(-0.45, 0.45)
         in_view = (x + d * math.cos(h + side), y + d * math.sin(h + side), 0.0, 0.0)
         out_of_view = (x - 0.6 * math.cos(h), y - 0.6 * math.sin(h), 0.0, 0.0)
         for ball, name, errors in (

@@ -4,7 +4,7 @@ import time
 import pytest
 import zenoh
 from bundle_factory import random_bundle
-from conftest import free_port, zconf
+from zenoh_helpers import free_port, zconf
 
 from cvarl.onboard.config import SpoolConfig, ZenohConfig
 from cvarl.onboard.models import ModelManager, ModelStore

@@ -40,12 +40,13 @@ def test_optical_axis_ground_point_lands_at_image_centre(heading):
 
 
 def test_hand_computed_ground_point():
-    # Camera at the origin heading +x, 0.5 m up, tilted 26 deg: the ground point (2, 0.3, 0)
-    # is at right = -0.3, forward = cos26*2 + sin26*0.5, down = -sin26*2 + cos26*0.5.
+    # Camera at the origin heading +x, h = 0.6 m up, tilted 26 deg: the ground point
+    # (2, 0.3, 0) is at right = -0.3, forward = cos26*2 + sin26*h, down = -sin26*2 + cos26*h.
     cam = camera_at()
-    t = math.radians(26.0)
-    f = math.cos(t) * 2 + math.sin(t) * 0.5
-    d = -math.sin(t) * 2 + math.cos(t) * 0.5
+    t, h = math.radians(26.0), CFG.height_m
+    assert h == 0.6
+    f = math.cos(t) * 2 + math.sin(t) * h
+    d = -math.sin(t) * 2 + math.cos(t) * h
     fx = 320 / math.tan(math.radians(33.5))
     fy = 240 / math.tan(math.radians(30.0))
     u, v = cam.project(2.0, 0.3, 0.0)

@@ -1,0 +1,337 @@
+"""State representations for learning: what the learner sees of the world at each step.
+
+Every encoder gives, per control step, a discrete ``key`` (the state of a tabular learner
+and the event that ends a held action) and a continuous vector ``z`` (the input of a
+tile-coded learner), with a visibility code per object. Encoders:
+
+- :class:`CvaEncoder`: the paper's. z is the canonical state mu(t) of each object from its
+  CVA estimator (unit variance by construction); key is the state index of the robot's
+  :class:`~cvarl.shared.policy.StatePipeline` (3 bins per element in the paper), so a
+  tabular Q-table learned on it deploys unchanged in a model bundle.
+- :class:`RawEncoder`: the last ``window`` observations, each feature normalised by its
+  own mean and deviation; key quantizes every normalised feature into 3 bins
+  (< -1, [-1, 1), >= 1). window = 1 is "current observation", the paper's baseline.
+- :class:`OracleEncoder`: true world state from ``info`` (ball and goal or receiver in the
+  robot's frame, the ball's velocity), an upper bound no camera-based learner has.
+
+:class:`TabularFeatures` and :class:`TileFeatures` turn (key, z, visibility) into the active
+feature indices of :class:`~cvarl.offboard.qlearning.SparseQ`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.bundle import Estimator
+from cvarl.shared.policy import StatePipeline
+
+__all__ = [
+    "CvaEncoder",
+    "Encoder",
+    "LostSide",
+    "Observation",
+    "OracleEncoder",
+    "RawEncoder",
+    "TabularFeatures",
+    "TileFeatures",
+]
+
+Features = Mapping[str, NDArray[np.float64]]
+
+#: Visibility codes per object. An object that is not visible is "lost" to the side of
+#: the image where it was last seen this episode (left, centre or right third; never seen
+#: is its own code): where it left the image is what a searching robot needs to know.
+VISIBLE, WARMING_UP, NEVER_SEEN, LOST_LEFT, LOST_CENTRE, LOST_RIGHT = range(6)
+
+
+class LostSide:
+    """Remembers, per object, the image third where it was last seen this episode.
+
+    Args:
+        objects: Object names, in order.
+        width_px: Image width; the first feature of every kind is an x coordinate in px.
+    """
+
+    def __init__(self, objects: Sequence[str], width_px: int) -> None:
+        self._third_px = width_px / 3.0
+        self._last = dict.fromkeys(objects, NEVER_SEEN)
+
+    def reset(self) -> None:
+        """Forget where the objects were seen."""
+        for name in self._last:
+            self._last[name] = NEVER_SEEN
+
+    def code(self, name: str, y: NDArray[np.float64]) -> int:
+        """Return ``VISIBLE`` for a visible ``y`` (remembering its side), else the lost code."""
+        x = y[0]
+        if x != x:  # NaN: not visible
+            return self._last[name]
+        third = int(x // self._third_px)
+        self._last[name] = LOST_LEFT if third <= 0 else LOST_RIGHT if third >= 2 else LOST_CENTRE
+        return VISIBLE
+
+
+class Observation:
+    """What an encoder gives per step: discrete key, continuous z, visibility per object."""
+
+    __slots__ = ("key", "visibility", "z")
+
+    def __init__(self, key: int, z: NDArray[np.float64], visibility: tuple[int, ...]) -> None:
+        self.key = key
+        self.z = z
+        self.visibility = visibility
+
+
+class Encoder(Protocol):
+    """A state representation (see the module docstring)."""
+
+    #: Dimension of z per object, in object order.
+    dims: tuple[int, ...]
+
+    def reset(self) -> None:
+        """Forget the history (start of an episode)."""
+
+    def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
+        """Return the representation of the current step."""
+
+    def push(self, action: int, ys: Features) -> None:
+        """Record the action applied at this step with this step's features."""
+
+
+def _three_bin_key(z: NDArray[np.float64]) -> int:
+    """Mixed-radix index of 3 bins per element (< -1, [-1, 1), >= 1)."""
+    index = 0
+    for value in z:
+        index = 3 * index + (0 if value < -1.0 else 1 if value < 1.0 else 2)
+    return index
+
+
+class CvaEncoder:
+    """Canonical states of each object from its CVA estimator (see the module docstring).
+
+    Args:
+        estimators: One per object, in state-layout order.
+        width_px: Image width (for the lost-side codes).
+        leading: Per object, how many leading canonical states go into z (the paper: "first
+            a few vectors might be sufficient to predict"); ``None`` keeps all n.
+    """
+
+    def __init__(
+        self,
+        estimators: Sequence[Estimator],
+        *,
+        width_px: int,
+        leading: Sequence[int] | None = None,
+    ) -> None:
+        self.pipeline = StatePipeline(estimators)
+        self.names = tuple(est.object for est in estimators)
+        counts = leading if leading is not None else [est.n for est in estimators]
+        self.dims = tuple(min(c, est.n) for c, est in zip(counts, estimators, strict=True))
+        self._z = np.zeros(sum(self.dims))
+        self._lost = LostSide(self.names, width_px)
+        self._actions = np.asarray(ACTION_TABLE, dtype=np.float64)
+
+    def reset(self) -> None:
+        """Forget every object's history."""
+        self.pipeline.reset()
+        self._lost.reset()
+
+    def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
+        """Return the pipeline's state index and the objects' canonical states."""
+        values = self.pipeline.values(ys)
+        visibility = []
+        start = 0
+        for name, obj, value, dim in zip(
+            self.names, self.pipeline.objects, values, self.dims, strict=True
+        ):
+            code = self._lost.code(name, ys[name])
+            if code == VISIBLE and value == obj.warming_up:
+                code = WARMING_UP
+            elif code == VISIBLE:
+                self._z[start : start + dim] = obj.mu()[:dim]
+            visibility.append(code)
+            start += dim
+        return Observation(self.pipeline.encode_state(values), self._z, tuple(visibility))
+
+    def push(self, action: int, ys: Features) -> None:
+        """Append (u(t), y(t)) to every object's history."""
+        self.pipeline.push(self._actions[action], ys)
+
+
+class RawEncoder:
+    """The last ``window`` raw observations, normalised per feature.
+
+    Args:
+        objects: Object names, in order.
+        mean: Per object, the features' mean, shape (q,).
+        std: Per object, the features' standard deviation, shape (q,).
+        width_px: Image width (for the lost-side codes).
+        window: Number of frames (1: current observation only).
+    """
+
+    def __init__(
+        self,
+        objects: Sequence[str],
+        mean: Mapping[str, NDArray[np.float64]],
+        std: Mapping[str, NDArray[np.float64]],
+        *,
+        width_px: int,
+        window: int = 1,
+    ) -> None:
+        if window < 1:
+            raise ValueError(f"window: expected >= 1, got {window}")
+        self.objects = tuple(objects)
+        self.window = window
+        self._mean = {name: np.asarray(mean[name], dtype=np.float64) for name in self.objects}
+        self._inv_std = {name: 1.0 / np.asarray(std[name], dtype=np.float64) for name in objects}
+        self.dims = tuple(window * len(self._mean[name]) for name in self.objects)
+        self._history: dict[str, deque[NDArray[np.float64]]] = {
+            name: deque(maxlen=window - 1) for name in self.objects
+        }
+        self._z = np.zeros(sum(self.dims))
+        self._lost = LostSide(self.objects, width_px)
+
+    def reset(self) -> None:
+        """Forget the earlier frames."""
+        for frames in self._history.values():
+            frames.clear()
+        self._lost.reset()
+
+    def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
+        """Return the 3-bin key and the normalised window of every object."""
+        key = 0
+        visibility = []
+        start = 0
+        for name, dim in zip(self.objects, self.dims, strict=True):
+            now = (ys[name] - self._mean[name]) * self._inv_std[name]
+            frames = [now, *reversed(self._history[name])]
+            code = self._lost.code(name, ys[name])
+            if code == VISIBLE and (
+                len(frames) < self.window or any(np.isnan(f).any() for f in frames)
+            ):
+                code = WARMING_UP
+            if code == VISIBLE:
+                self._z[start : start + dim] = np.concatenate(frames)
+                key = key * (3**dim + 2) + _three_bin_key(self._z[start : start + dim])
+            else:  # one "not visible" and one "warming up" value, as the CVA states have
+                key = key * (3**dim + 2) + 3**dim + (code == WARMING_UP)
+            visibility.append(code)
+            start += dim
+        return Observation(key, self._z, tuple(visibility))
+
+    def push(self, action: int, ys: Features) -> None:
+        """Remember this step's normalised features for the window."""
+        if self.window > 1:
+            for name in self.objects:
+                self._history[name].append((ys[name] - self._mean[name]) * self._inv_std[name])
+
+
+class OracleEncoder:
+    """True world state from ``info``, in the learner's frame (see the module docstring).
+
+    Args:
+        task: ``shoot`` (ball and goal) or ``pass`` (ball and receiver).
+    """
+
+    #: Scales that make each true quantity about unit size: metres and metres per second.
+    DISTANCE_M = 1.0
+    SPEED_MPS = 0.5
+
+    def __init__(self, task: str) -> None:
+        if task not in ("shoot", "pass"):
+            raise ValueError(f"task: expected 'shoot' or 'pass', got {task!r}")
+        self.task = task
+        self.dims = (2, 2, 2)
+        self._z = np.zeros(6)
+
+    def reset(self) -> None:
+        """The oracle keeps no history."""
+
+    def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
+        """Return ball position and velocity and the goal (or receiver) in the robot frame."""
+        x, y, heading = info["pose"]
+        c, s = math.cos(heading), math.sin(heading)
+        bx, by, bvx, bvy = info["ball"]
+        if self.task == "shoot":
+            goal = info["goal"]
+            tx, ty = goal["x_m"], 0.5 * (goal["y_left_m"] + goal["y_right_m"])
+        else:
+            tx, ty = info["other"][0], info["other"][1]
+        z = self._z
+        for i, (dx, dy, scale) in enumerate(
+            ((bx - x, by - y, self.DISTANCE_M), (bvx, bvy, self.SPEED_MPS), (tx - x, ty - y, 3.0))
+        ):
+            z[2 * i] = (c * dx + s * dy) / scale
+            z[2 * i + 1] = (-s * dx + c * dy) / scale
+        return Observation(_three_bin_key(z), z, (VISIBLE, VISIBLE, VISIBLE))
+
+    def push(self, action: int, ys: Features) -> None:
+        """The oracle keeps no history."""
+
+
+class TabularFeatures:
+    """One active feature per discrete state: the hashed key.
+
+    Args:
+        size: Size of the hashed table.
+    """
+
+    def __init__(self, size: int = 1 << 20) -> None:
+        self.size = size
+        self.n_active = 1
+
+    def active(self, obs: Observation) -> NDArray[np.intp]:
+        """Return the state's single feature index."""
+        return np.array([hash(obs.key) % self.size], dtype=np.intp)
+
+
+class TileFeatures:
+    """Tile coding of z (Sutton & Barto 2018, §9.5.4), hashed into a table.
+
+    Each of ``n_tilings`` grids of cell ``width`` (in z units) is offset by a random
+    fraction of a cell per dimension; an object that is not visible (or warming up) puts
+    its visibility code in place of its coordinates.
+
+    Args:
+        dims: Dimension of z per object.
+        n_tilings: Number of tilings.
+        width: Cell width in z units.
+        size: Size of the hashed table.
+        seed: Seeds the offsets.
+    """
+
+    def __init__(
+        self,
+        dims: Sequence[int],
+        *,
+        n_tilings: int = 8,
+        width: float = 0.5,
+        size: int = 1 << 20,
+        seed: int = 0,
+    ) -> None:
+        self.size = size
+        self.n_active = n_tilings
+        self._dims = tuple(dims)
+        self._inv_width = 1.0 / width
+        self._offsets = np.random.default_rng(seed).random((n_tilings, sum(dims)))
+        self._tiling_ids = tuple(range(n_tilings))
+        self._out = np.empty(n_tilings, dtype=np.intp)
+
+    def active(self, obs: Observation) -> NDArray[np.intp]:
+        """Return one feature index per tiling."""
+        cells = np.floor(obs.z * self._inv_width + self._offsets).astype(np.int64)
+        start = 0
+        for dim, code in zip(self._dims, obs.visibility, strict=True):
+            if code != VISIBLE:
+                cells[:, start : start + dim] = -1_000_000 - code
+            start += dim
+        for i, row in enumerate(cells.tolist()):
+            self._out[i] = hash((i, *row)) % self.size
+        return self._out.copy()

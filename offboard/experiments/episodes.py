@@ -1,0 +1,169 @@
+"""Episodes of learning and evaluation in the simulator, with action holding and LEM.
+
+Action holding (Asada et al. 1996): a chosen action is kept until the learner's discrete
+state changes or ``hold_cap_steps`` control steps pass; the Q update then discounts by
+the steps it was held (an SMDP step). Learning from Easy Missions (LEM, Asada et al.
+1996): training starts near the goal (difficulty 0) and the difficulty rises by
+``lem_step`` each time the success rate over the last ``lem_window`` episodes at the
+current difficulty reaches ``lem_threshold``. Evaluation always runs the default starts
+(difficulty 1) with a timeout counted as failure.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from cvarl.offboard.encoders import Encoder, Observation
+from cvarl.offboard.qlearning import SparseQ
+from cvarl.shared.errors import ConfigError
+
+__all__ = ["Curriculum", "EpisodeOutcome", "FeatureMap", "HoldConfig", "run_episode"]
+
+SUCCESS_EVENTS = {"shoot": "goal", "pass": "pass"}
+
+
+class FeatureMap(Protocol):
+    """Turns an observation into active feature indices (tabular or tiles)."""
+
+    n_active: int
+
+    def active(self, obs: Observation) -> np.ndarray:
+        """Return the active feature indices."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class HoldConfig:
+    """Action holding.
+
+    Attributes:
+        enabled: Hold actions until the discrete state changes.
+        cap_steps: The most control steps one action is held.
+    """
+
+    enabled: bool = True
+    cap_steps: int = 15
+
+    def __post_init__(self) -> None:
+        if self.cap_steps < 1:
+            raise ConfigError(f"hold.cap_steps: expected >= 1, got {self.cap_steps}")
+
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """The result of one episode."""
+
+    success: bool
+    event: str | None
+    steps: int
+    decisions: int
+    reward: float
+
+
+class Curriculum:
+    """Learning from Easy Missions: the difficulty of the next training start.
+
+    Args:
+        enabled: Without LEM every start is the default (difficulty 1).
+        step: Difficulty increase per promotion.
+        threshold: Success rate over the window that earns a promotion.
+        window: Episodes judged at the current difficulty.
+    """
+
+    def __init__(
+        self, *, enabled: bool, step: float = 0.1, threshold: float = 0.6, window: int = 40
+    ) -> None:
+        self.enabled = enabled
+        self.step = step
+        self.threshold = threshold
+        self.difficulty = 0.0 if enabled else 1.0
+        self._recent: deque[bool] = deque(maxlen=window)
+
+    def record(self, success: bool) -> None:
+        """Record a training episode's outcome, promoting when the window is good enough."""
+        if not self.enabled or self.difficulty >= 1.0:
+            return
+        self._recent.append(success)
+        full = len(self._recent) == self._recent.maxlen
+        if full and np.mean(self._recent) >= self.threshold:
+            self.difficulty = min(1.0, round(self.difficulty + self.step, 6))
+            self._recent.clear()
+
+
+def run_episode(
+    env: Any,
+    task: str,
+    encoder: Encoder,
+    features: FeatureMap,
+    agent: SparseQ,
+    *,
+    seed: int,
+    difficulty: float = 1.0,
+    epsilon: float = 0.0,
+    learn: bool = False,
+    hold: HoldConfig | None = None,
+) -> EpisodeOutcome:
+    """Run one episode of ``task`` with the learner, learning or evaluating.
+
+    Args:
+        env: An unwrapped :class:`cvarl.sim.envs.SoccerEnv`.
+        task: ``shoot`` or ``pass`` (which event counts as success).
+        encoder: The state representation.
+        features: Its feature map for the learner.
+        agent: The Q-learner.
+        seed: Seeds the start.
+        difficulty: Start difficulty in [0, 1].
+        epsilon: Exploration rate (0: greedy, ties broken at random).
+        learn: Update the Q-function.
+        hold: Action holding; ``None`` holds with the defaults.
+
+    Returns:
+        The episode's outcome.
+    """
+    hold = hold or HoldConfig()
+    _, info = env.reset(seed=seed, options={"difficulty": difficulty})
+    encoder.reset()
+    agent.end_episode()
+    ys = env.features()
+    obs = encoder.observe(ys, info)
+    x = features.active(obs)
+    key = obs.key
+    action, _ = agent.choose(x, epsilon)
+    gamma = agent.config.gamma
+    held, acc, discount, total, steps, decisions = 0, 0.0, 1.0, 0.0, 0, 1
+    while True:
+        _, reward, terminated, truncated, info = env.step(action)
+        encoder.push(action, ys)
+        steps += 1
+        held += 1
+        acc += discount * reward
+        discount *= gamma
+        total += reward
+        ys = env.features()
+        if terminated or truncated:
+            if learn:
+                # A timeout is not a terminal state of the task: bootstrap from where it is.
+                now = None if terminated else features.active(encoder.observe(ys, info))
+                agent.update(x, action, acc, held, now, greedy=True)
+            break
+        obs = encoder.observe(ys, info)
+        if hold.enabled and obs.key == key and held < hold.cap_steps:
+            continue
+        x_next = features.active(obs)
+        next_action, greedy = agent.choose(x_next, epsilon)
+        if learn:
+            agent.update(x, action, acc, held, x_next, greedy=greedy)
+        x, key, action = x_next, obs.key, next_action
+        held, acc, discount = 0, 0.0, 1.0
+        decisions += 1
+    event = info.get("event")
+    return EpisodeOutcome(
+        success=event == SUCCESS_EVENTS[task],
+        event=event,
+        steps=steps,
+        decisions=decisions,
+        reward=total,
+    )

@@ -1,0 +1,209 @@
+"""``cvarl experiment table2``: the paper's Table 2, learning to shoot and to pass.
+
+Per task: collect exploration data and identify the task's objects by CVA (AIC's orders
+and the paper's); train every representation of
+:mod:`~cvarl.offboard.experiments.table2_setup` for each seed in parallel processes;
+evaluate each greedy policy (and with epsilon = 0.05) on seeded default starts, a
+timeout counting as failure; score the floor (do nothing, random held actions) and the
+ceiling (the hand-coded controller on true state) on the same starts.
+
+Example:
+    cvarl experiment table2 --out runs/table2 --seed 0 --seeds 3
+
+Writes ``DIR/config.json``, ``DIR/results.json`` (``{task: {row: {"success", "ci95",
+"episodes", ...}}}`` with rows cva, cva_paper, current, window, oracle, floor, random,
+ceiling and the paper's figures), ``DIR/table2.txt`` and ``DIR/learning_curves.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+from cvarl.offboard.experiments.runs import (
+    default_processes,
+    parallel_map,
+    prepare_run_folder,
+    write_json,
+)
+from cvarl.offboard.experiments.table2_report import format_table, plot_curves, summarise
+from cvarl.offboard.experiments.table2_setup import (
+    CVA_L_MAX,
+    REPRESENTATIONS,
+    TaskModels,
+    identify_task,
+)
+from cvarl.offboard.experiments.table2_work import (
+    EVAL_SEED_BASE,
+    REFERENCES,
+    Job,
+    Reference,
+    run_job,
+    run_reference,
+)
+
+__all__ = ["add_arguments", "run"]
+
+logger = logging.getLogger(__name__)
+
+_DEFAULT_ROWS = ("cva_paper", "cva", "current", "window", "oracle")
+#: Full and quick settings; command-line options override them.
+_FULL = {
+    "seeds": 3,
+    "samples": 20_000,
+    "train_episodes": 20_000,
+    "train_time_s": 55.0,
+    "eval_episodes": 334,
+    "eps_episodes": 60,
+    "curve_points": 5,
+    "curve_episodes": 20,
+}
+_QUICK = {
+    "seeds": 1,
+    "samples": 6_000,
+    "train_episodes": 400,
+    "train_time_s": 12.0,
+    "eval_episodes": 100,
+    "eps_episodes": 20,
+    "curve_points": 2,
+    "curve_episodes": 10,
+}
+_MAX_STEPS = {"shoot": 300, "pass": 450}
+_LEARNER = {
+    "gamma": 0.99,
+    "alpha": 0.3,
+    "trace_lambda": 0.8,
+    "epsilon": 0.1,
+    "tile_width": 1.0,
+    "n_tilings": 8,
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add table2's options to ``parser``."""
+    parser.add_argument("--out", type=Path, default=Path("runs/table2"), help="run folder")
+    parser.add_argument("--seed", type=int, default=0, help="base seed of every stream")
+    parser.add_argument("--quick", action="store_true", help="reduced run for CI (< 2 min)")
+    parser.add_argument("--seeds", type=int, help="training runs per row (default 3)")
+    parser.add_argument("--tasks", nargs="+", choices=("shoot", "pass"), default=["shoot", "pass"])
+    parser.add_argument(
+        "--rows",
+        nargs="+",
+        choices=REPRESENTATIONS,
+        default=list(_DEFAULT_ROWS),
+        help="representations to learn with",
+    )
+    parser.add_argument("--samples", type=int, help="identification rows per task (20000)")
+    parser.add_argument("--train-episodes", type=int, help="most training episodes per run")
+    parser.add_argument("--train-time-s", type=float, help="most training seconds per run (55)")
+    parser.add_argument("--eval-episodes", type=int, help="greedy evaluation episodes per seed")
+    parser.add_argument("--processes", type=int, default=None, help="workers (every core)")
+
+
+def _settings(args: argparse.Namespace) -> dict[str, Any]:
+    settings = dict(_QUICK if args.quick else _FULL)
+    for key in ("seeds", "samples", "train_episodes", "train_time_s", "eval_episodes"):
+        value = getattr(args, key)
+        if value is not None:
+            settings[key] = value
+    settings.update(
+        {
+            "seed": args.seed,
+            "quick": args.quick,
+            "tasks": list(args.tasks),
+            "rows": list(args.rows),
+            "max_steps": {t: _MAX_STEPS[t] for t in args.tasks},
+            "learner": dict(_LEARNER),
+            "hold_cap_steps": 15,
+            "lem": True,
+            "l_max": CVA_L_MAX,
+        }
+    )
+    return settings
+
+
+def _identify(args: tuple[str, int, int, int]) -> TaskModels:
+    task, samples, seed, l_max = args
+    return identify_task(task, n_samples=samples, seed=seed, l_max=l_max)
+
+
+def _work(item: Job | Reference) -> dict[str, Any]:
+    return run_job(item) if isinstance(item, Job) else run_reference(item)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the experiment and write the run folder; returns the exit status."""
+    settings = _settings(args)
+    processes = args.processes or default_processes()
+    out = prepare_run_folder(args.out, "table2", settings)
+    started = time.perf_counter()
+    models = parallel_map(
+        _identify,
+        [
+            (t, settings["samples"], args.seed + i, settings["l_max"])
+            for i, t in enumerate(args.tasks)
+        ],
+        processes=processes,
+        desc="identify",
+    )
+    by_task = {m.task: m for m in models}
+    work: list[Job | Reference] = []
+    for task in args.tasks:
+        for seed in range(settings["seeds"]):
+            for rep in args.rows:
+                work.append(
+                    Job(
+                        task=task,
+                        rep=rep,
+                        seed=args.seed + seed,
+                        models=by_task[task],
+                        train_episodes=settings["train_episodes"],
+                        train_time_s=settings["train_time_s"],
+                        eval_episodes=settings["eval_episodes"],
+                        eps_episodes=settings["eps_episodes"],
+                        curve_points=settings["curve_points"],
+                        curve_episodes=settings["curve_episodes"],
+                        max_steps=settings["max_steps"][task],
+                        learner=settings["learner"],
+                        hold_cap_steps=settings["hold_cap_steps"],
+                        lem=settings["lem"],
+                    )
+                )
+        first = EVAL_SEED_BASE + args.seed * settings["eval_episodes"]
+        seeds = tuple(range(first, first + settings["seeds"] * settings["eval_episodes"]))
+        work.extend(
+            Reference(task, name, seeds, settings["max_steps"][task]) for name in REFERENCES[task]
+        )
+    outputs = parallel_map(_work, work, processes=processes, desc="learn and evaluate")
+    jobs = [o for o in outputs if "rep" in o]
+    references = [o for o in outputs if "name" in o]
+    results = summarise(jobs, references)
+    for task, task_models in by_task.items():
+        results[task]["orders"] = {
+            name: {"aic": list(o["aic"]), "paper": list(o["paper"])}
+            for name, o in task_models.orders.items()
+        }
+        results[task]["identification_samples"] = task_models.n_samples
+    write_json(out / "results.json", results)
+    rows = {
+        task: {k: v for k, v in entries.items() if isinstance(v, dict) and "success" in v}
+        for task, entries in results.items()
+    }
+    orders = "; ".join(
+        f"{task} {name} AIC {o['aic']} paper {o['paper']}"
+        for task, entries in results.items()
+        for name, o in entries["orders"].items()
+    )
+    elapsed = time.perf_counter() - started
+    text = (
+        f"{format_table(rows)}\n\norders (l, n): {orders}\n"
+        f"wall time {elapsed:.0f} s on {processes} processes\n"
+    )
+    (out / "table2.txt").write_text(text, encoding="utf-8")
+    plot_curves(rows, out / "learning_curves.png")
+    print(text)
+    print(f"run folder: {out}")
+    return 0

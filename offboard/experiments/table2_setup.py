@@ -1,0 +1,180 @@
+"""Table 2's set-up: per task, the identified models and every state representation.
+
+Representations (rows of Table 2), each with the learner it runs:
+
+| row          | state                                     | learner                          |
+|--------------|-------------------------------------------|----------------------------------|
+| `cva_paper`  | CVA mu(t), the paper's (l, n), 3 bins     | tabular Q (eq. 8)                 |
+| `cva`        | CVA mu(t), AIC's n at l <= 2, leading elements | tile-coded Watkins Q(lambda) |
+| `current`    | current observation, normalised           | tile-coded Watkins Q(lambda)      |
+| `current_3bin` | current observation, 3 bins per feature (the paper's baseline) | tabular Q |
+| `window`     | last l raw observations, normalised       | tile-coded Watkins Q(lambda)      |
+| `oracle`     | true ball, velocity and target, robot frame | tile-coded Watkins Q(lambda)    |
+
+Every row holds actions until its discrete state changes (capped) and trains with
+Learning from Easy Missions; what differs between rows is named in the table.
+
+The ``cva`` row caps the lag at 2 frames (67 ms, the paper's ball lag) and lets AIC choose
+n: every frame in which an object was not visible puts it in "warming up" for l frames,
+and the ball leaves the image often (it passes under the camera at every kick), so AIC's
+longer lags (4 to 6 here) cost more than they predict. The tile coder sees the leading
+canonical states only (ball 4, goal 2, robot 3): the paper notes the first few carry the
+prediction, and every extra dimension thins the tiles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.offboard.cva import fit_cva, identify
+from cvarl.offboard.encoders import (
+    CvaEncoder,
+    Encoder,
+    OracleEncoder,
+    RawEncoder,
+    TabularFeatures,
+    TileFeatures,
+)
+from cvarl.offboard.experiments.episodes import FeatureMap
+from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.qlearning import LearnerConfig
+from cvarl.shared.bundle import Estimator
+from cvarl.sim.collect import collect
+from cvarl.sim.config import SimConfig
+
+__all__ = [
+    "PAPER_ORDERS",
+    "REPRESENTATIONS",
+    "TASK_OBJECTS",
+    "TaskModels",
+    "build_representation",
+    "identify_task",
+    "task_config",
+]
+
+#: The paper's Table 1 (l, n) per object; the robot is the receiver (a moving robot).
+PAPER_ORDERS = {"ball": (2, 4), "goal": (1, 2), "line": (1, 3), "robot": (3, 6)}
+#: The paper's state objects per task (§5.1.1: "the ball and the goal"; §5.1.2).
+TASK_OBJECTS = {"shoot": ("ball", "goal"), "pass": ("ball", "robot")}
+#: The receiver's behaviour while collecting identification data for passing.
+_PASS_OTHER = "random_walk"
+#: Leading canonical states per object in the tile-coded CVA row.
+_LEADING = {"ball": 4, "goal": 2, "line": 2, "robot": 3}
+#: Largest lag of the ``cva`` row (see the module docstring).
+CVA_L_MAX = 2
+REPRESENTATIONS = ("cva_paper", "cva", "current", "current_3bin", "window", "oracle")
+
+
+@dataclass(frozen=True)
+class TaskModels:
+    """Everything identified for one task, picklable for the worker processes.
+
+    Attributes:
+        task: ``shoot`` or ``pass``.
+        objects: The state objects, in layout order.
+        aic: Per object, the estimator with AIC's (l, n).
+        paper: Per object, the estimator with the paper's (l, n).
+        orders: Per object, {"aic": (l, n), "paper": (l, n)}.
+        mean: Per object, the features' mean over the data (px).
+        std: Per object, the features' standard deviation (px).
+        n_samples: Rows collected.
+    """
+
+    task: str
+    objects: tuple[str, ...]
+    aic: dict[str, Estimator]
+    paper: dict[str, Estimator]
+    orders: dict[str, dict[str, tuple[int, int]]]
+    mean: dict[str, NDArray[np.float64]]
+    std: dict[str, NDArray[np.float64]]
+    n_samples: int
+
+
+def task_config(max_steps: int) -> SimConfig:
+    """Return the simulator config of the experiment: the defaults with its timeout."""
+    config = SimConfig()
+    return dataclasses.replace(config, env=dataclasses.replace(config.env, max_steps=max_steps))
+
+
+def identify_task(task: str, *, n_samples: int, seed: int, l_max: int = CVA_L_MAX) -> TaskModels:
+    """Collect exploration data for a task's objects and identify each by CVA.
+
+    Args:
+        task: ``shoot`` or ``pass``.
+        n_samples: Rows to collect (random actions held for random durations).
+        seed: Seeds the collection.
+        l_max: Largest lag tried by AIC's lag search for the ``cva`` row.
+
+    Returns:
+        The task's models and feature statistics.
+    """
+    objects = TASK_OBJECTS[task]
+    data = collect(n_samples, seed=seed, other=_PASS_OTHER if task == "pass" else None)
+    aic, paper, orders, mean, std = {}, {}, {}, {}, {}
+    for name in objects:
+        y = data.y[name]
+        chosen = identify(data.u, y, l_max=l_max, episode=data.episode).model
+        l_p, n_p = PAPER_ORDERS[name]
+        faithful = fit_cva(data.u, y, l=l_p, n=n_p, episode=data.episode)
+        aic[name] = estimator_from_model(chosen, object_name=name)
+        paper[name] = estimator_from_model(faithful, object_name=name)
+        orders[name] = {"aic": (chosen.l, chosen.n), "paper": (l_p, n_p)}
+        visible = np.isfinite(y).all(axis=1)
+        mean[name] = y[visible].mean(axis=0)
+        std[name] = np.maximum(y[visible].std(axis=0), 1e-6)
+    return TaskModels(task, objects, aic, paper, orders, mean, std, n_samples)
+
+
+def build_representation(
+    rep: str, models: TaskModels, *, width_px: int, seed: int, learner: dict[str, Any]
+) -> tuple[Encoder, FeatureMap, LearnerConfig]:
+    """Return the encoder, feature map and learner settings of one Table 2 row.
+
+    Args:
+        rep: One of :data:`REPRESENTATIONS`.
+        models: The task's identified models.
+        width_px: The camera image width.
+        seed: Seeds the tile offsets.
+        learner: Overrides of :class:`LearnerConfig` fields for the tile-coded rows
+            (``alpha``, ``trace_lambda``, ``epsilon``, ``gamma``), plus ``tile_width``
+            and ``n_tilings``.
+    """
+    objects = models.objects
+    tiles = dict(learner)
+    width = tiles.pop("tile_width")
+    n_tilings = tiles.pop("n_tilings")
+    encoder: Encoder
+    if rep == "cva_paper":
+        encoder = CvaEncoder([models.paper[o] for o in objects], width_px=width_px)
+    elif rep == "cva":
+        encoder = CvaEncoder(
+            [models.aic[o] for o in objects],
+            width_px=width_px,
+            leading=[_LEADING[o] for o in objects],
+        )
+    elif rep in ("current", "current_3bin"):
+        encoder = RawEncoder(objects, models.mean, models.std, width_px=width_px, window=1)
+    elif rep == "window":
+        window = max(models.aic[o].l for o in objects)
+        encoder = RawEncoder(objects, models.mean, models.std, width_px=width_px, window=window)
+    elif rep == "oracle":
+        encoder = OracleEncoder(models.task)
+    else:
+        raise ValueError(f"representation {rep!r}: expected one of {REPRESENTATIONS}")
+    if rep in ("cva_paper", "current_3bin"):
+        features: FeatureMap = TabularFeatures()
+        config = LearnerConfig(
+            n_features=features.size,
+            gamma=tiles.get("gamma", 0.99),
+            alpha=0.5,
+            epsilon=tiles.get("epsilon", 0.1),
+        )
+    else:
+        features = TileFeatures(encoder.dims, n_tilings=n_tilings, width=width, seed=seed)
+        config = LearnerConfig(n_features=features.size, n_active=features.n_active, **tiles)
+    return encoder, features, config

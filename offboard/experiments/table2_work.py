@@ -1,0 +1,190 @@
+"""Table 2's work units, run in worker processes: learners and reference policies.
+
+A job trains and evaluates one (task, representation, seed); a reference scores a fixed
+policy.
+
+Evaluation starts are seeded and shared: seed s of S evaluates episodes
+``EVAL_SEED_BASE + s * per_seed + i``; the references run the union of those starts, so
+every row of a task is measured on the same starts. Training starts use other seeds.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+import cvarl.sim  # noqa: F401  (registers the envs)
+from cvarl.offboard.experiments.episodes import (
+    SUCCESS_EVENTS,
+    Curriculum,
+    HoldConfig,
+    run_episode,
+)
+from cvarl.offboard.experiments.table2_setup import (
+    TaskModels,
+    build_representation,
+    task_config,
+)
+from cvarl.offboard.qlearning import SparseQ
+from cvarl.sim.behaviors import make_behavior
+
+__all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
+
+EVAL_SEED_BASE = 10_000_000
+_CURVE_SEED_BASE = 20_000_000
+_ENV_IDS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
+REFERENCES = {
+    "shoot": ("do_nothing", "random_held", "shooter"),
+    "pass": ("do_nothing", "random_held", "passer"),
+}
+
+
+@dataclass(frozen=True)
+class Job:
+    """One learner to train and evaluate.
+
+    Attributes:
+        task: ``shoot`` or ``pass``.
+        rep: The representation (a row of Table 2).
+        seed: Index of the seed (0 .. seeds-1); also seeds the learner.
+        models: The task's identified models.
+        train_episodes: Most training episodes.
+        train_time_s: Most training wall time in seconds.
+        eval_episodes: Greedy evaluation episodes of this seed.
+        eps_episodes: Evaluation episodes with epsilon = 0.05.
+        curve_points: Checkpoints of the learning curve.
+        curve_episodes: Greedy episodes per checkpoint.
+        max_steps: Episode timeout in control steps (a failure).
+        learner: Learner settings for the tile-coded rows.
+        hold_cap_steps: The most steps an action is held.
+        lem: Train with Learning from Easy Missions.
+    """
+
+    task: str
+    rep: str
+    seed: int
+    models: TaskModels
+    train_episodes: int
+    train_time_s: float
+    eval_episodes: int
+    eps_episodes: int
+    curve_points: int
+    curve_episodes: int
+    max_steps: int
+    learner: dict[str, Any] = field(default_factory=dict)
+    hold_cap_steps: int = 15
+    lem: bool = True
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference policy scored on the evaluation starts of every seed."""
+
+    task: str
+    name: str
+    seeds: tuple[int, ...]
+    max_steps: int
+
+
+def _make_env(task: str, max_steps: int, objects: tuple[str, ...] | None) -> Any:
+    return gym.make(_ENV_IDS[task], config=task_config(max_steps), objects=objects).unwrapped
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Train one learner, then evaluate it greedily and with epsilon = 0.05."""
+    with threadpool_limits(limits=1):
+        return _train_and_evaluate(job)
+
+
+def _train_and_evaluate(job: Job) -> dict[str, Any]:
+    env = _make_env(job.task, job.max_steps, job.models.objects)
+    encoder, features, config = build_representation(
+        job.rep,
+        job.models,
+        width_px=env.config.camera.width_px,
+        seed=job.seed,
+        learner=job.learner,
+    )
+    agent = SparseQ(config, np.random.default_rng(job.seed))
+    hold = HoldConfig(cap_steps=job.hold_cap_steps)
+    curriculum = Curriculum(enabled=job.lem)
+    checkpoints = set(np.linspace(0, job.train_episodes, job.curve_points + 1, dtype=int)[1:])
+
+    def evaluate(seeds: range, epsilon: float) -> list[bool]:
+        return [
+            run_episode(
+                env, job.task, encoder, features, agent, seed=s, epsilon=epsilon, hold=hold
+            ).success
+            for s in seeds
+        ]
+
+    curve: list[dict[str, float]] = []
+    started = time.perf_counter()
+    steps = episodes = 0
+    train_seed = 1_000_000 * (job.seed + 1)
+    while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
+        outcome = run_episode(
+            env,
+            job.task,
+            encoder,
+            features,
+            agent,
+            seed=train_seed + episodes,
+            difficulty=curriculum.difficulty,
+            epsilon=config.epsilon,
+            learn=True,
+            hold=hold,
+        )
+        curriculum.record(outcome.success)
+        steps += outcome.steps
+        episodes += 1
+        if episodes in checkpoints:
+            seeds = range(_CURVE_SEED_BASE, _CURVE_SEED_BASE + job.curve_episodes)
+            curve.append(
+                {
+                    "episodes": episodes,
+                    "success": float(np.mean(evaluate(seeds, 0.0))),
+                    "difficulty": curriculum.difficulty,
+                    "train_s": time.perf_counter() - started,
+                }
+            )
+    train_s = time.perf_counter() - started
+    first = EVAL_SEED_BASE + job.seed * job.eval_episodes
+    greedy = evaluate(range(first, first + job.eval_episodes), 0.0)
+    noisy = evaluate(range(first, first + job.eps_episodes), 0.05)
+    return {
+        "task": job.task,
+        "rep": job.rep,
+        "seed": job.seed,
+        "train_episodes": episodes,
+        "train_steps": steps,
+        "train_s": train_s,
+        "difficulty": curriculum.difficulty,
+        "curve": curve,
+        "greedy": greedy,
+        "eps": noisy,
+    }
+
+
+def run_reference(ref: Reference) -> dict[str, Any]:
+    """Score a reference policy (acting on true state) on every seed's evaluation starts."""
+    env = _make_env(ref.task, ref.max_steps, None)
+    policy = make_behavior(ref.name, env.config)
+    successes: list[bool] = []
+    events: Counter[str] = Counter()
+    for seed in ref.seeds:
+        _, info = env.reset(seed=seed)
+        policy.reset(seed)
+        while True:
+            _, _, terminated, truncated, info = env.step(policy.act(info))
+            if terminated or truncated:
+                break
+        successes.append(info["event"] == SUCCESS_EVENTS[ref.task])
+        events[str(info["event"])] += 1
+    return {"task": ref.task, "name": ref.name, "greedy": successes, "events": dict(events)}

@@ -1,0 +1,47 @@
+import argparse
+import json
+
+import pytest
+
+from cvarl.offboard.experiments import table2
+from cvarl.offboard.experiments.table2_report import wilson_interval
+
+ROWS = ("cva_paper", "cva", "current", "window", "oracle", "floor", "random", "ceiling")
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("table2")
+    parser = argparse.ArgumentParser()
+    table2.add_arguments(parser)
+    assert table2.run(parser.parse_args(["--quick", "--out", str(out), "--seed", "0"])) == 0
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_quick_run_writes_every_row_and_the_run_folder(quick_run):
+    out, results = quick_run
+    for task in ("shoot", "pass"):
+        for row in ROWS:
+            entry = results[task][row]
+            assert 0.0 <= entry["ci95"][0] <= entry["success"] <= entry["ci95"][1] <= 1.0
+            assert entry["episodes"] == 100
+        assert results[task]["paper_cva"]["success"] in (0.785, 0.532)
+    assert (out / "learning_curves.png").stat().st_size > 10_000
+    assert json.loads((out / "config.json").read_text())["config"]["seed"] == 0
+    assert "cva_paper" in (out / "table2.txt").read_text()
+
+
+def test_quick_cva_shooting_beats_the_do_nothing_floor(quick_run):
+    _, results = quick_run
+    shoot = results["shoot"]
+    assert shoot["floor"]["success"] <= 0.02
+    assert shoot["cva"]["success"] >= shoot["floor"]["success"] + 0.05
+    assert shoot["ceiling"]["success"] >= 0.9
+
+
+def test_wilson_interval_matches_hand_computed_values():
+    # 8 of 10: centre (0.8 + 1.92/10) / 1.384, half 1.96 sqrt(0.016 + 0.0096) / 1.384.
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-3)
+    assert hi == pytest.approx(0.9433, abs=1e-3)
+    assert wilson_interval(0, 50)[0] == 0.0
