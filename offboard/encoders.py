@@ -120,7 +120,10 @@ class CvaEncoder:
         estimators: One per object, in state-layout order.
         width_px: Image width (for the lost-side codes).
         leading: Per object, how many leading canonical states go into z (the paper: "first
-            a few vectors might be sufficient to predict"); ``None`` keeps all n.
+            a few vectors might be sufficient to predict"); ``None`` keeps all n. With it,
+            the key is the 3-bin quantization of those states (with visibility codes), so a
+            held action ends when they change, not when a state the learner ignores does;
+            without it, the key is the pipeline's state index (a bundle's Q-table row).
     """
 
     def __init__(
@@ -132,6 +135,7 @@ class CvaEncoder:
     ) -> None:
         self.pipeline = StatePipeline(estimators)
         self.names = tuple(est.object for est in estimators)
+        self._leading = leading is not None
         counts = leading if leading is not None else [est.n for est in estimators]
         self.dims = tuple(min(c, est.n) for c, est in zip(counts, estimators, strict=True))
         self._z = np.zeros(sum(self.dims))
@@ -158,7 +162,13 @@ class CvaEncoder:
                 self._z[start : start + dim] = obj.mu()[:dim]
             visibility.append(code)
             start += dim
-        return Observation(self.pipeline.encode_state(values), self._z, tuple(visibility))
+        if self._leading:
+            key = _three_bin_key(self._z)
+            for code in visibility:
+                key = key * 8 + code
+        else:
+            key = self.pipeline.encode_state(values)
+        return Observation(key, self._z, tuple(visibility))
 
     def push(self, action: int, ys: Features) -> None:
         """Append (u(t), y(t)) to every object's history."""

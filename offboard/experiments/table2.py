@@ -55,20 +55,21 @@ _FULL = {
     "seeds": 3,
     "samples": 20_000,
     "train_episodes": 20_000,
-    "train_time_s": 55.0,
+    "train_time_s": 50.0,
     "eval_episodes": 334,
     "eps_episodes": 60,
     "curve_points": 5,
     "curve_episodes": 20,
 }
+#: The quick run trains by episode count, not time, so its figures are reproducible.
 _QUICK = {
     "seeds": 1,
     "samples": 6_000,
-    "train_episodes": 400,
-    "train_time_s": 12.0,
+    "train_episodes": 500,
+    "train_time_s": 120.0,
     "eval_episodes": 100,
     "eps_episodes": 20,
-    "curve_points": 2,
+    "curve_points": 1,
     "curve_episodes": 10,
 }
 _MAX_STEPS = {"shoot": 300, "pass": 450}
@@ -98,7 +99,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--samples", type=int, help="identification rows per task (20000)")
     parser.add_argument("--train-episodes", type=int, help="most training episodes per run")
-    parser.add_argument("--train-time-s", type=float, help="most training seconds per run (55)")
+    parser.add_argument("--train-time-s", type=float, help="most training seconds per run (50)")
     parser.add_argument("--eval-episodes", type=int, help="greedy evaluation episodes per seed")
     parser.add_argument("--processes", type=int, default=None, help="workers (every core)")
 

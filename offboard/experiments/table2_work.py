@@ -114,7 +114,9 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     agent = SparseQ(config, np.random.default_rng(job.seed))
     hold = HoldConfig(cap_steps=job.hold_cap_steps)
     curriculum = Curriculum(enabled=job.lem)
-    checkpoints = set(np.linspace(0, job.train_episodes, job.curve_points + 1, dtype=int)[1:])
+    # Checkpoint k of K falls at k/K of the episode budget or of the time budget, whichever
+    # comes first; the last one is always taken when training ends.
+    marks = [k / job.curve_points for k in range(1, job.curve_points + 1)]
 
     def evaluate(seeds: range, epsilon: float) -> list[bool]:
         return [
@@ -125,6 +127,18 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         ]
 
     curve: list[dict[str, float]] = []
+
+    def checkpoint() -> None:
+        seeds = range(_CURVE_SEED_BASE, _CURVE_SEED_BASE + job.curve_episodes)
+        curve.append(
+            {
+                "episodes": episodes,
+                "success": float(np.mean(evaluate(seeds, 0.0))),
+                "difficulty": curriculum.difficulty,
+                "train_s": time.perf_counter() - started,
+            }
+        )
+
     started = time.perf_counter()
     steps = episodes = 0
     train_seed = 1_000_000 * (job.seed + 1)
@@ -144,17 +158,13 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         curriculum.record(outcome.success)
         steps += outcome.steps
         episodes += 1
-        if episodes in checkpoints:
-            seeds = range(_CURVE_SEED_BASE, _CURVE_SEED_BASE + job.curve_episodes)
-            curve.append(
-                {
-                    "episodes": episodes,
-                    "success": float(np.mean(evaluate(seeds, 0.0))),
-                    "difficulty": curriculum.difficulty,
-                    "train_s": time.perf_counter() - started,
-                }
-            )
+        progress = max(
+            episodes / job.train_episodes, (time.perf_counter() - started) / job.train_time_s
+        )
+        if len(curve) < len(marks) - 1 and progress >= marks[len(curve)]:
+            checkpoint()
     train_s = time.perf_counter() - started
+    checkpoint()
     first = EVAL_SEED_BASE + job.seed * job.eval_episodes
     greedy = evaluate(range(first, first + job.eval_episodes), 0.0)
     noisy = evaluate(range(first, first + job.eps_episodes), 0.05)
