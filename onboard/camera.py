@@ -17,6 +17,7 @@ time since the last good frame into a camera-health flag.
 
 from __future__ import annotations
 
+import abc
 import logging
 import threading
 import time
@@ -59,7 +60,7 @@ class FrameSource(Protocol):
         ...
 
 
-class Camera:
+class Camera(abc.ABC):
     """Base of the cameras: open/close, context manager, size check on every frame.
 
     Args:
@@ -121,14 +122,15 @@ class Camera:
             now = self._next_s
         self._next_s = max(self._next_s + 1.0 / self.config.fps, now)
 
-    def _open_device(self) -> None:
-        """Open the underlying device."""
+    def _open_device(self) -> None:  # noqa: B027 (an optional hook, empty by default)
+        """Open the underlying device; sources that need no set-up keep this no-op."""
 
-    def _close_device(self) -> None:
-        """Close the underlying device."""
+    def _close_device(self) -> None:  # noqa: B027 (an optional hook, empty by default)
+        """Close the underlying device; sources that hold nothing keep this no-op."""
 
+    @abc.abstractmethod
     def _read_frame(self) -> tuple[NDArray[np.uint8], float]:
-        raise NotImplementedError
+        """Read the next frame from the device and its capture time in seconds."""
 
 
 class OpenCVCamera(Camera):

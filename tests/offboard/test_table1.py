@@ -43,8 +43,8 @@ def test_quick_run_writes_every_object_the_plots_and_prints_the_paper(tmp_path, 
         assert entry["paper"]["n"] == PAPER[row]["n"]
         for record in entry["per_seed"]:
             q = PAPER[row]["q"]
-            assert 1 <= record["n"] <= min(record["l"] * (2 + q), record["l"] * q)
-            assert 1 <= record["l"] <= record["l_max"] <= 8
+            assert record["n"] >= 1 and record["n"] <= min(record["l"] * (2 + q), record["l"] * q)
+            assert record["l"] >= 1 and record["l"] <= record["l_max"] <= 8
         assert set(entry["options"]) == {"default", "paper_lag_rule", "plain"}
         assert set(entry["sweep"]) == {"1000", "3000"}
     # The ball is predicted far better than by its mean (the model does its job).
