@@ -10,6 +10,9 @@ Per case and size N the script times, on identical data:
 
 - ``cvarl fit_cva``: ``fit_cva(u, y, l=5, k=5)``, the full order search at a fixed lag
   (cvarl scores every n in 1..min(l(m+q), kq) = 40, a wider range than SIPPY's);
+- ``cvarl fit_cva out-of-fold``: the same call with ``scoring="out_of_fold"`` (R(n)
+  from 5 contiguous held-out time blocks instead of the in-sample least squares; an
+  extra row);
 - ``cvarl identify``: ``identify(u, y, l_max=8, criterion="aic")``, the lag search too
   (an extra row; SIPPY has no lag search);
 - ``SIPPY CVA``: ``system_identification(y, u, "CVA", IC="AIC", SS_f=5,
@@ -59,9 +62,10 @@ from cvarl.offboard.cva import fit_cva, identify  # noqa: E402
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate  # noqa: E402
 
 NOISE_RATIOS = (0.01, 0.05, 0.1, 0.2)
-METHODS = ("cvarl_fit", "cvarl_identify", "sippy")
+METHODS = ("cvarl_fit", "cvarl_fit_oof", "cvarl_identify", "sippy")
 LABELS = {
     "cvarl_fit": "cvarl fit_cva (l=k=5)",
+    "cvarl_fit_oof": "cvarl fit_cva out-of-fold",
     "cvarl_identify": "cvarl identify (l<=8)",
     "sippy": "SIPPY CVA+AIC (f=5)",
 }
@@ -120,9 +124,12 @@ def fit_sippy(u: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> int:
 
 
 def fitters(args: argparse.Namespace) -> dict[str, Callable[[np.ndarray, np.ndarray], int]]:
-    """The three identification calls, each returning the chosen order."""
+    """The identification calls, each returning the chosen order."""
     return {
         "cvarl_fit": lambda u, y: fit_cva(u, y, l=args.l, k=args.k, criterion="aic").n,
+        "cvarl_fit_oof": lambda u, y: (
+            fit_cva(u, y, l=args.l, k=args.k, criterion="aic", scoring="out_of_fold").n
+        ),
         "cvarl_identify": lambda u, y: identify(u, y, l_max=args.l_max, criterion="aic").model.n,
         "sippy": lambda u, y: fit_sippy(u, y, args),
     }
@@ -190,23 +197,28 @@ def figures(result: SizeResult, args: argparse.Namespace) -> dict[str, float | i
         "cvarl_recovery": recovery(result, "cvarl_fit"),
         "sippy_recovery": recovery(result, "sippy"),
         "cvarl_identify_recovery": recovery(result, "cvarl_identify"),
+        "cvarl_oof_recovery": recovery(result, "cvarl_fit_oof"),
+        "cvarl_oof_recovery_true_n_le_f": recovery(result, "cvarl_fit_oof", args.l),
         "cvarl_recovery_true_n_le_f": recovery(result, "cvarl_fit", args.l),
         "sippy_recovery_true_n_le_f": recovery(result, "sippy", args.l),
         "cvarl_median_s": medians["cvarl_fit"],
         "sippy_median_s": medians["sippy"],
         "cvarl_identify_median_s": medians["cvarl_identify"],
+        "cvarl_oof_median_s": medians["cvarl_fit_oof"],
         "speed_ratio": medians["sippy"] / medians["cvarl_fit"],
         "cvarl_over_under": misses(result, "cvarl_fit"),
+        "cvarl_oof_over_under": misses(result, "cvarl_fit_oof"),
         "sippy_over_under": misses(result, "sippy"),
         "sippy_failures": result.stats["sippy"].failures,
         "cvarl_failures": result.stats["cvarl_fit"].failures,
+        "cvarl_oof_failures": result.stats["cvarl_fit_oof"].failures,
     }
 
 
 def format_table(results: list[SizeResult], args: argparse.Namespace) -> str:
     """The readable table: one row per (N, method)."""
     head = (
-        f"{'N':>7} {'cases':>5}  {'method':<22} {'recovery':>8} {f'rec n<={args.l}':>9} "
+        f"{'N':>7} {'cases':>5}  {'method':<25} {'recovery':>8} {f'rec n<={args.l}':>9} "
         f"{'over/under':>10} {'median s':>9} {'SIPPY/this':>10} {'failed':>6}"
     )
     lines = [head, "-" * len(head)]
@@ -218,7 +230,7 @@ def format_table(results: list[SizeResult], args: argparse.Namespace) -> str:
             ratio = "" if name == "sippy" else f"{sippy_s / median_s:.1f}x"
             over, under = misses(result, name)
             lines.append(
-                f"{result.n_samples:>7} {len(result.true_orders):>5}  {LABELS[name]:<22} "
+                f"{result.n_samples:>7} {len(result.true_orders):>5}  {LABELS[name]:<25} "
                 f"{recovery(result, name):>8.0%} {recovery(result, name, args.l):>9.0%} "
                 f"{f'{over}/{under}':>10} "
                 f"{median_s:>9.4f} {ratio:>10} {stats.failures:>6}"

@@ -21,6 +21,7 @@ scaling y by a diagonal D shifts every log|R| by the same 2 log|D|.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,10 +39,22 @@ from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagge
 from cvarl.offboard.identification.windows import Record, check_record, window_mask
 from cvarl.shared.errors import IdentificationError
 
-__all__ = ["LAG_RULES", "VARIANTS", "IdentificationResult", "TableRow", "fit_cva", "identify"]
+__all__ = [
+    "LAG_RULES",
+    "SCORINGS",
+    "VARIANTS",
+    "IdentificationResult",
+    "TableRow",
+    "fit_cva",
+    "identify",
+]
 
 VARIANTS = ("larimore", "plain")
 LAG_RULES = ("aic", "paper")
+SCORINGS = ("in_sample", "out_of_fold")
+
+#: Number of contiguous time blocks of ``scoring="out_of_fold"``.
+_FOLDS = 5
 
 
 @dataclass(frozen=True)
@@ -109,11 +122,16 @@ class _LagFit:
     n_max: int
 
 
-def _check_options(criterion: str, variant: str) -> None:
+def _check_options(criterion: str, variant: str, scoring: str) -> None:
     if criterion not in CRITERIA:
         raise IdentificationError(f"criterion: expected one of {CRITERIA}, got {criterion!r}")
     if variant not in VARIANTS:
         raise IdentificationError(f"variant: expected one of {VARIANTS}, got {variant!r}")
+    if scoring not in SCORINGS:
+        raise IdentificationError(
+            f"scoring: expected one of {SCORINGS}, got {scoring!r}; use 'in_sample' for the "
+            f"paper's least-squares R or 'out_of_fold' for held-out residuals"
+        )
 
 
 def _window_rows(record: Record, l: int, k: int) -> NDArray[np.intp]:
@@ -172,21 +190,14 @@ def _cholesky(S: NDArray[np.float64], what: str) -> NDArray[np.float64]:
         ) from err
 
 
-def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> NDArray[np.float64]:
-    """Return log|R(n)| for n = 1 .. n_max, regressing y(t) on [1; u(t); z_1..n(t)].
+def _order_moments(
+    fit: _LagFit, moments: LaggedMoments
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return the mean and covariance of x = [u(t); z_1..n_max(t); y(t)] over ``moments``.
 
-    The canonical variates z = J p come from ``fit``; the regressions are fitted on the
-    rows of ``moments`` (whose lags must cover -l .. 0), all from one covariance: with
-    Cxx = L L^T over x = [u; z], b_i the rows of L^-1 Cxy, the residual covariance of
-    order n is Cyy - sum_{i < m+n} b_i b_i^T, summed from the full regression outwards.
-    R is in the units of y.
+    The canonical variates z = J p come from ``fit``; the rows of ``moments`` must have
+    lags covering -l .. 0. Everything is in scaled channel units.
     """
-    m, q = channels.m, channels.d - channels.m
-    if moments.n_rows <= 1 + m + fit.n_max + q:
-        raise IdentificationError(
-            f"too few samples to score orders up to {fit.n_max}: got {moments.n_rows}, need "
-            f"more than {1 + m + fit.n_max + q}; record more data or lower l"
-        )
     u_now, y_now = moments.columns([0], True), moments.columns([0], False)
     M = np.concatenate(
         [
@@ -195,7 +206,36 @@ def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> 
             _selection(moments, y_now),
         ]
     )
-    _, C = moments.mapped(M, np.zeros(M.shape[0]))
+    return moments.mapped(M, np.zeros(M.shape[0]))
+
+
+def _check_scoring_rows(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> None:
+    m, q = channels.m, channels.d - channels.m
+    if moments.n_rows <= 1 + m + fit.n_max + q:
+        raise IdentificationError(
+            f"too few samples to score orders up to {fit.n_max}: got {moments.n_rows}, need "
+            f"more than {1 + m + fit.n_max + q}; record more data or lower l"
+        )
+
+
+def _logdets_in_units(sums: NDArray[np.float64], channels: Channels) -> NDArray[np.float64]:
+    """Return log|R(n)| in the units of y from residual covariances in scaled units."""
+    sign, logdet = np.linalg.slogdet(sums)
+    logdet = logdet + 2.0 * np.log(channels.scale[channels.m :]).sum()
+    return np.where(sign > 0, logdet, -np.inf)
+
+
+def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> NDArray[np.float64]:
+    """Return log|R(n)| for n = 1 .. n_max, regressing y(t) on [1; u(t); z_1..n(t)].
+
+    The regressions are fitted and scored on the rows of ``moments``, all from one
+    covariance: with Cxx = L L^T over x = [u; z], b_i the rows of L^-1 Cxy, the residual
+    covariance of order n is Cyy - sum_{i < m+n} b_i b_i^T, summed from the full
+    regression outwards. R is in the units of y.
+    """
+    _check_scoring_rows(fit, moments, channels)
+    m, q = channels.m, channels.d - channels.m
+    _, C = _order_moments(fit, moments)
     p = m + fit.n_max
     L = _cholesky(C[:p, :p], f"order search at l={fit.l}")
     B = solve_triangular(L, C[:p, p:], lower=True)
@@ -203,9 +243,75 @@ def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> 
     tails = np.cumsum(outer[::-1], axis=0)[::-1]  # tails[i] = sum over rows i.. of B
     full = C[p:, p:] - B.T @ B
     sums = full + np.concatenate([tails[m + 1 :], np.zeros((1, q, q))])
-    sign, logdet = np.linalg.slogdet(sums)
-    logdet = logdet + 2.0 * np.log(channels.scale[m:]).sum()
-    return np.where(sign > 0, logdet, -np.inf)
+    return _logdets_in_units(sums, channels)
+
+
+def _held_out_sums(
+    fit: _LagFit, train: LaggedMoments, test: LaggedMoments, channels: Channels
+) -> NDArray[np.float64]:
+    """Return, for n = 1 .. n_max, the sum over ``test`` of e e^T, e the held-out residual.
+
+    The regression of y(t) on [1; u(t); z_1..n(t)] is fitted on ``train``; its residuals
+    e(t) on the rows of ``test`` have sum e e^T = N_test (T C T^T + e_mean e_mean^T)
+    with T = [-theta, I] mapping x to e (before the intercept).
+    """
+    m, q = channels.m, channels.d - channels.m
+    train_mean, train_C = _order_moments(fit, train)
+    test_mean, test_C = _order_moments(fit, test)
+    p = m + fit.n_max
+    L = _cholesky(train_C[:p, :p], f"out-of-fold order search at l={fit.l}")
+    B = solve_triangular(L, train_C[:p, p:], lower=True)
+    sums = np.empty((fit.n_max, q, q))
+    for n in range(1, fit.n_max + 1):
+        width = m + n
+        theta = solve_triangular(L[:width, :width].T, B[:width], lower=False).T
+        intercept = train_mean[p:] - theta @ train_mean[:width]
+        T = np.zeros((q, test_C.shape[0]))
+        T[:, :width] = -theta
+        T[:, p:] = np.eye(q)
+        e_mean = T @ test_mean - intercept
+        sums[n - 1] = test.n_rows * (T @ test_C @ T.T + np.outer(e_mean, e_mean))
+    return sums
+
+
+def _out_of_fold_logdets(
+    record: Record, channels: Channels, l: int, k: int, variant: str, score_lag: int
+) -> tuple[NDArray[np.float64], int]:
+    """Return out-of-fold log|R(n)| for lag l and the number of residuals pooled.
+
+    The rows are cut into ``_FOLDS`` contiguous blocks in time. For each block the
+    canonical analysis and the regressions are fitted on the record with that block
+    marked not visible (so no fitting window touches it: windows straddling a block
+    boundary are dropped), and scored on the block's rows with a full past of
+    ``score_lag`` steps (their past may reach into the fitting data; their y(t) never
+    does). R(n) is the covariance of the pooled held-out residuals, in the units of y.
+    """
+    scored = _regression_rows(record, score_lag)
+    edges = np.linspace(0, record.u.shape[0], _FOLDS + 1).astype(np.intp)
+    total: NDArray[np.float64] | None = None
+    n_scored = 0
+    for start, stop in itertools.pairwise(edges):
+        test_rows = scored[(scored >= start) & (scored < stop)]
+        if test_rows.size == 0:
+            continue
+        held_out = np.zeros(record.u.shape[0], dtype=bool)
+        held_out[start:stop] = True
+        rest = Record(
+            u=record.u, y=record.y, episode=record.episode, visible=record.visible & ~held_out
+        )
+        fit = _analyse_lag(rest, channels, l, k, variant)
+        train = lagged_moments(channels, _regression_rows(rest, score_lag), -score_lag, 0)
+        _check_scoring_rows(fit, train, channels)
+        test = lagged_moments(channels, test_rows, -score_lag, 0)
+        sums = _held_out_sums(fit, train, test, channels)
+        total = sums if total is None else total + sums
+        n_scored += test_rows.size
+    if total is None:
+        raise IdentificationError(
+            f"out-of-fold scoring at l={l}: no rows with a full past of {score_lag} steps; "
+            f"record more data or lower l"
+        )
+    return _logdets_in_units(total / n_scored, channels), n_scored
 
 
 def _criterion_values(
@@ -285,6 +391,26 @@ def _build_model(
     )
 
 
+def _scored_logdets(
+    record: Record,
+    channels: Channels,
+    fit: _LagFit,
+    moments: LaggedMoments,
+    score_lag: int,
+    variant: str,
+    scoring: str,
+) -> tuple[NDArray[np.float64], int]:
+    """Return log|R(n)| for every order of ``fit`` and the number of residuals behind it.
+
+    ``moments`` are those of the rows with a full past of ``score_lag`` steps: in-sample
+    scoring fits and scores on them; out-of-fold scoring scores the same rows, each from
+    a fit that did not see its block.
+    """
+    if scoring == "in_sample":
+        return _order_logdets(fit, moments, channels), moments.n_rows
+    return _out_of_fold_logdets(record, channels, fit.l, fit.k, variant, score_lag)
+
+
 def _fit_lag(
     record: Record,
     channels: Channels,
@@ -292,12 +418,12 @@ def _fit_lag(
     n: int | None,
     criterion: str,
     variant: str,
+    scoring: str,
 ) -> CVAModel:
     """Score every order of one lag on its regression rows and build the chosen model."""
     moments = lagged_moments(channels, _regression_rows(record, fit.l), -fit.l, 0)
-    values = _criterion_values(
-        _order_logdets(fit, moments, channels), criterion, moments.n_rows, record.m, record.q
-    )
+    logdets, n_scored = _scored_logdets(record, channels, fit, moments, fit.l, variant, scoring)
+    values = _criterion_values(logdets, criterion, n_scored, record.m, record.q)
     chosen = min(values, key=values.__getitem__) if n is None else n
     return _build_model(fit, moments, channels, chosen, criterion, variant, values)
 
@@ -312,6 +438,7 @@ def fit_cva(
     episode: NDArray[np.integer] | None = None,
     *,
     variant: str = "larimore",
+    scoring: str = "in_sample",
 ) -> CVAModel:
     """Identify a local predictive model of one object by canonical variate analysis.
 
@@ -329,10 +456,27 @@ def fit_cva(
             actions over several frames, so past and future inputs correlate and plain
             CCA takes that correlation for state and overestimates n. ``plain`` is the
             paper's literal CCA of past and future.
+        scoring: How the residual covariance R(n) that the criterion scores is taken.
+            ``in_sample`` (default) is the paper's: the least-squares residual
+            covariance of the regression on the rows it was fitted on, so results are
+            the specification's. ``out_of_fold`` cuts the rows into 5 contiguous time
+            blocks and, for each, fits both the canonical analysis and the regression on
+            the other blocks (dropping windows that touch the held-out block) and takes
+            the one-step residuals of y on the held-out block; R(n) is the covariance of
+            the pooled held-out residuals and the criterion formula is unchanged.
+            In-sample R favours extra variates: each one is chosen to correlate with
+            the y(t) it is then scored on, so AIC picks n one or two too high on
+            low-order systems. Measured (one BLAS thread): with :func:`identify`
+            (l_max=6) out-of-fold recovered the true order of 50/50 seeded test systems
+            (in sample: 46/50, 4 over); with ``fit_cva(l=k=5)`` 16/16 mixed-noise cases
+            of bench/sysid_vs_peer.py at N = 10 000 (in sample: 12/16, 4 over). It
+            costs about 5 canonical analyses per lag instead of one: 26 ms instead of
+            5 ms per ``fit_cva(l=6)`` at N = 5000, 66 ms instead of 16 ms (l=5) at N = 10 000.
+            Only the choice of n changes: the model returned is fitted on all data.
 
     Returns:
         The identified :class:`CVAModel`; ``model.aic`` holds the criterion for every n,
-        scored on all rows with a full past.
+        scored on all rows with a full past (out of fold with ``scoring="out_of_fold"``).
 
     Raises:
         IdentificationError: On malformed data, too few usable windows, constant inputs
@@ -342,11 +486,11 @@ def fit_cva(
         Larimore (1990), "Canonical variate analysis in identification, filtering, and
         adaptive control"; Van Overschee & De Moor (1996), §3.3; Uchibe et al. (1998).
     """
-    _check_options(criterion, variant)
+    _check_options(criterion, variant, scoring)
     record = check_record(u, y, episode)
     channels = Channels.of(record)
     fit = _analyse_lag(record, channels, l, l if k is None else k, variant)
-    return _fit_lag(record, channels, fit, n, criterion, variant)
+    return _fit_lag(record, channels, fit, n, criterion, variant, scoring)
 
 
 def identify(
@@ -359,6 +503,7 @@ def identify(
     lag_rule: str = "aic",
     variant: str = "larimore",
     k: int | None = None,
+    scoring: str = "in_sample",
 ) -> IdentificationResult:
     """Choose the lag l and order n of a CVA model by the paper's §2.3 procedure.
 
@@ -375,6 +520,12 @@ def identify(
         lag_rule: ``aic`` (default, unit-free) or ``paper`` (adds the log|R| < 0 stop).
         variant: ``larimore`` (default) or ``plain``; see :func:`fit_cva`.
         k: Future horizon for every l; defaults to k = l.
+        scoring: ``in_sample`` (default, the paper's least-squares R) or
+            ``out_of_fold`` (R from held-out time blocks; see :func:`fit_cva`). The same
+            scoring chooses n at every lag and compares the lags, on the common samples;
+            the chosen model is refitted on all data either way. Out of fold, every lag
+            costs about 5 canonical analyses: 151 ms instead of 15 ms per call
+            (l_max=6, N = 5000).
 
     Returns:
         The chosen model and the table of every (l, n) tried.
@@ -383,7 +534,7 @@ def identify(
         IdentificationError: On malformed data, too little data for ``l_max``, or an
             unknown option.
     """
-    _check_options(criterion, variant)
+    _check_options(criterion, variant, scoring)
     if lag_rule not in LAG_RULES:
         raise IdentificationError(f"lag_rule: expected one of {LAG_RULES}, got {lag_rule!r}")
     if l_max < 1:
@@ -396,8 +547,10 @@ def identify(
     best: tuple[float, int, int] | None = None
     for l in range(1, l_max + 1):
         fits[l] = _analyse_lag(record, channels, l, l if k is None else k, variant)
-        logdets = _order_logdets(fits[l], common, channels)
-        values = _criterion_values(logdets, criterion, common.n_rows, record.m, record.q)
+        logdets, n_scored = _scored_logdets(
+            record, channels, fits[l], common, l_max, variant, scoring
+        )
+        values = _criterion_values(logdets, criterion, n_scored, record.m, record.q)
         table.extend(TableRow(l, n, float(logdets[n - 1]), values[n]) for n in values)
         n_star = min(values, key=values.__getitem__)
         if best is not None and values[n_star] >= best[0]:
@@ -408,7 +561,7 @@ def identify(
     assert best is not None  # the loop runs at least once: l_max >= 1
     _, l_star, n_star = best
     return IdentificationResult(
-        model=_fit_lag(record, channels, fits[l_star], n_star, criterion, variant),
+        model=_fit_lag(record, channels, fits[l_star], n_star, criterion, variant, scoring),
         table=tuple(table),
         n_samples=common.n_rows,
         criterion=criterion,

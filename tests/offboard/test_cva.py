@@ -26,6 +26,33 @@ def test_recovers_known_orders_in_at_least_90_percent_of_50_systems():
     assert np.mean(hits) >= 0.9, f"order recovered in {np.mean(hits):.0%} of 50 systems"
 
 
+def test_out_of_fold_scoring_recovers_known_orders_in_at_least_96_percent_of_50_systems():
+    hits = []
+    for seed in range(50):
+        order, u, y = _case(seed)
+        hits.append(identify(u, y, l_max=6, scoring="out_of_fold").model.n == order)
+    assert np.mean(hits) >= 0.96, f"order recovered in {np.mean(hits):.0%} of 50 systems"
+
+
+def test_out_of_fold_scoring_changes_the_scores_but_not_the_all_data_fit():
+    _, u, y = _case(4)
+    in_sample = fit_cva(u, y, l=3, n=3)
+    out_of_fold = fit_cva(u, y, l=3, n=3, scoring="out_of_fold")
+    np.testing.assert_array_equal(out_of_fold.U_n, in_sample.U_n)
+    np.testing.assert_array_equal(out_of_fold.C, in_sample.C)
+    assert out_of_fold.aic.keys() == in_sample.aic.keys()
+    # Held-out residuals are larger than in-sample ones at the largest order.
+    n_max = max(in_sample.aic)
+    assert out_of_fold.aic[n_max] > in_sample.aic[n_max]
+
+
+@pytest.mark.parametrize("call", [fit_cva, identify])
+def test_unknown_scoring_is_rejected_naming_the_choices(call):
+    _, u, y = _case(0, n_steps=500)
+    with pytest.raises(IdentificationError, match=r"scoring: expected one of .*'out_of_fold'"):
+        call(u, y, scoring="cross")
+
+
 def test_ar1_leading_canonical_correlation_is_abs_a():
     rng = np.random.default_rng(3)
     a, n_steps = -0.7, 40_000
