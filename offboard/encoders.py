@@ -159,7 +159,7 @@ class CvaEncoder:
             if code == VISIBLE and value == obj.warming_up:
                 code = WARMING_UP
             elif code == VISIBLE:
-                self._z[start : start + dim] = obj.mu()[:dim]
+                self._z[start : start + dim] = obj.last_mu[:dim]  # computed by values()
             visibility.append(code)
             start += dim
         if self._leading:

@@ -128,6 +128,15 @@ class ObjectState:
         np.dot(self._U_n, self._centred, out=self._mu)
         return self._mu
 
+    @property
+    def last_mu(self) -> NDArray[np.float64]:
+        """The canonical state computed by the last :meth:`mu` or :meth:`discrete` call.
+
+        A buffer reused by the next call (copy it to keep it); valid after
+        :meth:`discrete` returned a quantized value (neither visibility value).
+        """
+        return self._mu
+
     def discrete(self, y_now: NDArray[np.float64]) -> int:
         """Return the object's discrete value at the current step.
 

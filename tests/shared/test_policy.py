@@ -173,3 +173,14 @@ def test_two_policies_same_inputs_same_states():
         assert (act_a, a.last_state) == (act_b, b.last_state)
         a.push(act_a, ys)
         b.push(act_b, ys)
+
+
+def test_last_mu_is_the_state_that_discrete_quantized():
+    est = random_estimator("ball", l=2, n=3, seed=5)
+    obj = ObjectState(est)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        obj.push(rng.integers(-1, 2, size=2).astype(float), rng.normal(size=est.q) * 50)
+    value = obj.discrete(np.array([100.0, 200.0]))
+    assert value < obj.not_visible
+    np.testing.assert_array_equal(obj.last_mu, obj.mu().copy())
