@@ -4,10 +4,15 @@ Collects data in the simulator with the learner taking random actions held for r
 durations, identifies by CVA + AIC the line, the goal, the ball, a random-walk robot and a
 move-to-ball robot, and prints l, n, log|R| and AIC beside the paper's (Uchibe et al. 1998,
 §5.1, Table 1), repeated over seeds in parallel processes, with the chosen pairs under the
-paper's literal lag rule and plain CCA as extra columns and a sweep of n* against N.
+paper's literal lag rule, plain CCA and out-of-fold scoring as extra columns and a sweep of
+n* against N.
+
+The default set-up, and why: the features carry Gaussian noise of the blob extractor's
+measured per-kind error (the robot's features come from it; ``--noise``), and N = 1,000
+rows per collection, the sample count the paper's own AIC values imply (``--samples``).
 
 Example:
-    cvarl experiment table1 --out runs/table1 --seed 0 --seeds 5 --samples 20000
+    cvarl experiment table1 --out runs/table1 --seed 0 --seeds 5 --samples 1000 --noise blob
 
 Writes ``DIR/config.json``, ``DIR/results.json`` (one entry per object: l, n, logdet_R,
 aic, N, paper, per_seed, options, sweep), ``DIR/checks.json`` (the issue's targets),
@@ -35,15 +40,19 @@ from cvarl.offboard.experiments.runs import (
 )
 from cvarl.offboard.experiments.table1_plots import plot_ball_prediction, plot_orders, plot_sweep
 from cvarl.offboard.experiments.table1_report import check_targets, format_report, summarise
-from cvarl.offboard.experiments.table1_work import OPTIONS, ROWS, Task, run_task
+from cvarl.offboard.experiments.table1_work import BLOB_NOISE_PX, OPTIONS, ROWS, Task, run_task
+from cvarl.shared.features import FEATURE_NAMES
 from cvarl.sim.config import SimConfig
 
 __all__ = ["add_arguments", "build_tasks", "run"]
 
 logger = logging.getLogger(__name__)
 
-_FULL = {"samples": 20_000, "seeds": 5, "sweep": (2_000, 5_000, 50_000)}
-_QUICK = {"samples": 3_000, "seeds": 2, "sweep": (1_000,)}
+#: The main N: the paper's AIC values imply it scored about 90-420 samples per object
+#: (table1_report.PAPER implied_N); 1,000 rows give 160-650 scored windows here. The sweep
+#: shows n* at other N, up to the 20,000 rows of earlier runs and beyond.
+_FULL = {"samples": 1_000, "seeds": 5, "sweep": (500, 2_000, 5_000, 20_000, 50_000)}
+_QUICK = {"samples": 1_000, "seeds": 2, "sweep": (3_000,)}
 _OTHER_CODE = {"random_walk": 1, "move_to_ball": 2}
 
 
@@ -59,27 +68,48 @@ def _sample_counts(text: str) -> tuple[int, ...]:
     return values
 
 
+def _noise(text: str) -> tuple[tuple[str, float], ...]:
+    """Parse ``--noise``: ``blob`` (the measured extractor error), ``none`` or px for all."""
+    if text == "blob":
+        return tuple(BLOB_NOISE_PX.items())
+    if text == "none":
+        return ()
+    try:
+        value = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(
+            f"--noise: expected 'blob', 'none' or a standard deviation in px, got {text!r}"
+        ) from err
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"--noise: expected px >= 0, got {text!r}")
+    return tuple((kind, value) for kind in FEATURE_NAMES if value > 0)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add table1's options to ``parser``."""
     parser.add_argument("--out", type=Path, default=Path("runs/table1"), help="run folder")
     parser.add_argument("--seed", type=int, default=0, help="base seed of every stream")
     parser.add_argument(
-        "--quick", action="store_true", help="reduced run for CI: 3000 samples, 2 seeds"
+        "--quick", action="store_true", help="reduced run for CI: 1000 samples, 2 seeds"
     )
     parser.add_argument("--seeds", type=int, default=None, help="repeats (default 5; quick 2)")
     parser.add_argument(
-        "--samples", type=int, default=None, help="rows N per collection (default 20000)"
+        "--samples", type=int, default=None, help="rows N per collection (default 1000)"
     )
     parser.add_argument(
         "--sweep",
         type=_sample_counts,
         default=None,
-        help="extra sample counts for the n*-vs-N sweep (default 2000,5000,50000; "
-        "quick 1000; empty string for none)",
+        help="extra sample counts for the n*-vs-N sweep (default 500,2000,5000,20000,50000; "
+        "quick 3000; empty string for none)",
     )
     parser.add_argument("--l-max", type=int, default=8, help="largest lag tried (default 8)")
     parser.add_argument(
-        "--noise-px", type=float, default=0.0, help="Gaussian pixel noise added (default 0)"
+        "--noise",
+        type=_noise,
+        default=_noise("blob"),
+        help="Gaussian feature noise: 'blob' (default: the blob extractor's measured error "
+        "per object kind, table1_work.BLOB_NOISE_PX), 'none', or px for every kind",
     )
     parser.add_argument(
         "--processes", type=int, default=None, help="worker processes (default: every core)"
@@ -99,7 +129,7 @@ def build_tasks(
     samples: int,
     sweep: tuple[int, ...],
     l_max: int,
-    noise_px: float,
+    noise_px: tuple[tuple[str, float], ...],
 ) -> list[Task]:
     """Return every collection of a run, the largest first (they take longest).
 
@@ -164,9 +194,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"table1: {key}: expected >= 1, got {value}", file=sys.stderr)
             return 2
     camera = SimConfig().camera
+    noise = ", ".join(f"{k} {v:g}" for k, v in args.noise) or "none"
     units = (
         f"image px ({camera.width_px}x{camera.height_px}), {SimConfig().physics.control_hz:g} Hz, "
-        f"noise {args.noise_px:g} px"
+        f"Gaussian noise px: {noise}"
     )
     config = {
         "seed": args.seed,
@@ -174,10 +205,12 @@ def run(args: argparse.Namespace) -> int:
         "samples": samples,
         "sweep": list(sweep),
         "l_max": args.l_max,
-        "noise_px": args.noise_px,
+        "noise_px": dict(args.noise),
         "processes": processes,
         "quick": args.quick,
-        "options": {k: {"lag_rule": v[0], "variant": v[1]} for k, v in OPTIONS.items()},
+        "options": {
+            k: {"lag_rule": v[0], "variant": v[1], "scoring": v[2]} for k, v in OPTIONS.items()
+        },
         "units": units,
     }
     out = prepare_run_folder(args.out, "table1", config)
@@ -187,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         samples=samples,
         sweep=tuple(sweep),
         l_max=args.l_max,
-        noise_px=args.noise_px,
+        noise_px=args.noise,
     )
     start = time.monotonic()
     outputs = parallel_map(run_task, tasks, processes=processes, desc="table1")

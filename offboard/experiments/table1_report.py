@@ -204,19 +204,38 @@ def format_report(
             f" | {p['l']:>7}{p['n']:>3}{p['logdet_R']:>8.3f}{p['aic']:>6.0f}"
             f"{_fmt(p['implied_N'], '.0f'):>6} | {e['within_1']}/{e['seeds']}"
         )
-    lines += ["", "chosen l/n per seed, by identification option:"]
-    lines.append(f"{'object':<13}" + "".join(f" | {o:<24}" for o in options))
+    lines += ["", "per seed (default option): l/n, log|R|, AIC, samples scored"]
     for row, e in results.items():
-        cells = "".join(f" | {_pairs(e['options'][o]['per_seed']):<24}" for o in options)
+        cells = "  ".join(
+            "-"
+            if r.get("n") is None
+            else f"{r['l']}/{r['n']} {r['logdet_R']:.2f} {r['aic']:.0f} {r['n_samples']}"
+            for r in e["per_seed"]
+        )
+        lines.append(f"{row:<13} {cells}")
+    lines += ["", "chosen l/n per seed, by identification option (+-1 of the paper: seeds):"]
+    lines.append(f"{'object':<13}" + "".join(f" | {o:<22}" for o in options))
+    for row, e in results.items():
+        cells = "".join(
+            f" | {_pairs(e['options'][o]['per_seed']):<20} {e['options'][o]['within_1']}"
+            for o in options
+        )
         lines.append(f"{row:<13}{cells}")
     sweep_ns = sorted({int(N) for e in results.values() for N in e["sweep"]})
     if sweep_ns:
-        lines += ["", "n* with N (default option; l/n per seed; N = rows collected):"]
+        lines += [
+            "",
+            "n* with N (default option; l/n per seed; N = rows collected, s = median "
+            "samples scored):",
+        ]
         lines.append(f"{'object':<13}" + "".join(f" | N={N:<22}" for N in sweep_ns))
         for row, e in results.items():
-            cells = "".join(
-                f" | {_pairs(e['sweep'].get(str(N), {}).get('per_seed', [])):<24}" for N in sweep_ns
-            )
+            cells = ""
+            for N in sweep_ns:
+                entry = e["sweep"].get(str(N), {})
+                scored = _fmt(entry.get("n_samples"), ".0f")
+                text = f"{_pairs(entry.get('per_seed', []))} s={scored}"
+                cells += f" | {text:<24}"
             lines.append(f"{row:<13}{cells}")
     lines += ["", "targets:"]
     for name, check in checks.items():

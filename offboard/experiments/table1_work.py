@@ -27,6 +27,7 @@ from cvarl.shared.errors import IdentificationError
 from cvarl.sim.collect import Collected, collect
 
 __all__ = [
+    "BLOB_NOISE_PX",
     "KICK_DISTANCE_M",
     "OPTIONS",
     "ROWS",
@@ -49,13 +50,24 @@ ROWS: dict[str, tuple[str, str]] = {
     "move_to_ball": ("move_to_ball", "robot"),
 }
 
-#: Identification options: name -> (lag_rule, variant). ``default`` is cvarl's own choice;
-#: the others are the paper's literal lag rule (also stop at log|R| < 0) and plain CCA.
-OPTIONS: dict[str, tuple[str, str]] = {
-    "default": ("aic", "larimore"),
-    "paper_lag_rule": ("paper", "larimore"),
-    "plain": ("aic", "plain"),
+#: Identification options: name -> (lag_rule, variant, scoring). ``default`` is cvarl's own
+#: choice; the others are the paper's literal lag rule (also stop at log|R| < 0), plain CCA
+#: and out-of-fold scoring of R (see :func:`cvarl.offboard.cva.fit_cva`).
+OPTIONS: dict[str, tuple[str, str, str]] = {
+    "default": ("aic", "larimore", "in_sample"),
+    "paper_lag_rule": ("paper", "larimore", "in_sample"),
+    "plain": ("aic", "plain", "in_sample"),
+    "out_of_fold": ("aic", "larimore", "out_of_fold"),
 }
+
+#: The blob extractor's (``cvarl.onboard.blobs``) per-feature error in px on frames the
+#: simulator renders from the views of a collection, against the exact projected features:
+#: the standard deviation of the errors of frames where every feature of the object is
+#: within 10 px of the truth (1,000-2,000 views per object kind, 4 collections; re-measured
+#: by tests/offboard/test_table1.py, docs/results/table1_notes.md has the full figures).
+#: Frames off by more than 10 px (a goal clipped by the image border, a line cut in two by
+#: the goal mouth) are a mismatch of feature definitions, not noise, and are not modelled.
+BLOB_NOISE_PX: dict[str, float] = {"ball": 0.8, "goal": 0.9, "line": 1.8, "robot": 0.9}
 
 #: The learner touched the ball when its centre was this close to the ball's (the robot's
 #: half-length 0.225 m + the ball's radius 0.1 m + a margin) and the ball's velocity jumped.
@@ -76,7 +88,8 @@ class Task:
         rows: Table rows to identify (keys of :data:`ROWS` collected with ``other``).
         options: Identification options to run (keys of :data:`OPTIONS`).
         l_max: Largest lag tried (lowered automatically when the data are too few).
-        noise_px: Standard deviation of Gaussian pixel noise added to visible features.
+        noise_px: (object kind, standard deviation in px) of the Gaussian noise added to
+            that kind's visible features; kinds not named get none.
         figure: Also return the ball's prediction over a window (Figure 5).
     """
 
@@ -87,7 +100,7 @@ class Task:
     rows: tuple[str, ...]
     options: tuple[str, ...]
     l_max: int
-    noise_px: float
+    noise_px: tuple[tuple[str, float], ...]
     figure: bool = False
 
 
@@ -99,6 +112,7 @@ def identify_fitting(
     l_max: int,
     lag_rule: str,
     variant: str,
+    scoring: str = "in_sample",
 ) -> tuple[IdentificationResult | None, int]:
     """Identify with the largest lag limit <= ``l_max`` the data can support.
 
@@ -109,6 +123,7 @@ def identify_fitting(
         l_max: Largest lag limit tried first.
         lag_rule: Passed to :func:`~cvarl.offboard.cva.identify`.
         variant: Passed to :func:`~cvarl.offboard.cva.identify`.
+        scoring: Passed to :func:`~cvarl.offboard.cva.identify`.
 
     Returns:
         The result and the lag limit used, or ``(None, 0)`` when even l_max = 1 has too few
@@ -117,7 +132,13 @@ def identify_fitting(
     for limit in range(l_max, 0, -1):
         try:
             result = identify(
-                u, y, l_max=limit, episode=episode, lag_rule=lag_rule, variant=variant
+                u,
+                y,
+                l_max=limit,
+                episode=episode,
+                lag_rule=lag_rule,
+                variant=variant,
+                scoring=scoring,
             )
         except IdentificationError as err:
             logger.debug("l_max=%d does not fit: %s", limit, err)
@@ -172,9 +193,15 @@ def prediction_errors(
 def _row_result(
     data: Collected, y: NDArray[np.float64], task: Task, option: str
 ) -> tuple[dict[str, Any], CVAModel | None]:
-    lag_rule, variant = OPTIONS[option]
+    lag_rule, variant, scoring = OPTIONS[option]
     result, limit = identify_fitting(
-        data.u, y, data.episode, l_max=task.l_max, lag_rule=lag_rule, variant=variant
+        data.u,
+        y,
+        data.episode,
+        l_max=task.l_max,
+        lag_rule=lag_rule,
+        variant=variant,
+        scoring=scoring,
     )
     base = {
         "seed": task.seed,
@@ -273,7 +300,8 @@ def _run(task: Task) -> dict[str, Any]:
     rng = np.random.default_rng(task.seed)
     out: dict[str, Any] = {"task": task, "rows": {}}
     for row in task.rows:
-        y = _noisy(data, ROWS[row][1], task.noise_px, rng)
+        kind = ROWS[row][1]
+        y = _noisy(data, kind, dict(task.noise_px).get(kind, 0.0), rng)
         out["rows"][row] = {}
         for option in task.options:
             record, model = _row_result(data, y, task, option)

@@ -11,6 +11,7 @@ import pytest
 from cvarl.offboard.experiments import table1
 from cvarl.offboard.experiments.table1_report import PAPER, check_targets
 from cvarl.offboard.experiments.table1_work import (
+    BLOB_NOISE_PX,
     ROWS,
     identify_fitting,
     predict_within_episodes,
@@ -18,6 +19,10 @@ from cvarl.offboard.experiments.table1_work import (
 )
 from cvarl.offboard.identification.criteria import parameter_count
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
+from cvarl.onboard.blobs import BlobExtractor, BlobsConfig
+from cvarl.shared.features import FEATURE_NAMES
+from cvarl.sim.collect import collect
+from cvarl.sim.world import World
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
@@ -39,13 +44,13 @@ def test_quick_run_writes_every_object_the_plots_and_prints_the_paper(tmp_path, 
     assert list(results) == list(ROWS)
     for row, entry in results.items():
         assert {"l", "n", "logdet_R", "aic", "N", "paper", "per_seed"} <= set(entry)
-        assert entry["N"] == 3000 and len(entry["per_seed"]) == 2
+        assert entry["N"] == 1000 and len(entry["per_seed"]) == 2
         assert entry["paper"]["n"] == PAPER[row]["n"]
         for record in entry["per_seed"]:
             q = PAPER[row]["q"]
             assert record["n"] >= 1 and record["n"] <= min(record["l"] * (2 + q), record["l"] * q)
             assert record["l"] >= 1 and record["l"] <= record["l_max"] <= 8
-        assert set(entry["options"]) == {"default", "paper_lag_rule", "plain"}
+        assert set(entry["options"]) == {"default", "paper_lag_rule", "plain", "out_of_fold"}
         assert set(entry["sweep"]) == {"1000", "3000"}
     # The ball is predicted far better than by its mean (the model does its job).
     assert results["ball"]["nmse"] < 0.1
@@ -53,6 +58,8 @@ def test_quick_run_writes_every_object_the_plots_and_prints_the_paper(tmp_path, 
     assert "n_goal<=line<=ball<robots" in checks
     config = json.loads((out / "config.json").read_text())
     assert config["config"]["seed"] == 0 and config["config"]["seeds"] == 2
+    assert config["config"]["noise_px"] == BLOB_NOISE_PX
+    assert "Gaussian noise px: ball 0.8" in printed
     for png in ("ball_prediction.png", "orders.png", "sweep.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -66,9 +73,7 @@ def test_paper_rows_imply_their_sample_count_by_eq_6_and_7():
 
 
 def test_tasks_share_a_collection_seed_across_sample_counts_and_differ_across_repeats():
-    tasks = table1.build_tasks(
-        seed=3, seeds=2, samples=500, sweep=(200, 500), l_max=4, noise_px=0.0
-    )
+    tasks = table1.build_tasks(seed=3, seeds=2, samples=500, sweep=(200, 500), l_max=4, noise_px=())
     assert len(tasks) == 2 * 2 * 2  # repeats x other robots x sample counts (500 once)
     seeds = {(t.seed_index, t.other): set() for t in tasks}
     for t in tasks:
@@ -76,7 +81,7 @@ def test_tasks_share_a_collection_seed_across_sample_counts_and_differ_across_re
     assert all(len(s) == 1 for s in seeds.values())
     assert len({next(iter(s)) for s in seeds.values()}) == 4
     assert tasks[0].n_steps == 500 and sum(t.figure for t in tasks) == 1
-    other = table1.build_tasks(seed=4, seeds=2, samples=500, sweep=(), l_max=4, noise_px=0.0)
+    other = table1.build_tasks(seed=4, seeds=2, samples=500, sweep=(), l_max=4, noise_px=())
     assert {t.seed for t in other}.isdisjoint({t.seed for t in tasks})
 
 
@@ -137,3 +142,45 @@ def test_sweep_option_rejects_a_bad_list():
     with pytest.raises(SystemExit):
         _parse(["--sweep", "2000,abc"])
     assert _parse(["--sweep", "2e3,1e4"]).sweep == (2000, 10000)
+
+
+def test_noise_option_names_the_measured_blob_error_none_or_one_level():
+    assert dict(_parse([]).noise) == BLOB_NOISE_PX
+    assert _parse(["--noise", "none"]).noise == ()
+    assert dict(_parse(["--noise", "1.5"]).noise) == {k: 1.5 for k in FEATURE_NAMES}
+    for bad in ("loud", "-1"):
+        with pytest.raises(SystemExit):
+            _parse(["--noise", bad])
+
+
+def _blob_errors(frames_per_collection: int) -> dict[str, np.ndarray]:
+    """The blob extractor's errors on rendered views of collections, within 10 px."""
+    errors = {kind: [] for kind in FEATURE_NAMES}
+    extractor = BlobExtractor(BlobsConfig(), width_px=640, height_px=480)
+    for seed, other in ((21, "random_walk"), (22, "move_to_ball")):
+        data = collect(2000, seed=seed, other=other)
+        world = World(n_robots=2)
+        rows = np.random.default_rng(seed).choice(2000, frames_per_collection, replace=False)
+        for t in rows:
+            world.reset(
+                robots=[tuple(data.truth["pose"][t]), tuple(data.truth["other"][t])],
+                ball=tuple(data.truth["ball"][t]),
+            )
+            truth, got = world.observe(0), extractor.extract(world.render(0))
+            for kind in FEATURE_NAMES:
+                e = got[kind] - truth[kind]
+                if np.isfinite(e).all() and np.abs(e).max() <= 10.0:
+                    errors[kind].append(e)
+    return {kind: np.asarray(e) for kind, e in errors.items()}
+
+
+@pytest.mark.timeout(120)
+def test_blob_noise_constants_are_the_extractors_measured_error_on_sim_frames():
+    errors = _blob_errors(frames_per_collection=600)
+    for kind, e in errors.items():
+        # The constant is the errors' standard deviation, rounded. The line has few views
+        # within 10 px of the truth (the goal mouth cuts its white blob in two), so it
+        # has the least support and the most slack.
+        assert len(e) >= (5 if kind == "line" else 300), (kind, len(e))
+        slack = 1.5 if kind == "line" else 0.4
+        assert abs(e.std() - BLOB_NOISE_PX[kind]) <= slack, (kind, e.std())
