@@ -12,12 +12,13 @@ Scripted agents (the other robot in the paper's set-ups):
 - :class:`Stationary` — always stops.
 - :class:`RandomHeld` — random actions held for random durations ("random walk").
 - :class:`MoveToBall` — steers at the ball and drives into it.
-- :class:`Kicker` aimed at ``"other"`` — a passer: gets behind the ball and kicks it
-  towards the other robot, then waits, so the ball arrives rolling.
+- :class:`Passer` — gets behind the ball and kicks (or dribbles) it into the moving other
+  robot, then waits while the ball rolls into it.
 
 References every learner is judged against: the floor, do-nothing (:class:`Stationary`)
 and random-held-action (:class:`RandomHeld` over all 7 actions); the ceiling, the
-hand-coded true-state shooter (:class:`Kicker` aimed at ``"goal"``) and passer.
+hand-coded true-state shooter (:class:`Kicker` aimed at ``"goal"``) and passer
+(:class:`Passer`).
 :func:`make_behavior` builds any of them by name (:data:`BEHAVIORS`).
 """
 
@@ -29,14 +30,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.config import SimConfig
+from cvarl.sim.field import Field
 
 __all__ = [
     "BEHAVIORS",
     "Behavior",
     "Kicker",
     "MoveToBall",
+    "Passer",
     "RandomHeld",
     "Stationary",
     "make_behavior",
@@ -66,6 +70,17 @@ class Behavior(Protocol):
 
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _roll(ball: Sequence[float], t_s: float, decel_mps2: float) -> tuple[float, float]:
+    """Return where a ball (x, y, vx, vy) rolling at constant deceleration is after t_s."""
+    bx, by, vx, vy = ball
+    speed = math.hypot(vx, vy)
+    if speed < 1e-6:
+        return bx, by
+    t = min(t_s, speed / decel_mps2)
+    travel = speed * t - 0.5 * decel_mps2 * t * t
+    return bx + vx / speed * travel, by + vy / speed * travel
 
 
 def steer_to(pose: Sequence[float], x: float, y: float, *, tolerance_rad: float = 0.12) -> int:
@@ -152,13 +167,11 @@ class Kicker:
 
     Args:
         target: ``"goal"`` (the goal-mouth centre: the shooter) or ``"other"`` (the other
-            robot: the passer).
+            robot, taken where it stands; :class:`Passer` is the passer).
         speed_mps: The robot's top speed, for the interception time.
         decel_mps2: The ball's rolling deceleration, for its prediction.
         contact_m: Distance from the robot's centre to the ball's centre when its front
             touches the ball (half the robot's length plus the ball's radius).
-        wait_after_kick: Stop while the ball rolls towards the target (a passer lets it
-            arrive rolling instead of chasing it).
 
     Raises:
         ConfigError: If ``target`` is not ``"goal"`` or ``"other"``.
@@ -171,7 +184,6 @@ class Kicker:
         speed_mps: float = 0.6,
         decel_mps2: float = 0.15,
         contact_m: float = 0.325,
-        wait_after_kick: bool = False,
     ) -> None:
         if target not in ("goal", "other"):
             raise ConfigError(f"target: expected 'goal' or 'other', got {target!r}")
@@ -179,19 +191,9 @@ class Kicker:
         self.speed_mps = speed_mps
         self.decel_mps2 = decel_mps2
         self.contact_m = contact_m
-        self.wait_after_kick = wait_after_kick
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to reset: the kicker is deterministic and has no memory."""
-
-    def _predict(self, ball: Sequence[float], t_s: float) -> tuple[float, float]:
-        bx, by, vx, vy = ball
-        speed = math.hypot(vx, vy)
-        if speed < 1e-6:
-            return bx, by
-        t = min(t_s, speed / self.decel_mps2)
-        travel = speed * t - 0.5 * self.decel_mps2 * t * t
-        return bx + vx / speed * travel, by + vy / speed * travel
 
     def act(self, truth: Mapping[str, Any]) -> int:
         """Return the next action of the approach-and-push controller."""
@@ -205,23 +207,18 @@ class Kicker:
             tx, ty = truth["other"][0], truth["other"][1]
         rx, ry = pose[0], pose[1]
         t_s = math.hypot(ball[0] - rx, ball[1] - ry) / self.speed_mps
-        bx, by = self._predict(ball, t_s)
+        bx, by = _roll(ball, t_s, self.decel_mps2)
         ex, ey = tx - bx, ty - by
         dist = math.hypot(ex, ey) or 1e-9
         ex, ey = ex / dist, ey / dist
         wx, wy = rx - bx, ry - by
         behind = -(wx * ex + wy * ey)  # > 0: the robot is on the far side from the target
         lateral = wx * -ey + wy * ex
-        if self.wait_after_kick and ball[2] * ex + ball[3] * ey > 0.25 and behind > 0:
-            return STOP
         heading_err = _wrap(math.atan2(ey, ex) - pose[2])
         c = self.contact_m
         if behind < 0.6 * c:
             # Beside or in front of the ball: go round it on the near side, well clear.
-            side = 1.0 if lateral >= 0 else -1.0
-            ax = bx - (c + 0.15) * ex + side * -ey * (c + 0.1)
-            ay = by - (c + 0.15) * ey + side * ex * (c + 0.1)
-            return steer_to(pose, ax, ay)
+            return _go_round(pose, bx, by, ex, ey, lateral, c)
         if abs(heading_err) < _ALIGN_RAD and abs(lateral) < _ALIGN_M:
             # Lined up: drive through the ball at the target.
             return steer_to(pose, tx, ty, tolerance_rad=_AIM_RAD)
@@ -231,17 +228,229 @@ class Kicker:
         return steer_to(pose, bx - carrot * ex, by - carrot * ey, tolerance_rad=0.05)
 
 
-def _kicker(target: str, wait_after_kick: bool) -> Callable[[SimConfig], Behavior]:
-    def build(config: SimConfig) -> Behavior:
-        return Kicker(
-            target,
-            speed_mps=config.robot.max_speed_mps,
-            decel_mps2=config.ball.rolling_decel_mps2,
-            contact_m=config.robot.length_m / 2 + config.ball.radius_m,
-            wait_after_kick=wait_after_kick,
-        )
+#: Passer: how far ahead it extrapolates the receiver's motion (a random walker turns often).
+_LEAD_CAP_S = 0.15
+#: Passer: speed of a ball the robot kicks at top speed (used for the flight time).
+_KICK_MPS = 0.78
+#: Passer: the ball's path passes this close to the receiver's centre: it will hit it.
+_HIT_M = 0.28
+#: Passer: with the ball closer than contact + this and not lined up, back off first.
+_BACKOFF_M = 0.3
+_BACKOFF_MAX_M = 1.0
+#: Passer: once pushing, keep pushing within these errors (hysteresis of "lined up").
+_KEEP_RAD = 0.5
+_KEEP_M = 0.15
+#: Passer: lateral line-up tolerance and the staging clearance from the walls.
+_PASS_ALIGN_M = 0.12
+_STAGE_WALL_M = 0.25
+#: Passer: a ball running away from the robot faster than this is chased, not backed off.
+_AWAY_MPS = 0.2
+#: Passer: never drive at the receiver when its centre is closer than this.
+_CLEAR_M = 0.7
+#: Passer: steps of driving the other way after the world put the robot back (a wall).
+_STUCK_STEPS = 10
 
-    return build
+
+class Passer:
+    """A hand-coded true-state passer: kicks the ball so that it rolls into a moving robot.
+
+    Each step it estimates the receiver's velocity from its last two poses, predicts where
+    the rolling ball will be when it gets there, and aims at the receiver a little ahead
+    (at most ``_LEAD_CAP_S``: a random walker changes course often). Near a wall it turns
+    the kicking line until the spot behind the ball lies inside the field. Then:
+
+    - a ball it has touched that will roll into the receiver: stop and let it arrive;
+    - too close to the ball to line up: back off (reversing turns it towards the line);
+    - beside or in front of the ball: go round it; on the line: pure pursuit;
+    - lined up: drive through the ball and keep pushing (dribbling) while still lined up,
+      so a receiver out of one kick's range is reached in several;
+    - put back by the world (against a wall): drive the other way for a moment;
+    - never drives at the receiver within ``_CLEAR_M`` (a collision costs -0.8).
+
+    Args:
+        speed_mps: The robot's top speed, for the interception time.
+        decel_mps2: The ball's rolling deceleration, for its prediction.
+        contact_m: Distance from the robot's centre to the ball's centre when its front
+            touches the ball (half the robot's length plus the ball's radius).
+        control_hz: Control rate, for the receiver's velocity.
+        field: The field, for kicking lines near the walls; ``None``: no walls.
+    """
+
+    def __init__(
+        self,
+        *,
+        speed_mps: float = 0.6,
+        decel_mps2: float = 0.15,
+        contact_m: float = 0.325,
+        control_hz: float = 30.0,
+        field: Field | None = None,
+    ) -> None:
+        self.speed_mps = speed_mps
+        self.decel_mps2 = decel_mps2
+        self.contact_m = contact_m
+        self.control_hz = control_hz
+        self.field = field
+        self.reset(None)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the last episode (the passer is deterministic; ``seed`` is unused)."""
+        self._prev_other: Sequence[float] | None = None
+        self._prev_pose: Sequence[float] | None = None
+        self._prev_action = STOP
+        self._other_v = (0.0, 0.0)
+        self._recover = 0
+        self._recover_action = STOP
+        self._backing = False
+        self._pushing = False
+
+    def act(self, truth: Mapping[str, Any]) -> int:
+        """Return the next action; ``truth`` may carry ``touched`` (an env's ``info``)."""
+        action = self._act(truth)
+        self._prev_action = action
+        return action
+
+    def _act(self, truth: Mapping[str, Any]) -> int:
+        pose, ball, other = truth["pose"], truth["ball"], truth["other"]
+        if other is None:
+            return STOP
+        if self._prev_other is not None:
+            hz = self.control_hz
+            self._other_v = (
+                (other[0] - self._prev_other[0]) * hz,
+                (other[1] - self._prev_other[1]) * hz,
+            )
+        self._prev_other = other
+        moved = self._prev_pose is None or tuple(pose) != tuple(self._prev_pose)
+        self._prev_pose = pose
+        v_prev = ACTION_TABLE[self._prev_action][0]
+        if not moved and v_prev != 0 and self._recover == 0:
+            self._recover = _STUCK_STEPS
+            self._recover_action = BACKWARD if v_prev > 0 else FORWARD
+        if self._recover > 0:
+            self._recover -= 1
+            return self._safe(self._recover_action, pose, other)
+        if truth.get("touched", True) and self._will_hit(ball, other):
+            return STOP
+        return self._safe(self._approach(pose, ball, other), pose, other)
+
+    def _approach(
+        self, pose: Sequence[float], ball: Sequence[float], other: Sequence[float]
+    ) -> int:
+        rx, ry, h = pose
+        d_ball = math.hypot(ball[0] - rx, ball[1] - ry)
+        bx, by = _roll(ball, d_ball / self.speed_mps, self.decel_mps2)
+        tau = min(math.hypot(other[0] - bx, other[1] - by) / _KICK_MPS, _LEAD_CAP_S)
+        tx, ty = other[0] + self._other_v[0] * tau, other[1] + self._other_v[1] * tau
+        dist = math.hypot(tx - bx, ty - by) or 1e-9
+        ex, ey = self._feasible(bx, by, (tx - bx) / dist, (ty - by) / dist)
+        wx, wy = rx - bx, ry - by
+        behind = -(wx * ex + wy * ey)  # > 0: the robot is on the far side from the target
+        lateral = wx * -ey + wy * ex
+        heading_err = _wrap(math.atan2(ey, ex) - h)
+        c = self.contact_m
+        lined = abs(heading_err) < _ALIGN_RAD and abs(lateral) < _PASS_ALIGN_M and behind > 0.6 * c
+        if self._pushing:
+            lined = lined or (
+                abs(heading_err) < _KEEP_RAD and abs(lateral) < _KEEP_M and behind > 0.5 * c
+            )
+        self._pushing = lined
+        bearing_ball = _wrap(math.atan2(ball[1] - ry, ball[0] - rx) - h)
+        away = ((ball[0] - rx) * ball[2] + (ball[1] - ry) * ball[3]) / (d_ball or 1e-9)
+        ahead = abs(bearing_ball) < math.pi / 2
+        if not lined and ahead and away < _AWAY_MPS and d_ball < c + _BACKOFF_M:
+            self._backing = True
+        if self._backing:
+            room = d_ball - c - 0.1
+            # Room for an S-bend of the minimum turning radius (about 0.3 m) onto the line.
+            done = abs(heading_err) < 0.7 * _ALIGN_RAD and room > 2.0 * math.sqrt(
+                0.3 * abs(lateral)
+            )
+            if lined or not ahead or d_ball > c + _BACKOFF_MAX_M or done:
+                self._backing = False
+            else:
+                return BACKWARD_RIGHT if heading_err > 0 else BACKWARD_LEFT
+        if behind < 0.6 * c:
+            return _go_round(pose, bx, by, ex, ey, lateral, c)
+        if lined:
+            return steer_to(pose, bx + dist * ex, by + dist * ey, tolerance_rad=_AIM_RAD)
+        carrot = max(behind - _LOOKAHEAD_M, c + 1.5 * abs(lateral))
+        return steer_to(pose, bx - carrot * ex, by - carrot * ey, tolerance_rad=0.05)
+
+    def _will_hit(self, ball: Sequence[float], other: Sequence[float]) -> bool:
+        """Return whether the rolling ball will run into the receiver (moving on)."""
+        bx, by, vx, vy = ball
+        speed = math.hypot(vx, vy)
+        if speed < 0.1:
+            return False
+        dx, dy = vx / speed, vy / speed
+        reach = speed * speed / (2.0 * self.decel_mps2)
+        along = (other[0] - bx) * dx + (other[1] - by) * dy
+        if along <= 0:
+            return False
+        travel = min(along, reach)
+        t_s = speed - math.sqrt(max(speed * speed - 2.0 * self.decel_mps2 * travel, 0.0))
+        t_s = min(t_s / self.decel_mps2, _LEAD_CAP_S)
+        ox, oy = other[0] + self._other_v[0] * t_s, other[1] + self._other_v[1] * t_s
+        along = (ox - bx) * dx + (oy - by) * dy
+        perp = abs(-(ox - bx) * dy + (oy - by) * dx)
+        return perp < _HIT_M and 0 < along - 0.25 < reach
+
+    def _feasible(self, bx: float, by: float, ex: float, ey: float) -> tuple[float, float]:
+        """Turn the kicking line until the spot behind the ball lies inside the field."""
+        f = self.field
+        d = self.contact_m + 0.1
+        if f is None or f.inside(bx - d * ex, by - d * ey, _STAGE_WALL_M):
+            return ex, ey
+        base = math.atan2(ey, ex)
+        for k in range(1, 13):
+            for sign in (1.0, -1.0):
+                a = base + sign * k * 0.13
+                cx, cy = math.cos(a), math.sin(a)
+                if f.inside(bx - d * cx, by - d * cy, _STAGE_WALL_M) and f.inside(
+                    bx + 0.3 * cx, by + 0.3 * cy, 0.1
+                ):
+                    return cx, cy
+        return ex, ey
+
+    def _safe(self, action: int, pose: Sequence[float], other: Sequence[float]) -> int:
+        """Return ``action``, or stop where it would drive at the nearby receiver."""
+        v = ACTION_TABLE[action][0]
+        dx, dy = other[0] - pose[0], other[1] - pose[1]
+        if v == 0 or dx * dx + dy * dy > _CLEAR_M * _CLEAR_M:
+            return action
+        bearing = _wrap(math.atan2(dy, dx) - pose[2])
+        if (v > 0 and abs(bearing) < 1.2) or (v < 0 and abs(bearing) > math.pi - 1.2):
+            return STOP
+        return action
+
+
+def _go_round(
+    pose: Sequence[float], bx: float, by: float, ex: float, ey: float, lateral: float, c: float
+) -> int:
+    """Steer round the ball on the robot's side, well clear, to get behind it."""
+    side = 1.0 if lateral >= 0 else -1.0
+    ax = bx - (c + 0.15) * ex + side * -ey * (c + 0.1)
+    ay = by - (c + 0.15) * ey + side * ex * (c + 0.1)
+    return steer_to(pose, ax, ay)
+
+
+def _shooter(config: SimConfig) -> Behavior:
+    return Kicker(
+        "goal",
+        speed_mps=config.robot.max_speed_mps,
+        decel_mps2=config.ball.rolling_decel_mps2,
+        contact_m=config.robot.length_m / 2 + config.ball.radius_m,
+    )
+
+
+def _passer(config: SimConfig) -> Behavior:
+    return Passer(
+        speed_mps=config.robot.max_speed_mps,
+        decel_mps2=config.ball.rolling_decel_mps2,
+        contact_m=config.robot.length_m / 2 + config.ball.radius_m,
+        control_hz=config.physics.control_hz,
+        field=Field(config.field),
+    )
 
 
 #: Behaviour name -> factory taking the simulator config (for speeds and decelerations).
@@ -251,8 +460,8 @@ BEHAVIORS: Mapping[str, Callable[[SimConfig], Behavior]] = {
     "random_walk": lambda config: RandomHeld(hold_steps=(10, 40)),
     "random_held": lambda config: RandomHeld(),
     "move_to_ball": lambda config: MoveToBall(),
-    "shooter": _kicker("goal", wait_after_kick=False),
-    "passer": _kicker("other", wait_after_kick=True),
+    "shooter": _shooter,
+    "passer": _passer,
 }
 
 

@@ -10,11 +10,11 @@ from cvarl.sim.config import EnvConfig, SimConfig
 from cvarl.sim.world import World
 
 
-def score(name, episodes=500, max_steps=900):
-    env = gym.make("cvarl/Shoot-v0", config=SimConfig(env=EnvConfig(max_steps=max_steps)))
+def score(name, episodes=500, max_steps=900, env_id="cvarl/Shoot-v0", first_seed=0):
+    env = gym.make(env_id, config=SimConfig(env=EnvConfig(max_steps=max_steps)))
     policy = make_behavior(name)
     goals = 0
-    for seed in range(episodes):
+    for seed in range(first_seed, first_seed + episodes):
         _, info = env.reset(seed=seed)
         policy.reset(seed)
         while True:
@@ -31,6 +31,16 @@ def test_hand_coded_shooter_scores_at_least_95_percent_and_do_nothing_is_the_flo
     print(f"\non 500 default starts: shooter {shooter:.1%}, do-nothing {floor:.1%}")
     assert shooter >= 0.95
     assert floor < 0.2
+
+
+def test_passer_beats_the_do_nothing_floor_on_the_table2_starts():
+    # The Table 2 evaluation starts (seeds from 10_000_000, a 450-step timeout). Measured on
+    # 1002 such starts: passer 80%, do-nothing 3% (the receiver wanders into a resting ball).
+    kw = {"episodes": 200, "max_steps": 450, "env_id": "cvarl/Pass-v0", "first_seed": 10_000_000}
+    passer, floor = score("passer", **kw), score("do_nothing", **kw)
+    print(f"\non 200 default pass starts: passer {passer:.1%}, do-nothing {floor:.1%}")
+    assert passer >= 0.75
+    assert floor < 0.08
 
 
 @pytest.mark.parametrize("name", sorted(BEHAVIORS))
