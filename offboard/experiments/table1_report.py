@@ -228,14 +228,14 @@ def format_report(
             "n* with N (default option; l/n per seed; N = rows collected, s = median "
             "samples scored):",
         ]
-        lines.append(f"{'object':<13}" + "".join(f" | N={N:<22}" for N in sweep_ns))
+        lines.append(f"{'object':<13}" + "".join(f" | N={N:<30}" for N in sweep_ns))
         for row, e in results.items():
             cells = ""
             for N in sweep_ns:
                 entry = e["sweep"].get(str(N), {})
                 scored = _fmt(entry.get("n_samples"), ".0f")
                 text = f"{_pairs(entry.get('per_seed', []))} s={scored}"
-                cells += f" | {text:<24}"
+                cells += f" | {text:<32}"
             lines.append(f"{row:<13}{cells}")
     lines += ["", "targets:"]
     for name, check in checks.items():
