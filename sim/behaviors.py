@@ -145,6 +145,40 @@ class RandomHeld:
         return self._action
 
 
+class Patrol:
+    """Drives to and fro along a straight line: a moving robot whose past predicts it.
+
+    Each episode draws a leg length and a phase; the robot then drives forward for a leg,
+    back for a leg, and so on (in the Pass task it starts side-on to the learner, so it
+    crosses the line of the pass). Its position in the image does not say which way it
+    goes next; a short history of it does.
+
+    Args:
+        leg_steps: (lo, hi), inclusive, the control steps of one leg, drawn per episode.
+
+    Raises:
+        ConfigError: If ``leg_steps`` is not 1 <= lo <= hi.
+    """
+
+    def __init__(self, leg_steps: tuple[int, int] = (15, 30)) -> None:
+        if not 1 <= leg_steps[0] <= leg_steps[1]:
+            raise ConfigError(f"leg_steps: expected 1 <= lo <= hi, got {leg_steps!r}")
+        self.leg_steps = leg_steps
+        self.reset(None)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Draw the leg length and the phase of a new episode."""
+        rng = np.random.default_rng(seed)
+        self._leg_steps = int(rng.integers(self.leg_steps[0], self.leg_steps[1] + 1))
+        self._step = int(rng.integers(2 * self._leg_steps))
+
+    def act(self, truth: Mapping[str, Any] | None = None) -> int:
+        """Return the current leg's action: forward, then backward."""
+        leg = (self._step // self._leg_steps) % 2
+        self._step += 1
+        return BACKWARD if leg else FORWARD
+
+
 class MoveToBall:
     """Steers at the ball and drives into it (the paper's "move to the ball" agent)."""
 
@@ -458,6 +492,7 @@ BEHAVIORS: Mapping[str, Callable[[SimConfig], Behavior]] = {
     "stationary": lambda config: Stationary(),
     "do_nothing": lambda config: Stationary(),
     "random_walk": lambda config: RandomHeld(hold_steps=(10, 40)),
+    "patrol": lambda config: Patrol(),
     "random_held": lambda config: RandomHeld(),
     "move_to_ball": lambda config: MoveToBall(),
     "shooter": _shooter,

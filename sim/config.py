@@ -29,6 +29,7 @@ from typing import TypeVar
 from cvarl.shared.errors import ConfigError
 
 __all__ = [
+    "RECEIVER_BEHAVIORS",
     "BallConfig",
     "CameraConfig",
     "CollectConfig",
@@ -44,6 +45,8 @@ __all__ = [
 ]
 
 Range = tuple[float, float]
+#: Behaviours the Pass task's receiver may have (names in cvarl.sim.behaviors.BEHAVIORS).
+RECEIVER_BEHAVIORS = ("patrol", "random_walk", "stationary", "move_to_ball")
 
 
 def _positive(key: str, value: float) -> None:
@@ -310,14 +313,14 @@ class EnvConfig:
     #: Truncate after this many control steps (30 s at 30 Hz).
     max_steps: int = 900
     #: The receiver's scripted behaviour in the Pass task (see cvarl.sim.behaviors).
-    receiver_behavior: str = "random_walk"
+    receiver_behavior: str = "patrol"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_steps, int) and self.max_steps >= 1):
             raise ConfigError(f"env.max_steps: expected an integer >= 1, got {self.max_steps!r}")
-        if self.receiver_behavior not in ("random_walk", "stationary", "move_to_ball"):
+        if self.receiver_behavior not in RECEIVER_BEHAVIORS:
             raise ConfigError(
-                f"env.receiver_behavior: expected random_walk, stationary or move_to_ball, "
+                f"env.receiver_behavior: expected one of {RECEIVER_BEHAVIORS}, "
                 f"got {self.receiver_behavior!r}"
             )
 

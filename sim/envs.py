@@ -9,7 +9,9 @@ Registered on ``import cvarl.sim``:
   Observed objects: ball, goal, line.
 - ``cvarl/Pass-v0``: the learner, the ball and a moving receiver (robot 1, scripted by
   ``env.receiver_behavior``). Reward 1 and termination when the ball, once the learner
-  has touched it, reaches the receiver still rolling (``pass``); -0.8 and termination
+  has touched it, reaches the receiver still rolling at it (``pass``: the ball's velocity
+  just before the contact points at the receiver; a receiver that drives into a still
+  ball has not been passed to); -0.8 and termination
   when the learner, driving (v != 0), collides with the receiver (``collision``; a
   receiver bumping into a stopped learner is put back and play goes on); ``ball_out``
   ends it with 0. Observed objects: ball, robot.
@@ -61,8 +63,8 @@ __all__ = ["PassEnv", "ShootEnv", "SoccerEnv", "register_envs"]
 
 _MARGIN_M = 0.35
 _MAX_TRIES = 1000
-#: A pass is a ball still rolling at least this fast when it reaches the receiver.
-_PASS_SPEED_MPS = 0.02
+#: A pass is a ball rolling at the receiver at least this fast (before the contact).
+_PASS_SPEED_MPS = 0.05
 #: Slack of the observation bounds: clipped coordinates land on the border up to rounding.
 _ROUNDING_PX = 1e-3
 
@@ -176,6 +178,7 @@ class SoccerEnv(gym.Env, abc.ABC):
         self._action = int(action)
         commands = self._others_act()
         commands[0] = self._action
+        self._ball_before = self.world.ball_state()
         events = self.world.step(commands)
         if 0 in events.touches:
             self._touched = True
@@ -277,6 +280,11 @@ class PassEnv(SoccerEnv):
     ) -> None:
         super().__init__(config, render_mode, objects)
         self.receiver: Behavior = make_behavior(self.config.env.receiver_behavior, self.config)
+        # A patrolling receiver starts side-on, so its patrol crosses the line of the pass;
+        # any other receiver starts facing the learner.
+        self._receiver_facing = (
+            math.pi / 2 if self.config.env.receiver_behavior == "patrol" else math.pi
+        )
 
     def _reset_others(self) -> None:
         self.receiver.reset(int(self.np_random.integers(2**31 - 1)))
@@ -303,17 +311,27 @@ class PassEnv(SoccerEnv):
             heading = math.atan2(by - ly, bx - lx) + self._uniform(s.heading_error_rad)
             speed, angle = self._uniform(s.ball_speed_mps), self._uniform((-math.pi, math.pi))
             if self._inside((lx, ly), (ox, oy), (bx, by)):
-                robots = [(lx, ly, heading), (ox, oy, direction + math.pi)]
+                robots = [(lx, ly, heading), (ox, oy, direction + self._receiver_facing)]
                 return robots, (bx, by, speed * math.cos(angle), speed * math.sin(angle))
         raise RuntimeError(f"starts.pass: no start inside the field in {_MAX_TRIES} draws")
+
+    def _rolling_to_receiver(self) -> bool:
+        """Whether the ball, before this step's contact, rolled at the receiver fast enough.
+
+        The ball's velocity before the step is what the pass gave it; after the contact it
+        is whatever the receiver's push made of it, so a receiver driving into a ball that
+        lies still (or rolls away) is not a pass.
+        """
+        bx, by, vx, vy = self._ball_before
+        rx, ry, _ = self.world.robot_pose(1)
+        dx, dy = rx - bx, ry - by
+        return vx * dx + vy * dy >= _PASS_SPEED_MPS * math.hypot(dx, dy)
 
     def _judge(self, events: StepEvents) -> tuple[float, str | None]:
         if ACTION_TABLE[self._action][0] != 0 and any(0 in pair for pair in events.collisions):
             return -0.8, "collision"
-        if self._touched and 1 in events.touches:
-            _, _, vx, vy = self.world.ball_state()
-            if math.hypot(vx, vy) >= _PASS_SPEED_MPS:
-                return 1.0, "pass"
+        if self._touched and 1 in events.touches and self._rolling_to_receiver():
+            return 1.0, "pass"
         if events.ball_out:
             return 0.0, "ball_out"
         return 0.0, None

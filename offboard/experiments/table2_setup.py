@@ -62,7 +62,7 @@ PAPER_ORDERS = {"ball": (2, 4), "goal": (1, 2), "line": (1, 3), "robot": (3, 6)}
 #: The paper's state objects per task (§5.1.1: "the ball and the goal"; §5.1.2).
 TASK_OBJECTS = {"shoot": ("ball", "goal"), "pass": ("ball", "robot")}
 #: The receiver's behaviour while collecting identification data for passing.
-_PASS_OTHER = "random_walk"
+_PASS_OTHER = "patrol"
 #: Leading canonical states per object in the tile-coded CVA row.
 _LEADING = {"ball": 4, "goal": 2, "line": 2, "robot": 3}
 #: Largest lag of the ``cva`` row (see the module docstring).

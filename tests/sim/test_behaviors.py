@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import gymnasium as gym
@@ -5,7 +6,7 @@ import pytest
 
 import cvarl.sim  # noqa: F401
 from cvarl.shared.errors import ConfigError
-from cvarl.sim.behaviors import BEHAVIORS, MoveToBall, RandomHeld, make_behavior
+from cvarl.sim.behaviors import BEHAVIORS, MoveToBall, Patrol, RandomHeld, make_behavior
 from cvarl.sim.config import EnvConfig, SimConfig
 from cvarl.sim.world import World
 
@@ -33,14 +34,28 @@ def test_hand_coded_shooter_scores_at_least_95_percent_and_do_nothing_is_the_flo
     assert floor < 0.2
 
 
-def test_passer_beats_the_do_nothing_floor_on_the_table2_starts():
-    # The Table 2 evaluation starts (seeds from 10_000_000, a 450-step timeout). Measured on
-    # 1002 such starts: passer 80%, do-nothing 3% (the receiver wanders into a resting ball).
+def test_passer_reaches_the_ceiling_on_the_table2_starts_and_do_nothing_never_passes():
+    # The Table 2 evaluation starts (seeds from 10_000_000, a 450-step timeout) with the
+    # default patrolling receiver. Measured on 300 such starts: passer 98%, do-nothing 0%.
     kw = {"episodes": 200, "max_steps": 450, "env_id": "cvarl/Pass-v0", "first_seed": 10_000_000}
     passer, floor = score("passer", **kw), score("do_nothing", **kw)
     print(f"\non 200 default pass starts: passer {passer:.1%}, do-nothing {floor:.1%}")
-    assert passer >= 0.75
-    assert floor < 0.08
+    assert passer >= 0.93
+    assert floor < 0.03
+
+
+def test_patrol_drives_to_and_fro_with_a_seeded_leg():
+    patrol = Patrol(leg_steps=(5, 5))
+    patrol.reset(3)
+    actions = [patrol.act() for _ in range(40)]
+    changes = [i for i in range(1, 40) if actions[i] != actions[i - 1]]
+    assert set(actions) == {0, 4}  # forward and backward only
+    assert all(b - a == 5 for a, b in itertools.pairwise(changes))
+    again = Patrol(leg_steps=(5, 5))
+    again.reset(3)
+    assert [again.act() for _ in range(40)] == actions
+    with pytest.raises(ConfigError, match="leg_steps"):
+        Patrol(leg_steps=(4, 2))
 
 
 @pytest.mark.parametrize("name", sorted(BEHAVIORS))

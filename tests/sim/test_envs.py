@@ -1,3 +1,5 @@
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -94,6 +96,29 @@ def test_pass_rewards_follow_events():
     assert seen["pass"] == {1.0}
     assert seen.get("collision", {-0.8}) == {-0.8}
     assert seen.get("ball_out", {0.0}) == {0.0}
+
+
+def test_a_receiver_driving_into_a_still_ball_is_not_a_pass():
+    env = gym.make("cvarl/Pass-v0", config=SimConfig(env=EnvConfig(receiver_behavior="stationary")))
+    env.reset(seed=0)
+    world = env.unwrapped.world
+    rx, ry, heading = world.robot_pose(1)
+    # The learner touched the ball earlier; now the ball lies still just ahead of the
+    # receiver, which drives into it: its push gives the ball speed, but no pass was made.
+    env.unwrapped._touched = True
+    ahead = 0.33
+    world.set_ball((rx + ahead * math.cos(heading), ry + ahead * math.sin(heading), 0.0, 0.0))
+    env.unwrapped.receiver = make_behavior("random_held")
+    env.unwrapped.receiver.act = lambda truth: 0  # forward, into the ball
+    events, pushed_mps = set(), 0.0
+    for _ in range(20):
+        _, _, term, trunc, info = env.step(3)  # the learner stops
+        events.add(info["event"])
+        pushed_mps = max(pushed_mps, math.hypot(*world.ball_state()[2:]))
+        if term or trunc:
+            break
+    assert pushed_mps > 0.2  # the receiver did push the ball
+    assert "pass" not in events
 
 
 def test_collision_gives_minus_0_8():
