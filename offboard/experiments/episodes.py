@@ -20,8 +20,9 @@ import numpy as np
 from cvarl.offboard.encoders import Encoder, Observation
 from cvarl.offboard.qlearning import SparseQ
 from cvarl.shared.errors import ConfigError
+from cvarl.sim.behaviors import Behavior
 
-__all__ = ["Curriculum", "EpisodeOutcome", "FeatureMap", "HoldConfig", "run_episode"]
+__all__ = ["Curriculum", "EpisodeOutcome", "FeatureMap", "Guide", "HoldConfig", "run_episode"]
 
 SUCCESS_EVENTS = {"shoot": "goal", "pass": "pass"}
 
@@ -50,6 +51,30 @@ class HoldConfig:
     def __post_init__(self) -> None:
         if self.cap_steps < 1:
             raise ConfigError(f"hold.cap_steps: expected >= 1, got {self.cap_steps}")
+
+
+@dataclass(frozen=True)
+class Guide:
+    """Teacher-guided exploration: some training decisions are a teacher's, not the learner's.
+
+    At each decision of a training episode, with probability ``rate`` the action is the
+    teacher's (a hand-coded controller acting on true state) instead of the learner's
+    epsilon-greedy one. Q-learning is off-policy, so it learns the greedy policy's values
+    from these transitions as from any other; the teacher only changes which state-action
+    pairs get tried. The learner never sees the true state: its input stays its own
+    representation, and evaluation is the learner's greedy policy alone.
+
+    Attributes:
+        teacher: The controller whose actions guide exploration.
+        rate: Probability that a decision is the teacher's.
+    """
+
+    teacher: Behavior
+    rate: float
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.rate <= 1.0:
+            raise ConfigError(f"guide.rate: expected in [0, 1], got {self.rate}")
 
 
 @dataclass(frozen=True)
@@ -105,6 +130,7 @@ def run_episode(
     epsilon: float = 0.0,
     learn: bool = False,
     hold: HoldConfig | None = None,
+    guide: Guide | None = None,
 ) -> EpisodeOutcome:
     """Run one episode of ``task`` with the learner, learning or evaluating.
 
@@ -119,6 +145,8 @@ def run_episode(
         epsilon: Exploration rate (0: greedy, ties broken at random).
         learn: Update the Q-function.
         hold: Action holding; ``None`` holds with the defaults.
+        guide: Teacher-guided exploration (training only); ``None``: the learner explores
+            alone.
 
     Returns:
         The episode's outcome.
@@ -127,11 +155,20 @@ def run_episode(
     _, info = env.reset(seed=seed, options={"difficulty": difficulty})
     encoder.reset()
     agent.end_episode()
+    if guide is not None:
+        guide.teacher.reset(seed)
+
+    def decide(x: np.ndarray) -> tuple[int, bool]:
+        if guide is not None and agent.rng.random() < guide.rate:
+            action = guide.teacher.act(info)
+            return action, action == agent.greedy(x)
+        return agent.choose(x, epsilon)
+
     ys = env.features()
     obs = encoder.observe(ys, info)
     x = features.active(obs)
     key = obs.key
-    action, _ = agent.choose(x, epsilon)
+    action, _ = decide(x)
     gamma = agent.config.gamma
     held, acc, discount, total, steps, decisions = 0, 0.0, 1.0, 0.0, 0, 1
     while True:
@@ -153,7 +190,7 @@ def run_episode(
         if hold.enabled and obs.key == key and held < hold.cap_steps:
             continue
         x_next = features.active(obs)
-        next_action, greedy = agent.choose(x_next, epsilon)
+        next_action, greedy = decide(x_next)
         if learn:
             agent.update(x, action, acc, held, x_next, greedy=greedy)
         x, key, action = x_next, obs.key, next_action

@@ -4,8 +4,10 @@ Per task: collect exploration data and identify the task's objects by CVA (AIC's
 and the paper's); train every representation of
 :mod:`~cvarl.offboard.experiments.table2_setup` for each seed in parallel processes;
 evaluate each greedy policy (and with epsilon = 0.05) on seeded default starts, a
-timeout counting as failure; score the floor (do nothing, random held actions) and the
-ceiling (the hand-coded controller on true state) on the same starts.
+timeout counting as failure; distil the hand-coded controller into each representation
+(:mod:`~cvarl.offboard.experiments.distill`) for its expressible ceiling; score the
+floor (do nothing, random held actions) and the ceiling (the hand-coded controller on
+true state) on the same starts.
 
 Example:
     cvarl experiment table2 --out runs/table2 --seed 0 --seeds 3
@@ -55,11 +57,14 @@ _FULL = {
     "seeds": 3,
     "samples": 20_000,
     "train_episodes": 20_000,
-    "train_time_s": 50.0,
+    "train_time_s": 40.0,
     "eval_episodes": 334,
     "eps_episodes": 60,
     "curve_points": 5,
-    "curve_episodes": 20,
+    "curve_episodes": 30,
+    "distill_rounds": 2,
+    "distill_starts": 100,
+    "copy_episodes": 150,
 }
 #: The quick run trains by episode count, not time, so its figures are reproducible.
 _QUICK = {
@@ -71,8 +76,15 @@ _QUICK = {
     "eps_episodes": 20,
     "curve_points": 1,
     "curve_episodes": 10,
+    "distill_rounds": 2,
+    "distill_starts": 20,
+    "copy_episodes": 30,
 }
 _MAX_STEPS = {"shoot": 300, "pass": 450}
+#: Rows that keep the paper's learner: tabular Q exploring on its own.
+_FAITHFUL_ROWS = ("cva_paper", "current_3bin")
+#: Teacher-guided exploration of the other rows (see episodes.Guide).
+_GUIDE_RATE = 0.3
 _LEARNER = {
     "gamma": 0.99,
     "alpha": 0.3,
@@ -99,8 +111,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--samples", type=int, help="identification rows per task (20000)")
     parser.add_argument("--train-episodes", type=int, help="most training episodes per run")
-    parser.add_argument("--train-time-s", type=float, help="most training seconds per run (50)")
+    parser.add_argument("--train-time-s", type=float, help="most training seconds per run (40)")
     parser.add_argument("--eval-episodes", type=int, help="greedy evaluation episodes per seed")
+    parser.add_argument(
+        "--guide-rate",
+        type=float,
+        help=f"teacher-guided share of training decisions, rows other than "
+        f"{', '.join(_FAITHFUL_ROWS)} ({_GUIDE_RATE}; 0: explore alone)",
+    )
     parser.add_argument("--processes", type=int, default=None, help="workers (every core)")
 
 
@@ -120,6 +138,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             "learner": dict(_LEARNER),
             "hold_cap_steps": 15,
             "lem": True,
+            "guide_rate": _GUIDE_RATE if args.guide_rate is None else args.guide_rate,
+            "keep_best": True,
             "l_max": CVA_L_MAX,
         }
     )
@@ -171,6 +191,11 @@ def run(args: argparse.Namespace) -> int:
                         learner=settings["learner"],
                         hold_cap_steps=settings["hold_cap_steps"],
                         lem=settings["lem"],
+                        distill_rounds=settings["distill_rounds"],
+                        distill_starts=settings["distill_starts"],
+                        copy_episodes=settings["copy_episodes"],
+                        guide_rate=0.0 if rep in _FAITHFUL_ROWS else settings["guide_rate"],
+                        keep_best=settings["keep_best"],
                     )
                 )
         first = EVAL_SEED_BASE + args.seed * settings["eval_episodes"]

@@ -73,6 +73,7 @@ def summarise(
                 "per_seed": rates,
                 "ci95_seeds": list(_seed_interval(rates)),
                 "eps_0.05": _row([s for run in runs for s in run["eps"]]),
+                "expressible": _row([s for run in runs for s in run["copy"]]),
                 "train_episodes": [run["train_episodes"] for run in runs],
                 "train_steps": [run["train_steps"] for run in runs],
                 "train_s": [round(run["train_s"], 1) for run in runs],
@@ -100,7 +101,7 @@ def format_table(results: Mapping[str, Mapping[str, Any]]) -> str:
     """Return Table 2 as text: every row of every task beside the paper's figures."""
     head = (
         f"{'task':<6} {'row':<13} {'success':>8} {'95% CI (pooled)':>17} {'95% CI (seeds)':>17}"
-        f" {'eps=0.05':>8} {'episodes':>9} {'train s':>8} {'LEM d':>6}"
+        f" {'eps=0.05':>8} {'copy':>6} {'episodes':>9} {'train s':>8} {'LEM d':>6}"
     )
     lines = [head, "-" * len(head)]
     for task, rows in results.items():
@@ -113,12 +114,15 @@ def format_table(results: Mapping[str, Mapping[str, Any]]) -> str:
             lo, hi = row["ci95"]
             slo, shi = row.get("ci95_seeds", (float("nan"), float("nan")))
             eps = row.get("eps_0.05", {}).get("success", float("nan"))
+            copy = row.get("expressible", {})
+            copy_rate = copy["success"] if copy.get("episodes") else float("nan")
             episodes = row.get("train_episodes")
             train_s = row.get("train_s")
             difficulty = row.get("difficulty")
             lines.append(
                 f"{task:<6} {name:<13} {_pct(row['success']):>8} "
                 f"{_pct(lo):>8}-{_pct(hi):<8} {_pct(slo):>8}-{_pct(shi):<8} {_pct(eps):>8} "
+                f"{_pct(copy_rate):>6} "
                 f"{'-' if episodes is None else int(np.mean(episodes)):>9} "
                 f"{'-' if train_s is None else round(float(np.sum(train_s))):>8} "
                 f"{'-' if difficulty is None else round(float(np.mean(difficulty)), 2):>6}"

@@ -20,9 +20,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import cvarl.sim  # noqa: F401  (registers the envs)
+from cvarl.offboard.experiments.distill import distill, run_copy_episode
 from cvarl.offboard.experiments.episodes import (
     SUCCESS_EVENTS,
     Curriculum,
+    Guide,
     HoldConfig,
     run_episode,
 )
@@ -38,11 +40,14 @@ __all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
 
 EVAL_SEED_BASE = 10_000_000
 _CURVE_SEED_BASE = 20_000_000
+_DISTILL_SEED_BASE = 30_000_000
 _ENV_IDS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
 REFERENCES = {
     "shoot": ("do_nothing", "random_held", "shooter"),
     "pass": ("do_nothing", "random_held", "passer"),
 }
+#: The hand-coded true-state controller of each task: the ceiling and the teacher.
+TEACHERS = {"shoot": "shooter", "pass": "passer"}
 
 
 @dataclass(frozen=True)
@@ -64,6 +69,17 @@ class Job:
         learner: Learner settings for the tile-coded rows.
         hold_cap_steps: The most steps an action is held.
         lem: Train with Learning from Easy Missions.
+        guide_rate: Probability that a training decision is the hand-coded controller's
+            (teacher-guided exploration, :class:`Guide`); 0: the learner explores alone.
+        distill_rounds: DAgger rounds of the representation's expressible ceiling
+            (:mod:`~cvarl.offboard.experiments.distill`); 0 skips it.
+        distill_starts: Starts per DAgger round.
+        copy_episodes: Evaluation episodes of the distilled copy (the first of this seed's
+            evaluation starts).
+        keep_best: Evaluate the Q-function of the learning-curve checkpoint that scored best
+            on the curve's starts (validation starts, disjoint from the evaluation starts)
+            instead of the last one: tile-coded Q-learning's greedy policy swings between
+            checkpoints.
     """
 
     task: str
@@ -80,6 +96,11 @@ class Job:
     learner: dict[str, Any] = field(default_factory=dict)
     hold_cap_steps: int = 15
     lem: bool = True
+    guide_rate: float = 0.0
+    distill_rounds: int = 0
+    distill_starts: int = 100
+    copy_episodes: int = 200
+    keep_best: bool = False
 
 
 @dataclass(frozen=True)
@@ -114,6 +135,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     agent = SparseQ(config, np.random.default_rng(job.seed))
     hold = HoldConfig(cap_steps=job.hold_cap_steps)
     curriculum = Curriculum(enabled=job.lem)
+    teacher = make_behavior(TEACHERS[job.task], env.config)
+    guide = Guide(teacher, job.guide_rate) if job.guide_rate > 0 else None
     # Checkpoint k of K falls at k/K of the episode budget or of the time budget, whichever
     # comes first; the last one is always taken when training ends.
     marks = [k / job.curve_points for k in range(1, job.curve_points + 1)]
@@ -130,14 +153,19 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 
     def checkpoint() -> None:
         seeds = range(_CURVE_SEED_BASE, _CURVE_SEED_BASE + job.curve_episodes)
+        success = float(np.mean(evaluate(seeds, 0.0)))
         curve.append(
             {
                 "episodes": episodes,
-                "success": float(np.mean(evaluate(seeds, 0.0))),
+                "success": success,
                 "difficulty": curriculum.difficulty,
                 "train_s": time.perf_counter() - started,
             }
         )
+        if job.keep_best and success >= best["success"]:
+            best.update(success=success, episodes=episodes, W=agent.W.copy())
+
+    best: dict[str, Any] = {"success": -1.0, "episodes": 0, "W": None}
 
     started = time.perf_counter()
     steps = episodes = 0
@@ -154,6 +182,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             epsilon=config.epsilon,
             learn=True,
             hold=hold,
+            guide=guide,
         )
         curriculum.record(outcome.success)
         steps += outcome.steps
@@ -165,9 +194,31 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             checkpoint()
     train_s = time.perf_counter() - started
     checkpoint()
+    if job.keep_best:
+        agent.W = best["W"]
     first = EVAL_SEED_BASE + job.seed * job.eval_episodes
     greedy = evaluate(range(first, first + job.eval_episodes), 0.0)
     noisy = evaluate(range(first, first + job.eps_episodes), 0.05)
+    copied: list[bool] = []
+    if job.distill_rounds:
+        copy = distill(
+            env,
+            job.task,
+            encoder,
+            features,
+            teacher,
+            n_features=config.n_features,
+            rounds=job.distill_rounds,
+            seeds=range(
+                _DISTILL_SEED_BASE + job.seed * job.distill_starts,
+                _DISTILL_SEED_BASE + (job.seed + 1) * job.distill_starts,
+            ),
+            rng=np.random.default_rng(job.seed),
+        )
+        copied = [
+            run_copy_episode(env, job.task, encoder, features, copy, seed=s)
+            for s in range(first, first + job.copy_episodes)
+        ]
     return {
         "task": job.task,
         "rep": job.rep,
@@ -176,9 +227,11 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         "train_steps": steps,
         "train_s": train_s,
         "difficulty": curriculum.difficulty,
+        "chosen_episodes": best["episodes"] if job.keep_best else episodes,
         "curve": curve,
         "greedy": greedy,
         "eps": noisy,
+        "copy": copied,
     }
 
 

@@ -1,10 +1,13 @@
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import cvarl.sim  # noqa: F401
 from cvarl.offboard.encoders import OracleEncoder, TabularFeatures
-from cvarl.offboard.experiments.episodes import Curriculum, HoldConfig, run_episode
+from cvarl.offboard.experiments.episodes import Curriculum, Guide, HoldConfig, run_episode
 from cvarl.offboard.qlearning import LearnerConfig, SparseQ
+from cvarl.shared.errors import ConfigError
+from cvarl.sim.behaviors import make_behavior
 
 
 def test_curriculum_promotes_only_on_a_full_good_window():
@@ -34,3 +37,36 @@ def test_holding_makes_fewer_decisions_than_steps_and_episodes_are_seeded():
     unheld = episode(HoldConfig(enabled=False))
     assert unheld.decisions == unheld.steps
     assert episode(HoldConfig(cap_steps=15)) == held
+
+
+def test_a_fully_guided_episode_follows_the_teacher_and_learns_its_values():
+    env = gym.make("cvarl/Shoot-v0").unwrapped
+    features = TabularFeatures(1 << 12)
+    encoder = OracleEncoder("shoot")
+    shooter = make_behavior("shooter", env.config)
+    agent = SparseQ(LearnerConfig(n_features=features.size), np.random.default_rng(0))
+    guided = run_episode(
+        env,
+        "shoot",
+        encoder,
+        features,
+        agent,
+        seed=3,
+        epsilon=1.0,
+        learn=True,
+        hold=HoldConfig(enabled=False),
+        guide=Guide(shooter, 1.0),
+    )
+    # The teacher alone, step by step, on the same start.
+    _, info = env.reset(seed=3)
+    shooter.reset(3)
+    steps = 0
+    while True:
+        _, _, terminated, truncated, info = env.step(shooter.act(info))
+        steps += 1
+        if terminated or truncated:
+            break
+    assert (guided.event, guided.steps) == (info["event"], steps) == ("goal", steps)
+    assert agent.W.max() > 0  # the goal's reward reached the Q-table
+    with pytest.raises(ConfigError, match="guide.rate"):
+        Guide(shooter, 1.5)
