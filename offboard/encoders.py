@@ -307,14 +307,23 @@ class TileFeatures:
 
     Each of ``n_tilings`` grids of cell ``width`` (in z units) is offset by a random
     fraction of a cell per dimension; an object that is not visible (or warming up) puts
-    its visibility code in place of its coordinates.
+    its visibility code in place of its coordinates. With ``groups``, every group of
+    objects gets its own ``n_tilings`` grids over its objects' coordinates only: a group
+    of all objects tiles the joint state (fine, slow to generalise), a group of one object
+    lets what was learned about it carry over whatever the others do (Sutton & Barto's
+    "different tilings for different subsets of the state variables").
 
     Args:
         dims: Dimension of z per object.
-        n_tilings: Number of tilings.
+        n_tilings: Number of tilings per group.
         width: Cell width in z units.
         size: Size of the hashed table.
         seed: Seeds the offsets.
+        groups: Object indices tiled together, one tuple per group; ``None`` is one group
+            of every object.
+
+    Raises:
+        ValueError: If a group is empty or names an object that is not in ``dims``.
     """
 
     def __init__(
@@ -325,23 +334,39 @@ class TileFeatures:
         width: float = 0.5,
         size: int = 1 << 20,
         seed: int = 0,
+        groups: Sequence[Sequence[int]] | None = None,
     ) -> None:
-        self.size = size
-        self.n_active = n_tilings
         self._dims = tuple(dims)
+        groups = [tuple(range(len(self._dims)))] if groups is None else [tuple(g) for g in groups]
+        if any(not g or not all(0 <= i < len(self._dims) for i in g) for g in groups):
+            raise ValueError(
+                f"groups: expected non-empty tuples of object indices 0..{len(self._dims) - 1}, "
+                f"got {groups}"
+            )
+        starts = np.concatenate([[0], np.cumsum(self._dims)]).astype(int)
+        self._groups = tuple(groups)
+        self._columns = tuple(
+            tuple(c for i in g for c in range(int(starts[i]), int(starts[i + 1]))) for g in groups
+        )
+        self.size = size
+        self.n_active = n_tilings * len(groups)
+        self._n_tilings = n_tilings
         self._inv_width = 1.0 / width
-        self._offsets = np.random.default_rng(seed).random((n_tilings, sum(dims)))
-        self._tiling_ids = tuple(range(n_tilings))
-        self._out = np.empty(n_tilings, dtype=np.intp)
+        self._offsets = np.random.default_rng(seed).random((self.n_active, sum(dims)))
+        self._starts = starts
+        self._out = np.empty(self.n_active, dtype=np.intp)
 
     def active(self, obs: Observation) -> NDArray[np.intp]:
-        """Return one feature index per tiling."""
+        """Return one feature index per tiling of every group."""
         cells = np.floor(obs.z * self._inv_width + self._offsets).astype(np.int64)
-        start = 0
-        for dim, code in zip(self._dims, obs.visibility, strict=True):
+        for i, code in enumerate(obs.visibility):
             if code != VISIBLE:
-                cells[:, start : start + dim] = -1_000_000 - code
-            start += dim
-        for i, row in enumerate(cells.tolist()):
-            self._out[i] = hash((i, *row)) % self.size
+                cells[:, self._starts[i] : self._starts[i + 1]] = -1_000_000 - code
+        rows = cells.tolist()
+        k = 0
+        for g, columns in enumerate(self._columns):
+            for _ in range(self._n_tilings):
+                row = rows[k]
+                self._out[k] = hash((g, k, *(row[c] for c in columns))) % self.size
+                k += 1
         return self._out.copy()

@@ -12,6 +12,7 @@ Scripted agents (the other robot in the paper's set-ups):
 - :class:`Stationary` — always stops.
 - :class:`RandomHeld` — random actions held for random durations ("random walk").
 - :class:`MoveToBall` — steers at the ball and drives into it.
+- :class:`Patrol` — drives to and fro along a line (the Pass task's receiver).
 - :class:`Passer` — gets behind the ball and kicks (or dribbles) it into the moving other
   robot, then waits while the ball rolls into it.
 

@@ -2,17 +2,22 @@
 
 Representations (rows of Table 2), each with the learner it runs:
 
-| row          | state                                     | learner                          |
-|--------------|-------------------------------------------|----------------------------------|
-| `cva_paper`  | CVA mu(t), the paper's (l, n), 3 bins     | tabular Q (eq. 8)                 |
-| `cva`        | CVA mu(t), AIC's n at l <= 2, leading elements | tile-coded Watkins Q(lambda) |
-| `current`    | current observation, normalised           | tile-coded Watkins Q(lambda)      |
-| `current_3bin` | current observation, 3 bins per feature (the paper's baseline) | tabular Q |
-| `window`     | last l raw observations, normalised       | tile-coded Watkins Q(lambda)      |
-| `oracle`     | true ball, velocity and target, robot frame | tile-coded Watkins Q(lambda)    |
+| row            | state                                       | learner              |
+|----------------|---------------------------------------------|----------------------|
+| `cva_paper`    | CVA mu(t), the paper's (l, n), 3 bins       | tabular Q, alone     |
+| `cva`          | CVA mu(t), AIC's n at l <= 2, leading states | tile Q(lambda), guided |
+| `current`      | current observation, normalised             | tile Q(lambda), guided |
+| `current_3bin` | current observation, 3 bins (paper's baseline) | tabular Q, alone  |
+| `window`       | last l raw observations, normalised         | tile Q(lambda), guided |
+| `oracle`       | true ball, velocity and target, robot frame | tile Q(lambda), guided |
 
+"tabular Q" is the paper's eq. 8; "tile Q(lambda)" is Watkins's Q(lambda) over tile
+coding; "alone": the learner explores by itself.
 Every row holds actions until its discrete state changes (capped) and trains with
-Learning from Easy Missions; what differs between rows is named in the table.
+Learning from Easy Missions; "guided" rows take a share of their training decisions from
+the hand-coded controller (:class:`~cvarl.offboard.experiments.episodes.Guide`, set in
+:mod:`~cvarl.offboard.experiments.table2`). What differs between rows is named in the
+table.
 
 The ``cva`` row caps the lag at 2 frames (67 ms, the paper's ball lag) and lets AIC choose
 n: every frame in which an object was not visible puts it in "warming up" for l frames,
@@ -141,13 +146,15 @@ def build_representation(
         width_px: The camera image width.
         seed: Seeds the tile offsets.
         learner: Overrides of :class:`LearnerConfig` fields for the tile-coded rows
-            (``alpha``, ``trace_lambda``, ``epsilon``, ``gamma``), plus ``tile_width``
-            and ``n_tilings``.
+            (``alpha``, ``trace_lambda``, ``epsilon``, ``gamma``), plus ``tile_width``,
+            ``n_tilings`` and ``per_object_tilings`` (each object's own tilings besides
+            the joint ones).
     """
     objects = models.objects
     tiles = dict(learner)
     width = tiles.pop("tile_width")
     n_tilings = tiles.pop("n_tilings")
+    per_object = tiles.pop("per_object_tilings", False)
     encoder: Encoder
     if rep == "cva_paper":
         encoder = CvaEncoder([models.paper[o] for o in objects], width_px=width_px)
@@ -175,6 +182,11 @@ def build_representation(
             epsilon=tiles.get("epsilon", 0.1),
         )
     else:
-        features = TileFeatures(encoder.dims, n_tilings=n_tilings, width=width, seed=seed)
+        groups = [tuple(range(len(encoder.dims)))]
+        if per_object:
+            groups += [(i,) for i in range(len(encoder.dims))]
+        features = TileFeatures(
+            encoder.dims, n_tilings=n_tilings, width=width, seed=seed, groups=groups
+        )
         config = LearnerConfig(n_features=features.size, n_active=features.n_active, **tiles)
     return encoder, features, config

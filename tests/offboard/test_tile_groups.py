@@ -1,0 +1,30 @@
+import numpy as np
+import pytest
+
+from cvarl.offboard.encoders import LOST_LEFT, VISIBLE, Observation, TileFeatures
+
+
+def observation(z, visibility=(VISIBLE, VISIBLE)):
+    return Observation(0, np.asarray(z, dtype=np.float64), visibility)
+
+
+def test_each_group_tiles_only_its_objects():
+    tiles = TileFeatures((2, 1), n_tilings=4, width=0.5, groups=[(0, 1), (0,), (1,)])
+    assert tiles.n_active == 12
+    base = tiles.active(observation([0.1, 0.2, 0.3]))
+    assert len(set(base.tolist())) == 12
+    moved = tiles.active(observation([0.1, 0.2, 3.0]))  # only object 1 moves
+    assert np.array_equal(moved[4:8], base[4:8])  # object 0's own tilings are unchanged
+    assert not np.array_equal(moved[:4], base[:4])  # the joint tilings see the move
+    assert not np.array_equal(moved[8:], base[8:])
+    lost = tiles.active(observation([0.1, 0.2, 0.3], (VISIBLE, LOST_LEFT)))
+    assert np.array_equal(lost[4:8], base[4:8])
+    assert not np.array_equal(lost[8:], base[8:])
+
+
+def test_default_is_one_joint_group_and_bad_groups_are_rejected():
+    assert TileFeatures((2, 1), n_tilings=8).n_active == 8
+    with pytest.raises(ValueError, match="groups"):
+        TileFeatures((2, 1), groups=[(0, 2)])
+    with pytest.raises(ValueError, match="groups"):
+        TileFeatures((2, 1), groups=[()])
