@@ -4,10 +4,10 @@ How well can *any* policy on a representation do? A learner's score mixes what t
 can express with how well the learner learned. To separate them, the hand-coded true-state
 controller (the teacher) is copied into the representation's own features by majority
 vote and DAgger (Ross et al. 2011): every visited step adds one vote for the teacher's
-action to each active feature; the copy acts by the action with the most votes over its
-active features. Round 0 follows the teacher; every later round follows the copy so far,
-still labelled by the teacher, so the copy learns what to do in the states its own
-mistakes lead to. The copy acts at every control step (no holding) and sees only its
+action to each active feature; the copy acts by the action with the highest vote share
+summed over its active features. Round 0 follows the teacher; every later round follows
+the copy so far, still labelled by the teacher, so the copy learns what to do in the
+states its own mistakes lead to. The copy acts at every control step (no holding) and sees only its
 representation; its greedy score on the evaluation starts is the representation's
 expressible ceiling.
 
@@ -44,8 +44,13 @@ class VoteCopy:
         self.rng = rng
 
     def act(self, x: NDArray[np.intp]) -> int:
-        """Return the action with the most votes over the active features ``x``."""
-        total = self.votes[x].sum(axis=0)
+        """Return the action with the highest vote share summed over the active features.
+
+        Each feature's votes are normalised to shares first, so a feature seen often (a
+        wide tile) does not drown the local majority of a rarely seen one.
+        """
+        votes = self.votes[x]
+        total = (votes / np.maximum(votes.sum(axis=1, keepdims=True), 1.0)).sum(axis=0)
         best = np.flatnonzero(total == total.max())
         return int(best[0] if best.size == 1 else best[self.rng.integers(best.size)])
 

@@ -18,7 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from cvarl.offboard.encoders import Encoder, Observation
-from cvarl.offboard.qlearning import SparseQ
+from cvarl.offboard.qlearning import SparseQ, Transition
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.behaviors import Behavior
 
@@ -131,6 +131,7 @@ def run_episode(
     learn: bool = False,
     hold: HoldConfig | None = None,
     guide: Guide | None = None,
+    log: list[Transition] | None = None,
 ) -> EpisodeOutcome:
     """Run one episode of ``task`` with the learner, learning or evaluating.
 
@@ -147,6 +148,7 @@ def run_episode(
         hold: Action holding; ``None`` holds with the defaults.
         guide: Teacher-guided exploration (training only); ``None``: the learner explores
             alone.
+        log: When given, every decision's transition is appended to it (for replay).
 
     Returns:
         The episode's outcome.
@@ -181,10 +183,12 @@ def run_episode(
         total += reward
         ys = env.features()
         if terminated or truncated:
+            # A timeout is not a terminal state of the task: bootstrap from where it is.
+            now = None if terminated else features.active(encoder.observe(ys, info))
             if learn:
-                # A timeout is not a terminal state of the task: bootstrap from where it is.
-                now = None if terminated else features.active(encoder.observe(ys, info))
                 agent.update(x, action, acc, held, now, greedy=True)
+            if log is not None:
+                log.append(Transition(x, action, acc, held, x if now is None else now, terminated))
             break
         obs = encoder.observe(ys, info)
         if hold.enabled and obs.key == key and held < hold.cap_steps:
@@ -193,6 +197,8 @@ def run_episode(
         next_action, greedy = decide(x_next)
         if learn:
             agent.update(x, action, acc, held, x_next, greedy=greedy)
+        if log is not None:
+            log.append(Transition(x, action, acc, held, x_next, False))
         x, key, action = x_next, obs.key, next_action
         held, acc, discount = 0, 0.0, 1.0
         decisions += 1

@@ -84,7 +84,9 @@ _MAX_STEPS = {"shoot": 300, "pass": 450}
 #: Rows that keep the paper's learner: tabular Q exploring on its own.
 _FAITHFUL_ROWS = ("cva_paper", "current_3bin")
 #: Teacher-guided exploration of the other rows (see episodes.Guide).
-_GUIDE_RATE = 0.3
+_GUIDE_RATE = 0.15
+#: Backward replays of each training episode in the other rows (see table2_work.Job).
+_REPLAY_SWEEPS = 0
 _LEARNER = {
     "gamma": 0.99,
     "alpha": 0.3,
@@ -119,6 +121,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"teacher-guided share of training decisions, rows other than "
         f"{', '.join(_FAITHFUL_ROWS)} ({_GUIDE_RATE}; 0: explore alone)",
     )
+    parser.add_argument(
+        "--replay-sweeps",
+        type=int,
+        help=f"backward replays of each training episode, same rows ({_REPLAY_SWEEPS})",
+    )
     parser.add_argument("--processes", type=int, default=None, help="workers (every core)")
 
 
@@ -140,6 +147,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             "lem": True,
             "guide_rate": _GUIDE_RATE if args.guide_rate is None else args.guide_rate,
             "keep_best": True,
+            "replay_sweeps": _REPLAY_SWEEPS if args.replay_sweeps is None else args.replay_sweeps,
             "l_max": CVA_L_MAX,
         }
     )
@@ -195,6 +203,7 @@ def run(args: argparse.Namespace) -> int:
                         distill_starts=settings["distill_starts"],
                         copy_episodes=settings["copy_episodes"],
                         guide_rate=0.0 if rep in _FAITHFUL_ROWS else settings["guide_rate"],
+                        replay_sweeps=0 if rep in _FAITHFUL_ROWS else settings["replay_sweeps"],
                         keep_best=settings["keep_best"],
                     )
                 )

@@ -33,7 +33,7 @@ from cvarl.offboard.experiments.table2_setup import (
     build_representation,
     task_config,
 )
-from cvarl.offboard.qlearning import SparseQ
+from cvarl.offboard.qlearning import SparseQ, Transition, learn_offline
 from cvarl.sim.behaviors import make_behavior
 
 __all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
@@ -80,6 +80,10 @@ class Job:
             on the curve's starts (validation starts, disjoint from the evaluation starts)
             instead of the last one: tile-coded Q-learning's greedy policy swings between
             checkpoints.
+        replay_sweeps: After each training episode, replay its transitions backwards this
+            many times (Lin 1992): one backward sweep carries a reward from the last decision
+            to the first, where one-step updates in time order carry it back one decision
+            per episode; 0: no replay.
     """
 
     task: str
@@ -101,6 +105,7 @@ class Job:
     distill_starts: int = 100
     copy_episodes: int = 200
     keep_best: bool = False
+    replay_sweeps: int = 0
 
 
 @dataclass(frozen=True)
@@ -170,6 +175,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     started = time.perf_counter()
     steps = episodes = 0
     train_seed = 1_000_000 * (job.seed + 1)
+    log: list[Transition] | None = [] if job.replay_sweeps else None
     while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
         outcome = run_episode(
             env,
@@ -183,7 +189,11 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             learn=True,
             hold=hold,
             guide=guide,
+            log=log,
         )
+        if job.replay_sweeps:
+            learn_offline(agent, log[::-1], sweeps=job.replay_sweeps)
+            log.clear()
         curriculum.record(outcome.success)
         steps += outcome.steps
         episodes += 1

@@ -68,5 +68,5 @@ def test_a_fully_guided_episode_follows_the_teacher_and_learns_its_values():
             break
     assert (guided.event, guided.steps) == (info["event"], steps) == ("goal", steps)
     assert agent.W.max() > 0  # the goal's reward reached the Q-table
-    with pytest.raises(ConfigError, match="guide.rate"):
+    with pytest.raises(ConfigError, match=r"guide\.rate"):
         Guide(shooter, 1.5)

@@ -93,3 +93,20 @@ def test_traces_spread_the_td_error_and_an_exploratory_action_cuts_them():
 def test_bad_settings_are_rejected(kwargs, message):
     with pytest.raises(ConfigError, match=message):
         LearnerConfig(**{"n_features": 4, **kwargs})
+
+
+def test_one_backward_replay_carries_the_reward_to_the_first_decision():
+    # A logged 5-decision episode x0 -> ... -> x4 -> end with reward 1 at the end.
+    episode = [Transition(_x(i), 0, float(i == 4), 1, _x(min(i + 1, 4)), i == 4) for i in range(5)]
+    cfg = LearnerConfig(n_features=5, n_actions=2, gamma=GAMMA, alpha=1.0)
+    forward, backward = (
+        SparseQ(cfg, np.random.default_rng(0)),
+        SparseQ(cfg, np.random.default_rng(0)),
+    )
+    learn_offline(forward, episode, sweeps=1)
+    learn_offline(backward, episode[::-1], sweeps=1)
+    assert forward.values(_x(0))[0] == 0.0  # in time order the reward moved back one step
+    assert forward.values(_x(3))[0] == 0.0
+    np.testing.assert_allclose(
+        [backward.values(_x(i))[0] for i in range(5)], [GAMMA ** (4 - i) for i in range(5)]
+    )
