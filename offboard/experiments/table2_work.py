@@ -20,10 +20,12 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import cvarl.sim  # noqa: F401  (registers the envs)
+from cvarl.offboard.encoders import Encoder
 from cvarl.offboard.experiments.distill import distill, run_copy_episode
 from cvarl.offboard.experiments.episodes import (
     SUCCESS_EVENTS,
     Curriculum,
+    FeatureMap,
     Guide,
     HoldConfig,
     run_episode,
@@ -123,7 +125,7 @@ def _make_env(task: str, max_steps: int, objects: tuple[str, ...] | None) -> Any
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Train one learner, then evaluate it greedily and with epsilon = 0.05."""
+    """Train one learner, evaluate it greedily and with epsilon = 0.05, score its copy."""
     with threadpool_limits(limits=1):
         return _train_and_evaluate(job)
 
@@ -209,26 +211,11 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     first = EVAL_SEED_BASE + job.seed * job.eval_episodes
     greedy = evaluate(range(first, first + job.eval_episodes), 0.0)
     noisy = evaluate(range(first, first + job.eps_episodes), 0.05)
-    copied: list[bool] = []
-    if job.distill_rounds:
-        copy = distill(
-            env,
-            job.task,
-            encoder,
-            features,
-            teacher,
-            n_features=config.n_features,
-            rounds=job.distill_rounds,
-            seeds=range(
-                _DISTILL_SEED_BASE + job.seed * job.distill_starts,
-                _DISTILL_SEED_BASE + (job.seed + 1) * job.distill_starts,
-            ),
-            rng=np.random.default_rng(job.seed),
-        )
-        copied = [
-            run_copy_episode(env, job.task, encoder, features, copy, seed=s)
-            for s in range(first, first + job.copy_episodes)
-        ]
+    copied = (
+        _score_copy(job, env, encoder, features, n_features=config.n_features)
+        if job.distill_rounds
+        else []
+    )
     return {
         "task": job.task,
         "rep": job.rep,
@@ -243,6 +230,31 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         "eps": noisy,
         "copy": copied,
     }
+
+
+def _score_copy(
+    job: Job, env: Any, encoder: Encoder, features: FeatureMap, *, n_features: int
+) -> list[bool]:
+    """Distil the task's controller into the representation; score it on the eval starts."""
+    copy = distill(
+        env,
+        job.task,
+        encoder,
+        features,
+        make_behavior(TEACHERS[job.task], env.config),
+        n_features=n_features,
+        rounds=job.distill_rounds,
+        seeds=range(
+            _DISTILL_SEED_BASE + job.seed * job.distill_starts,
+            _DISTILL_SEED_BASE + (job.seed + 1) * job.distill_starts,
+        ),
+        rng=np.random.default_rng(job.seed),
+    )
+    first = EVAL_SEED_BASE + job.seed * job.eval_episodes
+    return [
+        run_copy_episode(env, job.task, encoder, features, copy, seed=s)
+        for s in range(first, first + job.copy_episodes)
+    ]
 
 
 def run_reference(ref: Reference) -> dict[str, Any]:
