@@ -14,7 +14,9 @@ Example:
 
 Writes ``DIR/config.json``, ``DIR/results.json`` (``{task: {row: {"success", "ci95",
 "episodes", ...}}}`` with rows cva, cva_paper, current, window, oracle, floor, random,
-ceiling and the paper's figures), ``DIR/table2.txt`` and ``DIR/learning_curves.png``.
+ceiling and the paper's figures; a learner's row also holds ``expressible``, its
+representation's distilled copy, printed as the ``copy`` column), ``DIR/table2.txt`` and
+``DIR/learning_curves.png``.
 """
 
 from __future__ import annotations
