@@ -134,8 +134,11 @@ class CvaEncoder:
         leading: Sequence[int] | None = None,
     ) -> None:
         self.pipeline = StatePipeline(estimators)
+        self.estimators = tuple(estimators)
         self.names = tuple(est.object for est in estimators)
         self._leading = leading is not None
+        #: Whether the key is the pipeline's state index (a bundle's Q-table row).
+        self.keys_are_states = leading is None
         counts = leading if leading is not None else [est.n for est in estimators]
         self.dims = tuple(min(c, est.n) for c, est in zip(counts, estimators, strict=True))
         self._z = np.zeros(sum(self.dims))
@@ -297,9 +300,13 @@ class TabularFeatures:
         self.size = size
         self.n_active = 1
 
+    def index(self, key: int) -> int:
+        """Return the table row of a discrete state ``key``."""
+        return hash(key) % self.size
+
     def active(self, obs: Observation) -> NDArray[np.intp]:
         """Return the state's single feature index."""
-        return np.array([hash(obs.key) % self.size], dtype=np.intp)
+        return np.array([self.index(obs.key)], dtype=np.intp)
 
 
 class TileFeatures:

@@ -15,8 +15,9 @@ Example:
 Writes ``DIR/config.json``, ``DIR/results.json`` (``{task: {row: {"success", "ci95",
 "episodes", ...}}}`` with rows cva, cva_paper, current, window, oracle, floor, random,
 ceiling and the paper's figures; a learner's row also holds ``expressible``, its
-representation's distilled copy, printed as the ``copy`` column), ``DIR/table2.txt`` and
-``DIR/learning_curves.png``.
+representation's distilled copy, printed as the ``copy`` column), ``DIR/table2.txt``,
+``DIR/learning_curves.png`` and ``DIR/bundles/TASK-cva_paper-seedS.bundle``: the faithful
+learner's unsigned model bundle per seed, ready to sign and push to a robot.
 """
 
 from __future__ import annotations
@@ -165,6 +166,15 @@ def _work(item: Job | Reference) -> dict[str, Any]:
     return run_job(item) if isinstance(item, Job) else run_reference(item)
 
 
+def _write_bundles(folder: Path, jobs: list[dict[str, Any]]) -> None:
+    """Write each deployable learner's unsigned bundle (pop it from the job's output)."""
+    for job in jobs:
+        data = job.pop("bundle", None)
+        if data is not None:
+            folder.mkdir(exist_ok=True)
+            (folder / f"{job['task']}-{job['rep']}-seed{job['seed']}.bundle").write_bytes(data)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the experiment and write the run folder; returns the exit status."""
     settings = _settings(args)
@@ -216,6 +226,7 @@ def run(args: argparse.Namespace) -> int:
         )
     outputs = parallel_map(_work, work, processes=processes, desc="learn and evaluate")
     jobs = [o for o in outputs if "rep" in o]
+    _write_bundles(out / "bundles", jobs)
     references = [o for o in outputs if "name" in o]
     results = summarise(jobs, references)
     for task, task_models in by_task.items():

@@ -20,7 +20,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import cvarl.sim  # noqa: F401  (registers the envs)
-from cvarl.offboard.encoders import Encoder
+from cvarl.offboard.encoders import CvaEncoder, Encoder, TabularFeatures
 from cvarl.offboard.experiments.distill import distill, run_copy_episode
 from cvarl.offboard.experiments.episodes import (
     SUCCESS_EVENTS,
@@ -35,7 +35,9 @@ from cvarl.offboard.experiments.table2_setup import (
     build_representation,
     task_config,
 )
+from cvarl.offboard.export_policy import bundle_from_learner
 from cvarl.offboard.qlearning import SparseQ, Transition, learn_offline
+from cvarl.shared.bundle import encode_bundle
 from cvarl.sim.behaviors import make_behavior
 
 __all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
@@ -216,7 +218,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         if job.distill_rounds
         else []
     )
-    return {
+    result = {
         "task": job.task,
         "rep": job.rep,
         "seed": job.seed,
@@ -230,6 +232,23 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         "eps": noisy,
         "copy": copied,
     }
+    if (
+        isinstance(features, TabularFeatures)
+        and isinstance(encoder, CvaEncoder)
+        and encoder.keys_are_states
+    ):
+        # The faithful row learns on the robot's own state index: it deploys as a bundle.
+        bundle = bundle_from_learner(
+            robot="sim",
+            task=job.task,
+            version=1,
+            estimators=encoder.estimators,
+            agent=agent,
+            features=features,
+            metrics={"success": float(np.mean(greedy)), "train_episodes": episodes},
+        )
+        result["bundle"] = encode_bundle(bundle)
+    return result
 
 
 def _score_copy(

@@ -5,6 +5,7 @@ import pytest
 
 from cvarl.offboard.experiments import table2
 from cvarl.offboard.experiments.table2_report import wilson_interval
+from cvarl.shared.bundle import decode_bundle, layout_state_count
 
 ROWS = ("cva_paper", "cva", "current", "window", "oracle", "floor", "random", "ceiling")
 
@@ -29,6 +30,11 @@ def test_quick_run_writes_every_row_and_the_run_folder(quick_run):
     assert (out / "learning_curves.png").stat().st_size > 10_000
     assert json.loads((out / "config.json").read_text())["config"]["seed"] == 0
     assert "cva_paper" in (out / "table2.txt").read_text()
+    # The faithful learner's model deploys: its bundle decodes with the right layout.
+    bundle = decode_bundle((out / "bundles" / "shoot-cva_paper-seed0.bundle").read_bytes())
+    assert bundle.task == "shoot" and not bundle.signature  # unsigned: the trainer signs
+    assert bundle.q_table.shape == (layout_state_count(bundle.objects), 7)
+    assert [est.object for est in bundle.objects] == ["ball", "goal"]
 
 
 def test_quick_cva_shooting_beats_the_do_nothing_floor(quick_run):
