@@ -351,7 +351,6 @@ class TileFeatures:
                 f"got {groups}"
             )
         starts = np.concatenate([[0], np.cumsum(self._dims)]).astype(int)
-        self._groups = tuple(groups)
         self._columns = tuple(
             tuple(c for i in g for c in range(int(starts[i]), int(starts[i + 1]))) for g in groups
         )

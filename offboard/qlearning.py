@@ -124,8 +124,13 @@ class SparseQ:
         greedy = self.greedy(x)
         if eps > 0 and self.rng.random() < eps:
             action = int(self.rng.integers(self.config.n_actions))
-            return action, action == greedy
+            return action, self.is_greedy(x, action)
         return greedy, True
+
+    def is_greedy(self, x: Features, action: int) -> bool:
+        """Whether ``action`` is one of the (possibly tied) best actions at ``x``."""
+        q = self.values(x)
+        return bool(q[action] == q.max())
 
     def end_episode(self) -> None:
         """Drop the eligibility traces (the episode is over)."""

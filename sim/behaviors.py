@@ -42,6 +42,7 @@ __all__ = [
     "Kicker",
     "MoveToBall",
     "Passer",
+    "Patrol",
     "RandomHeld",
     "Stationary",
     "make_behavior",
@@ -67,6 +68,16 @@ class Behavior(Protocol):
 
     def act(self, truth: Mapping[str, Any]) -> int:
         """Return the action index for the current true state."""
+
+    def executed(self, action: int) -> None:
+        """Learn which action was applied after the last :meth:`act` (another may drive)."""
+
+
+class _Memoryless:
+    """Base of the behaviours whose next action does not depend on the last one applied."""
+
+    def executed(self, action: int) -> None:
+        """Ignore the applied action: nothing here depends on it."""
 
 
 def _wrap(angle: float) -> float:
@@ -98,7 +109,7 @@ def steer_to(pose: Sequence[float], x: float, y: float, *, tolerance_rad: float 
     return FORWARD_LEFT if bearing > 0 else FORWARD_RIGHT
 
 
-class Stationary:
+class Stationary(_Memoryless):
     """Always stops (the do-nothing reference)."""
 
     def reset(self, seed: int | None = None) -> None:
@@ -109,7 +120,7 @@ class Stationary:
         return STOP
 
 
-class RandomHeld:
+class RandomHeld(_Memoryless):
     """Random actions, each held for a random number of steps.
 
     Args:
@@ -146,7 +157,7 @@ class RandomHeld:
         return self._action
 
 
-class Patrol:
+class Patrol(_Memoryless):
     """Drives to and fro along a straight line: a moving robot whose past predicts it.
 
     Each episode draws a leg length and a phase; the robot then drives forward for a leg,
@@ -180,7 +191,7 @@ class Patrol:
         return BACKWARD if leg else FORWARD
 
 
-class MoveToBall:
+class MoveToBall(_Memoryless):
     """Steers at the ball and drives into it (the paper's "move to the ball" agent)."""
 
     def reset(self, seed: int | None = None) -> None:
@@ -192,7 +203,7 @@ class MoveToBall:
         return steer_to(truth["pose"], bx, by)
 
 
-class Kicker:
+class Kicker(_Memoryless):
     """A hand-coded true-state kicker: gets behind the ball and pushes it at a target.
 
     It predicts where the rolling ball will be when it gets there (constant rolling
@@ -339,10 +350,19 @@ class Passer:
         self._pushing = False
 
     def act(self, truth: Mapping[str, Any]) -> int:
-        """Return the next action; ``truth`` may carry ``touched`` (an env's ``info``)."""
+        """Return the next action; ``truth`` may carry ``touched`` (an env's ``info``).
+
+        Call it at every control step: the receiver's velocity and the stuck test compare
+        with the previous call. When another controller drives (a learner guided or
+        labelled by the passer), tell it the applied action with :meth:`executed`.
+        """
         action = self._act(truth)
         self._prev_action = action
         return action
+
+    def executed(self, action: int) -> None:
+        """Record the action actually applied after the last :meth:`act` call."""
+        self._prev_action = action
 
     def _act(self, truth: Mapping[str, Any]) -> int:
         pose, ball, other = truth["pose"], truth["ball"], truth["other"]

@@ -98,6 +98,8 @@ def run_copy_episode(
             label = teacher.act(info)
             copy.vote(x, label)
         action = label if follow_teacher else copy.act(x)
+        if teacher is not None:
+            teacher.executed(action)
         _, _, terminated, truncated, info = env.step(action)
         encoder.push(action, ys)
         ys = env.features()

@@ -20,7 +20,7 @@ import numpy as np
 from cvarl.offboard.encoders import Encoder, Observation
 from cvarl.offboard.qlearning import SparseQ, Transition
 from cvarl.shared.errors import ConfigError
-from cvarl.sim.behaviors import Behavior
+from cvarl.sim.behaviors import STOP, Behavior
 
 __all__ = ["Curriculum", "EpisodeOutcome", "FeatureMap", "Guide", "HoldConfig", "run_episode"]
 
@@ -157,13 +157,17 @@ def run_episode(
     _, info = env.reset(seed=seed, options={"difficulty": difficulty})
     encoder.reset()
     agent.end_episode()
+    # The teacher sees every step (a stateful one, like the passer, tracks the receiver
+    # from step to step) and is told the action applied; its label is used only when a
+    # decision falls to it.
+    label = STOP
     if guide is not None:
         guide.teacher.reset(seed)
+        label = guide.teacher.act(info)
 
     def decide(x: np.ndarray) -> tuple[int, bool]:
         if guide is not None and agent.rng.random() < guide.rate:
-            action = guide.teacher.act(info)
-            return action, action == agent.greedy(x)
+            return label, agent.is_greedy(x, label)
         return agent.choose(x, epsilon)
 
     ys = env.features()
@@ -174,6 +178,8 @@ def run_episode(
     gamma = agent.config.gamma
     held, acc, discount, total, steps, decisions = 0, 0.0, 1.0, 0.0, 0, 1
     while True:
+        if guide is not None:
+            guide.teacher.executed(action)
         _, reward, terminated, truncated, info = env.step(action)
         encoder.push(action, ys)
         steps += 1
@@ -190,6 +196,8 @@ def run_episode(
             if log is not None:
                 log.append(Transition(x, action, acc, held, x if now is None else now, terminated))
             break
+        if guide is not None:
+            label = guide.teacher.act(info)
         obs = encoder.observe(ys, info)
         if hold.enabled and obs.key == key and held < hold.cap_steps:
             continue

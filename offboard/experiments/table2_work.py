@@ -5,7 +5,9 @@ policy.
 
 Evaluation starts are seeded and shared: seed s of S evaluates episodes
 ``EVAL_SEED_BASE + s * per_seed + i``; the references run the union of those starts, so
-every row of a task is measured on the same starts. Training starts use other seeds.
+every row of a task is measured on the same starts. The other streams have their own
+ranges: validation (learning-curve) starts from 20,000,000, distillation starts from
+30,000,000 + s * distill_starts, training starts from 100,000,000 + s * 1,000,000.
 """
 
 from __future__ import annotations
@@ -45,6 +47,9 @@ __all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
 EVAL_SEED_BASE = 10_000_000
 _CURVE_SEED_BASE = 20_000_000
 _DISTILL_SEED_BASE = 30_000_000
+#: Training starts of seed s: _TRAIN_SEED_BASE + s * _TRAIN_SEED_STRIDE + episode.
+_TRAIN_SEED_BASE = 100_000_000
+_TRAIN_SEED_STRIDE = 1_000_000
 _ENV_IDS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
 REFERENCES = {
     "shoot": ("do_nothing", "random_held", "shooter"),
@@ -82,8 +87,8 @@ class Job:
             evaluation starts).
         keep_best: Evaluate the Q-function of the learning-curve checkpoint that scored best
             on the curve's starts (validation starts, disjoint from the evaluation starts)
-            instead of the last one: tile-coded Q-learning's greedy policy swings between
-            checkpoints.
+            instead of the last one, in every row: the greedy policy of tile-coded Q (and
+            of tabular Q under LEM) swings between checkpoints.
         replay_sweeps: After each training episode, replay its transitions backwards this
             many times (Lin 1992): one backward sweep carries a reward from the last decision
             to the first, where one-step updates in time order carry it back one decision
@@ -178,7 +183,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 
     started = time.perf_counter()
     steps = episodes = 0
-    train_seed = 1_000_000 * (job.seed + 1)
+    train_seed = _TRAIN_SEED_BASE + _TRAIN_SEED_STRIDE * job.seed
     log: list[Transition] | None = [] if job.replay_sweeps else None
     while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
         outcome = run_episode(
@@ -245,7 +250,10 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             estimators=encoder.estimators,
             agent=agent,
             features=features,
-            metrics={"success": float(np.mean(greedy)), "train_episodes": episodes},
+            metrics={
+                "success": float(np.mean(greedy)),
+                "train_episodes": result["chosen_episodes"],
+            },
         )
         result["bundle"] = encode_bundle(bundle)
     return result

@@ -70,3 +70,46 @@ def test_a_fully_guided_episode_follows_the_teacher_and_learns_its_values():
     assert agent.W.max() > 0  # the goal's reward reached the Q-table
     with pytest.raises(ConfigError, match=r"guide\.rate"):
         Guide(shooter, 1.5)
+
+
+class _Recording:
+    """A teacher that records how it is called, driving like the passer."""
+
+    def __init__(self, inner):
+        self.inner, self.acts, self.executed_actions = inner, 0, []
+
+    def reset(self, seed=None):
+        self.inner.reset(seed)
+
+    def act(self, truth):
+        self.acts += 1
+        return self.inner.act(truth)
+
+    def executed(self, action):
+        self.executed_actions.append(action)
+        self.inner.executed(action)
+
+
+def test_a_partly_guided_teacher_sees_every_step_and_every_applied_action():
+    env = gym.make("cvarl/Pass-v0").unwrapped
+    features = TabularFeatures(1 << 12)
+    encoder = OracleEncoder("pass")
+    teacher = _Recording(make_behavior("passer", env.config))
+    agent = SparseQ(LearnerConfig(n_features=features.size), np.random.default_rng(0))
+    outcome = run_episode(
+        env,
+        "pass",
+        encoder,
+        features,
+        agent,
+        seed=4,
+        epsilon=0.5,
+        learn=True,
+        hold=HoldConfig(cap_steps=5),
+        guide=Guide(teacher, 0.3),
+    )
+    # One label per step (the reset's and every step's but the last), one applied action
+    # per step; most decisions were not the teacher's, so labels and actions differ.
+    assert teacher.acts == outcome.steps
+    assert len(teacher.executed_actions) == outcome.steps
+    assert outcome.decisions < outcome.steps

@@ -108,3 +108,17 @@ def test_passer_sends_the_ball_rolling_to_the_other_robot():
 def test_unknown_behaviour():
     with pytest.raises(ConfigError, match="expected one of"):
         make_behavior("dribbler")
+
+
+def test_passer_is_not_fooled_into_backing_off_by_a_stop_it_did_not_choose():
+    env = gym.make("cvarl/Pass-v0", config=SimConfig(env=EnvConfig(receiver_behavior="stationary")))
+    _, info = env.reset(seed=1)
+    told, untold = make_behavior("passer"), make_behavior("passer")
+    for passer in (told, untold):
+        passer.reset(1)
+        assert passer.act(info) in (0, 1, 2)  # it drives at the ball
+    told.executed(3)  # another controller applied stop: the robot did not move
+    _, _, _, _, info = env.step(3)
+    # Told of the stop, the passer drives on; untold, it believes it is stuck and backs off.
+    assert told.act(info) in (0, 1, 2)
+    assert untold.act(info) in (4, 5, 6)
