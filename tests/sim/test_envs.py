@@ -6,8 +6,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import cvarl.sim  # noqa: F401  (registers the envs)
-from cvarl.sim.behaviors import make_behavior
-from cvarl.sim.config import EnvConfig, SimConfig
+from cvarl.sim.behaviors import BEHAVIORS, make_behavior
+from cvarl.sim.config import RECEIVER_BEHAVIORS, EnvConfig, SimConfig
 
 ENV_IDS = ["cvarl/Shoot-v0", "cvarl/Pass-v0"]
 
@@ -119,6 +119,25 @@ def test_a_receiver_driving_into_a_still_ball_is_not_a_pass():
             break
     assert pushed_mps > 0.2  # the receiver did push the ball
     assert "pass" not in events
+
+
+def test_a_ball_rolling_at_the_receiver_is_a_pass():
+    env = gym.make("cvarl/Pass-v0", config=SimConfig(env=EnvConfig(receiver_behavior="stationary")))
+    env.reset(seed=0)
+    world = env.unwrapped.world
+    rx, ry, heading = world.robot_pose(1)
+    env.unwrapped._touched = True  # the learner kicked it
+    c, s = math.cos(heading), math.sin(heading)
+    world.set_ball((rx + 0.8 * c, ry + 0.8 * s, -0.5 * c, -0.5 * s))  # rolling at it
+    for _ in range(60):
+        _, reward, term, trunc, info = env.step(3)  # the learner stops
+        if term or trunc:
+            break
+    assert (info["event"], reward) == ("pass", 1.0)
+
+
+def test_every_receiver_behaviour_is_a_behaviour():
+    assert set(RECEIVER_BEHAVIORS) <= set(BEHAVIORS)
 
 
 def test_collision_gives_minus_0_8():
