@@ -1,4 +1,4 @@
-"""The expressible ceiling of a state representation: the hand-coded controller, distilled.
+"""What a state representation can express: the hand-coded controller, distilled into it.
 
 How well can *any* policy on a representation do? A learner's score mixes what the state
 can express with how well the learner learned. To separate them, the hand-coded true-state
@@ -8,8 +8,10 @@ action to each active feature; the copy acts by the action with the highest vote
 summed over its active features. Round 0 follows the teacher; every later round follows
 the copy so far, still labelled by the teacher, so the copy learns what to do in the
 states its own mistakes lead to. The copy acts at every control step (no holding) and sees only its
-representation; its greedy score on the evaluation starts is the representation's
-expressible ceiling.
+representation. Its score on the evaluation starts is a lower bound on the best any
+policy on the representation can do (its "expressible ceiling", as far as a per-feature
+vote can tell): a learner may beat it, and a teacher with memory (the passer) is only
+partly expressible by a copy without.
 
 With one active feature per state (a tabular representation) the copy is exactly "the
 majority action per discrete state".
