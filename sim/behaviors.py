@@ -46,6 +46,7 @@ __all__ = [
     "RandomHeld",
     "Stationary",
     "make_behavior",
+    "play_episode",
     "steer_to",
 ]
 
@@ -536,3 +537,22 @@ def make_behavior(name: str, config: SimConfig | None = None) -> Behavior:
     except KeyError:
         raise ConfigError(f"behavior {name!r}: expected one of {sorted(BEHAVIORS)}") from None
     return factory(config or SimConfig())
+
+
+def play_episode(env: Any, behavior: Behavior, seed: int) -> tuple[float, dict[str, Any]]:
+    """Run one episode of a Gymnasium env driven by ``behavior`` alone.
+
+    Args:
+        env: A ``cvarl/Shoot-v0`` or ``cvarl/Pass-v0`` env (wrapped or not).
+        behavior: The behaviour that drives the learner's robot, acting on ``info``.
+        seed: Seeds the start and the behaviour.
+
+    Returns:
+        The last step's reward and ``info`` (``info["event"]`` says how it ended).
+    """
+    _, info = env.reset(seed=seed)
+    behavior.reset(seed)
+    while True:
+        _, reward, terminated, truncated, info = env.step(behavior.act(info))
+        if terminated or truncated:
+            return float(reward), info

@@ -84,6 +84,22 @@ _QUICK = {
     "copy_episodes": 30,
 }
 _MAX_STEPS = {"shoot": 300, "pass": 450}
+#: Settings passed to every Job unchanged (the others depend on the task or the row).
+_JOB_SETTINGS = (
+    "train_episodes",
+    "train_time_s",
+    "eval_episodes",
+    "eps_episodes",
+    "curve_points",
+    "curve_episodes",
+    "learner",
+    "hold_cap_steps",
+    "lem",
+    "distill_rounds",
+    "distill_starts",
+    "copy_episodes",
+    "keep_best",
+)
 #: Rows that keep the paper's learner: tabular Q exploring on its own.
 _FAITHFUL_ROWS = ("cva_paper", "current_3bin")
 #: Teacher-guided exploration of the other rows (see episodes.Guide).
@@ -201,22 +217,10 @@ def run(args: argparse.Namespace) -> int:
                         rep=rep,
                         seed=args.seed + seed,
                         models=by_task[task],
-                        train_episodes=settings["train_episodes"],
-                        train_time_s=settings["train_time_s"],
-                        eval_episodes=settings["eval_episodes"],
-                        eps_episodes=settings["eps_episodes"],
-                        curve_points=settings["curve_points"],
-                        curve_episodes=settings["curve_episodes"],
                         max_steps=settings["max_steps"][task],
-                        learner=settings["learner"],
-                        hold_cap_steps=settings["hold_cap_steps"],
-                        lem=settings["lem"],
-                        distill_rounds=settings["distill_rounds"],
-                        distill_starts=settings["distill_starts"],
-                        copy_episodes=settings["copy_episodes"],
                         guide_rate=0.0 if rep in _FAITHFUL_ROWS else settings["guide_rate"],
                         replay_sweeps=0 if rep in _FAITHFUL_ROWS else settings["replay_sweeps"],
-                        keep_best=settings["keep_best"],
+                        **{key: settings[key] for key in _JOB_SETTINGS},
                     )
                 )
         first = EVAL_SEED_BASE + args.seed * settings["eval_episodes"]

@@ -40,7 +40,7 @@ from cvarl.offboard.experiments.table2_setup import (
 from cvarl.offboard.export_policy import bundle_from_learner
 from cvarl.offboard.qlearning import SparseQ, Transition, learn_offline
 from cvarl.shared.bundle import encode_bundle
-from cvarl.sim.behaviors import make_behavior
+from cvarl.sim.behaviors import make_behavior, play_episode
 
 __all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
 
@@ -51,12 +51,10 @@ _DISTILL_SEED_BASE = 30_000_000
 _TRAIN_SEED_BASE = 100_000_000
 _TRAIN_SEED_STRIDE = 1_000_000
 _ENV_IDS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
-REFERENCES = {
-    "shoot": ("do_nothing", "random_held", "shooter"),
-    "pass": ("do_nothing", "random_held", "passer"),
-}
 #: The hand-coded true-state controller of each task: the ceiling and the teacher.
 TEACHERS = {"shoot": "shooter", "pass": "passer"}
+#: Reference policies per task: the floor (do nothing, random) and the ceiling.
+REFERENCES = {task: ("do_nothing", "random_held", name) for task, name in TEACHERS.items()}
 
 
 @dataclass(frozen=True)
@@ -291,12 +289,7 @@ def run_reference(ref: Reference) -> dict[str, Any]:
     successes: list[bool] = []
     events: Counter[str] = Counter()
     for seed in ref.seeds:
-        _, info = env.reset(seed=seed)
-        policy.reset(seed)
-        while True:
-            _, _, terminated, truncated, info = env.step(policy.act(info))
-            if terminated or truncated:
-                break
+        _, info = play_episode(env, policy, seed)
         successes.append(info["event"] == SUCCESS_EVENTS[ref.task])
         events[str(info["event"])] += 1
     return {"task": ref.task, "name": ref.name, "greedy": successes, "events": dict(events)}

@@ -7,7 +7,7 @@ from cvarl.offboard.encoders import OracleEncoder, TabularFeatures
 from cvarl.offboard.experiments.episodes import Curriculum, Guide, HoldConfig, run_episode
 from cvarl.offboard.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.errors import ConfigError
-from cvarl.sim.behaviors import make_behavior
+from cvarl.sim.behaviors import make_behavior, play_episode
 
 
 def test_curriculum_promotes_only_on_a_full_good_window():
@@ -58,14 +58,8 @@ def test_a_fully_guided_episode_follows_the_teacher_and_learns_its_values():
         guide=Guide(shooter, 1.0),
     )
     # The teacher alone, step by step, on the same start.
-    _, info = env.reset(seed=3)
-    shooter.reset(3)
-    steps = 0
-    while True:
-        _, _, terminated, truncated, info = env.step(shooter.act(info))
-        steps += 1
-        if terminated or truncated:
-            break
+    _, info = play_episode(env, shooter, 3)
+    steps = info["step"]
     assert (guided.event, guided.steps) == (info["event"], steps) == ("goal", steps)
     assert agent.W.max() > 0  # the goal's reward reached the Q-table
     with pytest.raises(ConfigError, match=r"guide\.rate"):

@@ -6,7 +6,14 @@ import pytest
 
 import cvarl.sim  # noqa: F401
 from cvarl.shared.errors import ConfigError
-from cvarl.sim.behaviors import BEHAVIORS, MoveToBall, Patrol, RandomHeld, make_behavior
+from cvarl.sim.behaviors import (
+    BEHAVIORS,
+    MoveToBall,
+    Patrol,
+    RandomHeld,
+    make_behavior,
+    play_episode,
+)
 from cvarl.sim.config import EnvConfig, SimConfig
 from cvarl.sim.world import World
 
@@ -16,12 +23,7 @@ def score(name, episodes=500, max_steps=900, env_id="cvarl/Shoot-v0", first_seed
     policy = make_behavior(name)
     goals = 0
     for seed in range(first_seed, first_seed + episodes):
-        _, info = env.reset(seed=seed)
-        policy.reset(seed)
-        while True:
-            _, reward, term, trunc, info = env.step(policy.act(info))
-            if term or trunc:
-                break
+        reward, _ = play_episode(env, policy, seed)
         goals += reward == 1.0
     return goals / episodes
 
