@@ -7,12 +7,15 @@ figure) and the PNG plots of one experiment run.
 from __future__ import annotations
 
 import json
+import logging
 import multiprocessing
 import os
 import platform
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -20,6 +23,8 @@ import numpy as np
 from tqdm import tqdm
 
 __all__ = ["default_processes", "parallel_map", "prepare_run_folder", "to_jsonable", "write_json"]
+
+logger = logging.getLogger(__name__)
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -79,32 +84,83 @@ def default_processes() -> int:
 
 
 def parallel_map(
-    fn: Callable[[T], R], tasks: Sequence[T] | Iterable[T], *, processes: int, desc: str
+    fn: Callable[[T], R],
+    tasks: Sequence[T] | Iterable[T],
+    *,
+    processes: int,
+    desc: str,
+    retries: int = 2,
 ) -> list[R]:
     """Map ``fn`` over ``tasks`` in worker processes, in order, with a progress bar.
+
+    A worker that dies (a native crash aborts the process; chipmunk does on a failed
+    assertion) breaks the pool: the tasks it lost are logged and rerun in a fresh pool,
+    up to ``retries`` times, instead of the run waiting forever for them. An exception
+    raised by ``fn`` is not retried: it propagates.
 
     Args:
         fn: A picklable function of one task.
         tasks: The tasks.
         processes: Worker count; 1 runs in this process (easier to debug and profile).
         desc: The progress bar's label.
+        retries: Fresh pools to try after a worker died.
 
     Returns:
         The results in task order.
+
+    Raises:
+        RuntimeError: If workers still die after ``retries`` fresh pools.
     """
     items = list(tasks)
     bar = tqdm(total=len(items), desc=desc, file=sys.stderr, disable=None)
-    results: list[R] = []
+    results: dict[int, R] = {}
     try:
         if processes <= 1:
-            for item in items:
-                results.append(fn(item))
+            for i, item in enumerate(items):
+                results[i] = fn(item)
                 bar.update()
-            return results
-        with multiprocessing.get_context("fork").Pool(processes) as pool:
-            for result in pool.imap(fn, items):
-                results.append(result)
-                bar.update()
-        return results
+        else:
+            for attempt in range(retries + 1):
+                pending = [i for i in range(len(items)) if i not in results]
+                if not pending:
+                    break
+                if attempt:
+                    logger.warning(
+                        "%s: a worker process died; rerunning %d lost task(s) in a fresh pool "
+                        "(retry %d of %d)",
+                        desc,
+                        len(pending),
+                        attempt,
+                        retries,
+                    )
+                _run_pool(fn, items, pending, processes, results, bar)
+            lost = len(items) - len(results)
+            if lost:
+                raise RuntimeError(
+                    f"{desc}: {lost} task(s) lost to dying worker processes after {retries} "
+                    "retries; run with --processes 1 to see the crash in this process"
+                )
+        return [results[i] for i in range(len(items))]
     finally:
         bar.close()
+
+
+def _run_pool(
+    fn: Callable[[T], R],
+    items: list[T],
+    pending: list[int],
+    processes: int,
+    results: dict[int, R],
+    bar: tqdm,
+) -> None:
+    """Run the pending tasks in one pool, filling ``results`` with those that finish."""
+    context = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(processes, mp_context=context) as pool:
+        futures = {pool.submit(fn, items[i]): i for i in pending}
+        for future in as_completed(futures):
+            try:
+                result = future.result()
+            except BrokenProcessPool:
+                continue  # lost with the dead worker: the caller reruns it
+            results[futures[future]] = result
+            bar.update()

@@ -145,6 +145,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         help=f"backward replays of each training episode, same rows ({_REPLAY_SWEEPS})",
     )
+    parser.add_argument(
+        "--tile-width",
+        type=float,
+        help=f"tile width in units of z, tile-coded rows ({_LEARNER['tile_width']})",
+    )
+    parser.add_argument(
+        "--tilings", type=int, help=f"tilings, tile-coded rows ({_LEARNER['n_tilings']})"
+    )
     parser.add_argument("--processes", type=int, default=None, help="workers (every core)")
 
 
@@ -161,7 +169,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             "tasks": list(args.tasks),
             "rows": list(args.rows),
             "max_steps": {t: _MAX_STEPS[t] for t in args.tasks},
-            "learner": dict(_LEARNER),
+            "learner": _learner(args),
             "hold_cap_steps": 15,
             "lem": True,
             "guide_rate": _GUIDE_RATE if args.guide_rate is None else args.guide_rate,
@@ -171,6 +179,15 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         }
     )
     return settings
+
+
+def _learner(args: argparse.Namespace) -> dict[str, Any]:
+    learner = dict(_LEARNER)
+    if args.tile_width is not None:
+        learner["tile_width"] = args.tile_width
+    if args.tilings is not None:
+        learner["n_tilings"] = args.tilings
+    return learner
 
 
 def _identify(args: tuple[str, int, int, int]) -> TaskModels:

@@ -51,3 +51,15 @@ def test_wilson_interval_matches_hand_computed_values():
     assert lo == pytest.approx(0.4902, abs=1e-3)
     assert hi == pytest.approx(0.9433, abs=1e-3)
     assert wilson_interval(0, 50)[0] == 0.0
+
+
+def test_tile_options_reach_the_learner_and_default_to_the_table_settings():
+    parser = argparse.ArgumentParser()
+    table2.add_arguments(parser)
+    default = table2._settings(parser.parse_args([]))["learner"]
+    changed = table2._settings(parser.parse_args(["--tile-width", "0.7", "--tilings", "12"]))
+    assert (default["tile_width"], default["n_tilings"]) == (1.0, 8)
+    assert (changed["learner"]["tile_width"], changed["learner"]["n_tilings"]) == (0.7, 12)
+    assert {
+        k: v for k, v in changed["learner"].items() if k not in ("tile_width", "n_tilings")
+    } == {k: v for k, v in default.items() if k not in ("tile_width", "n_tilings")}
