@@ -157,10 +157,14 @@ def _run_pool(
     context = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(processes, mp_context=context) as pool:
         futures = {pool.submit(fn, items[i]): i for i in pending}
-        for future in as_completed(futures):
-            try:
-                result = future.result()
-            except BrokenProcessPool:
-                continue  # lost with the dead worker: the caller reruns it
-            results[futures[future]] = result
-            bar.update()
+        try:
+            for future in as_completed(futures):
+                try:
+                    result = future.result()
+                except BrokenProcessPool:
+                    continue  # lost with the dead worker: the caller reruns it
+                results[futures[future]] = result
+                bar.update()
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)  # a task failed: run no more
+            raise

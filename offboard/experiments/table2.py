@@ -106,13 +106,16 @@ _FAITHFUL_ROWS = ("cva_paper", "current_3bin")
 _GUIDE_RATE = 0.15
 #: Backward replays of each training episode in the other rows (see table2_work.Job).
 _REPLAY_SWEEPS = 0
+#: Tile-coded learner settings. The tiles are coarse (2 deviations of z, 12 tilings): in 40 s
+#: a learner sees about 1,300 episodes, and at width 1 it was still learning to reach the
+#: default starts (docs/results/table2_tiles.md has the probe).
 _LEARNER = {
     "gamma": 0.99,
     "alpha": 0.3,
     "trace_lambda": 0.8,
     "epsilon": 0.1,
-    "tile_width": 1.0,
-    "n_tilings": 8,
+    "tile_width": 2.0,
+    "n_tilings": 12,
 }
 
 

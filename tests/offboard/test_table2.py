@@ -58,7 +58,7 @@ def test_tile_options_reach_the_learner_and_default_to_the_table_settings():
     table2.add_arguments(parser)
     default = table2._settings(parser.parse_args([]))["learner"]
     changed = table2._settings(parser.parse_args(["--tile-width", "0.7", "--tilings", "12"]))
-    assert (default["tile_width"], default["n_tilings"]) == (1.0, 8)
+    assert (default["tile_width"], default["n_tilings"]) == (2.0, 12)
     assert (changed["learner"]["tile_width"], changed["learner"]["n_tilings"]) == (0.7, 12)
     assert {
         k: v for k, v in changed["learner"].items() if k not in ("tile_width", "n_tilings")
