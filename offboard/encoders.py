@@ -136,7 +136,6 @@ class CvaEncoder:
         self.pipeline = StatePipeline(estimators)
         self.estimators = tuple(estimators)
         self.names = tuple(est.object for est in estimators)
-        self._leading = leading is not None
         #: Whether the key is the pipeline's state index (a bundle's Q-table row).
         self.keys_are_states = leading is None
         counts = leading if leading is not None else [est.n for est in estimators]
@@ -165,7 +164,7 @@ class CvaEncoder:
                 self._z[start : start + dim] = obj.last_mu[:dim]  # computed by values()
             visibility.append(code)
             start += dim
-        if self._leading:
+        if not self.keys_are_states:
             key = _three_bin_key(self._z)
             for code in visibility:
                 key = key * 8 + code

@@ -189,8 +189,9 @@ def run_episode(
         total += reward
         ys = env.features()
         if terminated or truncated:
-            # A timeout is not a terminal state of the task: bootstrap from where it is.
-            now = None if terminated else features.active(encoder.observe(ys, info))
+            if learn or log is not None:
+                # A timeout is not a terminal state of the task: bootstrap from where it is.
+                now = None if terminated else features.active(encoder.observe(ys, info))
             if learn:
                 agent.update(x, action, acc, held, now, greedy=True)
             if log is not None:

@@ -129,6 +129,12 @@ def _make_env(task: str, max_steps: int, objects: tuple[str, ...] | None) -> Any
     return gym.make(_ENV_IDS[task], config=task_config(max_steps), objects=objects).unwrapped
 
 
+def _eval_starts(job: Job, count: int) -> range:
+    """Return the first ``count`` of the job's seed's evaluation starts."""
+    first = EVAL_SEED_BASE + job.seed * job.eval_episodes
+    return range(first, first + count)
+
+
 def run_job(job: Job) -> dict[str, Any]:
     """Train one learner, evaluate it greedily and with epsilon = 0.05, score its copy."""
     with threadpool_limits(limits=1):
@@ -213,9 +219,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     checkpoint()
     if job.keep_best:
         agent.W = best["W"]
-    first = EVAL_SEED_BASE + job.seed * job.eval_episodes
-    greedy = evaluate(range(first, first + job.eval_episodes), 0.0)
-    noisy = evaluate(range(first, first + job.eps_episodes), 0.05)
+    greedy = evaluate(_eval_starts(job, job.eval_episodes), 0.0)
+    noisy = evaluate(_eval_starts(job, job.eps_episodes), 0.05)
     copied = (
         _score_copy(job, env, encoder, features, n_features=config.n_features)
         if job.distill_rounds
@@ -275,10 +280,9 @@ def _score_copy(
         ),
         rng=np.random.default_rng(job.seed),
     )
-    first = EVAL_SEED_BASE + job.seed * job.eval_episodes
     return [
         run_copy_episode(env, job.task, encoder, features, copy, seed=s)
-        for s in range(first, first + job.copy_episodes)
+        for s in _eval_starts(job, job.copy_episodes)
     ]
 
 

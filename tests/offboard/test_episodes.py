@@ -39,12 +39,17 @@ def test_holding_makes_fewer_decisions_than_steps_and_episodes_are_seeded():
     assert episode(HoldConfig(cap_steps=15)) == held
 
 
-def test_a_fully_guided_episode_follows_the_teacher_and_learns_its_values():
-    env = gym.make("cvarl/Shoot-v0").unwrapped
+def _oracle_learner(task):
+    """A task's env with a tabular learner on true state: env, encoder, features, agent."""
+    env = gym.make(f"cvarl/{task.capitalize()}-v0").unwrapped
     features = TabularFeatures(1 << 12)
-    encoder = OracleEncoder("shoot")
-    shooter = make_behavior("shooter", env.config)
     agent = SparseQ(LearnerConfig(n_features=features.size), np.random.default_rng(0))
+    return env, OracleEncoder(task), features, agent
+
+
+def test_a_fully_guided_episode_follows_the_teacher_and_learns_its_values():
+    env, encoder, features, agent = _oracle_learner("shoot")
+    shooter = make_behavior("shooter", env.config)
     guided = run_episode(
         env,
         "shoot",
@@ -85,11 +90,8 @@ class _Recording:
 
 
 def test_a_partly_guided_teacher_sees_every_step_and_every_applied_action():
-    env = gym.make("cvarl/Pass-v0").unwrapped
-    features = TabularFeatures(1 << 12)
-    encoder = OracleEncoder("pass")
+    env, encoder, features, agent = _oracle_learner("pass")
     teacher = _Recording(make_behavior("passer", env.config))
-    agent = SparseQ(LearnerConfig(n_features=features.size), np.random.default_rng(0))
     outcome = run_episode(
         env,
         "pass",
