@@ -313,23 +313,27 @@ class TileFeatures:
 
     Each of ``n_tilings`` grids of cell ``width`` (in z units) is offset by a random
     fraction of a cell per dimension; an object that is not visible (or warming up) puts
-    its visibility code in place of its coordinates. With ``groups``, every group of
-    objects gets its own ``n_tilings`` grids over its objects' coordinates only: a group
-    of all objects tiles the joint state (fine, slow to generalise), a group of one object
-    lets what was learned about it carry over whatever the others do (Sutton & Barto's
-    "different tilings for different subsets of the state variables").
+    its visibility code in place of its coordinates. Several widths give each width its
+    own ``n_tilings`` grids (multi-resolution tile coding): the wide cells generalise from
+    few episodes, the narrow ones then refine what the wide ones cannot tell apart. With
+    ``groups``, every group of objects gets its own ``n_tilings`` grids over its objects'
+    coordinates only: a group of all objects tiles the joint state (fine, slow to
+    generalise), a group of one object lets what was learned about it carry over whatever
+    the others do (Sutton & Barto's "different tilings for different subsets of the state
+    variables").
 
     Args:
         dims: Dimension of z per object.
-        n_tilings: Number of tilings per group.
-        width: Cell width in z units.
+        n_tilings: Number of tilings per group and width.
+        width: Cell width in z units, or one width per resolution.
         size: Size of the hashed table.
         seed: Seeds the offsets.
         groups: Object indices tiled together, one tuple per group; ``None`` is one group
             of every object.
 
     Raises:
-        ValueError: If a group is empty or names an object that is not in ``dims``.
+        ValueError: If a group is empty or names an object that is not in ``dims``, or a
+            width is not positive.
     """
 
     def __init__(
@@ -337,7 +341,7 @@ class TileFeatures:
         dims: Sequence[int],
         *,
         n_tilings: int = 8,
-        width: float = 0.5,
+        width: float | Sequence[float] = 0.5,
         size: int = 1 << 20,
         seed: int = 0,
         groups: Sequence[Sequence[int]] | None = None,
@@ -353,10 +357,14 @@ class TileFeatures:
         self._columns = tuple(
             tuple(c for i in g for c in range(int(starts[i]), int(starts[i + 1]))) for g in groups
         )
+        widths = np.atleast_1d(np.asarray(width, dtype=np.float64))
+        if widths.ndim != 1 or not widths.size or not (widths > 0).all():
+            raise ValueError(f"width: expected positive widths in z units, got {width!r}")
         self.size = size
-        self.n_active = n_tilings * len(groups)
-        self._n_tilings = n_tilings
-        self._inv_width = 1.0 / width
+        self.n_active = n_tilings * len(groups) * widths.size
+        self._n_tilings = n_tilings * widths.size
+        # Row k of the cells is tiling k: every group has its tilings of every width.
+        self._inv_width = np.tile(np.repeat(1.0 / widths, n_tilings), len(groups))[:, None]
         self._offsets = np.random.default_rng(seed).random((self.n_active, sum(dims)))
         self._starts = starts
         self._out = np.empty(self.n_active, dtype=np.intp)

@@ -12,6 +12,13 @@ alpha among them (Sutton & Barto 2018, §9.5). Watkins's Q(lambda) keeps eligibi
 traces of the recent (x, a) pairs and cuts them after an exploratory action
 (Sutton & Barto 2018, §12.10).
 
+With ``action_gap`` = k > 0 the target is persistent advantage learning's (Bellemare et
+al. 2016, "Increasing the action gap"): the Q-learning target less k times how far the
+action falls below the best one, at x or (if that costs it less) at x'. The greedy
+policy of the true Q is unchanged, but its values of worse actions are pushed down, so
+a small error of the approximation no longer flips the greedy action between two
+nearly equal ones (a robot dithering back and forth).
+
 The same update runs online (in the simulator) and offline over logged transitions
 ``(x, a, r, tau, x', done)``, repeated for several sweeps (:func:`learn_offline`).
 """
@@ -46,6 +53,7 @@ class LearnerConfig:
         trace_lambda: lambda of Watkins's Q(lambda); 0 is one-step Q-learning.
         epsilon: Exploration rate of epsilon-greedy action choice.
         initial_q: Initial value of every Q(x, a) (optimism drives exploration).
+        action_gap: k of persistent advantage learning, in [0, 1); 0 is plain Q-learning.
         n_active: Active features per state (1 tabular, the tiling count for tiles); the
             initial weights are initial_q / n_active.
     """
@@ -58,6 +66,7 @@ class LearnerConfig:
     trace_lambda: float = 0.0
     epsilon: float = 0.1
     initial_q: float = 0.0
+    action_gap: float = 0.0
     n_active: int = 1
 
     def __post_init__(self) -> None:
@@ -72,6 +81,8 @@ class LearnerConfig:
                 raise ConfigError(f"learner.{key}: expected in [0, 1], got {value}")
         if not 0.0 < self.alpha <= 1.0:
             raise ConfigError(f"learner.alpha: expected in (0, 1], got {self.alpha}")
+        if not 0.0 <= self.action_gap < 1.0:
+            raise ConfigError(f"learner.action_gap: expected in [0, 1), got {self.action_gap}")
         if self.alpha_decay < 0:
             raise ConfigError(f"learner.alpha_decay: expected >= 0, got {self.alpha_decay}")
 
@@ -151,10 +162,17 @@ class SparseQ:
                 traces (Watkins's Q(lambda)).
         """
         cfg = self.config
+        q = self.values(x)
         target = r
         if x_next is not None:
-            target += cfg.gamma**tau * float(self.values(x_next).max())
-        delta = target - float(self.values(x)[a])
+            q_next = self.values(x_next)
+            target += cfg.gamma**tau * float(q_next.max())
+        if cfg.action_gap:
+            gap = float(q.max() - q[a])
+            if x_next is not None:
+                gap = min(gap, float(q_next.max() - q_next[a]))
+            target -= cfg.action_gap * gap
+        delta = target - float(q[a])
         self._traces.appendleft((x, a, 1.0))
         self._visits[x, a] += 1
         decay = (cfg.gamma * cfg.trace_lambda) ** tau

@@ -46,20 +46,39 @@ def test_online_q_learning_converges_to_the_optimal_values():
     np.testing.assert_allclose(agent.table([_x(0), _x(1)]), _optimal_q(), atol=0.02)
 
 
-def test_offline_sweeps_over_logged_transitions_converge_too():
-    rng = np.random.default_rng(1)
+def _random_walks(rng, episodes=400):
     logged = []
-    for _ in range(400):
+    for _ in range(episodes):
         state, done = 0, False
         while not done:
             action = int(rng.integers(2))
             nxt, reward, done = _chain_step(state, action, rng)
             logged.append(Transition(_x(state), action, reward, 1, _x(nxt), done))
             state = nxt
+    return logged
+
+
+def test_offline_sweeps_over_logged_transitions_converge_too():
+    rng = np.random.default_rng(1)
+    logged = _random_walks(rng)
     cfg = LearnerConfig(n_features=2, n_actions=2, gamma=GAMMA, alpha=0.02)
     agent = SparseQ(cfg, rng)
     learn_offline(agent, logged, sweeps=60)
     np.testing.assert_allclose(agent.table([_x(0), _x(1)]), _optimal_q(), atol=0.03)
+
+
+def test_action_gap_keeps_the_best_values_and_pushes_the_others_down():
+    rng = np.random.default_rng(1)
+    logged = _random_walks(rng)
+    cfg = LearnerConfig(n_features=2, n_actions=2, gamma=GAMMA, alpha=0.02, action_gap=0.5)
+    agent = SparseQ(cfg, rng)
+    learn_offline(agent, logged, sweeps=60)
+    q, optimal = agent.table([_x(0), _x(1)]), _optimal_q()
+    # Moving right is best in both states: its value is V*, the other's falls below Q*.
+    np.testing.assert_allclose(q[:, 0], optimal[:, 0], atol=0.03)
+    assert np.all(q[:, 1] < optimal[:, 1] - 0.05)
+    with pytest.raises(ConfigError, match="action_gap"):
+        LearnerConfig(n_features=2, action_gap=1.0)
 
 
 def test_held_action_discounts_by_its_duration():

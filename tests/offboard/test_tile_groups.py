@@ -28,3 +28,19 @@ def test_default_is_one_joint_group_and_bad_groups_are_rejected():
         TileFeatures((2, 1), groups=[(0, 2)])
     with pytest.raises(ValueError, match="groups"):
         TileFeatures((2, 1), groups=[()])
+
+
+def test_each_width_has_its_own_tilings_of_its_own_cell_size():
+    tiles = TileFeatures((1,), n_tilings=4, width=(4.0, 0.25), seed=3)
+    assert tiles.n_active == 8
+    base = tiles.active(observation([0.0], (VISIBLE,)))
+    near = tiles.active(observation([0.3], (VISIBLE,)))  # beyond one narrow cell
+    far = tiles.active(observation([9.0], (VISIBLE,)))  # beyond one wide cell
+    wide, narrow = slice(0, 4), slice(4, 8)
+    # A step of 0.3 is 1.2 narrow cells (every narrow tile changes) but 0.075 of a wide
+    # cell: a wide tile changes only where its offset puts a boundary in between.
+    assert (base[wide] == near[wide]).sum() >= 3
+    assert not np.any(base[narrow] == near[narrow])
+    assert not np.any(base[wide] == far[wide])
+    with pytest.raises(ValueError, match="width"):
+        TileFeatures((1,), width=(1.0, 0.0))
