@@ -73,7 +73,7 @@ _FULL = {
 _QUICK = {
     "seeds": 1,
     "samples": 6_000,
-    "train_episodes": 500,
+    "train_episodes": 300,
     "train_time_s": 120.0,
     "eval_episodes": 100,
     "eps_episodes": 20,
@@ -92,8 +92,6 @@ _JOB_SETTINGS = (
     "eps_episodes",
     "curve_points",
     "curve_episodes",
-    "learner",
-    "hold_cap_steps",
     "lem",
     "distill_rounds",
     "distill_starts",
@@ -103,9 +101,20 @@ _JOB_SETTINGS = (
 #: Rows that keep the paper's learner: tabular Q exploring on its own.
 _FAITHFUL_ROWS = ("cva_paper", "current_3bin")
 #: Teacher-guided exploration of the other rows (see episodes.Guide).
-_GUIDE_RATE = 0.15
-#: Backward replays of each training episode in the other rows (see table2_work.Job).
-_REPLAY_SWEEPS = 0
+_GUIDE_RATE = 0.3
+#: Backward replays of each lesson (see table2_work.Job).
+_DEMO_SWEEPS = 3
+#: Settings that differ by task, chosen on validation starts (docs/results/table2_learner.md):
+#: action holding's cap in control steps (every row; see episodes.HoldConfig), the share of
+#: training episodes that are lessons and persistent advantage learning's k (the rows other
+#: than the faithful ones). A shooter must steer finely: a held action turns the robot by
+#: up to 57 degrees in 15 steps, and the hand-coded controller itself, held like the
+#: learner, shoots 58-66% at a cap of 15 and 80-88% at 5. Passing did better at 15,
+#: without lessons or the action gap.
+_PER_TASK = {
+    "shoot": {"hold_cap_steps": 5, "demo_rate": 0.2, "action_gap": 0.5},
+    "pass": {"hold_cap_steps": 15, "demo_rate": 0.0, "action_gap": 0.0},
+}
 #: Tile-coded learner settings. The tiles are coarse (2 deviations of z, 12 tilings): in 40 s
 #: a learner sees about 1,300 episodes, and at width 1 it was still learning to reach the
 #: default starts (docs/results/table2_tiles.md has the probe).
@@ -144,17 +153,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"{', '.join(_FAITHFUL_ROWS)} ({_GUIDE_RATE}; 0: explore alone)",
     )
     parser.add_argument(
-        "--replay-sweeps",
-        type=int,
-        help=f"backward replays of each training episode, same rows ({_REPLAY_SWEEPS})",
+        "--demo-rate",
+        type=float,
+        help=f"share of training episodes the teacher drives (lessons), same rows "
+        f"({_per_task_default('demo_rate')}; 0: none)",
+    )
+    parser.add_argument(
+        "--demo-sweeps", type=int, help=f"backward replays of each lesson ({_DEMO_SWEEPS})"
     )
     parser.add_argument(
         "--tile-width",
         type=float,
-        help=f"tile width in units of z, tile-coded rows ({_LEARNER['tile_width']})",
+        nargs="+",
+        help=f"tile width in units of z, tile-coded rows; several give each its own tilings "
+        f"({_LEARNER['tile_width']})",
     )
     parser.add_argument(
         "--tilings", type=int, help=f"tilings, tile-coded rows ({_LEARNER['n_tilings']})"
+    )
+    parser.add_argument(
+        "--action-gap",
+        type=float,
+        help=f"persistent advantage learning's k, tile-coded rows "
+        f"({_per_task_default('action_gap')}; 0: plain Q(lambda))",
+    )
+    parser.add_argument(
+        "--hold-cap-steps",
+        type=int,
+        help=f"most control steps an action is held, every row "
+        f"({_per_task_default('hold_cap_steps')})",
     )
     parser.add_argument("--processes", type=int, default=None, help="workers (every core)")
 
@@ -173,11 +200,11 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             "rows": list(args.rows),
             "max_steps": {t: _MAX_STEPS[t] for t in args.tasks},
             "learner": _learner(args),
-            "hold_cap_steps": 15,
+            "per_task": _per_task(args),
             "lem": True,
             "guide_rate": _GUIDE_RATE if args.guide_rate is None else args.guide_rate,
             "keep_best": True,
-            "replay_sweeps": _REPLAY_SWEEPS if args.replay_sweeps is None else args.replay_sweeps,
+            "demo_sweeps": _DEMO_SWEEPS if args.demo_sweeps is None else args.demo_sweeps,
             "l_max": CVA_L_MAX,
         }
     )
@@ -187,10 +214,53 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 def _learner(args: argparse.Namespace) -> dict[str, Any]:
     learner = dict(_LEARNER)
     if args.tile_width is not None:
-        learner["tile_width"] = args.tile_width
+        widths = args.tile_width
+        learner["tile_width"] = widths[0] if len(widths) == 1 else list(widths)
     if args.tilings is not None:
         learner["n_tilings"] = args.tilings
     return learner
+
+
+def _per_task_default(key: str) -> str:
+    return ", ".join(f"{task} {values[key]}" for task, values in _PER_TASK.items())
+
+
+def _per_task(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """Return each task's settings of ``_PER_TASK``, a command-line value overriding all."""
+    per_task = {}
+    for task in args.tasks:
+        chosen = dict(_PER_TASK[task])
+        for key in chosen:
+            value = getattr(args, key)
+            if value is not None:
+                chosen[key] = value
+        per_task[task] = chosen
+    return per_task
+
+
+def _jobs(task: str, models: TaskModels, settings: dict[str, Any]) -> list[Job]:
+    """Return the task's learners: every row for every seed."""
+    per_task = settings["per_task"][task]
+    jobs = []
+    for seed in range(settings["seeds"]):
+        for rep in settings["rows"]:
+            faithful = rep in _FAITHFUL_ROWS
+            jobs.append(
+                Job(
+                    task=task,
+                    rep=rep,
+                    seed=settings["seed"] + seed,
+                    models=models,
+                    max_steps=settings["max_steps"][task],
+                    learner={**settings["learner"], "action_gap": per_task["action_gap"]},
+                    hold_cap_steps=per_task["hold_cap_steps"],
+                    guide_rate=0.0 if faithful else settings["guide_rate"],
+                    demo_rate=0.0 if faithful else per_task["demo_rate"],
+                    demo_sweeps=settings["demo_sweeps"],
+                    **{key: settings[key] for key in _JOB_SETTINGS},
+                )
+            )
+    return jobs
 
 
 def _identify(args: tuple[str, int, int, int]) -> TaskModels:
@@ -229,20 +299,7 @@ def run(args: argparse.Namespace) -> int:
     by_task = {m.task: m for m in models}
     work: list[Job | Reference] = []
     for task in args.tasks:
-        for seed in range(settings["seeds"]):
-            for rep in args.rows:
-                work.append(
-                    Job(
-                        task=task,
-                        rep=rep,
-                        seed=args.seed + seed,
-                        models=by_task[task],
-                        max_steps=settings["max_steps"][task],
-                        guide_rate=0.0 if rep in _FAITHFUL_ROWS else settings["guide_rate"],
-                        replay_sweeps=0 if rep in _FAITHFUL_ROWS else settings["replay_sweeps"],
-                        **{key: settings[key] for key in _JOB_SETTINGS},
-                    )
-                )
+        work.extend(_jobs(task, by_task[task], settings))
         first = EVAL_SEED_BASE + args.seed * settings["eval_episodes"]
         seeds = tuple(range(first, first + settings["seeds"] * settings["eval_episodes"]))
         work.extend(

@@ -12,11 +12,14 @@ Representations (rows of Table 2), each with the learner it runs:
 | `oracle`       | true ball, velocity and target, robot frame | tile Q(lambda), guided |
 
 "tabular Q" is the paper's eq. 8; "tile Q(lambda)" is Watkins's Q(lambda) over tile
-coding; "alone": the learner explores by itself.
+coding, with persistent advantage learning's target where ``action_gap`` > 0; "alone":
+the learner explores by itself.
 Every row holds actions until its discrete state changes (capped) and trains with
 Learning from Easy Missions; "guided" rows take a share of their training decisions from
-the hand-coded controller (:class:`~cvarl.offboard.experiments.episodes.Guide`, set in
-:mod:`~cvarl.offboard.experiments.table2`). What differs between rows is named in the
+the hand-coded controller (:class:`~cvarl.offboard.experiments.episodes.Guide`) and learn
+from a share of whole episodes it drives (lessons, see
+:class:`~cvarl.offboard.experiments.table2_work.Job`), both set in
+:mod:`~cvarl.offboard.experiments.table2`. What differs between rows is named in the
 table.
 
 The ``cva`` row caps the lag at 2 frames (67 ms, the paper's ball lag) and lets AIC choose
@@ -146,9 +149,9 @@ def build_representation(
         width_px: The camera image width.
         seed: Seeds the tile offsets.
         learner: Overrides of :class:`LearnerConfig` fields for the tile-coded rows
-            (``alpha``, ``trace_lambda``, ``epsilon``, ``gamma``), plus ``tile_width``,
-            ``n_tilings`` and ``per_object_tilings`` (each object's own tilings besides
-            the joint ones).
+            (``alpha``, ``trace_lambda``, ``epsilon``, ``gamma``, ``action_gap``), plus
+            ``tile_width`` (one width or several), ``n_tilings`` and
+            ``per_object_tilings`` (each object's own tilings besides the joint ones).
     """
     objects = models.objects
     tiles = dict(learner)

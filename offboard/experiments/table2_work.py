@@ -87,10 +87,14 @@ class Job:
             on the curve's starts (validation starts, disjoint from the evaluation starts)
             instead of the last one, in every row: the greedy policy of tile-coded Q (and
             of tabular Q under LEM) swings between checkpoints.
-        replay_sweeps: After each training episode, replay its transitions backwards this
-            many times (Lin 1992): one backward sweep carries a reward from the last decision
-            to the first, where one-step updates in time order carry it back one decision
-            per episode; 0: no replay.
+        demo_rate: Share of training episodes that are lessons (Lin 1992): the teacher
+            drives a whole episode from a default start, held like the learner's actions,
+            and the learner learns from it off-policy on its own representation, online
+            and then by ``demo_sweeps`` backward replays; 0: no lessons. Lessons do not
+            count towards the curriculum.
+        demo_sweeps: Backward replays of each lesson: one backward sweep carries the
+            reward from the last decision to the first, where one-step updates in time
+            order carry it back one decision per episode.
     """
 
     task: str
@@ -112,7 +116,8 @@ class Job:
     distill_starts: int = 100
     copy_episodes: int = 200
     keep_best: bool = False
-    replay_sweeps: int = 0
+    demo_rate: float = 0.0
+    demo_sweeps: int = 0
 
 
 @dataclass(frozen=True)
@@ -155,6 +160,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     curriculum = Curriculum(enabled=job.lem)
     teacher = make_behavior(TEACHERS[job.task], env.config)
     guide = Guide(teacher, job.guide_rate) if job.guide_rate > 0 else None
+    lesson = Guide(teacher, 1.0)
+    lesson_rng = np.random.default_rng([job.seed, 1])
     # Checkpoint k of K falls at k/K of the episode budget or of the time budget, whichever
     # comes first; the last one is always taken when training ends.
     marks = [k / job.curve_points for k in range(1, job.curve_points + 1)]
@@ -186,10 +193,11 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     best: dict[str, Any] = {"success": -1.0, "episodes": 0, "W": None}
 
     started = time.perf_counter()
-    steps = episodes = 0
+    steps = episodes = lessons = 0
     train_seed = _TRAIN_SEED_BASE + _TRAIN_SEED_STRIDE * job.seed
-    log: list[Transition] | None = [] if job.replay_sweeps else None
+    log: list[Transition] = []
     while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
+        is_lesson = job.demo_rate > 0 and lesson_rng.random() < job.demo_rate
         outcome = run_episode(
             env,
             job.task,
@@ -197,17 +205,20 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             features,
             agent,
             seed=train_seed + episodes,
-            difficulty=curriculum.difficulty,
+            difficulty=1.0 if is_lesson else curriculum.difficulty,
             epsilon=config.epsilon,
             learn=True,
             hold=hold,
-            guide=guide,
-            log=log,
+            guide=lesson if is_lesson else guide,
+            log=log if is_lesson else None,
         )
-        if job.replay_sweeps:
-            learn_offline(agent, log[::-1], sweeps=job.replay_sweeps)
+        if is_lesson:
+            if job.demo_sweeps:
+                learn_offline(agent, log[::-1], sweeps=job.demo_sweeps)
             log.clear()
-        curriculum.record(outcome.success)
+            lessons += 1
+        else:
+            curriculum.record(outcome.success)
         steps += outcome.steps
         episodes += 1
         progress = max(
@@ -231,6 +242,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         "rep": job.rep,
         "seed": job.seed,
         "train_episodes": episodes,
+        "lessons": lessons,
         "train_steps": steps,
         "train_s": train_s,
         "difficulty": curriculum.difficulty,

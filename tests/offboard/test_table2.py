@@ -60,6 +60,28 @@ def test_tile_options_reach_the_learner_and_default_to_the_table_settings():
     changed = table2._settings(parser.parse_args(["--tile-width", "0.7", "--tilings", "12"]))
     assert (default["tile_width"], default["n_tilings"]) == (2.0, 12)
     assert (changed["learner"]["tile_width"], changed["learner"]["n_tilings"]) == (0.7, 12)
+    several = table2._settings(parser.parse_args(["--tile-width", "2", "0.7"]))["learner"]
+    assert several["tile_width"] == [2.0, 0.7]
     assert {
         k: v for k, v in changed["learner"].items() if k not in ("tile_width", "n_tilings")
     } == {k: v for k, v in default.items() if k not in ("tile_width", "n_tilings")}
+
+
+def test_per_task_settings_reach_each_task_and_an_option_overrides_every_task():
+    parser = argparse.ArgumentParser()
+    table2.add_arguments(parser)
+    default = table2._settings(parser.parse_args([]))
+    shoot, passing = default["per_task"]["shoot"], default["per_task"]["pass"]
+    assert shoot["hold_cap_steps"] < passing["hold_cap_steps"]
+    assert shoot["demo_rate"] > 0 and passing["demo_rate"] == 0
+    changed = table2._settings(parser.parse_args(["--hold-cap-steps", "7", "--demo-rate", "0"]))
+    assert {t: s["hold_cap_steps"] for t, s in changed["per_task"].items()} == {
+        "shoot": 7,
+        "pass": 7,
+    }
+    jobs = table2._jobs("shoot", None, {**default, "rows": ["cva_paper", "cva"], "seeds": 1})
+    by_rep = {job.rep: job for job in jobs}
+    assert by_rep["cva"].demo_rate == shoot["demo_rate"]
+    assert by_rep["cva"].learner["action_gap"] == shoot["action_gap"]
+    assert by_rep["cva_paper"].demo_rate == by_rep["cva_paper"].guide_rate == 0.0
+    assert by_rep["cva_paper"].hold_cap_steps == shoot["hold_cap_steps"]
