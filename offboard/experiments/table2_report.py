@@ -75,6 +75,7 @@ def summarise(
                 "eps_0.05": _row([s for run in runs for s in run["eps"]]),
                 "expressible": _row([s for run in runs for s in run["copy"]]),
                 "train_episodes": [run["train_episodes"] for run in runs],
+                "lessons": [run["lessons"] for run in runs],
                 "train_steps": [run["train_steps"] for run in runs],
                 "train_s": [round(run["train_s"], 1) for run in runs],
                 "difficulty": [run["difficulty"] for run in runs],
