@@ -166,11 +166,12 @@ class SparseQ:
         target = r
         if x_next is not None:
             q_next = self.values(x_next)
-            target += cfg.gamma**tau * float(q_next.max())
+            v_next = float(q_next.max())
+            target += cfg.gamma**tau * v_next
         if cfg.action_gap:
             gap = float(q.max() - q[a])
             if x_next is not None:
-                gap = min(gap, float(q_next.max() - q_next[a]))
+                gap = min(gap, v_next - float(q_next[a]))
             target -= cfg.action_gap * gap
         delta = target - float(q[a])
         self._traces.appendleft((x, a, 1.0))

@@ -97,6 +97,7 @@ _JOB_SETTINGS = (
     "distill_starts",
     "copy_episodes",
     "keep_best",
+    "demo_sweeps",
 )
 #: Rows that keep the paper's learner: tabular Q exploring on its own.
 _FAITHFUL_ROWS = ("cva_paper", "current_3bin")
@@ -114,6 +115,16 @@ _DEMO_SWEEPS = 3
 _PER_TASK = {
     "shoot": {"hold_cap_steps": 5, "demo_rate": 0.2, "action_gap": 0.5},
     "pass": {"hold_cap_steps": 15, "demo_rate": 0.0, "action_gap": 0.0},
+}
+#: The command-line option of each per-task setting: its type and its help.
+_PER_TASK_OPTIONS = {
+    "hold_cap_steps": (int, "most control steps an action is held, every row"),
+    "demo_rate": (
+        float,
+        "share of training episodes the teacher drives (lessons), rows other than "
+        f"{', '.join(_FAITHFUL_ROWS)}; 0: none",
+    ),
+    "action_gap": (float, "persistent advantage learning's k, tile-coded rows; 0: plain Q"),
 }
 #: Tile-coded learner settings. The tiles are coarse (2 deviations of z, 12 tilings): in 40 s
 #: a learner sees about 1,300 episodes, and at width 1 it was still learning to reach the
@@ -153,12 +164,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"{', '.join(_FAITHFUL_ROWS)} ({_GUIDE_RATE}; 0: explore alone)",
     )
     parser.add_argument(
-        "--demo-rate",
-        type=float,
-        help=f"share of training episodes the teacher drives (lessons), same rows "
-        f"({_per_task_default('demo_rate')}; 0: none)",
-    )
-    parser.add_argument(
         "--demo-sweeps", type=int, help=f"backward replays of each lesson ({_DEMO_SWEEPS})"
     )
     parser.add_argument(
@@ -171,18 +176,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tilings", type=int, help=f"tilings, tile-coded rows ({_LEARNER['n_tilings']})"
     )
-    parser.add_argument(
-        "--action-gap",
-        type=float,
-        help=f"persistent advantage learning's k, tile-coded rows "
-        f"({_per_task_default('action_gap')}; 0: plain Q(lambda))",
-    )
-    parser.add_argument(
-        "--hold-cap-steps",
-        type=int,
-        help=f"most control steps an action is held, every row "
-        f"({_per_task_default('hold_cap_steps')})",
-    )
+    for key, (kind, text) in _PER_TASK_OPTIONS.items():
+        defaults = ", ".join(f"{task} {values[key]}" for task, values in _PER_TASK.items())
+        parser.add_argument(
+            f"--{key.replace('_', '-')}",
+            type=kind,
+            help=f"{text} ({defaults}; one value sets every task)",
+        )
     parser.add_argument("--processes", type=int, default=None, help="workers (every core)")
 
 
@@ -221,10 +221,6 @@ def _learner(args: argparse.Namespace) -> dict[str, Any]:
     return learner
 
 
-def _per_task_default(key: str) -> str:
-    return ", ".join(f"{task} {values[key]}" for task, values in _PER_TASK.items())
-
-
 def _per_task(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """Return each task's settings of ``_PER_TASK``, a command-line value overriding all."""
     per_task = {}
@@ -256,7 +252,6 @@ def _jobs(task: str, models: TaskModels, settings: dict[str, Any]) -> list[Job]:
                     hold_cap_steps=per_task["hold_cap_steps"],
                     guide_rate=0.0 if faithful else settings["guide_rate"],
                     demo_rate=0.0 if faithful else per_task["demo_rate"],
-                    demo_sweeps=settings["demo_sweeps"],
                     **{key: settings[key] for key in _JOB_SETTINGS},
                 )
             )
