@@ -19,6 +19,12 @@ policy of the true Q is unchanged, but its values of worse actions are pushed do
 a small error of the approximation no longer flips the greedy action between two
 nearly equal ones (a robot dithering back and forth).
 
+With ``imitation_margin`` = m > 0, :meth:`SparseQ.imitate` adds the large-margin loss of
+deep Q-learning from demonstrations (Hester et al. 2018, "Deep Q-learning from
+demonstrations") on a teacher's label a_E at x: max_a [Q(x, a) + m [a != a_E]] - Q(x, a_E).
+It lifts the label's value and lowers its strongest rival until the label leads by m;
+the TD update alone only learns the values of what was tried.
+
 The same update runs online (in the simulator) and offline over logged transitions
 ``(x, a, r, tau, x', done)``, repeated for several sweeps (:func:`learn_offline`).
 """
@@ -54,6 +60,8 @@ class LearnerConfig:
         epsilon: Exploration rate of epsilon-greedy action choice.
         initial_q: Initial value of every Q(x, a) (optimism drives exploration).
         action_gap: k of persistent advantage learning, in [0, 1); 0 is plain Q-learning.
+        imitation_margin: m of the large-margin loss on a teacher's labels
+            (:meth:`SparseQ.imitate`); 0 turns it off.
         n_active: Active features per state (1 tabular, the tiling count for tiles); the
             initial weights are initial_q / n_active.
     """
@@ -67,6 +75,7 @@ class LearnerConfig:
     epsilon: float = 0.1
     initial_q: float = 0.0
     action_gap: float = 0.0
+    imitation_margin: float = 0.0
     n_active: int = 1
 
     def __post_init__(self) -> None:
@@ -83,6 +92,10 @@ class LearnerConfig:
             raise ConfigError(f"learner.alpha: expected in (0, 1], got {self.alpha}")
         if not 0.0 <= self.action_gap < 1.0:
             raise ConfigError(f"learner.action_gap: expected in [0, 1), got {self.action_gap}")
+        if self.imitation_margin < 0:
+            raise ConfigError(
+                f"learner.imitation_margin: expected >= 0, got {self.imitation_margin}"
+            )
         if self.alpha_decay < 0:
             raise ConfigError(f"learner.alpha_decay: expected >= 0, got {self.alpha_decay}")
 
@@ -187,6 +200,30 @@ class SparseQ:
                 kept.append((xi, ai, ei * decay))
         self._traces = kept if (x_next is not None and greedy) else deque()
         return delta
+
+    def imitate(self, x: Features, label: int) -> float:
+        """Take one step on the large-margin loss of a teacher's label; return the violation.
+
+        The loss is the squared hinge of max_a [Q(x, a) + m [a != label]] - Q(x, label),
+        with m the config's ``imitation_margin``. A step of alpha moves Q(x, label) up and
+        the strongest rival's value down, each by alpha / 2 times the violation, so the
+        step shrinks as the label's lead nears m. Nothing changes once it leads by m.
+
+        Args:
+            x: Active features where the teacher chose.
+            label: The teacher's action.
+        """
+        q = self.values(x)
+        rivals = q + self.config.imitation_margin
+        rivals[label] = -np.inf
+        rival = int(rivals.argmax())
+        violation = float(rivals[rival] - q[label])
+        if violation <= 0:
+            return 0.0
+        step = self.config.alpha * violation / (2 * len(x))
+        self.W[x, label] += step
+        self.W[x, rival] -= step
+        return violation
 
     def table(self, rows: Sequence[Features]) -> NDArray[np.float64]:
         """Return Q(x, .) for each feature set in ``rows``, shape (len(rows), n_actions)."""

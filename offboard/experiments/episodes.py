@@ -147,7 +147,8 @@ def run_episode(
         learn: Update the Q-function.
         hold: Action holding; ``None`` holds with the defaults.
         guide: Teacher-guided exploration (training only); ``None``: the learner explores
-            alone.
+            alone. When learning, with the learner's ``imitation_margin`` > 0, the teacher's
+            label at every decision also takes a step of :meth:`SparseQ.imitate`.
         log: When given, every decision's transition is appended to it (for replay).
 
     Returns:
@@ -165,7 +166,13 @@ def run_episode(
         guide.teacher.reset(seed)
         label = guide.teacher.act(info)
 
+    # With a margin, the teacher's label teaches every decision of a guided training
+    # episode, the learner's own included (DAgger's labels, Ross et al. 2011).
+    imitate = learn and guide is not None and agent.config.imitation_margin > 0
+
     def decide(x: np.ndarray) -> tuple[int, bool]:
+        if imitate:
+            agent.imitate(x, label)
         if guide is not None and agent.rng.random() < guide.rate:
             return label, agent.is_greedy(x, label)
         return agent.choose(x, epsilon)

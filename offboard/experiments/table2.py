@@ -136,6 +136,7 @@ _LEARNER = {
     "epsilon": 0.1,
     "tile_width": 2.0,
     "n_tilings": 12,
+    "imitation_margin": 0.0,
 }
 
 
@@ -172,6 +173,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         help=f"tile width in units of z, tile-coded rows; several give each its own tilings "
         f"({_LEARNER['tile_width']})",
+    )
+    parser.add_argument(
+        "--imitation-margin",
+        type=float,
+        help="margin of the large-margin loss on the teacher's labels, guided rows "
+        f"({_LEARNER['imitation_margin']}; 0: off)",
     )
     parser.add_argument(
         "--tilings", type=int, help=f"tilings, tile-coded rows ({_LEARNER['n_tilings']})"
@@ -218,6 +225,8 @@ def _learner(args: argparse.Namespace) -> dict[str, Any]:
         learner["tile_width"] = widths[0] if len(widths) == 1 else list(widths)
     if args.tilings is not None:
         learner["n_tilings"] = args.tilings
+    if args.imitation_margin is not None:
+        learner["imitation_margin"] = args.imitation_margin
     return learner
 
 

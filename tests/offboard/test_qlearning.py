@@ -129,3 +129,25 @@ def test_one_backward_replay_carries_the_reward_to_the_first_decision():
     np.testing.assert_allclose(
         [backward.values(_x(i))[0] for i in range(5)], [GAMMA ** (4 - i) for i in range(5)]
     )
+
+
+def test_imitation_lifts_the_label_until_it_leads_by_the_margin():
+    # Two tiles active, three actions: Q(x) = [0.6, 0.2, 0.5], the teacher says action 1.
+    cfg = LearnerConfig(n_features=2, n_actions=3, alpha=0.5, imitation_margin=0.1, n_active=2)
+    agent = SparseQ(cfg, np.random.default_rng(0))
+    x = np.array([0, 1])
+    agent.W[:] = np.array([[0.3, 0.1, 0.25], [0.3, 0.1, 0.25]])
+    # Rival 0 leads the label by 0.4, plus the margin: violation 0.5, each moves 0.125.
+    assert agent.imitate(x, 1) == pytest.approx(0.5)
+    np.testing.assert_allclose(agent.values(x), [0.475, 0.325, 0.5])
+    # Now action 2 is the strongest rival (0.5 + 0.1 - 0.325 = 0.275).
+    assert agent.imitate(x, 1) == pytest.approx(0.275)
+    for _ in range(200):
+        agent.imitate(x, 1)
+    q = agent.values(x)
+    assert q[1] - max(q[0], q[2]) == pytest.approx(0.1, abs=1e-6)
+    before = agent.W.copy()
+    assert agent.imitate(x, 1) == pytest.approx(0.0, abs=1e-6)
+    np.testing.assert_allclose(agent.W, before, atol=1e-6)
+    with pytest.raises(ConfigError, match="imitation_margin"):
+        LearnerConfig(n_features=2, imitation_margin=-0.1)
