@@ -7,11 +7,12 @@ vote and DAgger (Ross et al. 2011): every visited step adds one vote for the tea
 action to each active feature; the copy acts by the action with the highest vote share
 summed over its active features. Round 0 follows the teacher; every later round follows
 the copy so far, still labelled by the teacher, so the copy learns what to do in the
-states its own mistakes lead to. The copy acts at every control step (no holding) and sees only its
-representation. Its score on the evaluation starts is a lower bound on the best any
-policy on the representation can do (its "expressible ceiling", as far as a per-feature
-vote can tell): a learner may beat it, and a teacher with memory (the passer) is only
-partly expressible by a copy without.
+states its own mistakes lead to. Teacher and copy decide at every control step, or hold
+their actions like the learner (``hold``); the copy sees only its representation. Its
+score on the evaluation starts is a lower bound on the best any policy on the
+representation can do (its "expressible ceiling", as far as a per-feature vote can
+tell): a learner may beat it, and a teacher with memory (the passer) is only partly
+expressible by a copy without.
 
 With one active feature per state (a tabular representation) the copy is exactly "the
 majority action per discrete state".
@@ -26,10 +27,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.offboard.encoders import Encoder
-from cvarl.offboard.experiments.episodes import SUCCESS_EVENTS, FeatureMap
+from cvarl.offboard.experiments.episodes import SUCCESS_EVENTS, FeatureMap, HoldConfig
 from cvarl.sim.behaviors import Behavior
 
-__all__ = ["VoteCopy", "distill", "run_copy_episode"]
+__all__ = ["EVERY_STEP", "VoteCopy", "distill", "run_copy_episode"]
+
+#: No holding: a decision at every control step.
+EVERY_STEP = HoldConfig(cap_steps=1)
 
 
 class VoteCopy:
@@ -71,6 +75,7 @@ def run_copy_episode(
     seed: int,
     teacher: Behavior | None = None,
     follow_teacher: bool = False,
+    hold: HoldConfig = EVERY_STEP,
 ) -> bool:
     """Run one episode driven by the copy (or the teacher), optionally recording votes.
 
@@ -83,6 +88,9 @@ def run_copy_episode(
         seed: Seeds the start.
         teacher: When given, every step votes for the teacher's action.
         follow_teacher: Act by the teacher instead of the copy (needs ``teacher``).
+        hold: Action holding of whoever acts, as the learner's
+            (:func:`~cvarl.offboard.experiments.episodes.run_episode`); the default decides
+            at every step.
 
     Returns:
         Whether the episode succeeded.
@@ -94,15 +102,20 @@ def run_copy_episode(
     if teacher is not None:
         teacher.reset(seed)
     ys = env.features()
+    key, action, held = None, 0, hold.cap_steps
     while True:
-        x = features.active(encoder.observe(ys, info))
+        obs = encoder.observe(ys, info)
+        x = features.active(obs)
         if teacher is not None:
             label = teacher.act(info)
             copy.vote(x, label)
-        action = label if follow_teacher else copy.act(x)
+        if held >= hold.cap_steps or not hold.enabled or obs.key != key:
+            action = label if follow_teacher else copy.act(x)
+            key, held = obs.key, 0
         if teacher is not None:
             teacher.executed(action)
         _, _, terminated, truncated, info = env.step(action)
+        held += 1
         encoder.push(action, ys)
         ys = env.features()
         if terminated or truncated:
@@ -120,6 +133,7 @@ def distill(
     rounds: int,
     seeds: Iterable[int],
     rng: np.random.Generator,
+    hold: HoldConfig = EVERY_STEP,
 ) -> VoteCopy:
     """Distil ``teacher`` into the representation by majority vote and DAgger.
 
@@ -133,6 +147,8 @@ def distill(
         rounds: DAgger rounds (>= 1); round 0 follows the teacher.
         seeds: Start seeds of each round (the same starts every round).
         rng: Breaks the copy's ties.
+        hold: Action holding of the teacher and the copy; the default decides at every
+            step.
 
     Returns:
         The distilled copy.
@@ -152,5 +168,6 @@ def distill(
                 seed=seed,
                 teacher=teacher,
                 follow_teacher=k == 0,
+                hold=hold,
             )
     return copy

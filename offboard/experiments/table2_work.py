@@ -233,7 +233,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     greedy = evaluate(_eval_starts(job, job.eval_episodes), 0.0)
     noisy = evaluate(_eval_starts(job, job.eps_episodes), 0.05)
     copied = (
-        _score_copy(job, env, encoder, features, n_features=config.n_features)
+        _score_copy(job, env, encoder, features, n_features=config.n_features, hold=hold)
         if job.distill_rounds
         else []
     )
@@ -275,9 +275,19 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 
 
 def _score_copy(
-    job: Job, env: Any, encoder: Encoder, features: FeatureMap, *, n_features: int
+    job: Job,
+    env: Any,
+    encoder: Encoder,
+    features: FeatureMap,
+    *,
+    n_features: int,
+    hold: HoldConfig,
 ) -> list[bool]:
-    """Distil the task's controller into the representation; score it on the eval starts."""
+    """Distil the task's controller into the representation, holding like the learner.
+
+    Returns:
+        The copy's successes on the job's first evaluation starts.
+    """
     copy = distill(
         env,
         job.task,
@@ -291,9 +301,10 @@ def _score_copy(
             _DISTILL_SEED_BASE + (job.seed + 1) * job.distill_starts,
         ),
         rng=np.random.default_rng(job.seed),
+        hold=hold,
     )
     return [
-        run_copy_episode(env, job.task, encoder, features, copy, seed=s)
+        run_copy_episode(env, job.task, encoder, features, copy, seed=s, hold=hold)
         for s in _eval_starts(job, job.copy_episodes)
     ]
 

@@ -3,6 +3,7 @@ import pytest
 
 from cvarl.offboard.encoders import OracleEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.experiments.distill import VoteCopy, distill, run_copy_episode
+from cvarl.offboard.experiments.episodes import HoldConfig
 from cvarl.offboard.experiments.table2_work import _make_env
 from cvarl.sim.behaviors import make_behavior
 
@@ -59,3 +60,48 @@ def test_copy_of_the_shooter_on_true_state_shoots_and_following_needs_a_teacher(
             seeds=[0],
             rng=np.random.default_rng(0),
         )
+
+
+class _CountingCopy(VoteCopy):
+    """A copy that counts its decisions."""
+
+    def __init__(self, n_features):
+        super().__init__(n_features, 7, np.random.default_rng(0))
+        self.decisions = 0
+
+    def act(self, x):
+        self.decisions += 1
+        return 0  # stop: the episode runs to its timeout
+
+
+class _ScriptedKey(OracleEncoder):
+    """True state whose discrete key changes every ``period`` steps (never if 0)."""
+
+    def __init__(self, period):
+        super().__init__("shoot")
+        self.period = period
+        self.steps = 0
+
+    def reset(self):
+        super().reset()
+        self.steps = 0
+
+    def observe(self, ys, info):
+        obs = super().observe(ys, info)
+        obs.key = self.steps // self.period if self.period else 0
+        self.steps += 1
+        return obs
+
+
+def test_a_held_copy_decides_at_the_cap_or_when_the_state_changes():
+    env = _make_env("shoot", 23, ("ball", "goal"))
+    features = TileFeatures(OracleEncoder("shoot").dims, n_tilings=4, width=1.0, seed=0)
+    hold = HoldConfig(cap_steps=5)
+    counted = {}
+    for name, period, held in (("every", 0, None), ("cap", 0, hold), ("key", 3, hold)):
+        copy = _CountingCopy(features.size)
+        kwargs = {} if held is None else {"hold": held}
+        run_copy_episode(env, "shoot", _ScriptedKey(period), features, copy, seed=3, **kwargs)
+        counted[name] = copy.decisions
+    # 23 steps: a decision at each; at steps 0, 5, ..., 20; at steps 0, 3, ..., 21.
+    assert counted == {"every": 23, "cap": 5, "key": 8}
