@@ -128,7 +128,9 @@ _PER_TASK_OPTIONS = {
 }
 #: Tile-coded learner settings. The tiles are coarse (2 deviations of z, 12 tilings): in 40 s
 #: a learner sees about 1,300 episodes, and at width 1 it was still learning to reach the
-#: default starts (docs/results/table2_tiles.md has the probe).
+#: default starts (docs/results/table2_tiles.md has the probe). The imitation margin (DQfD's
+#: large-margin loss on the teacher's label at every guided decision) of 0.1 gave the best
+#: CVA learner of 0.03, 0.1 and 0.3 on both tasks (docs/results/table2_learner.md).
 _LEARNER = {
     "gamma": 0.99,
     "alpha": 0.3,
@@ -136,7 +138,7 @@ _LEARNER = {
     "epsilon": 0.1,
     "tile_width": 2.0,
     "n_tilings": 12,
-    "imitation_margin": 0.0,
+    "imitation_margin": 0.1,
 }
 
 

@@ -16,9 +16,11 @@ coding, with persistent advantage learning's target where ``action_gap`` > 0; "a
 the learner explores by itself.
 Every row holds actions until its discrete state changes (capped) and trains with
 Learning from Easy Missions; "guided" rows take a share of their training decisions from
-the hand-coded controller (:class:`~cvarl.offboard.experiments.episodes.Guide`) and learn
+the hand-coded controller (:class:`~cvarl.offboard.experiments.episodes.Guide`), learn
 from a share of whole episodes it drives (lessons, see
-:class:`~cvarl.offboard.experiments.table2_work.Job`), both set in
+:class:`~cvarl.offboard.experiments.table2_work.Job`) and, where ``imitation_margin`` > 0,
+from its label at every training decision by a large-margin loss
+(:meth:`~cvarl.offboard.qlearning.SparseQ.imitate`); all are set in
 :mod:`~cvarl.offboard.experiments.table2`. What differs between rows is named in the
 table.
 
