@@ -33,7 +33,7 @@ from cvarl.sim.behaviors import Behavior
 __all__ = ["EVERY_STEP", "VoteCopy", "distill", "run_copy_episode"]
 
 #: No holding: a decision at every control step.
-EVERY_STEP = HoldConfig(cap_steps=1)
+EVERY_STEP = HoldConfig(enabled=False)
 
 
 class VoteCopy:
@@ -102,14 +102,14 @@ def run_copy_episode(
     if teacher is not None:
         teacher.reset(seed)
     ys = env.features()
-    key, action, held = None, 0, hold.cap_steps
+    key, action, held = None, 0, 0
     while True:
         obs = encoder.observe(ys, info)
         x = features.active(obs)
         if teacher is not None:
             label = teacher.act(info)
             copy.vote(x, label)
-        if held >= hold.cap_steps or not hold.enabled or obs.key != key:
+        if not hold.keeps(held, same_state=obs.key == key):  # key None: no action yet
             action = label if follow_teacher else copy.act(x)
             key, held = obs.key, 0
         if teacher is not None:

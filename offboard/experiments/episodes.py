@@ -52,6 +52,15 @@ class HoldConfig:
         if self.cap_steps < 1:
             raise ConfigError(f"hold.cap_steps: expected >= 1, got {self.cap_steps}")
 
+    def keeps(self, held: int, *, same_state: bool) -> bool:
+        """Whether an action held for ``held`` steps is kept for another one.
+
+        Args:
+            held: Control steps the action has been held so far.
+            same_state: Whether the discrete state is the one the action was chosen in.
+        """
+        return self.enabled and same_state and held < self.cap_steps
+
 
 @dataclass(frozen=True)
 class Guide:
@@ -207,7 +216,7 @@ def run_episode(
         if guide is not None:
             label = guide.teacher.act(info)
         obs = encoder.observe(ys, info)
-        if hold.enabled and obs.key == key and held < hold.cap_steps:
+        if hold.keeps(held, same_state=obs.key == key):
             continue
         x_next = features.active(obs)
         next_action, greedy = decide(x_next)
