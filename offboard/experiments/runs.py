@@ -153,8 +153,16 @@ def _run_pool(
     results: dict[int, R],
     bar: tqdm,
 ) -> None:
-    """Run the pending tasks in one pool, filling ``results`` with those that finish."""
-    context = multiprocessing.get_context("fork")
+    """Run the pending tasks in one pool, filling ``results`` with those that finish.
+
+    Workers come from a fork server, not from forking this process: a process that has
+    run Zenoh sessions, OpenCV or a progress bar holds threads, and a child forked from it
+    may inherit a lock one of them held and wait on it forever (a quick Table 1 run
+    never finished in CI, after the Zenoh and serial tests). On any failure (a task's
+    exception, Ctrl-C, a test timeout) the workers are killed, or the interpreter would
+    wait for them at exit.
+    """
+    context = multiprocessing.get_context("forkserver")
     with ProcessPoolExecutor(processes, mp_context=context) as pool:
         futures = {pool.submit(fn, items[i]): i for i in pending}
         try:
@@ -166,5 +174,17 @@ def _run_pool(
                 results[futures[future]] = result
                 bar.update()
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)  # a task failed: run no more
+            _kill_workers(pool)
             raise
+
+
+def _kill_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancel the pool's queued tasks and kill its running workers.
+
+    Python 3.14 has ``ProcessPoolExecutor.terminate_workers``; before it, the live
+    workers are only reachable through the pool's ``_processes`` table.
+    """
+    workers = list((pool._processes or {}).values())  # shutdown empties the table
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in workers:
+        process.kill()

@@ -1,5 +1,7 @@
 import logging
 import os
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -22,6 +24,33 @@ def _always_die(task: int) -> int:
 
 def _raise(task: int) -> int:
     raise ValueError(f"bad task {task}")
+
+
+_LOCK = threading.Lock()
+
+
+def _under_the_lock(task: int) -> int:
+    with _LOCK:
+        return task + 1
+
+
+def _sleep_or_raise(task: tuple[str, str]) -> int:
+    """Write this worker's pid and sleep for good, or raise once the sleeper is running."""
+    kind, pid_file = task
+    if kind == "sleep":
+        Path(pid_file).write_text(str(os.getpid()))
+        time.sleep(3600)
+    while not Path(pid_file).exists():
+        time.sleep(0.01)
+    raise ValueError("the other task sleeps")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
 
 
 def test_results_come_back_in_task_order_in_this_process_and_in_workers(tmp_path):
@@ -48,3 +77,37 @@ def test_workers_that_keep_dying_end_the_run_with_an_error_instead_of_hanging():
 def test_an_exception_in_a_task_propagates_without_retries():
     with pytest.raises(ValueError, match="bad task 2"):
         parallel_map(_raise, [2], processes=2, desc="t")
+
+
+@pytest.mark.timeout(60)
+def test_workers_do_not_inherit_a_lock_another_thread_holds():
+    # A forked child would copy the lock held, with no thread left to release it.
+    holding = threading.Event()
+    release = threading.Event()
+
+    def hold() -> None:
+        with _LOCK:
+            holding.set()
+            release.wait(30)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    holding.wait(5)
+    try:
+        assert parallel_map(_under_the_lock, [1, 2, 3], processes=2, desc="t") == [2, 3, 4]
+    finally:
+        release.set()
+        holder.join()
+
+
+@pytest.mark.timeout(60)
+def test_a_failed_task_kills_the_workers_still_running(tmp_path):
+    pid_file = tmp_path / "sleeper.pid"
+    tasks = [("sleep", str(pid_file)), ("raise", str(pid_file))]
+    with pytest.raises(ValueError, match="the other task sleeps"):
+        parallel_map(_sleep_or_raise, tasks, processes=2, desc="t")
+    sleeper = int(pid_file.read_text())
+    deadline = time.monotonic() + 10
+    while _alive(sleeper) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(sleeper)
