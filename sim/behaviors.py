@@ -96,6 +96,30 @@ def _roll(ball: Sequence[float], t_s: float, decel_mps2: float) -> tuple[float, 
     return bx + vx / speed * travel, by + vy / speed * travel
 
 
+#: Fixed-point steps of the interception estimate (it settles within a few).
+_INTERCEPT_STEPS = 4
+
+
+def _intercept(
+    pose: Sequence[float],
+    ball: Sequence[float],
+    speed_mps: float,
+    decel_mps2: float,
+    contact_m: float,
+) -> tuple[float, float]:
+    """Return where the rolling ball will be when a robot at ``pose`` can first touch it.
+
+    The time to reach the ball is its distance, less the contact distance, at top speed;
+    the distance is measured to where the ball will have rolled by then, so the estimate
+    is iterated instead of taken once from where the ball is now.
+    """
+    bx, by = ball[0], ball[1]
+    for _ in range(_INTERCEPT_STEPS):
+        reach_m = max(math.hypot(bx - pose[0], by - pose[1]) - contact_m, 0.0)
+        bx, by = _roll(ball, reach_m / speed_mps, decel_mps2)
+    return bx, by
+
+
 def steer_to(pose: Sequence[float], x: float, y: float, *, tolerance_rad: float = 0.12) -> int:
     """Return the action that drives a car-like robot at ``pose`` towards (x, y).
 
@@ -229,7 +253,7 @@ class Kicker(_Memoryless):
         target: str = "goal",
         *,
         speed_mps: float = 0.6,
-        decel_mps2: float = 0.15,
+        decel_mps2: float = 0.05,
         contact_m: float = 0.325,
     ) -> None:
         if target not in ("goal", "other"):
@@ -253,8 +277,7 @@ class Kicker(_Memoryless):
                 return STOP
             tx, ty = truth["other"][0], truth["other"][1]
         rx, ry = pose[0], pose[1]
-        t_s = math.hypot(ball[0] - rx, ball[1] - ry) / self.speed_mps
-        bx, by = _roll(ball, t_s, self.decel_mps2)
+        bx, by = _intercept(pose, ball, self.speed_mps, self.decel_mps2, self.contact_m)
         ex, ey = tx - bx, ty - by
         dist = math.hypot(ex, ey) or 1e-9
         ex, ey = ex / dist, ey / dist
@@ -327,7 +350,7 @@ class Passer:
         self,
         *,
         speed_mps: float = 0.6,
-        decel_mps2: float = 0.15,
+        decel_mps2: float = 0.05,
         contact_m: float = 0.325,
         control_hz: float = 30.0,
         field: Field | None = None,

@@ -130,8 +130,12 @@ class BallConfig:
     radius_m: float = 0.1
     #: Size-5 football mass, about 0.43 kg: a guess for the paper's ball.
     mass_kg: float = 0.43
-    #: Rolling resistance as a constant deceleration on carpet: a guess (0.1-0.5 m/s^2).
-    rolling_decel_mps2: float = 0.15
+    #: Rolling resistance as a constant deceleration: a guess, on the low side of carpet
+    #: (about 0.005 of g, a firm ball on a short pile). At 0.15 m/s^2 (the first guess) a
+    #: shooting ball had mostly stopped by the time the robot reached it: the hand-coded
+    #: shooter with its prediction of the ball turned off scored 88.5%, so the task did not
+    #: test what the paper's does, coping with a ball that is still rolling.
+    rolling_decel_mps2: float = 0.05
     #: Coefficient of restitution against walls and robots: a guess.
     elasticity: float = 0.6
     friction: float = 0.3
@@ -243,13 +247,17 @@ class ShootStarts:
     robot->goal line, towards the robot's side ("passed back"). The robot starts
     ``robot_behind_m`` behind the ball on the goal->ball line, shifted sideways by
     ``robot_side_m``, heading at the ball with an error ``heading_error_rad``.
+
+    On these defaults the ball is still rolling at 0.14 m/s (median) when the hand-coded
+    shooter first touches it; the shooter scores 98.6% on 500 starts, and 45.6% with its
+    prediction of the ball turned off (it then drives at where the ball is now).
     """
 
     ball_distance_m: Range = (1.2, 2.2)
     ball_bearing_rad: Range = (0.0, 0.45)
-    ball_speed_mps: Range = (0.1, 0.3)
+    ball_speed_mps: Range = (0.15, 0.3)
     ball_cross_rad: Range = (-0.6, 0.3)
-    robot_behind_m: Range = (0.6, 1.1)
+    robot_behind_m: Range = (0.8, 1.3)
     robot_side_m: Range = (-0.4, 0.4)
     heading_error_rad: Range = (-0.35, 0.35)
 

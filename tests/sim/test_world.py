@@ -19,7 +19,7 @@ def ball_world(ball, robots=((-3.0, 0.0, 0.0),), **physics):
 
 
 def test_free_ball_decelerates_monotonically_and_stops():
-    world = ball_world((0.0, 0.0, 0.8, 0.3))
+    world = ball_world((0.0, 0.0, 0.4, 0.15))
     speeds = []
     for _ in range(400):
         world.step({})
@@ -27,8 +27,8 @@ def test_free_ball_decelerates_monotonically_and_stops():
     assert all(b <= a + 1e-12 for a, b in itertools.pairwise(speeds))
     assert speeds[-1] == 0.0
     x, y = world.ball_state()[:2]
-    # Constant deceleration 0.15 m/s^2 from 0.854 m/s: about v^2 / 2a = 2.4 m travelled.
-    assert math.hypot(x, y) == pytest.approx(0.854**2 / (2 * 0.15), rel=0.05)
+    # Constant deceleration 0.05 m/s^2 from 0.427 m/s: about v^2 / 2a = 1.8 m travelled.
+    assert math.hypot(x, y) == pytest.approx(0.427**2 / (2 * 0.05), rel=0.05)
 
 
 def test_ball_through_the_goal_mouth_scores_exactly_once():
