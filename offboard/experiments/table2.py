@@ -110,8 +110,9 @@ _DEMO_SWEEPS = 3
 #: training episodes that are lessons and persistent advantage learning's k (the rows other
 #: than the faithful ones). A shooter must steer finely: a held action turns the robot by
 #: up to 57 degrees in 15 steps, and the hand-coded controller itself, held like the
-#: learner, shoots 58-66% at a cap of 15 and 80-88% at 5. Passing did better at 15,
-#: without lessons or the action gap.
+#: learner, shot 58-66% at a cap of 15 and 80-88% at 5 (on the first shooting task; on
+#: today's rolling ball, 95% at 5). Passing did better at 15, without lessons or the
+#: action gap.
 _PER_TASK = {
     "shoot": {"hold_cap_steps": 5, "demo_rate": 0.2, "action_gap": 0.5},
     "pass": {"hold_cap_steps": 15, "demo_rate": 0.0, "action_gap": 0.0},
