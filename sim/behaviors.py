@@ -81,6 +81,24 @@ class _Memoryless:
         """Ignore the applied action: nothing here depends on it."""
 
 
+def _ball_handling(config: SimConfig) -> dict[str, float]:
+    """Return the kicker's and passer's knowledge of the robot and ball, as keywords.
+
+    These are the robot's top speed, the ball's rolling deceleration and the distance
+    from the robot's centre to the ball's at contact (half the robot's length plus the
+    ball's radius).
+    """
+    return {
+        "speed_mps": config.robot.max_speed_mps,
+        "decel_mps2": config.ball.rolling_decel_mps2,
+        "contact_m": config.robot.length_m / 2 + config.ball.radius_m,
+    }
+
+
+#: The kicker's and passer's defaults: the simulator's default robot and ball.
+_DEFAULT_HANDLING = _ball_handling(SimConfig())
+
+
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -252,9 +270,9 @@ class Kicker(_Memoryless):
         self,
         target: str = "goal",
         *,
-        speed_mps: float = 0.6,
-        decel_mps2: float = 0.05,
-        contact_m: float = 0.325,
+        speed_mps: float = _DEFAULT_HANDLING["speed_mps"],
+        decel_mps2: float = _DEFAULT_HANDLING["decel_mps2"],
+        contact_m: float = _DEFAULT_HANDLING["contact_m"],
     ) -> None:
         if target not in ("goal", "other"):
             raise ConfigError(f"target: expected 'goal' or 'other', got {target!r}")
@@ -349,9 +367,9 @@ class Passer:
     def __init__(
         self,
         *,
-        speed_mps: float = 0.6,
-        decel_mps2: float = 0.05,
-        contact_m: float = 0.325,
+        speed_mps: float = _DEFAULT_HANDLING["speed_mps"],
+        decel_mps2: float = _DEFAULT_HANDLING["decel_mps2"],
+        contact_m: float = _DEFAULT_HANDLING["contact_m"],
         control_hz: float = 30.0,
         field: Field | None = None,
     ) -> None:
@@ -514,19 +532,12 @@ def _go_round(
 
 
 def _shooter(config: SimConfig) -> Behavior:
-    return Kicker(
-        "goal",
-        speed_mps=config.robot.max_speed_mps,
-        decel_mps2=config.ball.rolling_decel_mps2,
-        contact_m=config.robot.length_m / 2 + config.ball.radius_m,
-    )
+    return Kicker("goal", **_ball_handling(config))
 
 
 def _passer(config: SimConfig) -> Behavior:
     return Passer(
-        speed_mps=config.robot.max_speed_mps,
-        decel_mps2=config.ball.rolling_decel_mps2,
-        contact_m=config.robot.length_m / 2 + config.ball.radius_m,
+        **_ball_handling(config),
         control_hz=config.physics.control_hz,
         field=Field(config.field),
     )
