@@ -21,7 +21,7 @@ majority action per discrete state".
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,10 +30,20 @@ from cvarl.offboard.encoders import Encoder
 from cvarl.offboard.experiments.episodes import SUCCESS_EVENTS, FeatureMap, HoldConfig
 from cvarl.sim.behaviors import Behavior
 
-__all__ = ["EVERY_STEP", "VoteCopy", "distill", "run_copy_episode"]
+__all__ = ["EVERY_STEP", "Copy", "VoteCopy", "distill", "run_copy_episode"]
 
 #: No holding: a decision at every control step.
 EVERY_STEP = HoldConfig(enabled=False)
+
+
+class Copy(Protocol):
+    """What a copy episode drives and teaches: a policy over a feature map's output."""
+
+    def act(self, x: NDArray[Any]) -> int:
+        """Return the action for the features ``x``."""
+
+    def vote(self, x: NDArray[Any], action: int) -> None:
+        """Learn that the teacher chose ``action`` at ``x``."""
 
 
 class VoteCopy:
@@ -70,7 +80,7 @@ def run_copy_episode(
     task: str,
     encoder: Encoder,
     features: FeatureMap,
-    copy: VoteCopy,
+    copy: Copy,
     *,
     seed: int,
     teacher: Behavior | None = None,

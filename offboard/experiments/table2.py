@@ -38,6 +38,7 @@ from cvarl.offboard.experiments.table2_report import format_table, plot_curves, 
 from cvarl.offboard.experiments.table2_setup import (
     CVA_L_MAX,
     REPRESENTATIONS,
+    STATE_MAPS,
     TaskModels,
     identify_task,
 )
@@ -68,6 +69,7 @@ _FULL = {
     "distill_rounds": 2,
     "distill_starts": 100,
     "copy_episodes": 150,
+    "forest_episodes": 200,
 }
 #: The quick run trains by episode count, not time, so its figures are reproducible.
 _QUICK = {
@@ -82,6 +84,7 @@ _QUICK = {
     "distill_rounds": 2,
     "distill_starts": 20,
     "copy_episodes": 30,
+    "forest_episodes": 50,
 }
 _MAX_STEPS = {"shoot": 300, "pass": 450}
 #: Settings passed to every Job unchanged (the others depend on the task or the row).
@@ -127,16 +130,23 @@ _PER_TASK_OPTIONS = {
     ),
     "action_gap": (float, "persistent advantage learning's k, tile-coded rows; 0: plain Q"),
 }
-#: Tile-coded learner settings. The tiles are coarse (2 deviations of z, 12 tilings): in 40 s
-#: a learner sees about 1,300 episodes, and at width 1 it was still learning to reach the
-#: default starts (docs/results/table2_tiles.md has the probe). The imitation margin (DQfD's
+#: Learner settings of the rows other than the faithful ones. Their features are the leaves
+#: of a forest fitted to the teacher's actions (cvarl.offboard.segmentation): 30 trees,
+#: leaves of at least 5 recorded steps, fitted to the teacher episodes of the run settings
+#: (docs/results/table2_forest.md has the probes). ``--state-map tiles`` gives the tile
+#: coding of the earlier runs instead: coarse tiles (2 deviations of z, 12 tilings), as in
+#: 40 s a learner sees about 1,300 episodes and at width 1 it was still learning to reach
+#: the default starts (docs/results/table2_tiles.md). The imitation margin (DQfD's
 #: large-margin loss on the teacher's label at every guided decision) of 0.1 gave the best
-#: CVA learner of 0.03, 0.1 and 0.3 on both tasks (docs/results/table2_learner.md).
+#: CVA learner of 0.03, 0.1 and 0.3 on both tasks with tiles (docs/results/table2_learner.md).
 _LEARNER = {
     "gamma": 0.99,
     "alpha": 0.3,
     "trace_lambda": 0.8,
     "epsilon": 0.1,
+    "state_map": "forest",
+    "forest_trees": 30,
+    "forest_min_leaf": 5,
     "tile_width": 2.0,
     "n_tilings": 12,
     "imitation_margin": 0.1,
@@ -169,6 +179,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--demo-sweeps", type=int, help=f"backward replays of each lesson ({_DEMO_SWEEPS})"
+    )
+    parser.add_argument(
+        "--state-map",
+        choices=STATE_MAPS,
+        help=f"features of the rows other than {', '.join(_FAITHFUL_ROWS)}: the leaves of a "
+        f"forest fitted to the teacher's actions, or tile coding ({_LEARNER['state_map']})",
     )
     parser.add_argument(
         "--tile-width",
@@ -209,7 +225,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             "tasks": list(args.tasks),
             "rows": list(args.rows),
             "max_steps": {t: _MAX_STEPS[t] for t in args.tasks},
-            "learner": _learner(args),
+            "learner": _learner(args, settings.pop("forest_episodes")),
             "per_task": _per_task(args),
             "lem": True,
             "guide_rate": _GUIDE_RATE if args.guide_rate is None else args.guide_rate,
@@ -221,8 +237,10 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     return settings
 
 
-def _learner(args: argparse.Namespace) -> dict[str, Any]:
-    learner = dict(_LEARNER)
+def _learner(args: argparse.Namespace, forest_episodes: int) -> dict[str, Any]:
+    learner = {**_LEARNER, "forest_episodes": forest_episodes}
+    if args.state_map is not None:
+        learner["state_map"] = args.state_map
     if args.tile_width is not None:
         widths = args.tile_width
         learner["tile_width"] = widths[0] if len(widths) == 1 else list(widths)

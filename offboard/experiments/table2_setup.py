@@ -35,6 +35,7 @@ prediction, and every extra dimension thins the tiles.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +54,7 @@ from cvarl.offboard.encoders import (
 from cvarl.offboard.experiments.episodes import FeatureMap
 from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.qlearning import LearnerConfig
+from cvarl.offboard.segmentation import ForestFeatures, ForestInput, TeacherLabels
 from cvarl.shared.bundle import Estimator
 from cvarl.sim.collect import collect
 from cvarl.sim.config import SimConfig
@@ -60,6 +62,7 @@ from cvarl.sim.config import SimConfig
 __all__ = [
     "PAPER_ORDERS",
     "REPRESENTATIONS",
+    "STATE_MAPS",
     "TASK_OBJECTS",
     "TaskModels",
     "build_representation",
@@ -140,8 +143,18 @@ def identify_task(task: str, *, n_samples: int, seed: int, l_max: int = CVA_L_MA
     return TaskModels(task, objects, aic, paper, orders, mean, std, n_samples)
 
 
+#: How the rows other than the faithful ones turn z into features.
+STATE_MAPS = ("forest", "tiles")
+
+
 def build_representation(
-    rep: str, models: TaskModels, *, width_px: int, seed: int, learner: dict[str, Any]
+    rep: str,
+    models: TaskModels,
+    *,
+    width_px: int,
+    seed: int,
+    learner: dict[str, Any],
+    record: Callable[[Encoder, ForestInput, int], TeacherLabels] | None = None,
 ) -> tuple[Encoder, FeatureMap, LearnerConfig]:
     """Return the encoder, feature map and learner settings of one Table 2 row.
 
@@ -149,17 +162,30 @@ def build_representation(
         rep: One of :data:`REPRESENTATIONS`.
         models: The task's identified models.
         width_px: The camera image width.
-        seed: Seeds the tile offsets.
-        learner: Overrides of :class:`LearnerConfig` fields for the tile-coded rows
-            (``alpha``, ``trace_lambda``, ``epsilon``, ``gamma``, ``action_gap``), plus
-            ``tile_width`` (one width or several), ``n_tilings`` and
-            ``per_object_tilings`` (each object's own tilings besides the joint ones).
+        seed: Seeds the tile offsets and the forest's splits.
+        learner: Overrides of :class:`LearnerConfig` fields for the rows other than the
+            faithful ones (``alpha``, ``trace_lambda``, ``epsilon``, ``gamma``,
+            ``action_gap``, ``imitation_margin``), plus ``state_map`` (one of
+            :data:`STATE_MAPS`), for tiles ``tile_width`` (one width or several),
+            ``n_tilings`` and ``per_object_tilings`` (each object's own tilings besides
+            the joint ones), for the forest ``forest_trees``, ``forest_min_leaf`` and
+            ``forest_episodes`` (teacher episodes it is fitted to).
+        record: With the forest: runs ``forest_episodes`` teacher-driven episodes on the
+            encoder and returns every step's forest input and teacher action.
+
+    Raises:
+        ValueError: If ``rep`` or ``state_map`` is unknown, or the forest has no
+            ``record``.
     """
     objects = models.objects
     tiles = dict(learner)
+    state_map = tiles.pop("state_map", "tiles")
     width = tiles.pop("tile_width")
     n_tilings = tiles.pop("n_tilings")
     per_object = tiles.pop("per_object_tilings", False)
+    forest = {key: tiles.pop(f"forest_{key}", None) for key in ("trees", "min_leaf", "episodes")}
+    if state_map not in STATE_MAPS:
+        raise ValueError(f"state_map {state_map!r}: expected one of {STATE_MAPS}")
     encoder: Encoder
     if rep == "cva_paper":
         encoder = CvaEncoder([models.paper[o] for o in objects], width_px=width_px)
@@ -186,12 +212,30 @@ def build_representation(
             alpha=0.5,
             epsilon=tiles.get("epsilon", 0.1),
         )
+    elif state_map == "forest":
+        if record is None:
+            raise ValueError("state_map 'forest': a record callback is needed to fit the forest")
+        inputs = ForestInput(encoder.dims)
+        forest_features = ForestFeatures.fit(
+            inputs,
+            record(encoder, inputs, forest["episodes"]),
+            n_trees=forest["trees"],
+            min_samples_leaf=forest["min_leaf"],
+            seed=seed,
+        )
+        features = forest_features
+        config = LearnerConfig(
+            n_features=forest_features.size, n_active=forest_features.n_active, **tiles
+        )
     else:
         groups = [tuple(range(len(encoder.dims)))]
         if per_object:
             groups += [(i,) for i in range(len(encoder.dims))]
-        features = TileFeatures(
+        tile_features = TileFeatures(
             encoder.dims, n_tilings=n_tilings, width=width, seed=seed, groups=groups
         )
-        config = LearnerConfig(n_features=features.size, n_active=features.n_active, **tiles)
+        features = tile_features
+        config = LearnerConfig(
+            n_features=tile_features.size, n_active=tile_features.n_active, **tiles
+        )
     return encoder, features, config

@@ -7,7 +7,9 @@ Evaluation starts are seeded and shared: seed s of S evaluates episodes
 ``EVAL_SEED_BASE + s * per_seed + i``; the references run the union of those starts, so
 every row of a task is measured on the same starts. The other streams have their own
 ranges: validation (learning-curve) starts from 20,000,000, distillation starts from
-30,000,000 + s * distill_starts, training starts from 100,000,000 + s * 1,000,000.
+30,000,000 + s * distill_starts, the forest's teacher episodes (its state segmentation,
+:mod:`cvarl.offboard.segmentation`) from 40,000,000 + s * episodes, training starts from
+100,000,000 + s * 1,000,000.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from cvarl.offboard.experiments.table2_setup import (
 )
 from cvarl.offboard.export_policy import bundle_from_learner
 from cvarl.offboard.qlearning import SparseQ, Transition, learn_offline
+from cvarl.offboard.segmentation import ForestInput, TeacherLabels
 from cvarl.shared.bundle import encode_bundle
 from cvarl.sim.behaviors import make_behavior, play_episode
 
@@ -47,6 +50,7 @@ __all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
 EVAL_SEED_BASE = 10_000_000
 _CURVE_SEED_BASE = 20_000_000
 _DISTILL_SEED_BASE = 30_000_000
+_SEGMENT_SEED_BASE = 40_000_000
 #: Training starts of seed s: _TRAIN_SEED_BASE + s * _TRAIN_SEED_STRIDE + episode.
 _TRAIN_SEED_BASE = 100_000_000
 _TRAIN_SEED_STRIDE = 1_000_000
@@ -148,17 +152,41 @@ def run_job(job: Job) -> dict[str, Any]:
 
 def _train_and_evaluate(job: Job) -> dict[str, Any]:
     env = _make_env(job.task, job.max_steps, job.models.objects)
+    hold = HoldConfig(cap_steps=job.hold_cap_steps)
+    teacher = make_behavior(TEACHERS[job.task], env.config)
+    recorded = 0
+
+    def record(encoder: Encoder, inputs: ForestInput, episodes: int) -> TeacherLabels:
+        # The forest's teacher episodes are training time and count as training episodes.
+        nonlocal recorded
+        labels = TeacherLabels()
+        first = _SEGMENT_SEED_BASE + job.seed * episodes
+        for seed in range(first, first + episodes):
+            run_copy_episode(
+                env,
+                job.task,
+                encoder,
+                inputs,
+                labels,
+                seed=seed,
+                teacher=teacher,
+                follow_teacher=True,
+                hold=hold,
+            )
+        recorded = episodes
+        return labels
+
+    started = time.perf_counter()
     encoder, features, config = build_representation(
         job.rep,
         job.models,
         width_px=env.config.camera.width_px,
         seed=job.seed,
         learner=job.learner,
+        record=record,
     )
     agent = SparseQ(config, np.random.default_rng(job.seed))
-    hold = HoldConfig(cap_steps=job.hold_cap_steps)
     curriculum = Curriculum(enabled=job.lem)
-    teacher = make_behavior(TEACHERS[job.task], env.config)
     guide = Guide(teacher, job.guide_rate) if job.guide_rate > 0 else None
     lesson = Guide(teacher, 1.0)
     lesson_rng = np.random.default_rng([job.seed, 1])
@@ -192,8 +220,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 
     best: dict[str, Any] = {"success": -1.0, "episodes": 0, "W": None}
 
-    started = time.perf_counter()
-    steps = episodes = lessons = 0
+    steps = lessons = 0
+    episodes = recorded
     train_seed = _TRAIN_SEED_BASE + _TRAIN_SEED_STRIDE * job.seed
     log: list[Transition] = []
     while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
@@ -243,6 +271,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         "seed": job.seed,
         "train_episodes": episodes,
         "lessons": lessons,
+        "forest_episodes": recorded,
         "train_steps": steps,
         "train_s": train_s,
         "difficulty": curriculum.difficulty,

@@ -1,0 +1,169 @@
+"""Adaptive state segmentation: the leaves of a forest fitted to a teacher's actions.
+
+The paper quantizes every canonical state into 3 bins and names adaptive segmentation
+(Asada's state segmentation, the Parti-game algorithm) as its future work. Here the
+continuous state z of a representation (CVA's canonical states mu(t), or a baseline's
+normalised observation) is segmented by a forest of extremely randomized trees (Geurts,
+Ernst & Wehenkel 2006) fitted to the hand-coded controller's action at every step of
+episodes it drives: the trees split z where the controller's choice changes, finely where
+it changes often and coarsely where it does not. Each tree's leaf is one discrete state;
+the forest gives one active feature per tree, like the tilings of tile coding, and the
+learner (:class:`~cvarl.offboard.qlearning.SparseQ`) learns Q over them. The controller
+only shapes the cells: what to do in each is learned.
+
+The forest's input is z with the coordinates of objects that are not visible (or warming
+up) zeroed, followed by each object's visibility code one-hot, so "lost to the left" and
+"warming up" get their own branches. Leaves are found by walking every tree at once over
+flat node arrays (a few microseconds a level); scikit-learn's per-call overhead is about a
+millisecond, too slow for a step of the control loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from sklearn.ensemble import ExtraTreesClassifier
+
+from cvarl.offboard.encoders import VISIBLE, Observation
+
+__all__ = ["VISIBILITY_CODES", "ForestFeatures", "ForestInput", "TeacherLabels"]
+
+#: Visibility codes per object (see :mod:`cvarl.offboard.encoders`).
+VISIBILITY_CODES = 6
+
+
+class ForestInput:
+    """The forest's input vector of an observation (see the module docstring).
+
+    It has the feature-map interface so that the distillation episodes
+    (:func:`~cvarl.offboard.experiments.distill.run_copy_episode`) can record it.
+
+    Args:
+        dims: Dimension of z per object.
+    """
+
+    def __init__(self, dims: Sequence[int]) -> None:
+        self.dims = tuple(dims)
+        self._starts = np.concatenate([[0], np.cumsum(self.dims)]).astype(int).tolist()
+        self.n_active = sum(self.dims) + VISIBILITY_CODES * len(self.dims)
+        self._out = np.zeros(self.n_active)
+
+    def active(self, obs: Observation) -> NDArray[np.float64]:
+        """Return z (zeroed where an object is not visible), then one-hot visibility.
+
+        The vector is reused from call to call: copy it to keep it.
+        """
+        out = self._out
+        n_z = self._starts[-1]
+        out[:n_z] = obs.z
+        out[n_z:] = 0.0
+        for i, code in enumerate(obs.visibility):
+            if code != VISIBLE:
+                out[self._starts[i] : self._starts[i + 1]] = 0.0
+            out[n_z + VISIBILITY_CODES * i + code] = 1.0
+        return out
+
+
+class TeacherLabels:
+    """Records (input vector, teacher action) pairs of teacher-driven episodes.
+
+    It stands in for a copy in the distillation episodes, which follow the teacher and
+    pass every step's input and label to :meth:`vote`.
+    """
+
+    def __init__(self) -> None:
+        self.vectors: list[NDArray[np.float64]] = []
+        self.labels: list[int] = []
+
+    def vote(self, x: NDArray[np.float64], action: int) -> None:
+        """Record one step's input vector and the teacher's action."""
+        self.vectors.append(x.copy())
+        self.labels.append(action)
+
+    def act(self, x: NDArray[np.float64]) -> int:
+        """Never called: the recording episodes follow the teacher."""
+        raise RuntimeError("TeacherLabels records a teacher's actions; follow the teacher")
+
+
+class ForestFeatures:
+    """One active feature per tree: the leaf its input falls into.
+
+    Args:
+        forest: A fitted scikit-learn tree ensemble (its ``estimators_``).
+        inputs: How observations become the forest's input vectors.
+    """
+
+    def __init__(self, forest: ExtraTreesClassifier, inputs: ForestInput) -> None:
+        trees = [estimator.tree_ for estimator in forest.estimators_]
+        counts = [tree.node_count for tree in trees]
+        first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        own = [np.arange(count) + start for count, start in zip(counts, first, strict=True)]
+        # A leaf's children are itself, so every walk can take the deepest tree's depth.
+        self._left = np.concatenate(
+            [
+                np.where(t.children_left >= 0, t.children_left + s, i)
+                for t, s, i in zip(trees, first, own, strict=True)
+            ]
+        )
+        self._right = np.concatenate(
+            [
+                np.where(t.children_right >= 0, t.children_right + s, i)
+                for t, s, i in zip(trees, first, own, strict=True)
+            ]
+        )
+        self._feature = np.concatenate([np.maximum(t.feature, 0) for t in trees])
+        self._threshold = np.concatenate([t.threshold for t in trees])
+        is_leaf = np.concatenate([t.children_left < 0 for t in trees])
+        self._leaf_index = np.full(is_leaf.size, -1, dtype=np.intp)
+        self._leaf_index[is_leaf] = np.arange(int(is_leaf.sum()))
+        self._roots = first
+        self.depth = max(tree.max_depth for tree in trees)
+        self.size = int(is_leaf.sum())
+        self.n_active = len(trees)
+        self.inputs = inputs
+
+    @classmethod
+    def fit(
+        cls,
+        inputs: ForestInput,
+        labels: TeacherLabels,
+        *,
+        n_trees: int,
+        min_samples_leaf: int,
+        seed: int,
+    ) -> ForestFeatures:
+        """Fit the segmentation to recorded teacher actions.
+
+        Args:
+            inputs: The representation's forest input.
+            labels: Input vectors and the teacher's action at each.
+            n_trees: Trees (active features per state).
+            min_samples_leaf: Fewest recorded steps per leaf (the finest cell).
+            seed: Seeds the random splits.
+
+        Raises:
+            ValueError: If nothing was recorded or the settings are out of range.
+        """
+        if not labels.labels:
+            raise ValueError("labels: no teacher steps recorded; run teacher episodes first")
+        if n_trees < 1 or min_samples_leaf < 1:
+            raise ValueError(
+                f"n_trees / min_samples_leaf: expected >= 1, got {n_trees}, {min_samples_leaf}"
+            )
+        forest = ExtraTreesClassifier(
+            n_estimators=n_trees, min_samples_leaf=min_samples_leaf, random_state=seed, n_jobs=1
+        )
+        forest.fit(np.asarray(labels.vectors), np.asarray(labels.labels))
+        return cls(forest, inputs)
+
+    def active(self, obs: Observation) -> NDArray[np.intp]:
+        """Return the index of the leaf each tree puts the observation in."""
+        # As scikit-learn does: the input in float32, compared with float64 thresholds.
+        x = self.inputs.active(obs).astype(np.float32)
+        node = self._roots
+        for _ in range(self.depth):
+            go_left = x[self._feature[node]] <= self._threshold[node]
+            node = np.where(go_left, self._left[node], self._right[node])
+        return self._leaf_index[node]
