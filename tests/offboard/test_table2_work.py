@@ -1,9 +1,16 @@
 import pytest
 
-from cvarl.offboard.experiments.table2_setup import identify_task
+from cvarl.offboard.experiments.table2_setup import build_representation, identify_task
 from cvarl.offboard.experiments.table2_work import Job, run_job
 
 _TILES = {"tile_width": 2.0, "n_tilings": 4, "alpha": 0.3, "trace_lambda": 0.8}
+_FOREST = {
+    **_TILES,
+    "state_map": "forest",
+    "forest_trees": 3,
+    "forest_min_leaf": 2,
+    "forest_episodes": 3,
+}
 
 
 @pytest.fixture(scope="module")
@@ -11,7 +18,7 @@ def shoot_models():
     return identify_task("shoot", n_samples=1500, seed=0)
 
 
-def _job(models, demo_rate):
+def _job(models, demo_rate, learner=_TILES):
     return Job(
         task="shoot",
         rep="oracle",
@@ -24,7 +31,7 @@ def _job(models, demo_rate):
         curve_points=1,
         curve_episodes=1,
         max_steps=150,
-        learner=_TILES,
+        learner=learner,
         hold_cap_steps=5,
         demo_rate=demo_rate,
         demo_sweeps=2,
@@ -38,3 +45,21 @@ def test_lessons_are_counted_and_leave_the_curriculum_alone(shoot_models):
     assert taught["difficulty"] == 0.0
     alone = run_job(_job(shoot_models, 0.0))
     assert (alone["lessons"], alone["train_episodes"]) == (0, 6)
+
+
+def test_the_forests_teacher_episodes_count_towards_the_training_budget(shoot_models):
+    result = run_job(_job(shoot_models, 0.0, _FOREST))
+    assert result["forest_episodes"] == 3
+    assert result["train_episodes"] == 6  # 3 to fit the forest, 3 learning
+    assert result["curve"][-1]["episodes"] == 6
+    tiles = run_job(_job(shoot_models, 0.0))
+    assert tiles["forest_episodes"] == 0
+
+
+def test_an_unknown_state_map_or_a_forest_without_teacher_episodes_is_refused(shoot_models):
+    with pytest.raises(ValueError, match="state_map 'grid': expected one of"):
+        build_representation(
+            "cva", shoot_models, width_px=640, seed=0, learner={**_TILES, "state_map": "grid"}
+        )
+    with pytest.raises(ValueError, match="a record callback is needed"):
+        build_representation("cva", shoot_models, width_px=640, seed=0, learner=_FOREST)

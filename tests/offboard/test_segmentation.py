@@ -1,0 +1,81 @@
+"""The forest segmentation: its input vector, its leaves and what they can tell apart."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.ensemble import ExtraTreesClassifier
+
+from cvarl.offboard.encoders import LOST_LEFT, VISIBLE, WARMING_UP, Observation
+from cvarl.offboard.experiments.distill import VoteCopy
+from cvarl.offboard.segmentation import ForestFeatures, ForestInput, TeacherLabels
+
+
+def _obs(z: list[float], visibility: tuple[int, ...]) -> Observation:
+    return Observation(0, np.asarray(z, dtype=np.float64), visibility)
+
+
+def test_input_zeroes_unseen_objects_and_one_hot_encodes_visibility() -> None:
+    inputs = ForestInput((2, 1))
+    vector = inputs.active(_obs([0.5, -1.5, 2.0], (VISIBLE, LOST_LEFT)))
+    expected = np.zeros(2 + 1 + 12)
+    expected[:2] = [0.5, -1.5]  # the second object's stale 2.0 is zeroed
+    expected[3 + VISIBLE] = 1.0
+    expected[3 + 6 + LOST_LEFT] = 1.0
+    np.testing.assert_array_equal(vector, expected)
+    again = inputs.active(_obs([1.0, 1.0, 1.0], (WARMING_UP, VISIBLE)))
+    assert again[:3].tolist() == [0.0, 0.0, 1.0]
+    assert np.flatnonzero(again[3:]).tolist() == [WARMING_UP, 6 + VISIBLE]
+
+
+def _labelled(rng: np.random.Generator, n: int) -> tuple[ForestInput, TeacherLabels]:
+    """A teacher that turns left below the line z1 = 0.5 z0 and right above it."""
+    inputs = ForestInput((2,))
+    labels = TeacherLabels()
+    for z in rng.uniform(-2.0, 2.0, size=(n, 2)):
+        labels.vote(inputs.active(_obs(z.tolist(), (VISIBLE,))), int(z[1] > 0.5 * z[0]))
+    return inputs, labels
+
+
+def test_leaves_are_the_ones_scikit_learn_finds() -> None:
+    rng = np.random.default_rng(0)
+    inputs, labels = _labelled(rng, 2000)
+    forest = ExtraTreesClassifier(n_estimators=7, min_samples_leaf=3, random_state=1)
+    forest.fit(np.asarray(labels.vectors), np.asarray(labels.labels))
+    features = ForestFeatures(forest, inputs)
+    assert features.n_active == 7
+    assert features.size == sum(int((e.tree_.children_left < 0).sum()) for e in forest.estimators_)
+    # Leaf k of tree t is feature (leaves of trees before t) + (rank of k among t's leaves).
+    offsets = np.cumsum([0] + [int((e.tree_.children_left < 0).sum()) for e in forest.estimators_])
+    for z in rng.uniform(-3.0, 3.0, size=(200, 2)):
+        obs = _obs(z.tolist(), (VISIBLE,))
+        nodes = forest.apply(inputs.active(obs)[None])[0]
+        expected = [
+            offsets[t] + int(np.flatnonzero(e.tree_.children_left < 0).searchsorted(node))
+            for t, (e, node) in enumerate(zip(forest.estimators_, nodes, strict=True))
+        ]
+        assert features.active(obs).tolist() == expected
+
+
+def test_a_vote_over_the_leaves_recovers_the_teachers_boundary() -> None:
+    rng = np.random.default_rng(2)
+    inputs, labels = _labelled(rng, 3000)
+    features = ForestFeatures.fit(inputs, labels, n_trees=20, min_samples_leaf=2, seed=0)
+    copy = VoteCopy(features.size, 2, np.random.default_rng(0))
+    for x, label in zip(labels.vectors, labels.labels, strict=True):
+        copy.vote(features.active(_obs(x[:2].tolist(), (VISIBLE,))), label)
+    test = rng.uniform(-2.0, 2.0, size=(500, 2))
+    agree = [
+        copy.act(features.active(_obs(z.tolist(), (VISIBLE,)))) == int(z[1] > 0.5 * z[0])
+        for z in test
+    ]
+    assert np.mean(agree) > 0.95
+
+
+def test_fit_needs_recorded_steps() -> None:
+    with pytest.raises(ValueError, match="no teacher steps recorded"):
+        ForestFeatures.fit(
+            ForestInput((2,)), TeacherLabels(), n_trees=3, min_samples_leaf=1, seed=0
+        )
+    with pytest.raises(RuntimeError, match="follow the teacher"):
+        TeacherLabels().act(np.zeros(3))
