@@ -5,15 +5,17 @@ Representations (rows of Table 2), each with the learner it runs:
 | row            | state                                       | learner              |
 |----------------|---------------------------------------------|----------------------|
 | `cva_paper`    | CVA mu(t), the paper's (l, n), 3 bins       | tabular Q, alone     |
-| `cva`          | CVA mu(t), AIC's n at l <= 2, leading states | tile Q(lambda), guided |
-| `current`      | current observation, normalised             | tile Q(lambda), guided |
+| `cva`          | CVA mu(t), AIC's n at l <= 2, leading states | leaf Q(lambda), guided |
+| `current`      | current observation, normalised             | leaf Q(lambda), guided |
 | `current_3bin` | current observation, 3 bins (paper's baseline) | tabular Q, alone  |
-| `window`       | last l raw observations, normalised         | tile Q(lambda), guided |
-| `oracle`       | true ball, velocity and target, robot frame | tile Q(lambda), guided |
+| `window`       | last l raw observations, normalised         | leaf Q(lambda), guided |
+| `oracle`       | true ball, velocity and target, robot frame | leaf Q(lambda), guided |
 
-"tabular Q" is the paper's eq. 8; "tile Q(lambda)" is Watkins's Q(lambda) over tile
-coding, with persistent advantage learning's target where ``action_gap`` > 0; "alone":
-the learner explores by itself.
+"tabular Q" is the paper's eq. 8; "leaf Q(lambda)" is Watkins's Q(lambda) over an
+adaptive segmentation of the row's z, one feature per tree of a forest fitted to the
+hand-coded controller's actions (:mod:`~cvarl.offboard.segmentation`; ``state_map``
+"tiles" puts tile coding in its place), with persistent advantage learning's target where
+``action_gap`` > 0; "alone": the learner explores by itself.
 Every row holds actions until its discrete state changes (capped) and trains with
 Learning from Easy Missions; "guided" rows take a share of their training decisions from
 the hand-coded controller (:class:`~cvarl.offboard.experiments.episodes.Guide`), learn
@@ -27,9 +29,9 @@ table.
 The ``cva`` row caps the lag at 2 frames (67 ms, the paper's ball lag) and lets AIC choose
 n: every frame in which an object was not visible puts it in "warming up" for l frames,
 and the ball leaves the image often (it passes under the camera at every kick), so AIC's
-longer lags (4 to 6 here) cost more than they predict. The tile coder sees the leading
-canonical states only (ball 4, goal 2, robot 3): the paper notes the first few carry the
-prediction, and every extra dimension thins the tiles.
+longer lags (4 to 6 here) cost more than they predict. The forest (or tile coder) sees
+the leading canonical states only (ball 4, goal 2, robot 3): the paper notes the first few
+carry the prediction, and every extra dimension thins the tiles.
 """
 
 from __future__ import annotations
