@@ -160,8 +160,12 @@ class ForestFeatures:
 
     def active(self, obs: Observation) -> NDArray[np.intp]:
         """Return the index of the leaf each tree puts the observation in."""
+        return self.leaves(self.inputs.active(obs))
+
+    def leaves(self, vector: NDArray[np.float64]) -> NDArray[np.intp]:
+        """Return the index of the leaf each tree puts a forest input vector in."""
         # As scikit-learn does: the input in float32, compared with float64 thresholds.
-        x = self.inputs.active(obs).astype(np.float32)
+        x = vector.astype(np.float32)
         node = self._roots
         for _ in range(self.depth):
             go_left = x[self._feature[node]] <= self._threshold[node]

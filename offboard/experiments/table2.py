@@ -115,10 +115,14 @@ _DEMO_SWEEPS = 3
 #: up to 57 degrees in 15 steps, and the hand-coded controller itself, held like the
 #: learner, shot 58-66% at a cap of 15 and 80-88% at 5 (on the first shooting task; on
 #: today's rolling ball, 95% at 5). Passing did better at 15, without lessons or the
-#: action gap.
+#: action gap. The imitation margin (DQfD's large-margin loss on the teacher's label at
+#: every guided decision): with tiles, 0.1 was the best of 0.03, 0.1 and 0.3 on both tasks;
+#: with the forest, shooting on CVA states gained at 1.0 on 4 of 4 seeds (74.8% mean against
+#: 64.6% at 0.1; 3.0: 71.7% on 2 of them) and passing did not (83.2% against 84.9%, 2 seeds;
+#: docs/results/table2_forest.md).
 _PER_TASK = {
-    "shoot": {"hold_cap_steps": 5, "demo_rate": 0.2, "action_gap": 0.5},
-    "pass": {"hold_cap_steps": 15, "demo_rate": 0.0, "action_gap": 0.0},
+    "shoot": {"hold_cap_steps": 5, "demo_rate": 0.2, "action_gap": 0.5, "imitation_margin": 1.0},
+    "pass": {"hold_cap_steps": 15, "demo_rate": 0.0, "action_gap": 0.0, "imitation_margin": 0.1},
 }
 #: The command-line option of each per-task setting: its type and its help.
 _PER_TASK_OPTIONS = {
@@ -128,7 +132,11 @@ _PER_TASK_OPTIONS = {
         "share of training episodes the teacher drives (lessons), rows other than "
         f"{', '.join(_FAITHFUL_ROWS)}; 0: none",
     ),
-    "action_gap": (float, "persistent advantage learning's k, tile-coded rows; 0: plain Q"),
+    "action_gap": (float, "persistent advantage learning's k, guided rows; 0: plain Q"),
+    "imitation_margin": (
+        float,
+        "margin of the large-margin loss on the teacher's labels, guided rows; 0: off",
+    ),
 }
 #: Learner settings of the rows other than the faithful ones. Their features are the leaves
 #: of a forest fitted to the teacher's actions (cvarl.offboard.segmentation): 30 trees,
@@ -136,9 +144,7 @@ _PER_TASK_OPTIONS = {
 #: (docs/results/table2_forest.md has the probes). ``--state-map tiles`` gives the tile
 #: coding of the earlier runs instead: coarse tiles (2 deviations of z, 12 tilings), as in
 #: 40 s a learner sees about 1,300 episodes and at width 1 it was still learning to reach
-#: the default starts (docs/results/table2_tiles.md). The imitation margin (DQfD's
-#: large-margin loss on the teacher's label at every guided decision) of 0.1 gave the best
-#: CVA learner of 0.03, 0.1 and 0.3 on both tasks with tiles (docs/results/table2_learner.md).
+#: the default starts (docs/results/table2_tiles.md).
 _LEARNER = {
     "gamma": 0.99,
     "alpha": 0.3,
@@ -149,7 +155,6 @@ _LEARNER = {
     "forest_min_leaf": 5,
     "tile_width": 2.0,
     "n_tilings": 12,
-    "imitation_margin": 0.1,
 }
 
 
@@ -192,12 +197,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         help=f"tile width in units of z, tile-coded rows; several give each its own tilings "
         f"({_LEARNER['tile_width']})",
-    )
-    parser.add_argument(
-        "--imitation-margin",
-        type=float,
-        help="margin of the large-margin loss on the teacher's labels, guided rows "
-        f"({_LEARNER['imitation_margin']}; 0: off)",
     )
     parser.add_argument(
         "--tilings", type=int, help=f"tilings, tile-coded rows ({_LEARNER['n_tilings']})"
@@ -246,8 +245,6 @@ def _learner(args: argparse.Namespace, forest_episodes: int) -> dict[str, Any]:
         learner["tile_width"] = widths[0] if len(widths) == 1 else list(widths)
     if args.tilings is not None:
         learner["n_tilings"] = args.tilings
-    if args.imitation_margin is not None:
-        learner["imitation_margin"] = args.imitation_margin
     return learner
 
 
@@ -278,7 +275,11 @@ def _jobs(task: str, models: TaskModels, settings: dict[str, Any]) -> list[Job]:
                     seed=settings["seed"] + seed,
                     models=models,
                     max_steps=settings["max_steps"][task],
-                    learner={**settings["learner"], "action_gap": per_task["action_gap"]},
+                    learner={
+                        **settings["learner"],
+                        "action_gap": per_task["action_gap"],
+                        "imitation_margin": per_task["imitation_margin"],
+                    },
                     hold_cap_steps=per_task["hold_cap_steps"],
                     guide_rate=0.0 if faithful else settings["guide_rate"],
                     demo_rate=0.0 if faithful else per_task["demo_rate"],
