@@ -180,12 +180,12 @@ def build_representation(
             ``record``.
     """
     objects = models.objects
-    tiles = dict(learner)
-    state_map = tiles.pop("state_map", "tiles")
-    width = tiles.pop("tile_width")
-    n_tilings = tiles.pop("n_tilings")
-    per_object = tiles.pop("per_object_tilings", False)
-    forest = {key: tiles.pop(f"forest_{key}", None) for key in ("trees", "min_leaf", "episodes")}
+    fields = dict(learner)  # what is left are LearnerConfig fields
+    state_map = fields.pop("state_map", "tiles")
+    width = fields.pop("tile_width")
+    n_tilings = fields.pop("n_tilings")
+    per_object = fields.pop("per_object_tilings", False)
+    forest = {key: fields.pop(f"forest_{key}", None) for key in ("trees", "min_leaf", "episodes")}
     if state_map not in STATE_MAPS:
         raise ValueError(f"state_map {state_map!r}: expected one of {STATE_MAPS}")
     encoder: Encoder
@@ -210,9 +210,9 @@ def build_representation(
         features: FeatureMap = TabularFeatures()
         config = LearnerConfig(
             n_features=features.size,
-            gamma=tiles.get("gamma", 0.99),
+            gamma=fields.get("gamma", 0.99),
             alpha=0.5,
-            epsilon=tiles.get("epsilon", 0.1),
+            epsilon=fields.get("epsilon", 0.1),
         )
     elif state_map == "forest":
         if record is None:
@@ -227,7 +227,7 @@ def build_representation(
         )
         features = forest_features
         config = LearnerConfig(
-            n_features=forest_features.size, n_active=forest_features.n_active, **tiles
+            n_features=forest_features.size, n_active=forest_features.n_active, **fields
         )
     else:
         groups = [tuple(range(len(encoder.dims)))]
@@ -238,6 +238,6 @@ def build_representation(
         )
         features = tile_features
         config = LearnerConfig(
-            n_features=tile_features.size, n_active=tile_features.n_active, **tiles
+            n_features=tile_features.size, n_active=tile_features.n_active, **fields
         )
     return encoder, features, config
