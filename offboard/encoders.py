@@ -145,9 +145,10 @@ class CvaEncoder:
         self._actions = np.asarray(ACTION_TABLE, dtype=np.float64)
 
     def reset(self) -> None:
-        """Forget every object's history."""
+        """Forget every object's history, and the canonical states last seen."""
         self.pipeline.reset()
         self._lost.reset()
+        self._z[:] = 0.0
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
         """Return the pipeline's state index and the objects' canonical states."""
@@ -211,10 +212,11 @@ class RawEncoder:
         self._lost = LostSide(self.objects, width_px)
 
     def reset(self) -> None:
-        """Forget the earlier frames."""
+        """Forget the earlier frames, and the window last seen."""
         for frames in self._history.values():
             frames.clear()
         self._lost.reset()
+        self._z[:] = 0.0
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
         """Return the 3-bin key and the normalised window of every object."""
