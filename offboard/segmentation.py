@@ -26,12 +26,12 @@ import numpy as np
 from numpy.typing import NDArray
 from sklearn.ensemble import ExtraTreesClassifier
 
-from cvarl.offboard.encoders import VISIBLE, Observation
+from cvarl.offboard.encoders import LOST_RIGHT, VISIBLE, Observation
 
 __all__ = ["VISIBILITY_CODES", "ForestFeatures", "ForestInput", "TeacherLabels"]
 
-#: Visibility codes per object (see :mod:`cvarl.offboard.encoders`).
-VISIBILITY_CODES = 6
+#: Visibility codes per object (see :mod:`cvarl.offboard.encoders`; the last is LOST_RIGHT).
+VISIBILITY_CODES = LOST_RIGHT + 1
 
 
 class ForestInput:
