@@ -14,8 +14,8 @@ only shapes the cells: what to do in each is learned.
 The forest's input is z with the coordinates of objects that are not visible (or warming
 up) zeroed, followed by each object's visibility code one-hot, so "lost to the left" and
 "warming up" get their own branches. Leaves are found by walking every tree at once over
-flat node arrays (a few microseconds a level); scikit-learn's per-call overhead is about a
-millisecond, too slow for a step of the control loop.
+flat node arrays, one vectorised step per level; scikit-learn's ``predict`` took about 3 ms
+a call in the probes (50 trees), too slow for a step of the control loop.
 """
 
 from __future__ import annotations
