@@ -99,20 +99,8 @@ class ForestFeatures:
         trees = [estimator.tree_ for estimator in forest.estimators_]
         counts = [tree.node_count for tree in trees]
         first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
-        own = [np.arange(count) + start for count, start in zip(counts, first, strict=True)]
-        # A leaf's children are itself, so every walk can take the deepest tree's depth.
-        self._left = np.concatenate(
-            [
-                np.where(t.children_left >= 0, t.children_left + s, i)
-                for t, s, i in zip(trees, first, own, strict=True)
-            ]
-        )
-        self._right = np.concatenate(
-            [
-                np.where(t.children_right >= 0, t.children_right + s, i)
-                for t, s, i in zip(trees, first, own, strict=True)
-            ]
-        )
+        self._left = _flat_children([t.children_left for t in trees], first)
+        self._right = _flat_children([t.children_right for t in trees], first)
         self._feature = np.concatenate([np.maximum(t.feature, 0) for t in trees])
         self._threshold = np.concatenate([t.threshold for t in trees])
         is_leaf = np.concatenate([t.children_left < 0 for t in trees])
@@ -123,6 +111,7 @@ class ForestFeatures:
         self.size = int(is_leaf.sum())
         self.n_active = len(trees)
         self.inputs = inputs
+        self._x = np.zeros(inputs.n_active, dtype=np.float32)
 
     @classmethod
     def fit(
@@ -165,9 +154,24 @@ class ForestFeatures:
     def leaves(self, vector: NDArray[np.float64]) -> NDArray[np.intp]:
         """Return the index of the leaf each tree puts a forest input vector in."""
         # As scikit-learn does: the input in float32, compared with float64 thresholds.
-        x = vector.astype(np.float32)
+        x = self._x
+        x[:] = vector
         node = self._roots
         for _ in range(self.depth):
             go_left = x[self._feature[node]] <= self._threshold[node]
             node = np.where(go_left, self._left[node], self._right[node])
         return self._leaf_index[node]
+
+
+def _flat_children(children: list[NDArray[np.intp]], first: NDArray[np.intp]) -> NDArray[np.intp]:
+    """Concatenate each tree's child table, offset by its first node in the flat arrays.
+
+    A leaf (child -1) gets itself as its child, so every walk can take the deepest tree's
+    depth and the leaves stay put.
+    """
+    return np.concatenate(
+        [
+            np.where(child >= 0, child + start, np.arange(child.size) + start)
+            for child, start in zip(children, first, strict=True)
+        ]
+    )

@@ -214,30 +214,24 @@ def build_representation(
             alpha=0.5,
             epsilon=fields.get("epsilon", 0.1),
         )
-    elif state_map == "forest":
+        return encoder, features, config
+    if state_map == "forest":
         if record is None:
             raise ValueError("state_map 'forest': a record callback is needed to fit the forest")
         inputs = ForestInput(encoder.dims)
-        forest_features = ForestFeatures.fit(
+        features = ForestFeatures.fit(
             inputs,
             record(encoder, inputs, forest["episodes"]),
             n_trees=forest["trees"],
             min_samples_leaf=forest["min_leaf"],
             seed=seed,
         )
-        features = forest_features
-        config = LearnerConfig(
-            n_features=forest_features.size, n_active=forest_features.n_active, **fields
-        )
     else:
         groups = [tuple(range(len(encoder.dims)))]
         if per_object:
             groups += [(i,) for i in range(len(encoder.dims))]
-        tile_features = TileFeatures(
+        features = TileFeatures(
             encoder.dims, n_tilings=n_tilings, width=width, seed=seed, groups=groups
         )
-        features = tile_features
-        config = LearnerConfig(
-            n_features=tile_features.size, n_active=tile_features.n_active, **fields
-        )
+    config = LearnerConfig(n_features=features.size, n_active=features.n_active, **fields)
     return encoder, features, config

@@ -41,7 +41,7 @@ from cvarl.offboard.experiments.table2_setup import (
 )
 from cvarl.offboard.export_policy import bundle_from_learner
 from cvarl.offboard.qlearning import SparseQ, Transition, learn_offline
-from cvarl.offboard.segmentation import ForestInput, TeacherLabels
+from cvarl.offboard.segmentation import ForestFeatures, ForestInput, TeacherLabels
 from cvarl.shared.bundle import encode_bundle
 from cvarl.sim.behaviors import make_behavior, play_episode
 
@@ -154,11 +154,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     env = _make_env(job.task, job.max_steps, job.models.objects)
     hold = HoldConfig(cap_steps=job.hold_cap_steps)
     teacher = make_behavior(TEACHERS[job.task], env.config)
-    recorded = 0
 
     def record(encoder: Encoder, inputs: ForestInput, episodes: int) -> TeacherLabels:
-        # The forest's teacher episodes are training time and count as training episodes.
-        nonlocal recorded
         labels = TeacherLabels()
         first = _SEGMENT_SEED_BASE + job.seed * episodes
         for seed in range(first, first + episodes):
@@ -173,9 +170,9 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
                 follow_teacher=True,
                 hold=hold,
             )
-        recorded = episodes
         return labels
 
+    # The forest's teacher episodes are training time and count as training episodes.
     started = time.perf_counter()
     encoder, features, config = build_representation(
         job.rep,
@@ -185,6 +182,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         learner=job.learner,
         record=record,
     )
+    recorded = job.learner["forest_episodes"] if isinstance(features, ForestFeatures) else 0
     agent = SparseQ(config, np.random.default_rng(job.seed))
     curriculum = Curriculum(enabled=job.lem)
     guide = Guide(teacher, job.guide_rate) if job.guide_rate > 0 else None
