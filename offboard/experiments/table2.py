@@ -56,12 +56,17 @@ __all__ = ["add_arguments", "run"]
 logger = logging.getLogger(__name__)
 
 _DEFAULT_ROWS = ("cva_paper", "cva", "current", "window", "oracle")
-#: Full and quick settings; command-line options override them.
+#: Full and quick settings; command-line options override them. Both train by episode
+#: count, so a run's figures follow from its seed: every row of a task learns from the same
+#: number of episodes (what a real robot pays for). The time limit is a guard that only a
+#: loaded machine reaches (a row's ``episodes`` then falls short). Bounded by 40 s
+#: of wall time instead, a seed's figure moved by up to 18 points between identical runs.
+#: 2,500 episodes is about what the CVA rows saw in those 40 s (2,050-2,650).
 _FULL = {
     "seeds": 3,
     "samples": 20_000,
-    "train_episodes": 20_000,
-    "train_time_s": 40.0,
+    "train_episodes": 2_500,
+    "train_time_s": 150.0,
     "eval_episodes": 334,
     "eps_episodes": 60,
     "curve_points": 5,
@@ -71,7 +76,6 @@ _FULL = {
     "copy_episodes": 150,
     "forest_episodes": 200,
 }
-#: The quick run trains by episode count, not time, so its figures are reproducible.
 _QUICK = {
     "seeds": 1,
     "samples": 6_000,
@@ -173,8 +177,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="representations to learn with",
     )
     parser.add_argument("--samples", type=int, help="identification rows per task (20000)")
-    parser.add_argument("--train-episodes", type=int, help="most training episodes per run")
-    parser.add_argument("--train-time-s", type=float, help="most training seconds per run (40)")
+    parser.add_argument(
+        "--train-episodes",
+        type=int,
+        help=f"training episodes per run ({_FULL['train_episodes']}, "
+        f"quick {_QUICK['train_episodes']})",
+    )
+    parser.add_argument(
+        "--train-time-s",
+        type=float,
+        help=f"training seconds per run at most, a guard ({_FULL['train_time_s']:.0f})",
+    )
     parser.add_argument("--eval-episodes", type=int, help="greedy evaluation episodes per seed")
     parser.add_argument(
         "--guide-rate",

@@ -63,3 +63,11 @@ def test_an_unknown_state_map_or_a_forest_without_teacher_episodes_is_refused(sh
         )
     with pytest.raises(ValueError, match="a record callback is needed"):
         build_representation("cva", shoot_models, width_px=640, seed=0, learner=_FOREST)
+
+
+def test_a_job_run_again_gives_the_same_figures(shoot_models):
+    job = _job(shoot_models, 0.5, _FOREST)
+    first, again = run_job(job), run_job(job)
+    for key in ("train_episodes", "lessons", "train_steps", "greedy", "eps", "chosen_episodes"):
+        assert first[key] == again[key], key
+    assert [c["success"] for c in first["curve"]] == [c["success"] for c in again["curve"]]
