@@ -5,9 +5,10 @@ and the event that ends a held action) and a continuous vector ``z`` (the input 
 tile-coded learner), with a visibility code per object. Encoders:
 
 - :class:`CvaEncoder`: the paper's. z is the canonical state mu(t) of each object from its
-  CVA estimator (unit variance by construction); key is the state index of the robot's
-  :class:`~cvarl.shared.policy.StatePipeline` (3 bins per element in the paper), so a
-  tabular Q-table learned on it deploys unchanged in a model bundle.
+  CVA estimator (unit variance by construction), or mu(t+1) with the current frame in it;
+  key is the state index of the robot's :class:`~cvarl.shared.policy.StatePipeline` (3
+  bins per element in the paper), so a tabular Q-table learned on it deploys unchanged in
+  a model bundle.
 - :class:`RawEncoder`: the last ``window`` observations, each feature normalised by its
   own mean and deviation; key quantizes every normalised feature into 3 bins
   (< -1, [-1, 1), >= 1). window = 1 is "current observation", the paper's baseline.
@@ -124,6 +125,12 @@ class CvaEncoder:
             the key is the 3-bin quantization of those states (with visibility codes), so a
             held action ends when they change, not when a state the learner ignores does;
             without it, the key is the pipeline's state index (a bundle's Q-table row).
+        current_frame: z is :meth:`~cvarl.shared.policy.ObjectState.mu_next`, the state
+            with the current frame in it, instead of the paper's mu(t), which sees the
+            frames up to t-1 only; needs ``leading`` (a bundle's state index is mu(t)'s).
+
+    Raises:
+        ValueError: If ``current_frame`` is set without ``leading``.
     """
 
     def __init__(
@@ -132,7 +139,14 @@ class CvaEncoder:
         *,
         width_px: int,
         leading: Sequence[int] | None = None,
+        current_frame: bool = False,
     ) -> None:
+        if current_frame and leading is None:
+            raise ValueError(
+                "CvaEncoder: current_frame needs leading; without it the key is the "
+                "bundle's state index, which is built from the paper's mu(t)"
+            )
+        self.current_frame = current_frame
         self.pipeline = StatePipeline(estimators)
         self.estimators = tuple(estimators)
         self.names = tuple(est.object for est in estimators)
@@ -152,25 +166,30 @@ class CvaEncoder:
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
         """Return the pipeline's state index and the objects' canonical states."""
-        values = self.pipeline.values(ys)
+        values = None if self.current_frame else self.pipeline.values(ys)
         visibility = []
         start = 0
-        for name, obj, value, dim in zip(
-            self.names, self.pipeline.objects, values, self.dims, strict=True
+        for i, (name, obj, dim) in enumerate(
+            zip(self.names, self.pipeline.objects, self.dims, strict=True)
         ):
             code = self._lost.code(name, ys[name])
-            if code == VISIBLE and value == obj.warming_up:
-                code = WARMING_UP
-            elif code == VISIBLE:
-                self._z[start : start + dim] = obj.last_mu[:dim]  # computed by values()
+            if code == VISIBLE:
+                if values is None:
+                    mu = obj.mu_next(ys[name])
+                else:  # computed by values()
+                    mu = None if values[i] == obj.warming_up else obj.last_mu
+                if mu is None:
+                    code = WARMING_UP
+                else:
+                    self._z[start : start + dim] = mu[:dim]
             visibility.append(code)
             start += dim
-        if not self.keys_are_states:
+        if self.keys_are_states and values is not None:
+            key = self.pipeline.encode_state(values)
+        else:
             key = _three_bin_key(self._z)
             for code in visibility:
                 key = key * 8 + code
-        else:
-            key = self.pipeline.encode_state(values)
         return Observation(key, self._z, tuple(visibility))
 
     def push(self, action: int, ys: Features) -> None:

@@ -17,6 +17,10 @@ l pairs of history, or a pair in the window where the object was not visible). T
 of several objects is the mixed-radix index over objects in layout order,
 ``sum_j value_j * prod_{i<j} card_i``.
 
+:meth:`ObjectState.mu_next` is the same map with the current frame in the past vector:
+mu(t+1) with u(t), not chosen yet, at the data's mean input (offboard learners use it; a
+bundle's state index stays the paper's mu(t)).
+
 Timing of one step t::
 
     s = policy.state(ys)          # ys: this frame's features y(t); uses pairs t-1..t-l
@@ -118,13 +122,46 @@ class ObjectState:
         if self._count < self.l:
             self._mu[:] = np.nan
             return self._mu
+        self._fill_past(0)
+        return self._project()
+
+    def mu_next(self, y_now: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        """Return mu(t+1) from the current frame y(t), with u(t) at the data's mean.
+
+        :meth:`mu` is the paper's mu(t), which sees the frames up to t-1 only. A controller
+        choosing u(t) already has y(t): this state puts it in the past vector, and the one
+        term that needs u(t), not chosen yet, gets the mean input. It is the state the
+        object will be in once u(t) is applied, less that input's own contribution.
+
+        Args:
+            y_now: The current frame's features, shape (q,).
+
+        Returns:
+            Shape (n,), in the buffer :meth:`mu` uses; ``None`` if y_now or one of the
+            last l-1 frames is not visible, or fewer than l-1 pairs are held.
+        """
+        m, q, l = self.m, self.q, self.l
+        if self._count < l - 1 or np.isnan(y_now).any():
+            return None
+        for k in range(1, l):
+            if not self._visible[(self._head - k) % l]:
+                return None
+        self._p[:m] = self._p_mean[:m]
+        self._p[l * m : l * m + q] = y_now
+        self._fill_past(1)
+        return self._project()
+
+    def _fill_past(self, first: int) -> None:
+        """Put the newest l - first held pairs at past positions first .. l-1, newest first."""
         m, q, l = self.m, self.q, self.l
         p = self._p
-        for k in range(l):
-            slot = (self._head - 1 - k) % l
+        for k in range(first, l):
+            slot = (self._head - 1 - k + first) % l
             p[k * m : (k + 1) * m] = self._u[slot]
             p[l * m + k * q : l * m + (k + 1) * q] = self._y[slot]
-        np.subtract(p, self._p_mean, out=self._centred)
+
+    def _project(self) -> NDArray[np.float64]:
+        np.subtract(self._p, self._p_mean, out=self._centred)
         np.dot(self._U_n, self._centred, out=self._mu)
         return self._mu
 

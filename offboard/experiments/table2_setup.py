@@ -2,14 +2,14 @@
 
 Representations (rows of Table 2), each with the learner it runs:
 
-| row            | state                                       | learner              |
-|----------------|---------------------------------------------|----------------------|
-| `cva_paper`    | CVA mu(t), the paper's (l, n), 3 bins       | tabular Q, alone     |
-| `cva`          | CVA mu(t), AIC's n at l <= 2, leading states | leaf Q(lambda), guided |
-| `current`      | current observation, normalised             | leaf Q(lambda), guided |
-| `current_3bin` | current observation, 3 bins (paper's baseline) | tabular Q, alone  |
-| `window`       | last l raw observations, normalised         | leaf Q(lambda), guided |
-| `oracle`       | true ball, velocity and target, robot frame | leaf Q(lambda), guided |
+| row            | state                                            | learner                |
+|----------------|--------------------------------------------------|------------------------|
+| `cva_paper`    | CVA mu(t), the paper's (l, n), 3 bins            | tabular Q, alone       |
+| `cva`          | CVA mu(t+1), current frame in, AIC's n, l <= 2   | leaf Q(lambda), guided |
+| `current`      | current observation, normalised                  | leaf Q(lambda), guided |
+| `current_3bin` | current observation, 3 bins (paper's baseline)   | tabular Q, alone       |
+| `window`       | last l raw observations, normalised              | leaf Q(lambda), guided |
+| `oracle`       | true ball, velocity and target, robot frame      | leaf Q(lambda), guided |
 
 "tabular Q" is the paper's eq. 8; "leaf Q(lambda)" is Watkins's Q(lambda) over an
 adaptive segmentation of the row's z, one feature per tree of a forest fitted to the
@@ -26,12 +26,18 @@ from its label at every training decision by a large-margin loss
 :mod:`~cvarl.offboard.experiments.table2`. What differs between rows is named in the
 table.
 
-The ``cva`` row caps the lag at 2 frames (67 ms, the paper's ball lag) and lets AIC choose
-n: every frame in which an object was not visible puts it in "warming up" for l frames,
-and the ball leaves the image often (it passes under the camera at every kick), so AIC's
-longer lags (4 to 6 here) cost more than they predict. The forest (or tile coder) sees
-the leading canonical states only (ball 4, goal 2, robot 3): the paper notes the first few
-carry the prediction, and every extra dimension thins the tiles.
+The ``cva`` row's state holds the current frame, as the current observation's row does
+(:meth:`~cvarl.shared.policy.ObjectState.mu_next`: mu(t+1) with u(t) at its mean), where
+the paper's mu(t) ends at the frame before: shooting on 5 seeds scored 78.0% with it and
+71.7% without (4 of 5 seeds higher; docs/results/table2_forest.md). The row caps the lag
+at 2 frames (67 ms, the paper's ball lag) and lets AIC choose n: every frame in which an
+object was not visible puts it in "warming up" for l frames, and the ball leaves the image
+often (it passes under the camera at every kick), so AIC's longer lags (4 to 6 here) cost
+more than they predict (with the forest, l <= 4 shot 56.0% against 76.3% on one seed).
+The forest (or tile coder) sees the leading canonical states only (ball 4, goal 2, robot
+3): the paper notes the first few carry the prediction, and every extra dimension thins
+the tiles (with the forest, the goal's 6 or 14 states shot 62.7% and 68.7% against 76.3%
+on one seed).
 """
 
 from __future__ import annotations
@@ -196,6 +202,7 @@ def build_representation(
             [models.aic[o] for o in objects],
             width_px=width_px,
             leading=[_LEADING[o] for o in objects],
+            current_frame=True,
         )
     elif rep in ("current", "current_3bin"):
         encoder = RawEncoder(objects, models.mean, models.std, width_px=width_px, window=1)

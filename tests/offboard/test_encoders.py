@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cvarl.offboard.encoders import NEVER_SEEN, VISIBLE, CvaEncoder, RawEncoder
+from cvarl.offboard.encoders import NEVER_SEEN, VISIBLE, WARMING_UP, CvaEncoder, RawEncoder
 from cvarl.offboard.experiments.table2_setup import identify_task
+from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.policy import StatePipeline
 
 
 @pytest.fixture(scope="module")
@@ -36,3 +38,30 @@ def test_reset_forgets_the_last_episodes_states(shoot_models):
         obs = encoder.observe(unseen, {})
         assert obs.visibility == (NEVER_SEEN, NEVER_SEEN)
         np.testing.assert_array_equal(obs.z, 0.0)
+
+
+def test_the_current_frame_state_is_mu_next_one_frame_sooner(shoot_models):
+    estimators = [shoot_models.aic[o] for o in shoot_models.objects]
+    with pytest.raises(ValueError, match="current_frame needs leading"):
+        CvaEncoder(estimators, width_px=640, current_frame=True)
+    encoder = CvaEncoder(estimators, width_px=640, leading=[4, 2], current_frame=True)
+    paper = CvaEncoder(estimators, width_px=640, leading=[4, 2])
+    reference = StatePipeline(estimators)
+    rng = np.random.default_rng(3)
+    lag = max(est.l for est in estimators)
+    for t in range(lag + 2):
+        ys = {
+            name: shoot_models.mean[name] + rng.normal(size=shoot_models.mean[name].size)
+            for name in shoot_models.objects
+        }
+        obs = encoder.observe(ys, {})
+        expected = [obj.mu_next(ys[obj.est.object]) for obj in reference.objects]
+        codes = tuple(VISIBLE if mu is not None else WARMING_UP for mu in expected)
+        assert obs.visibility == codes
+        if t >= lag - 1:  # one frame before the paper's mu(t) is defined
+            assert codes == (VISIBLE, VISIBLE)
+            np.testing.assert_allclose(obs.z, np.concatenate([expected[0][:4], expected[1][:2]]))
+        assert paper.observe(ys, {}).visibility[0] == (VISIBLE if t >= lag else WARMING_UP)
+        for each in (encoder, paper):
+            each.push(1, ys)
+        reference.push(ACTION_TABLE[1], ys)

@@ -33,6 +33,39 @@ def test_mu_matches_past_vector_order_step_by_step(l, n):
         obj.push(u[t], y[t])
 
 
+@pytest.mark.parametrize("l,n", [(1, 1), (2, 2), (3, 4)])
+def test_mu_next_is_mu_one_step_on_with_the_mean_input(l, n):
+    est = random_estimator("goal", l=l, n=n, seed=l * 10 + n + 1)
+    rng = np.random.default_rng(2)
+    T = 30
+    u = rng.integers(-1, 2, size=(T, 2)).astype(float)
+    y = rng.normal(size=(T, est.q)) * 50
+    obj = ObjectState(est)
+    for t in range(T):
+        mu = obj.mu_next(y[t])
+        if t < l - 1:
+            assert mu is None
+        else:
+            at_mean = u.copy()
+            at_mean[t] = est.p_mean[:2]
+            expected = reference_mu(est, at_mean, y, t + 1)
+            np.testing.assert_allclose(mu, expected, rtol=1e-12, atol=1e-12)
+        obj.push(u[t], y[t])
+
+
+def test_mu_next_needs_the_current_frame_and_the_last_l_minus_1():
+    est = random_estimator("ball", l=3, n=2, seed=5)
+    obj = ObjectState(est)
+    seen, unseen = np.array([300.0, 200.0]), np.full(2, np.nan)
+    for y in (unseen, seen, seen):  # t-3 .. t-1: only t-3 was not visible
+        obj.push([1.0, 0.0], y)
+    assert obj.discrete(seen) == obj.warming_up  # mu(t) still has t-3 in its window
+    assert obj.mu_next(seen) is not None
+    assert obj.mu_next(unseen) is None
+    obj.push([1.0, 0.0], unseen)  # now t-1 was not visible
+    assert obj.mu_next(seen) is None
+
+
 def test_order_is_inputs_first_newest_first():
     # U_n picks single coordinates of p: row k selects p[k].
     est = Estimator(
