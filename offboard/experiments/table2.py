@@ -112,20 +112,30 @@ _FAITHFUL_ROWS = ("cva_paper", "current_3bin")
 _GUIDE_RATE = 0.3
 #: Backward replays of each lesson (see table2_work.Job).
 _DEMO_SWEEPS = 3
+#: Polyak averaging of the rows other than the faithful ones (see table2_work.Job): the
+#: greedy policy is that of an average over about the last 100 training episodes' weights.
+#: Their greedy policy swings between checkpoints (shooting on CVA: 0.77 to 0.40 of the
+#: validation starts between the last two); with the average, shooting on CVA scored 80.5%
+#: against 79.3% (4 seeds), and with actions held at most 3 steps 85.8% against 82.0%
+#: (every seed higher; docs/results/table2_current_frame.md).
+_AVERAGE_RATE = 0.01
 #: Settings that differ by task, chosen on validation starts (docs/results/table2_learner.md):
 #: action holding's cap in control steps (every row; see episodes.HoldConfig), the share of
 #: training episodes that are lessons and persistent advantage learning's k (the rows other
 #: than the faithful ones). A shooter must steer finely: a held action turns the robot by
 #: up to 57 degrees in 15 steps, and the hand-coded controller itself, held like the
 #: learner, shot 58-66% at a cap of 15 and 80-88% at 5 (on the first shooting task; on
-#: today's rolling ball, 95% at 5). Passing did better at 15, without lessons or the
-#: action gap. The imitation margin (DQfD's large-margin loss on the teacher's label at
-#: every guided decision): with tiles, 0.1 was the best of 0.03, 0.1 and 0.3 on both tasks;
-#: with the forest, shooting on CVA states gained at 1.0 on 4 of 4 seeds (74.8% mean against
-#: 64.6% at 0.1; 3.0: 71.7% on 2 of them) and passing did not (83.2% against 84.9%, 2 seeds;
+#: today's rolling ball, 95% at 5). With the forest, shooting on CVA states at a cap of 3
+#: scored 82.0% against 79.3% at 5 and 79.4% at 2; with Polyak averaging too, 85.8%
+#: against 80.5% at 5, every one of 4 seeds higher (docs/results/table2_current_frame.md).
+#: Passing did better at 15, without lessons or the action gap. The imitation margin
+#: (DQfD's large-margin loss on the teacher's label at every guided decision): with tiles,
+#: 0.1 was the best of 0.03, 0.1 and 0.3 on both tasks; with the forest, shooting on CVA
+#: states gained at 1.0 on 4 of 4 seeds (74.8% mean against 64.6% at 0.1; 3.0: 71.7% on 2
+#: of them) and passing did not (83.2% against 84.9%, 2 seeds;
 #: docs/results/table2_forest.md).
 _PER_TASK = {
-    "shoot": {"hold_cap_steps": 5, "demo_rate": 0.2, "action_gap": 0.5, "imitation_margin": 1.0},
+    "shoot": {"hold_cap_steps": 3, "demo_rate": 0.2, "action_gap": 0.5, "imitation_margin": 1.0},
     "pass": {"hold_cap_steps": 15, "demo_rate": 0.0, "action_gap": 0.0, "imitation_margin": 0.1},
 }
 #: The command-line option of each per-task setting: its type and its help.
@@ -199,6 +209,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--demo-sweeps", type=int, help=f"backward replays of each lesson ({_DEMO_SWEEPS})"
     )
     parser.add_argument(
+        "--average-rate",
+        type=float,
+        help=f"Polyak averaging's share per training episode, rows other than "
+        f"{', '.join(_FAITHFUL_ROWS)} ({_AVERAGE_RATE}; 0: the last weights)",
+    )
+    parser.add_argument(
         "--state-map",
         choices=STATE_MAPS,
         help=f"features of the rows other than {', '.join(_FAITHFUL_ROWS)}: the leaves of a "
@@ -243,6 +259,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             "guide_rate": _GUIDE_RATE if args.guide_rate is None else args.guide_rate,
             "keep_best": True,
             "demo_sweeps": _DEMO_SWEEPS if args.demo_sweeps is None else args.demo_sweeps,
+            "average_rate": _AVERAGE_RATE if args.average_rate is None else args.average_rate,
             "l_max": CVA_L_MAX,
         }
     )
@@ -295,6 +312,7 @@ def _jobs(task: str, models: TaskModels, settings: dict[str, Any]) -> list[Job]:
                     },
                     hold_cap_steps=per_task["hold_cap_steps"],
                     guide_rate=0.0 if faithful else settings["guide_rate"],
+                    average_rate=0.0 if faithful else settings["average_rate"],
                     demo_rate=0.0 if faithful else per_task["demo_rate"],
                     **{key: settings[key] for key in _JOB_SETTINGS},
                 )

@@ -21,6 +21,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 import cvarl.sim  # noqa: F401  (registers the envs)
@@ -99,6 +100,10 @@ class Job:
         demo_sweeps: Backward replays of each lesson: one backward sweep carries the
             reward from the last decision to the first, where one-step updates in time
             order carry it back one decision per episode.
+        average_rate: Polyak averaging (Polyak & Juditsky 1992): the checkpoints and the
+            evaluation use an exponential average of the Q-weights, moved towards the
+            weights by this share after every training episode, instead of the weights
+            themselves; 0: the weights themselves.
     """
 
     task: str
@@ -122,6 +127,7 @@ class Job:
     keep_best: bool = False
     demo_rate: float = 0.0
     demo_sweeps: int = 0
+    average_rate: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -192,10 +198,15 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     # comes first; the last one is always taken when training ends.
     marks = [k / job.curve_points for k in range(1, job.curve_points + 1)]
 
-    def evaluate(seeds: range, epsilon: float) -> list[bool]:
+    # A learner of its own plays the policy under evaluation: its ties draw from their own
+    # random stream, so evaluating never changes what training draws next.
+    judge = SparseQ(config, np.random.default_rng([job.seed, 2]))
+
+    def evaluate(seeds: range, epsilon: float, weights: NDArray[np.float64]) -> list[bool]:
+        judge.W = weights
         return [
             run_episode(
-                env, job.task, encoder, features, agent, seed=s, epsilon=epsilon, hold=hold
+                env, job.task, encoder, features, judge, seed=s, epsilon=epsilon, hold=hold
             ).success
             for s in seeds
         ]
@@ -204,7 +215,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 
     def checkpoint() -> None:
         seeds = range(_CURVE_SEED_BASE, _CURVE_SEED_BASE + job.curve_episodes)
-        success = float(np.mean(evaluate(seeds, 0.0)))
+        weights = greedy_weights()
+        success = float(np.mean(evaluate(seeds, 0.0, weights)))
         curve.append(
             {
                 "episodes": episodes,
@@ -214,9 +226,13 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             }
         )
         if job.keep_best and success >= best["success"]:
-            best.update(success=success, episodes=episodes, W=agent.W.copy())
+            best.update(success=success, episodes=episodes, W=weights.copy())
 
     best: dict[str, Any] = {"success": -1.0, "episodes": 0, "W": None}
+    average = agent.W.copy() if job.average_rate > 0 else None
+
+    def greedy_weights() -> NDArray[np.float64]:
+        return agent.W if average is None else average
 
     steps = lessons = 0
     episodes = recorded
@@ -245,6 +261,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             lessons += 1
         else:
             curriculum.record(outcome.success)
+        if average is not None:
+            average += job.average_rate * (agent.W - average)
         steps += outcome.steps
         episodes += 1
         progress = max(
@@ -254,10 +272,9 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             checkpoint()
     train_s = time.perf_counter() - started
     checkpoint()
-    if job.keep_best:
-        agent.W = best["W"]
-    greedy = evaluate(_eval_starts(job, job.eval_episodes), 0.0)
-    noisy = evaluate(_eval_starts(job, job.eps_episodes), 0.05)
+    agent.W = best["W"] if job.keep_best else greedy_weights()
+    greedy = evaluate(_eval_starts(job, job.eval_episodes), 0.0, agent.W)
+    noisy = evaluate(_eval_starts(job, job.eps_episodes), 0.05, agent.W)
     copied = (
         _score_copy(job, env, encoder, features, n_features=config.n_features, hold=hold)
         if job.distill_rounds

@@ -1,3 +1,5 @@
+import dataclasses
+
 import pytest
 
 from cvarl.offboard.experiments.table2_setup import build_representation, identify_task
@@ -71,3 +73,16 @@ def test_a_job_run_again_gives_the_same_figures(shoot_models):
     for key in ("train_episodes", "lessons", "train_steps", "greedy", "eps", "chosen_episodes"):
         assert first[key] == again[key], key
     assert [c["success"] for c in first["curve"]] == [c["success"] for c in again["curve"]]
+
+
+def test_averaging_changes_what_is_evaluated_not_what_is_learned(shoot_models):
+    job = dataclasses.replace(_job(shoot_models, 0.0), train_episodes=12, curve_points=3)
+    plain = run_job(job)
+    averaged = run_job(dataclasses.replace(job, average_rate=1e-9))
+    # Two checkpoints fall inside training; evaluating them draws nothing from training's
+    # random streams, so the learner takes the same steps whatever it evaluates.
+    assert [c["episodes"] for c in averaged["curve"]] == [4, 8, 12]
+    assert averaged["train_steps"] == plain["train_steps"]
+    same = run_job(dataclasses.replace(job, average_rate=1.0))  # the average is the weights
+    assert same["greedy"] == plain["greedy"]
+    assert [c["success"] for c in same["curve"]] == [c["success"] for c in plain["curve"]]
