@@ -16,15 +16,20 @@ def reference_mu(est, u, y, t):
     return est.U_n @ (p - est.p_mean)
 
 
+def random_record(l, n, seed, steps=30):
+    """A random goal estimator and a record of held-action inputs and pixel outputs."""
+    est = random_estimator("goal", l=l, n=n, seed=l * 10 + n + seed)
+    rng = np.random.default_rng(seed)
+    u = rng.integers(-1, 2, size=(steps, 2)).astype(float)
+    y = rng.normal(size=(steps, est.q)) * 50
+    return est, u, y
+
+
 @pytest.mark.parametrize("l,n", [(1, 1), (2, 2), (3, 4)])
 def test_mu_matches_past_vector_order_step_by_step(l, n):
-    est = random_estimator("goal", l=l, n=n, seed=l * 10 + n)
-    rng = np.random.default_rng(1)
-    T = 30
-    u = rng.integers(-1, 2, size=(T, 2)).astype(float)
-    y = rng.normal(size=(T, est.q)) * 50
+    est, u, y = random_record(l, n, seed=1)
     obj = ObjectState(est)
-    for t in range(T):
+    for t in range(len(u)):
         mu = obj.mu()
         if t < l:
             assert np.isnan(mu).all()
@@ -35,13 +40,9 @@ def test_mu_matches_past_vector_order_step_by_step(l, n):
 
 @pytest.mark.parametrize("l,n", [(1, 1), (2, 2), (3, 4)])
 def test_mu_next_is_mu_one_step_on_with_the_mean_input(l, n):
-    est = random_estimator("goal", l=l, n=n, seed=l * 10 + n + 1)
-    rng = np.random.default_rng(2)
-    T = 30
-    u = rng.integers(-1, 2, size=(T, 2)).astype(float)
-    y = rng.normal(size=(T, est.q)) * 50
+    est, u, y = random_record(l, n, seed=2)
     obj = ObjectState(est)
-    for t in range(T):
+    for t in range(len(u)):
         mu = obj.mu_next(y[t])
         if t < l - 1:
             assert mu is None
