@@ -14,8 +14,9 @@ only shapes the cells: what to do in each is learned.
 The forest's input is z with the coordinates of objects that are not visible (or warming
 up) zeroed, followed by each object's visibility code one-hot, so "lost to the left" and
 "warming up" get their own branches. Leaves are found by walking every tree at once over
-flat node arrays, one vectorised step per level; scikit-learn's ``predict`` took about 3 ms
-a call in the probes (50 trees), too slow for a step of the control loop.
+flat node arrays, one vectorised step per level: about 70 us a step for 30 trees of up to
+41 levels (13,768 leaves), where scikit-learn's ``predict`` took about 3 ms a call in the
+probes (50 trees), too slow for a step of the control loop.
 """
 
 from __future__ import annotations
@@ -104,6 +105,7 @@ class ForestFeatures:
         self._feature = np.concatenate([np.maximum(t.feature, 0) for t in trees])
         self._threshold = np.concatenate([t.threshold for t in trees])
         is_leaf = np.concatenate([t.children_left < 0 for t in trees])
+        self._is_leaf = is_leaf
         self._leaf_index = np.full(is_leaf.size, -1, dtype=np.intp)
         self._leaf_index[is_leaf] = np.arange(int(is_leaf.sum()))
         self._roots = first
@@ -157,9 +159,13 @@ class ForestFeatures:
         x = self._x
         x[:] = vector
         node = self._roots
+        # The deepest tree sets the bound, but one input's deepest path is about half as
+        # deep (20 of 41 levels, measured): stop once every tree has reached its leaf.
         for _ in range(self.depth):
             go_left = x[self._feature[node]] <= self._threshold[node]
             node = np.where(go_left, self._left[node], self._right[node])
+            if self._is_leaf[node].all():
+                break
         return self._leaf_index[node]
 
 
