@@ -29,7 +29,7 @@ table.
 The ``cva`` row's state holds the current frame, as the current observation's row does
 (:meth:`~cvarl.shared.policy.ObjectState.mu_next`: mu(t+1) with u(t) at its mean), where
 the paper's mu(t) ends at the frame before: shooting on 5 seeds scored 78.0% with it and
-71.7% without (4 of 5 seeds higher; docs/results/table2_forest.md). The row caps the lag
+71.7% without (4 of 5 seeds higher; docs/results/table2_current_frame.md). The row caps the lag
 at 2 frames (67 ms, the paper's ball lag) and lets AIC choose n: every frame in which an
 object was not visible puts it in "warming up" for l frames, and the ball leaves the image
 often (it passes under the camera at every kick), so AIC's longer lags (4 to 6 here) cost
