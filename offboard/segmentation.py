@@ -13,7 +13,10 @@ only shapes the cells: what to do in each is learned.
 
 The forest's input is z with the coordinates of objects that are not visible (or warming
 up) zeroed, followed by each object's visibility code one-hot, so "lost to the left" and
-"warming up" get their own branches. Leaves are found by walking every tree at once over
+"warming up" get their own branches. One object's z can also enter along fixed random
+unit directions (``ForestInput(..., oblique=i, directions=k)``), so that the trees can
+split it obliquely, not only along its axes: a split on one axis of z cuts a quantity
+that one identification puts on that axis and another spreads over two. Leaves are found by walking every tree at once over
 flat node arrays, one vectorised step per level: about 70 us a step for 30 trees of up to
 41 levels (13,768 leaves), where scikit-learn's ``predict`` took about 3 ms a call in the
 probes (50 trees), too slow for a step of the control loop.
@@ -43,16 +46,40 @@ class ForestInput:
 
     Args:
         dims: Dimension of z per object.
+        oblique: Index of the object whose z also enters along random directions.
+        directions: How many directions (0: none).
+        seed: Seeds the directions.
+
+    Raises:
+        ValueError: If ``directions`` > 0 without a valid ``oblique`` index.
     """
 
-    def __init__(self, dims: Sequence[int]) -> None:
+    def __init__(
+        self,
+        dims: Sequence[int],
+        *,
+        oblique: int | None = None,
+        directions: int = 0,
+        seed: int = 0,
+    ) -> None:
         self.dims = tuple(dims)
         self._starts = np.concatenate([[0], np.cumsum(self.dims)]).astype(int).tolist()
-        self.n_active = sum(self.dims) + VISIBILITY_CODES * len(self.dims)
+        self._n_plain = sum(self.dims) + VISIBILITY_CODES * len(self.dims)
+        self._directions: NDArray[np.float64] | None = None
+        if directions > 0:
+            if oblique is None or not 0 <= oblique < len(self.dims):
+                raise ValueError(
+                    f"oblique: expected an object index in 0..{len(self.dims) - 1} with "
+                    f"directions > 0, got {oblique!r}"
+                )
+            vectors = np.random.default_rng(seed).normal(size=(directions, self.dims[oblique]))
+            self._directions = vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
+            self._oblique = slice(self._starts[oblique], self._starts[oblique + 1])
+        self.n_active = self._n_plain + directions
         self._out = np.zeros(self.n_active)
 
     def active(self, obs: Observation) -> NDArray[np.float64]:
-        """Return z (zeroed where an object is not visible), then one-hot visibility.
+        """Return z (zeroed where an object is not visible), one-hot visibility, directions.
 
         The vector is reused from call to call: copy it to keep it.
         """
@@ -64,6 +91,8 @@ class ForestInput:
             if code != VISIBLE:
                 out[self._starts[i] : self._starts[i + 1]] = 0.0
             out[n_z + VISIBILITY_CODES * i + code] = 1.0
+        if self._directions is not None:
+            out[self._n_plain :] = self._directions @ out[self._oblique]
         return out
 
 

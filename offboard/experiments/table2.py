@@ -155,7 +155,10 @@ _PER_TASK_OPTIONS = {
 #: Learner settings of the rows other than the faithful ones. Their features are the leaves
 #: of a forest fitted to the teacher's actions (cvarl.offboard.segmentation): 30 trees,
 #: leaves of at least 5 recorded steps, fitted to the teacher episodes of the run settings
-#: (docs/results/table2_forest.md has the probes). ``--state-map tiles`` gives the tile
+#: (docs/results/table2_forest.md has the probes); the ball's z also enters along 16 random
+#: directions, for oblique splits (shooting on CVA states over identification seeds 0, 10
+#: and 20: 86.4, 83.9 and 81.6% with them, 86.3, 73.7 and 76.9% without; seeds 0-3,
+#: docs/results/table2_plateau.md). ``--state-map tiles`` gives the tile
 #: coding of the earlier runs instead: coarse tiles (2 deviations of z, 12 tilings), as in
 #: 40 s a learner sees about 1,300 episodes and at width 1 it was still learning to reach
 #: the default starts (docs/results/table2_tiles.md).
@@ -167,6 +170,7 @@ _LEARNER = {
     "state_map": "forest",
     "forest_trees": 30,
     "forest_min_leaf": 5,
+    "forest_directions": 16,
     "tile_width": 2.0,
     "n_tilings": 12,
 }

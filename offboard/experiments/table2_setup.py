@@ -176,8 +176,9 @@ def build_representation(
             ``action_gap``, ``imitation_margin``), plus ``state_map`` (one of
             :data:`STATE_MAPS`), for tiles ``tile_width`` (one width or several),
             ``n_tilings`` and ``per_object_tilings`` (each object's own tilings besides
-            the joint ones), for the forest ``forest_trees``, ``forest_min_leaf`` and
-            ``forest_episodes`` (teacher episodes it is fitted to).
+            the joint ones), for the forest ``forest_trees``, ``forest_min_leaf``,
+            ``forest_episodes`` (teacher episodes it is fitted to) and
+            ``forest_directions`` (random directions the ball's z also enters along).
         record: With the forest: runs ``forest_episodes`` teacher-driven episodes on the
             encoder and returns every step's forest input and teacher action.
 
@@ -191,7 +192,10 @@ def build_representation(
     width = fields.pop("tile_width")
     n_tilings = fields.pop("n_tilings")
     per_object = fields.pop("per_object_tilings", False)
-    forest = {key: fields.pop(f"forest_{key}", None) for key in ("trees", "min_leaf", "episodes")}
+    forest = {
+        key: fields.pop(f"forest_{key}", None)
+        for key in ("trees", "min_leaf", "episodes", "directions")
+    }
     if state_map not in STATE_MAPS:
         raise ValueError(f"state_map {state_map!r}: expected one of {STATE_MAPS}")
     encoder: Encoder
@@ -225,7 +229,12 @@ def build_representation(
     if state_map == "forest":
         if record is None:
             raise ValueError("state_map 'forest': a record callback is needed to fit the forest")
-        inputs = ForestInput(encoder.dims)
+        inputs = ForestInput(
+            encoder.dims,
+            oblique=objects.index("ball"),
+            directions=forest["directions"] or 0,
+            seed=seed,
+        )
         features = ForestFeatures.fit(
             inputs,
             record(encoder, inputs, forest["episodes"]),
