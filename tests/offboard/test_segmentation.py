@@ -79,3 +79,52 @@ def test_fit_needs_recorded_steps() -> None:
         )
     with pytest.raises(RuntimeError, match="follow the teacher"):
         TeacherLabels().act(np.zeros(3))
+
+
+def test_oblique_directions_project_one_objects_z_on_unit_vectors() -> None:
+    inputs = ForestInput((2, 1), oblique=0, directions=3, seed=0)
+    plain = 2 + 1 + 12
+    assert inputs.n_active == plain + 3
+    e0 = inputs.active(_obs([1.0, 0.0, 5.0], (VISIBLE, VISIBLE)))[plain:].copy()
+    e1 = inputs.active(_obs([0.0, 1.0, 5.0], (VISIBLE, VISIBLE)))[plain:].copy()
+    np.testing.assert_allclose(np.hypot(e0, e1), 1.0)  # each direction is a unit vector
+    vector = inputs.active(_obs([0.5, -2.0, 5.0], (VISIBLE, VISIBLE)))
+    np.testing.assert_allclose(vector[plain:], 0.5 * e0 - 2.0 * e1)
+    np.testing.assert_array_equal(vector[:3], [0.5, -2.0, 5.0])  # the rest is unchanged
+    unseen = inputs.active(_obs([0.5, -2.0, 5.0], (LOST_LEFT, VISIBLE)))
+    np.testing.assert_array_equal(unseen[plain:], 0.0)  # a zeroed z projects to zero
+
+
+def test_oblique_directions_need_an_object() -> None:
+    with pytest.raises(ValueError, match="oblique: expected an object index"):
+        ForestInput((2,), directions=4)
+    with pytest.raises(ValueError, match="oblique: expected an object index"):
+        ForestInput((2,), oblique=1, directions=4)
+
+
+def _diagonal_copy_agreement(directions: int, seed: int) -> float:
+    """Agreement of a small forest's vote copy with a teacher whose boundary is z1 = z0."""
+    rng = np.random.default_rng(seed)
+    inputs = ForestInput((2,), oblique=0, directions=directions, seed=seed)
+    labels = TeacherLabels()
+    for z in rng.uniform(-2.0, 2.0, size=(150, 2)):
+        labels.vote(inputs.active(_obs(z.tolist(), (VISIBLE,))), int(z[1] > z[0]))
+    features = ForestFeatures.fit(inputs, labels, n_trees=5, min_samples_leaf=5, seed=seed)
+    copy = VoteCopy(features.size, 2, np.random.default_rng(0))
+    for x, label in zip(labels.vectors, labels.labels, strict=True):
+        copy.vote(features.active(_obs(x[:2].tolist(), (VISIBLE,))), label)
+    test = rng.uniform(-2.0, 2.0, size=(1000, 2))
+    return float(
+        np.mean(
+            [
+                copy.act(features.active(_obs(z.tolist(), (VISIBLE,)))) == int(z[1] > z[0])
+                for z in test
+            ]
+        )
+    )
+
+
+def test_oblique_directions_cut_a_diagonal_boundary_better_than_axes() -> None:
+    axes = np.mean([_diagonal_copy_agreement(0, seed) for seed in range(5)])
+    oblique = np.mean([_diagonal_copy_agreement(16, seed) for seed in range(5)])
+    assert oblique > axes + 0.02, (axes, oblique)
