@@ -16,10 +16,12 @@ up) zeroed, followed by each object's visibility code one-hot, so "lost to the l
 "warming up" get their own branches. One object's z can also enter along fixed random
 unit directions (``ForestInput(..., oblique=i, directions=k)``), so that the trees can
 split it obliquely, not only along its axes: a split on one axis of z cuts a quantity
-that one identification puts on that axis and another spreads over two. Leaves are found by walking every tree at once over
-flat node arrays, one vectorised step per level: about 70 us a step for 30 trees of up to
-41 levels (13,768 leaves), where scikit-learn's ``predict`` took about 3 ms a call in the
-probes (50 trees), too slow for a step of the control loop.
+that one identification puts on that axis and another spreads over two.
+
+Leaves are found by walking every tree at once over flat node arrays, one vectorised
+step per level: about 70 us a step for 30 trees of up to 41 levels (13,768 leaves),
+where scikit-learn's ``predict`` took about 3 ms a call in the probes (50 trees), too
+slow for a step of the control loop.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ class ForestInput:
         seed: Seeds the directions.
 
     Raises:
-        ValueError: If ``directions`` > 0 without a valid ``oblique`` index.
+        ValueError: If ``directions`` < 0, or > 0 without a valid ``oblique`` index.
     """
 
     def __init__(
@@ -66,6 +68,8 @@ class ForestInput:
         self._starts = np.concatenate([[0], np.cumsum(self.dims)]).astype(int).tolist()
         self._n_plain = sum(self.dims) + VISIBILITY_CODES * len(self.dims)
         self._directions: NDArray[np.float64] | None = None
+        if directions < 0:
+            raise ValueError(f"directions: expected >= 0, got {directions}")
         if directions > 0:
             if oblique is None or not 0 <= oblique < len(self.dims):
                 raise ValueError(

@@ -100,6 +100,8 @@ def test_oblique_directions_need_an_object() -> None:
         ForestInput((2,), directions=4)
     with pytest.raises(ValueError, match="oblique: expected an object index"):
         ForestInput((2,), oblique=1, directions=4)
+    with pytest.raises(ValueError, match="directions: expected >= 0"):
+        ForestInput((2,), oblique=0, directions=-1)
 
 
 def _diagonal_copy_agreement(directions: int, seed: int) -> float:
