@@ -81,6 +81,7 @@ class ForestInput:
             self._oblique = slice(self._starts[oblique], self._starts[oblique + 1])
         self.n_active = self._n_plain + directions
         self._out = np.zeros(self.n_active)
+        self._projected = self._out[self._n_plain :]  # a view: the projection writes into it
 
     def active(self, obs: Observation) -> NDArray[np.float64]:
         """Return z (zeroed where an object is not visible), one-hot visibility, directions.
@@ -96,7 +97,7 @@ class ForestInput:
                 out[self._starts[i] : self._starts[i + 1]] = 0.0
             out[n_z + VISIBILITY_CODES * i + code] = 1.0
         if self._directions is not None:
-            out[self._n_plain :] = self._directions @ out[self._oblique]
+            np.dot(self._directions, out[self._oblique], out=self._projected)
         return out
 
 
