@@ -34,6 +34,7 @@ from cvarl.shared.bundle import Estimator
 from cvarl.shared.policy import StatePipeline
 
 __all__ = [
+    "NO_ACTION",
     "CvaEncoder",
     "Encoder",
     "LostSide",
@@ -50,10 +51,12 @@ Features = Mapping[str, NDArray[np.float64]]
 #: the image where it was last seen this episode (left, centre or right third; never seen
 #: is its own code): where it left the image is what a searching robot needs to know.
 VISIBLE, WARMING_UP, NEVER_SEEN, LOST_LEFT, LOST_CENTRE, LOST_RIGHT = range(6)
+#: An observation's ``last_action`` before the first action of an episode.
+NO_ACTION = -1
 
 
 class LostSide:
-    """Remembers, per object, the image third where it was last seen this episode.
+    """Remembers, per object, where in the image it was last seen this episode, and when.
 
     Args:
         objects: Object names, in order.
@@ -63,31 +66,60 @@ class LostSide:
     def __init__(self, objects: Sequence[str], width_px: int) -> None:
         self._third_px = width_px / 3.0
         self._last = dict.fromkeys(objects, NEVER_SEEN)
+        self._unseen = dict.fromkeys(objects, 0)
 
     def reset(self) -> None:
-        """Forget where the objects were seen."""
+        """Forget where and when the objects were seen."""
         for name in self._last:
             self._last[name] = NEVER_SEEN
+            self._unseen[name] = 0
 
     def code(self, name: str, y: NDArray[np.float64]) -> int:
-        """Return ``VISIBLE`` for a visible ``y`` (remembering its side), else the lost code."""
+        """Return ``VISIBLE`` for a visible ``y`` (remembering its side), else the lost code.
+
+        Call it once per frame and object: it also counts the frames the object is unseen.
+        """
         x = y[0]
         if x != x:  # NaN: not visible
+            self._unseen[name] += 1
             return self._last[name]
+        self._unseen[name] = 0
         third = int(x // self._third_px)
         self._last[name] = LOST_LEFT if third <= 0 else LOST_RIGHT if third >= 2 else LOST_CENTRE
         return VISIBLE
 
+    def frames_unseen(self) -> tuple[int, ...]:
+        """Return, per object, the frames since it was last seen (0 while it is seen).
+
+        An object never seen this episode counts from the episode's first frame.
+        """
+        return tuple(self._unseen.values())
+
 
 class Observation:
-    """What an encoder gives per step: discrete key, continuous z, visibility per object."""
+    """What an encoder gives per step: discrete key, continuous z, visibility per object.
 
-    __slots__ = ("key", "visibility", "z")
+    ``last_action`` is the action applied at the step before (``NO_ACTION`` at the first
+    step of an episode): the robot's own command, which it knows whatever it sees.
+    ``frames_unseen`` counts, per object, the frames since it was last seen (0 while it is
+    seen; empty where the encoder does not count).
+    """
 
-    def __init__(self, key: int, z: NDArray[np.float64], visibility: tuple[int, ...]) -> None:
+    __slots__ = ("frames_unseen", "key", "last_action", "visibility", "z")
+
+    def __init__(
+        self,
+        key: int,
+        z: NDArray[np.float64],
+        visibility: tuple[int, ...],
+        last_action: int = NO_ACTION,
+        frames_unseen: tuple[int, ...] = (),
+    ) -> None:
         self.key = key
         self.z = z
         self.visibility = visibility
+        self.last_action = last_action
+        self.frames_unseen = frames_unseen
 
 
 class Encoder(Protocol):
@@ -157,12 +189,14 @@ class CvaEncoder:
         self._z = np.zeros(sum(self.dims))
         self._lost = LostSide(self.names, width_px)
         self._actions = np.asarray(ACTION_TABLE, dtype=np.float64)
+        self._last_action = NO_ACTION
 
     def reset(self) -> None:
-        """Forget every object's history, and the canonical states last seen."""
+        """Forget every object's history, the canonical states last seen and the action."""
         self.pipeline.reset()
         self._lost.reset()
         self._z[:] = 0.0
+        self._last_action = NO_ACTION
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
         """Return the pipeline's state index and the objects' canonical states."""
@@ -190,11 +224,14 @@ class CvaEncoder:
             key = _three_bin_key(self._z)
             for code in visibility:
                 key = key * 8 + code
-        return Observation(key, self._z, tuple(visibility))
+        return Observation(
+            key, self._z, tuple(visibility), self._last_action, self._lost.frames_unseen()
+        )
 
     def push(self, action: int, ys: Features) -> None:
         """Append (u(t), y(t)) to every object's history."""
         self.pipeline.push(self._actions[action], ys)
+        self._last_action = action
 
 
 class RawEncoder:
@@ -229,13 +266,15 @@ class RawEncoder:
         }
         self._z = np.zeros(sum(self.dims))
         self._lost = LostSide(self.objects, width_px)
+        self._last_action = NO_ACTION
 
     def reset(self) -> None:
-        """Forget the earlier frames, and the window last seen."""
+        """Forget the earlier frames, the window last seen and the action."""
         for frames in self._history.values():
             frames.clear()
         self._lost.reset()
         self._z[:] = 0.0
+        self._last_action = NO_ACTION
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
         """Return the 3-bin key and the normalised window of every object."""
@@ -257,13 +296,16 @@ class RawEncoder:
                 key = key * (3**dim + 2) + 3**dim + (code == WARMING_UP)
             visibility.append(code)
             start += dim
-        return Observation(key, self._z, tuple(visibility))
+        return Observation(
+            key, self._z, tuple(visibility), self._last_action, self._lost.frames_unseen()
+        )
 
     def push(self, action: int, ys: Features) -> None:
-        """Remember this step's normalised features for the window."""
+        """Remember this step's normalised features for the window, and the action."""
         if self.window > 1:
             for name in self.objects:
                 self._history[name].append((ys[name] - self._mean[name]) * self._inv_std[name])
+        self._last_action = action
 
 
 class OracleEncoder:
@@ -283,9 +325,11 @@ class OracleEncoder:
         self.task = task
         self.dims = (2, 2, 2)
         self._z = np.zeros(6)
+        self._last_action = NO_ACTION
 
     def reset(self) -> None:
-        """The oracle keeps no history."""
+        """Forget the last action (the oracle keeps no other history)."""
+        self._last_action = NO_ACTION
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
         """Return ball position and velocity and the goal (or receiver) in the robot frame."""
@@ -303,10 +347,12 @@ class OracleEncoder:
         ):
             z[2 * i] = (c * dx + s * dy) / scale
             z[2 * i + 1] = (-s * dx + c * dy) / scale
-        return Observation(_three_bin_key(z), z, (VISIBLE, VISIBLE, VISIBLE))
+        visibility = (VISIBLE, VISIBLE, VISIBLE)
+        return Observation(_three_bin_key(z), z, visibility, self._last_action, (0, 0, 0))
 
     def push(self, action: int, ys: Features) -> None:
-        """The oracle keeps no history."""
+        """Remember the action (the oracle keeps no other history)."""
+        self._last_action = action
 
 
 class TabularFeatures:

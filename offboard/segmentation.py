@@ -18,6 +18,14 @@ unit directions (``ForestInput(..., oblique=i, directions=k)``), so that the tre
 split it obliquely, not only along its axes: a split on one axis of z cuts a quantity
 that one identification puts on that axis and another spreads over two.
 
+While one object is not visible (``ForestInput(..., lost_memory=i)``), the input also holds
+what the robot still knows of it: the frames since it was last seen (capped at
+:data:`LOST_FRAMES_CAP`) and the robot's last action, one-hot. CVA's past vector holds
+the robot's commands beside the object's features; while the features are missing, the
+commands and the time are what is left of how the robot got where it is (a controller
+going round a ball that has left the image goes on with the turn it began, for as long as
+the turn takes).
+
 Leaves are found by walking every tree at once over flat node arrays, one vectorised
 step per level: about 70 us a step for 30 trees of up to 41 levels (13,768 leaves),
 where scikit-learn's ``predict`` took about 3 ms a call in the probes (50 trees), too
@@ -32,12 +40,21 @@ import numpy as np
 from numpy.typing import NDArray
 from sklearn.ensemble import ExtraTreesClassifier
 
-from cvarl.offboard.encoders import LOST_RIGHT, VISIBLE, Observation
+from cvarl.offboard.encoders import LOST_RIGHT, NO_ACTION, VISIBLE, Observation
+from cvarl.shared.actions import ACTION_TABLE
 
-__all__ = ["VISIBILITY_CODES", "ForestFeatures", "ForestInput", "TeacherLabels"]
+__all__ = [
+    "LOST_FRAMES_CAP",
+    "VISIBILITY_CODES",
+    "ForestFeatures",
+    "ForestInput",
+    "TeacherLabels",
+]
 
 #: Visibility codes per object (see :mod:`cvarl.offboard.encoders`; the last is LOST_RIGHT).
 VISIBILITY_CODES = LOST_RIGHT + 1
+#: The lost-memory input counts unseen frames up to this (1 s at 30 Hz), then stays.
+LOST_FRAMES_CAP = 30
 
 
 class ForestInput:
@@ -51,9 +68,12 @@ class ForestInput:
         oblique: Index of the object whose z also enters along random directions.
         directions: How many directions (0: none).
         seed: Seeds the directions.
+        lost_memory: Index of the object while whose absence (any code but ``VISIBLE``)
+            the frames since it was seen and the last action enter; ``None``: never.
 
     Raises:
-        ValueError: If ``directions`` < 0, or > 0 without a valid ``oblique`` index.
+        ValueError: If ``directions`` < 0, or > 0 without a valid ``oblique`` index, or
+            ``lost_memory`` is not an object index.
     """
 
     def __init__(
@@ -63,6 +83,7 @@ class ForestInput:
         oblique: int | None = None,
         directions: int = 0,
         seed: int = 0,
+        lost_memory: int | None = None,
     ) -> None:
         self.dims = tuple(dims)
         self._starts = np.concatenate([[0], np.cumsum(self.dims)]).astype(int).tolist()
@@ -79,14 +100,25 @@ class ForestInput:
             vectors = np.random.default_rng(seed).normal(size=(directions, self.dims[oblique]))
             self._directions = vectors / np.linalg.norm(vectors, axis=1, keepdims=True)
             self._oblique = slice(self._starts[oblique], self._starts[oblique + 1])
-        self.n_active = self._n_plain + directions
+        if lost_memory is not None and not 0 <= lost_memory < len(self.dims):
+            raise ValueError(
+                f"lost_memory: expected an object index in 0..{len(self.dims) - 1} or None, "
+                f"got {lost_memory!r}"
+            )
+        self._lost_memory = lost_memory
+        self._n_projected = self._n_plain + directions
+        memory = 1 + len(ACTION_TABLE) if lost_memory is not None else 0
+        self.n_active = self._n_projected + memory
         self._out = np.zeros(self.n_active)
-        self._projected = self._out[self._n_plain :]  # a view: the projection writes into it
+        # a view: the projection writes into it
+        self._projected = self._out[self._n_plain : self._n_projected]
 
     def active(self, obs: Observation) -> NDArray[np.float64]:
-        """Return z (zeroed where an object is not visible), one-hot visibility, directions.
+        """Return z (zeroed where unseen), visibility, directions and the lost memory.
 
-        The vector is reused from call to call: copy it to keep it.
+        The lost memory is the frames since the object named by ``lost_memory`` was seen
+        (capped) and the last action one-hot while it is not visible, and zero while it
+        is. The vector is reused from call to call: copy it to keep it.
         """
         out = self._out
         n_z = self._starts[-1]
@@ -98,6 +130,12 @@ class ForestInput:
             out[n_z + VISIBILITY_CODES * i + code] = 1.0
         if self._directions is not None:
             np.dot(self._directions, out[self._oblique], out=self._projected)
+        lost = self._lost_memory
+        if lost is not None and obs.visibility[lost] != VISIBLE:
+            memory = self._n_projected
+            out[memory] = min(obs.frames_unseen[lost], LOST_FRAMES_CAP)
+            if obs.last_action != NO_ACTION:
+                out[memory + 1 + obs.last_action] = 1.0
         return out
 
 

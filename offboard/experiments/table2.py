@@ -135,8 +135,20 @@ _AVERAGE_RATE = 0.01
 #: of them) and passing did not (83.2% against 84.9%, 2 seeds;
 #: docs/results/table2_forest.md).
 _PER_TASK = {
-    "shoot": {"hold_cap_steps": 3, "demo_rate": 0.2, "action_gap": 0.5, "imitation_margin": 1.0},
-    "pass": {"hold_cap_steps": 15, "demo_rate": 0.0, "action_gap": 0.0, "imitation_margin": 0.1},
+    "shoot": {
+        "hold_cap_steps": 3,
+        "demo_rate": 0.2,
+        "action_gap": 0.5,
+        "imitation_margin": 1.0,
+        "lost_memory": 1,
+    },
+    "pass": {
+        "hold_cap_steps": 15,
+        "demo_rate": 0.0,
+        "action_gap": 0.0,
+        "imitation_margin": 0.1,
+        "lost_memory": 0,
+    },
 }
 #: The command-line option of each per-task setting: its type and its help.
 _PER_TASK_OPTIONS = {
@@ -150,6 +162,11 @@ _PER_TASK_OPTIONS = {
     "imitation_margin": (
         float,
         "margin of the large-margin loss on the teacher's labels, guided rows; 0: off",
+    ),
+    "lost_memory": (
+        int,
+        "1: while the ball is unseen, the forest's input holds the frames since it was "
+        "seen and the last action, forest rows; 0: off",
     ),
 }
 #: Learner settings of the rows other than the faithful ones. Their features are the leaves
@@ -313,6 +330,7 @@ def _jobs(task: str, models: TaskModels, settings: dict[str, Any]) -> list[Job]:
                         **settings["learner"],
                         "action_gap": per_task["action_gap"],
                         "imitation_margin": per_task["imitation_margin"],
+                        "forest_lost_memory": bool(per_task["lost_memory"]),
                     },
                     hold_cap_steps=per_task["hold_cap_steps"],
                     guide_rate=0.0 if faithful else settings["guide_rate"],

@@ -177,8 +177,10 @@ def build_representation(
             :data:`STATE_MAPS`), for tiles ``tile_width`` (one width or several),
             ``n_tilings`` and ``per_object_tilings`` (each object's own tilings besides
             the joint ones), for the forest ``forest_trees``, ``forest_min_leaf``,
-            ``forest_episodes`` (teacher episodes it is fitted to) and
-            ``forest_directions`` (random directions the ball's z also enters along).
+            ``forest_episodes`` (teacher episodes it is fitted to),
+            ``forest_directions`` (random directions the ball's z also enters along) and
+            ``forest_lost_memory`` (while the ball is unseen, the frames since it was
+            seen and the last action enter too).
         record: With the forest: runs ``forest_episodes`` teacher-driven episodes on the
             encoder and returns every step's forest input and teacher action.
 
@@ -194,7 +196,7 @@ def build_representation(
     per_object = fields.pop("per_object_tilings", False)
     forest = {
         key: fields.pop(f"forest_{key}", None)
-        for key in ("trees", "min_leaf", "episodes", "directions")
+        for key in ("trees", "min_leaf", "episodes", "directions", "lost_memory")
     }
     if state_map not in STATE_MAPS:
         raise ValueError(f"state_map {state_map!r}: expected one of {STATE_MAPS}")
@@ -229,11 +231,13 @@ def build_representation(
     if state_map == "forest":
         if record is None:
             raise ValueError("state_map 'forest': a record callback is needed to fit the forest")
+        ball = objects.index("ball")
         inputs = ForestInput(
             encoder.dims,
-            oblique=objects.index("ball"),
+            oblique=ball,
             directions=forest["directions"] or 0,
             seed=seed,
+            lost_memory=ball if forest["lost_memory"] else None,
         )
         features = ForestFeatures.fit(
             inputs,

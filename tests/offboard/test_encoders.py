@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cvarl.offboard.encoders import NEVER_SEEN, VISIBLE, WARMING_UP, CvaEncoder, RawEncoder
+from cvarl.offboard.encoders import (
+    NEVER_SEEN,
+    NO_ACTION,
+    VISIBLE,
+    WARMING_UP,
+    CvaEncoder,
+    OracleEncoder,
+    RawEncoder,
+)
 from cvarl.offboard.experiments.table2_setup import identify_task
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.policy import StatePipeline
@@ -38,6 +46,35 @@ def test_reset_forgets_the_last_episodes_states(shoot_models):
         obs = encoder.observe(unseen, {})
         assert obs.visibility == (NEVER_SEEN, NEVER_SEEN)
         np.testing.assert_array_equal(obs.z, 0.0)
+
+
+def test_observations_carry_the_action_pushed_before_them(shoot_models):
+    seen = {name: shoot_models.mean[name] for name in shoot_models.objects}
+    info = {
+        "pose": (0.0, 0.0, 0.0),
+        "ball": (1.0, 0.0, 0.0, 0.0),
+        "goal": {"x_m": 3.0, "y_left_m": 0.5, "y_right_m": -0.5},
+    }
+    for encoder in [*_encoders(shoot_models), OracleEncoder("shoot")]:
+        assert encoder.observe(seen, info).last_action == NO_ACTION
+        for action in (5, 2):
+            encoder.push(action, seen)
+            assert encoder.observe(seen, info).last_action == action
+        encoder.reset()
+        assert encoder.observe(seen, info).last_action == NO_ACTION
+
+
+def test_frames_unseen_count_from_the_last_sighting(shoot_models):
+    seen = {name: shoot_models.mean[name] for name in shoot_models.objects}
+    ball_gone = {**seen, "ball": np.full_like(seen["ball"], np.nan)}
+    for encoder in _encoders(shoot_models):
+        counts = []
+        for ys in (ball_gone, seen, ball_gone, ball_gone, ball_gone, seen):
+            counts.append(encoder.observe(ys, {}).frames_unseen)
+            encoder.push(0, ys)
+        assert counts == [(1, 0), (0, 0), (1, 0), (2, 0), (3, 0), (0, 0)]
+        encoder.reset()
+        assert encoder.observe(ball_gone, {}).frames_unseen == (1, 0)
 
 
 def test_the_current_frame_state_is_mu_next_one_frame_sooner(shoot_models):

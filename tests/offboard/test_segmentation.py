@@ -6,9 +6,21 @@ import numpy as np
 import pytest
 from sklearn.ensemble import ExtraTreesClassifier
 
-from cvarl.offboard.encoders import LOST_LEFT, VISIBLE, WARMING_UP, Observation
+from cvarl.offboard.encoders import (
+    LOST_LEFT,
+    NEVER_SEEN,
+    NO_ACTION,
+    VISIBLE,
+    WARMING_UP,
+    Observation,
+)
 from cvarl.offboard.experiments.distill import VoteCopy
-from cvarl.offboard.segmentation import ForestFeatures, ForestInput, TeacherLabels
+from cvarl.offboard.segmentation import (
+    LOST_FRAMES_CAP,
+    ForestFeatures,
+    ForestInput,
+    TeacherLabels,
+)
 
 
 def _obs(z: list[float], visibility: tuple[int, ...]) -> Observation:
@@ -102,6 +114,36 @@ def test_oblique_directions_need_an_object() -> None:
         ForestInput((2,), oblique=1, directions=4)
     with pytest.raises(ValueError, match="directions: expected >= 0"):
         ForestInput((2,), oblique=0, directions=-1)
+
+
+def _lost_obs(visibility: tuple[int, ...], last_action: int, unseen: int) -> Observation:
+    return Observation(0, np.array([0.5, -2.0, 5.0]), visibility, last_action, (unseen, 0))
+
+
+def test_lost_memory_holds_the_time_unseen_and_the_last_action_while_lost() -> None:
+    inputs = ForestInput((2, 1), oblique=0, directions=3, lost_memory=0)
+    before = 2 + 1 + 12 + 3  # z, visibility codes, directions
+    assert inputs.n_active == before + 1 + 7
+    seen = inputs.active(_lost_obs((VISIBLE, LOST_LEFT), 4, 0))
+    np.testing.assert_array_equal(seen[before:], 0.0)  # only the first object's loss counts
+    lost = inputs.active(_lost_obs((LOST_LEFT, VISIBLE), 4, 12))
+    assert lost[before] == 12.0
+    assert np.flatnonzero(lost[before + 1 :]).tolist() == [4]
+    np.testing.assert_array_equal(lost[15:before], 0.0)  # the directions of a zeroed z
+    long_lost = inputs.active(_lost_obs((LOST_LEFT, VISIBLE), 4, 500))
+    assert long_lost[before] == LOST_FRAMES_CAP
+    warming = inputs.active(_lost_obs((WARMING_UP, VISIBLE), 6, 0))  # seen, history short
+    assert warming[before] == 0.0
+    assert np.flatnonzero(warming[before + 1 :]).tolist() == [6]
+    first = inputs.active(_lost_obs((NEVER_SEEN, NEVER_SEEN), NO_ACTION, 1))  # no action yet
+    assert first[before] == 1.0
+    np.testing.assert_array_equal(first[before + 1 :], 0.0)
+    assert ForestInput((2, 1)).active(_lost_obs((LOST_LEFT, VISIBLE), 4, 3)).size == 15
+
+
+def test_lost_memory_must_name_an_object() -> None:
+    with pytest.raises(ValueError, match=r"lost_memory: expected an object index in 0\.\.1"):
+        ForestInput((2, 1), lost_memory=2)
 
 
 def _diagonal_copy_agreement(directions: int, seed: int) -> float:
