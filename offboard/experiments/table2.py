@@ -133,7 +133,11 @@ _AVERAGE_RATE = 0.01
 #: 0.1 was the best of 0.03, 0.1 and 0.3 on both tasks; with the forest, shooting on CVA
 #: states gained at 1.0 on 4 of 4 seeds (74.8% mean against 64.6% at 0.1; 3.0: 71.7% on 2
 #: of them) and passing did not (83.2% against 84.9%, 2 seeds;
-#: docs/results/table2_forest.md).
+#: docs/results/table2_forest.md). The lost memory (the frames since the ball was seen and
+#: the last action in the forest's input while it is unseen): shooting on CVA states over
+#: identification seeds 0, 10 and 20 scored 90.8, 89.1 and 85.8% with it, 85.8, 82.3 and
+#: 78.6% without (seeds 0-3); passing on CVA states 76.9% against 89.0% (seeds 0-2;
+#: docs/results/table2_lost_memory.md).
 _PER_TASK = {
     "shoot": {
         "hold_cap_steps": 3,
