@@ -102,7 +102,7 @@ class Observation:
     ``last_action`` is the action applied at the step before (``NO_ACTION`` at the first
     step of an episode): the robot's own command, which it knows whatever it sees.
     ``frames_unseen`` counts, per object, the frames since it was last seen (0 while it is
-    seen; empty where the encoder does not count).
+    seen; empty by default).
     """
 
     __slots__ = ("frames_unseen", "key", "last_action", "visibility", "z")
