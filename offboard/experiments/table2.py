@@ -61,7 +61,10 @@ _DEFAULT_ROWS = ("cva_paper", "cva", "current", "window", "oracle")
 #: number of episodes (what a real robot pays for). The time limit is a guard that only a
 #: loaded machine reaches (a row's ``episodes`` then falls short). Bounded by 40 s
 #: of wall time instead, a seed's figure moved by up to 18 points between identical runs.
-#: 2,500 episodes is about what the CVA rows saw in those 40 s (2,050-2,650).
+#: 2,500 episodes is about what the CVA rows saw in those 40 s (2,050-2,650). Each
+#: checkpoint is scored on 60 validation episodes: with 30, the best of 5 checkpoints was
+#: often a lucky one (shooting on CVA, seed 5: 74.3% evaluated; with 60, 87.0%, and 86.8%
+#: against 84.9% over seeds 4-7, seeds 0-3 unchanged; docs/results/table2_lost_memory.md).
 _FULL = {
     "seeds": 3,
     "samples": 20_000,
@@ -70,7 +73,7 @@ _FULL = {
     "eval_episodes": 334,
     "eps_episodes": 60,
     "curve_points": 5,
-    "curve_episodes": 30,
+    "curve_episodes": 60,
     "distill_rounds": 2,
     "distill_starts": 100,
     "copy_episodes": 150,
