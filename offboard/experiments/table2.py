@@ -181,7 +181,8 @@ _PER_TASK_OPTIONS = {
 #: leaves of at least 5 recorded steps, fitted to the teacher episodes of the run settings
 #: (docs/results/table2_forest.md has the probes); the ball's z also enters along 16 random
 #: directions, for oblique splits (shooting on CVA states over identification seeds 0, 10
-#: and 20: 86.4, 83.9 and 81.6% with them, 86.3, 73.7 and 76.9% without; seeds 0-3,
+#: and 20: 86.4, 83.9 and 81.6% with them drawn from one fixed seed, 85.8, 82.3 and 78.6%
+#: drawn from each training seed as here, 86.3, 73.7 and 76.9% without; seeds 0-3,
 #: docs/results/table2_plateau.md). ``--state-map tiles`` gives the tile
 #: coding of the earlier runs instead: coarse tiles (2 deviations of z, 12 tilings), as in
 #: 40 s a learner sees about 1,300 episodes and at width 1 it was still learning to reach
