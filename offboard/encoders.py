@@ -13,7 +13,8 @@ tile-coded learner), with a visibility code per object. Encoders:
   own mean and deviation; key quantizes every normalised feature into 3 bins
   (< -1, [-1, 1), >= 1). window = 1 is "current observation", the paper's baseline.
 - :class:`OracleEncoder`: true world state from ``info`` (ball and goal or receiver in the
-  robot's frame, the ball's velocity), an upper bound no camera-based learner has.
+  robot's frame, the ball's velocity and the receiver's), an upper bound no camera-based
+  learner has.
 
 :class:`TabularFeatures` and :class:`TileFeatures` turn (key, z, visibility) into the active
 feature indices of :class:`~cvarl.offboard.qlearning.SparseQ`.
@@ -313,26 +314,43 @@ class OracleEncoder:
 
     Args:
         task: ``shoot`` (ball and goal) or ``pass`` (ball and receiver).
+        control_hz: Control rate, for the receiver's velocity.
     """
 
     #: Scales that make each true quantity about unit size: metres and metres per second.
     DISTANCE_M = 1.0
     SPEED_MPS = 0.5
+    TARGET_M = 3.0
+    #: The key's 3 bins are at +-1/KEY_SCALE of z: 0.33 m, 0.17 m/s and 1 m for the target.
+    #: At +-1 of z the key hardly changed (a receiver 1.8-2.8 m away, a pass rolling under
+    #: 0.15 m/s), so every action was held to the cap (see docs/results/table2_oracle.md).
+    KEY_SCALE = 3.0
 
-    def __init__(self, task: str) -> None:
+    def __init__(self, task: str, control_hz: float = 30.0) -> None:
         if task not in ("shoot", "pass"):
             raise ValueError(f"task: expected 'shoot' or 'pass', got {task!r}")
         self.task = task
-        self.dims = (2, 2, 2)
-        self._z = np.zeros(6)
+        self.control_hz = control_hz
+        self.dims = (2, 2, 2) if task == "shoot" else (2, 2, 2, 2)
+        self._z = np.zeros(sum(self.dims))
+        self._visibility = (VISIBLE,) * len(self.dims)
+        self._unseen = (0,) * len(self.dims)
         self._last_action = NO_ACTION
+        self._last_receiver: tuple[float, float] | None = None
 
     def reset(self) -> None:
-        """Forget the last action (the oracle keeps no other history)."""
+        """Forget the last action and where the receiver was."""
         self._last_action = NO_ACTION
+        self._last_receiver = None
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
-        """Return ball position and velocity and the goal (or receiver) in the robot frame."""
+        """Return ball position and velocity and the target in the robot frame.
+
+        The target is the goal-mouth centre, or the receiver's position followed by its
+        velocity over the last control step (zero at the first step of an episode), as the
+        hand-coded passer estimates it: a patrolling receiver's pose does not say which way
+        it drives.
+        """
         x, y, heading = info["pose"]
         c, s = math.cos(heading), math.sin(heading)
         bx, by, bvx, bvy = info["ball"]
@@ -341,14 +359,22 @@ class OracleEncoder:
             tx, ty = goal["x_m"], 0.5 * (goal["y_left_m"] + goal["y_right_m"])
         else:
             tx, ty = info["other"][0], info["other"][1]
+        vectors = [
+            (bx - x, by - y, self.DISTANCE_M),
+            (bvx, bvy, self.SPEED_MPS),
+            (tx - x, ty - y, self.TARGET_M),
+        ]
+        if self.task == "pass":
+            last_x, last_y = self._last_receiver or (tx, ty)
+            hz = self.control_hz
+            vectors.append(((tx - last_x) * hz, (ty - last_y) * hz, self.SPEED_MPS))
+            self._last_receiver = (tx, ty)
         z = self._z
-        for i, (dx, dy, scale) in enumerate(
-            ((bx - x, by - y, self.DISTANCE_M), (bvx, bvy, self.SPEED_MPS), (tx - x, ty - y, 3.0))
-        ):
+        for i, (dx, dy, scale) in enumerate(vectors):
             z[2 * i] = (c * dx + s * dy) / scale
             z[2 * i + 1] = (-s * dx + c * dy) / scale
-        visibility = (VISIBLE, VISIBLE, VISIBLE)
-        return Observation(_three_bin_key(z), z, visibility, self._last_action, (0, 0, 0))
+        key = _three_bin_key(z * self.KEY_SCALE)
+        return Observation(key, z, self._visibility, self._last_action, self._unseen)
 
     def push(self, action: int, ys: Features) -> None:
         """Remember the action (the oracle keeps no other history)."""

@@ -9,7 +9,7 @@ Representations (rows of Table 2), each with the learner it runs:
 | `current`      | current observation, normalised                  | leaf Q(lambda), guided |
 | `current_3bin` | current observation, 3 bins (paper's baseline)   | tabular Q, alone       |
 | `window`       | last l raw observations, normalised              | leaf Q(lambda), guided |
-| `oracle`       | true ball, velocity and target, robot frame      | leaf Q(lambda), guided |
+| `oracle`       | true ball, target, velocities, robot frame       | leaf Q(lambda), guided |
 
 "tabular Q" is the paper's eq. 8; "leaf Q(lambda)" is Watkins's Q(lambda) over an
 adaptive segmentation of the row's z, one feature per tree of a forest fitted to the
@@ -216,7 +216,7 @@ def build_representation(
         window = max(models.aic[o].l for o in objects)
         encoder = RawEncoder(objects, models.mean, models.std, width_px=width_px, window=window)
     elif rep == "oracle":
-        encoder = OracleEncoder(models.task)
+        encoder = OracleEncoder(models.task, control_hz=SimConfig().physics.control_hz)
     else:
         raise ValueError(f"representation {rep!r}: expected one of {REPRESENTATIONS}")
     if rep in ("cva_paper", "current_3bin"):

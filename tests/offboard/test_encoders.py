@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -102,3 +104,34 @@ def test_the_current_frame_state_is_mu_next_one_frame_sooner(shoot_models):
         for each in (encoder, paper):
             each.push(1, ys)
         reference.push(ACTION_TABLE[1], ys)
+
+
+def test_the_oracle_gives_the_receivers_position_and_velocity_in_the_robot_frame():
+    encoder = OracleEncoder("pass", control_hz=10.0)
+    assert encoder.dims == (2, 2, 2, 2)
+    # The robot at (1, 1) faces +y: its forward axis is world +y, its left is world -x.
+    pose = (1.0, 1.0, math.pi / 2)
+    ball = (1.0, 1.5, 0.1, 0.0)  # 0.5 m ahead, rolling to the robot's right at 0.1 m/s
+    first = encoder.observe({}, {"pose": pose, "ball": ball, "other": (1.0, 4.0, 0.0)})
+    # The receiver 3 m ahead, not yet seen moving; then 0.02 m to world +x in 0.1 s:
+    # 0.2 m/s to the robot's right.
+    np.testing.assert_allclose(first.z, [0.5, 0.0, 0.0, -0.2, 1.0, 0.0, 0.0, 0.0], atol=1e-12)
+    moved = encoder.observe({}, {"pose": pose, "ball": ball, "other": (1.02, 4.0, 0.0)})
+    np.testing.assert_allclose(moved.z[6:], [0.0, -0.4], atol=1e-12)
+    assert moved.key != first.key  # -0.4 crosses the key's bin edge at -1/3
+    assert moved.visibility == (VISIBLE,) * 4
+    encoder.reset()
+    again = encoder.observe({}, {"pose": pose, "ball": ball, "other": (1.02, 4.0, 0.0)})
+    np.testing.assert_allclose(again.z[6:], 0.0)
+
+
+def test_the_oracles_key_follows_a_third_of_each_unit():
+    encoder = OracleEncoder("shoot")
+    goal = {"x_m": 3.0, "y_left_m": 0.5, "y_right_m": -0.5}
+    keys = [
+        encoder.observe(
+            {}, {"pose": (0.0, 0.0, 0.0), "ball": (1.0, side, 0.0, 0.0), "goal": goal}
+        ).key
+        for side in (0.0, 0.3, 0.4)
+    ]
+    assert keys[0] == keys[1] != keys[2]  # the ball's lateral bin edge is at 1/3 m
