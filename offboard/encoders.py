@@ -336,12 +336,14 @@ class OracleEncoder:
         self._visibility = (VISIBLE,) * len(self.dims)
         self._unseen = (0,) * len(self.dims)
         self._last_action = NO_ACTION
+        # The receiver's position at the last observation, and at the step before it.
+        self._receiver: tuple[float, float] | None = None
         self._last_receiver: tuple[float, float] | None = None
 
     def reset(self) -> None:
         """Forget the last action and where the receiver was."""
         self._last_action = NO_ACTION
-        self._last_receiver = None
+        self._receiver = self._last_receiver = None
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
         """Return ball position and velocity and the target in the robot frame.
@@ -368,7 +370,7 @@ class OracleEncoder:
             last_x, last_y = self._last_receiver or (tx, ty)
             hz = self.control_hz
             vectors.append(((tx - last_x) * hz, (ty - last_y) * hz, self.SPEED_MPS))
-            self._last_receiver = (tx, ty)
+            self._receiver = (tx, ty)
         z = self._z
         for i, (dx, dy, scale) in enumerate(vectors):
             z[2 * i] = (c * dx + s * dy) / scale
@@ -377,8 +379,9 @@ class OracleEncoder:
         return Observation(key, z, self._visibility, self._last_action, self._unseen)
 
     def push(self, action: int, ys: Features) -> None:
-        """Remember the action (the oracle keeps no other history)."""
+        """Remember the action, and where the receiver was at this step."""
         self._last_action = action
+        self._last_receiver = self._receiver
 
 
 class TabularFeatures:

@@ -116,9 +116,14 @@ def test_the_oracle_gives_the_receivers_position_and_velocity_in_the_robot_frame
     # The receiver 3 m ahead, not yet seen moving; then 0.02 m to world +x in 0.1 s:
     # 0.2 m/s to the robot's right.
     np.testing.assert_allclose(first.z, [0.5, 0.0, 0.0, -0.2, 1.0, 0.0, 0.0, 0.0], atol=1e-12)
-    moved = encoder.observe({}, {"pose": pose, "ball": ball, "other": (1.02, 4.0, 0.0)})
+    first_key = first.key
+    encoder.push(0, {})
+    moved_info = {"pose": pose, "ball": ball, "other": (1.02, 4.0, 0.0)}
+    moved = encoder.observe({}, moved_info)
     np.testing.assert_allclose(moved.z[6:], [0.0, -0.4], atol=1e-12)
-    assert moved.key != first.key  # -0.4 crosses the key's bin edge at -1/3
+    assert moved.key != first_key  # -0.4 crosses the key's bin edge at -1/3
+    # Observing the same step again gives the same velocity: the step ends at push.
+    np.testing.assert_allclose(encoder.observe({}, moved_info).z[6:], [0.0, -0.4], atol=1e-12)
     assert moved.visibility == (VISIBLE,) * 4
     encoder.reset()
     again = encoder.observe({}, {"pose": pose, "ball": ball, "other": (1.02, 4.0, 0.0)})
