@@ -139,11 +139,11 @@ class Encoder(Protocol):
         """Record the action applied at this step with this step's features."""
 
 
-def _three_bin_key(z: NDArray[np.float64]) -> int:
-    """Mixed-radix index of 3 bins per element (< -1, [-1, 1), >= 1)."""
+def _three_bin_key(z: NDArray[np.float64], edge: float = 1.0) -> int:
+    """Mixed-radix index of 3 bins per element (< -edge, [-edge, edge), >= edge)."""
     index = 0
     for value in z:
-        index = 3 * index + (0 if value < -1.0 else 1 if value < 1.0 else 2)
+        index = 3 * index + (0 if value < -edge else 1 if value < edge else 2)
     return index
 
 
@@ -321,10 +321,10 @@ class OracleEncoder:
     DISTANCE_M = 1.0
     SPEED_MPS = 0.5
     TARGET_M = 3.0
-    #: The key's 3 bins are at +-1/KEY_SCALE of z: 0.33 m, 0.17 m/s and 1 m for the target.
+    #: The key's 3 bins are at +-KEY_EDGE of z: 0.33 m, 0.17 m/s and 1 m for the target.
     #: At +-1 of z the key hardly changed (a receiver 1.8-2.8 m away, a pass rolling under
     #: 0.15 m/s), so every action was held to the cap (see docs/results/table2_oracle.md).
-    KEY_SCALE = 3.0
+    KEY_EDGE = 1.0 / 3.0
 
     def __init__(self, task: str, control_hz: float = 30.0) -> None:
         if task not in ("shoot", "pass"):
@@ -375,7 +375,7 @@ class OracleEncoder:
         for i, (dx, dy, scale) in enumerate(vectors):
             z[2 * i] = (c * dx + s * dy) / scale
             z[2 * i + 1] = (-s * dx + c * dy) / scale
-        key = _three_bin_key(z * self.KEY_SCALE)
+        key = _three_bin_key(z, self.KEY_EDGE)
         return Observation(key, z, self._visibility, self._last_action, self._unseen)
 
     def push(self, action: int, ys: Features) -> None:
