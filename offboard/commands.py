@@ -18,7 +18,9 @@ from cvarl.offboard.cva import identify
 from cvarl.offboard.experiments import table1, table2
 from cvarl.offboard.identification.criteria import CRITERIA
 from cvarl.offboard.identification.search import LAG_RULES, VARIANTS
+from cvarl.offboard.router import register as register_router
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
+from cvarl.offboard.trainer.commands import register as register_trainer
 from cvarl.shared.errors import IdentificationError
 
 __all__ = ["register"]
@@ -35,6 +37,8 @@ def _add_identification_options(parser: argparse.ArgumentParser) -> None:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the offboard subcommands to the ``cvarl`` parser."""
+    register_router(subparsers)
+    register_trainer(subparsers)
     parser = subparsers.add_parser(
         "identify",
         help="identify a CVA model from recorded u, y",

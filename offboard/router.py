@@ -1,0 +1,111 @@
+"""``cvarl router``: an embedded Zenoh router, a Python session in router mode.
+
+Robots and the trainer connect to it as clients. It routes, and it enforces what its
+config file says (TLS, mutual TLS, user/password, access control): a Python router session
+does all of that (../shared/PITFALLS.md). In production ``zenohd`` with the same JSON5 file
+(``deploy/zenoh/router.json5``) is the drop-in replacement; the storage plugins load only
+there.
+
+Multicast scouting is off unless the config file turns it on, and ``--listen`` overrides
+the file's listen endpoints.
+
+Example:
+    cvarl router --listen tcp/127.0.0.1:7447
+    cvarl router --config /etc/cvarl/zenoh-router.json5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+import zenoh
+
+from cvarl.shared.errors import ConfigError
+
+__all__ = ["DEFAULT_ENDPOINT", "register", "router_config", "run_router"]
+
+logger = logging.getLogger(__name__)
+
+#: Where the demo, the example configs and a robot's default ``zenoh.connect`` point.
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def router_config(config_file: str | None, listen: Sequence[str]) -> zenoh.Config:
+    """Build the router's Zenoh config.
+
+    Args:
+        config_file: A Zenoh JSON5 file (``deploy/zenoh/router.json5``), or ``None``.
+        listen: Endpoints that replace the file's listen endpoints; empty keeps them (or,
+            with no file, :data:`DEFAULT_ENDPOINT`).
+
+    Raises:
+        ConfigError: If the file cannot be read or parsed, naming it.
+    """
+    if config_file:
+        try:
+            conf = zenoh.Config.from_file(config_file)
+        except zenoh.ZError as err:
+            raise ConfigError(
+                f"router config {config_file}: {err}; expected a readable Zenoh JSON5 file"
+            ) from err
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        listen = listen or (DEFAULT_ENDPOINT,)
+    conf.insert_json5("mode", json.dumps("router"))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
+
+
+def run_router(conf: zenoh.Config, stop: threading.Event) -> None:
+    """Open the router session and hold it until ``stop`` is set.
+
+    Raises:
+        ConfigError: If Zenoh refuses to open (a port in use, a bad certificate path).
+    """
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as err:
+        raise ConfigError(f"router: zenoh could not open: {err}") from err
+    with session:
+        logger.info("router %s: up", session.zid())
+        stop.wait()
+        logger.info("router %s: stopping", session.zid())
+
+
+def _main(args: argparse.Namespace) -> int:
+    conf = router_config(args.config, args.listen)
+    stop = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stop.set())
+    logger.info(
+        "router: config %s, listen %s", args.config or "(built in)", args.listen or "(file)"
+    )
+    run_router(conf, stop)
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add ``router`` to the ``cvarl`` parser."""
+    parser = subparsers.add_parser(
+        "router",
+        help="run an embedded Zenoh router (zenohd is the drop-in for production)",
+        description="Run a Zenoh session in router mode until SIGTERM or Ctrl-C.",
+    )
+    parser.add_argument("--config", "-c", help="a Zenoh JSON5 file (deploy/zenoh/router.json5)")
+    parser.add_argument(
+        "--listen",
+        "-l",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"listen endpoint, repeatable (default without --config: {DEFAULT_ENDPOINT})",
+    )
+    parser.set_defaults(handler=_main)
