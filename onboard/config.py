@@ -113,30 +113,31 @@ class ModelsConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class SpoolConfig:
-    """The durable spool of ObsAction records.
+    """The durable spool of ObsAction records and how unacked records are sent again.
 
     Attributes:
         dir: Spool folder.
         segment_records: Records per segment file.
         max_bytes: Bound on disk use; the oldest segment is dropped past it.
-        resend_after_s: Records unacked for this long are sent again (while a trainer
-            subscribes).
-        resend_batch: Records resent per pass.
+        resend_after_s: The ack timeout: when the trainer's ack has not advanced for this
+            long while records are held, one pass resends the held records from the last
+            ack on (each marked ``resend``), and the next pass waits as long again.
+        resend_max_hz: The most records resent per second, on top of the live stream.
     """
 
     dir: str = "/var/lib/cvarl/spool"
     segment_records: int = 500
     max_bytes: int = 256 << 20
     resend_after_s: float = 2.0
-    resend_batch: int = 2000
+    resend_max_hz: float = 300.0
 
     def __post_init__(self) -> None:
-        if self.segment_records < 1 or self.max_bytes < 1 or self.resend_batch < 1:
-            raise ConfigError(
-                "spool.segment_records, spool.max_bytes, spool.resend_batch: expected >= 1"
-            )
+        if self.segment_records < 1 or self.max_bytes < 1:
+            raise ConfigError("spool.segment_records, spool.max_bytes: expected >= 1")
         if self.resend_after_s <= 0:
             raise ConfigError(f"spool.resend_after_s: expected > 0, got {self.resend_after_s}")
+        if self.resend_max_hz <= 0:
+            raise ConfigError(f"spool.resend_max_hz: expected > 0, got {self.resend_max_hz}")
 
 
 @dataclass(frozen=True, kw_only=True)

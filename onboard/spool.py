@@ -27,7 +27,7 @@ import os
 import re
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -260,21 +260,35 @@ class Spool:
                 return max(segment.first_seq, acked + 1)
         return None
 
-    def pending(self, *, limit: int | None = None) -> Iterator[tuple[str, int, bytes]]:
+    def last_seqs(self) -> dict[str, int]:
+        """Return, per boot held, the highest seq appended."""
+        last: dict[str, int] = {}
+        for segment in self._segments:
+            if segment.records:
+                last[segment.boot] = max(last.get(segment.boot, -1), segment.last_seq)
+        return last
+
+    def pending(
+        self, *, limit: int | None = None, after: Mapping[str, int] | None = None
+    ) -> Iterator[tuple[str, int, bytes]]:
         """Yield (boot, seq, payload) of every held record not yet acked, oldest first.
 
         Args:
             limit: Stop after this many records.
+            after: Per boot, a seq already handled: only later records of that boot are
+                yielded, and segments wholly at or below it are not read (a resend cursor).
         """
         if self._file is not None:
             self._file.flush()
         count = 0
         for segment in list(self._segments):
-            acked = self._acked.get(segment.boot, -1)
-            if segment.last_seq <= acked:
+            floor = self._acked.get(segment.boot, -1)
+            if after is not None:
+                floor = max(floor, after.get(segment.boot, -1))
+            if segment.last_seq <= floor:
                 continue
             for seq, payload, _end in self._read(segment.path):
-                if seq <= acked:
+                if seq <= floor:
                     continue
                 if limit is not None and count >= limit:
                     return

@@ -10,12 +10,19 @@ serialises later queries, BLOCK can hold a put for 5 s):
   token ``<p>/robot/<id>/alive``, the ack subscriber and the model queryable;
 - *worker*: appends each submitted ObsAction to the :class:`~cvarl.onboard.spool.Spool`
   (before publishing it), publishes it with congestion control BLOCK, applies acks
-  (releasing spool segments), fsyncs the spool once a second, and, while a subscriber
-  matches the obs key, resends records left unacked for ``spool.resend_after_s`` (the
-  trainer deduplicates by (robot, boot, seq));
+  (releasing spool segments), fsyncs the spool once a second, and resends (below);
 - *models*: answers model queries (verify + install can take milliseconds) and replies.
 
 Zenoh callbacks only enqueue.
+
+Resending (docs/WIRE.md, "Acks and resends"): while a subscriber matches the obs key and
+records are held, an ack that has not advanced for ``spool.resend_after_s`` (the ack
+timeout) starts one *pass*: the held records from the last ack up to the newest one held
+when the pass began are sent again, oldest first, each marked ``resend``, paced to at most
+``spool.resend_max_hz`` records a second (a token bucket with 0.2 s of burst). After a pass
+the next one waits for another ack timeout. A trainer that acks keeps the pass from ever
+starting; one that stores but does not ack sees the live stream plus at most
+``resend_max_hz`` copies a second.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from cvarl.onboard.models import ModelManager
 from cvarl.onboard.spool import Spool, SpoolStats
 from cvarl.shared.errors import SchemaError
 from cvarl.shared.keys import Keys
-from cvarl.shared.messages import Ack, decode, encode
+from cvarl.shared.messages import Ack, decode, encode, mark_resend
 
 __all__ = ["Stream", "zenoh_config"]
 
@@ -42,6 +49,8 @@ logger = logging.getLogger(__name__)
 
 _SYNC_INTERVAL_S = 1.0
 _QUEUE_MAX = 100_000
+#: Burst of the resend token bucket, in seconds of the resend rate.
+_RESEND_BURST_S = 0.2
 
 
 def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -92,11 +101,16 @@ class Stream:
         self._declared: list[Any] = []
         self._threads: list[threading.Thread] = []
         self._last_ack_progress_s = time.monotonic()
-        self._last_resend_s = 0.0
-        self._resend_more = False
+        self._next_pass_s = 0.0
+        #: The resend pass under way: per boot, the last seq resent and the pass's end.
+        self._resend_cursor: dict[str, int] | None = None
+        self._resend_end: dict[str, int] = {}
+        self._resend_tokens = 0.0
+        self._resend_at_s = 0.0
         #: Counters read by telemetry (written by this stream's threads only).
         self.published = 0
         self.resent = 0
+        self.resend_passes = 0
         self.queue_drops = 0
         self.rejected = 0
         self.spool_stats: SpoolStats = spool.stats()
@@ -235,10 +249,10 @@ class Stream:
             elif kind == "ack":
                 self._ack(item)
             now = time.monotonic()
+            self._resend(now)
             if now >= next_sync_s:
                 self.spool.sync()
                 next_sync_s = now + _SYNC_INTERVAL_S
-                self._maybe_resend(now)
                 self._refresh_stats()
         self.spool.sync()
         self._refresh_stats()
@@ -271,20 +285,40 @@ class Stream:
             self._last_ack_progress_s = time.monotonic()
             self._refresh_stats()
 
-    def _maybe_resend(self, now_s: float) -> None:
+    def _resend(self, now_s: float) -> None:
+        """Start a resend pass when the ack timed out; send what the rate allows now."""
         pub = self._obs_pub
-        if pub is None or not pub.matching_status.matching:
+        if pub is None:
             return
-        after = self._scfg.resend_after_s
-        stalled = now_s - self._last_ack_progress_s >= after or self._resend_more
-        if not stalled or now_s - self._last_resend_s < after:
+        if self._resend_cursor is None:
+            timed_out = now_s - self._last_ack_progress_s >= self._scfg.resend_after_s
+            if not timed_out or now_s < self._next_pass_s:
+                return
+            if not self.spool.stats().records or not pub.matching_status.matching:
+                return
+            self._resend_cursor, self._resend_end = {}, self.spool.last_seqs()
+            self._resend_tokens, self._resend_at_s = 0.0, now_s
+            self.resend_passes += 1
+            timeout_s = self._scfg.resend_after_s
+            logger.info("%s: no ack progress for %.1f s; resending", self, timeout_s)
+        rate = self._scfg.resend_max_hz
+        elapsed = now_s - self._resend_at_s
+        self._resend_tokens = min(self._resend_tokens + elapsed * rate, rate * _RESEND_BURST_S)
+        self._resend_at_s = now_s
+        budget = int(self._resend_tokens)
+        if budget < 1:
             return
-        self._last_resend_s = now_s
-        count = 0
-        for _boot, _seq, payload in self.spool.pending(limit=self._scfg.resend_batch):
-            pub.put(payload)
-            count += 1
-        self._resend_more = count == self._scfg.resend_batch
-        if count:
-            self.resent += count
-            logger.info("%s: resent %d unacked records", self, count)
+        sent, done = 0, False
+        for boot, seq, payload in self.spool.pending(limit=budget, after=self._resend_cursor):
+            if seq > self._resend_end.get(boot, -1):
+                done = True  # newer than the pass: everything after it is too
+                break
+            pub.put(mark_resend(payload))
+            self._resend_cursor[boot] = seq
+            sent += 1
+        done = done or sent < budget
+        self._resend_tokens -= sent
+        self.resent += sent
+        if done:
+            self._resend_cursor = None
+            self._next_pass_s = now_s + self._scfg.resend_after_s

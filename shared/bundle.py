@@ -396,7 +396,7 @@ def decode_bundle(data: bytes) -> ModelBundle:
     """
     try:
         raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False)
-    except (ValueError, msgpack.UnpackException) as err:
+    except (ValueError, TypeError, msgpack.UnpackException) as err:  # TypeError: unhashable key
         raise BundleError(f"bundle: not msgpack ({err}); expected a cvarl model bundle") from err
     if not isinstance(raw, dict):
         raise BundleError(f"bundle: expected a msgpack map, got {type(raw).__name__}")

@@ -10,6 +10,7 @@ router. The table of ../DESIGN.md ("Wire contracts"):
 | ``<p>/robot/<id>/alive``     | onboard            | liveliness token             |
 | ``<p>/robot/<id>/model``     | onboard queryable  | :class:`ModelQuery` / reply  |
 | ``<p>/trainer/ack/<id>``     | trainer            | :class:`Ack`                 |
+| ``<p>/trainer/alive``        | trainer            | liveliness token             |
 
 The message classes are in :mod:`cvarl.shared.messages`. A robot id is one key chunk: no
 ``/``, ``*``, ``$``, ``?``, ``#`` and not empty.
@@ -87,6 +88,10 @@ class Keys:
     def ack(self, robot_id: str) -> str:
         """Return the key the trainer acknowledges a robot's stored records on."""
         return f"{self.prefix}/trainer/ack/{check_chunk(robot_id, 'robot id')}"
+
+    def trainer_alive(self) -> str:
+        """Return the key of the trainer's liveliness token."""
+        return f"{self.prefix}/trainer/alive"
 
     def all_obs(self) -> str:
         """Return the key expression matching every robot's ObsAction records."""

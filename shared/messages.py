@@ -11,9 +11,11 @@ ObsAction (``cvarl/robot/<id>/obs``), one per control step::
      "action": 1, "u": [1.0, 1.0], "mode": "greedy", "model_version": 3, "state": 17,
      "objects": {"ball": {"kind": "ball", "y": [320.5, 240.1]},
                  "goal": {"kind": "goal", "y": null}},      # null: not visible
-     "reward": null, "event": null}
+     "reward": null, "event": null, "resend": false}
 
-``y`` holds q finite numbers in image pixels (q of the kind, see
+``resend`` is true on a record sent again from the robot's spool (after the trainer's ack
+stopped advancing); the first send has it false. A receiver stores a (robot, boot, seq) once
+whichever copy comes first. ``y`` holds q finite numbers in image pixels (q of the kind, see
 :mod:`cvarl.shared.features`) or nil when the object is not visible. ``seq`` counts from 0
 per ``boot`` (a random id drawn when the agent starts), without gaps.
 
@@ -50,6 +52,7 @@ __all__ = [
     "Telemetry",
     "decode",
     "encode",
+    "mark_resend",
 ]
 
 SCHEMA_VERSION = 1
@@ -191,6 +194,7 @@ class ObsAction(Message):
         objects: Per-object features by object name.
         reward: Optional reward of the step.
         event: Optional event name (for example ``goal``).
+        resend: True on a copy resent from the spool, false on the first send.
     """
 
     TYPE: ClassVar[str] = "obs"
@@ -205,6 +209,7 @@ class ObsAction(Message):
         "state": "int?",
         "reward": "float?",
         "event": "str?",
+        "resend": "bool",
     }
 
     robot: str
@@ -219,6 +224,7 @@ class ObsAction(Message):
     objects: Mapping[str, ObjectFeatures] = field(default_factory=dict)
     reward: float | None = None
     event: str | None = None
+    resend: bool = False
 
     def _check(self) -> None:
         if self.seq < 0 or self.action < 0 or self.model_version < 0:
@@ -447,7 +453,8 @@ def decode(data: bytes, expected: type[M]) -> M:
     """
     try:
         raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False)
-    except (ValueError, msgpack.UnpackException) as err:
+    except (ValueError, TypeError, msgpack.UnpackException) as err:
+        # TypeError: a map keyed by an array or a map (unhashable in Python).
         raise SchemaError(f"{expected.__name__}: payload is not msgpack: {err}") from err
     if not isinstance(raw, dict):
         raise SchemaError(f"{expected.__name__}: expected a msgpack map, got {type(raw).__name__}")
@@ -464,3 +471,12 @@ def decode(data: bytes, expected: type[M]) -> M:
         return expected._from_wire(raw)
     except TypeError as err:
         raise SchemaError(f"{expected.__name__}: {err}") from err
+
+
+def mark_resend(payload: bytes) -> bytes:
+    """Return an encoded ObsAction with its ``resend`` flag set (for a copy from the spool).
+
+    Raises:
+        SchemaError: If ``payload`` is not a valid ObsAction.
+    """
+    return encode(dataclasses.replace(decode(payload, ObsAction), resend=True))
