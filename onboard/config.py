@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from cvarl.firmware_bridge.link import LinkConfig
 from cvarl.onboard.blobs import BlobsConfig
 from cvarl.shared.errors import ConfigError
-from cvarl.shared.keys import DEFAULT_PREFIX, check_chunk
+from cvarl.shared.keys import check_chunk
+from cvarl.shared.zenoh_config import ZenohConfig
 
 __all__ = [
     "AgentConfig",
@@ -56,40 +57,6 @@ class CameraConfig:
             raise ConfigError(f"camera.fps: expected > 0, got {self.fps}")
         if self.stall_timeout_ms <= 0:
             raise ConfigError(f"camera.stall_timeout_ms: expected > 0, got {self.stall_timeout_ms}")
-
-
-@dataclass(frozen=True, kw_only=True)
-class ZenohConfig:
-    """The Zenoh session.
-
-    Attributes:
-        config_file: A Zenoh JSON5 config file; the keys below override it.
-        mode: ``client`` (recommended, through a router) or ``peer``.
-        connect: Endpoints to connect to, for example ``tcp/10.0.0.2:7447``.
-        listen: Endpoints to listen on.
-        multicast_scouting: Off by default (../shared/PITFALLS.md).
-        prefix: Leading key chunk(s) of every key.
-        retry_s: Seconds between attempts to open the session while it fails.
-    """
-
-    config_file: str = ""
-    mode: str = "client"
-    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    listen: tuple[str, ...] = ()
-    multicast_scouting: bool = False
-    prefix: str = DEFAULT_PREFIX
-    retry_s: float = 2.0
-
-    def __post_init__(self) -> None:
-        if self.mode not in ("client", "peer"):
-            raise ConfigError(f"zenoh.mode: expected 'client' or 'peer', got {self.mode!r}")
-        if self.retry_s <= 0:
-            raise ConfigError(f"zenoh.retry_s: expected > 0, got {self.retry_s}")
-        for chunk in self.prefix.split("/"):
-            try:
-                check_chunk(chunk, "zenoh.prefix chunk")
-            except ValueError as err:
-                raise ConfigError(str(err)) from err
 
 
 @dataclass(frozen=True, kw_only=True)

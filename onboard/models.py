@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 import threading
 from collections.abc import Mapping
@@ -37,6 +36,7 @@ from pathlib import Path
 import numpy as np
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
+from cvarl.shared.atomic import fsync_dir, write_atomic
 from cvarl.shared.bundle import ModelBundle, decode_bundle, encode_bundle, verify_bundle
 from cvarl.shared.errors import BundleError, SchemaError
 from cvarl.shared.messages import ModelQuery, ModelReply, decode
@@ -48,28 +48,6 @@ logger = logging.getLogger(__name__)
 
 _NAME = re.compile(r"^v(\d{6,})\.bundle$")
 _STATE = "active.json"
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that a crash leaves the old file or the new one.
-
-    Temp file in the same folder, fsync, rename over ``path``, fsync of the folder.
-    """
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
 
 
 class ModelStore:
@@ -231,7 +209,7 @@ class ModelStore:
         for version in versions[: max(len(versions) - self.keep, 0)]:
             if version != active:
                 self._path(version).unlink(missing_ok=True)
-        _fsync_dir(self.directory)
+        fsync_dir(self.directory)
 
 
 class ModelManager:

@@ -27,7 +27,6 @@ starting; one that stores but does not ack sees the live stream plus at most
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
@@ -36,14 +35,15 @@ from typing import Any
 
 import zenoh
 
-from cvarl.onboard.config import SpoolConfig, ZenohConfig
+from cvarl.onboard.config import SpoolConfig
 from cvarl.onboard.models import ModelManager
 from cvarl.onboard.spool import Spool, SpoolStats
 from cvarl.shared.errors import SchemaError
 from cvarl.shared.keys import Keys
 from cvarl.shared.messages import Ack, decode, encode, mark_resend
+from cvarl.shared.zenoh_config import ZenohConfig, open_config
 
-__all__ = ["Stream", "zenoh_config"]
+__all__ = ["Stream"]
 
 logger = logging.getLogger(__name__)
 
@@ -51,18 +51,6 @@ _SYNC_INTERVAL_S = 1.0
 _QUEUE_MAX = 100_000
 #: Burst of the resend token bucket, in seconds of the resend rate.
 _RESEND_BURST_S = 0.2
-
-
-def zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
-    """Build a Zenoh config from a file (if any) and the robot's overrides."""
-    conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
-    conf.insert_json5("mode", json.dumps(cfg.mode))
-    if cfg.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
-    if cfg.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
-    return conf
 
 
 class Stream:
@@ -182,7 +170,7 @@ class Stream:
     # -- threads --------------------------------------------------------------------------
 
     def _connect_loop(self) -> None:
-        conf = zenoh_config(self._zcfg)
+        conf = open_config(self._zcfg)
         while not self._stop.is_set():
             try:
                 session = zenoh.open(conf)

@@ -1,0 +1,397 @@
+"""One robot's refit and training job: identify its objects, learn, evaluate, bundle.
+
+A :class:`RefitJob` carries one robot's logged data (inputs u, per-object features y,
+episode ids) and settings; :func:`run_refit` runs in a worker process (local or Ray) and
+returns a :class:`RefitResult`:
+
+1. **Identify** each object the task uses from that robot's data alone (models of one ball
+   are not swapped between robots, Uchibe et al. 1998 §4): the paper's lag/order search
+   (:func:`~cvarl.offboard.cva.identify`, l <= ``l_max``) gives (l, n) by AIC; the deployed
+   estimator keeps the leading ``min(n, state_dims_max[object])`` canonical states (the
+   states are nested, so that is the fit with the smaller n) quantized into the paper's
+   3 bins, since a Q-table over 3**n states must fit on the robot.
+2. **Learn**: with ``mode = "sim"``, tabular Q-learning (the paper's eq. 8) in the
+   simulator on the robot's own estimators (the sim renders features, the robot's models
+   turn them into states), with action holding, Learning from Easy Missions and a share of
+   decisions from the hand-coded controller (off-policy; the learner's input stays its
+   own state). With ``mode = "offline"``, the same update swept over the robot's logged
+   transitions and rewards (:func:`~cvarl.offboard.qlearning.learn_offline`), no
+   simulator.
+3. **Evaluate** the new bundle and the robot's active one (when it has one) with the
+   robot's own code (:class:`~cvarl.shared.policy.Policy`) on the same simulator starts,
+   so the push gate compares like with like.
+
+The bundle comes back unsigned: the private key stays with the daemon.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
+
+import cvarl.sim  # noqa: F401  (registers the envs)
+from cvarl.offboard.cva import fit_cva, identify
+from cvarl.offboard.encoders import CvaEncoder, TabularFeatures
+from cvarl.offboard.experiments.episodes import (
+    SUCCESS_EVENTS,
+    Curriculum,
+    Guide,
+    HoldConfig,
+    run_episode,
+)
+from cvarl.offboard.experiments.table2_setup import TASK_OBJECTS, task_config
+from cvarl.offboard.export_policy import bundle_from_learner
+from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
+from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.bundle import Estimator, decode_bundle, encode_bundle
+from cvarl.shared.errors import ConfigError, IdentificationError
+from cvarl.shared.policy import Policy, StatePipeline
+from cvarl.sim.behaviors import make_behavior
+
+__all__ = [
+    "MAX_STEPS",
+    "TRAIN_MODES",
+    "RefitJob",
+    "RefitResult",
+    "TrainSettings",
+    "evaluate_bundle",
+    "identify_objects",
+    "offline_transitions",
+    "run_refit",
+]
+
+TRAIN_MODES = ("sim", "offline")
+#: Episode timeout per task, control steps (Table 2's).
+MAX_STEPS = {"shoot": 300, "pass": 450}
+_ENV_IDS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
+_TEACHERS = {"shoot": "shooter", "pass": "passer"}
+#: Evaluation starts: disjoint from the training starts (the two streams' seeds).
+EVAL_SEED_BASE = 60_000_000
+_TRAIN_SEED_BASE = 70_000_000
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainSettings:
+    """How a robot's models are refitted and its policy learned.
+
+    Attributes:
+        mode: ``sim`` (learn in the simulator) or ``offline`` (from logged transitions).
+        l_max: Largest lag of the lag search.
+        state_dims_max: Per object, the most canonical states in the deployed state.
+        episodes: Training episodes in the simulator.
+        eval_episodes: Evaluation episodes (the same starts for the new and active model).
+        hold_cap_steps: The most control steps an action is held while learning.
+        guide_rate: Share of training decisions taken from the hand-coded controller.
+        lem: Learning from Easy Missions (starts near the goal first).
+        alpha: Step size of the tabular update.
+        gamma: Discount per control step.
+        epsilon: Exploration rate.
+        offline_sweeps: Passes over the logged transitions in ``offline`` mode.
+        seed: Seeds training and tie-breaking.
+    """
+
+    mode: str = "sim"
+    l_max: int = 2
+    state_dims_max: Mapping[str, int] = field(
+        default_factory=lambda: {"ball": 4, "goal": 2, "robot": 3, "line": 2}
+    )
+    episodes: int = 1500
+    eval_episodes: int = 200
+    hold_cap_steps: int = 15
+    guide_rate: float = 0.3
+    lem: bool = True
+    alpha: float = 0.5
+    gamma: float = 0.99
+    epsilon: float = 0.1
+    offline_sweeps: int = 20
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mode not in TRAIN_MODES:
+            raise ConfigError(f"training.mode: expected one of {TRAIN_MODES}, got {self.mode!r}")
+        for key in ("l_max", "episodes", "eval_episodes", "hold_cap_steps", "offline_sweeps"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"training.{key}: expected an int >= 1, got {value!r}")
+        for name, dims in self.state_dims_max.items():
+            if isinstance(dims, bool) or not isinstance(dims, int) or dims < 1:
+                raise ConfigError(
+                    f"training.state_dims_max.{name}: expected an int >= 1, got {dims!r}"
+                )
+        if not 0.0 <= self.guide_rate <= 1.0:
+            raise ConfigError(f"training.guide_rate: expected in [0, 1], got {self.guide_rate}")
+        object.__setattr__(self, "state_dims_max", dict(self.state_dims_max))
+
+
+@dataclass(frozen=True, kw_only=True)
+class RefitJob:
+    """One robot's data and what to do with it (picklable for worker processes).
+
+    Attributes:
+        robot: Robot id.
+        task: ``shoot`` or ``pass``.
+        version: The version the new model gets.
+        u: Inputs (v, phi), shape (N, 2).
+        y: Per object, features, shape (N, q); NaN rows: not visible.
+        episode: Episode ids, shape (N,).
+        reward: Logged rewards, shape (N,) (``offline`` mode).
+        terminal: Whether each row ends its episode at a terminal event, shape (N,).
+        actions: Logged action indices, shape (N,) (``offline`` mode).
+        settings: Training settings.
+        active_bundle: The robot's active bundle (encoded), evaluated beside the new one.
+    """
+
+    robot: str
+    task: str
+    version: int
+    u: NDArray[np.float64]
+    y: Mapping[str, NDArray[np.float64]]
+    episode: NDArray[np.int64]
+    reward: NDArray[np.float64]
+    terminal: NDArray[np.bool_]
+    actions: NDArray[np.int64]
+    settings: TrainSettings
+    active_bundle: bytes | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class RefitResult:
+    """What a refit produced.
+
+    Attributes:
+        robot: Robot id.
+        version: The new model's version.
+        orders: Per object: the search's (l, n), log|R|, AIC and the deployed n.
+        bundle: The new bundle, encoded and unsigned.
+        training: Training figures (episodes, steps, seconds, mode).
+        evaluation: ``success`` of the new model and ``active_success`` of the active one
+            (``None`` without one), on the same ``episodes`` starts.
+    """
+
+    robot: str
+    version: int
+    orders: dict[str, dict[str, Any]]
+    bundle: bytes
+    training: dict[str, Any]
+    evaluation: dict[str, Any]
+
+
+def identify_objects(
+    job: RefitJob,
+) -> tuple[list[Estimator], dict[str, dict[str, Any]]]:
+    """Identify each of the task's objects from the job's data (step 1 of the module doc).
+
+    Raises:
+        IdentificationError: If an object the task needs is missing from the data.
+    """
+    estimators, orders = [], {}
+    for name in TASK_OBJECTS[job.task]:
+        if name not in job.y:
+            raise IdentificationError(
+                f"robot {job.robot}: task {job.task} needs object {name!r}, but its stream "
+                f"has {sorted(job.y)}; add it to the robot's blobs.objects"
+            )
+        y = job.y[name]
+        result = identify(job.u, y, l_max=job.settings.l_max, episode=job.episode)
+        model = result.model
+        n_deployed = min(model.n, job.settings.state_dims_max.get(name, model.n))
+        if n_deployed != model.n:
+            model = fit_cva(job.u, y, l=model.l, n=n_deployed, episode=job.episode)
+        estimators.append(estimator_from_model(model, object_name=name))
+        chosen = result.model
+        orders[name] = {
+            "l": chosen.l,
+            "n": chosen.n,
+            "logdet_R": float(chosen.logdet_R),
+            "aic": float(chosen.aic[chosen.n]),
+            "n_deployed": n_deployed,
+            "samples": int(result.n_samples),
+        }
+    return estimators, orders
+
+
+def _make_env(task: str) -> Any:
+    return gym.make(
+        _ENV_IDS[task], config=task_config(MAX_STEPS[task]), objects=TASK_OBJECTS[task]
+    ).unwrapped
+
+
+def evaluate_bundle(
+    bundle: bytes, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE
+) -> float:
+    """Return the success rate of a bundle's greedy policy, run by the robot's own code.
+
+    Args:
+        bundle: The encoded bundle (signature not checked: the trainer made it).
+        task: ``shoot`` or ``pass``.
+        episodes: Starts ``seed_base .. seed_base + episodes - 1`` of the default difficulty.
+        seed_base: First start.
+    """
+    policy = Policy(decode_bundle(bundle), rng=np.random.default_rng(seed_base))
+    env = _make_env(task)
+    wins = 0
+    for seed in range(seed_base, seed_base + episodes):
+        env.reset(seed=seed, options={"difficulty": 1.0})
+        policy.reset()
+        info: dict[str, Any] = {}
+        while True:
+            ys = env.features()
+            action = policy.act(ys)
+            _, _, terminated, truncated, info = env.step(action)
+            policy.push(action, ys)
+            if terminated or truncated:
+                break
+        wins += info.get("event") == SUCCESS_EVENTS[task]
+    return wins / episodes
+
+
+def _train_in_sim(
+    job: RefitJob, estimators: list[Estimator]
+) -> tuple[SparseQ, TabularFeatures, dict[str, Any]]:
+    settings = job.settings
+    env = _make_env(job.task)
+    encoder = CvaEncoder(estimators, width_px=env.config.camera.width_px)
+    features = TabularFeatures()
+    config = LearnerConfig(
+        n_features=features.size,
+        alpha=settings.alpha,
+        gamma=settings.gamma,
+        epsilon=settings.epsilon,
+    )
+    agent = SparseQ(config, np.random.default_rng(settings.seed))
+    hold = HoldConfig(cap_steps=settings.hold_cap_steps)
+    curriculum = Curriculum(enabled=settings.lem)
+    teacher = make_behavior(_TEACHERS[job.task], env.config)
+    guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
+    started = time.perf_counter()
+    steps = wins = 0
+    curve = []
+    for episode in range(settings.episodes):
+        outcome = run_episode(
+            env,
+            job.task,
+            encoder,
+            features,
+            agent,
+            seed=_TRAIN_SEED_BASE + episode,
+            difficulty=curriculum.difficulty,
+            epsilon=config.epsilon,
+            learn=True,
+            hold=hold,
+            guide=guide,
+        )
+        curriculum.record(outcome.success)
+        steps += outcome.steps
+        wins += outcome.success
+        if (episode + 1) % max(settings.episodes // 10, 1) == 0:
+            curve.append(
+                {
+                    "episodes": episode + 1,
+                    "train_success": wins / (episode + 1),
+                    "difficulty": curriculum.difficulty,
+                }
+            )
+    figures = {
+        "mode": "sim",
+        "episodes": settings.episodes,
+        "steps": steps,
+        "train_s": time.perf_counter() - started,
+        "difficulty": curriculum.difficulty,
+        "curve": curve,
+    }
+    return agent, features, figures
+
+
+def offline_transitions(
+    job: RefitJob, estimators: list[Estimator], features: TabularFeatures
+) -> list[Transition]:
+    """Turn a robot's logged rows into one-step transitions over its discrete states.
+
+    Each row t of an episode gives (x_t, a_t, r_t, 1, x_{t+1}, done): x is the state the
+    robot's pipeline assigns after the pairs before t, a the logged action, r the logged
+    reward; ``done`` at a terminal event; an episode cut without one (a gap, the end of
+    the data) drops its last row, which has no next state.
+    """
+    pipeline = StatePipeline(estimators)
+    names = [est.object for est in estimators]
+    actions = np.asarray(ACTION_TABLE, dtype=np.float64)
+    out: list[Transition] = []
+    prev: tuple[NDArray[np.intp], int, float, bool] | None = None
+    for t in range(len(job.u)):
+        if t == 0 or job.episode[t] != job.episode[t - 1]:
+            pipeline.reset()
+            prev = None
+        ys = {name: job.y[name][t] for name in names}
+        x = np.array([features.index(pipeline.state(ys))], dtype=np.intp)
+        if prev is not None and not prev[3]:
+            out.append(Transition(prev[0], prev[1], prev[2], 1, x, False))
+        a = int(job.actions[t])
+        done = bool(job.terminal[t])
+        if done:
+            out.append(Transition(x, a, float(job.reward[t]), 1, x, True))
+        prev = (x, a, float(job.reward[t]), done)
+        pipeline.push(actions[a], ys)
+    return out
+
+
+def _train_offline(
+    job: RefitJob, estimators: list[Estimator]
+) -> tuple[SparseQ, TabularFeatures, dict[str, Any]]:
+    settings = job.settings
+    features = TabularFeatures()
+    config = LearnerConfig(n_features=features.size, alpha=settings.alpha, gamma=settings.gamma)
+    agent = SparseQ(config, np.random.default_rng(settings.seed))
+    started = time.perf_counter()
+    transitions = offline_transitions(job, estimators, features)
+    td = learn_offline(agent, transitions, sweeps=settings.offline_sweeps)
+    figures = {
+        "mode": "offline",
+        "transitions": len(transitions),
+        "sweeps": settings.offline_sweeps,
+        "mean_abs_td": td,
+        "train_s": time.perf_counter() - started,
+    }
+    return agent, features, figures
+
+
+def run_refit(job: RefitJob) -> RefitResult:
+    """Identify, learn and evaluate one robot's model (see the module docstring)."""
+    with threadpool_limits(limits=1):
+        estimators, orders = identify_objects(job)
+        train = _train_in_sim if job.settings.mode == "sim" else _train_offline
+        agent, features, training = train(job, estimators)
+        bundle = bundle_from_learner(
+            robot=job.robot,
+            task=job.task,
+            version=job.version,
+            estimators=estimators,
+            agent=agent,
+            features=features,
+        )
+        data = encode_bundle(bundle)
+        episodes = job.settings.eval_episodes
+        success = evaluate_bundle(data, job.task, episodes=episodes)
+        active = (
+            None
+            if job.active_bundle is None
+            else evaluate_bundle(job.active_bundle, job.task, episodes=episodes)
+        )
+        metrics = {"success": success, "samples": len(job.u), "mode": job.settings.mode}
+        bundle = dataclasses.replace(bundle, metrics=metrics)
+    return RefitResult(
+        robot=job.robot,
+        version=job.version,
+        orders=orders,
+        bundle=encode_bundle(bundle),
+        training=training,
+        evaluation={"episodes": episodes, "success": success, "active_success": active},
+    )

@@ -1,0 +1,135 @@
+"""Talking to robots: model push, rollback and status over their model queryables.
+
+Every operation is a Zenoh get on ``<p>/robot/<id>/model`` with a
+:class:`~cvarl.shared.messages.ModelQuery` payload; the robot answers with a
+:class:`~cvarl.shared.messages.ModelReply` (docs/WIRE.md, "Model queries"). Each push and
+rollback is recorded in the store's ``deployments`` table: ``pushed`` when sent, then
+``installed``, ``rolled_back`` or ``rejected`` with the robot's reason, so the table and
+what the robot reports agree after every command.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import zenoh
+
+from cvarl.offboard.trainer.registry import Registry
+from cvarl.offboard.trainer.store import Store
+from cvarl.shared.errors import CvarlError, SchemaError
+from cvarl.shared.keys import Keys
+from cvarl.shared.messages import ModelQuery, ModelReply, decode, encode
+
+__all__ = ["FleetClient", "PushRefusedError", "RobotOfflineError"]
+
+logger = logging.getLogger(__name__)
+
+
+class RobotOfflineError(CvarlError, ConnectionError):
+    """A robot did not answer its model queryable in time."""
+
+
+class PushRefusedError(CvarlError, RuntimeError):
+    """A robot refused a push or rollback; the message carries its reason."""
+
+
+@dataclass
+class FleetClient:
+    """Model operations on the fleet's robots.
+
+    Attributes:
+        session: An open Zenoh session.
+        keys: The fleet's key expressions.
+        timeout_s: How long to wait for a robot's reply.
+    """
+
+    session: zenoh.Session
+    keys: Keys
+    timeout_s: float = 5.0
+
+    def live_robots(self) -> list[str]:
+        """Return the ids of the robots whose liveliness token is up, sorted."""
+        found = set()
+        for reply in self.session.liveliness().get(self.keys.all_alive(), timeout=self.timeout_s):
+            if reply.ok is not None:
+                try:
+                    found.add(self.keys.robot_of(str(reply.ok.key_expr)))
+                except ValueError:
+                    continue
+        return sorted(found)
+
+    def query(self, robot: str, query: ModelQuery) -> ModelReply:
+        """Send one model query and return the robot's reply.
+
+        Raises:
+            RobotOfflineError: If no valid reply came within ``timeout_s``.
+        """
+        replies = self.session.get(
+            self.keys.model(robot), payload=encode(query), timeout=self.timeout_s
+        )
+        errors = []
+        for reply in replies:
+            if reply.ok is None:
+                errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+                continue
+            try:
+                answer = decode(reply.ok.payload.to_bytes(), ModelReply)
+            except SchemaError as err:
+                errors.append(str(err))
+                continue
+            if answer.robot == robot:
+                return answer
+            errors.append(f"reply from robot {answer.robot!r}")
+        detail = f" ({'; '.join(errors)})" if errors else ""
+        raise RobotOfflineError(
+            f"robot {robot}: no reply to '{query.op}' within {self.timeout_s:.1f} s{detail}; "
+            "is it running and connected to the router ('cvarl model status')?"
+        )
+
+    def status(self, robot: str) -> ModelReply:
+        """Ask a robot what it runs."""
+        return self.query(robot, ModelQuery(op="status"))
+
+    def push(self, store: Store, registry: Registry, robot: str, version: int) -> ModelReply:
+        """Push a registered version to a robot and record the outcome.
+
+        Raises:
+            UnknownVersionError: If the version is not registered.
+            PushRefusedError: If the version is another robot's, or the robot rejected it.
+            RobotOfflineError: If the robot did not answer (recorded as rejected).
+        """
+        row = registry.model(version)
+        if row.robot != robot:
+            raise PushRefusedError(
+                f"model v{version} was fitted for robot {row.robot}, not {robot}; models are "
+                f"per robot (see 'cvarl model list --robot {robot}')"
+            )
+        data = registry.bundle_bytes(version)
+        store.add_deployment(robot, version, "pushed", f"{len(data)} bytes")
+        try:
+            reply = self.query(robot, ModelQuery(op="push", bundle=data))
+        except RobotOfflineError as err:
+            store.add_deployment(robot, version, "rejected", str(err))
+            raise
+        if not reply.ok:
+            store.add_deployment(robot, version, "rejected", reply.reason)
+            raise PushRefusedError(f"robot {robot} refused v{version}: {reply.reason}")
+        store.add_deployment(robot, reply.active_version, "installed", reply.reason)
+        logger.info("robot %s: installed v%s", robot, reply.active_version)
+        return reply
+
+    def rollback(self, store: Store, robot: str, to: int | None = None) -> ModelReply:
+        """Ask a robot to switch back to ``to`` (or its previous version) and record it.
+
+        Raises:
+            PushRefusedError: If the robot refused (no such version installed, or none older).
+            RobotOfflineError: If the robot did not answer.
+        """
+        reply = self.query(robot, ModelQuery(op="rollback", version=to))
+        if not reply.ok:
+            store.add_deployment(robot, to, "rejected", reply.reason)
+            raise PushRefusedError(f"robot {robot} refused the rollback: {reply.reason}")
+        store.add_deployment(robot, reply.active_version, "rolled_back", reply.reason)
+        logger.info("robot %s: rolled back to v%s", robot, reply.active_version)
+        return reply
