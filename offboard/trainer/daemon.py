@@ -1,0 +1,308 @@
+"""The trainer daemon: ingest, refit, register, gate and push, until SIGTERM.
+
+:class:`TrainerDaemon` runs, in one process:
+
+1. a Zenoh session (a client of the router) with the liveliness token
+   ``<p>/trainer/alive``;
+2. the :class:`~cvarl.offboard.trainer.ingest.Ingest` thread (store every robot's
+   records once, ack them);
+3. a scheduler loop (the calling thread) that every ``refit.check_interval_s``:
+
+   - starts a refit job (:func:`~cvarl.offboard.trainer.learning.run_refit`) for each
+     robot of ``[tasks]`` with ``refit.min_samples`` samples and ``refit.min_new_samples``
+     new ones since its last fit, one job per robot at a time, on the executor (worker
+     processes or Ray: nothing CPU-bound runs in this process);
+   - collects finished jobs: signs and registers the version
+     (:class:`~cvarl.offboard.trainer.registry.Registry`), then pushes it when the gate
+     passes (the robot's active version, asked of the robot, was evaluated in the same
+     job on the same starts), recording every step in ``deployments``.
+
+A failed job is logged and counted, and the robot is tried again after the next
+``min_new_samples``. SIGTERM (or :meth:`TrainerDaemon.stop`): running jobs are cancelled
+or awaited, the ingest stores what it holds and closes the database, the liveliness token
+is withdrawn and the session closed.
+
+Example:
+    cvarl trainer --config /etc/cvarl/trainer.toml
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from cvarl.offboard.trainer.config import TrainerConfig
+from cvarl.offboard.trainer.dataset import robot_arrays
+from cvarl.offboard.trainer.executor import make_executor
+from cvarl.offboard.trainer.ingest import Ingest
+from cvarl.offboard.trainer.keyfiles import load_signing_key
+from cvarl.offboard.trainer.learning import RefitJob, RefitResult, run_refit
+from cvarl.offboard.trainer.registry import Registry
+from cvarl.offboard.trainer.remote import FleetClient, PushRefusedError, RobotOfflineError
+from cvarl.offboard.trainer.store import Store
+from cvarl.shared.config import to_mapping
+from cvarl.shared.errors import CvarlError
+from cvarl.shared.keys import Keys
+from cvarl.shared.zenoh_config import open_config
+
+__all__ = ["DaemonCounters", "TrainerDaemon"]
+
+logger = logging.getLogger(__name__)
+
+_PROGRESS_EVERY_S = 30.0
+
+
+@dataclass
+class DaemonCounters:
+    """What the daemon did since it started."""
+
+    refits_started: int = 0
+    refits_failed: int = 0
+    registered: list[int] = field(default_factory=list)
+    pushed: list[int] = field(default_factory=list)
+    held: list[int] = field(default_factory=list)
+
+
+@dataclass
+class _Running:
+    robot: str
+    version: int
+    samples: int
+    parent: int | None
+    future: Future[RefitResult]
+    started_s: float
+    reported_s: float
+
+
+class TrainerDaemon:
+    """The offboard trainer (see the module docstring).
+
+    Args:
+        config: The trainer's settings.
+    """
+
+    def __init__(self, config: TrainerConfig) -> None:
+        self.config = config
+        self.keys = Keys(prefix=config.zenoh.prefix)
+        self.counters = DaemonCounters()
+        self.ingest: Ingest | None = None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._running: dict[str, _Running] = {}
+        #: Per robot, its sample count when its last refit (done or failed) started.
+        self._tried_at: dict[str, int] = {}
+
+    def __repr__(self) -> str:
+        return "TrainerDaemon()"
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (safe from a signal handler or another thread)."""
+        self._stop.set()
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Wait until the daemon ingests; return whether it did within ``timeout_s``."""
+        return self._ready.wait(timeout_s)
+
+    def run(self) -> None:
+        """Run until :meth:`stop`.
+
+        Raises:
+            ConfigError: If the signing key, the store or the Zenoh config is unusable.
+        """
+        cfg = self.config
+        logger.info("trainer config: %s", to_mapping(cfg))
+        key = load_signing_key(cfg.keys.private_key)
+        store = Store(cfg.store.path, rules=cfg.episodes.rules()).open()
+        executor = make_executor(cfg.executor)
+        logger.info("trainer: jobs run on %r", executor)
+        try:
+            with zenoh.open(open_config(cfg.zenoh)) as session:
+                token = session.liveliness().declare_token(self.keys.trainer_alive())
+                self.ingest = Ingest(
+                    session,
+                    cfg.store.path,
+                    keys=self.keys,
+                    config=cfg.ingest,
+                    rules=cfg.episodes.rules(),
+                ).start()
+                registry = Registry(cfg.bundles.dir, store, key)
+                client = FleetClient(session, self.keys, cfg.refit.reply_timeout_s)
+                self._tried_at = self._samples_at_last_fit(store)
+                self._ready.set()
+                logger.info("trainer: up; learning for %s", cfg.tasks or "no robot")
+                try:
+                    while not self._stop.wait(cfg.refit.check_interval_s):
+                        self._collect(store, registry, client)
+                        self._schedule(store, registry, client, executor)
+                finally:
+                    for job in self._running.values():
+                        job.future.cancel()
+                    executor.shutdown()
+                    self.ingest.stop()
+                    token.undeclare()
+        finally:
+            store.close()
+            logger.info("trainer: stopped")
+
+    # -- scheduling -----------------------------------------------------------------------
+
+    @staticmethod
+    def _samples_at_last_fit(store: Store) -> dict[str, int]:
+        fitted: dict[str, int] = {}
+        for row in store.models():
+            fitted[row.robot] = int(row.training.get("samples", 0))
+        return fitted
+
+    def _schedule(
+        self, store: Store, registry: Registry, client: FleetClient, executor: Any
+    ) -> None:
+        refit = self.config.refit
+        for robot, task in self.config.tasks.items():
+            if robot in self._running:
+                continue
+            tried = self._tried_at.get(robot)
+            needed = refit.min_samples if tried is None else tried + refit.min_new_samples
+            if store.sample_count(robot) < needed:
+                continue
+            self._start(store, registry, client, executor, robot, task)
+
+    def _active(self, registry: Registry, client: FleetClient, robot: str) -> int | None:
+        """Return the version the robot reports running, ``None`` if none or offline."""
+        try:
+            return client.status(robot).active_version
+        except RobotOfflineError as err:
+            logger.warning("trainer: %s", err)
+            return registry.store.active_version(robot)
+
+    def _start(
+        self,
+        store: Store,
+        registry: Registry,
+        client: FleetClient,
+        executor: Any,
+        robot: str,
+        task: str,
+    ) -> None:
+        count = store.sample_count(robot)
+        arrays = robot_arrays(store, robot, modes=self.config.refit.modes)
+        active = self._active(registry, client, robot)
+        active_bundle = None
+        if active is not None and store.model(active) is not None:
+            active_bundle = registry.bundle_bytes(active)
+        version = max(store.next_version(), *(j.version + 1 for j in self._running.values()))
+        job = RefitJob(
+            robot=robot,
+            task=task,
+            version=version,
+            u=arrays.u,
+            y=arrays.y,
+            episode=arrays.episode,
+            reward=arrays.reward,
+            terminal=arrays.terminal,
+            actions=arrays.action,
+            settings=self.config.training,
+            active_bundle=active_bundle,
+        )
+        now = time.monotonic()
+        self._running[robot] = _Running(
+            robot, version, count, active, executor.submit(run_refit, job), now, now
+        )
+        self._tried_at[robot] = count
+        self.counters.refits_started += 1
+        logger.info(
+            "trainer: refit %s v%d started: task %s, %d samples in %d episodes (active v%s)",
+            robot,
+            version,
+            task,
+            len(arrays),
+            int(arrays.episode.max() + 1) if len(arrays) else 0,
+            active,
+        )
+
+    # -- results --------------------------------------------------------------------------
+
+    def _collect(self, store: Store, registry: Registry, client: FleetClient) -> None:
+        now = time.monotonic()
+        for robot, job in list(self._running.items()):
+            if not job.future.done():
+                if now - job.reported_s >= _PROGRESS_EVERY_S:
+                    job.reported_s = now
+                    logger.info(
+                        "trainer: refit %s v%d running for %.0f s",
+                        robot,
+                        job.version,
+                        now - job.started_s,
+                    )
+                continue
+            del self._running[robot]
+            try:
+                result = job.future.result()
+            except Exception as err:  # a job's failure must not stop the daemon
+                self.counters.refits_failed += 1
+                logger.error("trainer: refit %s v%d failed: %s", robot, job.version, err)
+                continue
+            self._finish(store, registry, client, job, result, now - job.started_s)
+
+    def _finish(
+        self,
+        store: Store,
+        registry: Registry,
+        client: FleetClient,
+        job: _Running,
+        result: RefitResult,
+        elapsed_s: float,
+    ) -> None:
+        training = {**result.training, "samples": job.samples, "job_s": elapsed_s}
+        row = registry.register(
+            bundle=result.bundle,
+            parent=job.parent,
+            objects=result.orders,
+            training=training,
+            evaluation=result.evaluation,
+        )
+        self.counters.registered.append(row.version)
+        orders = ", ".join(
+            f"{name} l={o['l']} n={o['n']} (deployed {o['n_deployed']})"
+            for name, o in result.orders.items()
+        )
+        evaluation = result.evaluation
+        logger.info(
+            "trainer: %s v%d registered in %.0f s: %s; success %.1f%% (active %s)",
+            job.robot,
+            row.version,
+            elapsed_s,
+            orders,
+            100 * evaluation["success"],
+            "none"
+            if evaluation["active_success"] is None
+            else f"{100 * evaluation['active_success']:.1f}%",
+        )
+        if not self._gate(evaluation):
+            self.counters.held.append(row.version)
+            logger.info(
+                "trainer: %s v%d kept unpushed (gate %s)",
+                job.robot,
+                row.version,
+                self.config.refit.gate,
+            )
+            return
+        try:
+            client.push(store, registry, job.robot, row.version)
+        except (PushRefusedError, RobotOfflineError, CvarlError) as err:
+            logger.warning("trainer: push of v%d to %s failed: %s", row.version, job.robot, err)
+            return
+        self.counters.pushed.append(row.version)
+
+    def _gate(self, evaluation: dict[str, Any]) -> bool:
+        refit = self.config.refit
+        if refit.gate == "never":
+            return False
+        if refit.gate == "always" or evaluation["active_success"] is None:
+            return True
+        return evaluation["success"] >= evaluation["active_success"] - refit.gate_margin

@@ -1,0 +1,130 @@
+"""``cvarl data export``: a robot's stored stream as ``.npz`` (for ``cvarl identify``) or MCAP.
+
+npz: the layout of ``cvarl sim collect`` (``u``, ``actions``, ``episode``, ``y_<name>`` per
+object, plus ``reward``, ``terminal``, ``t_s``); with ``--object NAME`` also ``y``, that
+object's features, so the file opens directly in ``cvarl identify``.
+
+MCAP (https://mcap.dev, opens in Foxglove): one channel ``/cvarl/<robot>/obs`` of JSON
+messages (Foxglove cannot decode msgpack, ../shared/PITFALLS.md), each the sample's fields
+with features as arrays or null; log time is the trainer's receive time, publish time the
+same (the robot's ``t_s`` is a monotonic clock of its own and is kept in the message).
+
+Example:
+    cvarl data export --robot r1 --format npz --object ball --out r1-ball.npz
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import Writer
+
+from cvarl.offboard.trainer.dataset import robot_arrays
+from cvarl.offboard.trainer.store import Store, decode_objects
+from cvarl.shared.errors import ConfigError
+
+__all__ = ["EXPORT_FORMATS", "export_mcap", "export_npz"]
+
+EXPORT_FORMATS = ("npz", "mcap")
+
+_SCHEMA = {
+    "type": "object",
+    "title": "cvarl.ObsAction",
+    "properties": {
+        "boot": {"type": "string"},
+        "seq": {"type": "integer"},
+        "t_s": {"type": "number", "description": "robot monotonic clock, s"},
+        "action": {"type": "integer"},
+        "u": {"type": "array", "items": {"type": "number"}, "description": "v, phi"},
+        "mode": {"type": "string"},
+        "model_version": {"type": "integer"},
+        "state": {"type": ["integer", "null"]},
+        "objects": {"type": "object", "description": "name -> {kind, y (px) or null}"},
+        "reward": {"type": ["number", "null"]},
+        "event": {"type": ["string", "null"]},
+    },
+}
+
+
+def export_npz(store: Store, robot: str, path: Path, *, object_name: str | None) -> int:
+    """Write a robot's samples as ``.npz``; return the rows written.
+
+    Raises:
+        ConfigError: If the robot has no samples, or ``object_name`` is not in its stream.
+    """
+    arrays = robot_arrays(store, robot, modes=("explore", "greedy", "stop", "failsafe"))
+    if not len(arrays):
+        raise ConfigError(f"data export: robot {robot} has no stored samples")
+    out = {
+        "u": arrays.u,
+        "actions": arrays.action,
+        "episode": arrays.episode,
+        "reward": arrays.reward,
+        "terminal": arrays.terminal,
+        "t_s": arrays.t_s,
+        **{f"y_{name}": y for name, y in arrays.y.items()},
+    }
+    if object_name is not None:
+        if object_name not in arrays.y:
+            raise ConfigError(
+                f"data export --object {object_name}: robot {robot} streams "
+                f"{sorted(arrays.y)}; pick one of them"
+            )
+        out["y"] = arrays.y[object_name]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **out)
+    return len(arrays)
+
+
+def export_mcap(store: Store, robot: str, path: Path, *, object_name: str | None) -> int:
+    """Write a robot's samples as MCAP with JSON messages; return the messages written.
+
+    Raises:
+        ConfigError: If the robot has no samples.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    count = 0
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="", library="cvarl")
+        schema = writer.register_schema(
+            name="cvarl.ObsAction", encoding="jsonschema", data=json.dumps(_SCHEMA).encode()
+        )
+        channel = writer.register_channel(
+            topic=f"/cvarl/{robot}/obs", message_encoding="json", schema_id=schema
+        )
+        for row in store.iter_samples(robot):
+            objects = {
+                name: {"kind": kind, "y": None if y is None else list(y)}
+                for name, (kind, y) in decode_objects(row["objects"]).items()
+                if object_name is None or name == object_name
+            }
+            message = {
+                "boot": row["boot"],
+                "seq": row["seq"],
+                "t_s": row["t_s"],
+                "action": row["action"],
+                "u": [row["v"], row["phi"]],
+                "mode": row["mode"],
+                "model_version": row["model_version"],
+                "state": row["state"],
+                "objects": objects,
+                "reward": row["reward"],
+                "event": row["event"],
+            }
+            stamp_ns = int(row["received_s"] * 1e9)
+            writer.add_message(
+                channel_id=channel,
+                log_time=stamp_ns,
+                publish_time=stamp_ns,
+                sequence=row["seq"] & 0xFFFFFFFF,
+                data=json.dumps(message).encode(),
+            )
+            count += 1
+        writer.finish()
+    if not count:
+        path.unlink()
+        raise ConfigError(f"data export: robot {robot} has no stored samples")
+    return count

@@ -1,0 +1,41 @@
+"""Records, stores and trainer configs for the trainer's tests."""
+
+from __future__ import annotations
+
+import math
+
+from cvarl.shared.messages import ObjectFeatures, ObsAction
+
+
+def obs(
+    seq,
+    *,
+    robot="r1",
+    boot="b1",
+    t_s=None,
+    event=None,
+    reward=None,
+    ball=(320.0, 240.0),
+    resend=False,
+    mode="explore",
+    action=3,
+):
+    """An ObsAction with a visible ball (or ``ball=None``: not visible)."""
+    return ObsAction(
+        robot=robot,
+        boot=boot,
+        seq=seq,
+        t_s=seq / 30 if t_s is None else t_s,
+        action=action,
+        u=(0.0, 0.0),
+        mode=mode,
+        objects={"ball": ObjectFeatures(kind="ball", y=None if ball is None else tuple(ball))},
+        reward=reward,
+        event=event,
+        resend=resend,
+    )
+
+
+def circle(seq):
+    """A ball position that moves with seq (distinct features per row)."""
+    return (320.0 + 100 * math.cos(seq / 10), 240.0 + 50 * math.sin(seq / 10))
