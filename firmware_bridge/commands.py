@@ -43,7 +43,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run the MCU emulator on a new pty",
         description="Emulate the motor MCU on a new pty until Ctrl-C; print applied commands.",
     )
-    emulate.add_argument("--link", metavar="PATH", help="make a symlink to the pty at PATH")
+    emulate.add_argument(
+        "--link",
+        metavar="PATH",
+        help="make a symlink to the pty at PATH (refused if PATH is anything but a symlink "
+        "to a pty; removed on exit)",
+    )
     emulate.add_argument("--deadman-ms", type=int, default=EmulatorConfig.deadman_ms)
     emulate.add_argument(
         "--telemetry-interval-ms", type=int, default=EmulatorConfig.telemetry_interval_ms
@@ -68,7 +73,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_emulate(args: argparse.Namespace) -> int:
-    """Run the emulator until Ctrl-C or ``--duration-s``; print each change of command."""
+    """Run the emulator until Ctrl-C or ``--duration-s``; print each change of command.
+
+    Returns 2 without touching anything if ``--link`` names something other than a
+    symlink to a pty (a file, a folder, a symlink elsewhere): the emulator replaces only
+    its own kind of link, and on exit removes only the link it made.
+    """
     try:
         config = EmulatorConfig(
             deadman_ms=args.deadman_ms,
@@ -78,7 +88,13 @@ def run_emulate(args: argparse.Namespace) -> int:
     except LinkConfigError as err:
         logger.error("firmware emulate: %s", err)
         return 2
-    with Emulator(config, link_path=args.link) as mcu:
+    mcu = Emulator(config, link_path=args.link)
+    try:
+        mcu.start()
+    except (LinkConfigError, OSError) as err:  # a path refused, or a folder that is missing
+        logger.error("firmware emulate: %s", err)
+        return 2
+    try:
         where = f" (symlink {args.link})" if args.link else ""
         print(f"emulating the motor MCU on {mcu.device_path}{where}; Ctrl-C stops", flush=True)
         end_s = None if args.duration_s is None else time.monotonic() + args.duration_s
@@ -93,6 +109,8 @@ def run_emulate(args: argparse.Namespace) -> int:
                     f"({command.state_name}, DRIVE seq {command.seq})",
                     flush=True,
                 )
+    finally:
+        mcu.stop()  # removes the symlink only if it is still the one made above
     return 0
 
 

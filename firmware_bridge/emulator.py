@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import select
+import stat
 import threading
 import time
 import tty
@@ -28,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from cvarl.firmware_bridge.config import EmulatorConfig
-from cvarl.firmware_bridge.errors import MotorLinkError
+from cvarl.firmware_bridge.errors import LinkConfigError, MotorLinkError
 from cvarl.firmware_bridge.protocol import (
     ACK_NO_SESSION,
     ACK_OK,
@@ -52,7 +54,10 @@ from cvarl.firmware_bridge.protocol import (
 )
 from cvarl.firmware_bridge.wakeup import Wakeup
 
-__all__ = ["AppliedCommand", "Emulator", "EmulatorConfig", "EmulatorStats"]
+__all__ = ["AppliedCommand", "Emulator", "EmulatorConfig", "EmulatorStats", "check_link_path"]
+
+#: A pty slave device's path: Linux (Unix 98 ptys) and macOS.
+_PTY_PATH = re.compile(r"/dev/pts/\d+|/dev/ttys\d+")
 
 logger = logging.getLogger(__name__)
 
@@ -106,13 +111,73 @@ class EmulatorStats:
     last_alive_s: float | None
 
 
+def check_link_path(path: str) -> None:
+    """Check that the emulator may make its symlink at ``path``.
+
+    Free paths are fine, and so is a symlink to a pty, live or dangling (what an emulator
+    makes; a dangling one is left by an emulator that was killed). Anything else is kept.
+
+    Args:
+        path: Where the symlink to the pty is to be made.
+
+    Raises:
+        LinkConfigError: If ``path`` is a regular file, a folder, a device, a fifo or a
+            socket, or a symlink whose target is not a pty; the message says which.
+    """
+    try:
+        info = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as err:
+        raise LinkConfigError(f"link path {path}: cannot inspect it ({err})") from err
+    if stat.S_ISLNK(info.st_mode):
+        target = os.path.join(os.path.dirname(path), os.readlink(path))
+        target = os.path.normpath(target)
+        if _PTY_PATH.fullmatch(target):
+            return
+        what = f"a symlink to {target}, which is not a pty"
+    elif stat.S_ISREG(info.st_mode):
+        what = f"a regular file of {info.st_size} bytes"
+    elif stat.S_ISDIR(info.st_mode):
+        what = "a folder"
+    elif stat.S_ISCHR(info.st_mode) or stat.S_ISBLK(info.st_mode):
+        what = "a device"
+    else:
+        what = "a fifo or a socket"
+    raise LinkConfigError(
+        f"link path {path}: it exists and is {what}; the emulator replaces only its own "
+        "symlink to a pty, so it is left as it was. Remove it yourself or pass another path"
+    )
+
+
+def _make_link(device_path: str, link_path: str) -> None:
+    """Point ``link_path`` at ``device_path``: create it, or swap an emulator's link."""
+    try:
+        os.symlink(device_path, link_path)  # atomic: fails if anything appeared meanwhile
+        return
+    except FileExistsError:
+        # An emulator's link (checked again: it may have changed since start() looked).
+        # The swap below has a gap of microseconds between this check and the rename.
+        check_link_path(link_path)
+    temp = f"{link_path}.{os.getpid()}.tmp"
+    os.symlink(device_path, temp)
+    try:
+        os.replace(temp, link_path)
+    except OSError:
+        os.unlink(temp)
+        raise
+
+
 class Emulator:
     """The MCU side of the protocol, running on its own thread behind a pty.
 
     Args:
         config: MCU settings; defaults to :class:`EmulatorConfig()`.
-        link_path: If given, a symlink made at this path to the pty on ``start()`` (an
-            existing one is replaced atomically) and removed on ``stop()``.
+        link_path: If given, a symlink made at this path to the pty on ``start()`` and
+            removed on ``stop()`` if it still points at this emulator's pty. Only a
+            symlink to a pty (live, or dangling: one an emulator left behind) is replaced,
+            atomically; ``start()`` refuses anything else found there (see
+            :func:`check_link_path`), so it never destroys a file.
     """
 
     _wakeup: Wakeup  # made by open() / start()
@@ -172,18 +237,26 @@ class Emulator:
 
         Raises:
             MotorLinkError: If already started.
+            LinkConfigError: If ``link_path`` holds something other than a symlink to a
+                pty (a file, a folder, a device, a symlink elsewhere); it is left as it was.
         """
         if self._thread is not None:
             raise MotorLinkError(f"{self}: start() called twice; create a new Emulator")
+        if self.link_path:
+            check_link_path(self.link_path)
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no line editing, before any host opens it
         os.set_blocking(self._master, False)
         self._device_path = os.ttyname(self._slave)
-        self._wakeup = Wakeup()
         if self.link_path:
-            temp = f"{self.link_path}.{os.getpid()}.tmp"
-            os.symlink(self._device_path, temp)
-            os.replace(temp, self.link_path)
+            try:
+                _make_link(self._device_path, self.link_path)
+            except (OSError, LinkConfigError):
+                os.close(self._master)
+                os.close(self._slave)
+                self._device_path = ""
+                raise
+        self._wakeup = Wakeup()
         self._reset_counters()
         self._stopping = False
         self._thread = threading.Thread(target=self._run, name=f"emulator {self}", daemon=True)

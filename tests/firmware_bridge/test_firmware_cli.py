@@ -1,6 +1,7 @@
 import os
 import re
 import threading
+from pathlib import Path
 
 import pytest
 from fw_helpers import wait_until
@@ -41,3 +42,56 @@ def test_emulate_serves_a_ping_and_cleans_up(tmp_path, capsys):
 
 def test_emulate_rejects_a_bad_option():
     assert main(["firmware", "emulate", "--deadman-ms", "0"]) == 2
+
+
+def _emulate(path, duration_s="0.3"):
+    return main(["firmware", "emulate", "--link", str(path), "--duration-s", duration_s])
+
+
+def test_emulate_refuses_to_replace_a_regular_file(tmp_path, capsys):
+    path = tmp_path / "ttyMCU"
+    content = b"calibration data that must survive\n" + bytes(range(256))
+    path.write_bytes(content)
+    before = os.lstat(path)
+    assert _emulate(path) == 2
+    assert path.read_bytes() == content and not path.is_symlink()
+    assert os.lstat(path).st_ino == before.st_ino  # the same file, not a copy
+    err = capsys.readouterr().err
+    assert f"link path {path}: it exists and is a regular file of {len(content)} bytes" in err
+    assert "left as it was" in err
+    assert sorted(os.listdir(tmp_path)) == ["ttyMCU"]  # no temporary link left behind
+
+
+def test_emulate_refuses_a_folder_and_a_symlink_to_a_file(tmp_path, capsys):
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    (folder / "keep").write_text("kept")
+    target = tmp_path / "data.txt"
+    target.write_text("kept too")
+    link = tmp_path / "ttyLink"
+    link.symlink_to(target)
+    assert _emulate(folder) == 2
+    assert _emulate(link) == 2
+    assert (folder / "keep").read_text() == "kept"
+    assert os.readlink(link) == str(target) and target.read_text() == "kept too"
+    err = capsys.readouterr().err
+    assert "it exists and is a folder" in err
+    assert f"it exists and is a symlink to {target}, which is not a pty" in err
+
+
+def test_emulate_replaces_a_dangling_pty_link_and_removes_only_its_own(tmp_path, capsys):
+    path = str(tmp_path / "ttyMCU")
+    os.symlink("/dev/pts/999999", path)  # left by an emulator that was killed
+    codes = []
+    thread = threading.Thread(target=lambda: codes.append(_emulate(path, "1.5")))
+    thread.start()
+    assert wait_until(lambda: os.readlink(path) != "/dev/pts/999999")
+    assert os.readlink(path).startswith("/dev/pts/")
+    # Someone puts a file where the link was while the emulator runs: it must survive exit.
+    replacement = tmp_path / "new"
+    replacement.write_text("not the emulator's")
+    os.replace(replacement, path)
+    thread.join()
+    assert codes == [0]
+    assert Path(path).read_text() == "not the emulator's"
+    assert "emulating the motor MCU" in capsys.readouterr().out
