@@ -254,7 +254,9 @@ class ObsAction(Message):
 
     @classmethod
     def _from_wire(cls, data: Mapping[str, Any]) -> ObsAction:
-        raw = data.get("objects")
+        if "objects" not in data:
+            raise SchemaError("ObsAction: missing field 'objects'")
+        raw = data["objects"]
         if not isinstance(raw, Mapping):
             raise SchemaError(f"ObsAction.objects: expected a map, got {type(raw).__name__}")
         objects: dict[str, ObjectFeatures] = {}

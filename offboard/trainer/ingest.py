@@ -76,6 +76,8 @@ class IngestCounters:
     duplicates: Counter[str] = field(default_factory=Counter)
     resends: Counter[str] = field(default_factory=Counter)
     rejected: Counter[str] = field(default_factory=Counter)
+    #: Rejections by category: too_large, not_msgpack, unknown_version, missing_field,
+    #: not_finite, wrong_robot, bad_key, invalid (a wrong type or shape).
     reasons: Counter[str] = field(default_factory=Counter)
     acks_sent: int = 0
     queue_drops: int = 0
@@ -201,7 +203,7 @@ class Ingest:
     def _reject(self, store: Store, robot: str | None, reason: str) -> None:
         name = robot or "?"
         self.counters.rejected[name] += 1
-        self.counters.reasons[reason.split(":", 1)[0]] += 1
+        self.counters.reasons[_category(reason)] += 1
         store.count_rejected(robot, reason)
         now = time.monotonic()
         if now - self._last_log_s.get(name, -_LOG_EVERY_S) >= _LOG_EVERY_S:
@@ -295,3 +297,23 @@ class Ingest:
         for key, seq in store.acks().items():
             if key in recent:
                 self._send_ack(*key, seq)
+
+
+#: Rejection categories, by a phrase of the reason (first match wins).
+_CATEGORIES = (
+    ("too large", "too_large"),
+    ("not msgpack", "not_msgpack"),
+    ("schema version", "unknown_version"),
+    ("missing field", "missing_field"),
+    ("finite", "not_finite"),
+    ("robot field", "wrong_robot"),
+    ("not a robot key", "bad_key"),
+)
+
+
+def _category(reason: str) -> str:
+    """Return the counter name of a rejection reason (``invalid`` for type and shape)."""
+    for phrase, name in _CATEGORIES:
+        if phrase in reason:
+            return name
+    return "invalid"

@@ -1,0 +1,173 @@
+import math
+import random
+import threading
+import time
+
+import msgpack
+import pytest
+import zenoh
+from trainer_helpers import obs
+from zenoh_helpers import zconf
+
+from cvarl.offboard.trainer.ingest import Ingest, IngestConfig
+from cvarl.offboard.trainer.store import Store
+from cvarl.onboard.config import SpoolConfig
+from cvarl.onboard.models import ModelManager, ModelStore
+from cvarl.onboard.spool import Spool
+from cvarl.onboard.stream import Stream
+from cvarl.shared.keys import Keys
+from cvarl.shared.messages import Ack, ObsAction, decode, encode
+from cvarl.shared.zenoh_config import ZenohConfig
+
+pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(90)]
+KEYS = Keys()
+
+
+def wait(predicate, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+class AckLog:
+    """Every ack the trainer sends for r1, in arrival order."""
+
+    def __init__(self, session):
+        self.seqs = []
+        self.sub = session.declare_subscriber(KEYS.ack("r1"), self._on)
+
+    def _on(self, sample):
+        self.seqs.append(decode(sample.payload.to_bytes(), Ack).seq)
+
+
+@pytest.fixture
+def trainer(router, tmp_path):
+    with zenoh.open(zconf("client", connect=[router[0]])) as session:
+        ingest = Ingest(
+            session, tmp_path / "t.db", keys=KEYS, config=IngestConfig(ack_repeat_s=0.2)
+        ).start()
+        try:
+            yield ingest
+        finally:
+            ingest.stop()
+
+
+def test_repeated_reordered_records_stored_once_with_contiguous_durable_acks(
+    trainer, client, tmp_path
+):
+    acks = AckLog(client)
+    rng = random.Random(4)
+    seqs = list(range(600)) + rng.sample(range(600), 300)
+    rng.shuffle(seqs)
+    pub = client.declare_publisher(KEYS.obs("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.5)
+    for seq in seqs:
+        pub.put(encode(obs(seq)))
+    assert wait(lambda: acks.seqs and acks.seqs[-1] == 599, 20.0)
+    assert acks.seqs == sorted(acks.seqs)  # acks only move forward
+    counters = trainer.counters
+    assert counters.stored["r1"] == 600 and counters.duplicates["r1"] == 300
+    trainer.stop()
+    with Store(tmp_path / "t.db") as store:
+        assert store.sample_count("r1") == 600 and store.acks() == {("r1", "b1"): 599}
+        assert store.integrity_check() == "ok"
+
+
+BAD = {
+    "not msgpack": b"\xc1\xff\x00garbage",
+    "wrong version": msgpack.packb({"v": 99, "type": "obs"}),
+    "missing field": msgpack.packb({"v": 1, "type": "obs", "robot": "r1", "boot": "b1"}),
+    "wrong shape": msgpack.packb({**msgpack.unpackb(encode(obs(0))), "u": [1.0, 2.0, 3.0]}),
+    "nan": msgpack.packb({**msgpack.unpackb(encode(obs(0))), "t_s": math.nan}),
+    "another robot": encode(obs(0, robot="r2")),
+    "10 MB": b"\x00" * (10 << 20),
+}
+
+
+def test_malformed_payloads_are_rejected_and_counted_while_good_ones_flow(trainer, client):
+    acks = AckLog(client)
+    pub = client.declare_publisher(KEYS.obs("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.5)
+    for seq in range(40):
+        pub.put(encode(obs(seq)))
+        pub.put(BAD[list(BAD)[seq % len(BAD)]])
+    assert wait(lambda: acks.seqs and acks.seqs[-1] == 39, 20.0)
+    counters = trainer.counters
+    assert counters.stored["r1"] == 40
+    assert counters.rejected["r1"] == 40
+    assert set(counters.reasons) == {
+        "not_msgpack",
+        "unknown_version",
+        "missing_field",
+        "invalid",
+        "not_finite",
+        "wrong_robot",
+        "too_large",
+    }, dict(counters.reasons)
+    assert sum(counters.reasons.values()) == 40
+
+
+def _stream(tmp_path, keys, endpoint, **spool):
+    store = ModelStore(tmp_path / "models", robot="r1", public_key=keys[1]).open()
+    return Stream(
+        robot="r1",
+        zenoh_cfg=ZenohConfig(connect=(endpoint,), retry_s=0.2),
+        spool_cfg=SpoolConfig(**spool),
+        spool=Spool(tmp_path / "spool", segment_records=100).open(),
+        models=ModelManager(store),
+    )
+
+
+def test_the_agent_resends_after_an_outage_and_stops_once_acked(router, keys, tmp_path):
+    with _stream(tmp_path, keys, router[0], resend_after_s=0.3, resend_max_hz=2000) as stream:
+        assert stream.wait_connected(10.0)
+        for seq in range(300):  # the trainer is down: nothing acks
+            stream.submit_obs("b1", seq, encode(obs(seq)))
+        assert wait(lambda: stream.spool_stats.records == 300, 10.0)
+        with zenoh.open(zconf("client", connect=[router[0]])) as session:
+            ingest = Ingest(session, tmp_path / "t.db", keys=KEYS).start()
+            try:
+                assert wait(lambda: stream.spool_stats.records == 0, 20.0)
+                assert ingest.counters.stored["r1"] == 300
+                assert ingest.counters.resends["r1"] >= 300
+                resent = stream.resent
+                for seq in range(300, 400):
+                    stream.submit_obs("b1", seq, encode(obs(seq)))
+                    time.sleep(0.005)
+                assert wait(lambda: stream.spool_stats.records == 0, 10.0)
+                time.sleep(1.0)  # three ack timeouts: acked records are never sent again
+                assert stream.resent == resent
+                assert ingest.counters.stored["r1"] == 400
+            finally:
+                ingest.stop()
+
+
+def test_without_acks_one_robot_at_30_hz_resends_at_most_the_configured_rate(
+    router, keys, client, tmp_path
+):
+    got = {"live": 0, "resend": 0}
+    lock = threading.Lock()
+
+    def count(sample):
+        message = decode(sample.payload.to_bytes(), ObsAction)
+        with lock:
+            got["resend" if message.resend else "live"] += 1
+
+    client.declare_subscriber(KEYS.obs("r1"), count)  # an integrator's listener: no acks
+    rate_hz = 40.0
+    with _stream(tmp_path, keys, router[0], resend_after_s=0.5, resend_max_hz=rate_hz) as stream:
+        assert stream.wait_connected(10.0)
+        time.sleep(0.5)
+        start = time.monotonic()
+        seq = 0
+        while time.monotonic() - start < 6.0:
+            stream.submit_obs("b1", seq, encode(obs(seq)))
+            seq += 1
+            time.sleep(1 / 30)
+        elapsed = time.monotonic() - start
+    assert got["live"] == seq
+    assert got["resend"] > 0  # it does resend
+    assert got["resend"] <= rate_hz * elapsed + rate_hz * 0.2 + 1, (got, elapsed)
