@@ -2,6 +2,7 @@
 
 Examples:
     cvarl identify data.npz --l-max 8 --criterion aic
+    cvarl sim collect --steps 5000 --out runs/ball.npz && cvarl identify runs/ball.npz --object ball
     cvarl demo --order 4 --outputs 4 --seed 1
     cvarl experiment table2 --out runs/table2 --seed 0
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,7 @@ import numpy as np
 from cvarl.offboard.cva import identify
 from cvarl.offboard.experiments import table1, table2
 from cvarl.offboard.identification.criteria import CRITERIA
-from cvarl.offboard.identification.search import LAG_RULES, VARIANTS
+from cvarl.offboard.identification.search import DEFAULT_SCORING, LAG_RULES, SCORINGS, VARIANTS
 from cvarl.offboard.router import register as register_router
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
 from cvarl.offboard.trainer.commands import register as register_trainer
@@ -33,6 +35,9 @@ def _add_identification_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--criterion", choices=CRITERIA, default="aic", help="order criterion")
     parser.add_argument("--lag-rule", choices=LAG_RULES, default="aic", help="lag stop rule")
     parser.add_argument("--variant", choices=VARIANTS, default="larimore", help="CVA variant")
+    parser.add_argument(
+        "--scoring", choices=SCORINGS, default=DEFAULT_SCORING, help="how R(n) is scored"
+    )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,9 +48,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "identify",
         help="identify a CVA model from recorded u, y",
         description="Read arrays u (N, m), y (N, q) and optional episode (N,) from an .npz "
-        "file and print every (l, n, log|R|, criterion) tried, the chosen pair marked.",
+        "file (or u, episode and y_NAME of --object NAME from 'cvarl sim collect') and print "
+        "every (l, n, log|R|, criterion) tried, the chosen pair marked, and where the lag "
+        "search stopped.",
     )
-    parser.add_argument("data", type=Path, help=".npz file with arrays u, y [, episode]")
+    parser.add_argument(
+        "data", type=Path, help=".npz with u, y [, episode], or from 'cvarl sim collect'"
+    )
+    parser.add_argument(
+        "--object",
+        metavar="NAME",
+        help="the object to identify in a 'cvarl sim collect' record (its y_NAME array)",
+    )
     _add_identification_options(parser)
     parser.set_defaults(handler=_identify)
 
@@ -86,6 +100,7 @@ def _print_result(args: argparse.Namespace, u, y, episode, true_order: int | Non
         episode=episode,
         lag_rule=args.lag_rule,
         variant=args.variant,
+        scoring=args.scoring,
     )
     model = result.model
     print(f"N = {len(u)}, m = {model.m}, q = {model.q}; scored on {result.n_samples} samples")
@@ -97,24 +112,60 @@ def _print_result(args: argparse.Namespace, u, y, episode, true_order: int | Non
     return 0
 
 
-def _load_record(path: Path) -> dict[str, np.ndarray]:
-    """Read the arrays of an .npz record, raising IdentificationError on a bad file."""
+def _load_record(path: Path, object_name: str | None) -> dict[str, np.ndarray]:
+    """Read u, y and episode of one object from an .npz record.
+
+    Two layouts are read: ``u``, ``y`` [, ``episode``] (one object), and the output of
+    ``cvarl sim collect`` (``u``, ``episode``, ``y_<object>`` per object), where
+    ``object_name`` picks the object. Every array must be numeric; nothing is unpickled.
+
+    Raises:
+        IdentificationError: Naming the file and what was expected, when it is not a
+            readable .npz, lacks an array, names no or an unknown object, or holds a
+            non-numeric array.
+    """
+    expected = (
+        "expected an .npz with numeric arrays u (N, m), y (N, q) and optionally episode "
+        "(N,), or the output of 'cvarl sim collect' (u, episode, y_<object>) with --object"
+    )
+    if path.is_file() and not zipfile.is_zipfile(path):
+        raise IdentificationError(f"{path}: not an .npz (zip) archive; {expected}")
     try:
-        with np.load(path) as data:
+        with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
-    except (OSError, ValueError) as err:
-        raise IdentificationError(f"{path}: not a readable .npz file: {err}") from err
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise IdentificationError(f"{path}: not a readable .npz file ({err}); {expected}") from err
+    objects = sorted(name[2:] for name in arrays if name.startswith("y_"))
+    if object_name is not None:
+        if f"y_{object_name}" not in arrays:
+            raise IdentificationError(
+                f"{path}: --object {object_name}: no array y_{object_name}; objects in the "
+                f"file: {objects or 'none'}"
+            )
+        arrays["y"] = arrays[f"y_{object_name}"]
+    elif "y" not in arrays and objects:
+        raise IdentificationError(
+            f"{path}: holds several objects {objects} (a 'cvarl sim collect' record); pick "
+            f"one with --object NAME, e.g. --object {objects[0]}"
+        )
     missing = {"u", "y"} - set(arrays)
     if missing:
         raise IdentificationError(
-            f"{path}: missing array(s) {sorted(missing)}; expected u (N, m), y (N, q) and "
-            f"optionally episode (N,), got {sorted(arrays)}"
+            f"{path}: missing array(s) {sorted(missing)}; {expected}, got {sorted(arrays)}"
         )
+    for name in ("u", "y", "episode"):
+        if name in arrays and arrays[name].dtype.kind not in "biuf":
+            shown = "y_" + object_name if name == "y" and object_name else name
+            raise IdentificationError(
+                f"{path}: array {shown} has dtype {arrays[name].dtype}, not numbers; {expected}"
+            )
     return arrays
 
 
 def _identify(args: argparse.Namespace) -> int:
-    arrays = _load_record(args.data)
+    arrays = _load_record(args.data, args.object)
     return _print_result(args, arrays["u"], arrays["y"], arrays.get("episode"), None)
 
 

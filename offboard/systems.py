@@ -17,7 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["LinearSystem", "held_random_inputs", "random_system", "simulate"]
+__all__ = [
+    "LinearSystem",
+    "held_random_inputs",
+    "random_system",
+    "simulate",
+    "simulate_with_noise",
+]
 
 
 @dataclass(frozen=True)
@@ -127,6 +133,32 @@ def simulate(
     Returns:
         Outputs y, shape (N, q).
     """
+    return simulate_with_noise(system, u, rng, noise_ratio=noise_ratio)[0]
+
+
+def simulate_with_noise(
+    system: LinearSystem,
+    u: NDArray[np.float64],
+    rng: np.random.Generator,
+    *,
+    noise_ratio: float = 0.05,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Simulate the system and return its outputs and innovations, both shape (N, q).
+
+    From x(0) = 0 the true model's one-step-ahead predictor (the Kalman predictor of the
+    innovations form) errs by exactly e(t), so ``e`` is the floor against which an
+    identified model's one-step prediction error is judged. The random draws are those of
+    :func:`simulate`: the same generator state gives the same y.
+
+    Args:
+        system: The system.
+        u: Inputs, shape (N, m).
+        rng: Random generator for the innovations.
+        noise_ratio: Standard deviation of e(t) relative to each noise-free output's.
+
+    Returns:
+        (y, e): outputs and innovations.
+    """
     n_steps = u.shape[0]
     x = np.zeros(system.order)
     clean = np.empty((n_steps, system.C.shape[0]))
@@ -134,9 +166,11 @@ def simulate(
         clean[t] = system.C @ x
         x = system.A @ x + system.B @ u[t]
     e = rng.standard_normal(clean.shape) * noise_ratio * clean.std(axis=0)
+    if not system.K.any():
+        return clean + e, e
     x = np.zeros(system.order)
     y = np.empty_like(clean)
     for t in range(n_steps):
         y[t] = system.C @ x + e[t]
         x = system.A @ x + system.B @ u[t] + system.K @ e[t]
-    return y
+    return y, e

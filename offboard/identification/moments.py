@@ -3,8 +3,8 @@
 Every quantity of :mod:`~cvarl.offboard.identification.search` (the canonical analysis,
 the order regressions, the model's least squares) is a function of the mean and
 covariance of the stacked window h(t) = [x(t+first); ...; x(t+last)], x(t) = [u(t); y(t)],
-over a set of rows t. This module computes them in one pass (windows taken with a strided
-view over rows, accumulated in chunks) and maps them through linear functions of h(t).
+over a set of rows t. This module computes them in one pass (lagged products of contiguous
+slices of the channels, no window copied out) and maps them through linear functions of h(t).
 
 Numerics: the channels of x are centred and scaled to unit variance over the visible rows
 before the products are summed (:class:`Channels`), so the covariance (the raw second
@@ -22,8 +22,6 @@ from numpy.typing import NDArray
 from cvarl.offboard.identification.windows import Record
 
 __all__ = ["Channels", "LaggedMoments", "lagged_moments"]
-
-_CHUNK_ROWS = 8192
 
 
 @dataclass(frozen=True)
@@ -132,19 +130,26 @@ def _gram(
     The windows of consecutive rows overlap, so the Gram matrix is block Toeplitz up to
     the ends of each run of consecutive rows: block (i, i+D) = sum_t x(t+first+i)
     x(t+first+i+D)^T is block (i-1, i-1+D) plus the products one row past each run's end
-    minus those at its start. One product of x(t+first) with the whole window gives the
-    first block row; the other rows cost two products over the run ends each, so the pass
-    costs about 2/span of forming h^T h.
+    minus those at its start. The first block row, sum_t x(t+first) x(t+first+j)^T, is
+    one product per lag j of the row-weighted channels w(s) x(s) (w the indicator of the
+    window starts s = t+first) with the channels shifted by j: contiguous slices, so no
+    window is ever copied out. The other block rows cost two products over the run ends
+    each, so the pass costs about 2/span of forming h^T h.
     """
     d = x.shape[1]
-    view = _window_view(x, span)
-    top = np.zeros((d, span * d))
-    total = np.zeros(span * d)
-    for start in range(0, rows.size, _CHUNK_ROWS):
-        chunk = rows[start : start + _CHUNK_ROWS] + first
-        h = view[chunk]
-        top += x[chunk].T @ h
-        total += np.ones(chunk.size) @ h  # a BLAS product: faster than a reduction
+    lo, hi = int(rows[0]) + first, int(rows[-1]) + first + 1
+    # Channels-major copies: BLAS takes their column slices without copying them again.
+    xt = np.ascontiguousarray(x[lo : hi + span - 1].T)
+    weighted = np.empty((d + 1, hi - lo))
+    weighted[d] = 0.0
+    weighted[d, rows + first - lo] = 1.0
+    np.multiply(xt[:, : hi - lo], weighted[d], out=weighted[:d])
+    top = np.empty((d, span * d))
+    total = np.empty(span * d)
+    for j in range(span):
+        block = weighted @ xt[:, j : j + hi - lo].T  # last row: the sum of x(s + j)
+        top[:, j * d : (j + 1) * d] = block[:d]
+        total[j * d : (j + 1) * d] = block[d]
     run_starts = rows[np.r_[True, np.diff(rows) != 1]] + first
     run_ends = rows[np.r_[np.diff(rows) != 1, True]] + first
     gram = np.zeros((span * d, span * d))

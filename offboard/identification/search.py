@@ -22,6 +22,8 @@ scaling y by a diagonal D shifts every log|R| by the same 2 log|D|.
 from __future__ import annotations
 
 import itertools
+import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,10 +38,12 @@ from cvarl.offboard.identification.criteria import (
 )
 from cvarl.offboard.identification.model import CVAModel
 from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
+from cvarl.offboard.identification.threads import BlasThreads, blas_threads_for, limited_blas
 from cvarl.offboard.identification.windows import Record, check_record, window_mask
 from cvarl.shared.errors import IdentificationError
 
 __all__ = [
+    "DEFAULT_SCORING",
     "LAG_RULES",
     "SCORINGS",
     "VARIANTS",
@@ -49,9 +53,13 @@ __all__ = [
     "identify",
 ]
 
+logger = logging.getLogger(__name__)
+
 VARIANTS = ("larimore", "plain")
 LAG_RULES = ("aic", "paper")
 SCORINGS = ("in_sample", "out_of_fold")
+#: The scoring of :func:`fit_cva` and :func:`identify` unless told otherwise.
+DEFAULT_SCORING = "in_sample"
 
 #: Number of contiguous time blocks of ``scoring="out_of_fold"``.
 _FOLDS = 5
@@ -59,12 +67,21 @@ _FOLDS = 5
 
 @dataclass(frozen=True)
 class TableRow:
-    """One (l, n) pair tried by :func:`identify`."""
+    """One (l, n) pair tried by :func:`identify`.
+
+    Attributes:
+        l: Lag.
+        n: Order.
+        logdet_R: log|R(n)| on the common samples, in the units of y.
+        aic: The criterion's value (named by ``IdentificationResult.criterion``).
+        note: Empty, except on the last row tried: why the lag search stopped there.
+    """
 
     l: int
     n: int
     logdet_R: float
     aic: float
+    note: str = ""
 
 
 @dataclass(frozen=True)
@@ -73,10 +90,14 @@ class IdentificationResult:
 
     Attributes:
         model: The chosen model, refitted on every window usable for its lag.
-        table: Every (l, n, log|R|, criterion) pair tried, on the common samples.
+        table: Every (l, n, log|R|, criterion) pair tried, on the common samples; the last
+            row's ``note`` says why the lag search stopped.
         n_samples: Number of common samples the table was scored on.
         criterion: The information criterion used.
         lag_rule: The rule that stopped the lag search.
+        l_supported: The largest lag (<= l_max) the data supports; the search never
+            tries more.
+        stop_reason: Why the lag search stopped (the last row's ``note``).
     """
 
     model: CVAModel
@@ -84,9 +105,11 @@ class IdentificationResult:
     n_samples: int
     criterion: str
     lag_rule: str
+    l_supported: int = 0
+    stop_reason: str = ""
 
     def format_table(self, true_order: int | None = None) -> str:
-        """Return the table as text, the chosen pair marked with ``*``."""
+        """Return the table as text, the chosen pair marked with ``*``, the stop below."""
         head = f"{'l':>3} {'n':>3} {'log|R|':>10} {self.criterion.upper():>12}"
         lines = [head + ("  true n" if true_order is not None else "")]
         for row in self.table:
@@ -96,6 +119,8 @@ class IdentificationResult:
             if true_order is not None and row.n == true_order:
                 line += "  <- true"
             lines.append(line)
+        if self.table and self.stop_reason:
+            lines.append(f"lag search stopped at l = {self.table[-1].l}: {self.stop_reason}")
         return "\n".join(lines)
 
 
@@ -134,17 +159,27 @@ def _check_options(criterion: str, variant: str, scoring: str) -> None:
         )
 
 
+def _windows_needed(record: Record, l: int, k: int) -> int:
+    """Return the fewest usable windows that the canonical analysis of lag l, k accepts.
+
+    Twice the number of covariance entries' worth of rows per stacked column, 2(2D + 1)
+    for D = l(m+q) + k(q+m) columns: below it the past and future covariances are too
+    poorly determined for their inverse square roots.
+    """
+    return 2 * (2 * (l * (record.m + record.q) + k * (record.q + record.m)) + 1)
+
+
 def _window_rows(record: Record, l: int, k: int) -> NDArray[np.intp]:
     """Rows t whose window t-l .. t+k-1 is usable, checking there are enough of them."""
     if l < 1 or k < 1:
         raise IdentificationError(f"l and k: expected >= 1, got l={l}, k={k}")
     rows = np.flatnonzero(window_mask(record, -l, k - 1))
-    need = 2 * (2 * (l * (record.m + record.q) + k * (record.q + record.m)) + 1)
+    need = _windows_needed(record, l, k)
     if rows.size < need:
         raise IdentificationError(
             f"too few usable windows for l={l}, k={k}: got {rows.size}, need at least {need} "
-            f"(each window spans {l + k} consecutive visible rows of one episode); record "
-            f"more data or lower l and k"
+            f"(each window spans {l + k} consecutive visible rows of one episode, so one "
+            f"episode needs {need + l + k - 1} rows); record more data or lower l and k"
         )
     return rows
 
@@ -274,6 +309,23 @@ def _held_out_sums(
     return sums
 
 
+def _folds(record: Record, score_lag: int) -> Iterator[tuple[int, int, Record, NDArray[np.intp]]]:
+    """Yield (start, stop, rest, test_rows) for each of the ``_FOLDS`` time blocks.
+
+    ``rest`` is the record with rows start .. stop-1 marked not visible; ``test_rows`` are
+    the block's rows with a full past of ``score_lag`` steps (possibly none).
+    """
+    scored = _regression_rows(record, score_lag)
+    edges = np.linspace(0, record.u.shape[0], _FOLDS + 1).astype(np.intp)
+    for start, stop in itertools.pairwise(edges):
+        held_out = np.zeros(record.u.shape[0], dtype=bool)
+        held_out[start:stop] = True
+        rest = Record(
+            u=record.u, y=record.y, episode=record.episode, visible=record.visible & ~held_out
+        )
+        yield int(start), int(stop), rest, scored[(scored >= start) & (scored < stop)]
+
+
 def _out_of_fold_logdets(
     record: Record, channels: Channels, l: int, k: int, variant: str, score_lag: int
 ) -> tuple[NDArray[np.float64], int]:
@@ -286,19 +338,11 @@ def _out_of_fold_logdets(
     ``score_lag`` steps (their past may reach into the fitting data; their y(t) never
     does). R(n) is the covariance of the pooled held-out residuals, in the units of y.
     """
-    scored = _regression_rows(record, score_lag)
-    edges = np.linspace(0, record.u.shape[0], _FOLDS + 1).astype(np.intp)
     total: NDArray[np.float64] | None = None
     n_scored = 0
-    for start, stop in itertools.pairwise(edges):
-        test_rows = scored[(scored >= start) & (scored < stop)]
+    for _, _, rest, test_rows in _folds(record, score_lag):
         if test_rows.size == 0:
             continue
-        held_out = np.zeros(record.u.shape[0], dtype=bool)
-        held_out[start:stop] = True
-        rest = Record(
-            u=record.u, y=record.y, episode=record.episode, visible=record.visible & ~held_out
-        )
         fit = _analyse_lag(rest, channels, l, k, variant)
         train = lagged_moments(channels, _regression_rows(rest, score_lag), -score_lag, 0)
         _check_scoring_rows(fit, train, channels)
@@ -312,6 +356,52 @@ def _out_of_fold_logdets(
             f"record more data or lower l"
         )
     return _logdets_in_units(total / n_scored, channels), n_scored
+
+
+def _lag_shortfall(record: Record, l: int, k: int, scoring: str) -> str | None:
+    """Return why the data cannot support lag l (future horizon k), or None if it can.
+
+    Lag l is supported when the canonical analysis has enough windows and the orders up
+    to min(l(m+q), kq) have more scoring rows (full past of l steps) than regressors; out
+    of fold, every fold's fit on the other blocks must too. Every condition only gets
+    harder as l grows (for k = l or k fixed), so the supported lags are 1 .. l_top.
+    """
+    m, q = record.m, record.q
+    n_max = min(l * (m + q), k * q)
+    regressors = 1 + m + n_max + q
+    need = _windows_needed(record, l, k)
+    fits = [("all rows", record, _regression_rows(record, l).size)]
+    if scoring == "out_of_fold":
+        fits = [
+            (f"rows {start}..{stop - 1} held out", rest, _regression_rows(rest, l).size)
+            for start, stop, rest, _ in _folds(record, l)
+        ]
+    for what, data, n_scoring in fits:
+        windows = int(window_mask(data, -l, k - 1).sum())
+        if windows < need:
+            return (
+                f"l={l}, k={k} needs {need} usable windows of {l + k} consecutive visible rows "
+                f"in one episode (one episode of {need + l + k - 1} rows), got {windows} "
+                f"({what})"
+            )
+        if n_scoring <= regressors:
+            return (
+                f"l={l} scores orders up to {n_max} and needs more than {regressors} rows "
+                f"with a full past of {l} steps, got {n_scoring} ({what})"
+            )
+    return None
+
+
+def _supported_lag(record: Record, l_max: int, k: int | None, scoring: str) -> tuple[int, str]:
+    """Return the largest l <= l_max the data supports (0 if none) and why l + 1 is not.
+
+    The reason is empty when l_max itself is supported.
+    """
+    for l in range(1, l_max + 1):
+        shortfall = _lag_shortfall(record, l, l if k is None else k, scoring)
+        if shortfall is not None:
+            return l - 1, shortfall
+    return l_max, ""
 
 
 def _criterion_values(
@@ -438,7 +528,8 @@ def fit_cva(
     episode: NDArray[np.integer] | None = None,
     *,
     variant: str = "larimore",
-    scoring: str = "in_sample",
+    scoring: str = DEFAULT_SCORING,
+    blas_threads: BlasThreads = "auto",
 ) -> CVAModel:
     """Identify a local predictive model of one object by canonical variate analysis.
 
@@ -473,6 +564,10 @@ def fit_cva(
             costs about 5 canonical analyses per lag instead of one: 26 ms instead of
             5 ms per ``fit_cva(l=6)`` at N = 5000, 66 ms instead of 16 ms (l=5) at N = 10 000.
             Only the choice of n changes: the model returned is fitted on all data.
+        blas_threads: ``"auto"`` (default) runs BLAS on the thread count that is fastest
+            for the problem's size (one thread up to far beyond N = 1e5, see
+            :mod:`~cvarl.offboard.identification.threads`), None leaves BLAS as
+            configured, an int sets that many threads. The model agrees to rounding.
 
     Returns:
         The identified :class:`CVAModel`; ``model.aic`` holds the criterion for every n,
@@ -488,9 +583,12 @@ def fit_cva(
     """
     _check_options(criterion, variant, scoring)
     record = check_record(u, y, episode)
-    channels = Channels.of(record)
-    fit = _analyse_lag(record, channels, l, l if k is None else k, variant)
-    return _fit_lag(record, channels, fit, n, criterion, variant, scoring)
+    k = l if k is None else k
+    limit = blas_threads_for(blas_threads, record.u.shape[0], (l + k) * (record.m + record.q))
+    with limited_blas(limit):
+        channels = Channels.of(record)
+        fit = _analyse_lag(record, channels, l, k, variant)
+        return _fit_lag(record, channels, fit, n, criterion, variant, scoring)
 
 
 def identify(
@@ -503,18 +601,27 @@ def identify(
     lag_rule: str = "aic",
     variant: str = "larimore",
     k: int | None = None,
-    scoring: str = "in_sample",
+    scoring: str = DEFAULT_SCORING,
+    blas_threads: BlasThreads = "auto",
 ) -> IdentificationResult:
     """Choose the lag l and order n of a CVA model by the paper's §2.3 procedure.
 
     For l = 1, 2, ...: identify, take n*(l) = argmin criterion(n); stop when the
-    criterion at n*(l) is not lower than at l-1 (choose l-1), or at ``l_max``. With
-    ``lag_rule="paper"`` also stop as soon as log|R(n*)| < 0 (choose that l).
+    criterion at n*(l) is not lower than at l-1 (choose l-1), at ``l_max``, or at the
+    largest lag the data supports, whichever comes first. With ``lag_rule="paper"`` also
+    stop as soon as log|R(n*)| < 0 (choose that l).
+
+    The largest supported lag l_top counts every episode's windows: lag l needs enough
+    windows of l + k consecutive visible rows for the canonical analysis and more rows
+    with a full past of l steps than the order regressions have regressors (out of fold:
+    in every fold's fitting data). When l_top < l_max the search runs over 1 .. l_top
+    (scored on the rows with a full past of l_top steps), logs a warning, and says so in
+    the last table row's ``note`` and in ``stop_reason``.
 
     Args:
         u: Inputs, shape (N, m).
         y: Outputs, shape (N, q); all-NaN rows mark "not visible".
-        l_max: Largest lag tried.
+        l_max: Largest lag tried (the data may support fewer).
         criterion: ``aic``, ``aicc`` or ``bic``.
         episode: Optional episode ids, shape (N,).
         lag_rule: ``aic`` (default, unit-free) or ``paper`` (adds the log|R| < 0 stop).
@@ -523,16 +630,15 @@ def identify(
         scoring: ``in_sample`` (default, the paper's least-squares R) or
             ``out_of_fold`` (R from held-out time blocks; see :func:`fit_cva`). The same
             scoring chooses n at every lag and compares the lags, on the common samples;
-            the chosen model is refitted on all data either way. Out of fold, every lag
-            costs about 5 canonical analyses: 151 ms instead of 15 ms per call
-            (l_max=6, N = 5000).
+            the chosen model is refitted on all data either way.
+        blas_threads: ``"auto"`` (default), None or a thread count; see :func:`fit_cva`.
 
     Returns:
-        The chosen model and the table of every (l, n) tried.
+        The chosen model, the table of every (l, n) tried and why the search stopped.
 
     Raises:
-        IdentificationError: On malformed data, too little data for ``l_max``, or an
-            unknown option.
+        IdentificationError: On malformed data, an unknown option, or when not even
+            l = 1 fits (the message names how many rows that needs).
     """
     _check_options(criterion, variant, scoring)
     if lag_rule not in LAG_RULES:
@@ -540,25 +646,77 @@ def identify(
     if l_max < 1:
         raise IdentificationError(f"l_max: expected >= 1, got {l_max}")
     record = check_record(u, y, episode)
+    n_rows = record.u.shape[0]
+    l_top, shortfall = _supported_lag(record, l_max, k, scoring)
+    if l_top == 0:
+        raise IdentificationError(
+            f"identify: not even l = 1 fits the data ({n_rows} rows, "
+            f"{int(record.visible.sum())} visible, {np.unique(record.episode).size} "
+            f"episode(s), scoring={scoring!r}): {shortfall}; record more data"
+        )
+    if l_top < l_max:
+        logger.warning(
+            "identify: l_max=%d lowered to l=%d, the largest lag the data supports (%d rows): %s",
+            l_max,
+            l_top,
+            n_rows,
+            shortfall,
+        )
+    k_top = l_top if k is None else k
+    limit = blas_threads_for(blas_threads, n_rows, (l_top + k_top) * (record.m + record.q))
+    with limited_blas(limit):
+        result = _search(record, l_max, l_top, shortfall, k, criterion, lag_rule, variant, scoring)
+    logger.info(
+        "identify: chose l=%d, n=%d; lag search stopped at l=%d: %s",
+        result.model.l,
+        result.model.n,
+        result.table[-1].l,
+        result.stop_reason,
+    )
+    return result
+
+
+def _search(
+    record: Record,
+    l_max: int,
+    l_top: int,
+    shortfall: str,
+    k: int | None,
+    criterion: str,
+    lag_rule: str,
+    variant: str,
+    scoring: str,
+) -> IdentificationResult:
+    """Run the lag search over l = 1 .. l_top on the rows with a full past of l_top."""
     channels = Channels.of(record)
-    common = lagged_moments(channels, _regression_rows(record, l_max), -l_max, 0)
+    common = lagged_moments(channels, _regression_rows(record, l_top), -l_top, 0)
     table: list[TableRow] = []
     fits: dict[int, _LagFit] = {}
     best: tuple[float, int, int] | None = None
-    for l in range(1, l_max + 1):
+    stop = ""
+    for l in range(1, l_top + 1):
         fits[l] = _analyse_lag(record, channels, l, l if k is None else k, variant)
         logdets, n_scored = _scored_logdets(
-            record, channels, fits[l], common, l_max, variant, scoring
+            record, channels, fits[l], common, l_top, variant, scoring
         )
         values = _criterion_values(logdets, criterion, n_scored, record.m, record.q)
         table.extend(TableRow(l, n, float(logdets[n - 1]), values[n]) for n in values)
         n_star = min(values, key=values.__getitem__)
         if best is not None and values[n_star] >= best[0]:
+            stop = f"{criterion.upper()} did not fall from l={l - 1}, so l={l - 1} is chosen"
             break
         best = (values[n_star], l, n_star)
         if lag_rule == "paper" and logdets[n_star - 1] < 0:
+            stop = f"log|R| < 0 at l={l} (lag_rule='paper')"
             break
-    assert best is not None  # the loop runs at least once: l_max >= 1
+    else:
+        stop = (
+            f"reached l_max={l_max}"
+            if l_top == l_max
+            else f"l_max={l_max} asked, but the data supports l <= {l_top}: {shortfall}"
+        )
+    table[-1] = TableRow(table[-1].l, table[-1].n, table[-1].logdet_R, table[-1].aic, stop)
+    assert best is not None  # the loop runs at least once: l_top >= 1
     _, l_star, n_star = best
     return IdentificationResult(
         model=_fit_lag(record, channels, fits[l_star], n_star, criterion, variant, scoring),
@@ -566,4 +724,6 @@ def identify(
         n_samples=common.n_rows,
         criterion=criterion,
         lag_rule=lag_rule,
+        l_supported=l_top,
+        stop_reason=stop,
     )
