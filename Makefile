@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint format bench clean
+.PHONY: demo test lint format bench clean systemd-tools
 
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,8 +23,21 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# tests/deploy/test_deploy_systemd.py runs systemd-analyze verify on deploy/systemd/.
+# Where it is missing (a slim container) it is installed from Debian as root; otherwise
+# that test skips and says why.
+systemd-tools:
+	@command -v systemd-analyze >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing systemd (for systemd-analyze)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	      apt-get install -y -qq --no-install-recommends systemd; \
+	  else \
+	    echo "systemd-analyze not found and not root: the systemd unit checks will skip"; \
+	  fi; }
+
 # pytest exits 5 when it collects nothing; that is a failure here too.
-test: lint
+test: lint systemd-tools
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
