@@ -39,3 +39,30 @@ def obs(
 def circle(seq):
     """A ball position that moves with seq (distinct features per row)."""
     return (320.0 + 100 * math.cos(seq / 10), 240.0 + 50 * math.sin(seq / 10))
+
+
+def write_trainer_toml(folder, endpoint, *, tasks=None, extra=""):
+    """Write a trainer config for tests (keys made here); return its path."""
+    from cvarl.offboard.trainer.keyfiles import init_keys
+
+    keys_dir = folder / "keys"
+    if not (keys_dir / "trainer.key").exists():
+        init_keys(keys_dir)
+    lines = [
+        "[store]",
+        f'path = "{folder / "trainer.db"}"',
+        "[keys]",
+        f'private_key = "{keys_dir / "trainer.key"}"',
+        "[bundles]",
+        f'dir = "{folder / "bundles"}"',
+        "[zenoh]",
+        f'connect = ["{endpoint}"]',
+        "[ingest]",
+        "ack_repeat_s = 0.2",
+        "[tasks]",
+        *(f'{robot} = "{task}"' for robot, task in (tasks or {}).items()),
+        extra,
+    ]
+    path = folder / "trainer.toml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
