@@ -1,0 +1,111 @@
+"""Every TOML and Zenoh config in deploy/ loads with the project's own loaders.
+
+Robot TOMLs go through ``cvarl.onboard.commands.load_config`` (what ``cvarl onboard``
+runs), the trainer's through ``load_trainer_config``, Zenoh JSON5 files through
+``zenoh.Config.from_file``. A TOML of a kind not listed here fails, so a new file cannot
+slip by untested. The paths they name must be writable under the systemd units
+(deploy/systemd: ProtectSystem=strict leaves only each unit's StateDirectory writable).
+"""
+
+import dataclasses
+import json
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from cvarl.offboard.trainer.config import TrainerConfig, load_trainer_config
+from cvarl.onboard.commands import load_config
+from cvarl.onboard.config import OnboardConfig
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
+TOMLS = sorted(DEPLOY.rglob("*.toml"))
+JSON5S = sorted((DEPLOY / "zenoh").glob("*.json5"))
+
+
+def test_deploy_has_the_configs_the_design_names():
+    names = {p.name for p in JSON5S}
+    for role in ("router", "robot", "trainer"):
+        assert {f"{role}.json5", f"{role}-tls.json5"} <= names
+    assert (DEPLOY / "robots" / "r1.toml").is_file()
+
+
+@pytest.mark.parametrize("path", TOMLS, ids=lambda p: str(p.relative_to(DEPLOY)))
+def test_toml_loads_with_its_loader(path):
+    if path.parent.name == "robots":
+        config = load_config(str(path))
+        assert config.robot == path.stem  # cvarl-onboard@<id> reads robots/<id>.toml
+        state = f"/var/lib/cvarl/{config.robot}/"  # StateDirectory=cvarl/%i
+        assert config.models.dir.startswith(state) and config.spool.dir.startswith(state)
+        assert config.zenoh.mode == "client" and not config.zenoh.multicast_scouting
+        assert config.zenoh.config_file == "/etc/cvarl/zenoh-robot.json5"
+        assert all(ep.startswith("tls/") for ep in config.zenoh.connect)
+    elif path.relative_to(DEPLOY) == Path("trainer.toml"):
+        check_trainer_paths(load_trainer_config(str(path)))
+    else:
+        pytest.fail(f"{path}: no loader known for this TOML; add it to this test")
+
+
+def check_trainer_paths(config):
+    state = "/var/lib/cvarl/trainer/"  # cvarl-trainer.service: StateDirectory=cvarl/trainer
+    assert config.store.path.startswith(state), config.store.path
+    assert config.bundles.dir.startswith(state), config.bundles.dir
+
+
+def test_trainer_defaults_fit_the_unit():
+    check_trainer_paths(TrainerConfig())
+
+
+def _documented_keys(cls, prefix=""):
+    """Dotted names of every field of a config dataclass tree (blobs tables included)."""
+    names = []
+    for field in dataclasses.fields(cls):
+        default = field.default
+        if default is dataclasses.MISSING and field.default_factory is not dataclasses.MISSING:
+            default = field.default_factory()
+        if dataclasses.is_dataclass(default):
+            names += _documented_keys(type(default), f"{prefix}{field.name}.")
+        else:
+            names.append((f"{prefix}{field.name}", default))
+    return names
+
+
+def test_r1_toml_gives_every_key():
+    path = DEPLOY / "robots" / "r1.toml"
+    text = path.read_text()
+    data = tomllib.loads(text)
+    missing = []
+    for dotted, default in _documented_keys(OnboardConfig):
+        table, _, name = dotted.rpartition(".")
+        node = data
+        for part in table.split(".") if table else ():
+            node = node.get(part, {})
+        if name in node:
+            continue
+        # TOML has no null: a key whose default is None is shown commented out.
+        if default is None and re.search(rf"^# {re.escape(name)} = ", text, re.MULTILINE):
+            continue
+        missing.append(dotted)
+    assert not missing, f"{path.name} does not show {missing}"
+
+
+@pytest.mark.parametrize("path", JSON5S, ids=lambda p: p.name)
+def test_zenoh_config_loads(path):
+    conf = zenoh.Config.from_file(str(path))
+    mode = json.loads(conf.get_json("mode"))
+    assert mode == ("router" if path.name.startswith("router") else "client")
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    tls = json.loads(conf.get_json("transport/link/tls"))
+    if path.stem.endswith("-tls"):
+        assert tls["enable_mtls"] is True and tls["root_ca_certificate"]
+        assert json.loads(conf.get_json("transport/link/protocols")) == ["tls"]
+        side = "listen" if mode == "router" else "connect"
+        assert tls[f"{side}_certificate"] and tls[f"{side}_private_key"]
+        endpoints = json.loads(conf.get_json(f"{side}/endpoints"))
+        assert endpoints and all(ep.startswith("tls/") for ep in endpoints)
+    else:
+        assert tls["enable_mtls"] is None
+    acl = json.loads(conf.get_json("access_control/enabled"))
+    assert acl is (path.name == "router-tls.json5")  # identities exist only with mTLS
