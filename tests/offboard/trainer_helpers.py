@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.messages import ObjectFeatures, ObsAction
 
 
@@ -27,7 +28,7 @@ def obs(
         seq=seq,
         t_s=seq / 30 if t_s is None else t_s,
         action=action,
-        u=(0.0, 0.0),
+        u=tuple(float(v) for v in ACTION_TABLE[action]),
         mode=mode,
         objects={"ball": ObjectFeatures(kind="ball", y=None if ball is None else tuple(ball))},
         reward=reward,
@@ -39,6 +40,11 @@ def obs(
 def circle(seq):
     """A ball position that moves with seq (distinct features per row)."""
     return (320.0 + 100 * math.cos(seq / 10), 240.0 + 50 * math.sin(seq / 10))
+
+
+def held_action(seq):
+    """An action index held for 7 steps at a time, cycling through the table."""
+    return (seq // 7 * 5) % len(ACTION_TABLE)
 
 
 def write_trainer_toml(folder, endpoint, *, tasks=None, extra=""):

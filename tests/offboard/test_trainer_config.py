@@ -1,0 +1,98 @@
+"""The trainer's config, keys and data export."""
+
+import json
+import os
+import stat
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from trainer_helpers import circle, held_action, obs
+
+from cvarl.offboard.trainer.config import load_trainer_config
+from cvarl.offboard.trainer.export import export_mcap, export_npz
+from cvarl.offboard.trainer.keyfiles import init_keys, load_signing_key
+from cvarl.offboard.trainer.store import Store
+from cvarl.shared.cli import main
+from cvarl.shared.errors import ConfigError
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "trainer.toml"
+
+
+def test_the_shipped_trainer_config_loads():
+    config = load_trainer_config(DEPLOY)
+    assert config.tasks == {"r1": "pass", "r2": "shoot"}
+    assert config.refit.gate == "no_worse" and config.executor.kind == "local"
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("[refit]\ngate = 'sometimes'\n", "refit.gate: expected one of"),
+        ("[tasks]\nr1 = 'dance'\n", "tasks.r1: expected one of"),
+        ("[training]\nepisodes = 0\n", "training.episodes: expected an int >= 1"),
+        ("[executor]\nkind = 'spark'\n", "executor.kind: expected one of"),
+        ("[ingest]\nbatch_mx = 3\n", "unknown config key"),
+        ("[tasks]\n'r/1' = 'shoot'\n", "robot id"),
+    ],
+)
+def test_bad_trainer_configs_name_the_key(tmp_path, text, match):
+    path = tmp_path / "trainer.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_trainer_config(path)
+
+
+def test_a_missing_config_says_where_to_start(tmp_path):
+    with pytest.raises(ConfigError, match=r"deploy/trainer\.toml"):
+        load_trainer_config(tmp_path / "nope.toml")
+
+
+def test_keys_init_makes_a_private_key_only_the_owner_reads(tmp_path, capsys):
+    assert main(["keys", "init", str(tmp_path / "k")]) == 0
+    private = tmp_path / "k" / "trainer.key"
+    assert stat.S_IMODE(private.stat().st_mode) == 0o600
+    assert "PRIVATE KEY" not in capsys.readouterr().out
+    load_signing_key(private)
+    with pytest.raises(ConfigError, match="exists"):
+        init_keys(tmp_path / "k")
+    os.chmod(private, 0o644)
+    with pytest.raises(ConfigError, match="chmod 600"):
+        load_signing_key(private)
+
+
+@pytest.fixture
+def store(tmp_path):
+    with Store(tmp_path / "t.db") as s:
+        records = [
+            obs(q, action=held_action(q), ball=None if q % 50 == 0 else circle(q))
+            for q in range(1500)
+        ]
+        s.insert_batch(records)
+        yield s
+
+
+def test_npz_export_opens_in_identify(tmp_path, store, capsys):
+    path = tmp_path / "r1.npz"
+    assert export_npz(store, "r1", path, object_name="ball") == 1500
+    with np.load(path) as data:
+        np.testing.assert_array_equal(data["y"], data["y_ball"])
+        assert data["u"].shape == (1500, 2) and np.isnan(data["y"][0]).all()
+    with pytest.raises(ConfigError, match="streams \\['ball'\\]"):
+        export_npz(store, "r1", tmp_path / "x.npz", object_name="goal")
+    assert main(["identify", str(path), "--l-max", "2"]) == 0
+    assert "chosen: l =" in capsys.readouterr().out
+
+
+def test_mcap_export_holds_every_sample_as_json(tmp_path, store):
+    path = tmp_path / "r1.mcap"
+    assert export_mcap(store, "r1", path, object_name=None) == 1500
+    with open(path, "rb") as f:
+        messages = list(make_reader(f).iter_messages())
+    assert len(messages) == 1500
+    schema, channel, message = messages[7]
+    assert channel.topic == "/cvarl/r1/obs" and channel.message_encoding == "json"
+    assert schema.encoding == "jsonschema"
+    body = json.loads(message.data)
+    assert body["seq"] == 7 and body["objects"]["ball"]["y"] == pytest.approx(circle(7))
