@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import statistics
 import sys
 import time
@@ -232,6 +233,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     """Run every case with every scoring and print the tables (and JSON with ``--json``)."""
     args = parse_args(argv)
+    # The N = 500 cases lower l_max to the largest lag that fits; that warning is expected.
+    logging.getLogger("cvarl.offboard.identification.search").setLevel(logging.ERROR)
     n_cases = args.per_cell * len(SIZES) * len(Q_BANDS) * len(SNR_BANDS)
     cases: list[Case] = []
     outcomes = {scoring: Outcome() for scoring in args.scorings}

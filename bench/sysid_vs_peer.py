@@ -8,11 +8,12 @@ per round, so a budget-capped run still samples all of them evenly.
 
 Per case and size N the script times, on identical data:
 
-- ``cvarl fit_cva``: ``fit_cva(u, y, l=5, k=5)``, the full order search at a fixed lag
-  (cvarl scores every n in 1..min(l(m+q), kq) = 40, a wider range than SIPPY's);
-- ``cvarl fit_cva out-of-fold``: the same call with ``scoring="out_of_fold"`` (R(n)
-  from 5 contiguous held-out time blocks instead of the in-sample least squares; an
-  extra row);
+- ``cvarl fit_cva``: ``fit_cva(u, y, l=5, k=5)`` with default settings, the full order
+  search at a fixed lag (cvarl scores every n in 1..min(l(m+q), kq) = 40, a wider range
+  than SIPPY's), by the default ``scoring="held_out"`` (R(n) from 5 contiguous held-out
+  time blocks);
+- ``cvarl fit_cva in-sample``: the same call with ``scoring="in_sample"`` (the paper's
+  least-squares R; an extra row);
 - ``cvarl identify``: ``identify(u, y, l_max=8, criterion="aic")``, the lag search too
   (an extra row; SIPPY has no lag search);
 - ``SIPPY CVA``: ``system_identification(y, u, "CVA", IC="AIC", SS_f=5,
@@ -26,12 +27,12 @@ over cases; the ratio is SIPPY / cvarl (fit_cva). Each size stops adding cases o
 wall time passes ``--budget-s`` (at least ``--min-cases`` run); the table says how many ran.
 SIPPY's own prints go to a buffer, not to stdout.
 
-BLAS runs on one thread (``OPENBLAS_NUM_THREADS`` etc. default to 1; set them to override):
-on this shared 2-core machine a multi-threaded OpenBLAS made the same ``fit_cva`` call at
-N = 1e3 take 0.05-1.1 s instead of 13 ms (threads spinning against other processes), which
-would swamp both methods' figures. Goal (issue 2): cvarl >= 20x faster than
-SIPPY at N = 1e4 for the full order search, with higher recovery (SIPPY: about 60 %;
-aim: 85 %).
+Both run with default settings: this script sets no thread variables. cvarl limits BLAS
+to the thread count fastest for the problem's size by itself (``blas_threads="auto"``:
+one thread at these sizes; :mod:`cvarl.offboard.identification.threads`); SIPPY runs
+with whatever BLAS does by default. The machine is shared, so figures are medians over
+cases. Goal (issue 20): cvarl >= 20x faster than SIPPY at q = 8, N = 1e4 for the full
+order search, with default settings.
 
 Example:
     .venv/bin/python bench/sysid_vs_peer.py --sizes 1000 10000 --cases 16 --json
@@ -39,33 +40,27 @@ Example:
 
 from __future__ import annotations
 
-import os
+import argparse
+import contextlib
+import io
+import json
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
-# One BLAS thread unless the caller says otherwise; must precede the numpy import.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import numpy as np
+from tqdm import tqdm
 
-import argparse  # noqa: E402
-import contextlib  # noqa: E402
-import io  # noqa: E402
-import json  # noqa: E402
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
-
-from cvarl.offboard.cva import fit_cva, identify  # noqa: E402
-from cvarl.offboard.systems import held_random_inputs, random_system, simulate  # noqa: E402
+from cvarl.offboard.cva import fit_cva, identify
+from cvarl.offboard.systems import held_random_inputs, random_system, simulate
 
 NOISE_RATIOS = (0.01, 0.05, 0.1, 0.2)
-METHODS = ("cvarl_fit", "cvarl_fit_oof", "cvarl_identify", "sippy")
+METHODS = ("cvarl_fit", "cvarl_fit_in_sample", "cvarl_identify", "sippy")
 LABELS = {
     "cvarl_fit": "cvarl fit_cva (l=k=5)",
-    "cvarl_fit_oof": "cvarl fit_cva out-of-fold",
+    "cvarl_fit_in_sample": "cvarl fit_cva in-sample",
     "cvarl_identify": "cvarl identify (l<=8)",
     "sippy": "SIPPY CVA+AIC (f=5)",
 }
@@ -126,9 +121,9 @@ def fit_sippy(u: np.ndarray, y: np.ndarray, args: argparse.Namespace) -> int:
 def fitters(args: argparse.Namespace) -> dict[str, Callable[[np.ndarray, np.ndarray], int]]:
     """The identification calls, each returning the chosen order."""
     return {
-        "cvarl_fit": lambda u, y: fit_cva(u, y, l=args.l, k=args.k, criterion="aic").n,
-        "cvarl_fit_oof": lambda u, y: (
-            fit_cva(u, y, l=args.l, k=args.k, criterion="aic", scoring="out_of_fold").n
+        "cvarl_fit": lambda u, y: fit_cva(u, y, l=args.l, k=args.k).n,
+        "cvarl_fit_in_sample": lambda u, y: (
+            fit_cva(u, y, l=args.l, k=args.k, scoring="in_sample").n
         ),
         "cvarl_identify": lambda u, y: identify(u, y, l_max=args.l_max, criterion="aic").model.n,
         "sippy": lambda u, y: fit_sippy(u, y, args),
@@ -197,21 +192,21 @@ def figures(result: SizeResult, args: argparse.Namespace) -> dict[str, float | i
         "cvarl_recovery": recovery(result, "cvarl_fit"),
         "sippy_recovery": recovery(result, "sippy"),
         "cvarl_identify_recovery": recovery(result, "cvarl_identify"),
-        "cvarl_oof_recovery": recovery(result, "cvarl_fit_oof"),
-        "cvarl_oof_recovery_true_n_le_f": recovery(result, "cvarl_fit_oof", args.l),
+        "cvarl_in_sample_recovery": recovery(result, "cvarl_fit_in_sample"),
+        "cvarl_in_sample_recovery_true_n_le_f": recovery(result, "cvarl_fit_in_sample", args.l),
         "cvarl_recovery_true_n_le_f": recovery(result, "cvarl_fit", args.l),
         "sippy_recovery_true_n_le_f": recovery(result, "sippy", args.l),
         "cvarl_median_s": medians["cvarl_fit"],
         "sippy_median_s": medians["sippy"],
         "cvarl_identify_median_s": medians["cvarl_identify"],
-        "cvarl_oof_median_s": medians["cvarl_fit_oof"],
+        "cvarl_in_sample_median_s": medians["cvarl_fit_in_sample"],
         "speed_ratio": medians["sippy"] / medians["cvarl_fit"],
         "cvarl_over_under": misses(result, "cvarl_fit"),
-        "cvarl_oof_over_under": misses(result, "cvarl_fit_oof"),
+        "cvarl_in_sample_over_under": misses(result, "cvarl_fit_in_sample"),
         "sippy_over_under": misses(result, "sippy"),
         "sippy_failures": result.stats["sippy"].failures,
         "cvarl_failures": result.stats["cvarl_fit"].failures,
-        "cvarl_oof_failures": result.stats["cvarl_fit_oof"].failures,
+        "cvarl_in_sample_failures": result.stats["cvarl_fit_in_sample"].failures,
     }
 
 
@@ -271,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"CVA identification, cvarl vs SIPPY (sippy-unipi): m={args.m}, q={args.q}, "
         f"l=k={args.l}, true orders 1..{args.max_order}, noise ratio in {NOISE_RATIOS}, "
-        f"BLAS threads {os.environ['OPENBLAS_NUM_THREADS']}"
+        "default settings (no thread variables set)"
     )
     print(format_table(results, args))
     if args.json:

@@ -107,6 +107,19 @@ class LaggedMoments:
         lags = range(shift - 1, shift - l - 1, -1)
         return np.concatenate([self.columns(lags, True), self.columns(lags, False)])
 
+    def minus(self, part: LaggedMoments) -> LaggedMoments:
+        """Return the moments over these rows without the rows of ``part`` (a subset).
+
+        Sums are additive over rows, so leaving rows out costs a pass over those rows
+        only: the out-of-fold scoring takes each fold's fitting moments this way.
+        """
+        n_rows = self.n_rows - part.n_rows
+        total = self.n_rows * self.mean - part.n_rows * part.mean
+        gram = self.n_rows * (self.cov + np.outer(self.mean, self.mean)) - part.n_rows * (
+            part.cov + np.outer(part.mean, part.mean)
+        )
+        return _from_sums(self.first, self.last, self.d, self.m, n_rows, gram, total)
+
     def mapped(
         self, M: NDArray[np.float64], offset: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -186,14 +199,26 @@ def lagged_moments(
     else:
         width = (last - first + 1) * channels.d
         gram, total = np.zeros((width, width)), np.zeros(width)
-    n_rows = int(rows.size)
+    return _from_sums(first, last, channels.d, channels.m, int(rows.size), gram, total)
+
+
+def _from_sums(
+    first: int,
+    last: int,
+    d: int,
+    m: int,
+    n_rows: int,
+    gram: NDArray[np.float64],
+    total: NDArray[np.float64],
+) -> LaggedMoments:
+    """Return the moments of ``n_rows`` windows from their sums of h h^T and of h."""
     mean = total / max(n_rows, 1)
     cov = gram / max(n_rows, 1) - np.outer(mean, mean)
     return LaggedMoments(
         first=first,
         last=last,
-        d=channels.d,
-        m=channels.m,
+        d=d,
+        m=m,
         n_rows=n_rows,
         mean=mean,
         cov=(cov + cov.T) / 2,

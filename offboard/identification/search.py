@@ -57,11 +57,11 @@ logger = logging.getLogger(__name__)
 
 VARIANTS = ("larimore", "plain")
 LAG_RULES = ("aic", "paper")
-SCORINGS = ("in_sample", "out_of_fold")
+SCORINGS = ("held_out", "in_sample", "out_of_fold")
 #: The scoring of :func:`fit_cva` and :func:`identify` unless told otherwise.
-DEFAULT_SCORING = "in_sample"
+DEFAULT_SCORING = "held_out"
 
-#: Number of contiguous time blocks of ``scoring="out_of_fold"``.
+#: Number of contiguous time blocks of ``scoring="out_of_fold"`` and ``"held_out"``.
 _FOLDS = 5
 
 
@@ -136,6 +136,8 @@ class _LagFit:
         p_mean: Mean scaled past vector over the CVA windows, shape (r,).
         past_cov: Covariance of the scaled past vector over the CVA windows, shape (r, r).
         n_max: Largest order scored, min(l(m+q), kq).
+        windows: Moments of the CVA windows the analysis was run on.
+        window_rows: Their rows t.
     """
 
     l: int
@@ -145,6 +147,8 @@ class _LagFit:
     p_mean: NDArray[np.float64]
     past_cov: NDArray[np.float64]
     n_max: int
+    windows: LaggedMoments
+    window_rows: NDArray[np.intp]
 
 
 def _check_options(criterion: str, variant: str, scoring: str) -> None:
@@ -154,8 +158,9 @@ def _check_options(criterion: str, variant: str, scoring: str) -> None:
         raise IdentificationError(f"variant: expected one of {VARIANTS}, got {variant!r}")
     if scoring not in SCORINGS:
         raise IdentificationError(
-            f"scoring: expected one of {SCORINGS}, got {scoring!r}; use 'in_sample' for the "
-            f"paper's least-squares R or 'out_of_fold' for held-out residuals"
+            f"scoring: expected one of {SCORINGS}, got {scoring!r}; use 'held_out' (default) "
+            f"for held-out residuals scored without AIC's penalty, 'in_sample' for the "
+            f"paper's least-squares R or 'out_of_fold' for held-out residuals plus the penalty"
         )
 
 
@@ -186,12 +191,20 @@ def _window_rows(record: Record, l: int, k: int) -> NDArray[np.intp]:
 
 def _analyse_lag(record: Record, channels: Channels, l: int, k: int, variant: str) -> _LagFit:
     """Run the canonical analysis for lag l and future horizon k on all usable windows."""
-    moments = lagged_moments(channels, _window_rows(record, l, k), -l, k - 1)
+    rows = _window_rows(record, l, k)
+    return _analyse_windows(lagged_moments(channels, rows, -l, k - 1), rows, l, k, variant)
+
+
+def _analyse_windows(
+    moments: LaggedMoments, rows: NDArray[np.intp], l: int, k: int, variant: str
+) -> _LagFit:
+    """Run the canonical analysis from the moments of the windows at ``rows``."""
     past = moments.past(l)
     future_inputs = moments.columns(range(k), True) if variant == "larimore" else None
     J, correlations = canonical_weights(
         moments.cov, moments.second, past, moments.columns(range(k), False), future_inputs
     )
+    q = moments.d - moments.m
     return _LagFit(
         l=l,
         k=k,
@@ -199,7 +212,9 @@ def _analyse_lag(record: Record, channels: Channels, l: int, k: int, variant: st
         correlations=correlations,
         p_mean=moments.mean[past],
         past_cov=moments.cov[np.ix_(past, past)],
-        n_max=min(l * (record.m + record.q), k * record.q),
+        n_max=min(l * moments.d, k * q),
+        windows=moments,
+        window_rows=rows,
     )
 
 
@@ -286,27 +301,35 @@ def _held_out_sums(
 ) -> NDArray[np.float64]:
     """Return, for n = 1 .. n_max, the sum over ``test`` of e e^T, e the held-out residual.
 
-    The regression of y(t) on [1; u(t); z_1..n(t)] is fitted on ``train``; its residuals
-    e(t) on the rows of ``test`` have sum e e^T = N_test (T C T^T + e_mean e_mean^T)
-    with T = [-theta, I] mapping x to e (before the intercept).
+    The regression of y(t) on [1; u(t); z_1..n(t)] is fitted on ``train``. With the
+    train covariance of x = [u; z] = L L^T, the whitened regressors w = L^-1 (x - x_train)
+    are nested (w_i depends on x_1..x_i only), so the order-n prediction of
+    y - y_train is sum_{i < m+n} w_i b_i, b_i the rows of B = L^-1 Cxy. Over the test rows,
+    with W the sums of the products of [w; y - y_train],
+
+        sum e e^T = W_yy + sum_{i < m+n} [b_i d_i^T + d_i b_i^T + W_ii b_i b_i^T],
+        d_i = sum_{j < i} W_ij b_j - W_iy,
+
+    one cumulative sum for every order at once.
     """
-    m, q = channels.m, channels.d - channels.m
+    m = channels.m
     train_mean, train_C = _order_moments(fit, train)
     test_mean, test_C = _order_moments(fit, test)
     p = m + fit.n_max
     L = _cholesky(train_C[:p, :p], f"out-of-fold order search at l={fit.l}")
     B = solve_triangular(L, train_C[:p, p:], lower=True)
-    sums = np.empty((fit.n_max, q, q))
-    for n in range(1, fit.n_max + 1):
-        width = m + n
-        theta = solve_triangular(L[:width, :width].T, B[:width], lower=False).T
-        intercept = train_mean[p:] - theta @ train_mean[:width]
-        T = np.zeros((q, test_C.shape[0]))
-        T[:, :width] = -theta
-        T[:, p:] = np.eye(q)
-        e_mean = T @ test_mean - intercept
-        sums[n - 1] = test.n_rows * (T @ test_C @ T.T + np.outer(e_mean, e_mean))
-    return sums
+    shift = test_mean - train_mean
+    X = test_C + np.outer(shift, shift)  # mean products about the train means
+    half = solve_triangular(L, X[:p], lower=True)  # L^-1 X_x.
+    W_ww = solve_triangular(L, half[:, :p].T, lower=True)  # L^-1 X_xx L^-T
+    D = np.tril(W_ww, -1) @ B - half[:, p:]
+    steps = B[:, :, None] * D[:, None, :]
+    steps = (
+        steps
+        + steps.transpose(0, 2, 1)
+        + np.diag(W_ww)[:, None, None] * (B[:, :, None] * B[:, None, :])
+    )
+    return test.n_rows * (X[p:, p:] + np.cumsum(steps, axis=0)[m:p])
 
 
 def _folds(record: Record, score_lag: int) -> Iterator[tuple[int, int, Record, NDArray[np.intp]]]:
@@ -327,9 +350,14 @@ def _folds(record: Record, score_lag: int) -> Iterator[tuple[int, int, Record, N
 
 
 def _out_of_fold_logdets(
-    record: Record, channels: Channels, l: int, k: int, variant: str, score_lag: int
+    record: Record,
+    channels: Channels,
+    fit: _LagFit,
+    scoring_moments: LaggedMoments,
+    variant: str,
+    score_lag: int,
 ) -> tuple[NDArray[np.float64], int]:
-    """Return out-of-fold log|R(n)| for lag l and the number of residuals pooled.
+    """Return out-of-fold log|R(n)| for the lag of ``fit`` and the number of residuals pooled.
 
     The rows are cut into ``_FOLDS`` contiguous blocks in time. For each block the
     canonical analysis and the regressions are fitted on the record with that block
@@ -337,17 +365,44 @@ def _out_of_fold_logdets(
     boundary are dropped), and scored on the block's rows with a full past of
     ``score_lag`` steps (their past may reach into the fitting data; their y(t) never
     does). R(n) is the covariance of the pooled held-out residuals, in the units of y.
+
+    ``scoring_moments`` are those of every row with a full past of ``score_lag``. Each
+    fold's fitting moments are the all-rows moments minus those of the rows it drops
+    (:meth:`LaggedMoments.minus`), so the folds together cost about one more pass over
+    the data, not five.
     """
+    l, k = fit.l, fit.k
+    scored = _regression_rows(record, score_lag)
+    edges = np.linspace(0, record.u.shape[0], _FOLDS + 1).astype(np.intp)
+    need = _windows_needed(record, l, k)
     total: NDArray[np.float64] | None = None
     n_scored = 0
-    for _, _, rest, test_rows in _folds(record, score_lag):
+    for start, stop in itertools.pairwise(edges):
+        test_rows = scored[(scored >= start) & (scored < stop)]
         if test_rows.size == 0:
             continue
-        fit = _analyse_lag(rest, channels, l, k, variant)
-        train = lagged_moments(channels, _regression_rows(rest, score_lag), -score_lag, 0)
-        _check_scoring_rows(fit, train, channels)
+        # Windows t-l .. t+k-1 that touch the block: start - k < t < stop + l.
+        rows = fit.window_rows
+        touching = (rows > start - k) & (rows < stop + l)
+        cut = rows[touching]
+        if rows.size - cut.size < need:
+            raise IdentificationError(
+                f"out-of-fold scoring at l={l}, k={k}: with rows {start}..{stop - 1} held out "
+                f"{rows.size - cut.size} usable windows remain, need at least {need}; record "
+                f"more data or lower l"
+            )
+        fold = _analyse_windows(
+            fit.windows.minus(lagged_moments(channels, cut, -l, k - 1)),
+            rows[~touching],
+            l,
+            k,
+            variant,
+        )
         test = lagged_moments(channels, test_rows, -score_lag, 0)
-        sums = _held_out_sums(fit, train, test, channels)
+        margin = scored[(scored >= stop) & (scored < stop + score_lag)]
+        train = scoring_moments.minus(test).minus(lagged_moments(channels, margin, -score_lag, 0))
+        _check_scoring_rows(fold, train, channels)
+        sums = _held_out_sums(fold, train, test, channels)
         total = sums if total is None else total + sums
         n_scored += test_rows.size
     if total is None:
@@ -371,7 +426,7 @@ def _lag_shortfall(record: Record, l: int, k: int, scoring: str) -> str | None:
     regressors = 1 + m + n_max + q
     need = _windows_needed(record, l, k)
     fits = [("all rows", record, _regression_rows(record, l).size)]
-    if scoring == "out_of_fold":
+    if scoring != "in_sample":
         fits = [
             (f"rows {start}..{stop - 1} held out", rest, _regression_rows(rest, l).size)
             for start, stop, rest, _ in _folds(record, l)
@@ -405,12 +460,22 @@ def _supported_lag(record: Record, l_max: int, k: int | None, scoring: str) -> t
 
 
 def _criterion_values(
-    logdets: NDArray[np.float64], criterion: str, n_samples: int, m: int, q: int
+    logdets: NDArray[np.float64], criterion: str, n_samples: int, m: int, q: int, scoring: str
 ) -> dict[int, float]:
-    return {
-        n: information_criterion(criterion, n_samples, float(ld), parameter_count(n, m, q))
-        for n, ld in enumerate(logdets, start=1)
-    }
+    """Return the criterion for every order n, given log|R(n)| from ``scoring``.
+
+    With ``held_out`` scoring, AIC's 2 lambda(n) is taken off every criterion: the
+    held-out residuals already pay for the fitted parameters (AIC's penalty is the
+    in-sample estimate of exactly that cost; Stone 1977: cross-validation and AIC agree
+    asymptotically), so AIC becomes N log|R_held_out| and AICc and BIC keep only what
+    they add to AIC.
+    """
+    values = {}
+    for n, ld in enumerate(logdets, start=1):
+        n_params = parameter_count(n, m, q)
+        value = information_criterion(criterion, n_samples, float(ld), n_params)
+        values[n] = value - 2.0 * n_params if scoring == "held_out" else value
+    return values
 
 
 def _build_model(
@@ -498,7 +563,7 @@ def _scored_logdets(
     """
     if scoring == "in_sample":
         return _order_logdets(fit, moments, channels), moments.n_rows
-    return _out_of_fold_logdets(record, channels, fit.l, fit.k, variant, score_lag)
+    return _out_of_fold_logdets(record, channels, fit, moments, variant, score_lag)
 
 
 def _fit_lag(
@@ -513,7 +578,7 @@ def _fit_lag(
     """Score every order of one lag on its regression rows and build the chosen model."""
     moments = lagged_moments(channels, _regression_rows(record, fit.l), -fit.l, 0)
     logdets, n_scored = _scored_logdets(record, channels, fit, moments, fit.l, variant, scoring)
-    values = _criterion_values(logdets, criterion, n_scored, record.m, record.q)
+    values = _criterion_values(logdets, criterion, n_scored, record.m, record.q, scoring)
     chosen = min(values, key=values.__getitem__) if n is None else n
     return _build_model(fit, moments, channels, chosen, criterion, variant, values)
 
@@ -548,22 +613,23 @@ def fit_cva(
             CCA takes that correlation for state and overestimates n. ``plain`` is the
             paper's literal CCA of past and future.
         scoring: How the residual covariance R(n) that the criterion scores is taken.
-            ``in_sample`` (default) is the paper's: the least-squares residual
-            covariance of the regression on the rows it was fitted on, so results are
-            the specification's. ``out_of_fold`` cuts the rows into 5 contiguous time
-            blocks and, for each, fits both the canonical analysis and the regression on
-            the other blocks (dropping windows that touch the held-out block) and takes
-            the one-step residuals of y on the held-out block; R(n) is the covariance of
-            the pooled held-out residuals and the criterion formula is unchanged.
-            In-sample R favours extra variates: each one is chosen to correlate with
-            the y(t) it is then scored on, so AIC picks n one or two too high on
-            low-order systems. Measured (one BLAS thread): with :func:`identify`
-            (l_max=6) out-of-fold recovered the true order of 50/50 seeded test systems
-            (in sample: 46/50, 4 over); with ``fit_cva(l=k=5)`` 16/16 mixed-noise cases
-            of bench/sysid_vs_peer.py at N = 10 000 (in sample: 12/16, 4 over). It
-            costs about 5 canonical analyses per lag instead of one: 26 ms instead of
-            5 ms per ``fit_cva(l=6)`` at N = 5000, 66 ms instead of 16 ms (l=5) at N = 10 000.
-            Only the choice of n changes: the model returned is fitted on all data.
+            ``held_out`` (default) cuts the rows into 5 contiguous time blocks and, for
+            each, fits both the canonical analysis and the regression on the other
+            blocks (dropping windows that touch the held-out block) and takes the
+            one-step residuals of y on the held-out block; R(n) is the covariance of the
+            pooled held-out residuals, and the criterion drops AIC's 2 lambda(n) (the
+            held-out residuals already pay for the fitted parameters): AIC(n) =
+            N log|R_held_out(n)|. ``out_of_fold`` is the same R(n) with the full
+            criterion (the penalty counted twice: it under-selects). ``in_sample`` is
+            the paper's least-squares residual covariance on the fitting rows; it
+            favours extra variates, each chosen to correlate with the y(t) it is then
+            scored on, so AIC picks n one or two too high on low-order systems. On the
+            270 validation systems of bench/identify_recovery.py (orders 1-8, q 2-8,
+            N 500-10 000, SNR 2-100) exact recovery was 0.79 held out, 0.75 out of
+            fold, 0.68 in sample (docs/results/identification_benchmark.md). Held-out
+            scoring costs about 3x the in-sample time (each fold's moments are the
+            all-rows moments minus the dropped rows'). Only the choice of n changes:
+            the model returned is fitted on all data.
         blas_threads: ``"auto"`` (default) runs BLAS on the thread count that is fastest
             for the problem's size (one thread up to far beyond N = 1e5, see
             :mod:`~cvarl.offboard.identification.threads`), None leaves BLAS as
@@ -571,7 +637,7 @@ def fit_cva(
 
     Returns:
         The identified :class:`CVAModel`; ``model.aic`` holds the criterion for every n,
-        scored on all rows with a full past (out of fold with ``scoring="out_of_fold"``).
+        scored on all rows with a full past (held out unless ``scoring="in_sample"``).
 
     Raises:
         IdentificationError: On malformed data, too few usable windows, constant inputs
@@ -627,10 +693,10 @@ def identify(
         lag_rule: ``aic`` (default, unit-free) or ``paper`` (adds the log|R| < 0 stop).
         variant: ``larimore`` (default) or ``plain``; see :func:`fit_cva`.
         k: Future horizon for every l; defaults to k = l.
-        scoring: ``in_sample`` (default, the paper's least-squares R) or
-            ``out_of_fold`` (R from held-out time blocks; see :func:`fit_cva`). The same
-            scoring chooses n at every lag and compares the lags, on the common samples;
-            the chosen model is refitted on all data either way.
+        scoring: ``held_out`` (default), ``in_sample`` (the paper's least-squares R)
+            or ``out_of_fold``; see :func:`fit_cva`. The same scoring chooses n at every
+            lag and compares the lags, on the common samples; the chosen model is
+            refitted on all data either way.
         blas_threads: ``"auto"`` (default), None or a thread count; see :func:`fit_cva`.
 
     Returns:
@@ -699,7 +765,7 @@ def _search(
         logdets, n_scored = _scored_logdets(
             record, channels, fits[l], common, l_top, variant, scoring
         )
-        values = _criterion_values(logdets, criterion, n_scored, record.m, record.q)
+        values = _criterion_values(logdets, criterion, n_scored, record.m, record.q, scoring)
         table.extend(TableRow(l, n, float(logdets[n - 1]), values[n]) for n in values)
         n_star = min(values, key=values.__getitem__)
         if best is not None and values[n_star] >= best[0]:

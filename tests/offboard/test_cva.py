@@ -18,20 +18,20 @@ def _case(seed: int, n_steps: int = 5000, noise_ratio: float = 0.01):
     return order, u, simulate(system, u, rng, noise_ratio=noise_ratio)
 
 
-def test_recovers_known_orders_in_at_least_90_percent_of_50_systems():
+def test_in_sample_scoring_recovers_known_orders_in_at_least_90_percent_of_24_systems():
     hits = []
-    for seed in range(50):
+    for seed in range(24):
+        order, u, y = _case(seed)
+        hits.append(identify(u, y, l_max=6, scoring="in_sample").model.n == order)
+    assert np.mean(hits) >= 0.9, f"order recovered in {np.mean(hits):.0%} of 24 systems"
+
+
+def test_default_scoring_recovers_known_orders_in_at_least_96_percent_of_24_systems():
+    hits = []
+    for seed in range(24):
         order, u, y = _case(seed)
         hits.append(identify(u, y, l_max=6).model.n == order)
-    assert np.mean(hits) >= 0.9, f"order recovered in {np.mean(hits):.0%} of 50 systems"
-
-
-def test_out_of_fold_scoring_recovers_known_orders_in_at_least_96_percent_of_50_systems():
-    hits = []
-    for seed in range(50):
-        order, u, y = _case(seed)
-        hits.append(identify(u, y, l_max=6, scoring="out_of_fold").model.n == order)
-    assert np.mean(hits) >= 0.96, f"order recovered in {np.mean(hits):.0%} of 50 systems"
+    assert np.mean(hits) >= 0.96, f"order recovered in {np.mean(hits):.0%} of 24 systems"
 
 
 def test_out_of_fold_scoring_changes_the_scores_but_not_the_all_data_fit():

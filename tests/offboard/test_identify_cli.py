@@ -12,7 +12,23 @@ from cvarl.shared.cli import main
 @pytest.fixture(scope="module")
 def collected(tmp_path_factory):
     path = tmp_path_factory.mktemp("collect") / "run.npz"
-    assert main(["sim", "collect", "--steps", "1200", "--other", "none", "--seed", "1", "--out", str(path)]) == 0
+    assert (
+        main(
+            [
+                "sim",
+                "collect",
+                "--steps",
+                "1200",
+                "--other",
+                "none",
+                "--seed",
+                "1",
+                "--out",
+                str(path),
+            ]
+        )
+        == 0
+    )
     return path
 
 

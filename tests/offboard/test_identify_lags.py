@@ -35,12 +35,12 @@ def test_n500_q8_lmax8_returns_a_model_and_the_table_says_where_the_search_stopp
 
 def test_the_supported_lag_is_the_largest_that_fit_cva_accepts():
     u, y = _data(400, 2, 2)
-    result = identify(u, y, l_max=200)
+    result = identify(u, y, l_max=200, scoring="in_sample")
     top = result.l_supported
     assert 1 < top < 200
-    fit_cva(u, y, l=top)  # fits
+    fit_cva(u, y, l=top, scoring="in_sample")  # fits
     with pytest.raises(IdentificationError, match=rf"too few usable windows for l={top + 1}"):
-        fit_cva(u, y, l=top + 1)
+        fit_cva(u, y, l=top + 1, scoring="in_sample")
 
 
 def test_every_episode_counts_toward_the_supported_lag():
