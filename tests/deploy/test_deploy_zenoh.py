@@ -22,7 +22,13 @@ from tls_certs import TestCA
 from zenoh_helpers import free_port
 
 from cvarl.offboard.router import run_router
+from cvarl.offboard.trainer.remote import FleetClient
+from cvarl.onboard.config import SpoolConfig
+from cvarl.onboard.models import ModelManager, ModelStore
+from cvarl.onboard.spool import Spool
+from cvarl.onboard.stream import Stream
 from cvarl.shared.keys import Keys
+from cvarl.shared.zenoh_config import ZenohConfig
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(90)]
 
@@ -315,3 +321,39 @@ def test_a_client_without_a_valid_certificate_cannot_connect(pki, endpoint, case
         conf.insert_json5("connect/endpoints", json.dumps([endpoint.replace("tls/", "tcp/")]))
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         zenoh.open(conf).close()
+
+
+def test_the_real_agent_stream_and_fleet_client_through_the_acl(pki, endpoint, tmp_path, keys):
+    """The project's own code on both ends: the onboard Stream of r1 and the trainer's FleetClient.
+
+    The robot's shipped robot-tls.json5 is copied with only its certificate paths
+    rewritten, and named by ``zenoh.config_file`` as on a robot.
+    """
+    ca, certs = pki
+    cert, key = certs["robot-r1"]
+    text = (DEPLOY / "robot-tls.json5").read_text()
+    for shipped_path, test_path in {
+        "/etc/cvarl/tls/ca.pem": ca.ca_path,
+        "/etc/cvarl/tls/robot-cert.pem": cert,
+        "/etc/cvarl/tls/robot-key.pem": key,
+    }.items():
+        assert shipped_path in text
+        text = text.replace(shipped_path, str(test_path))
+    robot_file = tmp_path / "zenoh-robot.json5"
+    robot_file.write_text(text)
+    store = ModelStore(tmp_path / "models", robot="r1", public_key=keys[1]).open()
+    spool = Spool(tmp_path / "spool", segment_records=100, max_bytes=1 << 20).open()
+    stream = Stream(
+        robot="r1",
+        zenoh_cfg=ZenohConfig(config_file=str(robot_file), connect=(endpoint,), retry_s=0.2),
+        spool_cfg=SpoolConfig(),
+        spool=spool,
+        models=ModelManager(store),
+    )
+    with stream, zenoh.open(client_conf(pki, endpoint, "trainer")) as trainer:
+        assert wait_for(lambda: stream.connected)
+        client = FleetClient(session=trainer, keys=KEYS, timeout_s=2.0)
+        assert wait_for(lambda: client.live_robots() == ["r1"])
+        reply = client.status("r1")
+        assert reply.robot == "r1"
+    spool.close()
