@@ -170,7 +170,12 @@ class TrainerDaemon:
             needed = refit.min_samples if tried is None else tried + refit.min_new_samples
             if store.sample_count(robot) < needed:
                 continue
-            self._start(store, registry, client, executor, robot, task)
+            try:
+                self._start(store, registry, client, executor, robot, task)
+            except Exception as err:  # one robot's bad data must not stop the daemon
+                self.counters.refits_failed += 1
+                self._tried_at[robot] = store.sample_count(robot)
+                logger.error("trainer: refit %s not started: %s", robot, err)
 
     def _active(self, registry: Registry, client: FleetClient, robot: str) -> int | None:
         """Return the version the robot reports running, ``None`` if none or offline."""
@@ -195,7 +200,7 @@ class TrainerDaemon:
         active_bundle = None
         if active is not None and store.model(active) is not None:
             active_bundle = registry.bundle_bytes(active)
-        version = max(store.next_version(), *(j.version + 1 for j in self._running.values()))
+        version = max([store.next_version(), *(j.version + 1 for j in self._running.values())])
         job = RefitJob(
             robot=robot,
             task=task,
@@ -247,7 +252,11 @@ class TrainerDaemon:
                 self.counters.refits_failed += 1
                 logger.error("trainer: refit %s v%d failed: %s", robot, job.version, err)
                 continue
-            self._finish(store, registry, client, job, result, now - job.started_s)
+            try:
+                self._finish(store, registry, client, job, result, now - job.started_s)
+            except Exception as err:
+                self.counters.refits_failed += 1
+                logger.error("trainer: v%d of %s not registered: %s", job.version, robot, err)
 
     def _finish(
         self,
