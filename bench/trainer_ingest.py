@@ -229,12 +229,15 @@ def main() -> int:
     parser.add_argument("--robots", type=int, nargs="+", default=[2, 20, 100])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--workdir", type=Path, help="keep the databases and logs here")
     args = parser.parse_args()
     cli = [sys.executable, "-m", "cvarl.shared.cli", "--log-level", "warning"]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        folder = args.workdir or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
         for n in args.robots:
-            rows.append(run_one(n, args.seconds, Path(tmp), cli))
+            rows.append(run_one(n, args.seconds, folder, cli))
             print(f"{n} robots done", file=sys.stderr)
     header = (
         f"{'robots':>6} {'stored/s':>9} {'loss':>5} {'ack p50 ms':>10} {'ack p99 ms':>10} "
