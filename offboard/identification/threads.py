@@ -3,8 +3,9 @@
 CVA's products are tall and thin: an (N, d) block of channels against a window of a few
 hundred columns at most, then eigen- and singular-value decompositions of matrices
 below about 200 x 200. Splitting them over threads costs more in start-up and
-synchronisation than it saves. Measured on a 2-core machine shared with other work
-(OpenBLAS 0.3, pthreads; q = 8 outputs, m = 2 inputs, median of 7 calls):
+synchronisation than it saves. Measured on the 2-core machine shared with other work
+(OpenBLAS 0.3, pthreads; q = 8 outputs, m = 2 inputs, median of 7 calls), while the
+other core was busy:
 
 | N       | ``fit_cva(l=5)`` 1 thread | 2 threads | ``identify(l_max=8)`` 1 thread | 2 threads |
 |---------|------------------:|----------:|------------------------:|----------:|
@@ -12,12 +13,13 @@ synchronisation than it saves. Measured on a 2-core machine shared with other wo
 | 10 000  |  26.5 ms |   90 ms |  117 ms |  366 ms |
 | 100 000 |   176 ms |  235 ms |  738 ms | 1366 ms |
 
-(before the Gram pass of :mod:`~cvarl.offboard.identification.moments` was made
-copy-free; the ratios stand). One thread is fastest up to at least N = 1e5; only past
-``_MULTI_THREAD_ELEMENTS`` elements per Gram pass (N times window columns) does the
-default ``"auto"`` leave BLAS its own thread count. ``blas_threads=None`` leaves BLAS
-untouched at every size; an int sets that many threads. The choice changes the order of
-floating-point sums only: the models agree to rounding (tests/offboard/test_identify_threads.py).
+and with the machine quieter, the two were within noise of each other at every size
+(10 vs 10 ms, 25 vs 26 ms, 201 vs 239 ms for ``fit_cva``). One thread is never much
+slower and often far faster up to at least N = 1e5; only past ``_MULTI_THREAD_ELEMENTS``
+elements per Gram pass (N times window columns) does the default ``"auto"`` leave BLAS
+its own thread count. ``blas_threads=None`` leaves BLAS untouched at every size; an int
+sets that many threads. The choice changes the order of floating-point sums only: the
+models agree to rounding (tests/offboard/test_identify_threads.py).
 """
 
 from __future__ import annotations
