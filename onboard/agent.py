@@ -12,8 +12,10 @@ One step per frame (:meth:`Agent.step`):
 4. send it to the motors (``drive(v, phi)``; the firmware bridge's ``MotorLink`` returns at
    once);
 5. push (u(t), y(t)) into the policy's history, and hand the ObsAction to the stream (a
-   queue put: spooling and Zenoh happen on the stream's threads); at ``agent.telemetry_hz``
-   also a Telemetry.
+   queue put: spooling and Zenoh happen on the stream's threads), with the reward and
+   event of any referee events received since the last step (the outcome of the last
+   action, seen in this frame); at ``agent.telemetry_hz`` also a Telemetry. A referee
+   event that resets the world (a trial's end) restarts the policy's history.
 
 Failsafe: no frame within the stall timeout, or a link fault, commands STOP, sets the mode
 to ``failsafe`` and puts the reason in telemetry (``stop_reason``). The robot resumes when
@@ -259,9 +261,15 @@ class Agent:
             self._failsafe(f"link: {err}", start_s)
             return None
         self._timing.add((self._clock() - start_s) * 1000.0)
-        if policy is not None:
-            policy.push(action, ys)
-        self._history.append((action, ys))
+        reward, event, reset = self._referee()
+        if reset:
+            self._history.clear()
+            if policy is not None:
+                policy.reset()
+        else:
+            if policy is not None:
+                policy.push(action, ys)
+            self._history.append((action, ys))
         self.mode, self.stop_reason = mode, None
         obs = ObsAction(
             robot=self.robot,
@@ -274,6 +282,8 @@ class Agent:
             model_version=0 if policy is None else policy.version,
             state=state,
             objects={n: ObjectFeatures.from_array(self._kinds[n], y) for n, y in ys.items()},
+            reward=reward,
+            event=event,
         )
         if self.stream is not None:
             self.stream.submit_obs(self.boot, self.seq, encode(obs))
@@ -283,6 +293,16 @@ class Agent:
         self.last_obs = obs
         self._maybe_telemetry(self._clock())
         return obs
+
+    def _referee(self) -> tuple[float | None, str | None, bool]:
+        """Return the summed reward, the last event and whether the world was reset."""
+        if self.stream is None:
+            return None, None, False
+        events = self.stream.take_events()
+        if not events:
+            return None, None, False
+        reward = sum(e.reward for e in events)
+        return reward, events[-1].event, any(e.reset for e in events)
 
     def _active_policy(self) -> Policy | None:
         policy = self.models.policy

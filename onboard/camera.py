@@ -11,14 +11,27 @@ time since the last good frame into a camera-health flag.
   (recorded frames replayed through the real pipeline), at ``camera.fps``.
 - :class:`SourceCamera`: any object with ``read() -> (frame_bgr, t_s)``, for example the
   simulator's ``SimFrameSource``.
+- :class:`SimSocketCamera` (``camera.source = "sim"``): this robot's frames from the
+  simulated fleet (``cvarl sim fleet``) over a Unix socket.
 
 :func:`open_camera` picks one from ``camera.source``.
+
+The fleet's frame protocol (``sim/fleet.py`` serves it): a stream Unix socket per robot. The
+camera sends one byte ``0x01`` to ask for the next frame; the fleet answers with a 20-byte
+header, little-endian ``float64 t_s | uint32 height | uint32 width | uint32 channels``, then
+height x width x channels bytes of BGR pixels, row-major. In lockstep the fleet steps the
+world only when every robot has asked for its next frame (so after each has sent the
+command of the last one); in real time it steps at the control rate and answers each ask
+with the next frame rendered. The camera is read on the control loop's thread (no frame
+grabber), so a frame is asked for only once the last one was acted on.
 """
 
 from __future__ import annotations
 
 import abc
 import logging
+import socket
+import struct
 import threading
 import time
 from pathlib import Path
@@ -38,6 +51,7 @@ __all__ = [
     "FrameGrabber",
     "FrameSource",
     "OpenCVCamera",
+    "SimSocketCamera",
     "SourceCamera",
     "StallDetector",
     "open_camera",
@@ -203,9 +217,79 @@ class SourceCamera(Camera):
             raise CameraError(f"{self}: frame source failed: {err}") from err
 
 
+#: The frame header of the fleet's protocol (see the module docstring).
+FRAME_HEADER = struct.Struct("<dIII")
+#: The request byte: "the next frame, please".
+FRAME_REQUEST = b"\x01"
+
+
+class SimSocketCamera(Camera):
+    """This robot's camera in the simulated fleet, over the fleet's Unix socket.
+
+    Args:
+        config: Size, rate, stall timeout and ``sim_socket``.
+    """
+
+    def __init__(self, config: CameraConfig) -> None:
+        super().__init__(config)
+        self._sock: socket.socket | None = None
+
+    def __repr__(self) -> str:
+        return f"SimSocketCamera({self.config.sim_socket!r})"
+
+    def _open_device(self) -> None:
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            sock.connect(self.config.sim_socket)
+        except OSError as err:
+            sock.close()
+            raise CameraError(
+                f"{self}: cannot connect ({err}); is 'cvarl sim fleet' running and serving "
+                "this robot?"
+            ) from err
+        sock.settimeout(self.config.stall_timeout_ms / 1000.0)
+        self._sock = sock
+
+    def _close_device(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _recv(self, size: int) -> bytes:
+        assert self._sock is not None
+        chunks, left = [], size
+        while left:
+            chunk = self._sock.recv(min(left, 1 << 20))
+            if not chunk:
+                raise CameraError(f"{self}: the fleet closed the socket")
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
+
+    def _read_frame(self) -> tuple[NDArray[np.uint8], float]:
+        if self._sock is None:
+            raise CameraError(f"{self}: not connected")
+        try:
+            self._sock.sendall(FRAME_REQUEST)
+            t_s, height, width, channels = FRAME_HEADER.unpack(self._recv(FRAME_HEADER.size))
+            data = self._recv(height * width * channels)
+        except TimeoutError as err:
+            # The frame asked for may still come: reconnect so that it is not read as the
+            # answer to the next ask.
+            self._close_device()
+            self._open_device()
+            raise CameraError(f"{self}: no frame within the stall timeout") from err
+        except OSError as err:
+            raise CameraError(f"{self}: {err}") from err
+        frame = np.frombuffer(data, dtype=np.uint8).reshape(height, width, channels)
+        return frame, t_s
+
+
 def open_camera(config: CameraConfig) -> Camera:
-    """Return the (unopened) camera for ``config.source``: a folder, a device or a file."""
+    """Return the (unopened) camera for ``config.source``: sim, a folder, a device or a file."""
     source = config.source
+    if source == "sim":
+        return SimSocketCamera(config)
     if not source.isdigit() and Path(source).is_dir():
         return FolderCamera(config)
     return OpenCVCamera(config)

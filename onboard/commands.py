@@ -108,7 +108,16 @@ def main_run(args: argparse.Namespace) -> int:
         MotorLink(link_cfg) as link,
         open_camera(config.camera) as camera,
     ):
-        agent = Agent(config, camera=camera, motors=link, models=models, stream=stream)
+        # The simulated fleet serves a frame per ask, so it is read on the loop's thread.
+        threaded = config.camera.source != "sim"
+        agent = Agent(
+            config,
+            camera=camera,
+            motors=link,
+            models=models,
+            stream=stream,
+            threaded_camera=threaded,
+        )
         try:
             frames = agent.run(max_frames=config.agent.max_frames, should_stop=stop.is_set)
         finally:

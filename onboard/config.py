@@ -34,12 +34,15 @@ class CameraConfig:
     """Where frames come from.
 
     Attributes:
-        source: A device index (``"0"``), a video file, or a folder of images (sorted by
-            name, looped); the simulator passes a frame source object in code instead.
+        source: A device index (``"0"``), a video file, a folder of images (sorted by
+            name, looped), or ``"sim"``: frames of this robot's camera from the simulated
+            fleet, served on ``sim_socket`` (closed loop: the MCU emulator that this
+            robot's link drives moves its body).
         width_px: Frame width; frames of another size are resized.
         height_px: Frame height.
         fps: Frame rate asked of the device, and the control rate.
         stall_timeout_ms: No frame for this long sends STOP and marks the camera stalled.
+        sim_socket: With ``source = "sim"``: the fleet's Unix socket for this robot.
     """
 
     source: str = "0"
@@ -47,8 +50,14 @@ class CameraConfig:
     height_px: int = 480
     fps: float = 30.0
     stall_timeout_ms: float = 500.0
+    sim_socket: str = ""
 
     def __post_init__(self) -> None:
+        if self.source == "sim" and not self.sim_socket:
+            raise ConfigError(
+                "camera.sim_socket: needed with source 'sim' (the fleet's socket for this "
+                "robot, as 'cvarl sim fleet' prints it)"
+            )
         if self.width_px <= 0 or self.height_px <= 0:
             raise ConfigError(
                 f"camera.width_px/height_px: expected > 0, got {self.width_px}x{self.height_px}"

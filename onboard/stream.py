@@ -13,7 +13,8 @@ serialises later queries, BLOCK can hold a put for 5 s):
   (releasing spool segments), fsyncs the spool once a second, and resends (below);
 - *models*: answers model queries (verify + install can take milliseconds) and replies.
 
-Zenoh callbacks only enqueue.
+Referee events (``<p>/referee/<id>``, the simulator's rewards) are queued as they come and
+taken by the control loop with :meth:`Stream.take_events`. Zenoh callbacks only enqueue.
 
 Resending (docs/WIRE.md, "Acks and resends"): while a subscriber matches the obs key and
 records are held, an ack that has not advanced for ``spool.resend_after_s`` (the ack
@@ -40,7 +41,7 @@ from cvarl.onboard.models import ModelManager
 from cvarl.onboard.spool import Spool, SpoolStats
 from cvarl.shared.errors import SchemaError
 from cvarl.shared.keys import Keys
-from cvarl.shared.messages import Ack, decode, encode, mark_resend
+from cvarl.shared.messages import Ack, RefereeEvent, decode, encode, mark_resend
 from cvarl.shared.zenoh_config import ZenohConfig, open_config
 
 __all__ = ["Stream"]
@@ -81,6 +82,7 @@ class Stream:
         self.models = models
         self._out: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=_QUEUE_MAX)
         self._queries: queue.Queue[Any] = queue.Queue()
+        self._events: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._connected = threading.Event()
         self._session: zenoh.Session | None = None
@@ -198,6 +200,7 @@ class Stream:
             session.liveliness().declare_token(k.alive(rid)),
             session.declare_subscriber(k.ack(rid), self._on_ack),
             session.declare_queryable(k.model(rid), self._on_query),
+            session.declare_subscriber(k.referee(rid), self._on_referee),
         ]
 
     def _on_ack(self, sample: zenoh.Sample) -> None:
@@ -205,6 +208,26 @@ class Stream:
             self._out.put_nowait(("ack", sample.payload.to_bytes()))
         except queue.Full:
             self.queue_drops += 1
+
+    def _on_referee(self, sample: zenoh.Sample) -> None:
+        self._events.put(sample.payload.to_bytes())
+
+    def take_events(self) -> list[RefereeEvent]:
+        """Return the referee events received since the last call (bad ones counted)."""
+        events = []
+        while True:
+            try:
+                payload = self._events.get_nowait()
+            except queue.Empty:
+                return events
+            try:
+                event = decode(payload, RefereeEvent)
+            except SchemaError as err:
+                self.rejected += 1
+                logger.warning("%s: rejected referee event: %s", self, err)
+                continue
+            if event.robot == self.robot:
+                events.append(event)
 
     def _on_query(self, query: zenoh.Query) -> None:
         self._queries.put(query)

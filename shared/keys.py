@@ -11,6 +11,7 @@ router. The table of ../DESIGN.md ("Wire contracts"):
 | ``<p>/robot/<id>/model``     | onboard queryable  | :class:`ModelQuery` / reply  |
 | ``<p>/trainer/ack/<id>``     | trainer            | :class:`Ack`                 |
 | ``<p>/trainer/alive``        | trainer            | liveliness token             |
+| ``<p>/referee/<id>``         | referee (the sim)  | :class:`RefereeEvent`        |
 
 The message classes are in :mod:`cvarl.shared.messages`. A robot id is one key chunk: no
 ``/``, ``*``, ``$``, ``?``, ``#`` and not empty.
@@ -88,6 +89,10 @@ class Keys:
     def ack(self, robot_id: str) -> str:
         """Return the key the trainer acknowledges a robot's stored records on."""
         return f"{self.prefix}/trainer/ack/{check_chunk(robot_id, 'robot id')}"
+
+    def referee(self, robot_id: str) -> str:
+        """Return the key a referee reports a robot's events (rewards) on."""
+        return f"{self.prefix}/referee/{check_chunk(robot_id, 'robot id')}"
 
     def trainer_alive(self) -> str:
         """Return the key of the trainer's liveliness token."""

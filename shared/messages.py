@@ -49,6 +49,7 @@ __all__ = [
     "ModelReply",
     "ObjectFeatures",
     "ObsAction",
+    "RefereeEvent",
     "Telemetry",
     "decode",
     "encode",
@@ -419,8 +420,40 @@ class ModelReply(Message):
             _check_int("ModelReply", f"versions[{i}]", value, minimum=1)
 
 
+@dataclass(frozen=True, kw_only=True)
+class RefereeEvent(Message):
+    """What a referee saw happen to a robot (the simulator's, or a scoring system's).
+
+    The agent adds ``reward`` to, and puts ``event`` on, the next ObsAction it sends: the
+    row of the frame that shows the outcome of the action before it.
+
+    Attributes:
+        robot: The robot the event is for.
+        event: ``goal``, ``pass``, ``pass_received``, ``collision``, ``out`` or ``timeout``.
+        reward: The robot's reward for it.
+        reset: True when the world is reset after it (the trial ended): the agent restarts
+            its policy's history, as the frames before do not lead to the next ones.
+        t_s: The referee's time of the event, seconds.
+    """
+
+    TYPE: ClassVar[str] = "referee"
+    SPEC: ClassVar[dict[str, str]] = {
+        "robot": "str",
+        "event": "str",
+        "reward": "float",
+        "reset": "bool",
+        "t_s": "float",
+    }
+
+    robot: str
+    event: str
+    reward: float
+    reset: bool
+    t_s: float
+
+
 _TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (ObsAction, Telemetry, Ack, ModelQuery, ModelReply)
+    cls.TYPE: cls for cls in (ObsAction, Telemetry, Ack, ModelQuery, ModelReply, RefereeEvent)
 }
 
 

@@ -29,7 +29,7 @@ ACTION_OF = {uv: i for i, uv in enumerate(ACTION_TABLE)}
 def make_config(tmp_path, endpoint, **agent_kw):
     return OnboardConfig(
         robot="r1",
-        camera=CameraConfig(source="sim", stall_timeout_ms=500),
+        camera=CameraConfig(source="code", stall_timeout_ms=500),
         zenoh=ZenohConfig(connect=(endpoint,), retry_s=0.2),
         models=ModelsConfig(dir=str(tmp_path / "models")),
         spool=SpoolConfig(dir=str(tmp_path / "spool"), resend_after_s=0.3),
