@@ -1,9 +1,10 @@
-"""Command-line subcommands of the offboard side: ``identify`` and ``demo``.
+"""Command-line subcommands of the offboard side: ``identify``, ``identify-demo``, ``demo``.
 
 Examples:
     cvarl identify data.npz --l-max 8 --criterion aic
     cvarl sim collect --steps 5000 --out runs/ball.npz && cvarl identify runs/ball.npz --object ball
-    cvarl demo --order 4 --outputs 4 --seed 1
+    cvarl identify-demo --order 4 --outputs 4 --seed 1
+    cvarl demo --quick
     cvarl experiment table2 --out runs/table2 --seed 0
 """
 
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from cvarl.offboard.cva import identify
+from cvarl.offboard.demo import run as fleet_demo_run
 from cvarl.offboard.experiments import table1, table2
 from cvarl.offboard.identification.criteria import CRITERIA
 from cvarl.offboard.identification.search import DEFAULT_SCORING, LAG_RULES, SCORINGS, VARIANTS
@@ -64,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_identify)
 
     demo = subparsers.add_parser(
-        "demo",
+        "identify-demo",
         help="identify a generated system of known order and print the table",
         description="Generate data from a random stable system of known order, driven by "
         "held random commands in {-1, 0, 1}, identify it and print the table beside the "
@@ -77,6 +79,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--seed", type=int, default=1)
     _add_identification_options(demo)
     demo.set_defaults(handler=_demo, l_max=6)
+
+    fleet_demo = subparsers.add_parser(
+        "demo",
+        help="the whole loop: router, trainer and two simulated robots learning to pass and shoot",
+        description=fleet_demo_run.__doc__.splitlines()[0],
+    )
+    fleet_demo_run.add_arguments(fleet_demo)
+    fleet_demo.set_defaults(handler=fleet_demo_run.run)
 
     experiment = subparsers.add_parser(
         "experiment", help="reproduce the paper's tables", description="The paper's experiments."

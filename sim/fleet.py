@@ -19,15 +19,17 @@ robot would see); ``lockstep = true`` steps it as soon as every agent has acted 
 frame (its DRIVE reached the emulator) and asked for the next, faster than real time on
 an idle machine, for collecting data and evaluating.
 
-Trials (:meth:`Fleet.run_trials`): each starts from a seeded draw (:func:`draw_start`),
-runs until a goal, the ball out or ``trial_steps``, and the frame that shows the end is
-served before the world is reset, so the agent's last row of a trial carries its event.
+Trials (:meth:`Fleet.run_trials`): each starts from a seeded draw of ``cvarl/Pass-v0``'s
+starts (the passer near the ball, facing it give or take its heading error, the shooter
+1.8-2.8 m away where a receiver would stand, the ball rolling slowly), the distribution the
+passer learns on; it runs until a goal, the ball out or ``trial_steps``, and the frame that
+shows the end is served before the world is reset, so the agent's last row of a trial
+carries its event.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import signal
 import socket
 import subprocess
@@ -52,8 +54,9 @@ from cvarl.shared.keys import Keys, check_chunk
 from cvarl.shared.messages import RefereeEvent, encode
 from cvarl.shared.zenoh_config import ZenohConfig, open_config
 from cvarl.sim.config import SimConfig
+from cvarl.sim.envs import PassEnv
 from cvarl.sim.referee import Call, Referee
-from cvarl.sim.world import BallState, Pose, World
+from cvarl.sim.world import World
 
 __all__ = [
     "ROLES",
@@ -61,7 +64,6 @@ __all__ = [
     "FleetConfig",
     "FleetRobot",
     "TrialResult",
-    "draw_start",
     "load_fleet_config",
 ]
 
@@ -70,7 +72,6 @@ logger = logging.getLogger(__name__)
 ROLES = ("passer", "shooter")
 _ACTION_OF = {uv: i for i, uv in enumerate(ACTION_TABLE)}
 _STOP = _ACTION_OF[(0, 0)]
-_MARGIN_M = 0.4
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -148,32 +149,6 @@ def load_fleet_config(path: str | Path) -> FleetConfig:
         return load_toml(path, FleetConfig)
     except TypeError as err:
         raise ConfigError(f"{path}: robots: {err}") from err
-
-
-def draw_start(rng: np.random.Generator, world: World) -> tuple[list[Pose], BallState]:
-    """Draw a trial's start: the shooter before the goal, the passer behind with the ball.
-
-    The shooter stands 1.0-2.0 m out from the goal line, facing the passer, who stands
-    1.6-2.4 m further up field (within 35 degrees of the goal's axis), facing the shooter
-    give or take 0.3 rad, the ball still, 0.3-0.5 m in front of the passer.
-
-    Returns:
-        Poses ``[passer, shooter]`` and the ball state.
-    """
-    field_ = world.field
-    gx = field_.half_length_m
-    for _ in range(1000):
-        sx, sy = gx - rng.uniform(1.0, 2.0), rng.uniform(-0.8, 0.8)
-        dist, angle = rng.uniform(1.6, 2.4), math.pi + rng.uniform(-0.6, 0.6)
-        px, py = sx + dist * math.cos(angle), sy + dist * math.sin(angle)
-        facing = math.atan2(sy - py, sx - px)
-        heading = facing + rng.uniform(-0.3, 0.3)
-        ahead = rng.uniform(0.3, 0.5)
-        bx, by = px + ahead * math.cos(facing), py + ahead * math.sin(facing)
-        points = ((sx, sy), (px, py), (bx, by))
-        if all(field_.inside(x, y, _MARGIN_M) for x, y in points):
-            return [(px, py, heading), (sx, sy, facing + math.pi)], (bx, by, 0.0, 0.0)
-    raise RuntimeError("draw_start: no start inside the field in 1000 draws")
 
 
 @dataclass(frozen=True)
@@ -309,6 +284,7 @@ class Fleet:
         roles = {r.role: i for i, r in enumerate(config.robots)}
         self.passer, self.shooter = roles["passer"], roles["shooter"]
         self.world = World(self.sim_config, n_robots=len(config.robots))
+        self._starts = PassEnv(self.sim_config)
         self.referee = Referee(self.passer, self.shooter, trial_steps=config.trial_steps)
         self._dt_s = 1.0 / self.sim_config.physics.control_hz
         self.t_s = 0.0
@@ -327,6 +303,18 @@ class Fleet:
     def __repr__(self) -> str:
         return f"Fleet({[r.id for r in self.config.robots]})"
 
+    def draw_start(self, seed: int) -> dict[str, Any]:
+        """Return the world's reset arguments for the trial start of ``seed``.
+
+        The passer is ``cvarl/Pass-v0``'s learner, the shooter its receiver.
+        """
+        self._starts.reset(seed=seed)
+        start = self._starts.world
+        poses = [start.robot_pose(0), start.robot_pose(1)]
+        if self.passer == 1:
+            poses.reverse()
+        return {"robots": poses, "ball": start.ball_state(), "seed": seed}
+
     def run_path(self, robot: FleetRobot, suffix: str) -> Path:
         """Return a robot's socket (``sock``) or pty link (``tty``) path."""
         return Path(self.config.run_dir) / f"{robot.id}.{suffix}"
@@ -342,9 +330,7 @@ class Fleet:
             self._session = zenoh.open(open_config(self.config.zenoh))
         except zenoh.ZError as err:
             raise ConfigError(f"{self}: referee session: {err}") from err
-        rng = np.random.default_rng(0)
-        poses, ball = draw_start(rng, self.world)
-        self.world.reset(robots=poses, ball=ball)
+        self.world.reset(**self.draw_start(0))
         for robot in self.config.robots:
             emulator = Emulator(link_path=str(self.run_path(robot, "tty")))
             emulator.start()
@@ -394,6 +380,9 @@ class Fleet:
         for proc in self.agents:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
+        for channel in self.channels:  # an agent waiting for a frame gets EOF at once
+            channel.close()
+        self.channels.clear()
         for proc in self.agents:
             try:
                 proc.wait(timeout=10.0)
@@ -401,9 +390,6 @@ class Fleet:
                 proc.kill()
                 proc.wait(timeout=5.0)
         self.agents.clear()
-        for channel in self.channels:
-            channel.close()
-        self.channels.clear()
         for emulator in self.emulators:
             emulator.stop()
         self.emulators.clear()
@@ -489,9 +475,8 @@ class Fleet:
         self._next_tick_s = time.monotonic()
         results = []
         for seed in seeds:
-            poses, ball = draw_start(np.random.default_rng(seed), self.world)
             self._wait_asks()
-            self.world.reset(robots=poses, ball=ball, seed=seed)
+            self.world.reset(**self.draw_start(seed))
             self.referee.reset()
             self._commands()  # the DRIVEs of the frame before the reset are spent
             self._publish_frames()

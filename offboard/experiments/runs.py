@@ -22,7 +22,14 @@ from typing import Any, TypeVar
 import numpy as np
 from tqdm import tqdm
 
-__all__ = ["default_processes", "parallel_map", "prepare_run_folder", "to_jsonable", "write_json"]
+__all__ = [
+    "default_processes",
+    "kill_workers",
+    "parallel_map",
+    "prepare_run_folder",
+    "to_jsonable",
+    "write_json",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -174,11 +181,11 @@ def _run_pool(
                 results[futures[future]] = result
                 bar.update()
         except BaseException:
-            _kill_workers(pool)
+            kill_workers(pool)
             raise
 
 
-def _kill_workers(pool: ProcessPoolExecutor) -> None:
+def kill_workers(pool: ProcessPoolExecutor) -> None:
     """Cancel the pool's queued tasks and kill its running workers.
 
     Python 3.14 has ``ProcessPoolExecutor.terminate_workers``; before it, the live

@@ -1,7 +1,8 @@
 """Where refits and training run: one interface, local worker processes or a Ray cluster.
 
 :class:`LocalExecutor` runs jobs in worker processes on this machine (``spawn``: the
-daemon's process holds Zenoh's threads, which a ``fork`` would copy half-alive).
+daemon's process holds Zenoh's threads, which a ``fork`` would copy half-alive); stopping
+the daemon kills running jobs, whose versions are then never registered.
 :class:`RayExecutor` runs the same job functions as Ray tasks, on a local Ray instance or on
 the cluster at ``address``; Ray is the optional ``ray`` extra (``pip install 'cvarl[ray]'``).
 Both return :class:`concurrent.futures.Future` objects, so the daemon does not care which.
@@ -23,6 +24,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
+from cvarl.offboard.experiments.runs import kill_workers
 from cvarl.shared.errors import ConfigError
 
 __all__ = [
@@ -75,7 +77,7 @@ class Executor(Protocol):
         ...
 
     def shutdown(self) -> None:
-        """Stop taking jobs; cancel the queued ones; wait for the running ones."""
+        """Stop taking jobs; cancel the queued ones; stop the running ones."""
         ...
 
 
@@ -100,8 +102,8 @@ class LocalExecutor:
         return self._pool.submit(fn, arg)
 
     def shutdown(self) -> None:
-        """Cancel queued jobs and wait for the running ones."""
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        """Cancel queued jobs and kill the running ones (a refit can take minutes)."""
+        kill_workers(self._pool)
 
 
 class RayExecutor:

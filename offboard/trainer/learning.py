@@ -30,7 +30,7 @@ import dataclasses
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -51,6 +51,7 @@ from cvarl.offboard.experiments.table2_setup import TASK_OBJECTS, task_config
 from cvarl.offboard.export_policy import bundle_from_learner
 from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
+from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, decode_bundle, encode_bundle
 from cvarl.shared.errors import ConfigError, IdentificationError
@@ -60,9 +61,13 @@ from cvarl.sim.behaviors import make_behavior
 __all__ = [
     "MAX_STEPS",
     "TRAIN_MODES",
+    "BundlePlayer",
+    "ExplorerPlayer",
+    "Player",
     "RefitJob",
     "RefitResult",
     "TrainSettings",
+    "evaluate",
     "evaluate_bundle",
     "identify_objects",
     "offline_transitions",
@@ -91,6 +96,8 @@ class TrainSettings:
         eval_episodes: Evaluation episodes (the same starts for the new and active model).
         hold_cap_steps: The most control steps an action is held while learning.
         guide_rate: Share of training decisions taken from the hand-coded controller.
+        imitation_margin: Margin of the large-margin loss on the controller's label at
+            every guided-episode decision (deep Q-learning from demonstrations); 0: off.
         lem: Learning from Easy Missions (starts near the goal first).
         alpha: Step size of the tabular update.
         gamma: Discount per control step.
@@ -108,6 +115,7 @@ class TrainSettings:
     eval_episodes: int = 200
     hold_cap_steps: int = 15
     guide_rate: float = 0.3
+    imitation_margin: float = 0.0
     lem: bool = True
     alpha: float = 0.5
     gamma: float = 0.99
@@ -225,33 +233,92 @@ def _make_env(task: str) -> Any:
     ).unwrapped
 
 
-def evaluate_bundle(
-    bundle: bytes, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE
-) -> float:
-    """Return the success rate of a bundle's greedy policy, run by the robot's own code.
+class Player(Protocol):
+    """What plays an evaluation episode: the robot's policy, or its explorer."""
+
+    def reset(self) -> None:
+        """Start an episode."""
+
+    def act(self, ys: Mapping[str, NDArray[np.float64]], t_s: float) -> int:
+        """Return the action for this frame."""
+
+    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
+        """Record the action applied on this frame."""
+
+
+class BundlePlayer:
+    """A bundle's greedy policy, run by the robot's own code (:class:`Policy`)."""
+
+    def __init__(self, bundle: bytes, seed: int) -> None:
+        self.policy = Policy(decode_bundle(bundle), rng=np.random.default_rng(seed))
+
+    def reset(self) -> None:
+        """Forget the history."""
+        self.policy.reset()
+
+    def act(self, ys: Mapping[str, NDArray[np.float64]], t_s: float) -> int:
+        """The greedy action of the frame's state."""
+        return self.policy.act(ys)
+
+    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
+        """Append (u, y) to the history."""
+        self.policy.push(action, ys)
+
+
+class ExplorerPlayer:
+    """The robot's exploring policy: random actions held 0.2-1.5 s (the agent's default)."""
+
+    def __init__(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._explorer = Explorer(self._rng, 0.2, 1.5, len(ACTION_TABLE))
+
+    def reset(self) -> None:
+        """A new hold starts with the episode."""
+        self._explorer = Explorer(self._rng, 0.2, 1.5, len(ACTION_TABLE))
+
+    def act(self, ys: Mapping[str, NDArray[np.float64]], t_s: float) -> int:
+        """The held random action."""
+        return self._explorer.act(t_s)
+
+    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
+        """Nothing to remember."""
+
+
+def evaluate(player: Player, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE) -> float:
+    """Return a player's success rate on the starts ``seed_base .. seed_base + episodes - 1``.
 
     Args:
-        bundle: The encoded bundle (signature not checked: the trainer made it).
+        player: The policy under test.
         task: ``shoot`` or ``pass``.
-        episodes: Starts ``seed_base .. seed_base + episodes - 1`` of the default difficulty.
+        episodes: Number of starts, at the default difficulty.
         seed_base: First start.
     """
-    policy = Policy(decode_bundle(bundle), rng=np.random.default_rng(seed_base))
     env = _make_env(task)
+    dt_s = 1.0 / env.config.physics.control_hz
     wins = 0
     for seed in range(seed_base, seed_base + episodes):
         env.reset(seed=seed, options={"difficulty": 1.0})
-        policy.reset()
+        player.reset()
         info: dict[str, Any] = {}
+        step = 0
         while True:
             ys = env.features()
-            action = policy.act(ys)
+            action = player.act(ys, step * dt_s)
             _, _, terminated, truncated, info = env.step(action)
-            policy.push(action, ys)
+            player.push(action, ys)
+            step += 1
             if terminated or truncated:
                 break
         wins += info.get("event") == SUCCESS_EVENTS[task]
     return wins / episodes
+
+
+def evaluate_bundle(
+    bundle: bytes, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE
+) -> float:
+    """Return the success rate of a bundle's greedy policy (see :func:`evaluate`)."""
+    player = BundlePlayer(bundle, seed_base)
+    return evaluate(player, task, episodes=episodes, seed_base=seed_base)
 
 
 def _train_in_sim(
@@ -266,6 +333,7 @@ def _train_in_sim(
         alpha=settings.alpha,
         gamma=settings.gamma,
         epsilon=settings.epsilon,
+        imitation_margin=settings.imitation_margin,
     )
     agent = SparseQ(config, np.random.default_rng(settings.seed))
     hold = HoldConfig(cap_steps=settings.hold_cap_steps)
@@ -316,29 +384,28 @@ def offline_transitions(
 ) -> list[Transition]:
     """Turn a robot's logged rows into one-step transitions over its discrete states.
 
-    Each row t of an episode gives (x_t, a_t, r_t, 1, x_{t+1}, done): x is the state the
-    robot's pipeline assigns after the pairs before t, a the logged action, r the logged
-    reward; ``done`` at a terminal event; an episode cut without one (a gap, the end of
-    the data) drops its last row, which has no next state.
+    A row's reward and event are the referee's verdict on the step that led to its frame
+    (docs/WIRE.md, ObsAction): the outcome of the action of the row before. So row t of an
+    episode gives (x_t, a_t, r_{t+1}, 1, x_{t+1}, done_{t+1}), x the state the robot's
+    pipeline assigns after the pairs before; the last row of an episode gives none (its
+    action led nowhere logged), and a terminal event ends the episode at its row.
     """
     pipeline = StatePipeline(estimators)
     names = [est.object for est in estimators]
     actions = np.asarray(ACTION_TABLE, dtype=np.float64)
     out: list[Transition] = []
-    prev: tuple[NDArray[np.intp], int, float, bool] | None = None
+    prev: tuple[NDArray[np.intp], int] | None = None
     for t in range(len(job.u)):
         if t == 0 or job.episode[t] != job.episode[t - 1]:
             pipeline.reset()
             prev = None
         ys = {name: job.y[name][t] for name in names}
         x = np.array([features.index(pipeline.state(ys))], dtype=np.intp)
-        if prev is not None and not prev[3]:
-            out.append(Transition(prev[0], prev[1], prev[2], 1, x, False))
+        if prev is not None:
+            done = bool(job.terminal[t])
+            out.append(Transition(prev[0], prev[1], float(job.reward[t]), 1, x, done))
         a = int(job.actions[t])
-        done = bool(job.terminal[t])
-        if done:
-            out.append(Transition(x, a, float(job.reward[t]), 1, x, True))
-        prev = (x, a, float(job.reward[t]), done)
+        prev = (x, a)
         pipeline.push(actions[a], ys)
     return out
 

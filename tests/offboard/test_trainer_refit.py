@@ -151,7 +151,7 @@ def test_offline_mode_learns_from_the_stored_rewards(tmp_path, shoot_data):
     data = shoot_data
     n = len(data.u)
     ends = np.r_[data.episode[1:] != data.episode[:-1], True]
-    reward = np.where(ends, 1.0, 0.0)  # a reward at every episode's last row
+    reward = np.where(ends, 1.0, 0.0)  # the referee's reward on every episode's last row
     job = RefitJob(
         robot="r1",
         task="shoot",
@@ -168,5 +168,5 @@ def test_offline_mode_learns_from_the_stored_rewards(tmp_path, shoot_data):
     bundle = decode_bundle(result.bundle)
     episodes = int(data.episode.max()) + 1
     assert result.training["mode"] == "offline"
-    assert result.training["transitions"] == n  # each row: a next state or a terminal one
+    assert result.training["transitions"] == n - episodes  # every row but each episode's last
     assert bundle.q_table.max() > 0.5 and np.count_nonzero(bundle.q_table) > episodes

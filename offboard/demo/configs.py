@@ -1,0 +1,164 @@
+"""The demo's settings and the configs it writes: trainer, two robots, the fleet.
+
+Every file a run needs goes under ``<out>/state`` (made afresh each run: keys, the trainer's
+database and bundles, each robot's models and spool, the fleet's sockets and ptys), so a
+run never meets a model or a spool of an earlier one. The files are the same TOML a user
+deploys (``deploy/``), with paths and sizes set for one machine.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from cvarl.offboard.trainer.keyfiles import init_keys
+
+__all__ = ["FULL", "QUICK", "DemoPaths", "DemoSettings", "write_configs"]
+
+#: The robots: r1 passes (ball, the other robot), r2 shoots (ball, goal).
+ROBOTS = {"r1": "passer", "r2": "shooter"}
+TASKS = {"r1": "pass", "r2": "shoot"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class DemoSettings:
+    """How big a demo run is.
+
+    Attributes:
+        samples: Samples per robot before the trainer fits (exploring).
+        eval_trials: Trials of each policy, exploring then learned, on the same starts.
+        trial_steps: Steps before a trial times out.
+        train_episodes: Simulator training episodes per robot.
+        sim_eval_episodes: The trainer's evaluation episodes per model.
+        seed: Seeds the trial starts and training.
+    """
+
+    samples: int
+    eval_trials: int
+    trial_steps: int
+    train_episodes: int
+    sim_eval_episodes: int
+    seed: int = 0
+
+
+FULL = DemoSettings(
+    samples=6000, eval_trials=30, trial_steps=450, train_episodes=1500, sim_eval_episodes=200
+)
+QUICK = DemoSettings(
+    samples=1500, eval_trials=10, trial_steps=240, train_episodes=400, sim_eval_episodes=100
+)
+
+
+@dataclass(frozen=True)
+class DemoPaths:
+    """Where a run's files are.
+
+    Attributes:
+        out: The run folder (report, logs, state).
+        run_dir: The fleet's sockets and pty links: a short path of its own, since a Unix
+            socket's path must fit in 108 bytes.
+    """
+
+    out: Path
+    run_dir: Path
+
+    @property
+    def state(self) -> Path:
+        """Everything the processes write; made afresh each run."""
+        return self.out / "state"
+
+    @property
+    def logs(self) -> Path:
+        """Each process's log."""
+        return self.out / "logs"
+
+    @property
+    def trainer_toml(self) -> Path:
+        """The trainer's config."""
+        return self.state / "trainer.toml"
+
+    @property
+    def db(self) -> Path:
+        """The trainer's database."""
+        return self.state / "trainer" / "trainer.db"
+
+    def robot_toml(self, robot: str) -> Path:
+        """A robot's onboard config."""
+        return self.state / f"{robot}.toml"
+
+
+def _robot_toml(paths: DemoPaths, robot: str, endpoint: str, seed: int) -> str:
+    state = paths.state / robot
+    return f"""# Robot {robot} of the demo fleet ({ROBOTS[robot]}); see deploy/robots/r1.toml.
+robot = "{robot}"
+
+[camera]
+source = "sim"
+sim_socket = "{paths.run_dir / (robot + ".sock")}"
+stall_timeout_ms = 10000.0   # lockstep: a frame waits for the other robot too
+
+[link]
+port = "{paths.run_dir / (robot + ".tty")}"
+ttl_ms = 1000                # lockstep: a DRIVE outlives a slow step
+
+[zenoh]
+connect = ["{endpoint}"]
+
+[models]
+dir = "{state / "models"}"
+trainer_public_key = "{paths.state / "keys" / "trainer.pub"}"
+
+[spool]
+dir = "{state / "spool"}"
+
+[agent]
+no_model = "explore"
+seed = {seed}
+"""
+
+
+def _trainer_toml(paths: DemoPaths, endpoint: str, settings: DemoSettings) -> str:
+    tasks = "\n".join(f'{robot} = "{task}"' for robot, task in TASKS.items())
+    return f"""# The demo's trainer; see deploy/trainer.toml for every key.
+[store]
+path = "{paths.db}"
+
+[keys]
+private_key = "{paths.state / "keys" / "trainer.key"}"
+
+[bundles]
+dir = "{paths.state / "trainer" / "bundles"}"
+
+[zenoh]
+connect = ["{endpoint}"]
+
+[refit]
+min_samples = {settings.samples}
+min_new_samples = 1000000000   # one fit per robot in a demo
+check_interval_s = 1.0
+
+[training]
+episodes = {settings.train_episodes}
+eval_episodes = {settings.sim_eval_episodes}
+seed = {settings.seed}
+
+[executor]
+workers = 2
+
+[tasks]
+{tasks}
+"""
+
+
+def write_configs(paths: DemoPaths, endpoint: str, settings: DemoSettings) -> None:
+    """Make the run's state folder afresh: keys and every config."""
+    if paths.state.exists():
+        shutil.rmtree(paths.state)
+    paths.state.mkdir(parents=True)
+    paths.logs.mkdir(parents=True, exist_ok=True)
+    init_keys(paths.state / "keys")
+    paths.trainer_toml.write_text(_trainer_toml(paths, endpoint, settings), encoding="utf-8")
+    for i, robot in enumerate(ROBOTS):
+        text = _robot_toml(paths, robot, endpoint, settings.seed + i)
+        paths.robot_toml(robot).write_text(text, encoding="utf-8")

@@ -1,0 +1,356 @@
+"""The demo's results: the summary table, and ``report.md`` with its plots.
+
+Plots (PNG, beside ``report.md``):
+
+- ``prediction_error.png``: per robot and object, the one-step prediction error of the
+  identified model on that robot's own data, as a share of the features' variance
+  (normalised MSE; 1 is no better than the mean);
+- ``learning_curve.png``: per robot, the guided training success over training episodes;
+- ``success.png``: pass, goal and pass-and-shoot rates of the exploring and the learned
+  policies on the same fleet trials, beside the paper's figures;
+- ``camera_strip.png``: frames of each robot's camera from the first learned trial, with
+  the blobs the onboard extractor found drawn on them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.offboard.cva import identify
+from cvarl.offboard.demo.configs import ROBOTS, TASKS, DemoSettings
+from cvarl.offboard.trainer.commands import format_table
+from cvarl.offboard.trainer.dataset import robot_arrays
+from cvarl.offboard.trainer.learning import ExplorerPlayer, evaluate
+from cvarl.offboard.trainer.store import Store
+from cvarl.onboard.blobs import BlobExtractor, BlobsConfig
+from cvarl.sim.fleet import Fleet, TrialResult
+from cvarl.sim.world import World
+
+__all__ = ["PAPER", "FrameStrip", "Summary", "format_summary", "write_report"]
+
+#: Uchibe et al. (1998), Table 2: success with CVA states and with the current observation.
+PAPER = {"pass": (0.532, 0.098), "shoot": (0.785, 0.102)}
+_STRIP_EVERY = 15
+_STRIP_FRAMES = 6
+_COLOURS = {
+    "ball": (0, 0, 255),
+    "goal": (255, 128, 0),
+    "robot": (0, 220, 255),
+    "line": (255, 255, 255),
+}
+
+
+def _rate(results: Sequence[TrialResult], key: str) -> float:
+    return float(np.mean([getattr(r, key) for r in results])) if results else 0.0
+
+
+@dataclass(frozen=True)
+class Summary:
+    """Everything the table and the report show."""
+
+    settings: DemoSettings
+    exploring: list[TrialResult]
+    learned: list[TrialResult]
+    versions: dict[str, int]
+    models: dict[str, dict[str, Any]]
+    prediction: dict[str, dict[str, float]]
+    elapsed_s: float
+
+    @classmethod
+    def build(
+        cls,
+        *,
+        exploring: list[TrialResult],
+        learned: list[TrialResult],
+        db: Path,
+        versions: Mapping[str, int],
+        settings: DemoSettings,
+        elapsed_s: float,
+    ) -> Summary:
+        """Gather the figures from the trials and the trainer's store."""
+        models, prediction = {}, {}
+        with Store(db) as store:
+            for i, robot in enumerate(ROBOTS):
+                row = store.model(versions[robot])
+                evaluation = dict(row.evaluation) if row else {}
+                task = row.task if row else TASKS[robot]
+                # The exploring policy on the very starts the trainer scored the model on.
+                evaluation["exploring_success"] = evaluate(
+                    ExplorerPlayer(settings.seed + i),
+                    task,
+                    episodes=evaluation.get("episodes", settings.sim_eval_episodes),
+                )
+                models[robot] = {
+                    "version": versions[robot],
+                    "task": task,
+                    "objects": row.objects if row else {},
+                    "training": row.training if row else {},
+                    "evaluation": evaluation,
+                }
+                prediction[robot] = _prediction_errors(store, robot, models[robot]["objects"])
+        return cls(settings, exploring, learned, dict(versions), models, prediction, elapsed_s)
+
+    def rates(self) -> dict[str, tuple[float, float]]:
+        """Per figure: (exploring, learned) rate on the same trials."""
+        return {
+            key: (_rate(self.exploring, key), _rate(self.learned, key))
+            for key in ("passed", "goal", "pass_and_shoot")
+        }
+
+
+def _prediction_errors(store: Store, robot: str, objects: Mapping[str, Any]) -> dict[str, float]:
+    """One-step normalised MSE of each object's identified model on the robot's data."""
+    arrays = robot_arrays(store, robot)
+    out = {}
+    for name, orders in objects.items():
+        y = arrays.y[name]
+        model = identify(arrays.u, y, l_max=orders["l"], episode=arrays.episode).model
+        predicted = model.predict(arrays.u, y)
+        ok = np.isfinite(predicted).all(axis=1) & np.isfinite(y).all(axis=1)
+        if ok.sum() < 10:
+            continue
+        error = ((predicted[ok] - y[ok]) ** 2).mean(axis=0)
+        out[name] = float(np.mean(error / np.maximum(y[ok].var(axis=0), 1e-9)))
+    return out
+
+
+def _pct(value: float | None) -> str:
+    return "" if value is None else f"{100 * value:.1f}%"
+
+
+def format_summary(summary: Summary) -> str:
+    """Return the summary as text tables."""
+    n = len(summary.learned)
+    rates = summary.rates()
+    rows = [
+        (
+            "pass (r1 to r2)",
+            _pct(rates["passed"][0]),
+            _pct(rates["passed"][1]),
+            _pct(PAPER["pass"][0]),
+            _pct(PAPER["pass"][1]),
+        ),
+        (
+            "goal (r2 shoots)",
+            _pct(rates["goal"][0]),
+            _pct(rates["goal"][1]),
+            _pct(PAPER["shoot"][0]),
+            _pct(PAPER["shoot"][1]),
+        ),
+        (
+            "pass and shoot",
+            _pct(rates["pass_and_shoot"][0]),
+            _pct(rates["pass_and_shoot"][1]),
+            "",
+            "",
+        ),
+    ]
+    table = format_table(
+        ("fleet trials", "exploring", "learned", "paper CVA", "paper current"), rows
+    )
+    sim_rows = []
+    for robot, model in summary.models.items():
+        evaluation = model["evaluation"]
+        sim_rows.append(
+            (
+                robot,
+                model["task"],
+                f"v{model['version']}",
+                _pct(evaluation.get("success")),
+                evaluation.get("episodes", ""),
+            )
+        )
+    sim = format_table(("robot", "task", "model", "sim success", "sim starts"), sim_rows)
+    return (
+        f"\nresults on {n} fleet trials (the same starts for both policies; real agents, "
+        f"rendered frames, blobs, serial):\n{table}\n\n"
+        f"the same policies in the trainer's simulator (the robot's own models and code; "
+        f"the task's starts, the other robot scripted):\n{sim}\n"
+        f"(the paper's rows are its separate shooting and passing tasks; a demo's few trials "
+        f"are noisy, and its budget is small)\n"
+        f"wall time {summary.elapsed_s:.0f} s"
+    )
+
+
+class FrameStrip:
+    """Keeps a few frames of each robot's camera, with the extracted blobs drawn on them.
+
+    Args:
+        fleet: The fleet whose steps are captured (set ``fleet.on_step = strip.capture``).
+    """
+
+    def __init__(self, fleet: Fleet) -> None:
+        self.fleet = fleet
+        cam = fleet.sim_config.camera
+        self._extractor = BlobExtractor(
+            BlobsConfig(), width_px=cam.width_px, height_px=cam.height_px
+        )
+        self.frames: list[list[NDArray[np.uint8]]] = [[] for _ in fleet.config.robots]
+
+    def capture(self, world: World, step: int) -> None:
+        """Keep every ``_STRIP_EVERY``-th frame, up to ``_STRIP_FRAMES`` per robot."""
+        if step % _STRIP_EVERY or len(self.frames[0]) >= _STRIP_FRAMES:
+            return
+        for rid, kept in enumerate(self.frames):
+            frame = world.render(rid).copy()
+            for name, y in self._extractor.extract(frame).items():
+                if np.isnan(y).any():
+                    continue
+                colour = _COLOURS.get(name, (255, 255, 255))
+                points = y[:2] if name in ("ball", "robot") else y
+                for x_px, y_px in zip(points[0::2], points[1::2], strict=False):
+                    if name == "robot":
+                        y_px = frame.shape[0] / 2
+                    cv2.circle(frame, (int(x_px), int(y_px)), 8, colour, 2)
+                cv2.putText(
+                    frame,
+                    name,
+                    (int(points[0]) + 10, int(points[1]) - 10),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.6,
+                    colour,
+                    2,
+                )
+            kept.append(frame)
+
+    def save(self, path: Path) -> bool:
+        """Write the strip (one row per robot) as a PNG; False when nothing was captured."""
+        if not self.frames[0]:
+            return False
+        rows = [np.hstack(frames) for frames in self.frames if frames]
+        width = min(r.shape[1] for r in rows)
+        image = np.vstack([r[:, :width] for r in rows])
+        scale = 1600 / image.shape[1]
+        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        return bool(cv2.imwrite(str(path), image))
+
+
+def _plot_prediction(summary: Summary, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    labels, values = [], []
+    for robot, errors in summary.prediction.items():
+        for name, value in errors.items():
+            labels.append(f"{robot} {name}")
+            values.append(value)
+    ax.bar(labels, values, color="tab:blue")
+    ax.set_ylabel("one-step NMSE")
+    ax.set_title("Prediction error of each robot's identified models")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_curves(summary: Summary, path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for robot, model in summary.models.items():
+        curve = model["training"].get("curve", [])
+        if curve:
+            ax.plot(
+                [c["episodes"] for c in curve],
+                [c["train_success"] for c in curve],
+                marker="o",
+                label=f"{robot} ({model['task']})",
+            )
+    ax.set_xlabel("training episodes (simulator)")
+    ax.set_ylabel("training success (guided, cumulative)")
+    ax.set_ylim(0, 1)
+    ax.legend()
+    ax.set_title("Learning curves")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_success(summary: Summary, path: Path) -> None:
+    rates = summary.rates()
+    names = {"passed": "pass", "goal": "goal", "pass_and_shoot": "pass and shoot"}
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(6.5, 3.5))
+    ax.bar(x - 0.3, [rates[k][0] for k in names], 0.2, label="exploring")
+    ax.bar(x - 0.1, [rates[k][1] for k in names], 0.2, label="learned")
+    ax.bar(x + 0.1, [PAPER["pass"][0], PAPER["shoot"][0], 0], 0.2, label="paper CVA")
+    ax.bar(x + 0.3, [PAPER["pass"][1], PAPER["shoot"][1], 0], 0.2, label="paper current")
+    ax.set_xticks(x, list(names.values()))
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("success rate")
+    ax.set_title(f"Fleet trials ({len(summary.learned)} starts each)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_report(out: Path, summary: Summary, strip: FrameStrip) -> Path:
+    """Write ``out/report.md`` and its plots; return the report's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    _plot_prediction(summary, out / "prediction_error.png")
+    _plot_curves(summary, out / "learning_curve.png")
+    _plot_success(summary, out / "success.png")
+    has_strip = strip.save(out / "camera_strip.png")
+    ident = []
+    for robot, model in summary.models.items():
+        for name, o in model["objects"].items():
+            ident.append(
+                (
+                    robot,
+                    name,
+                    o["l"],
+                    o["n"],
+                    o["n_deployed"],
+                    f"{o['logdet_R']:.2f}",
+                    f"{o['aic']:.0f}",
+                    f"{summary.prediction[robot].get(name, float('nan')):.3f}",
+                )
+            )
+    text = [
+        "# cvarl demo report",
+        "",
+        "Two simulated robots, each driven by its own onboard agent process (rendered "
+        "camera frames, colour blobs, the serial link to an emulated MCU), stream to the "
+        "trainer, which identifies each robot's objects from that robot's data, learns in "
+        "the simulator, and pushes signed models back.",
+        "",
+        "## Results",
+        "",
+        "```",
+        format_summary(summary),
+        "```",
+        "",
+        "![success rates](success.png)",
+        "",
+        "## Identification (per robot, from its own data)",
+        "",
+        "```",
+        format_table(("robot", "object", "l", "n (AIC)", "n used", "log|R|", "AIC", "NMSE"), ident),
+        "```",
+        "",
+        "![prediction error](prediction_error.png)",
+        "",
+        "## Learning",
+        "",
+        "![learning curves](learning_curve.png)",
+        "",
+    ]
+    if has_strip:
+        text += [
+            "## What the robots saw",
+            "",
+            "Top: r1 (passer); bottom: r2 (shooter).",
+            "",
+            "![camera strip](camera_strip.png)",
+            "",
+        ]
+    path = out / "report.md"
+    path.write_text("\n".join(text), encoding="utf-8")
+    return path

@@ -1,0 +1,273 @@
+"""``cvarl demo``: router, trainer and the simulated fleet, from exploring to learned play.
+
+Phases, each with a progress bar:
+
+1. **start**: ``cvarl router`` and ``cvarl trainer`` as child processes, the fleet (its two
+   agents are ``cvarl onboard`` child processes) in this one, lockstep;
+2. **explore and record**: the agents have no model, so they explore (random actions held
+   for random durations); the first trials are the evaluation starts (the exploring
+   policy's score), then more trials until the trainer holds ``samples`` of each robot;
+3. **identify and learn**: the fleet pauses while the trainer identifies each robot's
+   objects from that robot's own data (CVA, AIC) and learns its policy in the simulator;
+   a Table-1-style table per robot is printed;
+4. **push**: the trainer signs and pushes each robot its model; both robots are asked what
+   they run, and the versions printed;
+5. **evaluate**: the same evaluation starts with the learned policies;
+6. **report**: a summary table (exploring, learned, the paper's figures) and
+   ``<out>/report.md`` with its plots.
+
+Every child process is stopped on success, failure or Ctrl-C.
+
+Example:
+    cvarl demo --quick --out runs/demo
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from tqdm import tqdm
+
+from cvarl.offboard.demo.configs import FULL, QUICK, ROBOTS, DemoPaths, DemoSettings, write_configs
+from cvarl.offboard.demo.report import FrameStrip, Summary, format_summary, write_report
+from cvarl.offboard.router import DEFAULT_ENDPOINT
+from cvarl.offboard.trainer.commands import format_table
+from cvarl.offboard.trainer.remote import FleetClient
+from cvarl.offboard.trainer.store import Store
+from cvarl.shared.errors import CvarlError
+from cvarl.shared.keys import Keys
+from cvarl.shared.zenoh_config import ZenohConfig, open_config
+from cvarl.sim.fleet import Fleet, FleetConfig, FleetRobot, TrialResult
+
+__all__ = ["add_arguments", "run"]
+
+logger = logging.getLogger(__name__)
+
+#: Trial seeds: evaluation starts, and exploration starts after them.
+EVAL_SEED_BASE = 1_000
+EXPLORE_SEED_BASE = 100_000
+_TRAINING_TIMEOUT_S = 900.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the demo's options."""
+    parser.add_argument("--quick", action="store_true", help="a small run (under 2 minutes)")
+    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder")
+    parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the router's endpoint")
+    parser.add_argument("--trials", type=int, help="evaluation trials per policy")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+class _Children:
+    """The demo's child processes, stopped (SIGTERM, then SIGKILL) on exit."""
+
+    def __init__(self, logs: Path) -> None:
+        self.logs = logs
+        self.procs: list[tuple[str, subprocess.Popen[bytes], Any]] = []
+
+    def start(self, name: str, command: list[str]) -> subprocess.Popen[bytes]:
+        log = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 - closed in stop()
+        proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+        self.procs.append((name, proc, log))
+        return proc
+
+    def check(self) -> None:
+        for name, proc, _ in self.procs:
+            if proc.poll() is not None:
+                raise CvarlError(
+                    f"demo: {name} exited with {proc.returncode}; see {self.logs / name}.log"
+                )
+
+    def stop(self) -> None:
+        for _, proc, _ in reversed(self.procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for _, proc, log in reversed(self.procs):
+            try:
+                proc.wait(timeout=20.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5.0)
+            log.close()
+        self.procs.clear()
+
+
+def _stored(db: Path) -> dict[str, int]:
+    if not db.exists():
+        return dict.fromkeys(ROBOTS, 0)
+    with Store(db) as store:
+        return {robot: store.sample_count(robot) for robot in ROBOTS}
+
+
+def _wait(what: str, done: Callable[[], bool], check: Callable[[], None], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        check()
+        if time.monotonic() > deadline:
+            raise CvarlError(f"demo: {what} did not happen within {timeout_s:.0f} s")
+        time.sleep(0.5)
+
+
+def _trials(fleet: Fleet, seeds: range, desc: str) -> list[TrialResult]:
+    with tqdm(total=len(seeds), desc=desc, unit="trial", leave=True) as bar:
+        return fleet.run_trials(seeds, on_trial=lambda _: bar.update())
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo (see the module docstring); return the exit status."""
+    settings: DemoSettings = QUICK if args.quick else FULL
+    if args.trials is not None:
+        if args.trials < 1:
+            raise CvarlError(f"demo --trials: expected >= 1, got {args.trials}")
+        settings = DemoSettings(**{**settings.__dict__, "eval_trials": args.trials})
+    settings = DemoSettings(**{**settings.__dict__, "seed": args.seed})
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="cvarl-fleet-") as run_dir, ExitStack() as stack:
+        paths = DemoPaths(args.out.resolve(), Path(run_dir))
+        write_configs(paths, args.endpoint, settings)
+        children = _Children(paths.logs)
+        stack.callback(children.stop)
+        cli = [sys.executable, "-m", "cvarl.shared.cli", "--log-level", "info"]
+        print(f"demo: run folder {paths.out}; logs in {paths.logs}")
+        children.start("router", [*cli, "router", "--listen", args.endpoint])
+        children.start("trainer", [*cli, "trainer", "--config", str(paths.trainer_toml)])
+        zcfg = ZenohConfig(connect=(args.endpoint,), retry_s=0.5)
+        session = stack.enter_context(_open_session(zcfg, children.check))
+        client = FleetClient(session, Keys(), timeout_s=5.0)
+        _wait("the trainer's start", lambda: _trainer_up(session), children.check, 120.0)
+        fleet_config = FleetConfig(
+            robots=tuple(
+                FleetRobot(id=robot, role=role, config=str(paths.robot_toml(robot)))
+                for robot, role in ROBOTS.items()
+            ),
+            run_dir=str(paths.run_dir),
+            lockstep=True,
+            trial_steps=settings.trial_steps,
+            zenoh=zcfg,
+            log_dir=str(paths.logs),
+        )
+        fleet = Fleet(fleet_config)
+        strip = FrameStrip(fleet)
+        print("demo: starting the fleet (two onboard agents, two MCU emulators)")
+        stack.enter_context(fleet)
+        eval_seeds = range(
+            EVAL_SEED_BASE + settings.seed * 1000,
+            EVAL_SEED_BASE + settings.seed * 1000 + settings.eval_trials,
+        )
+        exploring = _trials(fleet, eval_seeds, "explore: evaluation starts")
+        _explore(fleet, paths.db, settings, children.check)
+        print("demo: identify and learn (the trainer, from each robot's own data)")
+        _wait_models(client, children.check, settings)
+        _print_identification(paths.db)
+        versions = _print_push(client, paths.db)
+        fleet.on_step = strip.capture
+        learned = _trials(fleet, eval_seeds, "evaluate: learned policies")
+        fleet.on_step = None
+        summary = Summary.build(
+            exploring=exploring,
+            learned=learned,
+            db=paths.db,
+            versions=versions,
+            settings=settings,
+            elapsed_s=time.monotonic() - started,
+        )
+        print(format_summary(summary))
+        report = write_report(paths.out, summary, strip)
+        print(f"demo: report {report}")
+    return 0
+
+
+class _open_session:  # noqa: N801 - a context manager used like open()
+    """A Zenoh client session, retried while the router starts."""
+
+    def __init__(self, config: ZenohConfig, check: Callable[[], None]) -> None:
+        self.config, self.check = config, check
+        self.session: zenoh.Session | None = None
+
+    def __enter__(self) -> zenoh.Session:
+        deadline = time.monotonic() + 60.0
+        while True:
+            try:
+                self.session = zenoh.open(open_config(self.config))
+                return self.session
+            except zenoh.ZError:
+                self.check()
+                if time.monotonic() > deadline:
+                    raise CvarlError("demo: the router did not start within 60 s") from None
+                time.sleep(0.5)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.session is not None:
+            self.session.close()
+
+
+def _trainer_up(session: zenoh.Session) -> bool:
+    replies = session.liveliness().get(Keys().trainer_alive(), timeout=1.0)
+    return any(r.ok is not None for r in replies)
+
+
+def _explore(fleet: Fleet, db: Path, settings: DemoSettings, check: Callable[[], None]) -> None:
+    """Run exploration trials until the trainer holds ``samples`` of each robot."""
+    seed = EXPLORE_SEED_BASE + settings.seed * 100_000
+    with tqdm(total=settings.samples, desc="explore: record", unit="sample") as bar:
+        while True:
+            check()
+            counts = _stored(db)
+            bar.n = min(min(counts.values()), settings.samples)
+            bar.refresh()
+            if bar.n >= settings.samples:
+                return
+            fleet.run_trials(range(seed, seed + 1))
+            seed += 1
+
+
+def _wait_models(client: FleetClient, check: Callable[[], None], settings: DemoSettings) -> None:
+    """Wait until both robots run a model; show the time it takes."""
+    with tqdm(desc="learn: both robots' models", unit="s", bar_format="{desc}: {elapsed}") as bar:
+
+        def both() -> bool:
+            bar.refresh()
+            try:
+                return all(client.status(r).active_version for r in ROBOTS)
+            except CvarlError:
+                return False
+
+        _wait("both robots' models", both, check, _TRAINING_TIMEOUT_S)
+
+
+def _print_identification(db: Path) -> None:
+    with Store(db) as store:
+        for robot in ROBOTS:
+            (model, *_) = store.models(robot)
+            rows = [
+                (name, o["l"], o["n"], o["n_deployed"], f"{o['logdet_R']:.2f}", f"{o['aic']:.0f}")
+                for name, o in model.objects.items()
+            ]
+            print(f"\n{robot} ({model.task}), identified from {model.training['samples']} samples")
+            print(format_table(("object", "l", "n (AIC)", "n used", "log|R|", "AIC"), rows))
+
+
+def _print_push(client: FleetClient, db: Path) -> dict[str, int]:
+    versions = {}
+    rows = []
+    with Store(db) as store:
+        for robot in ROBOTS:
+            reply = client.status(robot)
+            versions[robot] = int(reply.active_version or 0)
+            model = store.model(versions[robot])
+            success = "" if model is None else f"{100 * (model.success or 0):.1f}%"
+            rows.append((robot, reply.active_version, model.sha256[:12] if model else "", success))
+    print("\npushed (signed, verified and installed by each robot):")
+    print(format_table(("robot", "version", "sha256", "sim success"), rows))
+    return versions
