@@ -126,25 +126,17 @@ def identify_fitting(
         scoring: Passed to :func:`~cvarl.offboard.cva.identify`.
 
     Returns:
-        The result and the lag limit used, or ``(None, 0)`` when even l_max = 1 has too few
-        usable windows.
+        The result and the lag limit used (the search lowers ``l_max`` to the largest lag
+        the data supports), or ``(None, 0)`` when not even l = 1 has enough usable windows.
     """
-    for limit in range(l_max, 0, -1):
-        try:
-            result = identify(
-                u,
-                y,
-                l_max=limit,
-                episode=episode,
-                lag_rule=lag_rule,
-                variant=variant,
-                scoring=scoring,
-            )
-        except IdentificationError as err:
-            logger.debug("l_max=%d does not fit: %s", limit, err)
-            continue
-        return result, limit
-    return None, 0
+    try:
+        result = identify(
+            u, y, l_max=l_max, episode=episode, lag_rule=lag_rule, variant=variant, scoring=scoring
+        )
+    except IdentificationError as err:
+        logger.debug("no lag fits: %s", err)
+        return None, 0
+    return result, min(l_max, result.l_supported)
 
 
 def predict_within_episodes(

@@ -139,7 +139,8 @@ def identify_task(task: str, *, n_samples: int, seed: int, l_max: int = CVA_L_MA
     aic, paper, orders, mean, std = {}, {}, {}, {}, {}
     for name in objects:
         y = data.y[name]
-        chosen = identify(data.u, y, l_max=l_max, episode=data.episode).model
+        # The results in docs/results/ were made with the paper's in-sample AIC.
+        chosen = identify(data.u, y, l_max=l_max, episode=data.episode, scoring="in_sample").model
         l_p, n_p = PAPER_ORDERS[name]
         faithful = fit_cva(data.u, y, l=l_p, n=n_p, episode=data.episode)
         aic[name] = estimator_from_model(chosen, object_name=name)
