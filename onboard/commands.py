@@ -30,6 +30,7 @@ from cvarl.onboard.stream import Stream
 from cvarl.shared.bundle import load_public_key
 from cvarl.shared.config import load_toml, to_mapping
 from cvarl.shared.errors import ConfigError
+from cvarl.shared.zenoh_config import open_config
 
 __all__ = ["load_config", "main_calibrate", "main_run", "register"]
 
@@ -79,6 +80,7 @@ def main_run(args: argparse.Namespace) -> int:
         raise ConfigError("cvarl onboard: --config ROBOT.toml is required to run the agent")
     config = load_config(args.config)
     logger.info("onboard config: %s", to_mapping(config))
+    open_config(config.zenoh)  # a missing or bad zenoh.config_file stops here, named
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     key = load_public_key(config.models.trainer_public_key)

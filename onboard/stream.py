@@ -39,10 +39,10 @@ import zenoh
 from cvarl.onboard.config import SpoolConfig
 from cvarl.onboard.models import ModelManager
 from cvarl.onboard.spool import Spool, SpoolStats
-from cvarl.shared.errors import SchemaError
+from cvarl.shared.errors import ConfigError, SchemaError
 from cvarl.shared.keys import Keys
 from cvarl.shared.messages import Ack, RefereeEvent, decode, encode, mark_resend
-from cvarl.shared.zenoh_config import ZenohConfig, open_config
+from cvarl.shared.zenoh_config import ZenohConfig, open_session
 
 __all__ = ["Stream"]
 
@@ -172,19 +172,16 @@ class Stream:
     # -- threads --------------------------------------------------------------------------
 
     def _connect_loop(self) -> None:
-        conf = open_config(self._zcfg)
-        while not self._stop.is_set():
-            try:
-                session = zenoh.open(conf)
-            except zenoh.ZError as err:
-                logger.warning("%s: zenoh open failed (%s); retrying", self, err)
-                self._stop.wait(self._zcfg.retry_s)
-                continue
-            self._declare(session)
-            self._session = session
-            self._connected.set()
-            logger.info("%s: zenoh session open (%s)", self, self._zcfg.mode)
+        try:
+            session = open_session(self._zcfg, stop=self._stop)
+        except ConfigError as err:
+            if not self._stop.is_set():
+                logger.error("%s: %s", self, err)
             return
+        self._declare(session)
+        self._session = session
+        self._connected.set()
+        logger.info("%s: zenoh session open (%s)", self, self._zcfg.mode)
 
     def _declare(self, session: zenoh.Session) -> None:
         k, rid = self.keys, self.robot

@@ -15,13 +15,18 @@ Example:
 from __future__ import annotations
 
 import json
+import logging
+import threading
+import time
 from dataclasses import dataclass
 from typing import Any
 
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.keys import DEFAULT_PREFIX, check_chunk
 
-__all__ = ["ZenohConfig", "open_config"]
+__all__ = ["ZenohConfig", "open_config", "open_session"]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,3 +88,40 @@ def open_config(cfg: ZenohConfig) -> Any:
         conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     return conf
+
+
+def open_session(
+    cfg: ZenohConfig, *, stop: threading.Event | None = None, timeout_s: float | None = None
+) -> Any:
+    """Open a session, retrying every ``cfg.retry_s`` while no router answers.
+
+    A client cannot open without a router, and a router may start after its clients (a
+    machine booting, a router restarted).
+
+    Args:
+        cfg: The session's settings.
+        stop: Give up when it is set (a daemon stopping).
+        timeout_s: Give up after this long; ``None`` retries until ``stop``.
+
+    Raises:
+        ConfigError: If the config file is unusable, or on giving up, naming the endpoints.
+    """
+    import zenoh
+
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(open_config(cfg))
+        except zenoh.ZError as err:
+            gave_up = (stop is not None and stop.is_set()) or (
+                deadline is not None and time.monotonic() > deadline
+            )
+            if gave_up:
+                raise ConfigError(
+                    f"zenoh: no session with {list(cfg.connect)} ({err}); is the router up?"
+                ) from err
+            logger.warning("zenoh: %s; retrying in %.1f s", err, cfg.retry_s)
+            if stop is not None:
+                stop.wait(cfg.retry_s)
+            else:
+                time.sleep(cfg.retry_s)

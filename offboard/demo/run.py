@@ -47,7 +47,7 @@ from cvarl.offboard.trainer.remote import FleetClient
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.errors import CvarlError
 from cvarl.shared.keys import Keys
-from cvarl.shared.zenoh_config import ZenohConfig, open_config
+from cvarl.shared.zenoh_config import ZenohConfig, open_session
 from cvarl.sim.fleet import Fleet, FleetConfig, FleetRobot, TrialResult
 
 __all__ = ["add_arguments", "run"]
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         children.start("router", [*cli, "router", "--listen", args.endpoint])
         children.start("trainer", [*cli, "trainer", "--config", str(paths.trainer_toml)])
         zcfg = ZenohConfig(connect=(args.endpoint,), retry_s=0.5)
-        session = stack.enter_context(_open_session(zcfg, children.check))
+        session = stack.enter_context(open_session(zcfg, timeout_s=60.0))
         client = FleetClient(session, Keys(), timeout_s=5.0)
         _wait("the trainer's start", lambda: _trainer_up(session), children.check, 120.0)
         fleet_config = FleetConfig(
@@ -186,30 +186,6 @@ def run(args: argparse.Namespace) -> int:
         report = write_report(paths.out, summary, strip)
         print(f"demo: report {report}")
     return 0
-
-
-class _open_session:  # noqa: N801 - a context manager used like open()
-    """A Zenoh client session, retried while the router starts."""
-
-    def __init__(self, config: ZenohConfig, check: Callable[[], None]) -> None:
-        self.config, self.check = config, check
-        self.session: zenoh.Session | None = None
-
-    def __enter__(self) -> zenoh.Session:
-        deadline = time.monotonic() + 60.0
-        while True:
-            try:
-                self.session = zenoh.open(open_config(self.config))
-                return self.session
-            except zenoh.ZError:
-                self.check()
-                if time.monotonic() > deadline:
-                    raise CvarlError("demo: the router did not start within 60 s") from None
-                time.sleep(0.5)
-
-    def __exit__(self, *exc: object) -> None:
-        if self.session is not None:
-            self.session.close()
 
 
 def _trainer_up(session: zenoh.Session) -> bool:

@@ -35,8 +35,6 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
-import zenoh
-
 from cvarl.offboard.trainer.config import TrainerConfig
 from cvarl.offboard.trainer.dataset import robot_arrays
 from cvarl.offboard.trainer.executor import make_executor
@@ -49,7 +47,7 @@ from cvarl.offboard.trainer.store import Store
 from cvarl.shared.config import to_mapping
 from cvarl.shared.errors import CvarlError
 from cvarl.shared.keys import Keys
-from cvarl.shared.zenoh_config import open_config
+from cvarl.shared.zenoh_config import open_session
 
 __all__ = ["DaemonCounters", "TrainerDaemon"]
 
@@ -122,7 +120,7 @@ class TrainerDaemon:
         executor = make_executor(cfg.executor)
         logger.info("trainer: jobs run on %r", executor)
         try:
-            with zenoh.open(open_config(cfg.zenoh)) as session:
+            with open_session(cfg.zenoh, stop=self._stop) as session:
                 token = session.liveliness().declare_token(self.keys.trainer_alive())
                 self.ingest = Ingest(
                     session,
