@@ -4,12 +4,16 @@ Examples:
     cvarl sim collect --steps 20000 --seed 0 --other move_to_ball --out runs/ball.npz
     cvarl sim render --env cvarl/Pass-v0 --seed 3 --out frame.png
     cvarl sim score --env cvarl/Shoot-v0 --policy shooter --episodes 500
+    cvarl sim view --env cvarl/Pass-v0 --policy passer --seed 3 --out pass.mp4
+    cvarl sim fleet --config fleet.toml --trials 10
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import signal
+import threading
 from pathlib import Path
 
 import cv2
@@ -22,6 +26,8 @@ from cvarl.shared.errors import ConfigError
 from cvarl.sim.behaviors import BEHAVIORS, make_behavior
 from cvarl.sim.collect import collect
 from cvarl.sim.config import SimConfig
+from cvarl.sim.fleet import Fleet, load_fleet_config
+from cvarl.sim.view import record_episode, write_episode
 
 __all__ = ["register"]
 
@@ -79,8 +85,43 @@ def _score(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    if args.every < 1:
+        raise ConfigError(f"--every: expected >= 1, got {args.every}")
+    config = _config(args)
+    env = gym.make(args.env, config=config)
+    rows, event = record_episode(env, make_behavior(args.policy, config), args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_episode(rows, args.out, fps=config.physics.control_hz, every=args.every)
+    print(
+        f"{args.out}: {args.env} seed {args.seed}, {args.policy}, {len(rows) - 1} steps, "
+        f"ended by {event}"
+    )
+    return 0
+
+
+def _fleet(args: argparse.Namespace) -> int:
+    fleet_config = load_fleet_config(args.config)
+    if args.trials < 0:
+        raise ConfigError(f"--trials: expected >= 0, got {args.trials}")
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with Fleet(fleet_config) as fleet:
+        seed = args.seed
+        done = 0
+        while not stop.is_set() and (args.trials == 0 or done < args.trials):
+            (result,) = fleet.run_trials(range(seed, seed + 1))
+            print(
+                f"trial {done + 1} (seed {seed}): {result.steps} steps, pass "
+                f"{'yes' if result.passed else 'no'}, goal {'yes' if result.goal else 'no'}"
+            )
+            seed += 1
+            done += 1
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``cvarl sim collect|render|score`` to the ``cvarl`` parser."""
+    """Add ``cvarl sim collect|render|score|view|fleet`` to the ``cvarl`` parser."""
     sim = subparsers.add_parser("sim", help="the simulated soccer world")
     sim_sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
 
@@ -109,3 +150,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--difficulty", type=float, default=1.0)
     p.set_defaults(handler=_score)
+
+    p = add("view", "write an episode of a scripted policy as MP4 or a PNG strip")
+    p.add_argument("--env", default=ENV_IDS[1], choices=ENV_IDS)
+    p.add_argument("--policy", default="passer", choices=sorted(BEHAVIORS))
+    p.add_argument("--every", type=int, default=15, help="PNG: one row every this many steps")
+    p.add_argument("--out", type=Path, required=True, help="an .mp4 or .png path")
+    p.set_defaults(handler=_view)
+
+    fleet = sim_sub.add_parser(
+        "fleet",
+        help="run the simulated fleet: a passer and a shooter, each its own onboard agent",
+        description="Run trials of the two-robot task with each robot's agent "
+        "(cvarl onboard) as a child process, until SIGTERM or --trials.",
+    )
+    fleet.add_argument("--config", "-c", required=True, help="the fleet's TOML (sim/fleet.py)")
+    fleet.add_argument("--trials", type=int, default=0, help="stop after this many (0: never)")
+    fleet.add_argument("--seed", type=int, default=0, help="first trial's start seed")
+    fleet.set_defaults(handler=_fleet)

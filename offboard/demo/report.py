@@ -14,6 +14,7 @@ Plots (PNG, beside ``report.md``):
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +38,14 @@ from cvarl.onboard.blobs import BlobExtractor, BlobsConfig
 from cvarl.sim.fleet import Fleet, TrialResult
 from cvarl.sim.world import World
 
-__all__ = ["PAPER", "FrameStrip", "Summary", "format_summary", "write_report"]
+__all__ = [
+    "PAPER",
+    "FrameStrip",
+    "Summary",
+    "format_summary",
+    "summary_json",
+    "write_report",
+]
 
 #: Uchibe et al. (1998), Table 2: success with CVA states and with the current observation.
 PAPER = {"pass": (0.532, 0.098), "shoot": (0.785, 0.102)}
@@ -291,9 +299,35 @@ def _plot_success(summary: Summary, path: Path) -> None:
     plt.close(fig)
 
 
+def summary_json(summary: Summary) -> dict[str, Any]:
+    """Return the figures as plain JSON values (``summary.json`` of the report)."""
+    return {
+        "trials": len(summary.learned),
+        "fleet": {key: {"exploring": e, "learned": l} for key, (e, l) in summary.rates().items()},
+        "robots": {
+            robot: {
+                "task": model["task"],
+                "version": model["version"],
+                "sim_success": model["evaluation"].get("success"),
+                "sim_exploring_success": model["evaluation"].get("exploring_success"),
+                "sim_starts": model["evaluation"].get("episodes"),
+                "orders": {
+                    name: {"l": o["l"], "n": o["n"], "n_deployed": o["n_deployed"]}
+                    for name, o in model["objects"].items()
+                },
+                "prediction_nmse": summary.prediction[robot],
+            }
+            for robot, model in summary.models.items()
+        },
+        "paper": {task: {"cva": c, "current": k} for task, (c, k) in PAPER.items()},
+        "elapsed_s": summary.elapsed_s,
+    }
+
+
 def write_report(out: Path, summary: Summary, strip: FrameStrip) -> Path:
-    """Write ``out/report.md`` and its plots; return the report's path."""
+    """Write ``out/report.md``, ``out/summary.json`` and the plots; return the report's path."""
     out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary_json(summary), indent=2) + "\n")
     _plot_prediction(summary, out / "prediction_error.png")
     _plot_curves(summary, out / "learning_curve.png")
     _plot_success(summary, out / "success.png")

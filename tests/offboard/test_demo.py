@@ -1,0 +1,111 @@
+"""``cvarl demo --quick`` end to end, and no process left behind on success, failure or SIGINT."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from zenoh_helpers import free_port
+
+pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(600)]
+
+
+def processes_naming(text):
+    """Pids of live processes whose command line contains ``text`` (zombies excluded)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmdline and state != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+def start_demo(out, *extra):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    command = [
+        sys.executable,
+        "-m",
+        "cvarl.shared.cli",
+        "demo",
+        "--quick",
+        "--out",
+        str(out),
+        "--endpoint",
+        endpoint,
+        *extra,
+    ]
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def wait_for(predicate, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.5)
+    return False
+
+
+def no_children_left(out):
+    return wait_for(lambda: not processes_naming(str(out)), 20.0)
+
+
+def test_quick_demo_learns_pushes_and_beats_the_exploring_policy(tmp_path):
+    out = tmp_path / "demo"
+    demo = start_demo(out)
+    output, _ = demo.communicate(timeout=540)
+    text = output.decode(errors="replace")
+    assert demo.returncode == 0, text[-4000:]
+    assert no_children_left(out)
+    summary = json.loads((out / "summary.json").read_text())
+    for robot in ("r1", "r2"):
+        entry = summary["robots"][robot]
+        active = json.loads((out / "state" / robot / "models" / "active.json").read_text())
+        assert active["active"] == entry["version"] >= 1  # the robot runs the pushed model
+        # The learned policy beats the exploring one on the same starts.
+        assert entry["sim_success"] > entry["sim_exploring_success"], (robot, entry)
+    for name in (
+        "report.md",
+        "success.png",
+        "learning_curve.png",
+        "prediction_error.png",
+        "camera_strip.png",
+    ):
+        assert (out / name).stat().st_size > 0
+    assert "pushed (signed, verified and installed by each robot)" in text
+
+
+def test_a_failing_demo_leaves_no_process_behind(tmp_path):
+    out = tmp_path / "demo"
+    demo = start_demo(out)
+    trainer_log = out / "logs" / "trainer.log"
+    assert wait_for(lambda: trainer_log.exists() and b"up;" in trainer_log.read_bytes(), 120)
+    (trainer,) = [
+        p
+        for p in processes_naming(str(out))
+        if b" trainer " in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ")
+    ]
+    os.kill(trainer, signal.SIGKILL)  # the injected failure
+    output, _ = demo.communicate(timeout=120)
+    assert demo.returncode != 0 and b"trainer exited" in output
+    assert no_children_left(out)
+
+
+def test_sigint_stops_the_demo_and_every_child(tmp_path):
+    out = tmp_path / "demo"
+    demo = start_demo(out)
+    assert wait_for(lambda: len(processes_naming(f"{out}/state/r")) == 2, 120)  # both agents
+    demo.send_signal(signal.SIGINT)
+    demo.communicate(timeout=120)
+    assert demo.returncode != 0
+    assert no_children_left(out)
