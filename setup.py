@@ -1,6 +1,6 @@
 """Map the repository's top-level folders to the import names ``cvarl.<folder>``.
 
-The folders of ../shared/DESIGN.md sit at the repository root; every package found under
+The role folders sit at the repository root; every package found under
 them (sub-packages included) is installed as ``cvarl.<folder>[.<sub>]``. Metadata lives in
 pyproject.toml.
 """

@@ -9,7 +9,7 @@ and the other robot in view in most of them) and cycled. Stages:
 - ``drive``: the DRIVE frame's bytes (:func:`cvarl.firmware_bridge.protocol.encode_frame`);
 - ``record`` (not in the total): building and encoding the ObsAction for the stream.
 
-The peer is the naive pipeline of ../shared/PITFALLS.md (full-frame HSV, four inRange
+The peer is the naive pipeline of docs/DESIGN.md, "Measured pitfalls" (full-frame HSV, four inRange
 masks, a 3x3 opening each, connected components) on the same frames; the ratio is
 naive / ours. OpenCV runs on one thread and the process is pinned to one core.
 

@@ -1,10 +1,10 @@
 """``cvarl router``: an embedded Zenoh router, a Python session in router mode.
 
 Robots and the trainer connect to it as clients. It routes, and it enforces what its
-config file says (TLS, mutual TLS, user/password, access control): a Python router session
-does all of that (../shared/PITFALLS.md). In production ``zenohd`` with the same JSON5 file
-(``deploy/zenoh/router.json5``) is the drop-in replacement; the storage plugins load only
-there.
+config file says (TLS, mutual TLS, user/password, access control): a Python router
+session does all of that (docs/DESIGN.md, "Measured pitfalls"). In production ``zenohd``
+with the same JSON5 file (``deploy/zenoh/router.json5``) is the drop-in replacement; the
+storage plugins load only there.
 
 Multicast scouting is off unless the config file turns it on, and ``--listen`` overrides
 the file's listen endpoints.

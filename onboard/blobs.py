@@ -24,9 +24,10 @@ corners are read off a sub-pixel polygon (sides fitted to the boundary pixels an
 intersected), so acute corners cut by the raster come back; a sliver of goal narrower than
 about 15 px at the image border can still lose its tip by more than 3 px.
 
-Speed (../shared/PITFALLS.md measured 7 ms for the naive 640 x 480 pipeline): the frame is
-first thresholded at a coarse scale (``detect_scale``); each object's full-resolution work
-is done only in the region of interest around its largest coarse blob.
+Speed (the naive 640 x 480 pipeline takes 7 ms, docs/DESIGN.md, "Measured pitfalls"): the
+frame is first thresholded at a coarse scale (``detect_scale``); each object's
+full-resolution work is done only in the region of interest around its largest coarse
+blob.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ readable records; a reopened spool starts a new segment, so it never appends aft
 
 Writes go to the OS page cache at once (``flush``) and to the disk when a segment is
 closed or :meth:`Spool.sync` is called (the stream's worker does it once a second); one
-fsync per record would cost 60x (../shared/PITFALLS.md). Disk use is bounded by
+fsync per record would cost 60x (docs/DESIGN.md, "Measured pitfalls"). Disk use is bounded by
 ``max_bytes``: when the bound is passed the oldest segment is dropped and counted; nothing
 here ever waits for the network.
 

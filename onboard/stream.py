@@ -2,8 +2,8 @@
 
 Nothing here runs on the control loop's thread but :meth:`Stream.submit_obs` and
 :meth:`Stream.submit_telemetry`, which only put into a queue and return. The rest runs on
-threads of its own (../shared/PITFALLS.md: never block a Zenoh callback, a slow queryable
-serialises later queries, BLOCK can hold a put for 5 s):
+threads of its own (docs/DESIGN.md, "Measured pitfalls": never block a Zenoh callback, a
+slow queryable serialises later queries, BLOCK can hold a put for 5 s):
 
 - *connector*: opens the session (retrying every ``zenoh.retry_s`` while no router
   answers: a client cannot open without one) and declares the publishers, the liveliness

@@ -1,6 +1,6 @@
 """Crash-safe file writes: a crash leaves the old file or the new one, never a torn one.
 
-../shared/PITFALLS.md ("Model install"): temp file in the same folder, fsync, rename,
+docs/DESIGN.md, "Measured pitfalls" ("Model install"): temp file in the same folder, fsync, rename,
 fsync of the folder.
 """
 

@@ -1,7 +1,7 @@
 """Every Zenoh key expression of cvarl, in one place.
 
 All keys live under a configurable prefix (default ``cvarl``), so two fleets can share one
-router. The table of ../DESIGN.md ("Wire contracts"):
+router. The whole contract is docs/WIRE.md:
 
 | key                          | publisher          | payload                      |
 |------------------------------|--------------------|------------------------------|

@@ -38,7 +38,7 @@ class ZenohConfig:
         mode: ``client`` (recommended, through a router) or ``peer``.
         connect: Endpoints to connect to, for example ``tcp/10.0.0.2:7447``.
         listen: Endpoints to listen on.
-        multicast_scouting: Off by default (../shared/PITFALLS.md).
+        multicast_scouting: Off by default (docs/DESIGN.md, "Measured pitfalls").
         prefix: Leading key chunk(s) of every key.
         retry_s: Seconds between attempts to open the session while it fails.
     """

@@ -5,8 +5,8 @@ object, plus ``reward``, ``terminal``, ``t_s``); with ``--object NAME`` also ``y
 object's features, so the file opens directly in ``cvarl identify``.
 
 MCAP (https://mcap.dev, opens in Foxglove): one channel ``/cvarl/<robot>/obs`` of JSON
-messages (Foxglove cannot decode msgpack, ../shared/PITFALLS.md), each the sample's fields
-with features as arrays or null; log time is the trainer's receive time, publish time the
+messages (Foxglove cannot decode msgpack), each the sample's fields with features as
+arrays or null; log time is the trainer's receive time, publish time the
 same (the robot's ``t_s`` is a monotonic clock of its own and is kept in the message).
 
 Example:

@@ -1,7 +1,7 @@
 """Ingest: every robot's ObsAction stream into the store exactly once, and the acks back.
 
 Zenoh callbacks (on Zenoh's threads) only put the raw payload and its key into a queue
-(../shared/PITFALLS.md: never block a callback). One *ingest* thread owns the
+(docs/DESIGN.md, "Measured pitfalls": never block a callback). One *ingest* thread owns the
 :class:`~cvarl.offboard.trainer.store.Store` and, in a loop:
 
 1. takes up to ``batch_max`` payloads, waiting at most ``batch_interval_s`` for more;
