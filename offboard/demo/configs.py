@@ -43,10 +43,10 @@ class DemoSettings:
 
 
 FULL = DemoSettings(
-    samples=6000, eval_trials=30, trial_steps=450, train_episodes=1500, sim_eval_episodes=200
+    samples=6000, eval_trials=20, trial_steps=450, train_episodes=1500, sim_eval_episodes=200
 )
 QUICK = DemoSettings(
-    samples=1500, eval_trials=10, trial_steps=240, train_episodes=400, sim_eval_episodes=100
+    samples=1500, eval_trials=10, trial_steps=240, train_episodes=300, sim_eval_episodes=100
 )
 
 
@@ -137,6 +137,8 @@ connect = ["{endpoint}"]
 min_samples = {settings.samples}
 min_new_samples = 1000000000   # one fit per robot in a demo
 check_interval_s = 1.0
+gate = "never"                 # registered only: the demo pushes once the exploring
+                               # policy's trials are over
 
 [training]
 episodes = {settings.train_episodes}

@@ -5,7 +5,8 @@ Plots (PNG, beside ``report.md``):
 - ``prediction_error.png``: per robot and object, the one-step prediction error of the
   identified model on that robot's own data, as a share of the features' variance
   (normalised MSE; 1 is no better than the mean);
-- ``learning_curve.png``: per robot, the guided training success over training episodes;
+- ``learning_curve.png``: per robot, the greedy policy's success on the validation starts
+  at each checkpoint (the best is deployed), and the guided training success;
 - ``success.png``: pass, goal and pass-and-shoot rates of the exploring and the learned
   policies on the same fleet trials, beside the paper's figures;
 - ``camera_strip.png``: frames of each robot's camera from the first learned trial, with
@@ -175,11 +176,12 @@ def format_summary(summary: Summary) -> str:
                 robot,
                 model["task"],
                 f"v{model['version']}",
+                _pct(evaluation.get("exploring_success")),
                 _pct(evaluation.get("success")),
                 evaluation.get("episodes", ""),
             )
         )
-    sim = format_table(("robot", "task", "model", "sim success", "sim starts"), sim_rows)
+    sim = format_table(("robot", "task", "model", "exploring", "learned", "starts"), sim_rows)
     return (
         f"\nresults on {n} fleet trials (the same starts for both policies; real agents, "
         f"rendered frames, blobs, serial):\n{table}\n\n"
@@ -263,17 +265,26 @@ def _plot_curves(summary: Summary, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for robot, model in summary.models.items():
         curve = model["training"].get("curve", [])
-        if curve:
-            ax.plot(
-                [c["episodes"] for c in curve],
-                [c["train_success"] for c in curve],
-                marker="o",
-                label=f"{robot} ({model['task']})",
-            )
+        if not curve:
+            continue
+        x = [c["episodes"] for c in curve]
+        (line,) = ax.plot(
+            x,
+            [c.get("validation_success", float("nan")) for c in curve],
+            marker="o",
+            label=f"{robot} ({model['task']}), greedy, validation starts",
+        )
+        ax.plot(
+            x,
+            [c["train_success"] for c in curve],
+            linestyle="--",
+            color=line.get_color(),
+            label=f"{robot}, training (guided)",
+        )
     ax.set_xlabel("training episodes (simulator)")
-    ax.set_ylabel("training success (guided, cumulative)")
+    ax.set_ylabel("success rate")
     ax.set_ylim(0, 1)
-    ax.legend()
+    ax.legend(fontsize=7)
     ax.set_title("Learning curves")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -8,10 +8,11 @@ Phases, each with a progress bar:
    for random durations); the first trials are the evaluation starts (the exploring
    policy's score), then more trials until the trainer holds ``samples`` of each robot;
 3. **identify and learn**: the fleet pauses while the trainer identifies each robot's
-   objects from that robot's own data (CVA, AIC) and learns its policy in the simulator;
-   a Table-1-style table per robot is printed;
-4. **push**: the trainer signs and pushes each robot its model; both robots are asked what
-   they run, and the versions printed;
+   objects from that robot's own data (CVA, AIC), learns its policy in the simulator and
+   registers a signed version (its gate is ``never``: nothing reaches a robot while the
+   exploring policy is scored); a Table-1-style table per robot is printed;
+4. **push**: each robot's version is pushed as ``cvarl model push`` does; the robot
+   verifies and installs it, is asked what it runs, and the versions are printed;
 5. **evaluate**: the same evaluation starts with the learned policies;
 6. **report**: a summary table (exploring, learned, the paper's figures) and
    ``<out>/report.md`` with its plots.
@@ -27,6 +28,7 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -43,6 +45,7 @@ from cvarl.offboard.demo.configs import FULL, QUICK, ROBOTS, DemoPaths, DemoSett
 from cvarl.offboard.demo.report import FrameStrip, Summary, format_summary, write_report
 from cvarl.offboard.router import DEFAULT_ENDPOINT
 from cvarl.offboard.trainer.commands import format_table
+from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import FleetClient
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.errors import CvarlError
@@ -103,6 +106,21 @@ class _Children:
         self.procs.clear()
 
 
+def _check_free(endpoint: str) -> None:
+    """Refuse an endpoint whose port is taken (another router would serve the demo)."""
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    if not endpoint.startswith("tcp/") or not port.isdigit():
+        raise CvarlError(f"demo --endpoint {endpoint!r}: expected tcp/HOST:PORT")
+    with socket.socket() as probe:
+        try:
+            probe.bind((host, int(port)))
+        except OSError as err:
+            raise CvarlError(
+                f"demo --endpoint {endpoint}: {err.strerror}; stop what listens there (an "
+                "earlier demo or router) or pass another --endpoint"
+            ) from err
+
+
 def _stored(db: Path) -> dict[str, int]:
     if not db.exists():
         return dict.fromkeys(ROBOTS, 0)
@@ -132,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
             raise CvarlError(f"demo --trials: expected >= 1, got {args.trials}")
         settings = DemoSettings(**{**settings.__dict__, "eval_trials": args.trials})
     settings = DemoSettings(**{**settings.__dict__, "seed": args.seed})
+    _check_free(args.endpoint)
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="cvarl-fleet-") as run_dir, ExitStack() as stack:
         paths = DemoPaths(args.out.resolve(), Path(run_dir))
@@ -168,9 +187,9 @@ def run(args: argparse.Namespace) -> int:
         exploring = _trials(fleet, eval_seeds, "explore: evaluation starts")
         _explore(fleet, paths.db, settings, children.check)
         print("demo: identify and learn (the trainer, from each robot's own data)")
-        _wait_models(client, children.check, settings)
+        _wait_models(paths.db, children.check)
         _print_identification(paths.db)
-        versions = _print_push(client, paths.db)
+        versions = _push(client, paths.db, paths.state / "trainer" / "bundles")
         fleet.on_step = strip.capture
         learned = _trials(fleet, eval_seeds, "evaluate: learned policies")
         fleet.on_step = None
@@ -208,18 +227,25 @@ def _explore(fleet: Fleet, db: Path, settings: DemoSettings, check: Callable[[],
             seed += 1
 
 
-def _wait_models(client: FleetClient, check: Callable[[], None], settings: DemoSettings) -> None:
-    """Wait until both robots run a model; show the time it takes."""
+def _wait_models(db: Path, check: Callable[[], None]) -> None:
+    """Wait until the trainer has registered a model of each robot; show the time."""
     with tqdm(desc="learn: both robots' models", unit="s", bar_format="{desc}: {elapsed}") as bar:
 
         def both() -> bool:
             bar.refresh()
-            try:
-                return all(client.status(r).active_version for r in ROBOTS)
-            except CvarlError:
-                return False
+            with Store(db) as store:
+                return all(store.models(robot) for robot in ROBOTS)
 
         _wait("both robots' models", both, check, _TRAINING_TIMEOUT_S)
+
+
+def _push(client: FleetClient, db: Path, bundles: Path) -> dict[str, int]:
+    """Push each robot its newest version, as ``cvarl model push latest --all`` does."""
+    with Store(db) as store:
+        registry = Registry(bundles, store, None)
+        for robot in ROBOTS:
+            client.push(store, registry, robot, store.models(robot)[-1].version)
+    return _print_push(client, db)
 
 
 def _print_identification(db: Path) -> None:

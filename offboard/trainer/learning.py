@@ -82,6 +82,7 @@ _TEACHERS = {"shoot": "shooter", "pass": "passer"}
 #: Evaluation starts: disjoint from the training starts (the two streams' seeds).
 EVAL_SEED_BASE = 60_000_000
 _TRAIN_SEED_BASE = 70_000_000
+VALIDATION_SEED_BASE = 80_000_000
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -94,6 +95,8 @@ class TrainSettings:
         state_dims_max: Per object, the most canonical states in the deployed state.
         episodes: Training episodes in the simulator.
         eval_episodes: Evaluation episodes (the same starts for the new and active model).
+        checkpoints: Times the greedy policy is scored during training; the best is kept.
+        validation_episodes: Validation starts per checkpoint.
         hold_cap_steps: The most control steps an action is held while learning.
         guide_rate: Share of training decisions taken from the hand-coded controller.
         imitation_margin: Margin of the large-margin loss on the controller's label at
@@ -113,6 +116,8 @@ class TrainSettings:
     )
     episodes: int = 1500
     eval_episodes: int = 200
+    checkpoints: int = 5
+    validation_episodes: int = 40
     hold_cap_steps: int = 15
     guide_rate: float = 0.3
     imitation_margin: float = 0.0
@@ -126,7 +131,15 @@ class TrainSettings:
     def __post_init__(self) -> None:
         if self.mode not in TRAIN_MODES:
             raise ConfigError(f"training.mode: expected one of {TRAIN_MODES}, got {self.mode!r}")
-        for key in ("l_max", "episodes", "eval_episodes", "hold_cap_steps", "offline_sweeps"):
+        for key in (
+            "l_max",
+            "episodes",
+            "eval_episodes",
+            "checkpoints",
+            "validation_episodes",
+            "hold_cap_steps",
+            "offline_sweeps",
+        ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"training.{key}: expected an int >= 1, got {value!r}")
@@ -321,9 +334,34 @@ def evaluate_bundle(
     return evaluate(player, task, episodes=episodes, seed_base=seed_base)
 
 
+def _greedy_success(
+    job: RefitJob, estimators: list[Estimator], agent: SparseQ, features: TabularFeatures
+) -> float:
+    """Score the learner's greedy policy as it would deploy, on the validation starts."""
+    bundle = bundle_from_learner(
+        robot=job.robot,
+        task=job.task,
+        version=job.version,
+        estimators=estimators,
+        agent=agent,
+        features=features,
+    )
+    episodes = job.settings.validation_episodes
+    return evaluate_bundle(
+        encode_bundle(bundle), job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE
+    )
+
+
 def _train_in_sim(
     job: RefitJob, estimators: list[Estimator]
 ) -> tuple[SparseQ, TabularFeatures, dict[str, Any]]:
+    """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
+
+    The greedy policy of tabular Q under LEM and guidance swings between checkpoints (the
+    guided training success says little of it: 60% guided, 1.5% greedy was measured), so
+    ``checkpoints`` times the deployable policy is scored on the validation starts
+    (disjoint from the training and the evaluation starts) and the best one is kept.
+    """
     settings = job.settings
     env = _make_env(job.task)
     encoder = CvaEncoder(estimators, width_px=env.config.camera.width_px)
@@ -342,7 +380,9 @@ def _train_in_sim(
     guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
     started = time.perf_counter()
     steps = wins = 0
-    curve = []
+    curve: list[dict[str, float]] = []
+    best: tuple[float, NDArray[np.float64] | None] = (-1.0, None)
+    every = max(settings.episodes // settings.checkpoints, 1)
     for episode in range(settings.episodes):
         outcome = run_episode(
             env,
@@ -360,17 +400,25 @@ def _train_in_sim(
         curriculum.record(outcome.success)
         steps += outcome.steps
         wins += outcome.success
-        if (episode + 1) % max(settings.episodes // 10, 1) == 0:
+        if (episode + 1) % every == 0 or episode + 1 == settings.episodes:
+            greedy = _greedy_success(job, estimators, agent, features)
             curve.append(
                 {
                     "episodes": episode + 1,
                     "train_success": wins / (episode + 1),
+                    "validation_success": greedy,
                     "difficulty": curriculum.difficulty,
                 }
             )
+            if greedy >= best[0]:
+                best = (greedy, agent.W.copy())
+    chosen = next(c["episodes"] for c in curve if c["validation_success"] == best[0])
+    agent.W = best[1] if best[1] is not None else agent.W
     figures = {
         "mode": "sim",
         "episodes": settings.episodes,
+        "chosen_episodes": chosen,
+        "validation_success": best[0],
         "steps": steps,
         "train_s": time.perf_counter() - started,
         "difficulty": curriculum.difficulty,

@@ -24,6 +24,8 @@ reply_timeout_s = 3.0
 [training]
 episodes = 20
 eval_episodes = 5
+checkpoints = 1
+validation_episodes = 3
 [executor]
 workers = 1
 """

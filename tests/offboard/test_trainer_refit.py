@@ -72,7 +72,9 @@ def _job(data, **settings):
         reward=np.zeros(n),
         terminal=np.zeros(n, bool),
         actions=data.actions,
-        settings=TrainSettings(episodes=30, eval_episodes=5, **settings),
+        settings=TrainSettings(
+            episodes=30, eval_episodes=5, checkpoints=2, validation_episodes=3, **settings
+        ),
     )
 
 
