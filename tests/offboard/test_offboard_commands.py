@@ -23,5 +23,5 @@ def test_identify_rejects_a_file_without_y(tmp_path, capsys):
 
 
 def test_demo_recovers_the_true_order(capsys):
-    assert main(["demo", "--order", "3", "--outputs", "2", "--samples", "3000"]) == 0
+    assert main(["identify-demo", "--order", "3", "--outputs", "2", "--samples", "3000"]) == 0
     assert "true order 3: recovered" in capsys.readouterr().out
