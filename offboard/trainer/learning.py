@@ -53,7 +53,7 @@ from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
 from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
-from cvarl.shared.bundle import Estimator, decode_bundle, encode_bundle
+from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
 from cvarl.shared.errors import ConfigError, IdentificationError
 from cvarl.shared.policy import Policy, StatePipeline
 from cvarl.sim.behaviors import make_behavior
@@ -334,11 +334,11 @@ def evaluate_bundle(
     return evaluate(player, task, episodes=episodes, seed_base=seed_base)
 
 
-def _greedy_success(
+def _bundle(
     job: RefitJob, estimators: list[Estimator], agent: SparseQ, features: TabularFeatures
-) -> float:
-    """Score the learner's greedy policy as it would deploy, on the validation starts."""
-    bundle = bundle_from_learner(
+) -> ModelBundle:
+    """The learner's greedy policy as the robot would run it: an unsigned bundle."""
+    return bundle_from_learner(
         robot=job.robot,
         task=job.task,
         version=job.version,
@@ -346,10 +346,15 @@ def _greedy_success(
         agent=agent,
         features=features,
     )
+
+
+def _greedy_success(
+    job: RefitJob, estimators: list[Estimator], agent: SparseQ, features: TabularFeatures
+) -> float:
+    """Score the learner's greedy policy as it would deploy, on the validation starts."""
+    data = encode_bundle(_bundle(job, estimators, agent, features))
     episodes = job.settings.validation_episodes
-    return evaluate_bundle(
-        encode_bundle(bundle), job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE
-    )
+    return evaluate_bundle(data, job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE)
 
 
 def _train_in_sim(
@@ -484,14 +489,7 @@ def run_refit(job: RefitJob) -> RefitResult:
         estimators, orders = identify_objects(job)
         train = _train_in_sim if job.settings.mode == "sim" else _train_offline
         agent, features, training = train(job, estimators)
-        bundle = bundle_from_learner(
-            robot=job.robot,
-            task=job.task,
-            version=job.version,
-            estimators=estimators,
-            agent=agent,
-            features=features,
-        )
+        bundle = _bundle(job, estimators, agent, features)
         data = encode_bundle(bundle)
         episodes = job.settings.eval_episodes
         success = evaluate_bundle(data, job.task, episodes=episodes)
