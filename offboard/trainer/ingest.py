@@ -119,6 +119,7 @@ class Ingest:
         self._subscribers: list[Any] = []
         self._heard: dict[tuple[str, str], float] = {}
         self._last_log_s: dict[str, float] = {}
+        self._batch_rejects: dict[str | None, tuple[int, str]] = {}
         self._opened = threading.Event()
         self._error: BaseException | None = None
         self.counters = IngestCounters()
@@ -204,7 +205,8 @@ class Ingest:
         name = robot or "?"
         self.counters.rejected[name] += 1
         self.counters.reasons[_category(reason)] += 1
-        store.count_rejected(robot, reason)
+        count, _ = self._batch_rejects.get(robot, (0, ""))
+        self._batch_rejects[robot] = (count + 1, reason)  # stored once per batch
         now = time.monotonic()
         if now - self._last_log_s.get(name, -_LOG_EVERY_S) >= _LOG_EVERY_S:
             self._last_log_s[name] = now
@@ -217,6 +219,14 @@ class Ingest:
             )
 
     def _handle(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
+        self._batch_rejects = {}
+        try:
+            self._store_batch(store, batch)
+        finally:
+            for robot, (count, reason) in self._batch_rejects.items():
+                store.count_rejected(robot, reason, count)
+
+    def _store_batch(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
         records: list[ObsAction] = []
         for key, payload in batch:
             try:

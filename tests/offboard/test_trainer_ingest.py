@@ -87,7 +87,9 @@ BAD = {
 }
 
 
-def test_malformed_payloads_are_rejected_and_counted_while_good_ones_flow(trainer, client):
+def test_malformed_payloads_are_rejected_and_counted_while_good_ones_flow(
+    trainer, client, tmp_path
+):
     acks = AckLog(client)
     pub = client.declare_publisher(KEYS.obs("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(0.5)
@@ -108,6 +110,9 @@ def test_malformed_payloads_are_rejected_and_counted_while_good_ones_flow(traine
         "too_large",
     }, dict(counters.reasons)
     assert sum(counters.reasons.values()) == 40
+    with Store(tmp_path / "t.db") as store:  # counted in the store too, once per batch
+        (row,) = store.robots()
+        assert row["rejected"] == 40 and row["stored"] == 40
 
 
 def _stream(tmp_path, keys, endpoint, **spool):
