@@ -209,7 +209,7 @@ class MotorLink:
             return self._telemetry
 
     def mcu_info(self) -> HelloReply | None:
-        """Return the MCU's HELLO_REPLY of the current or last session, or None."""
+        """Return the MCU's HELLO_REPLY of the current or last link session, or None."""
         with self._cond:
             return self._mcu
 
@@ -351,7 +351,7 @@ class MotorLink:
         with self._cond:
             self._counts["ack_timeouts"] += 1
         if session.last_rx_s is None:
-            heard = "nothing from the MCU this session"
+            heard = "nothing from the MCU this link session"
         else:
             heard = f"last frame from the MCU {(now - session.last_rx_s) * 1000:.0f} ms ago"
         raise _SessionEndedError(
@@ -437,7 +437,7 @@ class MotorLink:
             self._connected = True
             self._fault = None
             self._mcu = reply
-            self._telemetry = None  # the last session's may be stale
+            self._telemetry = None  # the last link session's may be stale
             self._sessions += 1
             if self._pending is not None:
                 message, _, queued_s = self._pending

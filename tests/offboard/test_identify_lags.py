@@ -22,7 +22,7 @@ def test_n500_q8_lmax8_returns_a_model_and_the_table_says_where_the_search_stopp
     u, y = _data(500, 3, 8)
     with caplog.at_level(logging.WARNING, logger="cvarl.offboard.identification.search"):
         result = identify(u, y, l_max=8, scoring=scoring)
-    assert 1 <= result.l_supported < 8
+    assert result.l_supported >= 1 and result.l_supported < 8
     last = result.table[-1]
     assert last.l == result.l_supported
     assert f"the data supports l <= {result.l_supported}" in last.note
@@ -37,7 +37,7 @@ def test_the_supported_lag_is_the_largest_that_fit_cva_accepts():
     u, y = _data(400, 2, 2)
     result = identify(u, y, l_max=200, scoring="in_sample")
     top = result.l_supported
-    assert 1 < top < 200
+    assert top > 1 and top < 200
     fit_cva(u, y, l=top, scoring="in_sample")  # fits
     with pytest.raises(IdentificationError, match=rf"too few usable windows for l={top + 1}"):
         fit_cva(u, y, l=top + 1, scoring="in_sample")
@@ -49,7 +49,7 @@ def test_every_episode_counts_toward_the_supported_lag():
     whole = identify(u, y, l_max=30)
     split = identify(u, y, l_max=30, episode=episode)
     # Each episode of 100 rows loses l + k - 1 windows at its ends: fewer lags fit.
-    assert 1 < split.l_supported < whole.l_supported
+    assert split.l_supported > 1 and split.l_supported < whole.l_supported
     assert max(row.l for row in split.table) <= split.l_supported
 
 
