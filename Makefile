@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint format bench clean systemd-tools
+.PHONY: demo test reliability lint format bench clean systemd-tools
 
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -37,8 +37,17 @@ systemd-tools:
 	  fi; }
 
 # pytest exits 5 when it collects nothing; that is a failure here too.
+# The slow tests (full-scale fault injection, load and fuzzing) are left to `make reliability`;
+# their quick forms run here.
 test: lint systemd-tools
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m 'not slow'
+
+# Full-scale fault injection, load, fuzzing and security; the figures go to RELIABILITY.md.
+RELIABILITY_OUT := runs/reliability/figures.jsonl
+reliability: $(STAMP)
+	mkdir -p runs/reliability && rm -f $(RELIABILITY_OUT)
+	CVARL_RELIABILITY_OUT=$(CURDIR)/$(RELIABILITY_OUT) $(BIN)/python -m pytest -q -m 'slow or reliability'
+	$(BIN)/python tests/reliability_report.py $(RELIABILITY_OUT) RELIABILITY.md
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
