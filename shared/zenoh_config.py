@@ -5,6 +5,12 @@
 credentials), overridden by the table's mode, endpoints and scouting. Zenoh is imported
 only when a session is opened, so the contracts in ``shared`` load without it.
 
+Secrets a Zenoh config holds or names are checked before a session opens
+(:func:`check_secrets`): a file holding a password (``transport/auth/usrpwd/password``)
+must be readable by its owner only, and the shipped placeholder password is refused; a
+TLS private key or a user/password dictionary it names must not be readable by others
+(owner and group only: deploy/ installs TLS keys 0640, group cvarl).
+
 Example:
     [zenoh]
     config_file = "/etc/cvarl/zenoh-robot.json5"
@@ -19,14 +25,24 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.keys import DEFAULT_PREFIX, check_chunk
 
-__all__ = ["ZenohConfig", "open_config", "open_session"]
+__all__ = ["PLACEHOLDER_PASSWORD", "ZenohConfig", "check_secrets", "open_config", "open_session"]
 
 logger = logging.getLogger(__name__)
+
+#: The password of the shipped deploy/zenoh/*-usrpwd.json5 files, to be replaced.
+PLACEHOLDER_PASSWORD = "CHANGE-ME"
+#: Config keys naming files that hold a secret.
+_SECRET_FILES = (
+    "transport/link/tls/connect_private_key",
+    "transport/link/tls/listen_private_key",
+    "transport/auth/usrpwd/dictionary_file",
+)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -35,7 +51,10 @@ class ZenohConfig:
 
     Attributes:
         config_file: A Zenoh JSON5 config file; the keys below override it.
-        mode: ``client`` (recommended, through a router) or ``peer``.
+        mode: ``client``, the only mode accepted: through the router, whose TLS and access
+            control then apply. A Zenoh peer listens on every interface by default and
+            links directly to the peers the router tells it of, around both (measured:
+            tests/security/test_security_zenoh.py); the key stays so a config says so.
         connect: Endpoints to connect to, for example ``tcp/10.0.0.2:7447``.
         listen: Endpoints to listen on.
         multicast_scouting: Off by default (docs/DESIGN.md, "Measured pitfalls").
@@ -52,8 +71,12 @@ class ZenohConfig:
     retry_s: float = 2.0
 
     def __post_init__(self) -> None:
-        if self.mode not in ("client", "peer"):
-            raise ConfigError(f"zenoh.mode: expected 'client' or 'peer', got {self.mode!r}")
+        if self.mode != "client":
+            raise ConfigError(
+                f"zenoh.mode: expected 'client', got {self.mode!r}: robots and the trainer are "
+                "clients of the router; a peer listens for and makes direct links that go "
+                "around the router's TLS and access control (docs/WIRE.md, Sessions)"
+            )
         if self.retry_s <= 0:
             raise ConfigError(f"zenoh.retry_s: expected > 0, got {self.retry_s}")
         for chunk in self.prefix.split("/"):
@@ -87,7 +110,56 @@ def open_config(cfg: ZenohConfig) -> Any:
     if cfg.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    check_secrets(conf, cfg.config_file)
     return conf
+
+
+def _mode(path: Path, what: str) -> int:
+    try:
+        return path.stat().st_mode & 0o777
+    except OSError as err:
+        raise ConfigError(f"{what} {path}: {err.strerror}; expected a readable file") from err
+
+
+def check_secrets(conf: Any, source: str = "") -> None:
+    """Refuse a Zenoh config whose secrets others could read.
+
+    Args:
+        conf: A ``zenoh.Config``.
+        source: The JSON5 file it was read from ("" when built in code).
+
+    Raises:
+        ConfigError: If it holds a password and ``source`` is readable by group or others,
+            holds the shipped placeholder password, or names a TLS private key or a
+            user/password dictionary readable by others; the message names the file and
+            the fix, never the secret.
+    """
+    password = json.loads(conf.get_json("transport/auth/usrpwd/password"))
+    if password is not None:
+        what = f"zenoh config {source or '(built in code)'}"
+        if password == PLACEHOLDER_PASSWORD:
+            raise ConfigError(
+                f"{what}: transport/auth/usrpwd/password is the shipped placeholder "
+                f"{PLACEHOLDER_PASSWORD!r}; set this client's password from the router's "
+                "dictionary file"
+            )
+        if source:
+            mode = _mode(Path(source), "zenoh.config_file")
+            if mode & 0o077:
+                raise ConfigError(
+                    f"{what}: holds a password (transport/auth/usrpwd) and its mode {mode:o} "
+                    f"lets others read it; run chmod 600 {source}"
+                )
+    for key in _SECRET_FILES:
+        name = json.loads(conf.get_json(key))
+        if not name:
+            continue
+        mode = _mode(Path(name), key)
+        if mode & 0o007:
+            raise ConfigError(
+                f"{key} {name}: mode {mode:o} lets every user read this secret; run "
+                f"chmod o-rwx {name} (owner and group cvarl only)"
+            )
 
 
 def open_session(

@@ -19,6 +19,7 @@ import zenoh
 from cvarl.offboard.trainer.config import TrainerConfig, load_trainer_config
 from cvarl.onboard.commands import load_config
 from cvarl.onboard.config import OnboardConfig
+from cvarl.shared.zenoh_config import PLACEHOLDER_PASSWORD
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 TOMLS = sorted(DEPLOY.rglob("*.toml"))
@@ -28,7 +29,7 @@ JSON5S = sorted((DEPLOY / "zenoh").glob("*.json5"))
 def test_deploy_has_the_configs_the_design_names():
     names = {p.name for p in JSON5S}
     for role in ("router", "robot", "trainer"):
-        assert {f"{role}.json5", f"{role}-tls.json5"} <= names
+        assert {f"{role}.json5", f"{role}-tls.json5", f"{role}-usrpwd.json5"} <= names
     assert (DEPLOY / "robots" / "r1.toml").is_file()
 
 
@@ -98,14 +99,27 @@ def test_zenoh_config_loads(path):
     assert mode == ("router" if path.name.startswith("router") else "client")
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     tls = json.loads(conf.get_json("transport/link/tls"))
-    if path.stem.endswith("-tls"):
-        assert tls["enable_mtls"] is True and tls["root_ca_certificate"]
+    usrpwd = json.loads(conf.get_json("transport/auth/usrpwd"))
+    side = "listen" if mode == "router" else "connect"
+    variant = path.stem.rpartition("-")[2] if "-" in path.stem else "plain"
+    if variant in ("tls", "usrpwd"):
+        assert tls["root_ca_certificate"]
         assert json.loads(conf.get_json("transport/link/protocols")) == ["tls"]
-        side = "listen" if mode == "router" else "connect"
-        assert tls[f"{side}_certificate"] and tls[f"{side}_private_key"]
         endpoints = json.loads(conf.get_json(f"{side}/endpoints"))
         assert endpoints and all(ep.startswith("tls/") for ep in endpoints)
+    if variant == "tls":  # mutual TLS: every side presents a certificate
+        assert tls["enable_mtls"] is True
+        assert tls[f"{side}_certificate"] and tls[f"{side}_private_key"]
+    elif variant == "usrpwd":  # TLS authenticates the router; clients give user/password
+        assert not tls["enable_mtls"] and not tls["connect_certificate"]
+        assert bool(tls["listen_certificate"]) is (mode == "router")
+        if mode == "router":
+            assert usrpwd["dictionary_file"] and not usrpwd["password"]
+        else:
+            assert usrpwd["user"] and usrpwd["password"] == PLACEHOLDER_PASSWORD
     else:
+        assert variant == "plain", f"{path.name}: an unknown variant; add it to this test"
         assert tls["enable_mtls"] is None
+    assert variant == "usrpwd" or not any(usrpwd.values())
     acl = json.loads(conf.get_json("access_control/enabled"))
-    assert acl is (path.name == "router-tls.json5")  # identities exist only with mTLS
+    assert acl is (mode == "router" and variant != "plain")  # identities: certs or users

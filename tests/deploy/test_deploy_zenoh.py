@@ -11,17 +11,23 @@ and what it denies does not, in the same window.
 """
 
 import json
-import socket
-import threading
 import time
-from pathlib import Path
 
 import pytest
 import zenoh
+from shipped_zenoh import (
+    DEPLOY,
+    QUIET_S,
+    collect,
+    get,
+    publisher,
+    running_router,
+    shipped,
+    wait_for,
+)
 from tls_certs import TestCA
 from zenoh_helpers import free_port
 
-from cvarl.offboard.router import run_router
 from cvarl.offboard.trainer.remote import FleetClient
 from cvarl.onboard.config import SpoolConfig
 from cvarl.onboard.models import ModelManager, ModelStore
@@ -32,41 +38,8 @@ from cvarl.shared.zenoh_config import ZenohConfig
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(90)]
 
-DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
 KEYS = Keys()
 ROBOTS = ("r1", "r2")
-#: How long a negative check waits once the positive control has arrived.
-QUIET_S = 1.0
-#: The bound on any wait for something that should arrive.
-ARRIVE_S = 10.0
-
-
-def wait_for(predicate, timeout_s=ARRIVE_S, interval_s=0.02):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(interval_s)
-    return predicate()
-
-
-def listening(endpoint):
-    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
-    try:
-        socket.create_connection((host, int(port)), timeout=0.5).close()
-    except OSError:
-        return False
-    return True
-
-
-def shipped(name, **tls):
-    """Load a shipped config; replace only certificate paths (``tls``) and endpoints."""
-    conf = zenoh.Config.from_file(str(DEPLOY / name))
-    for key, value in tls.items():
-        conf.insert_json5(
-            f"transport/link/tls/{key}", json.dumps(None if value is None else str(value))
-        )
-    return conf
 
 
 @pytest.fixture(scope="module")
@@ -84,35 +57,16 @@ def pki(tmp_path_factory):
 @pytest.fixture(scope="module")
 def endpoint(pki):
     ca, certs = pki
-    endpoint = f"tls/127.0.0.1:{free_port()}"
     cert, key = certs["router"]
     conf = shipped(
         "router-tls.json5",
+        endpoints=[f"tls/127.0.0.1:{free_port()}"],
         root_ca_certificate=ca.ca_path,
         listen_certificate=cert,
         listen_private_key=key,
     )
-    conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-    tls = json.loads(conf.get_json("transport/link/tls"))
-    assert "/etc/cvarl" not in json.dumps(tls), "a shipped certificate path was not replaced"
-    stop = threading.Event()
-    errors = []
-
-    def serve():
-        try:
-            run_router(conf, stop)
-        except Exception as err:  # reported by the assertion below
-            errors.append(err)
-
-    thread = threading.Thread(target=serve, name="router", daemon=True)
-    thread.start()
-    assert wait_for(lambda: listening(endpoint) or errors), "the router did not start listening"
-    try:
+    with running_router(conf) as endpoint:
         yield endpoint
-    finally:
-        stop.set()
-        thread.join(10)
-    assert not errors and not thread.is_alive()
 
 
 def client_conf(pki, endpoint, cn, file=None):
@@ -149,23 +103,6 @@ def declared():
         entity.undeclare()
 
 
-def collect(session, key_expr, declared):
-    """Subscribe to ``key_expr``; return the list of (key, payload) that arrives."""
-    got = []
-    sub = session.declare_subscriber(
-        key_expr, lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
-    )
-    declared.append(sub)
-    return got
-
-
-def publisher(session, key, declared):
-    """A publisher as the onboard stream declares one (BLOCK: no silent drop here)."""
-    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-    declared.append(pub)
-    return pub
-
-
 def serve_model(session, robot, declared):
     """Declare a robot's model queryable as the onboard stream does; return its calls."""
     calls = []
@@ -183,11 +120,6 @@ def alive_tokens(session):
     """The robots' liveliness tokens a liveliness query finds."""
     replies = session.liveliness().get(KEYS.all_alive(), timeout=2.0)
     return {str(r.ok.key_expr) for r in replies if r.ok is not None}
-
-
-def get(session, key, payload):
-    replies = session.get(key, payload=payload, timeout=2.0)
-    return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
 
 
 @pytest.mark.parametrize("key_expr", ["cvarl/robot/**", KEYS.all_obs()])

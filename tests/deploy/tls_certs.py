@@ -19,6 +19,14 @@ def _name(common_name):
     return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
 
 
+def _general_name(name):
+    """A subject alternative name: an IP address if ``name`` parses as one, else DNS."""
+    try:
+        return x509.IPAddress(ipaddress.ip_address(name))
+    except ValueError:
+        return x509.DNSName(name)
+
+
 def _write_key(key, path):
     path.write_bytes(
         key.private_bytes(
@@ -75,15 +83,21 @@ class TestCA:
         self.ca_path = self.folder / "ca.pem"
         _write_cert(self.cert, self.ca_path)
 
-    def issue(self, common_name, *, server=False):
+    def issue(self, common_name, *, server=False, names=None, expired=False, file_stem=None):
         """Write ``<cn>-cert.pem`` and ``<cn>-key.pem``; return their paths (cert, key).
 
         Args:
             common_name: The subject's CN (the router ACL's ``cert_common_names``).
             server: Add server auth and the loopback names; else client auth only.
+            names: Replace the loopback names of a server certificate (DNS names and IP
+                addresses as text), e.g. ``["router.example"]`` for a wrong-hostname one.
+            expired: Make a certificate whose validity ended an hour ago.
+            file_stem: The files' stem instead of ``<cn>`` (two certificates of one CN).
         """
         key = ec.generate_private_key(ec.SECP256R1())
         now = datetime.datetime.now(datetime.UTC)
+        if expired:
+            now -= datetime.timedelta(days=1, hours=1)
         usage = [ExtendedKeyUsageOID.SERVER_AUTH] if server else []
         usage.append(ExtendedKeyUsageOID.CLIENT_AUTH)
         builder = (
@@ -101,17 +115,15 @@ class TestCA:
                 critical=False,
             )
         )
-        names = [x509.DNSName(common_name)] if not server else []
-        if server:
-            names += [
-                x509.DNSName(common_name),
-                x509.DNSName("localhost"),
-                x509.IPAddress(ipaddress.ip_address("127.0.0.1")),
-            ]
-        builder = builder.add_extension(x509.SubjectAlternativeName(names), critical=False)
+        if names is None:
+            names = [common_name, "localhost", "127.0.0.1"] if server else [common_name]
+        builder = builder.add_extension(
+            x509.SubjectAlternativeName([_general_name(n) for n in names]), critical=False
+        )
         cert = builder.sign(self.key, hashes.SHA256())
-        cert_path = self.folder / f"{common_name}-cert.pem"
-        key_path = self.folder / f"{common_name}-key.pem"
+        stem = file_stem or common_name
+        cert_path = self.folder / f"{stem}-cert.pem"
+        key_path = self.folder / f"{stem}-key.pem"
         _write_cert(cert, cert_path)
         _write_key(key, key_path)
         return cert_path, key_path

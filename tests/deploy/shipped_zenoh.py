@@ -1,0 +1,118 @@
+"""The shipped Zenoh configs (deploy/zenoh/) on loopback, for the deploy and security tests.
+
+:func:`shipped` loads a shipped file and replaces only what a test must (certificate paths,
+credentials); :func:`running_router` runs the project's embedded router
+(``cvarl.offboard.router.run_router``) in a thread. Zenoh drops what its ACL denies without
+a word to either side, so a negative check waits :data:`QUIET_S` for nothing to arrive and
+rides along a positive control that must arrive within :data:`ARRIVE_S`.
+"""
+
+import contextlib
+import json
+import socket
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from cvarl.offboard.router import run_router
+
+DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
+#: How long a negative check waits for nothing to arrive.
+QUIET_S = 1.0
+#: The bound on any wait for something that should arrive.
+ARRIVE_S = 10.0
+
+
+def wait_for(predicate, timeout_s=ARRIVE_S, interval_s=0.02):
+    """Poll ``predicate`` until it is true or ``timeout_s`` passed; return its last value."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(interval_s)
+    return predicate()
+
+
+def listening(endpoint):
+    """Whether a TCP connection to ``endpoint`` (``proto/host:port``) is accepted."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    try:
+        socket.create_connection((host, int(port)), timeout=0.5).close()
+    except OSError:
+        return False
+    return True
+
+
+def shipped(name, *, endpoints=None, auth=None, **tls):
+    """Load a shipped config, replacing only what is given.
+
+    Args:
+        name: The file in deploy/zenoh.
+        endpoints: Replace its listen (router) or connect (client) endpoints.
+        auth: Replace keys of ``transport/auth/usrpwd`` (user, password, dictionary_file).
+        **tls: Replace keys of ``transport/link/tls`` (certificate paths); ``None`` unsets.
+    """
+    conf = zenoh.Config.from_file(str(DEPLOY / name))
+    for key, value in tls.items():
+        conf.insert_json5(
+            f"transport/link/tls/{key}", json.dumps(None if value is None else str(value))
+        )
+    for key, value in (auth or {}).items():
+        conf.insert_json5(f"transport/auth/usrpwd/{key}", json.dumps(str(value)))
+    if endpoints is not None:
+        side = "listen" if name.startswith("router") else "connect"
+        conf.insert_json5(f"{side}/endpoints", json.dumps(list(endpoints)))
+    return conf
+
+
+@contextlib.contextmanager
+def running_router(conf):
+    """Run the embedded router with ``conf`` in a thread until the block ends.
+
+    Yields once its first listen endpoint accepts connections.
+    """
+    endpoint = json.loads(conf.get_json("listen/endpoints"))[0]
+    assert "/etc/cvarl" not in conf.get_json("transport"), "a shipped path was not replaced"
+    stop = threading.Event()
+    errors = []
+
+    def serve():
+        try:
+            run_router(conf, stop)
+        except Exception as err:  # reported by the assertion below
+            errors.append(err)
+
+    thread = threading.Thread(target=serve, name="router", daemon=True)
+    thread.start()
+    assert wait_for(lambda: listening(endpoint) or errors), "the router did not start listening"
+    try:
+        yield endpoint
+    finally:
+        stop.set()
+        thread.join(10)
+    assert not errors and not thread.is_alive(), errors
+
+
+def collect(session, key_expr, declared):
+    """Subscribe to ``key_expr``; return the list of (key, payload) that arrives."""
+    got = []
+    sub = session.declare_subscriber(
+        key_expr, lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
+    )
+    declared.append(sub)
+    return got
+
+
+def publisher(session, key, declared):
+    """A publisher as the onboard stream declares one (BLOCK: no silent drop here)."""
+    pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    declared.append(pub)
+    return pub
+
+
+def get(session, key, payload, timeout_s=2.0):
+    """The payloads of the good replies to a get on ``key``."""
+    replies = session.get(key, payload=payload, timeout=timeout_s)
+    return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
