@@ -51,16 +51,16 @@ def shipped(name, *, endpoints=None, auth=None, **tls):
     Args:
         name: The file in deploy/zenoh.
         endpoints: Replace its listen (router) or connect (client) endpoints.
-        auth: Replace keys of ``transport/auth/usrpwd`` (user, password, dictionary_file).
+        auth: Replace keys of ``transport/auth/usrpwd`` (user, password, dictionary_file);
+            ``None`` unsets.
         **tls: Replace keys of ``transport/link/tls`` (certificate paths); ``None`` unsets.
     """
     conf = zenoh.Config.from_file(str(DEPLOY / name))
-    for key, value in tls.items():
-        conf.insert_json5(
-            f"transport/link/tls/{key}", json.dumps(None if value is None else str(value))
-        )
-    for key, value in (auth or {}).items():
-        conf.insert_json5(f"transport/auth/usrpwd/{key}", json.dumps(str(value)))
+    for table, values in (("link/tls", tls), ("auth/usrpwd", auth or {})):
+        for key, value in values.items():
+            conf.insert_json5(
+                f"transport/{table}/{key}", json.dumps(None if value is None else str(value))
+            )
     if endpoints is not None:
         side = "listen" if name.startswith("router") else "connect"
         conf.insert_json5(f"{side}/endpoints", json.dumps(list(endpoints)))
