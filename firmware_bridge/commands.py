@@ -5,8 +5,13 @@ Examples:
     cvarl firmware ping --port /dev/serial/by-id/usb-cvarl-mcu --count 20
 
 ``ping`` opens a session, which stops the motors (HELLO stops them), counts HEARTBEAT round
-trips and closes with STOP. The port is opened exclusively, so it fails clearly while the
-onboard agent holds the port.
+trips, prints the frames it dropped by reason and closes with STOP. When no session opens it
+says why (nothing received, an MCU of another protocol version, only bad frames, the port
+held by another process) and exits 1. The port is opened exclusively, so it fails clearly
+while the onboard agent holds the port.
+
+Numeric options are range-checked by argparse (``cvarl.shared.cli_args``, stdlib only): a
+value out of range exits 2 naming the option, the range and the value.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ from cvarl.firmware_bridge.emulator import Emulator, EmulatorConfig
 from cvarl.firmware_bridge.errors import LinkConfigError
 from cvarl.firmware_bridge.link import LinkConfig, MotorLink
 from cvarl.firmware_bridge.protocol import FAULT_FLAG_NAMES, STATE_NAMES
+from cvarl.firmware_bridge.stats import drops_text
+from cvarl.shared.cli_args import float_above, int_in
 
 __all__ = ["register"]
 
@@ -49,13 +56,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="make a symlink to the pty at PATH (refused if PATH is anything but a symlink "
         "to a pty; removed on exit)",
     )
-    emulate.add_argument("--deadman-ms", type=int, default=EmulatorConfig.deadman_ms)
+    emulate.add_argument("--deadman-ms", type=int_in(10, 60_000), default=EmulatorConfig.deadman_ms)
     emulate.add_argument(
-        "--telemetry-interval-ms", type=int, default=EmulatorConfig.telemetry_interval_ms
+        "--telemetry-interval-ms",
+        type=int_in(5, 60_000),
+        default=EmulatorConfig.telemetry_interval_ms,
     )
-    emulate.add_argument("--battery-mv", type=int, default=EmulatorConfig.battery_mv)
+    emulate.add_argument("--battery-mv", type=int_in(0, 0xFFFF), default=EmulatorConfig.battery_mv)
     emulate.add_argument(
-        "--duration-s", type=float, default=None, help="stop after this long (default: never)"
+        "--low-battery-mv",
+        type=int_in(0, 0xFFFF),
+        default=EmulatorConfig.low_battery_mv,
+        help="LOW_BATTERY below this",
+    )
+    emulate.add_argument(
+        "--protocol-version",
+        type=int_in(0, 0xFF),
+        default=EmulatorConfig.protocol_version,
+        help="emulate an MCU of another protocol version (default: 1, this host's)",
+    )
+    emulate.add_argument(
+        "--duration-s",
+        type=float_above(0),
+        default=None,
+        help="stop after this long (default: never)",
     )
     emulate.set_defaults(handler=run_emulate)
 
@@ -65,10 +89,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Open a session with the MCU on PORT and time HEARTBEAT -> ACK round trips.",
     )
     ping.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyACM0")
-    ping.add_argument("--baud", type=int, default=LinkConfig.baud)
-    ping.add_argument("--count", type=int, default=10, help="round trips to time")
-    ping.add_argument("--interval-ms", type=int, default=20, help="time between heartbeats")
-    ping.add_argument("--timeout-ms", type=int, default=2000, help="give up after this long")
+    ping.add_argument("--baud", type=int_in(50, 4_000_000), default=LinkConfig.baud)
+    ping.add_argument("--count", type=int_in(1, 100_000), default=10, help="round trips to time")
+    ping.add_argument(
+        "--interval-ms", type=int_in(1, 60_000), default=20, help="time between heartbeats"
+    )
+    ping.add_argument(
+        "--timeout-ms",
+        type=int_in(1, 60_000),
+        default=2000,
+        help="give up after this long; also the wait for the MCU's HELLO_REPLY",
+    )
     ping.set_defaults(handler=run_ping)
 
 
@@ -84,6 +115,8 @@ def run_emulate(args: argparse.Namespace) -> int:
             deadman_ms=args.deadman_ms,
             telemetry_interval_ms=args.telemetry_interval_ms,
             battery_mv=args.battery_mv,
+            low_battery_mv=args.low_battery_mv,
+            protocol_version=args.protocol_version,
         )
     except LinkConfigError as err:
         logger.error("firmware emulate: %s", err)
@@ -111,6 +144,13 @@ def run_emulate(args: argparse.Namespace) -> int:
                 )
     finally:
         mcu.stop()  # removes the symlink only if it is still the one made above
+        stats = mcu.stats()
+        print(
+            f"received {stats.frames_received} frames, dropped {drops_text(stats.rejected)}, "
+            f"unexpected {stats.unexpected}; deadman trips {stats.deadman_trips}, "
+            f"TTL expiries {stats.ttl_expiries}",
+            flush=True,
+        )
     return 0
 
 
@@ -121,15 +161,18 @@ def run_ping(args: argparse.Namespace) -> int:
             port=args.port,
             baud=args.baud,
             heartbeat_interval_ms=args.interval_ms,
-            hello_timeout_ms=min(args.timeout_ms, 60_000),
+            hello_timeout_ms=args.timeout_ms,
         )
     except LinkConfigError as err:
         logger.error("firmware ping: %s", err)
         return 2
     end_s = time.monotonic() + args.timeout_ms / 1000
     with MotorLink(config) as link:
-        if not link.wait_connected(args.timeout_ms / 1000):
+        # The first attempt ends by the HELLO timeout at the latest; allow the thread a margin.
+        if not link.wait_connected(args.timeout_ms / 1000 + 2.0, or_failure=True):
+            stats = link.stats()
             print(f"no MCU on {args.port}: {link.fault}")
+            print(f"frames dropped by reason: {stats.drops_text()}")
             return 1
         info = link.mcu_info()
         if info is not None:
@@ -145,8 +188,12 @@ def run_ping(args: argparse.Namespace) -> int:
         print(
             f"{stats.acked} heartbeats acked (wanted {args.count}), "
             f"round trip median {stats.rtt_ms_median:.3f} ms, "
-            f"p99 {stats.rtt_ms_p99:.3f} ms, {stats.resyncs} bad frames received"
+            f"p99 {stats.rtt_ms_p99:.3f} ms"
         )
+    print(
+        f"frames dropped by reason: {stats.drops_text()}; unexpected {stats.unexpected}, "
+        f"reconnects {stats.reconnects}, ACK timeouts {stats.ack_timeouts}"
+    )
     if telemetry is not None:
         faults = [name for bit, name in FAULT_FLAG_NAMES.items() if telemetry.fault_flags & bit]
         print(

@@ -105,16 +105,21 @@ class EmulatorConfig:
     Attributes:
         deadman_ms: Stop when no valid DRIVE or HEARTBEAT arrived for this long.
         telemetry_interval_ms: Period of TELEMETRY while a session is open.
-        battery_mv: Battery voltage reported in TELEMETRY.
+        battery_mv: Battery voltage reported in TELEMETRY (at start; ``set_battery_mv``).
+        low_battery_mv: LOW_BATTERY is set while the battery is below this.
         fw_major: Firmware major version reported in HELLO_REPLY.
         fw_minor: Firmware minor version reported in HELLO_REPLY.
+        protocol_version: The version byte the MCU speaks; another than 1 emulates an MCU
+            of another protocol version (it drops version-1 frames, answers HELLO only).
     """
 
     deadman_ms: int = 250
     telemetry_interval_ms: int = 50
     battery_mv: int = 12000
+    low_battery_mv: int = 10500
     fw_major: int = 1
     fw_minor: int = 0
+    protocol_version: int = 1
 
     def __post_init__(self) -> None:
         check_int_fields(
@@ -124,7 +129,9 @@ class EmulatorConfig:
                 ("deadman_ms", 10, 60000),
                 ("telemetry_interval_ms", 5, 60000),
                 ("battery_mv", 0, 0xFFFF),
+                ("low_battery_mv", 0, 0xFFFF),
                 ("fw_major", 0, 0xFF),
                 ("fw_minor", 0, 0xFF),
+                ("protocol_version", 0, 0xFF),
             ),
         )

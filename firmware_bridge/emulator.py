@@ -4,8 +4,14 @@ It does what PROTOCOL.md asks of firmware: answers HELLO, applies DRIVE until it
 expires, ACKs DRIVE, HEARTBEAT and STOP, sends TELEMETRY every ``telemetry_interval_ms`` and
 at once when it stops the motors itself, and applies STOP when no valid DRIVE or HEARTBEAT
 arrived within ``deadman_ms`` (state DEADMAN, unless the host had stopped the motors
-itself). The applied command is readable from any thread, so the simulator can drive a
-simulated robot with it.
+itself). It keeps the motors stopped while MOTOR_FAULT is set and reports LOW_BATTERY below
+``low_battery_mv``. The applied command is readable from any thread, so the simulator can
+drive a simulated robot with it.
+
+For fault injection it can stall (:meth:`Emulator.stall`: it stops reading and answering
+while its timers, the TTL and the deadman, go on, as a hung main loop over a hardware
+timer would) and resume, and it records every time the motors stopped while driving
+(:meth:`Emulator.motor_stops`), with the time of the last DRIVE before.
 
 Example:
     >>> with Emulator(link_path="/tmp/ttyMCU") as mcu:  # doctest: +SKIP
@@ -26,6 +32,7 @@ import stat
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -34,6 +41,8 @@ from cvarl.firmware_bridge.errors import LinkConfigError, MotorLinkError
 from cvarl.firmware_bridge.protocol import (
     ACK_NO_SESSION,
     ACK_OK,
+    FAULT_LOW_BATTERY,
+    FAULT_MOTOR,
     FAULT_RX_ERRORS,
     STATE_DEADMAN,
     STATE_DRIVING,
@@ -51,10 +60,18 @@ from cvarl.firmware_bridge.protocol import (
     Stop,
     Telemetry,
     encode_frame,
+    next_seq,
 )
 from cvarl.firmware_bridge.wakeup import Wakeup
 
-__all__ = ["AppliedCommand", "Emulator", "EmulatorConfig", "EmulatorStats", "check_link_path"]
+__all__ = [
+    "AppliedCommand",
+    "Emulator",
+    "EmulatorConfig",
+    "EmulatorStats",
+    "MotorStop",
+    "check_link_path",
+]
 
 #: A pty slave device's path: Linux (Unix 98 ptys) and macOS.
 _PTY_PATH = re.compile(r"/dev/pts/\d+|/dev/ttys\d+")
@@ -70,7 +87,7 @@ class AppliedCommand:
         v: Drive velocity command, -1, 0, 1.
         phi: Steering command, -1, 0, 1.
         state: One of protocol.STATE_* (why the command is what it is).
-        seq: Seq of the last DRIVE applied, 0 before any.
+        seq: Seq of the last DRIVE applied in this link session, 0 before any.
         since_s: ``time.monotonic()`` when this command took effect.
     """
 
@@ -87,6 +104,27 @@ class AppliedCommand:
 
 
 @dataclass(frozen=True)
+class MotorStop:
+    """The motors stopped while a DRIVE was applied.
+
+    Attributes:
+        at_s: ``time.monotonic()`` when they stopped.
+        state: Why: protocol.STATE_STOPPED (STOP, HELLO or a motor fault), STATE_DEADMAN or
+            STATE_TTL_EXPIRED.
+        last_drive_s: ``time.monotonic()`` when the last DRIVE before it arrived.
+    """
+
+    at_s: float
+    state: int
+    last_drive_s: float
+
+    @property
+    def after_ms(self) -> float:
+        """Time from the last DRIVE to the stop, in ms."""
+        return (self.at_s - self.last_drive_s) * 1000
+
+
+@dataclass(frozen=True)
 class EmulatorStats:
     """Counters of the emulated MCU.
 
@@ -95,10 +133,13 @@ class EmulatorStats:
         frames_sent: Frames written to the host.
         tx_dropped: Frames not written because nobody drained the pty.
         rejected: Dropped spans by reason (protocol.FRAME_ERROR_REASONS).
-        unexpected: Valid frames of an MCU-to-host type received from the host.
+        unexpected: Valid frames of an MCU-to-host type received from the host (ignored,
+            not a drop reason, no RX_ERRORS).
         deadman_trips: Times the deadman stopped the motors.
         ttl_expiries: Times a DRIVE's TTL stopped the motors.
         last_alive_s: ``time.monotonic()`` of the last accepted DRIVE or HEARTBEAT.
+        last_drive_s: ``time.monotonic()`` of the last DRIVE received in a session.
+        stalled_discarded: Bytes that arrived while stalled, discarded on resume.
     """
 
     frames_received: int
@@ -109,6 +150,8 @@ class EmulatorStats:
     deadman_trips: int
     ttl_expiries: int
     last_alive_s: float | None
+    last_drive_s: float | None
+    stalled_discarded: int
 
 
 def check_link_path(path: str) -> None:
@@ -188,11 +231,16 @@ class Emulator:
         self._cond = threading.Condition()
         self._command = AppliedCommand(0, 0, STATE_STOPPED, 0, time.monotonic())
         self._fault_flags = 0
+        self._battery_mv = self.config.battery_mv
         self._thread: threading.Thread | None = None
         self._stopping = False
+        self._stalled = False
         self._master = self._slave = -1
         self._device_path = ""
-        self._decoder = FrameDecoder()
+        self._decoder = FrameDecoder(
+            version=self.config.protocol_version, on_foreign_hello=self._on_foreign_hello
+        )
+        self._stops: deque[MotorStop] = deque(maxlen=1000)
         self._reset_counters()
 
     def _reset_counters(self) -> None:
@@ -200,6 +248,8 @@ class Emulator:
         self._tx_seq = 0
         self._drive_seq = 0
         self._last_alive: float | None = None
+        self._last_drive: float | None = None
+        self._stalled_discarded = 0
         self._silent = False
         self._expiry_s = 0.0
         self._frames_sent = 0
@@ -316,6 +366,39 @@ class Emulator:
             raise ValueError(f"{self}: fault flags expected an int in 0..255, got {flags!r}")
         with self._cond:
             self._fault_flags = flags
+        if self._thread is not None:
+            self._wakeup.set()  # a motor fault stops the motors at once, on the MCU's thread
+
+    def set_battery_mv(self, battery_mv: int) -> None:
+        """Set the battery voltage reported in TELEMETRY (LOW_BATTERY below the threshold).
+
+        Args:
+            battery_mv: The voltage in mV, 0..65535.
+        """
+        if type(battery_mv) is not int or not 0 <= battery_mv <= 0xFFFF:
+            raise ValueError(f"{self}: battery_mv expected an int in 0..65535, got {battery_mv!r}")
+        with self._cond:
+            self._battery_mv = battery_mv
+
+    def stall(self) -> None:
+        """Stop reading and answering (a hung main loop); the TTL and deadman go on."""
+        self._set_stalled(True)
+
+    def resume(self) -> None:
+        """Answer again; bytes that came while stalled are discarded (a UART overrun)."""
+        self._set_stalled(False)
+
+    def _set_stalled(self, stalled: bool) -> None:
+        with self._cond:
+            self._stalled = stalled
+        if self._thread is not None:
+            self._wakeup.set()
+        logger.info("%s %s", self, "stalled" if stalled else "resumed")
+
+    def motor_stops(self) -> list[MotorStop]:
+        """Return each time the motors stopped while driving (the last 1000), oldest first."""
+        with self._cond:
+            return list(self._stops)
 
     def stats(self) -> EmulatorStats:
         """Return a snapshot of the counters."""
@@ -329,20 +412,29 @@ class Emulator:
                 deadman_trips=self._deadman_trips,
                 ttl_expiries=self._ttl_expiries,
                 last_alive_s=self._last_alive,
+                last_drive_s=self._last_drive,
+                stalled_discarded=self._stalled_discarded,
             )
 
     def _run(self) -> None:
         next_telemetry_s = 0.0
+        was_stalled = False
         while not self._stopping:
             now = time.monotonic()
-            if self._expire(now):
+            if self._expire(now) or self._motor_fault_stop(now):
                 next_telemetry_s = now  # report a stop the MCU decided at once
-            if self._session and now >= next_telemetry_s:
+            with self._cond:
+                stalled = self._stalled
+            if was_stalled and not stalled:
+                self._discard_input()
+            was_stalled = stalled
+            if self._session and now >= next_telemetry_s and not stalled:
                 self._send_telemetry(now)
                 next_telemetry_s = now + self.config.telemetry_interval_ms / 1000
             deadline = self._next_deadline(next_telemetry_s)
             timeout_s = None if deadline is None else max(0.0, deadline - time.monotonic())
-            ready, _, _ = select.select([self._master, self._wakeup], [], [], timeout_s)
+            readers = [self._wakeup] if stalled else [self._master, self._wakeup]
+            ready, _, _ = select.select(readers, [], [], timeout_s)
             if self._wakeup in ready:
                 self._wakeup.drain()
             if self._master in ready:
@@ -358,6 +450,39 @@ class Emulator:
                 for frame in self._decoder.feed(data):
                     if self._handle(frame, received_s):
                         next_telemetry_s = received_s
+
+    def _discard_input(self) -> None:
+        while True:
+            try:
+                data = os.read(self._master, 4096)
+            except OSError:  # BlockingIOError when empty, EIO while no slave is open
+                break
+            if not data:
+                break
+            self._stalled_discarded += len(data)
+        self._decoder.reset()
+
+    def _motor_fault_stop(self, now: float) -> bool:
+        """Stop the motors if MOTOR_FAULT is set while driving; return True if it did."""
+        with self._cond:
+            faulted = bool(self._fault_flags & FAULT_MOTOR)
+        if not faulted or self._command.state != STATE_DRIVING:
+            return False
+        self._apply(0, 0, STATE_STOPPED, now)
+        logger.warning("%s motor driver fault: stopped; DRIVE is not applied until it clears", self)
+        return True
+
+    def _on_foreign_hello(self, version: int, frame: Frame) -> None:
+        """Answer a HELLO of another version in this MCU's own (PROTOCOL.md section 8)."""
+        if isinstance(frame.message, Hello):
+            logger.warning(
+                "%s HELLO of protocol version %d, this MCU speaks %d: answering in %d",
+                self,
+                version,
+                self.config.protocol_version,
+                self.config.protocol_version,
+            )
+            self._send_hello_reply(frame.message.nonce)
 
     def _next_deadline(self, next_telemetry_s: float) -> float | None:
         deadlines = []
@@ -402,6 +527,9 @@ class Emulator:
 
     def _apply(self, v: int, phi: int, state: int, now: float) -> None:
         with self._cond:
+            before = self._command
+            if before.state == STATE_DRIVING and state != STATE_DRIVING and self._last_drive:
+                self._stops.append(MotorStop(now, state, self._last_drive))
             self._command = AppliedCommand(v, phi, state, self._drive_seq, now)
             self._cond.notify_all()
 
@@ -412,9 +540,9 @@ class Emulator:
             self._session = True
             self._last_alive = None
             self._silent = False
+            self._drive_seq = 0  # applied_seq names a DRIVE of this session only
             self._apply(0, 0, STATE_STOPPED, now)
-            cfg = self.config
-            self._send(HelloReply(message.nonce, cfg.fw_major, cfg.fw_minor, cfg.deadman_ms))
+            self._send_hello_reply(message.nonce)
             logger.info("%s session opened by HELLO", self)
             return True
         if isinstance(message, Stop):
@@ -425,7 +553,11 @@ class Emulator:
                 return False
             self._last_alive = now
             self._silent = False
+            with self._cond:
+                faulted = bool(self._fault_flags & FAULT_MOTOR)
             if isinstance(message, Drive):
+                self._last_drive = now
+            if isinstance(message, Drive) and not faulted:
                 self._drive_seq = frame.seq
                 self._expiry_s = now + message.ttl_ms / 1000
                 self._apply(message.v, message.phi, STATE_DRIVING, now)
@@ -435,11 +567,18 @@ class Emulator:
         self._send(Ack(frame.seq, ACK_OK if self._session else ACK_NO_SESSION))
         return False
 
+    def _send_hello_reply(self, nonce: int) -> None:
+        cfg = self.config
+        self._send(HelloReply(nonce, cfg.fw_major, cfg.fw_minor, cfg.deadman_ms))
+
     def _send_telemetry(self, now: float) -> None:
         resyncs = self._decoder.resyncs
         with self._cond:
             command = self._command
             flags = self._fault_flags
+            battery_mv = self._battery_mv
+        if battery_mv < self.config.low_battery_mv:
+            flags |= FAULT_LOW_BATTERY
         if resyncs != self._resyncs_reported:
             flags |= FAULT_RX_ERRORS
             self._resyncs_reported = resyncs
@@ -449,20 +588,17 @@ class Emulator:
                 phi=command.phi,
                 state=command.state,
                 fault_flags=flags,
-                battery_mv=self.config.battery_mv,
+                battery_mv=battery_mv,
                 uptime_ms=int((now - self._boot_s) * 1000) & 0xFFFFFFFF,
                 applied_seq=command.seq,
             )
         )
 
     def _send(self, message: Message) -> None:
-        frame = encode_frame(message, self._next_seq())
+        self._tx_seq = next_seq(self._tx_seq)
+        frame = encode_frame(message, self._tx_seq, version=self.config.protocol_version)
         try:
             os.write(self._master, frame)
             self._frames_sent += 1
         except BlockingIOError:
             self._tx_dropped += 1  # nobody drains the pty: drop, as a UART would
-
-    def _next_seq(self) -> int:
-        self._tx_seq = (self._tx_seq + 1) & 0xFFFF
-        return self._tx_seq

@@ -21,11 +21,19 @@ class FrameError(FirmwareBridgeError, ValueError):
         reason: A short machine-readable cause, one of :data:`FRAME_ERROR_REASONS` in
             ``protocol``: ``"short"``, ``"oversize"``, ``"crc"``, ``"cobs"``,
             ``"version"``, ``"type"``, ``"length"`` or ``"value"``.
+        version: With reason ``"version"``: the version byte the frame carried.
+        hello: With reason ``"version"``: the frame decoded by the version-1 layout when
+            it is a HELLO or HELLO_REPLY, whose layout every version keeps (PROTOCOL.md
+            section 8), else None.
     """
 
-    def __init__(self, reason: str, message: str) -> None:
+    def __init__(
+        self, reason: str, message: str, *, version: int | None = None, hello: object = None
+    ) -> None:
         super().__init__(message)
         self.reason = reason
+        self.version = version
+        self.hello = hello
 
 
 class LinkConfigError(FirmwareBridgeError, ValueError):

@@ -35,6 +35,7 @@ from cvarl.firmware_bridge.errors import MotorLinkError
 from cvarl.firmware_bridge.protocol import (
     ACK_NO_SESSION,
     FAULT_FLAG_NAMES,
+    PROTOCOL_VERSION,
     STATE_DEADMAN,
     Ack,
     Drive,
@@ -47,8 +48,9 @@ from cvarl.firmware_bridge.protocol import (
     Stop,
     Telemetry,
     encode_frame,
+    next_seq,
 )
-from cvarl.firmware_bridge.stats import LinkStats
+from cvarl.firmware_bridge.stats import LinkStats, drops_text
 from cvarl.firmware_bridge.wakeup import Wakeup
 
 __all__ = ["LinkConfig", "LinkStats", "MotorLink"]
@@ -64,6 +66,8 @@ _COUNTERS = (
     "ack_timeouts",
     "drives_superseded",
     "drives_dropped",
+    "unexpected",
+    "failed_connects",
 )
 
 
@@ -165,17 +169,23 @@ class MotorLink:
             problems.insert(0, "deadman stopped the motors (no DRIVE or HEARTBEAT in time)")
         return f"MCU: {', '.join(problems)}" if problems else None
 
-    def wait_connected(self, timeout_s: float) -> bool:
+    def wait_connected(self, timeout_s: float, *, or_failure: bool = False) -> bool:
         """Wait until a session is open.
 
         Args:
             timeout_s: Longest wait in s.
+            or_failure: Also return as soon as a connect attempt failed; ``fault`` then
+                says why (no reply, another protocol version, the port refused).
 
         Returns:
             Whether the link is connected.
         """
         with self._cond:
-            return self._cond.wait_for(lambda: self._connected, timeout_s)
+            self._cond.wait_for(
+                lambda: self._connected or (or_failure and self._counts["failed_connects"] > 0),
+                timeout_s,
+            )
+            return self._connected
 
     def drive(self, v: int, phi: int, ttl_ms: int | None = None) -> int:
         """Command (v, phi) for one control step; returns at once.
@@ -249,7 +259,7 @@ class MotorLink:
         return seq
 
     def _next_seq(self) -> int:
-        self._seq = (self._seq + 1) & 0xFFFF
+        self._seq = next_seq(self._seq)
         return self._seq
 
     def _run(self) -> None:
@@ -264,6 +274,8 @@ class MotorLink:
             with self._cond:
                 self._connected = False
                 self._fault = reason
+                if self._sessions == before:
+                    self._counts["failed_connects"] += 1
                 self._cond.notify_all()
             if reason != reported:
                 logger.warning("%s disconnected: %s", self, reason)
@@ -285,6 +297,12 @@ class MotorLink:
                 exclusive=True,
             )
         except (OSError, ValueError) as err:
+            if "exclusively lock" in str(err):
+                return (
+                    f"cannot open {cfg.port}: another process holds it ({err}); only one "
+                    "cvarl process at a time may use the port: stop the onboard agent or "
+                    "the other ping"
+                )
             return (
                 f"cannot open {cfg.port}: {err}; check the cable and the path, "
                 f"or run 'cvarl firmware ping --port {cfg.port}'"
@@ -307,6 +325,8 @@ class MotorLink:
         cfg = self.config
         session = _Session(port, random.getrandbits(32))
         self._decoder.reset()
+        with self._cond:
+            session.rejected_before = dict(self._rx_rejected)
         port.write(b"\x00")  # end any partial frame the MCU holds
         with self._cond:
             hello_seq = self._next_seq()
@@ -319,11 +339,7 @@ class MotorLink:
             if not session.established and now >= hello_deadline:
                 self._poll(session, 0.0)  # read what already came before giving up
             if not session.established and now >= hello_deadline:
-                raise _SessionEndedError(
-                    f"no HELLO_REPLY on {cfg.port} within {cfg.hello_timeout_ms} ms "
-                    f"(protocol version 1); check the baud rate ({cfg.baud}), the cable and "
-                    "the firmware"
-                )
+                raise _SessionEndedError(self._no_reply_reason(session))
             if session.outstanding:
                 self._check_acks(session, now, ack_timeout_s)
             if session.established:
@@ -336,6 +352,30 @@ class MotorLink:
             self._poll(session, deadline - time.monotonic())
         if session.established:
             self._stop_on_close(session)
+
+    def _no_reply_reason(self, session: _Session) -> str:
+        """Say why no HELLO_REPLY came: silence, another protocol version, or only noise."""
+        cfg = self.config
+        within = f"within {cfg.hello_timeout_ms} ms on {cfg.port}"
+        foreign = self._decoder.foreign_version
+        if foreign is not None:
+            return (
+                f"the MCU on {cfg.port} speaks protocol version {foreign}, this host speaks "
+                f"{PROTOCOL_VERSION}; update the firmware or cvarl so that both speak one version"
+            )
+        if session.rx_bytes == 0:
+            return (
+                f"no reply {within} (nothing received); check the wiring, the baud rate "
+                f"({cfg.baud}) and that the MCU firmware runs"
+            )
+        with self._cond:
+            now = self._rx_rejected
+        dropped = drops_text({r: n - session.rejected_before.get(r, 0) for r, n in now.items()})
+        return (
+            f"no HELLO_REPLY {within}: {session.rx_bytes} bytes received, "
+            f"{session.rx_frames} valid frames, dropped: {dropped}; check the baud rate "
+            f"({cfg.baud}) and that this port is the motor MCU's"
+        )
 
     def _check_acks(self, session: _Session, now: float, ack_timeout_s: float) -> None:
         """End the session if the oldest un-ACKed frame is older than the ACK timeout."""
@@ -395,8 +435,10 @@ class MotorLink:
         data = session.port.read(max(1, session.port.in_waiting))
         received_s = time.monotonic()
         session.last_rx_s = received_s
+        session.rx_bytes += len(data)
         resyncs = self._decoder.resyncs
         frames = self._decoder.feed(data)
+        session.rx_frames += len(frames)
         with self._cond:
             if self._decoder.resyncs != resyncs:
                 self._rx_rejected = self._decoder.rejected()
@@ -429,6 +471,9 @@ class MotorLink:
             and not session.established
         ):
             self._on_hello_reply(session, message, received_s)
+        elif isinstance(message, Hello | Drive | Heartbeat | Stop):
+            with self._cond:
+                self._counts["unexpected"] += 1  # a host frame: an echo or a second host
 
     def _on_hello_reply(self, session: _Session, reply: HelloReply, received_s: float) -> None:
         cfg = self.config
@@ -489,3 +534,6 @@ class _Session:
         self.last_tx_s = time.monotonic()
         self.last_rx_s: float | None = None
         self.outstanding: dict[int, float] = {}
+        self.rx_bytes = 0
+        self.rx_frames = 0
+        self.rejected_before: dict[str, int] = {}

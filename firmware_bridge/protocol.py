@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import binascii
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import ClassVar
 
@@ -62,6 +63,7 @@ __all__ = [
     "crc16",
     "decode_frame",
     "encode_frame",
+    "next_seq",
 ]
 
 PROTOCOL_VERSION = 1
@@ -240,7 +242,7 @@ class Telemetry(Message):
         fault_flags: OR of FAULT_* bits.
         battery_mv: Battery voltage in mV.
         uptime_ms: Time since the MCU booted in ms, wrapping at 2**32.
-        applied_seq: Seq of the last DRIVE applied (0 before any).
+        applied_seq: Seq of the last DRIVE applied in this link session (0: none yet).
     """
 
     TYPE: ClassVar[int] = 0x83
@@ -310,40 +312,55 @@ _FIELD_NAMES: dict[type[Message], tuple[str, ...]] = {
 }
 
 
-def encode_frame(message: Message, seq: int) -> bytes:
+def next_seq(seq: int) -> int:
+    """Return the seq after ``seq``: +1, wrapping 0xFFFF -> 0x0001 (0 is never sent).
+
+    Args:
+        seq: The last seq sent, or 0 before the first frame.
+    """
+    return seq % 0xFFFF + 1
+
+
+def encode_frame(message: Message, seq: int, *, version: int = PROTOCOL_VERSION) -> bytes:
     """Encode one message as a complete wire frame, delimiter included.
 
     Args:
         message: Any protocol message.
-        seq: The sender's sequence number, 0..65535.
+        seq: The sender's sequence number, 1..65535 (0 is reserved: "none").
+        version: The version byte; another than PROTOCOL_VERSION only to emulate an MCU of
+            another version (the layouts stay version 1's).
 
     Returns:
         The bytes to write.
 
     Raises:
-        ValueError: If ``seq`` is out of range or ``message`` is not a protocol message.
+        ValueError: If ``seq`` or ``version`` is out of range or ``message`` is not a
+            protocol message.
     """
     entry = _BY_TYPE.get(getattr(message, "TYPE", -1))
     if entry is None or not isinstance(message, entry[0]):
         raise ValueError(f"encode_frame: expected a protocol message, got {message!r}")
-    if not isinstance(seq, int) or not 0 <= seq <= 0xFFFF:
-        raise ValueError(f"encode_frame: seq expected an int in 0..65535, got {seq!r}")
+    if type(seq) is not int or not 1 <= seq <= 0xFFFF:
+        raise ValueError(f"encode_frame: seq expected an int in 1..65535, got {seq!r}")
+    if type(version) is not int or not 0 <= version <= 0xFF:
+        raise ValueError(f"encode_frame: version expected an int in 0..255, got {version!r}")
     cls, layout = entry
     values = [getattr(message, name) for name in _FIELD_NAMES[cls]]
-    stuffed = cobs_encode(layout.pack(PROTOCOL_VERSION, cls.TYPE, seq, *values))
+    stuffed = cobs_encode(layout.pack(version, cls.TYPE, seq, *values))
     crc = crc16(stuffed)
     trailer = bytes((0x80 | (crc & 0x7F), 0x80 | ((crc >> 7) & 0x7F), 0x80 | (crc >> 14)))
     return stuffed + trailer + b"\x00"
 
 
-def decode_frame(span: bytes) -> Frame:
+def decode_frame(span: bytes, *, version: int = PROTOCOL_VERSION) -> Frame:
     """Decode the bytes between two delimiters.
 
     Checks, in this order: length, trailer form and CRC, COBS, version, type, payload
-    length, field values.
+    length, field values (seq 0 included: it is reserved).
 
     Args:
         span: The bytes of one frame, without the 0x00 delimiter.
+        version: The protocol version the receiver speaks.
 
     Returns:
         The frame.
@@ -367,9 +384,12 @@ def decode_frame(span: bytes) -> Frame:
     body = unstuff(stuffed)
     if len(body) < 4:
         raise FrameError("short", f"body of {len(body)} bytes: expected a 4-byte header")
-    if body[0] != PROTOCOL_VERSION:
+    if body[0] != version:
         raise FrameError(
-            "version", f"protocol version {body[0]}: expected {PROTOCOL_VERSION}; update firmware"
+            "version",
+            f"protocol version {body[0]}: expected {version}; update the firmware or the host",
+            version=body[0],
+            hello=_foreign_hello(body),
         )
     entry = _BY_TYPE.get(body[1])
     if entry is None:
@@ -380,7 +400,21 @@ def decode_frame(span: bytes) -> Frame:
             "length", f"{cls.__name__} body of {len(body)} bytes: expected {layout.size}"
         )
     values = layout.unpack(body)
+    if values[2] == 0:
+        raise FrameError("value", f"{cls.__name__} with seq 0: expected 1..65535 (0 is reserved)")
     return Frame(seq=values[2], message=cls(*values[3:]))
+
+
+def _foreign_hello(body: bytearray) -> Frame | None:
+    """Decode a HELLO or HELLO_REPLY of another version by the layout all versions keep."""
+    entry = _BY_TYPE.get(body[1])
+    if entry is None or entry[0] not in (Hello, HelloReply) or len(body) != entry[1].size:
+        return None
+    values = entry[1].unpack(body)
+    try:
+        return Frame(seq=values[2], message=entry[0](*values[3:]))
+    except FrameError:
+        return None
 
 
 def _crc_error(trailer: bytes, computed: int) -> FrameError:
@@ -399,13 +433,31 @@ class FrameDecoder:
     Feed it whatever the port returns; it never raises on input bytes. A bad span (any
     :data:`FRAME_ERROR_REASONS`) is dropped and decoding resumes after the next 0x00; a span
     growing past MAX_FRAME_BYTES is dropped as it grows, counted once as ``"oversize"``.
+
+    Args:
+        version: The protocol version this receiver speaks.
+        on_foreign_hello: Called with each HELLO or HELLO_REPLY of another version (dropped
+            and counted as ``"version"`` all the same), so an MCU can answer it in its own
+            version and a host can name the MCU's version (PROTOCOL.md section 8).
+
+    Attributes:
+        foreign_version: The version byte of the last frame dropped as ``"version"``, or
+            None before any.
     """
 
-    def __init__(self) -> None:
+    def __init__(
+        self,
+        *,
+        version: int = PROTOCOL_VERSION,
+        on_foreign_hello: Callable[[int, Frame], None] | None = None,
+    ) -> None:
+        self._version = version
+        self._on_foreign_hello = on_foreign_hello
         self._tail = b""
         self._discarding = False
         self._frames = 0
         self._rejected = dict.fromkeys(FRAME_ERROR_REASONS, 0)
+        self.foreign_version: int | None = None
 
     def feed(self, data: bytes) -> list[Frame]:
         """Consume bytes and return the frames they complete, in order.
@@ -428,9 +480,11 @@ class FrameDecoder:
             if not part:
                 continue  # back-to-back delimiters are allowed, e.g. a flush on connect
             try:
-                frames.append(decode_frame(part))
+                frames.append(decode_frame(part, version=self._version))
             except FrameError as err:
                 self._rejected[err.reason] += 1
+                if err.version is not None:
+                    self._on_version(err)
         if len(tail) > MAX_FRAME_BYTES:
             if not self._discarding:
                 self._rejected["oversize"] += 1
@@ -440,10 +494,19 @@ class FrameDecoder:
         self._frames += len(frames)
         return frames
 
+    def _on_version(self, err: FrameError) -> None:
+        self.foreign_version = err.version
+        if isinstance(err.hello, Frame) and self._on_foreign_hello is not None:
+            self._on_foreign_hello(err.version, err.hello)
+
     def reset(self) -> None:
-        """Forget a partial frame, e.g. after reopening the port; the counters stay."""
+        """Forget a partial frame and the foreign version, e.g. after reopening the port.
+
+        The counters stay.
+        """
         self._tail = b""
         self._discarding = False
+        self.foreign_version = None
 
     @property
     def frames(self) -> int:

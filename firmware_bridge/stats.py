@@ -4,7 +4,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["LinkStats"]
+__all__ = ["LinkStats", "drops_text"]
+
+
+def drops_text(rejected: dict[str, int]) -> str:
+    """Spans dropped by reason as text, e.g. ``"crc 2, short 1"``; ``"none"`` for none.
+
+    Args:
+        rejected: Count per reason (protocol.FRAME_ERROR_REASONS).
+    """
+    return ", ".join(f"{reason} {n}" for reason, n in rejected.items() if n) or "none"
 
 
 @dataclass(frozen=True)
@@ -25,6 +34,9 @@ class LinkStats:
         ack_timeouts: Sessions ended because an ACK did not come.
         drives_superseded: Commands replaced by a newer one before they were sent.
         drives_dropped: Commands given while disconnected and stale when it came back.
+        unexpected: Valid frames of a host-to-MCU type received (an echoing line or a
+            second host), ignored.
+        failed_connects: Connect attempts that ended before a session opened.
         rtt_ms_last: Last send-to-ACK time in ms (None before any).
         rtt_ms_median: Median over the last 1000 ACKs.
         rtt_ms_p99: 99th percentile over the last 1000 ACKs.
@@ -44,7 +56,13 @@ class LinkStats:
     ack_timeouts: int
     drives_superseded: int
     drives_dropped: int
+    unexpected: int
+    failed_connects: int
     rtt_ms_last: float | None
     rtt_ms_median: float | None
     rtt_ms_p99: float | None
     telemetry_age_ms: float | None
+
+    def drops_text(self) -> str:
+        """The spans dropped by reason, e.g. ``"crc 2, short 1"``, or ``"none"``."""
+        return drops_text(self.rx_rejected)

@@ -1,11 +1,13 @@
 import os
 import re
 import threading
+import tty
 from pathlib import Path
 
 import pytest
 from fw_helpers import wait_until
 
+from cvarl.firmware_bridge.emulator import Emulator, EmulatorConfig
 from cvarl.shared.cli import main
 
 pytestmark = pytest.mark.timeout(30)
@@ -38,10 +40,70 @@ def test_emulate_serves_a_ping_and_cleans_up(tmp_path, capsys):
     assert codes == [0] and not os.path.lexists(path)
     out = capsys.readouterr().out
     assert "emulating the motor MCU on /dev/" in out and "applied v=+0 phi=+0 (stopped" in out
+    assert re.search(r"received \d+ frames, dropped none, unexpected 0; deadman trips 0", out)
 
 
-def test_emulate_rejects_a_bad_option():
-    assert main(["firmware", "emulate", "--deadman-ms", "0"]) == 2
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["emulate", "--deadman-ms", "0"], "argument --deadman-ms: expected an integer from 10"),
+        (["emulate", "--duration-s", "-1"], "argument --duration-s: expected a number > 0"),
+        (["emulate", "--protocol-version", "256"], "from 0 to 255, got '256'"),
+        (["emulate", "--battery-mv", "lots"], "argument --battery-mv: expected an integer"),
+        (["ping", "--port", "x", "--count", "0"], "argument --count: expected an integer from 1"),
+        (["ping", "--port", "x", "--timeout-ms", "-5"], "argument --timeout-ms: expected"),
+        (["ping", "--port", "x", "--baud", "9e9"], "argument --baud: expected an integer"),
+        (["ping", "--port", "x", "--interval-ms", "0"], "argument --interval-ms: expected"),
+    ],
+)
+def test_numeric_options_are_range_checked(argv, expected, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["firmware", *argv])
+    assert exit_.value.code == 2
+    assert expected in capsys.readouterr().err
+
+
+def test_ping_a_silent_mcu_says_nothing_came_back(capsys):
+    master, slave = os.openpty()  # a port nobody answers on
+    tty.setraw(slave)
+    port = os.ttyname(slave)
+    try:
+        assert main(["firmware", "ping", "--port", port, "--timeout-ms", "300"]) == 1
+    finally:
+        os.close(master)
+        os.close(slave)
+    out = capsys.readouterr().out
+    assert f"no MCU on {port}: no reply within 300 ms on {port} (nothing received)" in out
+    assert "check the wiring, the baud rate (115200) and that the MCU firmware runs" in out
+    assert "frames dropped by reason: none" in out and "connecting" not in out
+
+
+def test_ping_an_mcu_of_another_protocol_version_names_both(capsys):
+    with Emulator(EmulatorConfig(protocol_version=3)) as mcu:
+        assert main(["firmware", "ping", "--port", mcu.port_path, "--timeout-ms", "300"]) == 1
+    out = capsys.readouterr().out
+    assert f"the MCU on {mcu.port_path} speaks protocol version 3, this host speaks 1" in out
+    assert "frames dropped by reason: version 1" in out
+
+
+def test_ping_a_noisy_line_shows_the_drops_by_reason(mcu, cable, capsys):
+    done = threading.Event()
+
+    def noise():  # a short span and one with a bad CRC, every 30 ms while ping runs
+        while not done.wait(0.03):
+            cable.inject_rx(b"\x01\x02\x03\x00" + bytes([0x41] * 20) + b"\x00")
+
+    thread = threading.Thread(target=noise)
+    thread.start()
+    try:
+        argv = ["firmware", "ping", "--port", cable.path, "--count", "20"]
+        assert main(argv) == 0
+    finally:
+        done.set()
+        thread.join()
+    line = next(x for x in capsys.readouterr().out.splitlines() if "dropped by reason" in x)
+    assert re.search(r"short [1-9]", line) and re.search(r"crc [1-9]", line), line
+    assert "unexpected 0, reconnects 0" in line
 
 
 def _emulate(path, duration_s="0.3"):

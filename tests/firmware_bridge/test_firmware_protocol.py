@@ -33,6 +33,7 @@ PROTOCOL_MD = Path(__file__).parents[2] / "firmware_bridge" / "PROTOCOL.md"
 
 u8 = st.integers(0, 0xFF)
 u16 = st.integers(0, 0xFFFF)
+seqs = st.integers(1, 0xFFFF)  # 0 is reserved
 u32 = st.integers(0, 0xFFFFFFFF)
 unit = st.sampled_from([-1, 0, 1])
 messages = st.one_of(
@@ -53,7 +54,7 @@ messages = st.one_of(
         applied_seq=u16,
     ),
 )
-frames = st.builds(Frame, seq=u16, message=messages)
+frames = st.builds(Frame, seq=seqs, message=messages)
 
 
 def wire(body: bytes) -> bytes:
