@@ -25,6 +25,7 @@ from cvarl.offboard.identification.search import DEFAULT_SCORING, LAG_RULES, SCO
 from cvarl.offboard.router import register as register_router
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
 from cvarl.offboard.trainer.commands import register as register_trainer
+from cvarl.shared.cli_args import SEED, float_at_least, int_at_least, int_in
 from cvarl.shared.errors import IdentificationError
 
 __all__ = ["register"]
@@ -33,7 +34,9 @@ logger = logging.getLogger(__name__)
 
 
 def _add_identification_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--l-max", type=int, default=8, help="largest lag tried (default 8)")
+    parser.add_argument(
+        "--l-max", type=int_at_least(1), default=8, help="largest lag tried (default 8)"
+    )
     parser.add_argument("--criterion", choices=CRITERIA, default="aic", help="order criterion")
     parser.add_argument("--lag-rule", choices=LAG_RULES, default="aic", help="lag stop rule")
     parser.add_argument("--variant", choices=VARIANTS, default="larimore", help="CVA variant")
@@ -72,11 +75,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "held random commands in {-1, 0, 1}, identify it and print the table beside the "
         "true order.",
     )
-    demo.add_argument("--order", type=int, default=4, help="true order (default 4)")
-    demo.add_argument("--outputs", type=int, default=4, help="number of outputs q (default 4)")
-    demo.add_argument("--samples", type=int, default=5000, help="N (default 5000)")
-    demo.add_argument("--noise", type=float, default=0.02, help="noise/signal ratio")
-    demo.add_argument("--seed", type=int, default=1)
+    demo.add_argument("--order", type=int_in(1, 100), default=4, help="true order (default 4)")
+    demo.add_argument(
+        "--outputs", type=int_in(1, 100), default=4, help="number of outputs q (default 4)"
+    )
+    demo.add_argument(
+        "--samples", type=int_in(1, 10_000_000), default=5000, help="N (default 5000)"
+    )
+    demo.add_argument(
+        "--noise", type=float_at_least(0), default=0.02, help="noise/signal ratio (default 0.02)"
+    )
+    demo.add_argument("--seed", type=SEED, default=1, help="system and data seed (default 1)")
     _add_identification_options(demo)
     demo.set_defaults(handler=_demo, l_max=6)
 
@@ -176,7 +185,10 @@ def _load_record(path: Path, object_name: str | None) -> dict[str, np.ndarray]:
 
 def _identify(args: argparse.Namespace) -> int:
     arrays = _load_record(args.data, args.object)
-    return _print_result(args, arrays["u"], arrays["y"], arrays.get("episode"), None)
+    try:
+        return _print_result(args, arrays["u"], arrays["y"], arrays.get("episode"), None)
+    except IdentificationError as err:
+        raise IdentificationError(f"{args.data}: {err}") from err
 
 
 def _demo(args: argparse.Namespace) -> int:

@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 __all__ = [
+    "SEED",
     "FloatRange",
     "IntRange",
     "float_above",
@@ -117,6 +118,10 @@ class FloatRange:
         if value < self.lo or (self.lo_open and value == self.lo):
             return False
         return self.hi is None or value <= self.hi
+
+
+#: A random seed: numpy's and Gymnasium's seeds are non-negative; 32 bits keep it portable.
+SEED = IntRange(0, 2**32 - 1)
 
 
 def int_at_least(lo: int) -> IntRange:

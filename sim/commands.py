@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 import cvarl.sim  # noqa: F401  (registers the envs)
+from cvarl.shared.cli_args import SEED, float_in, int_at_least
 from cvarl.shared.config import load_toml
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.behaviors import BEHAVIORS, make_behavior
@@ -41,6 +42,9 @@ def _config(args: argparse.Namespace) -> SimConfig:
 
 
 def _collect(args: argparse.Namespace) -> int:
+    lo, hi = args.hold
+    if lo > hi:
+        raise ConfigError(f"--hold {lo} {hi}: expected LO <= HI")
     other = None if args.other == "none" else args.other
     data = collect(
         args.steps, seed=args.seed, other=other, hold_steps=tuple(args.hold), config=_config(args)
@@ -55,11 +59,15 @@ def _collect(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     env = gym.make(args.env, config=_config(args), render_mode="rgb_array")
     env.reset(seed=args.seed)
-    for _ in range(args.steps):
-        env.step(3)
+    ended = ""
+    for step in range(args.steps):
+        _, _, term, trunc, info = env.step(3)
+        if term or trunc:
+            ended = f" at step {step + 1}: the episode ended ({info['event']})"
+            break
     if not cv2.imwrite(str(args.out), env.render()):
         raise ConfigError(f"--out {args.out}: OpenCV could not write it; use a .png path")
-    print(f"{args.out}: {args.env} seed {args.seed}, the learner's camera")
+    print(f"{args.out}: {args.env} seed {args.seed}, the learner's camera{ended}")
     return 0
 
 
@@ -86,8 +94,6 @@ def _score(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    if args.every < 1:
-        raise ConfigError(f"--every: expected >= 1, got {args.every}")
     config = _config(args)
     env = gym.make(args.env, config=config)
     rows, event = record_episode(env, make_behavior(args.policy, config), args.seed)
@@ -102,8 +108,6 @@ def _view(args: argparse.Namespace) -> int:
 
 def _fleet(args: argparse.Namespace) -> int:
     fleet_config = load_fleet_config(args.config)
-    if args.trials < 0:
-        raise ConfigError(f"--trials: expected >= 0, got {args.trials}")
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with Fleet(fleet_config) as fleet:
@@ -128,33 +132,53 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     def add(name: str, help_text: str) -> argparse.ArgumentParser:
         parser = sim_sub.add_parser(name, help=help_text)
         parser.add_argument("-c", "--config", type=Path, help="a SimConfig TOML file")
-        parser.add_argument("--seed", type=int, default=0)
+        parser.add_argument("--seed", type=SEED, default=0, help="start seed (default 0)")
         return parser
 
     p = add("collect", "record (u, y) of a learner exploring with held random actions")
-    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--steps", type=int_at_least(1), default=20000, help="rows to record")
     p.add_argument("--other", default="random_walk", choices=[*sorted(BEHAVIORS), "none"])
-    p.add_argument("--hold", type=int, nargs=2, default=(3, 15), metavar=("LO", "HI"))
+    p.add_argument(
+        "--hold",
+        type=int_at_least(1),
+        nargs=2,
+        default=(3, 15),
+        metavar=("LO", "HI"),
+        help="each random action is held LO..HI steps (default 3 15)",
+    )
     p.add_argument("--out", type=Path, required=True, help="the .npz file to write")
     p.set_defaults(handler=_collect)
 
     p = add("render", "write the learner's camera frame (PNG) of an env's start")
     p.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS)
-    p.add_argument("--steps", type=int, default=0, help="stop steps before rendering")
+    p.add_argument(
+        "--steps",
+        type=int_at_least(0),
+        default=0,
+        help="steps of 'stop' before rendering; past the episode's end (goal, out, or "
+        "env.max_steps) the frame is the last one and the output says at which step",
+    )
     p.add_argument("--out", type=Path, required=True)
     p.set_defaults(handler=_render)
 
     p = add("score", "score a scripted policy on an env's seeded starts")
     p.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS)
     p.add_argument("--policy", default="shooter", choices=sorted(BEHAVIORS))
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--difficulty", type=float, default=1.0)
+    p.add_argument("--episodes", type=int_at_least(1), default=100, help="starts scored")
+    p.add_argument(
+        "--difficulty",
+        type=float_in(0, 1),
+        default=1.0,
+        help="0: easy starts near the goal or receiver, 1: the default task (default 1)",
+    )
     p.set_defaults(handler=_score)
 
     p = add("view", "write an episode of a scripted policy as MP4 or a PNG strip")
     p.add_argument("--env", default=ENV_IDS[1], choices=ENV_IDS)
     p.add_argument("--policy", default="passer", choices=sorted(BEHAVIORS))
-    p.add_argument("--every", type=int, default=15, help="PNG: one row every this many steps")
+    p.add_argument(
+        "--every", type=int_at_least(1), default=15, help="PNG: one row every this many steps"
+    )
     p.add_argument("--out", type=Path, required=True, help="an .mp4 or .png path")
     p.set_defaults(handler=_view)
 
@@ -165,6 +189,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(cvarl onboard) as a child process, until SIGTERM or --trials.",
     )
     fleet.add_argument("--config", "-c", required=True, help="the fleet's TOML (sim/fleet.py)")
-    fleet.add_argument("--trials", type=int, default=0, help="stop after this many (0: never)")
-    fleet.add_argument("--seed", type=int, default=0, help="first trial's start seed")
+    fleet.add_argument(
+        "--trials", type=int_at_least(0), default=0, help="stop after this many (0: never)"
+    )
+    fleet.add_argument("--seed", type=SEED, default=0, help="first trial's start seed")
     fleet.set_defaults(handler=_fleet)

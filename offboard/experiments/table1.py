@@ -41,6 +41,7 @@ from cvarl.offboard.experiments.runs import (
 from cvarl.offboard.experiments.table1_plots import plot_ball_prediction, plot_orders, plot_sweep
 from cvarl.offboard.experiments.table1_report import check_targets, format_report, summarise
 from cvarl.offboard.experiments.table1_work import BLOB_NOISE_PX, OPTIONS, ROWS, Task, run_task
+from cvarl.shared.cli_args import SEED, float_at_least, int_at_least
 from cvarl.shared.features import FEATURE_NAMES
 from cvarl.sim.config import SimConfig
 
@@ -54,18 +55,17 @@ logger = logging.getLogger(__name__)
 _FULL = {"samples": 1_000, "seeds": 5, "sweep": (500, 2_000, 5_000, 20_000, 50_000)}
 _QUICK = {"samples": 1_000, "seeds": 2, "sweep": (3_000,)}
 _OTHER_CODE = {"random_walk": 1, "move_to_ball": 2}
+_SAMPLES = int_at_least(1)
+_NOISE_PX = float_at_least(0)
 
 
 def _sample_counts(text: str) -> tuple[int, ...]:
     try:
-        values = tuple(int(float(v)) for v in text.split(",") if v.strip())
-    except ValueError as err:
+        return tuple(_SAMPLES(v) for v in text.split(",") if v.strip())
+    except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
-            f"--sweep: expected comma-separated sample counts like 2000,10000, got {text!r}"
-        ) from err
-    if any(v < 1 for v in values):
-        raise argparse.ArgumentTypeError(f"--sweep: expected counts >= 1, got {text!r}")
-    return values
+            f"expected comma-separated sample counts >= {_SAMPLES.lo} like 2000,10000, got {text!r}"
+        ) from None
 
 
 def _noise(text: str) -> tuple[tuple[str, float], ...]:
@@ -75,26 +75,26 @@ def _noise(text: str) -> tuple[tuple[str, float], ...]:
     if text == "none":
         return ()
     try:
-        value = float(text)
-    except ValueError as err:
+        value = _NOISE_PX(text)
+    except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
-            f"--noise: expected 'blob', 'none' or a standard deviation in px, got {text!r}"
-        ) from err
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"--noise: expected px >= 0, got {text!r}")
+            f"expected 'blob', 'none' or a standard deviation in px >= 0, got {text!r}"
+        ) from None
     return tuple((kind, value) for kind in FEATURE_NAMES if value > 0)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add table1's options to ``parser``."""
     parser.add_argument("--out", type=Path, default=Path("runs/table1"), help="run folder")
-    parser.add_argument("--seed", type=int, default=0, help="base seed of every stream")
+    parser.add_argument("--seed", type=SEED, default=0, help="base seed of every stream")
     parser.add_argument(
         "--quick", action="store_true", help="reduced run for CI: 1000 samples, 2 seeds"
     )
-    parser.add_argument("--seeds", type=int, default=None, help="repeats (default 5; quick 2)")
     parser.add_argument(
-        "--samples", type=int, default=None, help="rows N per collection (default 1000)"
+        "--seeds", type=int_at_least(1), default=None, help="repeats (default 5; quick 2)"
+    )
+    parser.add_argument(
+        "--samples", type=_SAMPLES, default=None, help="rows N per collection (default 1000)"
     )
     parser.add_argument(
         "--sweep",
@@ -103,7 +103,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="extra sample counts for the n*-vs-N sweep (default 500,2000,5000,20000,50000; "
         "quick 3000; empty string for none)",
     )
-    parser.add_argument("--l-max", type=int, default=8, help="largest lag tried (default 8)")
+    parser.add_argument(
+        "--l-max", type=int_at_least(1), default=8, help="largest lag tried (default 8)"
+    )
     parser.add_argument(
         "--noise",
         type=_noise,
@@ -112,7 +114,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "per object kind, table1_work.BLOB_NOISE_PX), 'none', or px for every kind",
     )
     parser.add_argument(
-        "--processes", type=int, default=None, help="worker processes (default: every core)"
+        "--processes",
+        type=int_at_least(1),
+        default=None,
+        help="worker processes (default: every core)",
     )
 
 

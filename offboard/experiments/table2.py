@@ -50,11 +50,22 @@ from cvarl.offboard.experiments.table2_work import (
     run_job,
     run_reference,
 )
+from cvarl.shared.cli_args import (
+    SEED,
+    float_above,
+    float_at_least,
+    float_in,
+    int_at_least,
+    int_in,
+)
 
 __all__ = ["add_arguments", "run"]
 
 logger = logging.getLogger(__name__)
 
+#: Argument types: a count of something (>= 1) and a share (0..1).
+_COUNT = int_at_least(1)
+_SHARE = float_in(0, 1)
 _DEFAULT_ROWS = ("cva_paper", "cva", "current", "window", "oracle")
 #: Full and quick settings; command-line options override them. Both train by episode
 #: count, so a run's figures follow from its seed: every row of a task learns from the same
@@ -159,19 +170,19 @@ _PER_TASK = {
 }
 #: The command-line option of each per-task setting: its type and its help.
 _PER_TASK_OPTIONS = {
-    "hold_cap_steps": (int, "most control steps an action is held, every row"),
+    "hold_cap_steps": (_COUNT, "most control steps an action is held, every row"),
     "demo_rate": (
-        float,
+        _SHARE,
         "share of training episodes the teacher drives (lessons), rows other than "
         f"{', '.join(_FAITHFUL_ROWS)}; 0: none",
     ),
-    "action_gap": (float, "persistent advantage learning's k, guided rows; 0: plain Q"),
+    "action_gap": (float_at_least(0), "persistent advantage learning's k, guided rows; 0: plain Q"),
     "imitation_margin": (
-        float,
+        float_at_least(0),
         "margin of the large-margin loss on the teacher's labels, guided rows; 0: off",
     ),
     "lost_memory": (
-        int,
+        int_in(0, 1),
         "1: while the ball is unseen, the forest's input holds the frames since it was "
         "seen and the last action, forest rows; 0: off",
     ),
@@ -204,9 +215,9 @@ _LEARNER = {
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add table2's options to ``parser``."""
     parser.add_argument("--out", type=Path, default=Path("runs/table2"), help="run folder")
-    parser.add_argument("--seed", type=int, default=0, help="base seed of every stream")
+    parser.add_argument("--seed", type=SEED, default=0, help="base seed of every stream")
     parser.add_argument("--quick", action="store_true", help="reduced run for CI (< 2 min)")
-    parser.add_argument("--seeds", type=int, help="training runs per row (default 3)")
+    parser.add_argument("--seeds", type=_COUNT, help="training runs per row (default 3)")
     parser.add_argument("--tasks", nargs="+", choices=("shoot", "pass"), default=["shoot", "pass"])
     parser.add_argument(
         "--rows",
@@ -215,31 +226,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=list(_DEFAULT_ROWS),
         help="representations to learn with",
     )
-    parser.add_argument("--samples", type=int, help="identification rows per task (20000)")
+    parser.add_argument("--samples", type=_COUNT, help="identification rows per task (20000)")
     parser.add_argument(
         "--train-episodes",
-        type=int,
+        type=_COUNT,
         help=f"training episodes per run ({_FULL['train_episodes']}, "
         f"quick {_QUICK['train_episodes']})",
     )
     parser.add_argument(
         "--train-time-s",
-        type=float,
+        type=float_above(0),
         help=f"training seconds per run at most, a guard ({_FULL['train_time_s']:.0f})",
     )
-    parser.add_argument("--eval-episodes", type=int, help="greedy evaluation episodes per seed")
+    parser.add_argument("--eval-episodes", type=_COUNT, help="greedy evaluation episodes per seed")
     parser.add_argument(
         "--guide-rate",
-        type=float,
+        type=_SHARE,
         help=f"teacher-guided share of training decisions, rows other than "
         f"{', '.join(_FAITHFUL_ROWS)} ({_GUIDE_RATE}; 0: explore alone)",
     )
     parser.add_argument(
-        "--demo-sweeps", type=int, help=f"backward replays of each lesson ({_DEMO_SWEEPS})"
+        "--demo-sweeps",
+        type=int_at_least(0),
+        help=f"backward replays of each lesson ({_DEMO_SWEEPS})",
     )
     parser.add_argument(
         "--average-rate",
-        type=float,
+        type=_SHARE,
         help=f"Polyak averaging's share per training episode, rows other than "
         f"{', '.join(_FAITHFUL_ROWS)} ({_AVERAGE_RATE}; 0: the last weights)",
     )
@@ -251,13 +264,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--tile-width",
-        type=float,
+        type=float_above(0),
         nargs="+",
         help=f"tile width in units of z, tile-coded rows; several give each its own tilings "
         f"({_LEARNER['tile_width']})",
     )
     parser.add_argument(
-        "--tilings", type=int, help=f"tilings, tile-coded rows ({_LEARNER['n_tilings']})"
+        "--tilings", type=_COUNT, help=f"tilings, tile-coded rows ({_LEARNER['n_tilings']})"
     )
     for key, (kind, text) in _PER_TASK_OPTIONS.items():
         defaults = ", ".join(f"{task} {values[key]}" for task, values in _PER_TASK.items())
@@ -266,7 +279,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             type=kind,
             help=f"{text} ({defaults}; one value sets every task)",
         )
-    parser.add_argument("--processes", type=int, default=None, help="workers (every core)")
+    parser.add_argument("--processes", type=_COUNT, default=None, help="workers (every core)")
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:

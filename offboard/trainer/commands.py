@@ -36,6 +36,7 @@ from cvarl.offboard.trainer.keyfiles import init_keys
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import FleetClient
 from cvarl.offboard.trainer.store import Store
+from cvarl.shared.cli_args import int_in
 from cvarl.shared.errors import CvarlError
 from cvarl.shared.keys import Keys
 from cvarl.shared.zenoh_config import open_config
@@ -43,6 +44,8 @@ from cvarl.shared.zenoh_config import open_config
 __all__ = ["format_table", "register"]
 
 logger = logging.getLogger(__name__)
+#: A model version: the store's versions count from 1 and are SQLite integers.
+VERSION = int_in(1, 2**63 - 1)
 
 
 def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -180,12 +183,9 @@ def _push(args: argparse.Namespace) -> int:
 
 def _version(text: str) -> int:
     try:
-        value = int(text)
-    except ValueError as err:
-        raise CvarlError(f"model push: VERSION {text!r}: expected a number or 'latest'") from err
-    if value < 1:
-        raise CvarlError(f"model push: VERSION {value}: expected >= 1")
-    return value
+        return VERSION(text)
+    except argparse.ArgumentTypeError as err:
+        raise CvarlError(f"model push: VERSION: {err} (or 'latest')") from err
 
 
 def _rollback(args: argparse.Namespace) -> int:
@@ -313,7 +313,7 @@ def register(subparsers: Any) -> None:
         description="Activate --to VERSION on the robot, or the version below its active one.",
     )
     rollback.add_argument("--robot", required=True, help="the robot")
-    rollback.add_argument("--to", type=int, help="an installed version (default: the previous)")
+    rollback.add_argument("--to", type=VERSION, help="an installed version (default: the previous)")
     _add_config(rollback)
     rollback.set_defaults(handler=_rollback)
     status = sub.add_parser(
