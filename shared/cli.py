@@ -58,17 +58,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: Arguments without the program name; ``None`` reads ``sys.argv``.
 
     Returns:
-        The process exit status: 0 on success, 2 on a usage or input error.
+        The process exit status: 0 on success, 2 on a usage or input error, 130 on Ctrl-C
+        (after one line "interrupted" on stderr, no traceback).
     """
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    configure_logging(args.log_level, args.log_format)
     try:
-        return int(args.handler(args))
-    except (CvarlError, FileNotFoundError) as err:
-        logger.error("%s: %s", args.command, err)
-        return 2
+        args = build_parser().parse_args(argv)
+        configure_logging(args.log_level, args.log_format)
+        try:
+            return int(args.handler(args))
+        except (CvarlError, FileNotFoundError) as err:
+            logger.error("%s: %s", args.command, err)
+            return 2
     except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
         return 130
 
 

@@ -11,6 +11,7 @@ import logging
 import multiprocessing
 import os
 import platform
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -119,7 +120,8 @@ def parallel_map(
         RuntimeError: If workers still die after ``retries`` fresh pools.
     """
     items = list(tasks)
-    bar = tqdm(total=len(items), desc=desc, file=sys.stderr, disable=None)
+    logger.info("%s: %d task(s) on %d process(es)", desc, len(items), max(processes, 1))
+    bar = _Progress(len(items), desc)
     results: dict[int, R] = {}
     try:
         if processes <= 1:
@@ -152,13 +154,51 @@ def parallel_map(
         bar.close()
 
 
+class _Progress:
+    """A progress bar on a terminal; without one (a log file, CI), a log line now and then."""
+
+    def __init__(self, total: int, desc: str, *, log_every_s: float = 10.0) -> None:
+        self._bar = tqdm(total=total, desc=desc, file=sys.stderr, disable=None)
+        self._total, self._desc, self._every_s = total, desc, log_every_s
+        self._done = 0
+        self._started = self._logged = time.monotonic()
+
+    def update(self) -> None:
+        """Count one finished task."""
+        self._bar.update()
+        self._done += 1
+        now = time.monotonic()
+        if self._bar.disable and (now - self._logged >= self._every_s or self._done == self._total):
+            self._logged = now
+            logger.info(
+                "%s: %d of %d done, %.0f s",
+                self._desc,
+                self._done,
+                self._total,
+                now - self._started,
+            )
+
+    def close(self) -> None:
+        """Close the bar."""
+        self._bar.close()
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C reaches the whole process group, but only the parent acts.
+
+    The parent kills the workers and reports the interruption in one line; a worker that
+    took the signal itself would print its own ``KeyboardInterrupt`` traceback.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_pool(
     fn: Callable[[T], R],
     items: list[T],
     pending: list[int],
     processes: int,
     results: dict[int, R],
-    bar: tqdm,
+    bar: _Progress,
 ) -> None:
     """Run the pending tasks in one pool, filling ``results`` with those that finish.
 
@@ -170,7 +210,7 @@ def _run_pool(
     wait for them at exit.
     """
     context = multiprocessing.get_context("forkserver")
-    with ProcessPoolExecutor(processes, mp_context=context) as pool:
+    with ProcessPoolExecutor(processes, mp_context=context, initializer=_ignore_sigint) as pool:
         futures = {pool.submit(fn, items[i]): i for i in pending}
         try:
             for future in as_completed(futures):

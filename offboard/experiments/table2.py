@@ -387,6 +387,13 @@ def run(args: argparse.Namespace) -> int:
     processes = args.processes or default_processes()
     out = prepare_run_folder(args.out, "table2", settings)
     started = time.perf_counter()
+    logger.info(
+        "table2: %s run into %s; identifying %s by CVA from %d exploration samples each",
+        "quick" if args.quick else "full",
+        out,
+        " and ".join(args.tasks),
+        settings["samples"],
+    )
     models = parallel_map(
         _identify,
         [
@@ -405,7 +412,17 @@ def run(args: argparse.Namespace) -> int:
         work.extend(
             Reference(task, name, seeds, settings["max_steps"][task]) for name in REFERENCES[task]
         )
+    logger.info(
+        "table2: training %d learner(s) (%s; %d seed(s), %d episodes each) and scoring %d "
+        "reference(s)",
+        sum(isinstance(w, Job) for w in work),
+        ", ".join(args.rows),
+        settings["seeds"],
+        settings["train_episodes"],
+        sum(isinstance(w, Reference) for w in work),
+    )
     outputs = parallel_map(_work, work, processes=processes, desc="learn and evaluate")
+    logger.info("table2: writing the table, bundles and learning curves")
     jobs = [o for o in outputs if "rep" in o]
     _write_bundles(out / "bundles", jobs)
     references = [o for o in outputs if "name" in o]

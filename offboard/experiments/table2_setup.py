@@ -45,7 +45,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -62,10 +62,12 @@ from cvarl.offboard.encoders import (
 from cvarl.offboard.experiments.episodes import FeatureMap
 from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.qlearning import LearnerConfig
-from cvarl.offboard.segmentation import ForestFeatures, ForestInput, TeacherLabels
 from cvarl.shared.bundle import Estimator
 from cvarl.sim.collect import collect
 from cvarl.sim.config import SimConfig
+
+if TYPE_CHECKING:
+    from cvarl.offboard.segmentation import ForestInput, TeacherLabels
 
 __all__ = [
     "PAPER_ORDERS",
@@ -230,6 +232,9 @@ def build_representation(
         )
         return encoder, features, config
     if state_map == "forest":
+        # sklearn takes seconds to import: only forest rows load it, not every cvarl command.
+        from cvarl.offboard.segmentation import ForestFeatures, ForestInput
+
         if record is None:
             raise ValueError("state_map 'forest': a record callback is needed to fit the forest")
         ball = objects.index("ball")

@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -42,9 +42,11 @@ from cvarl.offboard.experiments.table2_setup import (
 )
 from cvarl.offboard.export_policy import bundle_from_learner
 from cvarl.offboard.qlearning import SparseQ, Transition, learn_offline
-from cvarl.offboard.segmentation import ForestFeatures, ForestInput, TeacherLabels
 from cvarl.shared.bundle import encode_bundle
 from cvarl.sim.behaviors import make_behavior, play_episode
+
+if TYPE_CHECKING:
+    from cvarl.offboard.segmentation import ForestInput, TeacherLabels
 
 __all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
 
@@ -157,6 +159,9 @@ def run_job(job: Job) -> dict[str, Any]:
 
 
 def _train_and_evaluate(job: Job) -> dict[str, Any]:
+    # Imported here, not at the top: see build_representation.
+    from cvarl.offboard.segmentation import ForestFeatures, TeacherLabels
+
     env = _make_env(job.task, job.max_steps, job.models.objects)
     hold = HoldConfig(cap_steps=job.hold_cap_steps)
     teacher = make_behavior(TEACHERS[job.task], env.config)
