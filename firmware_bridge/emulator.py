@@ -131,7 +131,7 @@ class EmulatorStats:
     Attributes:
         frames_received: Valid frames decoded.
         frames_sent: Frames written to the host.
-        tx_dropped: Frames not written because nobody drained the pty.
+        tx_dropped: Frames not written because nobody drained the pty or it was unplugged.
         rejected: Dropped spans by reason (protocol.FRAME_ERROR_REASONS).
         unexpected: Valid frames of an MCU-to-host type received from the host (ignored,
             not a drop reason, no RX_ERRORS).
@@ -235,12 +235,14 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self._stopping = False
         self._stalled = False
+        self._plug_request: tuple[bool, threading.Event] | None = None
         self._master = self._slave = -1
         self._device_path = ""
         self._decoder = FrameDecoder(
             version=self.config.protocol_version, on_foreign_hello=self._on_foreign_hello
         )
         self._stops: deque[MotorStop] = deque(maxlen=1000)
+        self._drive_times: deque[float] = deque(maxlen=1000)
         self._reset_counters()
 
     def _reset_counters(self) -> None:
@@ -294,18 +296,7 @@ class Emulator:
             raise MotorLinkError(f"{self}: start() called twice; create a new Emulator")
         if self.link_path:
             check_link_path(self.link_path)
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no line editing, before any host opens it
-        os.set_blocking(self._master, False)
-        self._device_path = os.ttyname(self._slave)
-        if self.link_path:
-            try:
-                _make_link(self._device_path, self.link_path)
-            except (OSError, LinkConfigError):
-                os.close(self._master)
-                os.close(self._slave)
-                self._device_path = ""
-                raise
+        self._open_pty()
         self._wakeup = Wakeup()
         self._reset_counters()
         self._stopping = False
@@ -321,13 +312,79 @@ class Emulator:
         self._stopping = True
         self._wakeup.set()
         thread.join(timeout=5.0)
+        self._close_pty()
+        self._wakeup.close()
+        logger.info("%s stopped", self)
+
+    def unplug(self) -> None:
+        """Close the pty and remove the symlink (the cable pulled out, as a by-id path goes).
+
+        The MCU runs on: its TTL and deadman stop the motors, as on a battery-powered robot.
+
+        Raises:
+            MotorLinkError: If not started, or the emulator's thread did not answer.
+        """
+        self._replug(False)
+
+    def replug(self) -> None:
+        """Make a new pty and point ``link_path`` at it (the cable put back).
+
+        Raises:
+            MotorLinkError: If not started, or the emulator's thread did not answer.
+        """
+        self._replug(True)
+
+    def _replug(self, plugged: bool) -> None:
+        if self._thread is None or self._stopping:
+            raise MotorLinkError(f"{self}: not running; call start() first")
+        done = threading.Event()
+        with self._cond:
+            self._plug_request = (plugged, done)
+        self._wakeup.set()
+        if not done.wait(5.0):
+            raise MotorLinkError(f"{self}: the emulator thread did not answer a (un)plug")
+        logger.info("%s %s", self, "plugged in" if plugged else "unplugged")
+
+    def _open_pty(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no line editing, before any host opens it
+        os.set_blocking(master, False)
+        device_path = os.ttyname(slave)
+        if self.link_path:
+            try:
+                _make_link(device_path, self.link_path)
+            except (OSError, LinkConfigError):
+                os.close(master)
+                os.close(slave)
+                raise
+        self._master, self._slave, self._device_path = master, slave, device_path
+
+    def _close_pty(self) -> None:
+        if self._master < 0:
+            return
         link = self.link_path
         if link and os.path.islink(link) and os.readlink(link) == self._device_path:
             os.unlink(link)
-        os.close(self._master)
-        os.close(self._slave)
-        self._wakeup.close()
-        logger.info("%s stopped", self)
+        with self._cond:  # inject() writes from other threads under the lock
+            os.close(self._master)
+            os.close(self._slave)
+            self._master = self._slave = -1
+
+    def _serve_plug_request(self) -> None:
+        with self._cond:
+            request, self._plug_request = self._plug_request, None
+        if request is None:
+            return
+        plugged, done = request
+        try:
+            if plugged and self._master < 0:
+                self._open_pty()
+            elif not plugged:
+                self._close_pty()
+                self._decoder.reset()
+        except (OSError, LinkConfigError) as err:
+            logger.error("%s: replug failed: %s", self, err)
+        done.set()
 
     def applied(self) -> tuple[int, int]:
         """Return the applied (v, phi); safe from any thread."""
@@ -395,6 +452,29 @@ class Emulator:
             self._wakeup.set()
         logger.info("%s %s", self, "stalled" if stalled else "resumed")
 
+    def inject(self, data: bytes) -> None:
+        """Write raw bytes to the host, as noise on the MCU-to-host line would arrive.
+
+        Args:
+            data: Any bytes; frames around them stay whole if the bytes end with 0x00.
+
+        Raises:
+            MotorLinkError: If not started or unplugged.
+        """
+        with self._cond:  # not interleaved with a frame of the emulator's thread
+            if self._master < 0:
+                raise MotorLinkError(f"{self}: not plugged in; nothing to write to")
+            os.write(self._master, data)
+
+    def drives_after(self, t_s: float) -> list[float]:
+        """Return when each DRIVE after ``t_s`` arrived (of the last 1000), oldest first.
+
+        Args:
+            t_s: A ``time.monotonic()`` time.
+        """
+        with self._cond:
+            return [d for d in self._drive_times if d > t_s]
+
     def motor_stops(self) -> list[MotorStop]:
         """Return each time the motors stopped while driving (the last 1000), oldest first."""
         with self._cond:
@@ -420,6 +500,7 @@ class Emulator:
         next_telemetry_s = 0.0
         was_stalled = False
         while not self._stopping:
+            self._serve_plug_request()
             now = time.monotonic()
             if self._expire(now) or self._motor_fault_stop(now):
                 next_telemetry_s = now  # report a stop the MCU decided at once
@@ -433,7 +514,8 @@ class Emulator:
                 next_telemetry_s = now + self.config.telemetry_interval_ms / 1000
             deadline = self._next_deadline(next_telemetry_s)
             timeout_s = None if deadline is None else max(0.0, deadline - time.monotonic())
-            readers = [self._wakeup] if stalled else [self._master, self._wakeup]
+            deaf = stalled or self._master < 0
+            readers = [self._wakeup] if deaf else [self._master, self._wakeup]
             ready, _, _ = select.select(readers, [], [], timeout_s)
             if self._wakeup in ready:
                 self._wakeup.drain()
@@ -452,7 +534,7 @@ class Emulator:
                         next_telemetry_s = received_s
 
     def _discard_input(self) -> None:
-        while True:
+        while self._master >= 0:
             try:
                 data = os.read(self._master, 4096)
             except OSError:  # BlockingIOError when empty, EIO while no slave is open
@@ -557,6 +639,8 @@ class Emulator:
                 faulted = bool(self._fault_flags & FAULT_MOTOR)
             if isinstance(message, Drive):
                 self._last_drive = now
+                with self._cond:
+                    self._drive_times.append(now)
             if isinstance(message, Drive) and not faulted:
                 self._drive_seq = frame.seq
                 self._expiry_s = now + message.ttl_ms / 1000
@@ -597,8 +681,12 @@ class Emulator:
     def _send(self, message: Message) -> None:
         self._tx_seq = next_seq(self._tx_seq)
         frame = encode_frame(message, self._tx_seq, version=self.config.protocol_version)
-        try:
-            os.write(self._master, frame)
-            self._frames_sent += 1
-        except BlockingIOError:
-            self._tx_dropped += 1  # nobody drains the pty: drop, as a UART would
+        with self._cond:
+            if self._master < 0:
+                self._tx_dropped += 1  # unplugged
+                return
+            try:
+                os.write(self._master, frame)
+                self._frames_sent += 1
+            except BlockingIOError:
+                self._tx_dropped += 1  # nobody drains the pty: drop, as a UART would

@@ -18,8 +18,11 @@ One step per frame (:meth:`Agent.step`):
    event that resets the world (a trial's end) restarts the policy's history.
 
 Failsafe: no frame within the stall timeout, or a link fault, commands STOP, sets the mode
-to ``failsafe`` and puts the reason in telemetry (``stop_reason``). The robot resumes when
-frames and the link are back; the policy's history restarts (warming up) after a gap.
+to ``failsafe`` and puts the reason in telemetry (``stop_reason``) and the log (the link's
+reason says what is wrong: no reply from the MCU, an MCU of another protocol version, the
+port held by another process). The robot resumes when frames and the link are back; the
+policy's history restarts (warming up) after a gap. Frames the link dropped from the MCU are
+logged by reason at the telemetry rate, when their count grew.
 
 A model swap (push or rollback, done on the stream's model thread) replaces the manager's
 ``policy`` reference; the loop sees it at its next frame and replays its last few (action,
@@ -42,6 +45,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.firmware_bridge.stats import LinkStats
 from cvarl.onboard.blobs import BlobExtractor
 from cvarl.onboard.camera import Camera, CameraError, FrameGrabber, StallDetector
 from cvarl.onboard.config import OnboardConfig
@@ -75,6 +79,10 @@ class Motors(Protocol):
     @property
     def fault(self) -> str | None:
         """What is wrong with the link, or None."""
+        ...
+
+    def stats(self) -> LinkStats:
+        """The link's counters (frames dropped by reason among them)."""
         ...
 
 
@@ -188,9 +196,15 @@ class Agent:
         self.camera_ok = True
         self.link_ok = True
         self.last_obs: ObsAction | None = None
+        self._link_drops = 0
 
     def __repr__(self) -> str:
         return f"Agent({self.robot!r}, boot={self.boot})"
+
+    @property
+    def missed_deadlines(self) -> int:
+        """Steps since start that took longer than one frame period."""
+        return self._timing.missed
 
     def close(self) -> None:
         """Stop the camera thread and command STOP."""
@@ -345,10 +359,24 @@ class Agent:
         if now_s < self._next_telemetry_s:
             return
         self._next_telemetry_s = now_s + self._telemetry_period_s
+        self._log_link_drops()
         if self.stream is not None:
             self.stream.submit_telemetry(encode(self.telemetry(now_s)))
         self._frames_in_period = 0
         self._period_start_s = now_s
+
+    def _log_link_drops(self) -> None:
+        stats = self.motors.stats()
+        if stats.resyncs == self._link_drops:
+            return
+        logger.warning(
+            "%s: link dropped %d frames from the MCU since the last report (%d since start: %s)",
+            self,
+            stats.resyncs - self._link_drops,
+            stats.resyncs,
+            stats.drops_text(),
+        )
+        self._link_drops = stats.resyncs
 
     def run(self, *, max_frames: int = 0, should_stop: Callable[[], bool] = lambda: False) -> int:
         """Run steps until ``should_stop()`` or ``max_frames`` ObsActions (0: no limit).
