@@ -117,6 +117,23 @@ def test_first_seq_is_one_and_a_repeated_seq_is_acted_on(mcu, raw_host):
     assert sum(1 for f in raw_host.history if _ack_of(40)(f)) == 2
 
 
+def test_the_hosts_first_frame_is_seq_one_and_its_hello_is_not_tracked():
+    master, slave = os.openpty()  # a port nobody answers on: the host only sends HELLOs
+    tty.setraw(slave)
+    try:
+        with MotorLink(LinkConfig(port=os.ttyname(slave), hello_timeout_ms=150)) as link:
+            decoder, frames = FrameDecoder(), []
+            end_s = time.monotonic() + 3.0
+            while len(frames) < 2 and time.monotonic() < end_s:
+                if select.select([master], [], [], 0.05)[0]:
+                    frames += decoder.feed(os.read(master, 256))
+            assert [(f.seq, type(f.message)) for f in frames[:2]] == [(1, Hello), (2, Hello)]
+            assert link.stats().ack_timeouts == 0  # an unanswered HELLO is no missing ACK
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
 def test_frames_of_the_other_direction_are_unexpected_not_dropped(mcu, raw_host):
     raw_host.hello()
     raw_host.send(Telemetry(1, 1, STATE_DRIVING, 0, 12000, 5, 3))
