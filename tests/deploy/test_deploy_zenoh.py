@@ -15,6 +15,7 @@ import time
 
 import pytest
 import zenoh
+from reliability import record
 from shipped_zenoh import (
     DEPLOY,
     QUIET_S,
@@ -177,6 +178,7 @@ def test_trainer_acks_reach_only_their_robot(fleet, declared):
     assert stolen == []
 
 
+@pytest.mark.reliability
 def test_a_robot_cannot_publish_as_another(fleet, declared):
     got = collect(fleet["trainer"], "cvarl/robot/**", declared)
     acks_r2 = collect(fleet["r2"], KEYS.ack("r2"), declared)
@@ -200,11 +202,15 @@ def test_a_robot_cannot_publish_as_another(fleet, declared):
     while time.monotonic() < end:
         send()
         time.sleep(0.05)
-    assert [s for s in got if s[1] != b"r1 own"] == []
-    assert acks_r2 == []
+    spoofed = [s for s in got if s[1] != b"r1 own"] + acks_r2
+    record("a robot publishes only under its own key and cannot push models",
+           "r1's obs, telemetry, acks as r2 delivered", len(spoofed), limit="= 0",
+           ok=not spoofed)  # fmt: skip
+    assert spoofed == []
     assert wait_for(lambda: alive_tokens(fleet["trainer"]) == {KEYS.alive("r1")})
 
 
+@pytest.mark.reliability
 def test_a_robot_cannot_query_any_model(pki, endpoint, fleet, declared):
     calls = {rid: serve_model(fleet[rid], rid, declared) for rid in ROBOTS}
     # The control: the trainer's query reaches r1's queryable through the router.
@@ -216,6 +222,10 @@ def test_a_robot_cannot_query_any_model(pki, endpoint, fleet, declared):
         for key in (KEYS.model("r2"), KEYS.model("r1"), "cvarl/robot/*/model"):
             assert get(intruder, key, b"push") == [], key
     assert get(fleet["r1"], KEYS.model("r2"), b"push") == []
+    reached = sum(len(c) for c in calls.values())
+    record("a robot publishes only under its own key and cannot push models",
+           "r1's model queries (push) that reached a robot", reached, limit="= 0",
+           ok=reached == 0)  # fmt: skip
     assert calls == {"r1": [], "r2": []}
 
 
@@ -243,6 +253,7 @@ def test_a_certificate_with_no_rules_does_nothing(pki, endpoint, fleet, declared
     "case",
     ["certificate of another CA", "no certificate", "plain TCP"],
 )
+@pytest.mark.reliability
 def test_a_client_without_a_valid_certificate_cannot_connect(pki, endpoint, case):
     if case == "certificate of another CA":
         conf = client_conf(pki, endpoint, "rogue-trainer", file="trainer-tls.json5")
@@ -253,6 +264,8 @@ def test_a_client_without_a_valid_certificate_cannot_connect(pki, endpoint, case
         conf.insert_json5("connect/endpoints", json.dumps([endpoint.replace("tls/", "tcp/")]))
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         zenoh.open(conf).close()
+    record("no valid credentials, no Zenoh session", f"mTLS: {case} refused", "1/1",
+           limit="= 1/1")  # fmt: skip
 
 
 def test_the_real_agent_stream_and_fleet_client_through_the_acl(pki, endpoint, tmp_path, keys):

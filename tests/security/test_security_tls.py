@@ -138,7 +138,7 @@ def test_a_robot_refuses_an_impostor_router(pki, router_cert):
             control = mtls_client(pki, endpoint, "robot-r1")
             control.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
             assert not refused(control), f"with {key} = {value} the robot would connect"
-    record(PROMISE, f"TLS: robot and trainer refuse a {router_cert}", "2/2", limit="= 2/2")
+    record(PROMISE, f"TLS: robot and trainer refuse the {router_cert}", "2/2", limit="= 2/2")
 
 
 @pytest.fixture(scope="module")
