@@ -21,6 +21,7 @@ Example:
 from __future__ import annotations
 
 import logging
+import os
 import random
 import select
 import statistics
@@ -53,7 +54,7 @@ from cvarl.firmware_bridge.protocol import (
 from cvarl.firmware_bridge.stats import LinkStats, drops_text
 from cvarl.firmware_bridge.wakeup import Wakeup
 
-__all__ = ["LinkConfig", "LinkStats", "MotorLink"]
+__all__ = ["LinkConfig", "LinkStats", "MotorLink", "write_all"]
 
 logger = logging.getLogger(__name__)
 
@@ -69,6 +70,40 @@ _COUNTERS = (
     "unexpected",
     "failed_connects",
 )
+
+
+def write_all(port: serial.Serial, data: bytes, timeout_s: float) -> None:
+    """Write every byte of ``data``, waiting at most ``timeout_s`` for the line to take them.
+
+    ``serial.Serial.write`` with a write timeout raises "Write timeout" when the timeout has
+    passed by the time one ``os.write`` returned, even if that call wrote every byte: a
+    thread kept off the CPU for the timeout (a loaded 2-core robot, the GIL) then ends a
+    healthy session. This fails only when bytes are still unwritten at the deadline.
+
+    Args:
+        port: An open pyserial port (its descriptor is non-blocking on POSIX).
+        data: The bytes to write.
+        timeout_s: Longest wait for the line to take more bytes.
+
+    Raises:
+        serial.SerialTimeoutException: If bytes were left unwritten after ``timeout_s``.
+        OSError: If the port fails.
+    """
+    fd = port.fileno()
+    view = memoryview(data)
+    deadline_s = time.monotonic() + timeout_s
+    while view:
+        try:
+            view = view[os.write(fd, view) :]
+            continue
+        except BlockingIOError:
+            pass
+        left_s = deadline_s - time.monotonic()
+        if left_s <= 0 or not select.select([], [fd], [], left_s)[1]:
+            raise serial.SerialTimeoutException(
+                f"write timeout: {len(view)} of {len(data)} bytes unwritten after "
+                f"{timeout_s * 1000:.0f} ms (the line does not drain)"
+            )
 
 
 class _SessionEndedError(Exception):
@@ -327,7 +362,7 @@ class MotorLink:
         self._decoder.reset()
         with self._cond:
             session.rejected_before = dict(self._rx_rejected)
-        port.write(b"\x00")  # end any partial frame the MCU holds
+        write_all(port, b"\x00", cfg.write_timeout_ms / 1000)  # end the MCU's partial frame
         with self._cond:
             hello_seq = self._next_seq()
         self._send(session, Hello(session.nonce), hello_seq, track=False)
@@ -413,7 +448,7 @@ class MotorLink:
     def _send(self, session: _Session, message: Message, seq: int, *, track: bool = True) -> None:
         frame = encode_frame(message, seq)
         sent_s = time.monotonic()
-        session.port.write(frame)
+        write_all(session.port, frame, self.config.write_timeout_ms / 1000)
         session.last_tx_s = sent_s
         if track:
             session.outstanding[seq] = sent_s

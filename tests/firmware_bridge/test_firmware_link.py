@@ -1,13 +1,17 @@
+import os
+import select
 import statistics
 import threading
 import time
+import tty
 
 import pytest
+import serial
 from fw_helpers import PERIOD_S, wait_until
 
 from cvarl.firmware_bridge.emulator import Emulator
 from cvarl.firmware_bridge.errors import LinkConfigError, MotorLinkError
-from cvarl.firmware_bridge.link import LinkConfig, MotorLink
+from cvarl.firmware_bridge.link import LinkConfig, MotorLink, write_all
 from cvarl.firmware_bridge.protocol import (
     FAULT_LOW_BATTERY,
     FAULT_MOTOR,
@@ -195,3 +199,26 @@ def test_default_ttl_is_three_control_periods():
     assert LinkConfig().drive_ttl_ms == 100
     assert LinkConfig(control_hz=10).drive_ttl_ms == 300
     assert LinkConfig(ttl_ms=50).drive_ttl_ms == 50
+
+
+def test_write_all_succeeds_late_and_fails_only_with_bytes_left():
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = serial.Serial(os.ttyname(slave), 115200, timeout=0, write_timeout=1e-9)
+    try:
+        # pyserial's own write raises once the timeout passed, though every byte went out
+        # (what a thread kept off the CPU for the timeout sees); write_all does not.
+        with pytest.raises(serial.SerialTimeoutException):
+            port.write(b"\x01\x02")
+        write_all(port, b"\x03\x04", 1e-9)
+        got = b""
+        while len(got) < 4 and select.select([master], [], [], 1.0)[0]:
+            got += os.read(master, 16)
+        assert got == b"\x01\x02\x03\x04"
+        with pytest.raises(serial.SerialTimeoutException, match=r"bytes unwritten after 50 ms"):
+            for _ in range(100_000):  # nobody reads the far end: the pty buffer fills
+                write_all(port, bytes(range(1, 256)), 0.05)
+    finally:
+        port.close()
+        os.close(master)
+        os.close(slave)
