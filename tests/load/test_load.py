@@ -1,0 +1,144 @@
+"""Load: 20 and 100 robots at 30 Hz through one router into one trainer for 5 minutes.
+
+Runs ``bench/trainer_ingest.py`` (``cvarl router``, ``cvarl trainer``, the simulated robots
+spread over two publisher processes, and two real ``cvarl onboard`` agents with MCU
+emulators among them) as a subprocess and reads the figures from its ``--json`` line.
+``CVARL_LOAD_SECONDS`` shortens the run for trying it (the promise's text then says so).
+
+Asserted and recorded per fleet size:
+
+- loss: every record the simulated robots produced is stored (0), every robot's last seq
+  acked, and the offered load really was N x 30 Hz (the publishers kept up);
+- ack lag p50/p99, from publishing seq s to the robot holding an ack >= s; p99 must stay
+  under :data:`ACK_P99_LIMIT_MS`;
+- trainer CPU (median share of one core after the warm-up) and RSS: the largest RSS of the
+  last minute within :data:`RSS_GROWTH_MIB` or :data:`RSS_GROWTH_SHARE` of the RSS after
+  the warm-up (the first minute);
+- onboard loop jitter: the simulated robots' 30 Hz send-loop lateness p50/p99, and the real
+  agents' control-loop step time and deadline misses (share under :data:`MISS_SHARE`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from reliability import FULL, record
+
+pytestmark = [pytest.mark.slow, pytest.mark.zenoh]
+
+BENCH = Path(__file__).resolve().parents[2] / "bench" / "trainer_ingest.py"
+SECONDS = float(os.environ.get("CVARL_LOAD_SECONDS", "300"))
+#: Start-up (router, trainer, publishers, agents), drain and stop, on a loaded machine.
+OVERHEAD_S = 240.0
+AGENTS = 2
+PUBLISHERS = 2
+#: The agents' ack timeout (``spool.resend_after_s``): a p99 lag under it means robots
+#: almost never resend what the trainer has already stored. Measured p99 on this 2-core
+#: machine: 100 robots 167 ms quiet, 1.3-1.6 s with other tests running (see the report in
+#: RELIABILITY.md); 20 robots 160 ms.
+ACK_P99_LIMIT_MS = 2000.0
+RSS_GROWTH_MIB = 20.0
+RSS_GROWTH_SHARE = 0.10
+#: Control steps over one frame period, as a share of the agents' steps (a loaded 2-core
+#: machine running the trainer, the router and the publishers beside the agents).
+MISS_SHARE = 0.05
+#: The offered load: records produced over N x 30 Hz x the run (the publishers kept up).
+OFFERED_SHARE = 0.98
+
+
+def run_bench(robots: int, workdir: Path) -> dict:
+    """Run the benchmark for one fleet size and return its figures."""
+    command = [
+        sys.executable,
+        str(BENCH),
+        "--robots",
+        str(robots),
+        "--seconds",
+        str(SECONDS),
+        "--publishers",
+        str(PUBLISHERS),
+        "--agents",
+        str(AGENTS),
+        "--workdir",
+        str(workdir),
+        "--json",
+    ]
+    proc = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    try:
+        out, err = proc.communicate(timeout=SECONDS + OVERHEAD_S)
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # whatever of its group is left
+            os.killpg(proc.pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.communicate()
+    lines = out.decode().strip().splitlines()
+    assert lines and lines[-1].startswith("{"), (
+        f"bench exited {proc.returncode} without its figures:\n{err.decode()[-3000:]}"
+    )
+    print(out.decode())
+    return json.loads(lines[-1])["trainer_ingest"][0]
+
+
+@pytest.mark.timeout(SECONDS + OVERHEAD_S + 60)
+@pytest.mark.parametrize("robots", [20, 100])
+def test_load(robots, tmp_path):
+    fig = run_bench(robots, tmp_path)
+    minutes = f"{SECONDS / 60:g} min"
+    promise = f"load: {robots} robots at 30 Hz into one trainer for {minutes}, none lost"
+    load = " ".join(fig["loadavg"])
+
+    def put(figure, value, unit="", limit="", ok=True):
+        record(promise, figure, value, unit=unit, limit=limit, ok=ok, scale=FULL)
+
+    offered = fig["produced"] / (fig["simulated"] * 30.0 * SECONDS)
+    lost_ok = fig["loss"] == 0 and fig["unacked_robots"] == 0
+    put("samples produced / stored", f"{fig['produced']} / {fig['stored']}", ok=lost_ok)
+    put("loss", fig["loss"], "samples", "= 0", lost_ok)
+    put("samples stored per s", round(fig["stored_per_s"]), "1/s")
+    put("offered load kept", round(offered, 3), "", f">= {OFFERED_SHARE}", offered >= OFFERED_SHARE)
+    p99_ok = fig["ack_lag_ms_p99"] <= ACK_P99_LIMIT_MS
+    put("ack lag p50", round(fig["ack_lag_ms_p50"], 1), "ms")
+    put("ack lag p99", round(fig["ack_lag_ms_p99"], 1), "ms", f"<= {ACK_P99_LIMIT_MS:g}", p99_ok)
+    put("trainer CPU, median after warm-up", round(fig["trainer_cpu_median"], 2), "cores")
+    warm, last = fig["trainer_rss_mib_after_warmup"], fig["trainer_rss_mib_last_max"]
+    rss_limit = warm + max(RSS_GROWTH_MIB, RSS_GROWTH_SHARE * warm)
+    rss_ok = last <= rss_limit
+    put("trainer RSS after warm-up", round(warm, 1), "MiB")
+    put(
+        "trainer RSS, largest of the last stretch",
+        round(last, 1),
+        "MiB",
+        f"<= {rss_limit:.0f}",
+        ok=rss_ok,
+    )
+    put("sim send-loop lateness p50", round(fig["send_lateness_ms_p50"], 2), "ms")
+    put("sim send-loop lateness p99", round(fig["send_lateness_ms_p99"], 2), "ms")
+    steps, misses = fig.get("agent_steps", 0), fig.get("agent_missed_deadlines", 0)
+    miss_ok = steps > 0 and misses <= MISS_SHARE * steps
+    put(
+        "real agents: deadline misses / steps",
+        f"{misses} / {steps}",
+        limit=f"<= {MISS_SHARE:.0%}",
+        ok=miss_ok,
+    )
+    if steps:
+        put("real agents: step time median", round(fig["agent_step_ms_median"], 2), "ms")
+        put(
+            "real agents: step time p99, worst report", round(fig["agent_step_ms_p99_max"], 1), "ms"
+        )
+    put("load average (1, 5, 15 min) at the end", load)
+    assert lost_ok, f"lost {fig['loss']} samples, {fig['unacked_robots']} robots unacked: {fig}"
+    assert offered >= OFFERED_SHARE, f"the publishers offered only {offered:.1%} of the load"
+    lag = fig["ack_lag_ms_p99"]
+    assert p99_ok, f"ack lag p99 {lag:.0f} ms > {ACK_P99_LIMIT_MS:g} ms (load {load})"
+    assert rss_ok, f"trainer RSS grew from {warm:.1f} to {last:.1f} MiB after warm-up"
+    assert miss_ok, f"real agents missed {misses} of {steps} deadlines (load {load})"
