@@ -49,10 +49,11 @@ class RawHost:
         """Return the first frame from the MCU satisfying ``predicate``, or None."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            for frame in self.decoder.feed(self.port.read(4096)):
-                self.history.append(frame)
-                if predicate(frame):
-                    return frame
+            frames = self.decoder.feed(self.port.read(4096))
+            self.history += frames  # all of them: a later one in the batch may be looked for
+            found = next((frame for frame in frames if predicate(frame)), None)
+            if found is not None:
+                return found
         return None
 
     def find(self, predicate):
