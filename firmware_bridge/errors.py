@@ -2,7 +2,8 @@
 
 ``firmware_bridge`` imports only the standard library and pyserial (DESIGN.md), so it cannot
 use ``cvarl.shared.errors``; its classes subclass the matching builtin instead, so a caller
-can catch either the class here or ``ValueError`` / ``OSError``.
+can catch either the class here or ``ValueError`` / ``OSError``. (Its command-line module
+also uses ``cvarl.shared.cli_args``, which is itself standard library only.)
 """
 
 from __future__ import annotations

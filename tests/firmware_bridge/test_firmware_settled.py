@@ -39,7 +39,6 @@ from cvarl.firmware_bridge.protocol import (
     encode_frame,
     next_seq,
 )
-from cvarl.shared.cli import main
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -167,15 +166,17 @@ def test_the_host_counts_echoed_host_frames_as_unexpected():
         os.close(slave)
 
 
-def test_exclusive_is_an_flock_and_a_second_opener_is_told(mcu, capsys):
+def test_exclusive_is_an_flock_and_a_second_opener_is_told(mcu):
     config = LinkConfig(port=mcu.port_path, hello_timeout_ms=1000)
     with MotorLink(config) as link:
         assert link.wait_connected(3.0)
         with pytest.raises(serial.SerialException, match="Could not exclusively lock port"):
             serial.Serial(mcu.port_path, 115200, exclusive=True)
-        code = main(["firmware", "ping", "--port", mcu.port_path, "--timeout-ms", "500"])
-        assert code == 1
-        assert "Could not exclusively lock port" in capsys.readouterr().out
+        with MotorLink(config) as second:  # what 'cvarl firmware ping' prints as its reason
+            assert not second.wait_connected(3.0, or_failure=True)
+            assert f"cannot open {mcu.port_path}: another process holds it" in second.fault
+            assert "stop the onboard agent or the other ping" in second.fault
+        assert link.connected
 
 
 def test_low_battery_is_advice_below_the_threshold(mcu, raw_host):
