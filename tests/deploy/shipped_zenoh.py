@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import zenoh
 
 from cvarl.offboard.router import run_router
@@ -67,6 +68,21 @@ def shipped(name, *, endpoints=None, auth=None, **tls):
     return conf
 
 
+def mtls_conf(name, ca_path, pair, endpoint):
+    """A shipped ``*-tls.json5`` with the test's CA and certificate.
+
+    Args:
+        name: The file, e.g. ``router-tls.json5`` or ``robot-tls.json5``.
+        ca_path: The CA certificate every side trusts.
+        pair: (certificate, private key) paths, or ``None`` for no certificate.
+        endpoint: The router's listen (router) or connect (client) endpoint.
+    """
+    side = "listen" if name.startswith("router") else "connect"
+    cert, key = pair or (None, None)
+    tls = {f"{side}_certificate": cert, f"{side}_private_key": key}
+    return shipped(name, endpoints=[endpoint], root_ca_certificate=ca_path, **tls)
+
+
 @contextlib.contextmanager
 def running_router(conf):
     """Run the embedded router with ``conf`` in a thread until the block ends.
@@ -116,3 +132,12 @@ def get(session, key, payload, timeout_s=2.0):
     """The payloads of the good replies to a get on ``key``."""
     replies = session.get(key, payload=payload, timeout=timeout_s)
     return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+
+@pytest.fixture
+def declared():
+    """Entities a test declares, undeclared when it ends (sessions are shared)."""
+    entities = []
+    yield entities
+    for entity in reversed(entities):
+        entity.undeclare()

@@ -21,9 +21,9 @@ from shipped_zenoh import (
     QUIET_S,
     collect,
     get,
+    mtls_conf,
     publisher,
     running_router,
-    shipped,
     wait_for,
 )
 from tls_certs import TestCA
@@ -58,13 +58,8 @@ def pki(tmp_path_factory):
 @pytest.fixture(scope="module")
 def endpoint(pki):
     ca, certs = pki
-    cert, key = certs["router"]
-    conf = shipped(
-        "router-tls.json5",
-        endpoints=[f"tls/127.0.0.1:{free_port()}"],
-        root_ca_certificate=ca.ca_path,
-        listen_certificate=cert,
-        listen_private_key=key,
+    conf = mtls_conf(
+        "router-tls.json5", ca.ca_path, certs["router"], f"tls/127.0.0.1:{free_port()}"
     )
     with running_router(conf) as endpoint:
         yield endpoint
@@ -73,15 +68,7 @@ def endpoint(pki):
 def client_conf(pki, endpoint, cn, file=None):
     ca, certs = pki
     file = file or ("trainer-tls.json5" if cn.startswith("trainer") else "robot-tls.json5")
-    cert, key = certs[cn] if cn else (None, None)
-    conf = shipped(
-        file,
-        root_ca_certificate=ca.ca_path,
-        connect_certificate=cert,
-        connect_private_key=key,
-    )
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    return conf
+    return mtls_conf(file, ca.ca_path, certs[cn] if cn else None, endpoint)
 
 
 @pytest.fixture(scope="module")
@@ -93,15 +80,6 @@ def fleet(pki, endpoint):
         zenoh.open(client_conf(pki, endpoint, "robot-r2")) as r2,
     ):
         yield {"trainer": trainer, "r1": r1, "r2": r2}
-
-
-@pytest.fixture
-def declared():
-    """Entities a test declares, undeclared when it ends (sessions are shared)."""
-    entities = []
-    yield entities
-    for entity in reversed(entities):
-        entity.undeclare()
 
 
 def serve_model(session, robot, declared):

@@ -23,7 +23,16 @@ from pathlib import Path
 import pytest
 import zenoh
 from reliability import record
-from shipped_zenoh import DEPLOY, collect, get, publisher, running_router, shipped, wait_for
+from shipped_zenoh import (
+    DEPLOY,
+    collect,
+    get,
+    mtls_conf,
+    publisher,
+    running_router,
+    shipped,
+    wait_for,
+)
 from tls_certs import TestCA
 from zenoh_helpers import free_port, zconf
 
@@ -40,17 +49,10 @@ PROMISE = "a robot publishes only under its own key and cannot push models"
 ROBOT_TOMLS = sorted((DEPLOY.parent / "robots").glob("*.toml"))
 
 
-def client_conf(pki, endpoint, who, file=None):
+def client_conf(pki, endpoint, who):
     ca, certs = pki
-    cert, key = certs[who]
-    file = file or ("trainer-tls.json5" if who == "trainer" else "robot-tls.json5")
-    return shipped(
-        file,
-        endpoints=[endpoint],
-        root_ca_certificate=ca.ca_path,
-        connect_certificate=cert,
-        connect_private_key=key,
-    )
+    file = "trainer-tls.json5" if who == "trainer" else "robot-tls.json5"
+    return mtls_conf(file, ca.ca_path, certs[who], endpoint)
 
 
 @pytest.fixture(scope="module")
@@ -62,13 +64,8 @@ def fleet(tmp_path_factory):
     certs.update({who: ca.issue(cn) for who, cn in (("trainer", "trainer"),
                   ("r1", "robot-r1"), ("r2", "robot-r2"))})  # fmt: skip
     pki = (ca, certs)
-    cert, key = certs["router"]
-    conf = shipped(
-        "router-tls.json5",
-        endpoints=[f"tls/127.0.0.1:{free_port()}"],
-        root_ca_certificate=ca.ca_path,
-        listen_certificate=cert,
-        listen_private_key=key,
+    conf = mtls_conf(
+        "router-tls.json5", ca.ca_path, certs["router"], f"tls/127.0.0.1:{free_port()}"
     )
     with (
         running_router(conf) as endpoint,
@@ -79,29 +76,33 @@ def fleet(tmp_path_factory):
         yield {"trainer": trainer, "r1": r1, "r2": r2, "pki": pki, "endpoint": endpoint}
 
 
-@pytest.fixture
-def declared():
-    entities = []
-    yield entities
-    for entity in reversed(entities):
-        entity.undeclare()
+def denied_between_controls(got, send_denied, control, payload):
+    """A control, then the denied sends for QUIET_S, then a control sent right after.
 
+    Args:
+        got: The (key, payload) list a subscriber fills, for both controls and denied sends.
+        send_denied: Sends what the ACL must drop, once per call.
+        control: A publisher the ACL allows; its samples carry ``payload``.
+        payload: The control's payload (denied sends carry another).
 
-def denied_between_controls(send_denied, denied_got, send_allowed, allowed_got):
-    """Control, then the denied sends for QUIET_S, then a control sent right after.
-
-    Returns how many denied samples arrived (the callers assert 0).
+    Returns:
+        The denied samples that arrived, and how many times ``send_denied`` ran.
     """
-    assert wait_for(lambda: send_allowed() or allowed_got, interval_s=0.05), "no control"
-    allowed_got.clear()
+
+    def controlled():
+        control.put(payload)
+        return any(p == payload for _, p in got)
+
+    assert wait_for(controlled, interval_s=0.05), "the control before did not arrive"
+    got.clear()
     end = time.monotonic() + QUIET_S
     sends = 0
     while time.monotonic() < end:
         send_denied()
         sends += 1
         time.sleep(0.05)
-    assert wait_for(lambda: send_allowed() or allowed_got, interval_s=0.05), "control lost"
-    return len(denied_got), sends
+    assert wait_for(controlled, interval_s=0.05), "the control sent right after did not arrive"
+    return [s for s in got if s[1] != payload], sends
 
 
 def test_a_robot_cannot_put_under_the_trainers_or_referees_keys(fleet, declared):
@@ -116,19 +117,15 @@ def test_a_robot_cannot_put_under_the_trainers_or_referees_keys(fleet, declared)
         for pub in pubs:
             pub.put(b"forged by r1")
 
-    allowed = []
-
-    def send_own():
-        own.put(b"r1 own")
-        allowed.extend(s for s in everything if s[1] == b"r1 own")
-        everything[:] = [s for s in everything if s[1] != b"r1 own"]
-        return allowed
-
-    arrived, sends = denied_between_controls(send_forged, everything, send_own, allowed)
-    arrived += len(acks_r2)
+    trainer_ack = publisher(fleet["trainer"], KEYS.ack("r2"), declared)
+    assert wait_for(lambda: trainer_ack.put(b"ack") or acks_r2), "r2's ack subscription"
+    denied, sends = denied_between_controls(everything, send_forged, own, b"r1 own")
+    denied += [s for s in acks_r2 if s[1] != b"ack"]
+    denied = [s for s in denied if s[1] != b"ack"]  # the trainer's own, seen by its cvarl/**
+    arrived = len(denied)
     record(PROMISE, "r1's puts under trainer/ack, trainer/* and referee/* delivered",
            f"{arrived} of {sends * len(forged)}", limit="= 0", ok=arrived == 0)  # fmt: skip
-    assert everything == [] and acks_r2 == []
+    assert denied == []
 
 
 def test_a_robot_cannot_hold_the_trainers_liveliness_token(fleet, declared):
@@ -151,19 +148,11 @@ def test_a_robot_cannot_put_on_or_serve_another_robots_model_key(fleet, declared
     on_model = collect(fleet["trainer"], KEYS.model("r2"), declared)
     spoof = publisher(fleet["r1"], KEYS.model("r2"), declared)
     genuine = publisher(fleet["r2"], KEYS.model("r2"), declared)  # r2's own key: allowed
-    allowed = []
-
-    def send_genuine():
-        genuine.put(b"r2")
-        allowed.extend(s for s in on_model if s[1] == b"r2")
-        on_model[:] = [s for s in on_model if s[1] != b"r2"]
-        return allowed
-
-    arrived, sends = denied_between_controls(lambda: spoof.put(b"r1"), on_model, send_genuine,
-                                             allowed)  # fmt: skip
+    denied, sends = denied_between_controls(on_model, lambda: spoof.put(b"r1"), genuine, b"r2")
+    arrived = len(denied)
     record(PROMISE, "r1's puts on r2's model (push) key delivered", f"{arrived} of {sends}",
            limit="= 0", ok=arrived == 0)  # fmt: skip
-    assert on_model == []
+    assert denied == []
 
     # A fake model queryable of r2 declared by r1: the trainer's push must reach r2 only.
     def serve(session, answer):

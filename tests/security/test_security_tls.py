@@ -15,7 +15,7 @@ import time
 import pytest
 import zenoh
 from reliability import record
-from shipped_zenoh import collect, running_router, shipped, wait_for
+from shipped_zenoh import collect, mtls_conf, running_router, shipped, wait_for
 from tls_certs import TestCA
 from zenoh_helpers import free_port
 
@@ -50,28 +50,16 @@ def pki(tmp_path_factory):
 
 def router_conf(pki, name="router-tls.json5", cert="router", **auth):
     ca, certs = pki
-    listen_cert, listen_key = certs[cert]
-    return shipped(
-        name,
-        endpoints=[f"tls/127.0.0.1:{free_port()}"],
-        auth=auth,
-        root_ca_certificate=ca.ca_path,
-        listen_certificate=listen_cert,
-        listen_private_key=listen_key,
-    )
+    conf = mtls_conf(name, ca.ca_path, certs[cert], f"tls/127.0.0.1:{free_port()}")
+    for key, value in auth.items():
+        conf.insert_json5(f"transport/auth/usrpwd/{key}", json.dumps(str(value)))
+    return conf
 
 
 def mtls_client(pki, endpoint, cert):
     ca, certs = pki
     file = "trainer-tls.json5" if cert == "trainer" else "robot-tls.json5"
-    connect_cert, connect_key = certs[cert]
-    return shipped(
-        file,
-        endpoints=[endpoint],
-        root_ca_certificate=ca.ca_path,
-        connect_certificate=connect_cert,
-        connect_private_key=connect_key,
-    )
+    return mtls_conf(file, ca.ca_path, certs[cert], endpoint)
 
 
 def usrpwd_client(pki, endpoint, user, password):
@@ -97,14 +85,6 @@ def crosses(trainer, robot, robot_id, declared):
     pub = robot.declare_publisher(KEYS.obs(robot_id))
     declared.append(pub)
     return wait_for(lambda: pub.put(b"obs") or got, interval_s=0.05)
-
-
-@pytest.fixture
-def declared():
-    entities = []
-    yield entities
-    for entity in reversed(entities):
-        entity.undeclare()
 
 
 def test_mtls_refuses_an_expired_client_certificate(pki, declared):
