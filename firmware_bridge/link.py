@@ -36,6 +36,7 @@ from cvarl.firmware_bridge.errors import MotorLinkError
 from cvarl.firmware_bridge.protocol import (
     ACK_NO_SESSION,
     FAULT_FLAG_NAMES,
+    FAULT_RX_ERRORS,
     PROTOCOL_VERSION,
     STATE_DEADMAN,
     Ack,
@@ -69,6 +70,7 @@ _COUNTERS = (
     "drives_dropped",
     "unexpected",
     "failed_connects",
+    "mcu_rx_errors",
 )
 
 
@@ -192,14 +194,23 @@ class MotorLink:
 
     @property
     def fault(self) -> str | None:
-        """What is wrong, in words, or None when connected and the MCU reports no fault."""
+        """What is wrong, in words, or None when connected and the MCU reports no fault.
+
+        RX_ERRORS is no fault here (the MCU dropped a span from the host: the next DRIVE
+        replaces a lost one); it is counted in ``stats().mcu_rx_errors``. Stopping the robot
+        for it would let a noisy line jerk the motors to a halt at every bad byte.
+        """
         with self._cond:
             if not self._connected:
                 return self._fault or "not connected"
             telemetry = self._telemetry
         if telemetry is None:
             return None
-        problems = [name for bit, name in FAULT_FLAG_NAMES.items() if telemetry.fault_flags & bit]
+        problems = [
+            name
+            for bit, name in FAULT_FLAG_NAMES.items()
+            if telemetry.fault_flags & bit and bit != FAULT_RX_ERRORS
+        ]
         if telemetry.state == STATE_DEADMAN:
             problems.insert(0, "deadman stopped the motors (no DRIVE or HEARTBEAT in time)")
         return f"MCU: {', '.join(problems)}" if problems else None
@@ -500,6 +511,8 @@ class MotorLink:
             with self._cond:
                 self._telemetry = message
                 self._telemetry_s = received_s
+                if message.fault_flags & FAULT_RX_ERRORS:
+                    self._counts["mcu_rx_errors"] += 1
         elif (
             isinstance(message, HelloReply)
             and message.nonce == session.nonce

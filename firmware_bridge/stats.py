@@ -37,6 +37,8 @@ class LinkStats:
         unexpected: Valid frames of a host-to-MCU type received (an echoing line or a
             second host), ignored.
         failed_connects: Connect attempts that ended before a session opened.
+        mcu_rx_errors: TELEMETRY frames whose RX_ERRORS flag says the MCU dropped spans
+            from the host since its last one.
         rtt_ms_last: Last send-to-ACK time in ms (None before any).
         rtt_ms_median: Median over the last 1000 ACKs.
         rtt_ms_p99: 99th percentile over the last 1000 ACKs.
@@ -58,6 +60,7 @@ class LinkStats:
     drives_dropped: int
     unexpected: int
     failed_connects: int
+    mcu_rx_errors: int
     rtt_ms_last: float | None
     rtt_ms_median: float | None
     rtt_ms_p99: float | None

@@ -21,8 +21,9 @@ Failsafe: no frame within the stall timeout, or a link fault, commands STOP, set
 to ``failsafe`` and puts the reason in telemetry (``stop_reason``) and the log (the link's
 reason says what is wrong: no reply from the MCU, an MCU of another protocol version, the
 port held by another process). The robot resumes when frames and the link are back; the
-policy's history restarts (warming up) after a gap. Frames the link dropped from the MCU are
-logged by reason at the telemetry rate, when their count grew.
+policy's history restarts (warming up) after a gap. Frames the link dropped from the MCU
+(by reason) and the MCU's reports of frames it dropped (RX_ERRORS, which stops nothing) are
+logged at the telemetry rate when they grew.
 
 A model swap (push or rollback, done on the stream's model thread) replaces the manager's
 ``policy`` reference; the loop sees it at its next frame and replays its last few (action,
@@ -196,7 +197,7 @@ class Agent:
         self.camera_ok = True
         self.link_ok = True
         self.last_obs: ObsAction | None = None
-        self._link_drops = 0
+        self._link_drops = (0, 0)  # spans the link dropped, MCU reports of RX_ERRORS
 
     def __repr__(self) -> str:
         return f"Agent({self.robot!r}, boot={self.boot})"
@@ -367,16 +368,19 @@ class Agent:
 
     def _log_link_drops(self) -> None:
         stats = self.motors.stats()
-        if stats.resyncs == self._link_drops:
+        drops = (stats.resyncs, stats.mcu_rx_errors)
+        if drops == self._link_drops:
             return
         logger.warning(
-            "%s: link dropped %d frames from the MCU since the last report (%d since start: %s)",
+            "%s: link dropped %d frames from the MCU since the last report (%d since start: "
+            "%s); the MCU reported dropping frames from the host %d times since start",
             self,
-            stats.resyncs - self._link_drops,
+            stats.resyncs - self._link_drops[0],
             stats.resyncs,
             stats.drops_text(),
+            stats.mcu_rx_errors,
         )
-        self._link_drops = stats.resyncs
+        self._link_drops = drops
 
     def run(self, *, max_frames: int = 0, should_stop: Callable[[], bool] = lambda: False) -> int:
         """Run steps until ``should_stop()`` or ``max_frames`` ObsActions (0: no limit).

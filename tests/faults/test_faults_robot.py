@@ -9,7 +9,8 @@ emulator (``robot_harness``); the agent's SIGKILL is a real ``cvarl onboard`` pr
 - commands stopping: the control loop frozen while the link still heartbeats (quick and
   full), and ``cvarl onboard`` SIGKILLed, so the link dies too (full only: the agent takes
   seconds to start on this machine);
-- the MCU silent, or of another protocol version, from the start: the agent says which.
+- the MCU silent, or of another protocol version, from the start: the agent says which;
+- noise on the host-to-MCU line: counted (RX_ERRORS), and no motor stop.
 
 Each cycle measures the time from the last DRIVE the MCU received to its motors stopped
 (bound: the 250 ms deadman + one 33 ms control period; the 100 ms DRIVE TTL is what fires),
@@ -18,10 +19,12 @@ misses during the fault; and checks the agent kept running. Quick forms run one 
 full forms ten and record median and max.
 """
 
+import os
 import statistics
 import time
 
 import pytest
+from harness import wait_for
 from reliability import FULL, SCALES, record
 from robot_harness import PERIOD_MS, STOP_BOUND_MS, RobotUnderTest
 
@@ -145,7 +148,7 @@ def test_control_loop_frozen_ttl_stops_the_motors(robot, scale):
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_agent_sigkilled_the_mcu_stops_the_motors(tmp_path, keys):
-    from harness import Harness, Robot  # the other fault tests' process harness
+    from harness import Harness, Robot  # the network fault tests' process harness
 
     harness = Harness(tmp_path)
     try:
@@ -221,3 +224,29 @@ def test_agent_logs_frames_the_link_dropped_by_reason(robot, caplog):
         time.sleep(0.01)
     assert "link dropped 2 frames from the MCU since the last report" in caplog.text
     assert "(2 since start: short 1, crc 1)" in caplog.text
+
+
+@pytest.mark.parametrize("scale", SCALES)
+def test_noise_to_the_mcu_is_counted_and_stops_nothing(robot, scale):
+    r = robot()
+    started = time.monotonic()
+    assert r.driving_since(started, 5.0) is not None, r.link.fault
+    bursts = scale.pick(10, 200)
+    line = os.open(r.tty, os.O_WRONLY | os.O_NOCTTY)  # a second writer: the flock is advisory
+    try:
+        noise_at = time.monotonic()
+        for _ in range(bursts):
+            os.write(line, b"\x00\x11\x22\x33\x00")  # a short span between two delimiters
+            time.sleep(0.02)
+    finally:
+        os.close(line)
+    assert wait_for(lambda: r.link.stats().mcu_rx_errors >= 1, 2.0)
+    dropped = sum(r.mcu.stats().rejected.values())
+    stops = [s for s in r.mcu.motor_stops() if s.at_s >= noise_at]
+    promise = "noise on the line stops nothing: host to MCU"
+    record(promise, "noise bursts sent / spans the MCU dropped", f"{bursts} / {dropped}",
+           limit=">= bursts", ok=dropped >= bursts, scale=scale)  # fmt: skip
+    record(promise, "motor stops during the noise", len(stops), limit="= 0",
+           ok=not stops, scale=scale)  # fmt: skip
+    assert dropped >= bursts and not stops and r.alive
+    assert r.link.stats().reconnects == 0 and r.agent.mode != "failsafe"
