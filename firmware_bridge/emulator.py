@@ -10,8 +10,12 @@ drive a simulated robot with it.
 
 For fault injection it can stall (:meth:`Emulator.stall`: it stops reading and answering
 while its timers, the TTL and the deadman, go on, as a hung main loop over a hardware
-timer would) and resume, and it records every time the motors stopped while driving
-(:meth:`Emulator.motor_stops`), with the time of the last DRIVE before.
+timer would) and resume, be unplugged and replugged (:meth:`Emulator.unplug`: the pty and
+its symlink go, the MCU runs on), and write noise to the host (:meth:`Emulator.inject`).
+It records every time the motors stopped while driving (:meth:`Emulator.motor_stops`,
+with the time of the last DRIVE before) and when each DRIVE arrived
+(:meth:`Emulator.drives_after`). With ``EmulatorConfig.protocol_version`` other than 1 it
+is an MCU of another protocol version (PROTOCOL.md section 8).
 
 Example:
     >>> with Emulator(link_path="/tmp/ttyMCU") as mcu:  # doctest: +SKIP
