@@ -36,10 +36,11 @@ from pathlib import Path
 import numpy as np
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
+from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.atomic import fsync_dir, write_atomic
 from cvarl.shared.bundle import ModelBundle, decode_bundle, encode_bundle, verify_bundle
 from cvarl.shared.errors import BundleError, SchemaError
-from cvarl.shared.messages import ModelQuery, ModelReply, decode
+from cvarl.shared.messages import ModelQuery, ModelReply, decode, show
 from cvarl.shared.policy import Policy
 
 __all__ = ["ModelManager", "ModelStore", "write_atomic"]
@@ -48,6 +49,8 @@ logger = logging.getLogger(__name__)
 
 _NAME = re.compile(r"^v(\d{6,})\.bundle$")
 _STATE = "active.json"
+#: Longest reason a reply carries (a refusal quotes what it refused).
+_REASON_MAX = 1000
 
 
 class ModelStore:
@@ -97,6 +100,15 @@ class ModelStore:
 
     def _verify(self, bundle: ModelBundle) -> None:
         verify_bundle(bundle, self.public_key, robot=self.robot)
+        if bundle.actions != ACTION_TABLE:
+            raise BundleError(
+                f"bundle v{bundle.version}: wrong action table {show(bundle.actions)}: this "
+                f"robot drives {ACTION_TABLE} (cvarl.shared.actions)"
+            )
+        try:
+            Policy(bundle)
+        except ValueError as err:
+            raise BundleError(f"bundle v{bundle.version}: does not run: {err}") from err
         if self.observed is None:
             return
         for est in bundle.objects:
@@ -242,7 +254,7 @@ class ModelManager:
             robot=self.store.robot,
             op=op,
             ok=ok,
-            reason=reason,
+            reason=reason if len(reason) <= _REASON_MAX else reason[: _REASON_MAX - 3] + "...",
             active_version=None if active is None else active.version,
             versions=self.store.versions(),
         )
@@ -270,7 +282,7 @@ class ModelManager:
             else:
                 bundle = self.store.rollback(query.version)
                 reason = f"rolled back to v{bundle.version}"
-        except BundleError as err:
+        except (BundleError, OSError) as err:  # OSError: the disk (full, read-only)
             self.rejected += 1
             logger.warning("%s: %s rejected: %s", self.store, query.op, err)
             return self._reply(query.op, False, f"rejected: {err}")

@@ -41,7 +41,7 @@ from cvarl.onboard.models import ModelManager
 from cvarl.onboard.spool import Spool, SpoolStats
 from cvarl.shared.errors import ConfigError, SchemaError
 from cvarl.shared.keys import Keys
-from cvarl.shared.messages import Ack, RefereeEvent, decode, encode, mark_resend
+from cvarl.shared.messages import Ack, RefereeEvent, decode, encode, mark_resend, show
 from cvarl.shared.zenoh_config import ZenohConfig, open_session
 
 __all__ = ["Stream"]
@@ -237,8 +237,16 @@ class Stream:
                 continue
             with query:
                 payload = query.payload
-                reply = self.models.handle_payload(b"" if payload is None else payload.to_bytes())
-                query.reply(self.keys.model(self.robot), encode(reply))
+                try:
+                    reply = encode(
+                        self.models.handle_payload(b"" if payload is None else payload.to_bytes())
+                    )
+                except Exception as err:  # a query must never end the thread serving them
+                    self.rejected += 1
+                    logger.exception("%s: model query failed", self)
+                    query.reply_err(f"{self.robot}: model query failed: {show(err)}".encode())
+                    continue
+                query.reply(self.keys.model(self.robot), reply)
 
     def _work_loop(self) -> None:
         next_sync_s = time.monotonic() + _SYNC_INTERVAL_S

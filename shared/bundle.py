@@ -50,6 +50,7 @@ from numpy.typing import NDArray
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import BundleError
 from cvarl.shared.features import FEATURE_NAMES
+from cvarl.shared.messages import INT64_LIMIT, show
 
 __all__ = [
     "BUNDLE_FORMAT",
@@ -90,13 +91,13 @@ def _array(name: str, value: Any, ndim: int) -> NDArray[np.float64]:
 
 
 def _int(name: str, value: Any, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise BundleError(f"{name}: expected an int >= {minimum}, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value < INT64_LIMIT:
+        raise BundleError(f"{name}: expected an int >= {minimum} (64-bit), got {show(value)}")
 
 
 def _str(name: str, value: Any) -> None:
     if not isinstance(value, str) or not value:
-        raise BundleError(f"{name}: expected a non-empty string, got {value!r}")
+        raise BundleError(f"{name}: expected a non-empty string, got {show(value)}")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -129,11 +130,11 @@ class Estimator:
     visibility_values: int = 2
 
     def __post_init__(self) -> None:
-        where = f"estimator {self.object!r}"
+        where = f"estimator {show(self.object)}"
         _str(f"{where}.object", self.object)
-        if self.kind not in FEATURE_NAMES:
+        if not isinstance(self.kind, str) or self.kind not in FEATURE_NAMES:
             raise BundleError(
-                f"{where}.kind: expected one of {sorted(FEATURE_NAMES)}, got {self.kind!r}"
+                f"{where}.kind: expected one of {sorted(FEATURE_NAMES)}, got {show(self.kind)}"
             )
         for name in ("m", "q", "l", "n"):
             _int(f"{where}.{name}", getattr(self, name), 1)
@@ -142,9 +143,9 @@ class Estimator:
                 f"{where}.q: a {self.kind} has {len(FEATURE_NAMES[self.kind])} features, "
                 f"got q={self.q}"
             )
-        if self.visibility_values != 2:
+        if type(self.visibility_values) is not int or self.visibility_values != 2:
             raise BundleError(
-                f"{where}.visibility_values: expected 2, got {self.visibility_values}"
+                f"{where}.visibility_values: expected 2, got {show(self.visibility_values)}"
             )
         width = self.l * (self.m + self.q)
         U_n = _array(f"{where}.U_n", self.U_n, 2)
@@ -208,15 +209,15 @@ class ModelBundle:
     signature: bytes = b""
 
     def __post_init__(self) -> None:
-        if self.format != BUNDLE_FORMAT:
+        if type(self.format) is not int or self.format != BUNDLE_FORMAT:
             raise BundleError(
-                f"bundle format {self.format!r}: this build reads format {BUNDLE_FORMAT}"
+                f"bundle format {show(self.format)}: this build reads format {BUNDLE_FORMAT}"
             )
         _int("bundle.version", self.version, 1)
         _str("bundle.robot", self.robot)
         _str("bundle.task", self.task)
         if isinstance(self.created_s, bool) or not isinstance(self.created_s, int | float):
-            raise BundleError(f"bundle.created_s: expected a number, got {self.created_s!r}")
+            raise BundleError(f"bundle.created_s: expected a number, got {show(self.created_s)}")
         if not math.isfinite(self.created_s):
             raise BundleError("bundle.created_s: expected a finite number")
         objects = tuple(self.objects)
@@ -224,22 +225,30 @@ class ModelBundle:
             raise BundleError("bundle.objects: expected a non-empty list of estimators")
         names = [o.object for o in objects]
         if len(set(names)) != len(names):
-            raise BundleError(f"bundle.objects: object names must be unique, got {names}")
+            raise BundleError(f"bundle.objects: object names must be unique, got {show(names)}")
         actions = tuple(tuple(a) for a in self.actions)
         if not actions or not all(
             len(a) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in a)
             for a in actions
         ):
-            raise BundleError(f"bundle.actions: expected a list of [v, phi] ints, got {actions}")
+            raise BundleError(
+                f"bundle.actions: expected a list of [v, phi] ints, got {show(actions)}"
+            )
+        for est in objects:
+            if est.m != 2:
+                raise BundleError(
+                    f"estimator {show(est.object)}.m: expected 2 inputs (v, phi, as the "
+                    f"action table's), got {est.m}"
+                )
         q_table = _array("bundle.q_table", self.q_table, 2)
         metrics = dict(self.metrics)
         for key, value in metrics.items():
             if not isinstance(key, str) or not isinstance(value, int | float | str):
-                raise BundleError(f"bundle.metrics[{key!r}]: expected str -> number or str")
+                raise BundleError(f"bundle.metrics[{show(key)}]: expected str -> number or str")
             if isinstance(value, float) and not math.isfinite(value):
-                raise BundleError(f"bundle.metrics[{key!r}]: expected a finite number")
+                raise BundleError(f"bundle.metrics[{show(key)}]: expected a finite number")
         if self.key_id is not None and not isinstance(self.key_id, str):
-            raise BundleError(f"bundle.key_id: expected a string or None, got {self.key_id!r}")
+            raise BundleError(f"bundle.key_id: expected a string or None, got {show(self.key_id)}")
         if not isinstance(self.sha256, str) or not isinstance(self.signature, bytes):
             raise BundleError("bundle.sha256 / signature: expected a hex string and bytes")
         object.__setattr__(self, "objects", objects)
@@ -298,15 +307,25 @@ def _pack_array(arr: NDArray[np.float64]) -> dict[str, Any]:
 
 
 def _unpack_array(name: str, value: Any) -> NDArray[np.float64]:
+    """Return a stored array; its size is checked against its bytes before any allocation."""
     if isinstance(value, list):
-        return np.asarray(value, dtype=np.float64)
+        try:
+            return np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError) as err:
+            raise BundleError(f"{name}: expected nested lists of numbers: {err}") from err
     if not isinstance(value, dict) or set(value) != {"data", "dtype", "shape"}:
         raise BundleError(f"{name}: expected an array map {{dtype, shape, data}} or nested lists")
     if value["dtype"] != "<f8" or not isinstance(value["data"], bytes):
-        raise BundleError(f"{name}: expected dtype '<f8' with bytes data, got {value['dtype']!r}")
+        raise BundleError(
+            f"{name}: expected dtype '<f8' with bytes data, got {show(value['dtype'])}"
+        )
     shape = value["shape"]
-    if not isinstance(shape, list) or not all(isinstance(d, int) and d >= 0 for d in shape):
-        raise BundleError(f"{name}: bad shape {shape!r}")
+    if (
+        not isinstance(shape, list)
+        or not 1 <= len(shape) <= 2
+        or not all(type(d) is int and 0 <= d < INT64_LIMIT for d in shape)
+    ):
+        raise BundleError(f"{name}: bad shape {show(shape)}; expected 1 or 2 sizes >= 0")
     if math.prod(shape) * 8 != len(value["data"]):
         raise BundleError(
             f"{name}: shape {shape} needs {math.prod(shape) * 8} bytes, got {len(value['data'])}"
@@ -403,8 +422,8 @@ def decode_bundle(data: bytes) -> ModelBundle:
     missing = sorted(_BUNDLE_KEYS - set(raw))
     if missing:
         raise BundleError(f"bundle: missing field(s) {missing}")
-    if raw["format"] != BUNDLE_FORMAT:
-        raise BundleError(f"bundle format {raw['format']!r}: this build reads {BUNDLE_FORMAT}")
+    if type(raw["format"]) is not int or raw["format"] != BUNDLE_FORMAT:
+        raise BundleError(f"bundle format {show(raw['format'])}: this build reads {BUNDLE_FORMAT}")
     if not isinstance(raw["objects"], list) or not isinstance(raw["actions"], list):
         raise BundleError("bundle: objects and actions must be arrays")
     objects = []

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+import reprlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
@@ -37,11 +39,16 @@ import msgpack
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import SchemaError
 from cvarl.shared.features import FEATURE_NAMES
 
 __all__ = [
+    "EVENTS",
+    "INT64_LIMIT",
     "MODEL_OPS",
+    "MODES",
+    "REWARD_MAX",
     "SCHEMA_VERSION",
     "Ack",
     "Message",
@@ -54,28 +61,52 @@ __all__ = [
     "decode",
     "encode",
     "mark_resend",
+    "show",
 ]
 
 SCHEMA_VERSION = 1
 
 #: The operations the model queryable answers.
 MODEL_OPS = ("status", "push", "rollback")
+#: The agent's modes (ObsAction.mode, Telemetry.mode).
+MODES = ("explore", "greedy", "stop", "failsafe")
+#: The referee's events (RefereeEvent.event, ObsAction.event).
+EVENTS = ("goal", "pass", "pass_received", "collision", "out", "timeout")
+#: Every int on the wire fits a signed 64-bit integer: -2**63 <= x < 2**63 (the spool's
+#: record header and the trainer's SQLite columns hold them).
+INT64_LIMIT = 2**63
+#: Largest reward magnitude a message may carry (sums of rewards stay finite).
+REWARD_MAX = 1e6
+_BOOT = re.compile(r"[0-9A-Za-z_-]{1,64}")
 
 M = TypeVar("M", bound="Message")
+
+
+def show(value: object) -> str:
+    """Return a short repr of a received value for an error message (depth and length cut)."""
+    short = reprlib.Repr()
+    short.maxlevel, short.maxstring, short.maxother = 3, 40, 40
+    return short.repr(value)
 
 
 def _check_int(owner: str, name: str, value: object, *, minimum: int | None = None) -> None:
     if isinstance(value, bool) or not isinstance(value, int):
         raise SchemaError(f"{owner}.{name}: expected an int, got {type(value).__name__}")
+    if not -INT64_LIMIT <= value < INT64_LIMIT:
+        raise SchemaError(f"{owner}.{name}: expected a signed 64-bit int, got {value}")
     if minimum is not None and value < minimum:
         raise SchemaError(f"{owner}.{name}: expected >= {minimum}, got {value}")
 
 
-def _check_float(owner: str, name: str, value: object) -> None:
+def _check_float(
+    owner: str, name: str, value: object, *, minimum: float = -math.inf, maximum: float = math.inf
+) -> None:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise SchemaError(f"{owner}.{name}: expected a number, got {type(value).__name__}")
     if not math.isfinite(value):
         raise SchemaError(f"{owner}.{name}: expected a finite number, got {value}")
+    if not minimum <= value <= maximum:
+        raise SchemaError(f"{owner}.{name}: expected {minimum} .. {maximum}, got {value}")
 
 
 def _check_str(owner: str, name: str, value: object) -> None:
@@ -86,6 +117,18 @@ def _check_str(owner: str, name: str, value: object) -> None:
 def _check_bool(owner: str, name: str, value: object) -> None:
     if not isinstance(value, bool):
         raise SchemaError(f"{owner}.{name}: expected a bool, got {type(value).__name__}")
+
+
+def _check_choice(owner: str, name: str, value: object, choices: tuple[str, ...]) -> None:
+    if not isinstance(value, str) or value not in choices:
+        raise SchemaError(f"{owner}.{name}: expected one of {choices}, got {show(value)}")
+
+
+def _check_boot(owner: str, value: str) -> None:
+    if not _BOOT.fullmatch(value):
+        raise SchemaError(
+            f"{owner}.boot: expected 1 to 64 letters, digits, '_' or '-', got {show(value)}"
+        )
 
 
 _CHECKS = {"int": _check_int, "float": _check_float, "str": _check_str, "bool": _check_bool}
@@ -148,10 +191,7 @@ class ObjectFeatures:
     y: tuple[float, ...] | None
 
     def __post_init__(self) -> None:
-        if self.kind not in FEATURE_NAMES:
-            raise SchemaError(
-                f"ObjectFeatures.kind: expected one of {sorted(FEATURE_NAMES)}, got {self.kind!r}"
-            )
+        _check_choice("ObjectFeatures", "kind", self.kind, tuple(FEATURE_NAMES))
         if self.y is None:
             return
         if not isinstance(self.y, tuple):
@@ -233,16 +273,31 @@ class ObsAction(Message):
                 f"ObsAction: seq, action and model_version must be >= 0, got "
                 f"{self.seq}, {self.action}, {self.model_version}"
             )
+        _check_boot("ObsAction", self.boot)
+        if self.action >= len(ACTION_TABLE):
+            raise SchemaError(
+                f"ObsAction.action: expected an index 0..{len(ACTION_TABLE) - 1} of the action "
+                f"table, got {self.action}"
+            )
+        if self.state is not None and self.state < 0:
+            raise SchemaError(f"ObsAction.state: expected >= 0 or nil, got {self.state}")
+        _check_choice("ObsAction", "mode", self.mode, MODES)
+        if self.event is not None:
+            _check_choice("ObsAction", "event", self.event, EVENTS)
+        if self.reward is not None:
+            _check_float(
+                "ObsAction", "reward", self.reward, minimum=-REWARD_MAX, maximum=REWARD_MAX
+            )
         if not isinstance(self.u, tuple) or len(self.u) != 2:
-            raise SchemaError(f"ObsAction.u: expected [v, phi], got {self.u!r}")
+            raise SchemaError(f"ObsAction.u: expected [v, phi], got {show(self.u)}")
         for i, value in enumerate(self.u):
             _check_float("ObsAction", f"u[{i}]", value)
         if not isinstance(self.objects, Mapping):
-            raise SchemaError(f"ObsAction.objects: expected a map, got {self.objects!r}")
+            raise SchemaError(f"ObsAction.objects: expected a map, got {show(self.objects)}")
         for name, obj in self.objects.items():
             _check_str("ObsAction", "objects key", name)
             if not isinstance(obj, ObjectFeatures):
-                raise SchemaError(f"ObsAction.objects[{name!r}]: expected ObjectFeatures")
+                raise SchemaError(f"ObsAction.objects[{show(name)}]: expected ObjectFeatures")
 
     def features(self) -> dict[str, NDArray[np.float64]]:
         """Return the feature vectors by object name (NaN rows: not visible)."""
@@ -263,10 +318,10 @@ class ObsAction(Message):
         objects: dict[str, ObjectFeatures] = {}
         for name, obj in raw.items():
             if not isinstance(obj, Mapping) or "kind" not in obj or "y" not in obj:
-                raise SchemaError(f"ObsAction.objects[{name!r}]: expected a map with kind, y")
+                raise SchemaError(f"ObsAction.objects[{show(name)}]: expected a map with kind, y")
             y = obj["y"]
             if y is not None and not isinstance(y, list):
-                raise SchemaError(f"ObsAction.objects[{name!r}].y: expected an array or nil")
+                raise SchemaError(f"ObsAction.objects[{show(name)}].y: expected an array or nil")
             objects[name] = ObjectFeatures(kind=obj["kind"], y=None if y is None else tuple(y))
         return super()._from_wire({**data, "objects": objects})
 
@@ -336,6 +391,20 @@ class Telemetry(Message):
     rejected_messages: int
     spool_first_seq: int | None = None
 
+    def _check(self) -> None:
+        _check_boot("Telemetry", self.boot)
+        _check_choice("Telemetry", "mode", self.mode, MODES)
+        for name, kind in self.SPEC.items():
+            value = getattr(self, name)
+            numeric = kind.startswith(("int", "float")) and name != "t_s"
+            if numeric and value is not None and value < 0:
+                raise SchemaError(f"Telemetry.{name}: expected >= 0, got {value}")
+        if self.spool_first_seq is not None and self.spool_first_seq > self.frames:
+            raise SchemaError(
+                f"Telemetry.spool_first_seq: expected at most frames ({self.frames}), got "
+                f"{self.spool_first_seq}: the spool cannot hold a seq not yet produced"
+            )
+
 
 @dataclass(frozen=True, kw_only=True)
 class Ack(Message):
@@ -355,6 +424,7 @@ class Ack(Message):
     seq: int
 
     def _check(self) -> None:
+        _check_boot("Ack", self.boot)
         if self.seq < 0:
             raise SchemaError(f"Ack.seq: expected >= 0, got {self.seq}")
 
@@ -379,7 +449,9 @@ class ModelQuery(Message):
 
     def _check(self) -> None:
         if self.op not in MODEL_OPS:
-            raise SchemaError(f"ModelQuery.op: expected one of {MODEL_OPS}, got {self.op!r}")
+            raise SchemaError(f"ModelQuery.op: expected one of {MODEL_OPS}, got {show(self.op)}")
+        if self.version is not None and self.version < 1:
+            raise SchemaError(f"ModelQuery.version: expected >= 1 or nil, got {self.version}")
         if self.op == "push" and self.bundle is None:
             raise SchemaError("ModelQuery: op 'push' needs a bundle")
 
@@ -414,6 +486,11 @@ class ModelReply(Message):
     versions: tuple[int, ...] = ()
 
     def _check(self) -> None:
+        _check_choice("ModelReply", "op", self.op, MODEL_OPS)
+        if self.active_version is not None and self.active_version < 1:
+            raise SchemaError(
+                f"ModelReply.active_version: expected >= 1 or nil, got {self.active_version}"
+            )
         if not isinstance(self.versions, tuple):
             raise SchemaError("ModelReply.versions: expected an array of ints")
         for i, value in enumerate(self.versions):
@@ -450,6 +527,10 @@ class RefereeEvent(Message):
     reward: float
     reset: bool
     t_s: float
+
+    def _check(self) -> None:
+        _check_choice("RefereeEvent", "event", self.event, EVENTS)
+        _check_float("RefereeEvent", "reward", self.reward, minimum=-REWARD_MAX, maximum=REWARD_MAX)
 
 
 _TYPES: dict[str, type[Message]] = {
@@ -494,14 +575,14 @@ def decode(data: bytes, expected: type[M]) -> M:
     if not isinstance(raw, dict):
         raise SchemaError(f"{expected.__name__}: expected a msgpack map, got {type(raw).__name__}")
     version = raw.get("v")
-    if version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:
         raise SchemaError(
-            f"{expected.__name__}: unknown schema version {version!r}; this build reads "
+            f"{expected.__name__}: unknown schema version {show(version)}; this build reads "
             f"v={SCHEMA_VERSION}, upgrade the older side"
         )
     tag = raw.get("type")
     if tag != expected.TYPE:
-        raise SchemaError(f"{expected.__name__}: expected type {expected.TYPE!r}, got {tag!r}")
+        raise SchemaError(f"{expected.__name__}: expected type {expected.TYPE!r}, got {show(tag)}")
     try:
         return expected._from_wire(raw)
     except TypeError as err:

@@ -82,6 +82,8 @@ class IngestCounters:
     acks_sent: int = 0
     queue_drops: int = 0
     batches: int = 0
+    #: Batches dropped because handling them raised (a store error); never acked.
+    failed_batches: int = 0
 
 
 class Ingest:
@@ -180,7 +182,7 @@ class Ingest:
             while not (self._stop.is_set() and self._queue.empty()):
                 batch = self._take()
                 if batch:
-                    self._handle(store, batch)
+                    self._handle_safely(store, batch)
                 now = time.monotonic()
                 if now >= next_repeat_s:
                     self._repeat_acks(store, now)
@@ -217,6 +219,17 @@ class Ingest:
                 reason,
                 self.counters.rejected[name],
             )
+
+    def _handle_safely(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
+        """Handle a batch; one that fails is dropped, logged and counted, and ingest goes on.
+
+        Nothing of a failed batch was acked (acks follow the commit), so its robots resend it.
+        """
+        try:
+            self._handle(store, batch)
+        except Exception:
+            self.counters.failed_batches += 1
+            logger.exception("%s: a batch of %d payloads failed; dropped", self, len(batch))
 
     def _handle(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
         self._batch_rejects = {}

@@ -656,8 +656,12 @@ class Store:
     def add_deployment(
         self, robot: str, version: int | None, status: str, reason: str
     ) -> DeploymentRow:
-        """Record a deployment event (``pushed``, ``installed``, ``rejected``, ``rolled_back``)."""
+        """Record a deployment event (``pushed``, ``installed``, ``rejected``, ``rolled_back``).
+
+        ``reason`` is kept to its first 1000 characters (a robot's reply names its reason).
+        """
         now_s = self._clock()
+        reason = reason[:1000]
         cur = self.db.execute(
             "INSERT INTO deployments (robot, version, time_s, status, reason) VALUES (?,?,?,?,?)",
             (robot, version, now_s, status, reason),
