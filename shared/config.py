@@ -186,8 +186,10 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], *, prefix: str = "") -> 
     values = {name: check_value(hints[name], value, prefix + name) for name, value in data.items()}
     try:
         return cls(**values)
-    except ConfigError:
-        raise
+    except ConfigError as err:
+        if not prefix or prefix.rstrip(".") in str(err):
+            raise
+        raise ConfigError(f"{prefix.rstrip('.')}: {err}") from err  # which table it was
     except (TypeError, ValueError) as err:
         message = str(err)
         if not (prefix and message.startswith(prefix)):
