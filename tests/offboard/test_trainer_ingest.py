@@ -1,5 +1,6 @@
 import math
 import random
+import sqlite3
 import threading
 import time
 
@@ -176,3 +177,39 @@ def test_without_acks_one_robot_at_30_hz_resends_at_most_the_configured_rate(
     assert got["live"] == seq
     assert got["resend"] > 0  # it does resend
     assert got["resend"] <= rate_hz * elapsed + rate_hz * 0.2 + 1, (got, elapsed)
+
+
+# Cases the fuzz suite (tests/fuzz/test_fuzz_zenoh.py) found.
+def test_a_seq_past_64_bits_is_refused_and_ingest_goes_on(trainer, client):
+    """It raised OverflowError in SQLite and ended the ingest thread: nothing more stored."""
+    acks = AckLog(client)
+    pub = client.declare_publisher(KEYS.obs("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.5)
+    pub.put(msgpack.packb({**msgpack.unpackb(encode(obs(0))), "seq": 2**63}))
+    pub.put(encode(obs(0)))
+    assert wait(lambda: 0 in acks.seqs, 10.0)
+    assert trainer._thread.is_alive()
+    assert trainer.counters.reasons == {"invalid": 1} and trainer.counters.stored["r1"] == 1
+
+
+def test_a_batch_that_fails_is_dropped_unacked_and_ingest_goes_on(
+    trainer, client, tmp_path, monkeypatch
+):
+    acks = AckLog(client)
+    real = Store.insert_batch
+    calls = []
+
+    def failing_once(self, records):
+        calls.append(len(records))
+        if len(calls) == 1:
+            raise sqlite3.OperationalError("disk I/O error")
+        return real(self, records)
+
+    monkeypatch.setattr(Store, "insert_batch", failing_once)
+    pub = client.declare_publisher(KEYS.obs("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.5)
+    pub.put(encode(obs(0)))
+    assert wait(lambda: trainer.counters.failed_batches == 1, 10.0)
+    assert acks.seqs == []  # nothing of it was acked: the robot resends it
+    pub.put(encode(obs(0, resend=True)))
+    assert wait(lambda: 0 in acks.seqs, 10.0) and trainer._thread.is_alive()

@@ -118,3 +118,9 @@ def test_a_file_that_is_not_a_database_is_refused(tmp_path):
     with pytest.raises(StoreError, match="not a cvarl store"):
         Store(path).open()
     assert path.read_bytes() == b"not sqlite at all" * 100
+
+
+def test_a_robots_long_reason_is_kept_to_1000_characters(store):
+    """A robot's reply names its reason; a hostile or broken one must not fill the store."""
+    row = store.add_deployment("r1", 1, "rejected", "x" * 10_000_000)
+    assert len(row.reason) == 1000 and store.deployments("r1")[0].reason == row.reason

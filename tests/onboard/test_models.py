@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import msgpack
@@ -5,12 +6,19 @@ import numpy as np
 import pytest
 from bundle_factory import random_bundle
 
+from cvarl.onboard import models as models_mod
+from cvarl.onboard.config import SpoolConfig
 from cvarl.onboard.models import ModelManager, ModelStore
-from cvarl.shared.bundle import encode_bundle, generate_keypair
+from cvarl.onboard.spool import Spool
+from cvarl.onboard.stream import Stream
+from cvarl.shared.bundle import encode_bundle, generate_keypair, sign_bundle
 from cvarl.shared.errors import BundleError
-from cvarl.shared.messages import ModelQuery, encode
+from cvarl.shared.keys import Keys
+from cvarl.shared.messages import ModelQuery, ModelReply, decode, encode
+from cvarl.shared.zenoh_config import ZenohConfig
 
 OBSERVED = {"ball": "ball", "goal": "goal", "line": "line", "robot": "robot"}
+KEYS = Keys()
 
 
 def store_at(path, keys, **kw):
@@ -111,3 +119,63 @@ def test_manager_queries(tmp_path, keys):
     assert reply.ok and reply.active_version == 3 and manager.policy.version == 3
     bad = manager.handle_payload(b"\x93garbage")
     assert not bad.ok and "bad query" in bad.reason
+
+
+# Cases the fuzz suite (tests/fuzz/test_fuzz_bundle.py) found.
+def test_a_signed_bundle_with_another_action_table_is_refused(tmp_path, keys):
+    store = store_at(tmp_path, keys)
+    bundle = random_bundle(version=2, seed=2)
+    reversed_table = dataclasses.replace(bundle, actions=bundle.actions[::-1])
+    data = encode_bundle(sign_bundle(reversed_table, keys[0]))
+    with pytest.raises(BundleError, match="wrong action table"):
+        store.install(data)  # the agent drives ACTION_TABLE[action]: it would mis-steer
+    assert store.versions() == ()
+
+
+def test_a_disk_error_on_install_is_a_refusal_and_long_reasons_are_cut(tmp_path, keys, monkeypatch):
+    manager = ModelManager(store_at(tmp_path, keys))
+
+    def full(path, data):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(models_mod, "write_atomic", full)
+    reply = manager.handle(ModelQuery(op="push", bundle=signed(keys, 1)))
+    assert not reply.ok and "No space left" in reply.reason and reply.versions == ()
+
+    def wordy(data):
+        raise BundleError("bundle v2: " + "x" * 100_000)
+
+    monkeypatch.setattr(manager.store, "install", wordy)
+    reply = manager.handle(ModelQuery(op="push", bundle=signed(keys, 2)))
+    assert not reply.ok and len(reply.reason) == 1000 and reply.reason.endswith("...")
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(60)
+def test_the_model_queryable_keeps_serving_after_a_query_raised(tmp_path, keys, router, client):
+    store = store_at(tmp_path / "models", keys)
+    manager = ModelManager(store)
+    calls = []
+
+    def flaky(payload):
+        calls.append(payload)
+        if len(calls) == 1:
+            raise RuntimeError("a bug in a handler")
+        return ModelManager.handle_payload(manager, payload)
+
+    manager.handle_payload = flaky
+    stream = Stream(
+        robot="r1",
+        zenoh_cfg=ZenohConfig(connect=(router[0],), retry_s=0.2),
+        spool_cfg=SpoolConfig(),
+        spool=Spool(tmp_path / "spool").open(),
+        models=manager,
+    )
+    with stream:
+        assert stream.wait_connected(10.0)
+        query = encode(ModelQuery(op="status"))
+        (first,) = client.get(KEYS.model("r1"), payload=query, timeout=5.0)
+        assert first.ok is None and b"model query failed" in first.err.payload.to_bytes()
+        (second,) = client.get(KEYS.model("r1"), payload=query, timeout=5.0)
+        assert decode(second.ok.payload.to_bytes(), ModelReply).ok
+    stream.spool.close()

@@ -154,3 +154,65 @@ def test_estimator_is_immutable():
     with pytest.raises(ValueError):
         est.U_n[0, 0] = 1.0
     assert isinstance(est, Estimator) and est.bins == 3 and est.cardinality == 11
+
+
+def _deep(depth):
+    value = 0.0
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+def _with_q(data, q_table):
+    raw = msgpack.unpackb(data)
+    raw["q_table"] = q_table
+    return msgpack.packb(raw, use_bin_type=True)
+
+
+# Cases the fuzz suite (tests/fuzz/test_fuzz_bundle.py) found raising a bare ValueError or
+# TypeError (a crash of the robot's model thread) or decoding what cannot run.
+@pytest.mark.parametrize(
+    "q_table,error",
+    [
+        (_deep(100), "nested lists of numbers"),  # numpy: more than 64 dimensions
+        ([[0.0, 1.0], [0.0]], "nested lists of numbers"),  # ragged
+        ([["x", "y"]], "nested lists of numbers"),
+        ({"data": b"", "dtype": "<f8", "shape": [0, 2**63]}, "bad shape"),
+        ({"data": b"\0" * 8, "dtype": "<f8", "shape": [1, 1, 1]}, "bad shape"),
+        ({"data": b"\0" * 8, "dtype": "<f8", "shape": [10**12, 7]}, "needs 56000000000000 bytes"),
+    ],
+)
+def test_decode_refuses_bad_arrays_with_a_bundle_error(keys, q_table, error):
+    data = encode_bundle(random_bundle(key=keys[0]))
+    with pytest.raises(BundleError, match=error):
+        decode_bundle(_with_q(data, q_table))
+
+
+@pytest.mark.parametrize(
+    "changes,error",
+    [
+        ({"kind": ["ball"]}, "kind: expected one of"),  # was an unhashable-type TypeError
+        ({"object": _deep(2000)}, r"object: expected a non-empty string, got \[\["),
+        ({"l": 2**63}, "l: expected an int >= 1 \\(64-bit\\)"),
+        ({"visibility_values": True}, "visibility_values: expected 2"),
+    ],
+)
+def test_estimator_refuses_foreign_values_with_their_field(changes, error):
+    with pytest.raises(BundleError, match=error) as caught:
+        dataclasses.replace(random_estimator("ball"), **changes)
+    assert len(str(caught.value)) < 300
+
+
+def test_bundle_refuses_estimators_of_other_than_two_inputs_and_odd_formats(keys):
+    est = random_estimator("ball")
+    wide = Estimator(
+        **{f.name: getattr(est, f.name) for f in dataclasses.fields(est)}
+        | {"m": 3, "U_n": np.zeros((2, 10)), "p_mean": np.zeros(10)}
+    )
+    with pytest.raises(BundleError, match="m: expected 2 inputs"):
+        random_bundle(objects=(wide,))
+    data = encode_bundle(random_bundle(key=keys[0]))
+    with pytest.raises(BundleError, match="format True"):
+        decode_bundle(tamper(data, format=True))
+    with pytest.raises(BundleError, match="version: expected an int >= 1 \\(64-bit\\)"):
+        decode_bundle(tamper(data, version=2**63))

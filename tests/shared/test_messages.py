@@ -15,6 +15,7 @@ from cvarl.shared.messages import (
     ModelReply,
     ObjectFeatures,
     ObsAction,
+    RefereeEvent,
     Telemetry,
     decode,
     encode,
@@ -183,3 +184,53 @@ def test_keys():
         Keys(prefix="a//b")
     with pytest.raises(ValueError, match="starting with"):
         keys.robot_of("other/robot/r1/obs")
+
+
+def _deep(depth):
+    value = None
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+REFEREE = RefereeEvent(robot="r1", event="goal", reward=1.0, reset=True, t_s=2.0)
+
+
+# Cases the fuzz suite (tests/fuzz/test_fuzz_zenoh.py) found accepted or mis-worded.
+@pytest.mark.parametrize(
+    "message,changes,error",
+    [
+        (obs(), {"seq": 2**63}, "seq: expected a signed 64-bit int"),  # killed the ingest
+        (obs(), {"v": True}, "unknown schema version True"),
+        (obs(), {"v": 1.0}, "unknown schema version 1.0"),
+        (obs(), {"objects": {"ball": {"kind": ["ball"], "y": None}}}, r"kind: expected one of"),
+        (obs(), {"boot": "a/b"}, "boot: expected 1 to 64 letters"),
+        (obs(), {"boot": "x" * 65}, "boot: expected 1 to 64 letters"),
+        (obs(), {"action": 7}, r"action: expected an index 0..6"),
+        (obs(), {"state": -1}, "state: expected >= 0"),
+        (obs(), {"mode": "dance"}, "mode: expected one of"),
+        (obs(), {"event": "x" * 70_000}, "event: expected one of"),
+        (obs(), {"reward": 1e308}, "reward: expected"),
+        (obs(), {"u": _deep(600)}, r"u: expected \[v, phi\], got \(\[\[\[...\]\]\],\)"),
+        (TELEMETRY, {"frames": -1}, "frames: expected >= 0"),
+        (TELEMETRY, {"loop_hz": -30.0}, "loop_hz: expected >= 0"),
+        (TELEMETRY, {"mode": "x"}, "mode: expected one of"),
+        (TELEMETRY, {"spool_first_seq": 11}, "spool_first_seq: expected at most frames"),
+        (TELEMETRY, {"model_version": 2**64 - 1}, "signed 64-bit"),
+        (Ack(robot="r1", boot="b0", seq=7), {"boot": ""}, "boot: expected 1 to 64"),
+        (Ack(robot="r1", boot="b0", seq=7), {"seq": 2**63}, "signed 64-bit"),
+        (ModelQuery(op="status"), {"version": 0}, "version: expected >= 1"),
+        (MESSAGES[-1], {"active_version": 0}, "active_version: expected >= 1"),
+        (MESSAGES[-1], {"op": "delete"}, "op: expected one of"),
+        (REFEREE, {"reward": 1e308}, "reward: expected -1000000.0 .. 1000000.0"),
+        (REFEREE, {"event": "x" * 70_000}, r"event: expected one of .*\.\.\."),
+    ],
+)
+def test_decode_refuses_with_the_field_named(message, changes, error):
+    with pytest.raises(SchemaError, match=error) as caught:
+        decode(wire(message, **changes), type(message))
+    assert len(str(caught.value)) < 300  # a received value is quoted short
+
+
+def test_referee_event_round_trips():
+    assert decode(encode(REFEREE), RefereeEvent) == REFEREE
