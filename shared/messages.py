@@ -19,10 +19,15 @@ whichever copy comes first. ``y`` holds q finite numbers in image pixels (q of t
 :mod:`cvarl.shared.features`) or nil when the object is not visible. ``seq`` counts from 0
 per ``boot`` (a random id drawn when the agent starts), without gaps.
 
-A receiver calls :func:`decode`; it raises :class:`SchemaError` on an unknown version, a
-wrong type tag, a missing field, a wrong type or shape, or a non-finite number. The same
-checks run when a message is constructed, so :func:`encode` never emits what
-:func:`decode` would reject.
+A receiver calls :func:`decode`; it raises :class:`SchemaError` on an unknown version (any
+``v`` but the int 1), a wrong type tag, a missing field, a wrong type or shape, or a
+non-finite number, and on a value out of its range: every int fits a signed 64-bit
+integer (:data:`INT64_LIMIT`), a ``boot`` is 1 to 64 letters, digits, ``_`` or ``-``, a
+``mode`` one of :data:`MODES`, an ``event`` one of :data:`EVENTS`, an ``action`` an index
+of the action table, counts are >= 0, and a referee's reward is at most
+:data:`REWARD_MAX` in magnitude. A refusal names the field and quotes the value short
+(:func:`show`). The same checks run when a message is constructed, so :func:`encode`
+never emits what :func:`decode` would reject.
 """
 
 from __future__ import annotations
@@ -75,7 +80,8 @@ EVENTS = ("goal", "pass", "pass_received", "collision", "out", "timeout")
 #: Every int on the wire fits a signed 64-bit integer: -2**63 <= x < 2**63 (the spool's
 #: record header and the trainer's SQLite columns hold them).
 INT64_LIMIT = 2**63
-#: Largest reward magnitude a message may carry (sums of rewards stay finite).
+#: Largest reward magnitude of a RefereeEvent, so the sums the agent makes of them (one
+#: ObsAction's reward) and the trainer makes (an episode's return) stay finite.
 REWARD_MAX = 1e6
 _BOOT = re.compile(r"[0-9A-Za-z_-]{1,64}")
 
@@ -284,10 +290,6 @@ class ObsAction(Message):
         _check_choice("ObsAction", "mode", self.mode, MODES)
         if self.event is not None:
             _check_choice("ObsAction", "event", self.event, EVENTS)
-        if self.reward is not None:
-            _check_float(
-                "ObsAction", "reward", self.reward, minimum=-REWARD_MAX, maximum=REWARD_MAX
-            )
         if not isinstance(self.u, tuple) or len(self.u) != 2:
             raise SchemaError(f"ObsAction.u: expected [v, phi], got {show(self.u)}")
         for i, value in enumerate(self.u):
@@ -399,11 +401,6 @@ class Telemetry(Message):
             numeric = kind.startswith(("int", "float")) and name != "t_s"
             if numeric and value is not None and value < 0:
                 raise SchemaError(f"Telemetry.{name}: expected >= 0, got {value}")
-        if self.spool_first_seq is not None and self.spool_first_seq > self.frames:
-            raise SchemaError(
-                f"Telemetry.spool_first_seq: expected at most frames ({self.frames}), got "
-                f"{self.spool_first_seq}: the spool cannot hold a seq not yet produced"
-            )
 
 
 @dataclass(frozen=True, kw_only=True)

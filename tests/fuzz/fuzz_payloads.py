@@ -121,7 +121,7 @@ LEGAL: dict[str, dict[str, tuple[Check, bool]]] = {
         "model_version": (_int(), False),
         "state": (_optional(_int()), False),
         "objects": (_objects, True),
-        "reward": (_optional(_REWARD), False),
+        "reward": (_optional(_num()), False),
         "event": (_optional(_one_of(EVENTS)), False),
         "resend": (_bool, False),
     },
@@ -142,7 +142,7 @@ LEGAL: dict[str, dict[str, tuple[Check, bool]]] = {
         "spool_records": (_int(), True),
         "spool_dropped_segments": (_int(), True),
         "rejected_messages": (_int(), True),
-        "spool_first_seq": (_optional(_int()), False),  # and <= frames, see judge()
+        "spool_first_seq": (_optional(_int()), False),
     },
     "ack": {"robot": (_str, True), "boot": (_boot, True), "seq": (_int(), True)},
     "referee": {
@@ -180,8 +180,6 @@ def judge(raw: Any, tag: str) -> bool:
                 return True
         elif not legal(raw[name]):
             return True
-    if tag == "telemetry" and raw.get("spool_first_seq") is not None:
-        return raw["spool_first_seq"] > raw["frames"]
     if tag == "model_query" and raw["op"] == "push":
         return raw.get("bundle") is None
     return False

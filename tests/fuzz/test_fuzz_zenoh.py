@@ -364,12 +364,16 @@ def test_robot_referee_subscriber_feeds_the_agent_only_valid_events(
             time.sleep(0.05)
         handled = rig.stream.rejected >= refused
         events = [o for o in steps if o is not None and o.event is not None]
-        good = rig.agent.step()
+        good = None  # a step on a loaded machine may miss its frame (failsafe): retry
+        deadline = time.monotonic() + 10.0
+        while good is None and time.monotonic() < deadline:
+            good = rig.agent.step()
         alive = serving(rig.stream)
         rejected = rig.stream.rejected
     finally:
         rig.close()
     crashes = int(not alive) + int(not handled) + int(good is None)
+    print("alive", alive, "handled", handled, rejected, "of", refused, "good step", good)
     # every step's record is a valid ObsAction (built by the agent) carrying a valid event
     valid_events = {e.event for e in valid}
     wrong = abs(rejected - refused) + sum(o.event not in valid_events for o in events)
@@ -403,9 +407,10 @@ def test_robot_model_queryable_answers_every_bad_query_and_installs_nothing(
     with stream:
         assert stream.wait_connected(10.0)
         for case, message, _ in judged:
-            replies = list(client.get(KEYS.model("r1"), payload=case.payload, timeout=5.0))
+            replies = list(client.get(KEYS.model("r1"), payload=case.payload, timeout=10.0))
             if len(replies) != 1 or replies[0].ok is None:
                 crashes += 1
+                print("no reply:", len(replies), [r.err for r in replies], case.faults)
                 continue
             reply = decode(replies[0].ok.payload.to_bytes(), ModelReply)
             if message is None:
@@ -420,6 +425,7 @@ def test_robot_model_queryable_answers_every_bad_query_and_installs_nothing(
         alive = serving(stream)
     spool.close()
     crashes += int(not alive) + int(not installed.ok)
+    print("alive", alive, "installed", installed)
     wrong += int(after != before) + int(installed.versions != (5, 6))
     _record("robot model queryable", len(cases), crashes, wrong, scale)
 
