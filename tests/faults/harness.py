@@ -51,7 +51,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "offboard"))
 from trainer_helpers import obs, write_trainer_toml
 from zenoh_helpers import free_port, zconf
 
-CLI = (sys.executable, "-m", "cvarl.shared.cli", "--log-level", "info")
+#: ``cvarl``, with every thread's stack written to the log on SIGUSR1 (a process that does
+#: not stop in time gets one before it is killed: the log says where it hung).
+CLI = (
+    sys.executable,
+    "-c",
+    "import faulthandler, signal, sys; "
+    "faulthandler.register(signal.SIGUSR1, all_threads=True); "
+    "from cvarl.shared.cli import main; sys.exit(main())",
+    "--log-level",
+    "info",
+)
 KEYS = Keys()
 _STOPPED = re.compile(rb"onboard: stopped after (\d+) frames")
 _DROPPED = re.compile(rb"dropped segment \S+ with (\d+) records")
@@ -123,6 +133,8 @@ class Proc:
         try:
             code = self.popen.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
+            self.popen.send_signal(signal.SIGUSR1)  # its stacks, into its log
+            time.sleep(1.0)
             self._signal_group(signal.SIGKILL)
             return self.popen.wait(timeout=10.0)
         self._signal_group(signal.SIGKILL)  # anything of its group left behind
@@ -417,6 +429,12 @@ class TelemetryWatch:
         with self._lock:
             return [t for (r, _), t in self.last.items() if r == robot]
 
+    def frames(self, robot: str, boot: str) -> int | None:
+        """The frames the last telemetry of a boot reported, None if none was heard."""
+        with self._lock:
+            telemetry = self.last.get((robot, boot))
+        return None if telemetry is None else telemetry.frames
+
     def close(self) -> None:
         """Undeclare and close the session."""
         self._sub.undeclare()
@@ -467,11 +485,18 @@ def lost_counts(db: Path, robot: str) -> dict[str, int]:
     return dict(_read(db, "SELECT boot, lost FROM boots WHERE robot = ?", (robot,)))
 
 
-def caught_up(db: Path, robot: str, slack: int = 60) -> bool:
-    """Whether the store's ack of the robot's newest boot is within ``slack`` of its newest seq.
+def caught_up(db: Path, robot: str, produced: int | None = None, slack: int = 60) -> bool:
+    """Whether the store's ack of the robot's newest boot is within ``slack`` of the live seq.
 
     A robot that has resent everything its outage held is caught up: only the live stream's
-    last moments are stored and not yet acked.
+    last moments are not yet acked.
+
+    Args:
+        db: The trainer's store.
+        robot: Robot id.
+        produced: Seqs the robot says its newest boot produced (its telemetry's
+            ``frames``); ``None``: the newest seq stored stands for it.
+        slack: Seqs the ack may lag behind.
     """
     newest = boots(db, robot)
     if not newest:
@@ -483,6 +508,8 @@ def caught_up(db: Path, robot: str, slack: int = 60) -> bool:
         (robot, newest[-1], robot, newest[-1]),
     )
     acked, last = rows[0]
+    if produced is not None:
+        last = produced - 1
     return last is not None and acked >= last - slack
 
 

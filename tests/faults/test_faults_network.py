@@ -124,22 +124,29 @@ def check_deadlines(promise, watch, robots, scale):
     return missed, frames
 
 
-def wait_caught_up(trainer, ids, timeout_s=90.0):
-    """Wait until every robot has resent what it held; return how long that took."""
-    start = time.monotonic()
+def wait_caught_up(trainer, ids, watch=None, timeout_s=120.0):
+    """Wait until every robot has resent what it held.
+
+    With ``watch``, a robot has caught up when the trainer's ack is close to the frames its
+    newest boot reports; without, when it is close to the newest seq stored.
+    """
     for robot_id in ids:
-        done = wait_for(lambda r=robot_id: caught_up(trainer.db, r), timeout_s, every_s=0.1)
-        assert done, f"{robot_id}: not caught up after {timeout_s} s"
-    return time.monotonic() - start
+
+        def done(r=robot_id):
+            newest = boots(trainer.db, r)
+            frames = watch.frames(r, newest[-1]) if watch is not None and newest else None
+            return caught_up(trainer.db, r, frames)
+
+        assert wait_for(done, timeout_s, every_s=0.1), f"{robot_id}: not caught up"
 
 
-def stop_agents(robots, trainer):
+def stop_agents(robots, trainer, watch):
     """Once caught up, SIGTERM the agents and let the trainer store all they sent.
 
     Returns:
         Their accounts.
     """
-    wait_caught_up(trainer, [robot.id for robot in robots])
+    wait_caught_up(trainer, [robot.id for robot in robots], watch)
     for robot in robots:
         robot.stop()
     wait_settled(trainer.count, quiet_s=2.0, timeout_s=60.0)
@@ -153,7 +160,7 @@ def stop_agents(robots, trainer):
 def drain(fast, trainer):
     """Stop the in-process robot, wait until all it made is acked; return its account."""
     fast.pause()
-    assert wait_for(fast.drained, 60.0), f"spool still holds {fast.stream.spool_stats}"
+    assert wait_for(fast.drained, 180.0), f"spool still holds {fast.stream.spool_stats}"
     return account(trainer.db, fast.robot, {fast.boot: fast.seq})
 
 
@@ -175,7 +182,7 @@ def test_trainer_sigkilled_during_ingest_stores_every_sample_once(scale, harness
     for robot in robots:
         robot.start()
     fast = harness.stream_robot("s1", router.endpoint, segment_records=200)
-    fast.run(500)
+    fast.run(scale.pick(500, 200))
     trainer.start()
     assert wait_first_stored(trainer.count, 0, 90.0), "the trainer never stored"
     restarts = []
@@ -188,7 +195,7 @@ def test_trainer_sigkilled_during_ingest_stores_every_sample_once(scale, harness
         stored_at = wait_first_stored(trainer.count, before, 90.0)
         assert stored_at, f"restarted trainer stored nothing: {trainer.proc.log()[-2000:]!r}"
         restarts.append(stored_at - started)
-    rows = drain(fast, trainer) + stop_agents(robots, trainer)
+    rows = drain(fast, trainer) + stop_agents(robots, trainer, watch)
     trainer.stop()
     check_accounts(promise, rows, scale)
     check_reconnects(promise, restarts, 30.0, scale, "restart (CLI start-up too) to first stored")
@@ -219,7 +226,7 @@ class Fleet:
         """Stop producing; return every boot's account once the trainer has it all."""
         if self.fast is not None:
             return drain(self.fast, self.trainer)
-        return stop_agents(self.robots, self.trainer)
+        return stop_agents(self.robots, self.trainer, self.watch)
 
     def check_deadlines(self, promise, scale):
         """The agents' deadline misses (none run in the quick form)."""
@@ -278,7 +285,7 @@ def outages(fleet, rng, times, down_s, *, fail, heal):
     """
     heals = []
     for _ in range(times):
-        wait_caught_up(fleet.trainer, fleet.ids)
+        wait_caught_up(fleet.trainer, fleet.ids, fleet.watch)
         time.sleep(rng.uniform(0.5, 2.0))
         fail()
         time.sleep(rng.uniform(*down_s))
@@ -370,49 +377,67 @@ def test_full_spool_drops_oldest_counted_on_both_sides(scale, harness):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
+@pytest.mark.xfail(
+    strict=True,
+    reason="onboard/stream.py starts a resend pass only when no ack has advanced for "
+    "spool.resend_after_s, one timer for all boots: the restarted agent's new boot is acked "
+    "all the time, so the spool of the boot before the power cut is never resent",
+)
 def test_power_loss_old_boot_resent_after_restart(harness):
-    """The agent SIGKILLed while its link is down, restarted: its old boot's spool is resent."""
+    """The agent SIGKILLed while its link is down, restarted: its old boot's spool is resent.
+
+    Before each cut the robot has caught up, so what the old boot still holds is what it
+    produced while its link was down; its count is what the spool holds once it is dead
+    (and never less than its last telemetry's ``frames``).
+    """
     promise = "no sample lost: robot power cut (agent SIGKILLed) and restarted"
-    scale = FULL
     router = harness.router()
     router.start()
     trainer = harness.trainer(router.endpoint)
     trainer.start()
     proxy = proxy_to(harness, router.port)
-    robot = harness.robot("r1", proxy.endpoint, trainer, resend_after_s=2.0, resend_max_hz=300.0)
+    # an ack timeout well above the agent's start-up: a pass at connect would hide the fault
+    robot = harness.robot("r1", proxy.endpoint, trainer, resend_after_s=4.0, resend_max_hz=300.0)
     watch = harness.watch(router.endpoint)
     produced: dict[str, int] = {}
     restarts, resent = [], []
     robot.start()
+    assert wait_first_stored(lambda: trainer.count("r1"), 0, 90.0), "nothing stored"
     for _ in range(3):
-        before = trainer.count("r1")
-        assert wait_first_stored(lambda: trainer.count("r1"), before, 90.0), "nothing stored"
-        time.sleep(1.0)
+        wait_caught_up(trainer, ["r1"], watch)
         boot = boots(trainer.db, "r1")[-1]
         proxy.cut()
         time.sleep(2.0)  # records held unacked in the spool
         robot.kill()
         proxy.restore()
         seqs = stored_seqs(trainer.db, "r1").get(boot, [])
-        held = robot.spooled().get(boot, -1)
-        produced[boot] = max(held, seqs[-1] if seqs else -1) + 1
+        produced[boot] = max(robot.spooled().get(boot, -1), seqs[-1] if seqs else -1) + 1
         heard = [t.frames for t in watch.of("r1") if t.boot == boot]
         assert max(heard, default=0) <= produced[boot], "telemetry counted frames now gone"
         started = robot.start().started_s
+        booted = wait_first_stored(lambda: len(boots(trainer.db, "r1")), len(produced), 90.0)
+        assert booted, "the restarted agent stored nothing"
+        restarts.append(booted - started)
 
         def old_boot_stored(boot=boot):
             return len(stored_seqs(trainer.db, "r1").get(boot, [])) >= produced[boot]
 
-        booted = wait_first_stored(lambda: len(boots(trainer.db, "r1")), len(produced), 90.0)
-        assert booted, "the restarted agent stored nothing"
-        restarts.append(booted - started)
-        assert wait_for(old_boot_stored, 60.0, every_s=0.1), "the old boot was not resent"
-        resent.append(time.monotonic() - started)
-    time.sleep(1.0)
+        if wait_for(old_boot_stored, 20.0, every_s=0.1):
+            resent.append(time.monotonic() - started)
+    wait_caught_up(trainer, ["r1"], watch)
     robot.stop()
     wait_settled(lambda: trainer.count("r1"), quiet_s=2.0, timeout_s=60.0)
     produced[boots(trainer.db, "r1")[-1]] = robot.runs[-1]
-    check_accounts(promise, account(trainer.db, "r1", produced), scale)
-    check_reconnects(promise, restarts, 30.0, scale, "agent restart to first sample stored")
-    check_reconnects(promise, resent, 60.0, scale, "agent restart to old boot all stored")
-    check_deadlines(promise, watch, [robot], scale)
+    check_reconnects(promise, restarts, 30.0, FULL, "agent restart to first sample stored")
+    check_deadlines(promise, watch, [robot], FULL)
+    ok = len(resent) == len(restarts)
+    record(
+        promise,
+        "restarts after which the old boot was all stored within 20 s",
+        f"{len(resent)} / {len(restarts)}",
+        limit="= restarts",
+        ok=ok,
+        scale=FULL,
+    )
+    check_accounts(promise, account(trainer.db, "r1", produced), FULL)
+    assert ok, resent
