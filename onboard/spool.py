@@ -27,7 +27,7 @@ import os
 import re
 import struct
 import zlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -269,7 +269,11 @@ class Spool:
         return last
 
     def pending(
-        self, *, limit: int | None = None, after: Mapping[str, int] | None = None
+        self,
+        *,
+        limit: int | None = None,
+        after: Mapping[str, int] | None = None,
+        boots: Collection[str] | None = None,
     ) -> Iterator[tuple[str, int, bytes]]:
         """Yield (boot, seq, payload) of every held record not yet acked, oldest first.
 
@@ -277,11 +281,14 @@ class Spool:
             limit: Stop after this many records.
             after: Per boot, a seq already handled: only later records of that boot are
                 yielded, and segments wholly at or below it are not read (a resend cursor).
+            boots: Only these boots' records; ``None``: every boot's.
         """
         if self._file is not None:
             self._file.flush()
         count = 0
         for segment in list(self._segments):
+            if boots is not None and segment.boot not in boots:
+                continue
             floor = self._acked.get(segment.boot, -1)
             if after is not None:
                 floor = max(floor, after.get(segment.boot, -1))

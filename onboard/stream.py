@@ -17,9 +17,11 @@ Referee events (``<p>/referee/<id>``, the simulator's rewards) are queued as the
 taken by the control loop with :meth:`Stream.take_events`. Zenoh callbacks only enqueue.
 
 Resending (docs/WIRE.md, "Acks and resends"): while a subscriber matches the obs key and
-records are held, an ack that has not advanced for ``spool.resend_after_s`` (the ack
-timeout) starts one *pass*: the held records from the last ack up to the newest one held
-when the pass began are sent again, oldest first, each marked ``resend``, paced to at most
+records are held, a boot whose ack has not advanced for ``spool.resend_after_s`` (the
+ack timeout) starts one *pass*: that boot's held records from its last ack up to the newest
+one held when the pass began are sent again, oldest first, each marked ``resend``, with
+those of every other boot timed out alike (a boot spooled before a power cut is timed out
+after one ack timeout of the new process, however well the new boot is acked), paced to at most
 ``spool.resend_max_hz`` records a second (a token bucket with 0.2 s of burst). After a pass
 the next one waits for another ack timeout. A trainer that acks keeps the pass from ever
 starting; one that stores but does not ack sees the live stream plus at most
@@ -90,7 +92,9 @@ class Stream:
         self._tel_pub: Any = None
         self._declared: list[Any] = []
         self._threads: list[threading.Thread] = []
-        self._last_ack_progress_s = time.monotonic()
+        self._started_s = time.monotonic()
+        #: Per boot, when its ack last advanced (a boot never acked counts from the start).
+        self._ack_progress_s: dict[str, float] = {}
         self._next_pass_s = 0.0
         #: The resend pass under way: per boot, the last seq resent and the pass's end.
         self._resend_cursor: dict[str, int] | None = None
@@ -298,8 +302,18 @@ class Stream:
             return
         if ack.seq > self.spool.acked(ack.boot):
             self.spool.ack(ack.boot, ack.seq)
-            self._last_ack_progress_s = time.monotonic()
+            self._ack_progress_s[ack.boot] = time.monotonic()
             self._refresh_stats()
+
+    def _timed_out_boots(self, now_s: float) -> dict[str, int]:
+        """Return, per boot holding unacked records past the ack timeout, its newest seq."""
+        timeout_s = self._scfg.resend_after_s
+        return {
+            boot: last
+            for boot, last in self.spool.last_seqs().items()
+            if last > self.spool.acked(boot)
+            and now_s - self._ack_progress_s.get(boot, self._started_s) >= timeout_s
+        }
 
     def _resend(self, now_s: float) -> None:
         """Start a resend pass when the ack timed out; send what the rate allows now."""
@@ -307,16 +321,20 @@ class Stream:
         if pub is None:
             return
         if self._resend_cursor is None:
-            timed_out = now_s - self._last_ack_progress_s >= self._scfg.resend_after_s
-            if not timed_out or now_s < self._next_pass_s:
+            if now_s < self._next_pass_s or not pub.matching_status.matching:
                 return
-            if not self.spool.stats().records or not pub.matching_status.matching:
+            timed_out = self._timed_out_boots(now_s)
+            if not timed_out:
                 return
-            self._resend_cursor, self._resend_end = {}, self.spool.last_seqs()
+            self._resend_cursor, self._resend_end = {}, timed_out
             self._resend_tokens, self._resend_at_s = 0.0, now_s
             self.resend_passes += 1
-            timeout_s = self._scfg.resend_after_s
-            logger.info("%s: no ack progress for %.1f s; resending", self, timeout_s)
+            logger.info(
+                "%s: no ack progress for %.1f s on boot(s) %s; resending",
+                self,
+                self._scfg.resend_after_s,
+                ", ".join(sorted(timed_out)),
+            )
         rate = self._scfg.resend_max_hz
         elapsed = now_s - self._resend_at_s
         self._resend_tokens = min(self._resend_tokens + elapsed * rate, rate * _RESEND_BURST_S)
@@ -325,7 +343,10 @@ class Stream:
         if budget < 1:
             return
         sent, done = 0, False
-        for boot, seq, payload in self.spool.pending(limit=budget, after=self._resend_cursor):
+        pending = self.spool.pending(
+            limit=budget, after=self._resend_cursor, boots=self._resend_end
+        )
+        for boot, seq, payload in pending:
             if seq > self._resend_end.get(boot, -1):
                 done = True  # newer than the pass: everything after it is too
                 break

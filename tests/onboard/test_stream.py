@@ -1,3 +1,4 @@
+import collections
 import threading
 import time
 
@@ -54,28 +55,33 @@ def make_stream(tmp_path, keys, endpoint, max_bytes=64 << 20, **spool_kw):
 
 
 class Trainer:
-    """A minimal trainer: stores seqs by (boot, seq), acks the highest contiguous one."""
+    """A minimal trainer: stores seqs by (boot, seq), acks each boot's highest contiguous one."""
 
     def __init__(self, session):
         self.session = session
-        self.seqs = set()
+        self.by_boot = collections.defaultdict(set)
         self.received = 0
         self.lock = threading.Lock()
         self.sub = session.declare_subscriber(KEYS.obs("r1"), self._on)
 
+    @property
+    def seqs(self):
+        return self.by_boot["b1"]
+
     def _on(self, sample):
         msg = decode(sample.payload.to_bytes(), ObsAction)
         with self.lock:
-            self.seqs.add(msg.seq)
+            self.by_boot[msg.boot].add(msg.seq)
             self.received += 1
 
-    def ack(self):
+    def ack(self, boot="b1"):
+        """Ack ``boot`` up to its contiguous top; return the top (-1: nothing yet)."""
         with self.lock:
             top = -1
-            while top + 1 in self.seqs:
+            while top + 1 in self.by_boot[boot]:
                 top += 1
         if top >= 0:
-            self.session.put(KEYS.ack("r1"), encode(Ack(robot="r1", boot="b1", seq=top)))
+            self.session.put(KEYS.ack("r1"), encode(Ack(robot="r1", boot=boot, seq=top)))
         return top
 
 
@@ -123,6 +129,29 @@ def test_spool_resends_after_outage_exactly_once(tmp_path, keys, router, client)
         assert stream.spool.stats().segments == 0
         assert stream.resent >= 1000 and stream.spool_first_seq is None
         trainer.sub.undeclare()
+
+
+def test_boot_before_a_power_cut_resent_while_the_new_boot_is_acked(tmp_path, keys, router, client):
+    with Spool(tmp_path / "spool", segment_records=100).open() as spool:
+        for seq in range(300):  # what the agent held, unacked, when its power went
+            spool.append("b0", seq, obs_bytes(seq, boot="b0"))
+    trainer = Trainer(client)
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        assert stream.wait_connected(5.0)
+        seq = 0
+
+        def live_and_acked():
+            nonlocal seq
+            stream.submit_obs("b1", seq, obs_bytes(seq))
+            seq += 1
+            trainer.ack("b1")
+            trainer.ack("b0")
+
+        assert wait(lambda: trainer.ack("b0") == 299, 15.0, step=live_and_acked)
+        assert wait(lambda: stream.spool.acked("b0") == 299, 5.0, step=live_and_acked)
+        assert stream.resend_passes >= 1
+    trainer.sub.undeclare()
+    assert trainer.by_boot["b0"] == set(range(300))
 
 
 def test_full_spool_drops_oldest_and_reports_the_gap(tmp_path, keys):
