@@ -43,6 +43,7 @@ from cvarl.onboard.models import ModelManager
 from cvarl.onboard.spool import Spool, SpoolStats
 from cvarl.shared.errors import ConfigError, SchemaError
 from cvarl.shared.keys import Keys
+from cvarl.shared.logs import LogThrottle
 from cvarl.shared.messages import Ack, RefereeEvent, decode, encode, mark_resend, show
 from cvarl.shared.zenoh_config import ZenohConfig, open_session
 
@@ -107,6 +108,7 @@ class Stream:
         self.resend_passes = 0
         self.queue_drops = 0
         self.rejected = 0
+        self._throttle = LogThrottle()
         self.spool_stats: SpoolStats = spool.stats()
         #: Lowest seq of the current boot still held, ``None`` when none.
         self.spool_first_seq: int | None = None
@@ -225,7 +227,13 @@ class Stream:
                 event = decode(payload, RefereeEvent)
             except SchemaError as err:
                 self.rejected += 1
-                logger.warning("%s: rejected referee event: %s", self, err)
+                if self._throttle.due("referee"):
+                    logger.warning(
+                        "%s: rejected referee event: %s (%d rejected so far)",
+                        self,
+                        err,
+                        self.rejected,
+                    )
                 continue
             if event.robot == self.robot:
                 events.append(event)
@@ -294,11 +302,20 @@ class Stream:
             ack = decode(payload, Ack)
         except SchemaError as err:
             self.rejected += 1
-            logger.warning("%s: rejected ack: %s", self, err)
+            if self._throttle.due("ack"):
+                logger.warning(
+                    "%s: rejected ack: %s (%d rejected so far)", self, err, self.rejected
+                )
             return
         if ack.robot != self.robot:
             self.rejected += 1
-            logger.warning("%s: ack for robot %r ignored", self, ack.robot)
+            if self._throttle.due("ack"):
+                logger.warning(
+                    "%s: ack for robot %r ignored (%d rejected so far)",
+                    self,
+                    ack.robot,
+                    self.rejected,
+                )
             return
         if ack.seq > self.spool.acked(ack.boot):
             self.spool.ack(ack.boot, ack.seq)

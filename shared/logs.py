@@ -12,7 +12,7 @@ import logging
 import sys
 import time
 
-__all__ = ["JsonFormatter", "configure_logging"]
+__all__ = ["JsonFormatter", "LogThrottle", "configure_logging"]
 
 _STANDARD_ATTRS = frozenset(logging.makeLogRecord({}).__dict__) | {"message", "asctime"}
 
@@ -35,6 +35,30 @@ class JsonFormatter(logging.Formatter):
         if record.exc_info:
             entry["exc"] = self.formatException(record.exc_info)
         return json.dumps(entry)
+
+
+class LogThrottle:
+    """Rate-limits a repeated log line: due at most once per ``every_s`` for each key.
+
+    A flood of bad input must be counted, not logged line by line. Log the first of a kind
+    and then one every ``every_s``, with the running count in the line.
+
+    Example:
+        if self._throttle.due("ack"):
+            logger.warning("rejected ack: %s (%d so far)", err, self.rejected)
+    """
+
+    def __init__(self, every_s: float = 5.0) -> None:
+        self.every_s = every_s
+        self._last_s: dict[str, float] = {}
+
+    def due(self, key: str) -> bool:
+        """Return whether a line of ``key`` may be logged now (and if so, note it)."""
+        now = time.monotonic()
+        if now - self._last_s.get(key, -self.every_s) < self.every_s:
+            return False
+        self._last_s[key] = now
+        return True
 
 
 def configure_logging(level: str = "info", fmt: str = "text") -> None:

@@ -37,6 +37,7 @@ import zenoh
 from cvarl.offboard.trainer.store import EpisodeRules, Store
 from cvarl.shared.errors import SchemaError
 from cvarl.shared.keys import Keys
+from cvarl.shared.logs import LogThrottle
 from cvarl.shared.messages import Ack, ObsAction, Telemetry, decode, encode
 
 __all__ = ["Ingest", "IngestConfig", "IngestCounters"]
@@ -120,7 +121,7 @@ class Ingest:
         self._thread: threading.Thread | None = None
         self._subscribers: list[Any] = []
         self._heard: dict[tuple[str, str], float] = {}
-        self._last_log_s: dict[str, float] = {}
+        self._throttle = LogThrottle(_LOG_EVERY_S)
         self._batch_rejects: dict[str | None, tuple[int, str]] = {}
         self._opened = threading.Event()
         self._error: BaseException | None = None
@@ -209,9 +210,7 @@ class Ingest:
         self.counters.reasons[_category(reason)] += 1
         count, _ = self._batch_rejects.get(robot, (0, ""))
         self._batch_rejects[robot] = (count + 1, reason)  # stored once per batch
-        now = time.monotonic()
-        if now - self._last_log_s.get(name, -_LOG_EVERY_S) >= _LOG_EVERY_S:
-            self._last_log_s[name] = now
+        if self._throttle.due(name):
             logger.warning(
                 "%s: rejected a payload from %s: %s (%d so far)",
                 self,

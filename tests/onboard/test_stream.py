@@ -1,4 +1,5 @@
 import collections
+import logging
 import threading
 import time
 
@@ -210,10 +211,15 @@ def test_starts_without_router_and_catches_up(tmp_path, keys):
             trainer.sub.undeclare()
 
 
-def test_bad_ack_counted_and_ignored(tmp_path, keys, router, client):
+def test_bad_acks_counted_ignored_and_logged_rate_limited(tmp_path, keys, router, client, caplog):
+    caplog.set_level(logging.WARNING, logger="cvarl.onboard.stream")
     with make_stream(tmp_path, keys, router[0]) as stream:
         assert stream.wait_connected(5.0)
         time.sleep(0.2)
-        client.put(KEYS.ack("r1"), b"\x01\x02")
-        client.put(KEYS.ack("r1"), encode(Ack(robot="r9", boot="b1", seq=3)))
-        assert wait(lambda: stream.rejected == 2, 5.0)
+        for _ in range(100):
+            client.put(KEYS.ack("r1"), b"\x01\x02")
+            client.put(KEYS.ack("r1"), encode(Ack(robot="r9", boot="b1", seq=3)))
+        assert wait(lambda: stream.rejected == 200, 5.0)
+    lines = [r.getMessage() for r in caplog.records if "ack" in r.getMessage()]
+    assert len(lines) == 1, lines  # the first; the next is due 5 s later
+    assert "rejected so far" in lines[0]
