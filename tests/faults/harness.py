@@ -330,7 +330,7 @@ class Robot:
         harness.on_close(self.mcu.stop)
         frames = self.folder / "frames"
         write_frames(frames)
-        spool_keys = {"resend_after_s": 0.5, "resend_max_hz": 1000.0, **spool}
+        spool_keys = dict(spool)  # the shipped resend settings unless a test says otherwise
         self.config = self.folder / "robot.toml"
         self.config.write_text(
             "\n".join(
@@ -478,6 +478,12 @@ def boots(db: Path, robot: str) -> list[str]:
     """The boots of ``robot`` the store has seen, in the order it first saw them."""
     sql = "SELECT boot FROM boots WHERE robot = ? ORDER BY first_seen_s"
     return [boot for (boot,) in _read(db, sql, (robot,))]
+
+
+def duplicates(db: Path) -> int:
+    """Records the trainer received again after storing them (resends), over all robots."""
+    rows = _read(db, "SELECT SUM(duplicates) FROM robots")
+    return (rows[0][0] or 0) if rows else 0
 
 
 def lost_counts(db: Path, robot: str) -> dict[str, int]:

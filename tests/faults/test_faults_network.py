@@ -32,6 +32,7 @@ from harness import (
     account,
     boots,
     caught_up,
+    duplicates,
     stored_seqs,
     wait_first_stored,
     wait_for,
@@ -181,8 +182,9 @@ def test_trainer_sigkilled_during_ingest_stores_every_sample_once(scale, harness
     watch = None if scale.quick else harness.watch(router.endpoint)
     for robot in robots:
         robot.start()
-    fast = harness.stream_robot("s1", router.endpoint, segment_records=200)
-    fast.run(scale.pick(500, 200))
+    resend = scale.pick({}, {"resend_after_s": 2.0, "resend_max_hz": 1000})
+    fast = harness.stream_robot("s1", router.endpoint, segment_records=200, **resend)
+    fast.run(scale.pick(500, 100))
     trainer.start()
     assert wait_first_stored(trainer.count, 0, 90.0), "the trainer never stored"
     restarts = []
@@ -199,6 +201,9 @@ def test_trainer_sigkilled_during_ingest_stores_every_sample_once(scale, harness
     trainer.stop()
     check_accounts(promise, rows, scale)
     check_reconnects(promise, restarts, 30.0, scale, "restart (CLI start-up too) to first stored")
+    stored = sum(r.stored for r in rows)
+    again = f"{duplicates(trainer.db)} / {stored}"
+    record(promise, "records received again (resent) / stored", again, scale=scale)
     with Store(trainer.db) as store:
         assert store.acks()[("s1", "b1")] == fast.seq - 1
         assert store.integrity_check() == "ok"
