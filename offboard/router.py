@@ -27,6 +27,7 @@ from typing import Any
 import zenoh
 
 from cvarl.shared.errors import ConfigError
+from cvarl.shared.zenoh_config import check_secrets
 
 __all__ = ["DEFAULT_ENDPOINT", "register", "router_config", "run_router"]
 
@@ -45,7 +46,8 @@ def router_config(config_file: str | None, listen: Sequence[str]) -> zenoh.Confi
             with no file, :data:`DEFAULT_ENDPOINT`).
 
     Raises:
-        ConfigError: If the file cannot be read or parsed, naming it.
+        ConfigError: If the file cannot be read or parsed, naming it, or if it names a TLS
+            private key or a user/password dictionary that every user can read.
     """
     if config_file:
         try:
@@ -54,6 +56,7 @@ def router_config(config_file: str | None, listen: Sequence[str]) -> zenoh.Confi
             raise ConfigError(
                 f"router config {config_file}: {err}; expected a readable Zenoh JSON5 file"
             ) from err
+        check_secrets(conf, config_file)
     else:
         conf = zenoh.Config()
         conf.insert_json5("scouting/multicast/enabled", "false")

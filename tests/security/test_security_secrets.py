@@ -30,6 +30,7 @@ from tls_certs import TestCA
 from zenoh_helpers import free_port
 
 from cvarl.firmware_bridge.emulator import Emulator
+from cvarl.offboard.router import router_config
 from cvarl.offboard.trainer.keyfiles import init_keys, load_signing_key
 from cvarl.shared.bundle import load_private_key
 from cvarl.shared.cli import main
@@ -328,3 +329,29 @@ def test_a_zenoh_config_with_secrets_others_can_read_is_refused(site, tmp_path):
     assert "holds a password" in message and USERS["robot-r1"] not in message
     record(PROMISE, "zenoh config: placeholder password, world-readable TLS key, "
            "password file readable by others", "refused 3/3", limit="refused")  # fmt: skip
+
+
+@pytest.mark.reliability
+def test_the_router_refuses_a_dictionary_or_tls_key_every_user_can_read(site, tmp_path):
+    dictionary = tmp_path / "zenoh-users.txt"
+    dictionary.write_text("".join(f"{u}:{p}\n" for u, p in USERS.items()))
+    key = tmp_path / "router-key.pem"
+    key.write_text("not read: checked before")
+    key.chmod(0o600)
+    router_file = tmp_path / "router-usrpwd.json5"
+    text = (DEPLOY / "router-usrpwd.json5").read_text()
+    for shipped_path, path in (
+        ("/etc/cvarl/zenoh-users.txt", dictionary),
+        ("/etc/cvarl/tls/router-key.pem", key),
+    ):
+        assert shipped_path in text
+        text = text.replace(shipped_path, str(path))
+    router_file.write_text(text)
+    dictionary.chmod(0o604)
+    with pytest.raises(ConfigError, match="mode 604 lets every user read") as err:
+        router_config(str(router_file), [])
+    assert USERS["trainer"] not in str(err.value)
+    dictionary.chmod(0o600)
+    router_config(str(router_file), [])
+    record(PROMISE, "router config: dictionary file every user can read", "refused 1/1",
+           limit="refused")  # fmt: skip
