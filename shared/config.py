@@ -189,7 +189,9 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], *, prefix: str = "") -> 
     except ConfigError as err:
         if not prefix or prefix.rstrip(".") in str(err):
             raise
-        raise ConfigError(f"{prefix.rstrip('.')}: {err}") from err  # which table it was
+        # A class nested in several places (the Shoot task's easy and default starts)
+        # cannot know where it is: name its table.
+        raise ConfigError(f"{prefix.rstrip('.')}: {err}") from err
     except (TypeError, ValueError) as err:
         message = str(err)
         if not (prefix and message.startswith(prefix)):

@@ -13,8 +13,8 @@ time, list, table), an out-of-range number, a list of the wrong length or items,
 replaced by a scalar or by nested junk, an unknown key, or a key deleted. The document is
 written as TOML and loaded by the real loader from a file; one case in five is instead
 cut or has bytes changed in its TOML text. Allowed outcomes: a valid config, or a
-:class:`ConfigError` whose message names a mutated key, or its table as ``table.``
-(a check across fields of one table), or, for mangled text, the file. Anything else,
+:class:`ConfigError` whose message names a mutated key, or its table as ``table.`` or
+``table:`` (a check across fields of one table), or, for mangled text, the file. Anything else,
 another exception included, is a crash.
 
 Quick: 200 cases per surface (``make test``); full: 10,000 (``make reliability``).
@@ -234,11 +234,12 @@ def mutate(values: Values, doc: dict[str, Any], paths: list, kinds: Counter) -> 
 
 
 def names_a_mutated_key(message: str, touched: list[tuple[str, ...]]) -> bool:
-    """Whether an error names one of the touched keys, or its table as ``table.``."""
+    """Whether an error names a touched key, or its table (a check across its fields)."""
     for path in touched:
         if dotted(path) in message:
             return True
-        if len(path) > 1 and dotted(path[:-1]) + "." in message:
+        table = dotted(path[:-1])
+        if table and (f"{table}." in message or f"{table}:" in message):
             return True
     return False
 
