@@ -53,7 +53,7 @@ from cvarl.onboard.config import OnboardConfig
 from cvarl.onboard.models import ModelManager
 from cvarl.onboard.stream import Stream
 from cvarl.shared.actions import ACTION_TABLE
-from cvarl.shared.messages import ObjectFeatures, ObsAction, Telemetry, encode
+from cvarl.shared.messages import ENDING_EVENTS, ObjectFeatures, ObsAction, Telemetry, encode
 from cvarl.shared.policy import Policy
 
 __all__ = ["STOP_ACTION", "Agent", "Explorer", "Motors"]
@@ -310,14 +310,20 @@ class Agent:
         return obs
 
     def _referee(self) -> tuple[float | None, str | None, bool]:
-        """Return the summed reward, the last event and whether the world was reset."""
+        """Return the summed reward, the step's event and whether the world was reset.
+
+        An ObsAction carries one event: of several in one step, the last that ends an
+        episode (a ``pass`` followed by a ``collision`` must still end it), else the last.
+        """
         if self.stream is None:
             return None, None, False
         events = self.stream.take_events()
         if not events:
             return None, None, False
         reward = sum(e.reward for e in events)
-        return reward, events[-1].event, any(e.reset for e in events)
+        ending = [e for e in events if e.event in ENDING_EVENTS]
+        event = (ending or events)[-1].event
+        return reward, event, any(e.reset for e in events)
 
     def _active_policy(self) -> Policy | None:
         policy = self.models.policy

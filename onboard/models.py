@@ -179,12 +179,12 @@ class ModelStore:
                     f"v{self.highest}; push a bundle with a version above {self.highest}"
                 )
             write_atomic(self._path(bundle.version), encode_bundle(bundle))
-            previous = self.active
+            previous = self.active, self.highest
             self.active, self.highest = bundle, bundle.version
             try:
                 self._write_state()
             except OSError:
-                self.active = previous
+                self.active, self.highest = previous
                 self._path(bundle.version).unlink(missing_ok=True)
                 raise
             self._prune()

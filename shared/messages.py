@@ -49,6 +49,7 @@ from cvarl.shared.errors import SchemaError
 from cvarl.shared.features import FEATURE_NAMES
 
 __all__ = [
+    "ENDING_EVENTS",
     "EVENTS",
     "INT64_LIMIT",
     "MODEL_OPS",
@@ -77,6 +78,8 @@ MODEL_OPS = ("status", "push", "rollback")
 MODES = ("explore", "greedy", "stop", "failsafe")
 #: The referee's events (RefereeEvent.event, ObsAction.event).
 EVENTS = ("goal", "pass", "pass_received", "collision", "out", "timeout")
+#: The events that end an episode (the trainer's default ``episodes.terminal_events``).
+ENDING_EVENTS = ("goal", "pass", "out", "timeout")
 #: Every int on the wire fits a signed 64-bit integer: -2**63 <= x < 2**63 (the spool's
 #: record header and the trainer's SQLite columns hold them).
 INT64_LIMIT = 2**63

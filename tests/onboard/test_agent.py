@@ -13,7 +13,15 @@ from cvarl.onboard.agent import STOP_ACTION, Explorer
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import encode_bundle, layout_state_count
 from cvarl.shared.keys import Keys
-from cvarl.shared.messages import ModelQuery, ModelReply, ObsAction, Telemetry, decode, encode
+from cvarl.shared.messages import (
+    ModelQuery,
+    ModelReply,
+    ObsAction,
+    RefereeEvent,
+    Telemetry,
+    decode,
+    encode,
+)
 from cvarl.shared.policy import Policy
 
 world_mod = pytest.importorskip("cvarl.sim.world")
@@ -176,3 +184,17 @@ def test_explorer_holds_actions():
     actions = [ex.act(t / 30) for t in range(300)]
     runs = np.diff(np.flatnonzero(np.diff(actions) != 0))
     assert len(set(actions)) == 7 and runs.min() >= 5  # held >= 0.2 s at 30 Hz (6 frames)
+
+
+def test_a_pass_then_a_collision_in_one_step_still_ends_the_episode(rig, monkeypatch):
+    r = rig()
+    assert wait(lambda: r.agent.step() is not None, 3.0)
+    events = [
+        RefereeEvent(robot="r1", event="pass", reward=1.0, reset=False, t_s=1.0),
+        RefereeEvent(robot="r1", event="collision", reward=-0.1, reset=False, t_s=1.0),
+    ]
+    monkeypatch.setattr(r.agent.stream, "take_events", lambda: events)
+    record = r.agent.step()
+    assert record.event == "pass" and record.reward == pytest.approx(0.9)
+    monkeypatch.setattr(r.agent.stream, "take_events", lambda: events[1:] + events[1:])
+    assert r.agent.step().event == "collision"

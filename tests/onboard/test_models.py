@@ -150,6 +150,21 @@ def test_a_disk_error_on_install_is_a_refusal_and_long_reasons_are_cut(tmp_path,
     assert not reply.ok and len(reply.reason) == 1000 and reply.reason.endswith("...")
 
 
+def test_a_failed_state_write_leaves_the_version_installable(tmp_path, keys, monkeypatch):
+    store = store_at(tmp_path, keys)
+    data = signed(keys, 1)
+
+    def full():
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(store, "_write_state", full)
+    with pytest.raises(OSError, match="No space"):
+        store.install(data)
+    assert store.active is None and store.versions() == ()
+    monkeypatch.undo()
+    assert store.install(data).version == 1  # not "older version: this robot has had v1"
+
+
 @pytest.mark.zenoh
 @pytest.mark.timeout(60)
 def test_the_model_queryable_keeps_serving_after_a_query_raised(tmp_path, keys, router, client):
