@@ -8,7 +8,6 @@ and exits 130, leaving no process behind (a real subprocess and a real SIGINT to
 process group, as a terminal sends it).
 """
 
-import logging
 import os
 import signal
 import subprocess
@@ -26,9 +25,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture
 def run_cli(capsys):
-    """Run ``cvarl`` in this process; return (exit status, stdout, stderr)."""
-    root = logging.getLogger()
-    saved = (root.handlers[:], root.level)
+    """Run ``cvarl`` in this process; return (exit status, stdout, stderr).
+
+    (conftest.py puts back the root logger that ``main`` configures.)
+    """
 
     def run(*argv: str) -> tuple[int, str, str]:
         try:
@@ -38,9 +38,7 @@ def run_cli(capsys):
         captured = capsys.readouterr()
         return status, captured.out, captured.err
 
-    yield run
-    root.handlers[:], level = saved
-    root.setLevel(level)
+    return run
 
 
 REFUSED = [
