@@ -14,7 +14,8 @@ slow queryable serialises later queries, BLOCK can hold a put for 5 s):
 - *models*: answers model queries (verify + install can take milliseconds) and replies.
 
 Referee events (``<p>/referee/<id>``, the simulator's rewards) are queued as they come and
-taken by the control loop with :meth:`Stream.take_events`. Zenoh callbacks only enqueue.
+taken by the control loop with :meth:`Stream.take_events`. Zenoh callbacks only enqueue,
+into bounded queues: a flood is dropped and counted (``queue_drops``), never stored up.
 
 Resending (docs/WIRE.md, "Acks and resends"): while a subscriber matches the obs key and
 records are held, a boot whose ack has not advanced for ``spool.resend_after_s`` (the
@@ -53,6 +54,9 @@ logger = logging.getLogger(__name__)
 
 _SYNC_INTERVAL_S = 1.0
 _QUEUE_MAX = 100_000
+#: Bounds of the referee-event and model-query queues: a flood is dropped and counted.
+_EVENTS_MAX = 1_000
+_QUERIES_MAX = 64
 #: Burst of the resend token bucket, in seconds of the resend rate.
 _RESEND_BURST_S = 0.2
 
@@ -84,8 +88,8 @@ class Stream:
         self.spool = spool
         self.models = models
         self._out: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=_QUEUE_MAX)
-        self._queries: queue.Queue[Any] = queue.Queue()
-        self._events: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self._queries: queue.Queue[Any] = queue.Queue(maxsize=_QUERIES_MAX)
+        self._events: queue.Queue[bytes] = queue.Queue(maxsize=_EVENTS_MAX)
         self._stop = threading.Event()
         self._connected = threading.Event()
         self._session: zenoh.Session | None = None
@@ -163,15 +167,16 @@ class Stream:
 
     def submit_obs(self, boot: str, seq: int, payload: bytes) -> None:
         """Queue an encoded ObsAction for the spool and the network; never blocks."""
-        try:
-            self._out.put_nowait(("obs", (boot, seq, payload)))
-        except queue.Full:
-            self.queue_drops += 1
+        self._offer(self._out, ("obs", (boot, seq, payload)))
 
     def submit_telemetry(self, payload: bytes) -> None:
         """Queue an encoded Telemetry for the network; never blocks."""
+        self._offer(self._out, ("telemetry", payload))
+
+    def _offer(self, into: queue.Queue[Any], item: Any) -> None:
+        """Put without blocking; a full queue drops the item and counts it."""
         try:
-            self._out.put_nowait(("telemetry", payload))
+            into.put_nowait(item)
         except queue.Full:
             self.queue_drops += 1
 
@@ -207,13 +212,10 @@ class Stream:
         ]
 
     def _on_ack(self, sample: zenoh.Sample) -> None:
-        try:
-            self._out.put_nowait(("ack", sample.payload.to_bytes()))
-        except queue.Full:
-            self.queue_drops += 1
+        self._offer(self._out, ("ack", sample.payload.to_bytes()))
 
     def _on_referee(self, sample: zenoh.Sample) -> None:
-        self._events.put(sample.payload.to_bytes())
+        self._offer(self._events, sample.payload.to_bytes())
 
     def take_events(self) -> list[RefereeEvent]:
         """Return the referee events received since the last call (bad ones counted)."""
@@ -239,7 +241,7 @@ class Stream:
                 events.append(event)
 
     def _on_query(self, query: zenoh.Query) -> None:
-        self._queries.put(query)
+        self._offer(self._queries, query)
 
     def _model_loop(self) -> None:
         while not self._stop.is_set():

@@ -20,6 +20,7 @@ from cvarl.shared.messages import (
     ModelReply,
     ObjectFeatures,
     ObsAction,
+    RefereeEvent,
     decode,
     encode,
 )
@@ -223,3 +224,20 @@ def test_bad_acks_counted_ignored_and_logged_rate_limited(tmp_path, keys, router
     lines = [r.getMessage() for r in caplog.records if "ack" in r.getMessage()]
     assert len(lines) == 1, lines  # the first; the next is due 5 s later
     assert "rejected so far" in lines[0]
+
+
+def test_a_flood_of_referee_events_is_bounded_and_counted(tmp_path, keys, router, client):
+    event = encode(RefereeEvent(robot="r1", event="goal", reward=1.0, reset=False, t_s=1.0))
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        assert stream.wait_connected(5.0)
+        publisher = client.declare_publisher(
+            KEYS.referee("r1"), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        time.sleep(0.3)
+        for _ in range(3000):  # between two control steps
+            publisher.put(event)
+        assert wait(lambda: stream.queue_drops >= 2000, 10.0)
+        assert len(stream.take_events()) == 1000
+        publisher.put(event)
+        assert wait(lambda: stream.take_events() != [], 5.0)  # and it goes on
+        publisher.undeclare()
