@@ -56,12 +56,21 @@ _FULL = {"samples": 1_000, "seeds": 5, "sweep": (500, 2_000, 5_000, 20_000, 50_0
 _QUICK = {"samples": 1_000, "seeds": 2, "sweep": (3_000,)}
 _OTHER_CODE = {"random_walk": 1, "move_to_ball": 2}
 _SAMPLES = int_at_least(1)
+_SAMPLE_COUNT = float_at_least(1)
 _NOISE_PX = float_at_least(0)
+
+
+def _sample_count(text: str) -> int:
+    """One count, also in exponent form (``2e3``); an integer >= 1."""
+    value = _SAMPLE_COUNT(text)  # finite and >= 1, or ArgumentTypeError
+    if not value.is_integer():
+        raise argparse.ArgumentTypeError(f"expected a whole count, got {text!r}")
+    return int(value)
 
 
 def _sample_counts(text: str) -> tuple[int, ...]:
     try:
-        return tuple(_SAMPLES(v) for v in text.split(",") if v.strip())
+        return tuple(_sample_count(v) for v in text.split(",") if v.strip())
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(
             f"expected comma-separated sample counts >= {_SAMPLES.lo} like 2000,10000, got {text!r}"
