@@ -492,10 +492,11 @@ def lost_counts(db: Path, robot: str) -> dict[str, int]:
 
 
 def caught_up(db: Path, robot: str, produced: int | None = None, slack: int = 60) -> bool:
-    """Whether the store's ack of the robot's newest boot is within ``slack`` of the live seq.
+    """Whether the robot's newest boot is stored without a gap, to within ``slack`` of live.
 
-    A robot that has resent everything its outage held is caught up: only the live stream's
-    last moments are not yet acked.
+    A robot that has resent everything its outage held is caught up: the store's ack is its
+    newest seq stored (no gap above it), and only the live stream's last moments are not
+    yet there.
 
     Args:
         db: The trainer's store.
@@ -514,9 +515,9 @@ def caught_up(db: Path, robot: str, produced: int | None = None, slack: int = 60
         (robot, newest[-1], robot, newest[-1]),
     )
     acked, last = rows[0]
-    if produced is not None:
-        last = produced - 1
-    return last is not None and acked >= last - slack
+    if last is None or acked != last:
+        return False  # nothing stored yet, or a gap the robot has not resent yet
+    return produced is None or acked >= produced - 1 - slack
 
 
 def wait_first_stored(count: Callable[[], int], before: int, timeout_s: float) -> float | None:

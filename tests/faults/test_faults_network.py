@@ -45,8 +45,10 @@ from cvarl.offboard.trainer.store import Store
 
 pytestmark = [pytest.mark.zenoh]
 
-#: Deadline misses allowed, as a share of the frames run (a loaded 2-core machine).
+#: Deadline misses allowed: a share of the frames run (a loaded 2-core machine), plus a few
+#: per boot (its first steps, while the process is still warming up).
 MISS_SHARE = 0.02
+MISS_PER_BOOT = 5
 
 
 @pytest.fixture
@@ -111,12 +113,12 @@ def check_deadlines(promise, watch, robots, scale):
     frames = sum(t.frames for t in reports)
     missed = sum(t.missed_deadlines for t in reports)
     p99 = max(t.loop_ms_p99 for t in reports)
-    ok = missed <= MISS_SHARE * frames
+    ok = missed <= MISS_SHARE * frames + MISS_PER_BOOT * len(reports)
     record(
         promise,
         "control-loop deadline misses / frames",
         f"{missed} / {frames}",
-        limit=f"<= {MISS_SHARE:.0%} of frames",
+        limit=f"<= {MISS_SHARE:.0%} of frames + {MISS_PER_BOOT} per boot",
         ok=ok,
         scale=scale,
     )
@@ -382,12 +384,6 @@ def test_full_spool_drops_oldest_counted_on_both_sides(scale, harness):
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-@pytest.mark.xfail(
-    strict=True,
-    reason="onboard/stream.py starts a resend pass only when no ack has advanced for "
-    "spool.resend_after_s, one timer for all boots: the restarted agent's new boot is acked "
-    "all the time, so the spool of the boot before the power cut is never resent",
-)
 def test_power_loss_old_boot_resent_after_restart(harness):
     """The agent SIGKILLed while its link is down, restarted: its old boot's spool is resent.
 
@@ -446,3 +442,4 @@ def test_power_loss_old_boot_resent_after_restart(harness):
     )
     check_accounts(promise, account(trainer.db, "r1", produced), FULL)
     assert ok, resent
+    check_reconnects(promise, resent, 30.0, FULL, "agent restart to old boot all stored")
