@@ -24,9 +24,10 @@ one held when the pass began are sent again, oldest first, each marked ``resend`
 those of every other boot timed out alike (a boot spooled before a power cut is timed out
 after one ack timeout of the new process, however well the new boot is acked), paced to at most
 ``spool.resend_max_hz`` records a second (a token bucket with 0.2 s of burst). After a pass
-the next one waits for another ack timeout. A trainer that acks keeps the pass from ever
-starting; one that stores but does not ack sees the live stream plus at most
-``resend_max_hz`` copies a second.
+the next one waits for another ack timeout, twice as long after a pass that moved no ack
+(up to 8 ack timeouts), so a slow trainer is not buried in copies. A trainer that acks
+keeps the pass from ever starting; one that stores but does not ack sees the live stream
+plus at most ``resend_max_hz`` copies a second.
 """
 
 from __future__ import annotations
@@ -56,6 +57,8 @@ _SYNC_INTERVAL_S = 1.0
 _QUEUE_MAX = 100_000
 #: Bounds of the referee-event and model-query queues: a flood is dropped and counted.
 _EVENTS_MAX = 1_000
+#: The longest wait between resend passes that move no ack, in ack timeouts.
+_PASS_BACKOFF_MAX = 8
 _QUERIES_MAX = 64
 #: Burst of the resend token bucket, in seconds of the resend rate.
 _RESEND_BURST_S = 0.2
@@ -101,6 +104,9 @@ class Stream:
         #: Per boot, when its ack last advanced (a boot never acked counts from the start).
         self._ack_progress_s: dict[str, float] = {}
         self._next_pass_s = 0.0
+        #: Ack timeouts to wait before the next pass: doubled by a pass that moved no ack.
+        self._pass_backoff = 1
+        self._acked_in_pass = False
         #: The resend pass under way: per boot, the last seq resent and the pass's end.
         self._resend_cursor: dict[str, int] | None = None
         self._resend_end: dict[str, int] = {}
@@ -147,13 +153,19 @@ class Stream:
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=10.0)
+        stuck = [thread.name for thread in self._threads if thread.is_alive()]
+        if stuck:
+            logger.warning("%s: %s still running after 10 s; closing under it", self, stuck)
         self._threads.clear()
         session = self._session
         self._session = None
         self._connected.clear()
         if session is not None:
             for entity in reversed(self._declared):
-                entity.undeclare()
+                try:
+                    entity.undeclare()
+                except (RuntimeError, zenoh.ZError) as err:  # in use by a stuck thread
+                    logger.warning("%s: undeclare failed: %s", self, err)
             self._declared.clear()
             session.close()
 
@@ -271,15 +283,17 @@ class Stream:
                 if self._stop.is_set():
                     break
                 kind, item = "", None
+            stopping = self._stop.is_set()  # then only spool what is queued, and fast
             if kind == "obs":
-                self._obs(*item)
+                self._obs(*item, publish=not stopping)
             elif kind == "telemetry":
-                if self._tel_pub is not None:
+                if self._tel_pub is not None and not stopping:
                     self._tel_pub.put(item)
             elif kind == "ack":
                 self._ack(item)
             now = time.monotonic()
-            self._resend(now)
+            if not stopping:
+                self._resend(now)
             if now >= next_sync_s:
                 self.spool.sync()
                 next_sync_s = now + _SYNC_INTERVAL_S
@@ -292,10 +306,10 @@ class Stream:
         if self._boot is not None:
             self.spool_first_seq = self.spool.first_seq(self._boot)
 
-    def _obs(self, boot: str, seq: int, payload: bytes) -> None:
+    def _obs(self, boot: str, seq: int, payload: bytes, *, publish: bool = True) -> None:
         self._boot = boot
         self.spool.append(boot, seq, payload)
-        if self._obs_pub is not None:
+        if publish and self._obs_pub is not None:
             self._obs_pub.put(payload)
             self.published += 1
 
@@ -322,6 +336,7 @@ class Stream:
         if ack.seq > self.spool.acked(ack.boot):
             self.spool.ack(ack.boot, ack.seq)
             self._ack_progress_s[ack.boot] = time.monotonic()
+            self._acked_in_pass, self._pass_backoff = True, 1
             self._refresh_stats()
 
     def _timed_out_boots(self, now_s: float) -> dict[str, int]:
@@ -346,6 +361,7 @@ class Stream:
             if not timed_out:
                 return
             self._resend_cursor, self._resend_end = {}, timed_out
+            self._acked_in_pass = False
             self._resend_tokens, self._resend_at_s = 0.0, now_s
             self.resend_passes += 1
             logger.info(
@@ -377,4 +393,6 @@ class Stream:
         self.resent += sent
         if done:
             self._resend_cursor = None
-            self._next_pass_s = now_s + self._scfg.resend_after_s
+            if not self._acked_in_pass:
+                self._pass_backoff = min(self._pass_backoff * 2, _PASS_BACKOFF_MAX)
+            self._next_pass_s = now_s + self._scfg.resend_after_s * self._pass_backoff

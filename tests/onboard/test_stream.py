@@ -241,3 +241,17 @@ def test_a_flood_of_referee_events_is_bounded_and_counted(tmp_path, keys, router
         publisher.put(event)
         assert wait(lambda: stream.take_events() != [], 5.0)  # and it goes on
         publisher.undeclare()
+
+
+def test_resend_passes_that_move_no_ack_back_off(tmp_path, keys, router, client):
+    trainer = Trainer(client)  # hears everything, never acks
+    with make_stream(tmp_path, keys, router[0]) as stream:  # ack timeout 0.3 s
+        assert stream.wait_connected(5.0)
+        for seq in range(30):
+            stream.submit_obs("b1", seq, obs_bytes(seq))
+        time.sleep(6.0)
+        # a pass every 0.3 s would make about 20; waits of 0.3, 0.6, 1.2, 2.4, 2.4 s make 4-5
+        assert 3 <= stream.resend_passes <= 6, stream.resend_passes
+        trainer.ack()
+        assert wait(lambda: stream.spool_stats.records == 0, 5.0)
+    trainer.sub.undeclare()
