@@ -11,6 +11,7 @@ everyone. Used by ``bench/trainer_ingest.py``.
 from __future__ import annotations
 
 import json
+import math
 import secrets
 import threading
 import time
@@ -107,8 +108,13 @@ class Robot:
             self.sent_s.append(now)
         self.pub.put(payload)
 
-    def maybe_resend(self, now_s: float) -> None:
-        """Resend every unacked record, marked, when the ack has stalled for the timeout."""
+    def maybe_resend(self, now_s: float, until_s: float = math.inf) -> None:
+        """Resend every unacked record, marked, when the ack has stalled for the timeout.
+
+        Args:
+            now_s: The time now (monotonic).
+            until_s: Stop resending at this time (a put can block for seconds under load).
+        """
         with self._lock:
             stalled = now_s - self._last_progress_s >= ACK_TIMEOUT_S
             pending = list(range(self.acked + 1, len(self.payloads)))
@@ -116,6 +122,8 @@ class Robot:
                 return
             self._last_progress_s = now_s
         for seq in pending:
+            if time.monotonic() >= until_s:
+                return
             self.pub.put(mark_resend(self.payloads[seq]))
             self.resent += 1
 
@@ -172,7 +180,7 @@ def drain(robots: list[Robot], timeout_s: float = DRAIN_TIMEOUT_S) -> None:
     while time.monotonic() < deadline and not all(r.done for r in robots):
         now = time.monotonic()
         for robot in robots:
-            robot.maybe_resend(now)
+            robot.maybe_resend(now, until_s=deadline)
         time.sleep(0.1)
 
 
