@@ -5,7 +5,9 @@ The parser is ``cvarl.shared.cli.build_parser()``, in this process; a case only 
 arguments, and gives it a value hypothesis draws: integers and floats (near the bounds,
 huge, negative, nan, inf, with exponents), text, unicode digits, padding, underscores, hex,
 signs, the empty string; as ``--opt=VALUE`` or ``--opt VALUE``. Allowed outcomes:
-``SystemExit(2)`` with a message naming the argument (``argument --opt: ...``), or a
+``SystemExit(2)`` with a message naming the argument (``argument --opt: ...``; in the
+``--opt VALUE`` form, a value starting with "-" that argparse does not take for a negative
+number, such as ``-1e16``, is named instead: ``unrecognized arguments: -1e16``), or a
 parsed value within the argument's range. For range-checked arguments
 (:mod:`cvarl.shared.cli_args`) and the ``--opt=VALUE`` form, an oracle (Python's own
 ``int``/``float`` and the bounds) also says which of the two it must be.
@@ -195,10 +197,14 @@ def test_fuzz_cli_numeric_arguments(scale):
             crashes.append((argv, f"{type(exc).__name__}: {exc}"))
             return
         if args is None:
-            named = any(
-                f"argument {o}" in err
-                or f"argument {'/'.join(argument.action.option_strings)}" in err
-                for o in argument.action.option_strings
+            options = argument.action.option_strings
+            named = f"argument {'/'.join(options)}" in err or any(
+                f"argument {o}" in err for o in options
+            )
+            # "--opt 2 -1e16": argparse takes a "-" token it cannot read as a negative
+            # number for an option, and names that token instead.
+            named = named or any(
+                t.startswith("-") and f"unrecognized arguments: {t}" in err for t in texts
             )
             if status != 2 or not named:
                 crashes.append((argv, f"exit {status}: {err.strip()[-200:]}"))
