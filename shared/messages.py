@@ -33,6 +33,7 @@ never emits what :func:`decode` would reject.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import reprlib
@@ -140,7 +141,36 @@ def _check_boot(owner: str, value: str) -> None:
         )
 
 
-_CHECKS = {"int": _check_int, "float": _check_float, "str": _check_str, "bool": _check_bool}
+def _check_bytes(owner: str, name: str, value: object) -> None:
+    if not isinstance(value, bytes):
+        raise SchemaError(f"{owner}.{name}: expected bytes, got {type(value).__name__}")
+
+
+_CHECKS = {
+    "int": _check_int,
+    "float": _check_float,
+    "str": _check_str,
+    "bool": _check_bool,
+    "bytes": _check_bytes,
+}
+
+
+@functools.cache
+def _spec_checks(cls: type) -> tuple[tuple[str, Any, bool], ...]:
+    """Return a message class's SPEC as (field, check, may be None), parsed once."""
+    return tuple(
+        (name, _CHECKS[kind.removesuffix("?")], kind.endswith("?"))
+        for name, kind in cls.SPEC.items()  # type: ignore[attr-defined]
+    )
+
+
+@functools.cache
+def _wire_fields(cls: type) -> tuple[tuple[str, bool], ...]:
+    """Return a message class's fields as (name, required), read once."""
+    return tuple(
+        (f.name, f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+        for f in dataclasses.fields(cls)
+    )
 
 
 class Message:
@@ -156,34 +186,28 @@ class Message:
 
     def __post_init__(self) -> None:
         owner = type(self).__name__
-        for name, kind in self.SPEC.items():
+        for name, check, optional in _spec_checks(type(self)):
             value = getattr(self, name)
-            if kind.endswith("?"):
-                if value is None:
-                    continue
-                kind = kind[:-1]
-            if kind == "bytes":
-                if not isinstance(value, bytes):
-                    raise SchemaError(f"{owner}.{name}: expected bytes, got {type(value).__name__}")
-            else:
-                _CHECKS[kind](owner, name, value)
+            if value is None and optional:
+                continue
+            check(owner, name, value)
         self._check()
 
     def _check(self) -> None:
         """Check what the SPEC cannot express; raise SchemaError."""
 
     def _to_wire(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        return {name: getattr(self, name) for name, _ in _wire_fields(type(self))}
 
     @classmethod
     def _from_wire(cls: type[M], data: Mapping[str, Any]) -> M:
         values: dict[str, Any] = {}
-        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-            if f.name in data:
-                value = data[f.name]
-                values[f.name] = tuple(value) if isinstance(value, list) else value
-            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise SchemaError(f"{cls.__name__}: missing field {f.name!r}")
+        for name, required in _wire_fields(cls):
+            if name in data:
+                value = data[name]
+                values[name] = tuple(value) if isinstance(value, list) else value
+            elif required:
+                raise SchemaError(f"{cls.__name__}: missing field {name!r}")
         return cls(**values)
 
 
