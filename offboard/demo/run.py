@@ -48,6 +48,7 @@ from cvarl.offboard.trainer.commands import format_table
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import FleetClient
 from cvarl.offboard.trainer.store import Store
+from cvarl.shared.cli_args import SEED, int_in
 from cvarl.shared.errors import CvarlError
 from cvarl.shared.keys import Keys
 from cvarl.shared.zenoh_config import ZenohConfig, open_session
@@ -68,8 +69,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="a small run (under 2 minutes)")
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder")
     parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="the router's endpoint")
-    parser.add_argument("--trials", type=int, help="evaluation trials per policy")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--trials", type=int_in(1, 1000), help="evaluation trials per policy (1..1000)"
+    )
+    parser.add_argument("--seed", type=SEED, default=0, help="the run's seed (0..2**32-1)")
 
 
 class _Children:

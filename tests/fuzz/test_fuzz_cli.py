@@ -37,7 +37,6 @@ pytestmark = [pytest.mark.reliability, pytest.mark.timeout(900)]
 PARSER = build_parser()
 #: Numeric arguments without a range type, in files this suite's owner does not own:
 #: offboard/demo/run.py's ``--trials`` and ``--seed`` (listed in the report).
-KNOWN_UNCHECKED = {("demo", "--trials"), ("demo", "--seed")}
 
 
 @dataclass(frozen=True)
@@ -139,7 +138,7 @@ def _in_range(argument: Argument, value: object) -> bool:
         return all(isinstance(n, int) and n >= 1 for n in items)
     if argument.option == "--noise":
         return all(math.isfinite(px) and px >= 0 for _, px in items)
-    return True  # an unchecked argument (KNOWN_UNCHECKED): any parsed value
+    raise AssertionError(f"{argument.option}: not range-checked")
 
 
 def parse(argv: list[str]) -> tuple[argparse.Namespace | None, int | None, str]:
@@ -160,7 +159,7 @@ def test_every_numeric_argument_is_range_checked():
         and a.option not in ("--sweep", "--noise")
     }
     assert len(ARGUMENTS) >= 40
-    assert unchecked <= KNOWN_UNCHECKED, unchecked - KNOWN_UNCHECKED
+    assert unchecked == set(), unchecked
 
 
 @pytest.mark.parametrize("scale", SCALES)
