@@ -35,8 +35,6 @@ from cvarl.shared.cli_args import FloatRange, IntRange
 pytestmark = [pytest.mark.reliability, pytest.mark.timeout(900)]
 
 PARSER = build_parser()
-#: Numeric arguments without a range type, in files this suite's owner does not own:
-#: offboard/demo/run.py's ``--trials`` and ``--seed`` (listed in the report).
 
 
 @dataclass(frozen=True)
