@@ -18,6 +18,8 @@ a valid bundle installs afterwards.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import random
 import resource
 import time
@@ -260,6 +262,33 @@ def _dir_bytes(folder):
     return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
 
 
+class _Counter(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.WARNING)
+        self.count = 0
+
+    def emit(self, record):
+        self.count += 1
+
+
+@contextlib.contextmanager
+def logs_counted_not_kept(name):
+    """Count a logger's warnings without pytest's capture keeping 10,000 records.
+
+    pytest keeps every captured record for the report: over a full run that alone grew the
+    process by about 240 MiB, which the memory figure would charge to the bundle loader.
+    """
+    logger = logging.getLogger(name)
+    counter = _Counter()
+    logger.addHandler(counter)
+    logger.propagate = False
+    try:
+        yield counter
+    finally:
+        logger.propagate = True
+        logger.removeHandler(counter)
+
+
 def _rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
@@ -280,19 +309,21 @@ def test_every_mutated_bundle_is_refused_with_its_reason_and_nothing_installs(
     crashes = installed = unnamed = 0
     reasons: dict[str, int] = {}
     started = time.perf_counter()
-    for data, faults in cases:
-        try:
-            reply = manager.handle_payload(encode(ModelQuery(op="push", bundle=data)))
-        except Exception as err:  # anything but a refusal is a crash
-            crashes += 1
-            print("crash", type(err).__name__, err, faults)
-            continue
-        installed += reply.ok or reply.active_version != 5
-        if not names_reason(reply.reason):
-            unnamed += 1
-            print("unnamed", reply.reason, faults)
-        word = next((w for w in _REASONS if w in reply.reason), "other")
-        reasons[word] = reasons.get(word, 0) + 1
+    with logs_counted_not_kept("cvarl.onboard.models") as logged:
+        for data, faults in cases:
+            try:
+                reply = manager.handle_payload(encode(ModelQuery(op="push", bundle=data)))
+            except Exception as err:  # anything but a refusal is a crash
+                crashes += 1
+                print("crash", type(err).__name__, err, faults)
+                continue
+            installed += reply.ok or reply.active_version != 5
+            if not names_reason(reply.reason):
+                unnamed += 1
+                print("unnamed", reply.reason, faults)
+            word = next((w for w in _REASONS if w in reply.reason), "other")
+            reasons[word] = reasons.get(word, 0) + 1
+    assert logged.count >= len(cases), "each refusal is logged"
     elapsed_s = time.perf_counter() - started
     rss_growth = _rss_mib() - rss_before
     installed += int(_dir_bytes(folder) != before) + int(manager.policy.version != 5)
