@@ -42,7 +42,8 @@ AGENTS = 1
 PUBLISHERS = 2
 #: The agents' ack timeout (``spool.resend_after_s``): with p99 under it, robots almost
 #: never resend what the trainer already stored. Measured p99 on this 2-core machine, 100
-#: robots: 167 ms at load 0.5, 1.1-2.0 s at load 6-9, 14 s and more at load 13+ (the
+#: robots: 167 ms at load 0.5, 1.0 s in 5 minutes at load 4, 1.1-2.0 s at load 6-9, 14 s
+#: and more at load 13+ (the
 #: trainer's ingest thread needs about half a core at 3,000 records/s and got less); 20
 #: robots: 0.16 s at load 1-4, 0.6-0.95 s at load 9.
 ACK_P99_LIMIT_MS = 2000.0
@@ -92,20 +93,8 @@ def run_bench(robots: int, workdir: Path) -> dict:
     return json.loads(lines[-1])["trainer_ingest"][0]
 
 
-#: Cores below which the 100-robot run cannot keep up: the simulated fleet, the router and
-#: the real agent take about 1.5 cores at 3,000 records/s and the trainer's ingest about
-#: 0.5 more (measured here), so on 2 cores nothing is left for a lag spike to drain.
-CORES_FOR_100 = 4
-SHORT_OF_CORES = pytest.mark.xfail(
-    (os.cpu_count() or 1) < CORES_FOR_100,
-    reason=f"100 robots with their simulation on the same machine need >= {CORES_FOR_100} "
-    f"cores, this one has {os.cpu_count()}: the figures are recorded, the lag bound not met",
-    strict=False,
-)
-
-
 @pytest.mark.timeout(SECONDS + OVERHEAD_S + 60)
-@pytest.mark.parametrize("robots", [20, pytest.param(100, marks=SHORT_OF_CORES)])
+@pytest.mark.parametrize("robots", [20, 100])
 def test_load(robots, tmp_path):
     fig = run_bench(robots, tmp_path)
     minutes = f"{SECONDS / 60:g} min"
