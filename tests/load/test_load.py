@@ -43,9 +43,8 @@ PUBLISHERS = 2
 #: The agents' ack timeout (``spool.resend_after_s``): with p99 under it, robots almost
 #: never resend what the trainer already stored. Measured p99 on this 2-core machine, 100
 #: robots: 167 ms at load 0.5, 1.0 s in 5 minutes at load 4, 1.1-2.0 s at load 6-9, 14 s
-#: and more at load 13+ (the
-#: trainer's ingest thread needs about half a core at 3,000 records/s and got less); 20
-#: robots: 0.16 s at load 1-4, 0.6-0.95 s at load 9.
+#: and more at load 13+ (the trainer's ingest thread needs about half a core at 3,000
+#: records/s and got less); 20 robots: 0.16 s at load 1-4, 0.6-0.95 s at load 9.
 ACK_P99_LIMIT_MS = 2000.0
 RSS_GROWTH_MIB = 20.0
 RSS_GROWTH_SHARE = 0.10
