@@ -626,7 +626,7 @@ class Emulator:
             self._session = True
             self._last_alive = None
             self._silent = False
-            self._drive_seq = 0  # applied_seq names a DRIVE of this session only
+            self._drive_seq = 0  # applied_seq names a DRIVE since the last HELLO only
             self._apply(0, 0, STATE_STOPPED, now)
             self._send_hello_reply(message.nonce)
             logger.info("%s session opened by HELLO", self)

@@ -1,6 +1,6 @@
 """The points PROTOCOL.md once left open, one test each, over the real emulator on a pty.
 
-HELLO gets no ACK; applied_seq 0 means "none yet in this session" (seq 0 is never sent,
+HELLO gets no ACK; applied_seq 0 means "none since the last HELLO" (seq 0 is never sent,
 HELLO resets it); span limits do not count the delimiter; the first seq is 1 and a repeated
 seq is acted on; frames of the other direction are counted as ``unexpected``, not as a drop;
 "exclusive" is an flock; LOW_BATTERY is advice below ``low_battery_mv``; MOTOR_FAULT stops
