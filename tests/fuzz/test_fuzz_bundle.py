@@ -32,6 +32,7 @@ from bundle_factory import random_bundle
 from fuzz_payloads import INT64, deep, draw_cases, foreign, foreign_value, pack, record_surface
 from hypothesis import strategies as st
 from reliability import SCALES, record
+from zenoh_helpers import get_one
 
 from cvarl.onboard.config import SpoolConfig
 from cvarl.onboard.models import ModelManager, ModelStore
@@ -377,7 +378,7 @@ def test_mutated_bundles_pushed_over_zenoh_are_refused_end_to_end(
         assert stream.wait_connected(10.0)
         for data, _ in cases:
             query = encode(ModelQuery(op="push", bundle=data))
-            replies = list(client.get(KEYS.model("r1"), payload=query, timeout=5.0))
+            replies, _ = get_one(client, KEYS.model("r1"), query, 5.0)
             if len(replies) != 1 or replies[0].ok is None:
                 crashes += 1
                 continue

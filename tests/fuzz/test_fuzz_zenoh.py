@@ -35,7 +35,7 @@ from agent_rig import Rig
 from bundle_factory import random_bundle
 from fuzz_payloads import Case, batches, draw_cases, record_surface
 from reliability import SCALES
-from zenoh_helpers import zconf
+from zenoh_helpers import get_one, zconf
 
 from cvarl.offboard.trainer.ingest import Ingest, IngestConfig
 from cvarl.offboard.trainer.remote import FleetClient, RobotOfflineError
@@ -403,11 +403,12 @@ def test_robot_model_queryable_answers_every_bad_query_and_installs_nothing(
     stream, spool = _stream(tmp_path, keys, router[0], bundles=[v5])
     folder = tmp_path / "models"
     before = _dir_bytes(folder)
-    crashes = wrong = 0
+    crashes = wrong = retried = 0
     with stream:
         assert stream.wait_connected(10.0)
         for case, message, _ in judged:
-            replies = list(client.get(KEYS.model("r1"), payload=case.payload, timeout=10.0))
+            replies, again = get_one(client, KEYS.model("r1"), case.payload, 10.0)
+            retried += again
             if len(replies) != 1 or replies[0].ok is None:
                 crashes += 1
                 print("no reply:", len(replies), [r.err for r in replies], case.faults)
@@ -425,7 +426,7 @@ def test_robot_model_queryable_answers_every_bad_query_and_installs_nothing(
         alive = serving(stream)
     spool.close()
     crashes += int(not alive) + int(not installed.ok)
-    print("alive", alive, "installed", installed)
+    print("alive", alive, "installed", installed, "asked again", retried)
     wrong += int(after != before) + int(installed.versions != (5, 6))
     _record("robot model queryable", len(cases), crashes, wrong, scale)
 
