@@ -19,4 +19,8 @@ for folder in FOLDERS:
         packages.append(name)
         package_dir[name] = f"{folder}/{sub.replace('.', '/')}"
 
-setup(packages=packages, package_dir=package_dir, package_data={"cvarl.sim": ["*.toml"]})
+setup(
+    packages=packages,
+    package_dir=package_dir,
+    package_data={"cvarl.sim": ["*.toml"], "cvarl.offboard.experiments": ["*.json"]},
+)

@@ -5,7 +5,8 @@ Examples:
     cvarl sim collect --steps 5000 --out runs/ball.npz && cvarl identify runs/ball.npz --object ball
     cvarl identify-demo --order 4 --outputs 4 --seed 1
     cvarl demo --quick
-    cvarl experiment table2 --out runs/table2 --seed 0
+    cvarl experiment table2-tune --out runs/table2-tune
+    cvarl experiment table2 --out runs/table2
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 
 from cvarl.offboard.cva import identify
 from cvarl.offboard.demo import run as fleet_demo_run
-from cvarl.offboard.experiments import table1, table2
+from cvarl.offboard.experiments import table1, table2, table2_tune
 from cvarl.offboard.identification.criteria import CRITERIA
 from cvarl.offboard.identification.search import DEFAULT_SCORING, LAG_RULES, SCORINGS, VARIANTS
 from cvarl.offboard.router import register as register_router
@@ -104,6 +105,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     for name, module, text in (
         ("table1", table1, "identify line, goal, ball and two robots (the paper's Table 1)"),
         ("table2", table2, "learn to shoot and to pass per state representation (Table 2)"),
+        ("table2-tune", table2_tune, "choose Table 2's settings per row on validation seeds"),
     ):
         table = tables.add_parser(name, help=text, description=module.__doc__.splitlines()[0])
         module.add_arguments(table)

@@ -323,7 +323,8 @@ class OracleEncoder:
     TARGET_M = 3.0
     #: The key's 3 bins are at +-KEY_EDGE of z: 0.33 m, 0.17 m/s and 1 m for the target.
     #: At +-1 of z the key hardly changed (a receiver 1.8-2.8 m away, a pass rolling under
-    #: 0.15 m/s), so every action was held to the cap (see docs/results/table2_oracle.md).
+    #: 0.15 m/s), so every action was held to the cap (docs/results/README.md, "The
+    #: true-state row").
     KEY_EDGE = 1.0 / 3.0
 
     def __init__(self, task: str, control_hz: float = 30.0) -> None:

@@ -64,6 +64,8 @@ class LearnerConfig:
             (:meth:`SparseQ.imitate`); 0 turns it off.
         n_active: Active features per state (1 tabular, the tiling count for tiles); the
             initial weights are initial_q / n_active.
+        td: Learn from the TD target; ``False`` leaves only the teacher's labels
+            (:meth:`SparseQ.imitate`): behaviour cloning.
     """
 
     n_features: int
@@ -77,6 +79,7 @@ class LearnerConfig:
     action_gap: float = 0.0
     imitation_margin: float = 0.0
     n_active: int = 1
+    td: bool = True
 
     def __post_init__(self) -> None:
         if self.n_features < 1 or self.n_actions < 1:
@@ -173,8 +176,13 @@ class SparseQ:
             x_next: Features at the next decision, or None if the episode terminated.
             greedy: Whether the *next* action is greedy; an exploratory one cuts the
                 traces (Watkins's Q(lambda)).
+
+        Returns:
+            The TD error; 0 without a TD target (``td`` off), when nothing changes.
         """
         cfg = self.config
+        if not cfg.td:
+            return 0.0
         q = self.values(x)
         target = r
         if x_next is not None:

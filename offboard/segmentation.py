@@ -166,9 +166,13 @@ class ForestFeatures:
     Args:
         forest: A fitted scikit-learn tree ensemble (its ``estimators_``).
         inputs: How observations become the forest's input vectors.
+        n_labels: The teacher's labels it was fitted to.
     """
 
-    def __init__(self, forest: ExtraTreesClassifier, inputs: ForestInput) -> None:
+    def __init__(
+        self, forest: ExtraTreesClassifier, inputs: ForestInput, n_labels: int = 0
+    ) -> None:
+        self.n_labels = n_labels
         trees = [estimator.tree_ for estimator in forest.estimators_]
         counts = [tree.node_count for tree in trees]
         first = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
@@ -219,7 +223,7 @@ class ForestFeatures:
             n_estimators=n_trees, min_samples_leaf=min_samples_leaf, random_state=seed, n_jobs=1
         )
         forest.fit(np.asarray(labels.vectors), np.asarray(labels.labels))
-        return cls(forest, inputs)
+        return cls(forest, inputs, len(labels.labels))
 
     def active(self, obs: Observation) -> NDArray[np.intp]:
         """Return the index of the leaf each tree puts the observation in."""

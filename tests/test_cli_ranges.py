@@ -67,8 +67,8 @@ REFUSED = [
     (("identify", "x.npz", "--l-max", "0"), "argument --l-max: expected an integer >= 1, got '0'"),
     (("identify-demo", "--samples", "ten"), "argument --samples: expected an integer from 1 to"),
     (
-        ("experiment", "table2", "--guide-rate", "2"),
-        "argument --guide-rate: expected a number from",
+        ("experiment", "table2", "--seeds", "11"),
+        "argument --seeds: expected an integer from 1 to 10",
     ),
     (
         ("experiment", "table2", "--processes", "0"),

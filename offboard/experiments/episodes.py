@@ -88,13 +88,23 @@ class Guide:
 
 @dataclass(frozen=True)
 class EpisodeOutcome:
-    """The result of one episode."""
+    """The result of one episode.
+
+    Attributes:
+        success: Whether the task's success event ended it.
+        event: The event that ended it, ``None`` at a timeout.
+        steps: Control steps.
+        decisions: Decisions (an action chosen, then held).
+        reward: Undiscounted reward.
+        teacher_decisions: Decisions that were the teacher's (guided exploration, lessons).
+    """
 
     success: bool
     event: str | None
     steps: int
     decisions: int
     reward: float
+    teacher_decisions: int = 0
 
 
 class Curriculum:
@@ -179,10 +189,14 @@ def run_episode(
     # episode, the learner's own included (DAgger's labels, Ross et al. 2011).
     imitate = learn and guide is not None and agent.config.imitation_margin > 0
 
+    taught = 0
+
     def decide(x: np.ndarray) -> tuple[int, bool]:
+        nonlocal taught
         if imitate:
             agent.imitate(x, label)
         if guide is not None and agent.rng.random() < guide.rate:
+            taught += 1
             return label, agent.is_greedy(x, label)
         return agent.choose(x, epsilon)
 
@@ -234,4 +248,5 @@ def run_episode(
         steps=steps,
         decisions=decisions,
         reward=total,
+        teacher_decisions=taught,
     )

@@ -64,7 +64,7 @@ OPTIONS: dict[str, tuple[str, str, str]] = {
 #: simulator renders from the views of a collection, against the exact projected features:
 #: the standard deviation of the errors of frames where every feature of the object is
 #: within 10 px of the truth (1,000-2,000 views per object kind, 4 collections; re-measured
-#: by tests/offboard/test_table1.py, docs/results/table1_notes.md has the full figures).
+#: by tests/offboard/test_table1.py, docs/results/README.md, "Table 1", has the figures).
 #: Frames off by more than 10 px (a goal clipped by the image border, a line cut in two by
 #: the goal mouth) are a mismatch of feature definitions, not noise, and are not modelled.
 BLOB_NOISE_PX: dict[str, float] = {"ball": 0.8, "goal": 0.9, "line": 1.8, "robot": 0.9}

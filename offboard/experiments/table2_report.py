@@ -1,8 +1,9 @@
 """Table 2's figures: success rates with 95% intervals, the printed table and the plots.
 
 Two intervals are reported per row: a Wilson score interval over all evaluation episodes
-pooled across seeds (``ci95``), and a t interval of the per-seed success rates
-(``ci95_seeds``), which also carries the spread between training runs.
+pooled across runs (``ci95``), and a t interval of the per-run success rates
+(``ci95_runs``; a run is one identification and one training seed), which also carries
+the spread between identifications and training seeds.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
 
-__all__ = ["PAPER", "format_table", "plot_curves", "summarise", "wilson_interval"]
+__all__ = ["PAPER", "compare", "format_table", "plot_curves", "summarise", "wilson_interval"]
 
 #: Uchibe et al. (1998), Table 2: success (%) with the current observation and with CVA.
 PAPER = {"shoot": {"cva": 0.785, "current": 0.102}, "pass": {"cva": 0.532, "current": 0.098}}
@@ -59,30 +60,30 @@ def _row(outcomes: Sequence[bool]) -> dict[str, Any]:
 def summarise(
     jobs: Sequence[Mapping[str, Any]], references: Sequence[Mapping[str, Any]]
 ) -> dict[str, dict[str, Any]]:
-    """Aggregate per task and row: success, intervals, training episodes and wall time."""
+    """Aggregate per task and row: success, intervals, the budget and wall time."""
     grouped: dict[tuple[str, str], list[Mapping[str, Any]]] = defaultdict(list)
     for job in jobs:
-        grouped[(job["task"], job["rep"])].append(job)
+        grouped[(job["task"], job["row"])].append(job)
     results: dict[str, dict[str, Any]] = defaultdict(dict)
-    for (task, rep), runs in grouped.items():
+    for (task, name), runs in grouped.items():
         pooled = [s for run in runs for s in run["greedy"]]
         rates = [float(np.mean(run["greedy"])) for run in runs]
         row = _row(pooled)
         row.update(
             {
-                "per_seed": rates,
-                "ci95_seeds": list(_seed_interval(rates)),
+                "per_run": rates,
+                "ci95_runs": list(_seed_interval(rates)),
                 "eps_0.05": _row([s for run in runs for s in run["eps"]]),
                 "expressible": _row([s for run in runs for s in run["copy"]]),
-                "train_episodes": [run["train_episodes"] for run in runs],
-                "lessons": [run["lessons"] for run in runs],
-                "train_steps": [run["train_steps"] for run in runs],
-                "train_s": [round(run["train_s"], 1) for run in runs],
-                "difficulty": [run["difficulty"] for run in runs],
-                "curve": [run["curve"] for run in runs],
+                "runs": [{"run": run["run"], "seed": run["seed"]} for run in runs],
+                "evaluation_starts": [run["evaluation_starts"] for run in runs],
+                "chosen_episodes": [run["chosen_episodes"] for run in runs],
             }
         )
-        results[task][rep] = row
+        for key in _PER_RUN:
+            row[key] = [run[key] for run in runs]
+        row["train_s"] = [round(run["train_s"], 1) for run in runs]
+        results[task][name] = row
     for ref in references:
         row = _row(ref["greedy"])
         row["events"] = ref["events"]
@@ -94,39 +95,95 @@ def summarise(
     return dict(results)
 
 
+#: Per-run figures every learner row keeps as lists.
+_PER_RUN = (
+    "train_episodes",
+    "lessons",
+    "forest_episodes",
+    "teacher_episodes",
+    "train_decisions",
+    "teacher_decisions",
+    "train_steps",
+    "difficulty",
+    "curve",
+)
+
+
+def compare(rows: Mapping[str, Any], better: str = "cva", worse: str = "current") -> dict[str, Any]:
+    """Compare two rows: success ratio, failure ratio, and whether the intervals are apart.
+
+    Args:
+        rows: A task's rows (:func:`summarise`).
+        better: The row expected to do better.
+        worse: The row it is compared with.
+
+    Returns:
+        ``{}`` if either row is missing, else the two rows' names, ``success_ratio``
+        (better over worse), ``failure_ratio`` (worse's failures over better's) and
+        ``apart`` (the intervals over runs do not overlap).
+    """
+    if better not in rows or worse not in rows:
+        return {}
+    a, b = rows[better], rows[worse]
+    fail_a, fail_b = 1.0 - a["success"], 1.0 - b["success"]
+    return {
+        "rows": [better, worse],
+        "success_ratio": a["success"] / b["success"] if b["success"] else float("inf"),
+        "failure_ratio": fail_b / fail_a if fail_a else float("inf"),
+        "apart": bool(a["ci95_runs"][0] > b["ci95_runs"][1]),
+    }
+
+
 def _pct(value: float) -> str:
     return "   -  " if value != value else f"{100 * value:5.1f}%"
 
 
+def _mean(row: Mapping[str, Any], key: str) -> str:
+    values = row.get(key)
+    return "-" if values is None else str(round(float(np.mean(values))))
+
+
 def format_table(results: Mapping[str, Mapping[str, Any]]) -> str:
-    """Return Table 2 as text: every row of every task beside the paper's figures."""
+    """Return Table 2 as text: every row of every task beside the paper's figures.
+
+    Columns: greedy success pooled over runs; the t interval over runs; with epsilon 0.05;
+    the representation's distilled copy; and the budget per learner, as means over runs:
+    environment episodes, of which the teacher drove (forest and lessons), decisions the
+    teacher took (forest labels, guided decisions, lessons), training seconds.
+    """
     head = (
-        f"{'task':<6} {'row':<13} {'success':>8} {'95% CI (pooled)':>17} {'95% CI (seeds)':>17}"
-        f" {'eps=0.05':>8} {'copy':>6} {'episodes':>9} {'train s':>8} {'LEM d':>6}"
+        f"{'task':<6} {'row':<19} {'success':>8} {'95% CI (runs)':>17} {'eps=0.05':>8}"
+        f" {'copy':>6} {'episodes':>9} {'teacher ep':>10} {'teacher dec':>11} {'train s':>8}"
     )
     lines = [head, "-" * len(head)]
     for task, rows in results.items():
         for name, row in rows.items():
+            if not isinstance(row, Mapping) or "success" not in row:
+                continue
             if name.startswith("paper_"):
                 lines.append(
-                    f"{task:<6} {name:<13} {_pct(row['success']):>8}   (Uchibe et al. 1998)"
+                    f"{task:<6} {name:<19} {_pct(row['success']):>8}   (Uchibe et al. 1998)"
                 )
                 continue
-            lo, hi = row["ci95"]
-            slo, shi = row.get("ci95_seeds", (float("nan"), float("nan")))
+            lo, hi = row.get("ci95_runs", (float("nan"), float("nan")))
             eps = row.get("eps_0.05", {}).get("success", float("nan"))
             copy = row.get("expressible", {})
             copy_rate = copy["success"] if copy.get("episodes") else float("nan")
-            episodes = row.get("train_episodes")
-            train_s = row.get("train_s")
-            difficulty = row.get("difficulty")
             lines.append(
-                f"{task:<6} {name:<13} {_pct(row['success']):>8} "
-                f"{_pct(lo):>8}-{_pct(hi):<8} {_pct(slo):>8}-{_pct(shi):<8} {_pct(eps):>8} "
-                f"{_pct(copy_rate):>6} "
-                f"{'-' if episodes is None else int(np.mean(episodes)):>9} "
-                f"{'-' if train_s is None else round(float(np.sum(train_s))):>8} "
-                f"{'-' if difficulty is None else round(float(np.mean(difficulty)), 2):>6}"
+                f"{task:<6} {name:<19} {_pct(row['success']):>8} "
+                f"{_pct(lo):>8}-{_pct(hi):<8} {_pct(eps):>8} {_pct(copy_rate):>6} "
+                f"{_mean(row, 'train_episodes'):>9} {_mean(row, 'teacher_episodes'):>10} "
+                f"{_mean(row, 'teacher_decisions'):>11} {_mean(row, 'train_s'):>8}"
+            )
+        for name, base in rows.get("identical", {}).items():
+            lines.append(f"{task:<6} {name:<19} not run: the tuned {base} row already has it")
+        comparison = rows.get("comparison")
+        if comparison:
+            better, worse = comparison["rows"]
+            lines.append(
+                f"{task:<6} {better} / {worse}: success x{comparison['success_ratio']:.2f}, "
+                f"failures x{comparison['failure_ratio']:.2f} fewer, intervals "
+                f"{'apart' if comparison['apart'] else 'overlapping'}"
             )
     return "\n".join(lines)
 
@@ -161,7 +218,7 @@ def plot_curves(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
                 lw=1,
                 label="hand-coded, true state",
             )
-        ax.set_title(f"{task}: greedy success at the default starts")
+        ax.set_title(f"{task}: greedy success at the checkpoints (validation starts)")
         ax.set_xlabel("training episodes")
         ax.set_ylabel("success (%)")
         ax.set_ylim(0, 100)

@@ -1,43 +1,27 @@
 """Table 2's set-up: per task, the identified models and every state representation.
 
-Representations (rows of Table 2), each with the learner it runs:
+Representations (see :mod:`~cvarl.offboard.experiments.table2_rows` for the rows that
+learn with them and how):
 
-| row            | state                                            | learner                |
-|----------------|--------------------------------------------------|------------------------|
-| `cva_paper`    | CVA mu(t), the paper's (l, n), 3 bins            | tabular Q, alone       |
-| `cva`          | CVA mu(t+1), current frame in, AIC's n, l <= 2   | leaf Q(lambda), guided |
-| `current`      | current observation, normalised                  | leaf Q(lambda), guided |
-| `current_3bin` | current observation, 3 bins (paper's baseline)   | tabular Q, alone       |
-| `window`       | last l raw observations, normalised              | leaf Q(lambda), guided |
-| `oracle`       | true ball, target, velocities, robot frame       | leaf Q(lambda), guided |
-
-"tabular Q" is the paper's eq. 8; "leaf Q(lambda)" is Watkins's Q(lambda) over an
-adaptive segmentation of the row's z, one feature per tree of a forest fitted to the
-hand-coded controller's actions (:mod:`~cvarl.offboard.segmentation`; ``state_map``
-"tiles" puts tile coding in its place), with persistent advantage learning's target where
-``action_gap`` > 0; "alone": the learner explores by itself.
-Every row holds actions until its discrete state changes (capped) and trains with
-Learning from Easy Missions; "guided" rows take a share of their training decisions from
-the hand-coded controller (:class:`~cvarl.offboard.experiments.episodes.Guide`), learn
-from a share of whole episodes it drives (lessons, see
-:class:`~cvarl.offboard.experiments.table2_work.Job`) and, where ``imitation_margin`` > 0,
-from its label at every training decision by a large-margin loss
-(:meth:`~cvarl.offboard.qlearning.SparseQ.imitate`); all are set in
-:mod:`~cvarl.offboard.experiments.table2`. What differs between rows is named in the
-table.
+| rep            | state                                                    |
+|----------------|----------------------------------------------------------|
+| `cva_paper`    | CVA mu(t), the paper's (l, n), 3 bins per state           |
+| `cva`          | CVA mu(t+1), current frame in, AIC's n, l up to the cap   |
+| `current`      | current observation, normalised                          |
+| `current_3bin` | current observation, 3 bins (the paper's baseline)       |
+| `window`       | last l raw observations, normalised                      |
+| `oracle`       | true ball, target, velocities, in the robot's frame      |
 
 The ``cva`` row's state holds the current frame, as the current observation's row does
 (:meth:`~cvarl.shared.policy.ObjectState.mu_next`: mu(t+1) with u(t) at its mean), where
-the paper's mu(t) ends at the frame before: shooting on 5 seeds scored 78.0% with it and
-71.7% without (4 of 5 seeds higher; docs/results/table2_current_frame.md). The row caps the lag
-at 2 frames (67 ms, the paper's ball lag) and lets AIC choose n: every frame in which an
-object was not visible puts it in "warming up" for l frames, and the ball leaves the image
-often (it passes under the camera at every kick), so AIC's longer lags (4 to 6 here) cost
-more than they predict (with the forest, l <= 4 shot 56.0% against 76.3% on one seed).
-The forest (or tile coder) sees the leading canonical states only (ball 4, goal 2, robot
-3): the paper notes the first few carry the prediction, and every extra dimension thins
-the tiles (with the forest, the goal's 6 or 14 states shot 62.7% and 68.7% against 76.3%
-on one seed).
+the paper's mu(t) ends at the frame before. Each task is identified under every lag cap
+of :data:`LAG_CAPS` (AIC chooses l up to the cap and n); a row's ``l_max`` setting picks
+one: every frame in which an object was not visible puts it in "warming up" for l
+frames, and the ball leaves the image often (it passes under the camera at every kick),
+so a longer lag costs as well as predicts. The forest (or tile coder) sees the leading
+canonical states only (ball 4, goal 2, robot 3): the paper notes the first few carry the
+prediction, and every extra dimension thins the tiles. What earlier probes measured of
+these choices is in docs/results/README.md.
 """
 
 from __future__ import annotations
@@ -70,6 +54,7 @@ if TYPE_CHECKING:
     from cvarl.offboard.segmentation import ForestInput, TeacherLabels
 
 __all__ = [
+    "LAG_CAPS",
     "PAPER_ORDERS",
     "REPRESENTATIONS",
     "STATE_MAPS",
@@ -88,8 +73,10 @@ TASK_OBJECTS = {"shoot": ("ball", "goal"), "pass": ("ball", "robot")}
 _PASS_OTHER = "patrol"
 #: Leading canonical states per object in the tile-coded CVA row.
 _LEADING = {"ball": 4, "goal": 2, "line": 2, "robot": 3}
-#: Largest lag of the ``cva`` row (see the module docstring).
+#: Largest lag of the ``cva`` row unless its tuned settings say otherwise (see the module
+#: docstring); every task is identified under each cap of LAG_CAPS, the rows choose one.
 CVA_L_MAX = 2
+LAG_CAPS = (2, 4)
 REPRESENTATIONS = ("cva_paper", "cva", "current", "current_3bin", "window", "oracle")
 
 
@@ -100,9 +87,10 @@ class TaskModels:
     Attributes:
         task: ``shoot`` or ``pass``.
         objects: The state objects, in layout order.
-        aic: Per object, the estimator with AIC's (l, n).
+        aic: Per lag cap of :data:`LAG_CAPS`, per object, the estimator with AIC's (l, n)
+            for lags up to the cap.
         paper: Per object, the estimator with the paper's (l, n).
-        orders: Per object, {"aic": (l, n), "paper": (l, n)}.
+        orders: Per object, {"aic_l<cap>": (l, n) per cap, "paper": (l, n)}.
         mean: Per object, the features' mean over the data (px).
         std: Per object, the features' standard deviation (px).
         n_samples: Rows collected.
@@ -110,7 +98,7 @@ class TaskModels:
 
     task: str
     objects: tuple[str, ...]
-    aic: dict[str, Estimator]
+    aic: dict[int, dict[str, Estimator]]
     paper: dict[str, Estimator]
     orders: dict[str, dict[str, tuple[int, int]]]
     mean: dict[str, NDArray[np.float64]]
@@ -124,30 +112,33 @@ def task_config(max_steps: int) -> SimConfig:
     return dataclasses.replace(config, env=dataclasses.replace(config.env, max_steps=max_steps))
 
 
-def identify_task(task: str, *, n_samples: int, seed: int, l_max: int = CVA_L_MAX) -> TaskModels:
+def identify_task(task: str, *, n_samples: int, seed: int) -> TaskModels:
     """Collect exploration data for a task's objects and identify each by CVA.
 
     Args:
         task: ``shoot`` or ``pass``.
         n_samples: Rows to collect (random actions held for random durations).
         seed: Seeds the collection.
-        l_max: Largest lag tried by AIC's lag search for the ``cva`` row.
 
     Returns:
         The task's models and feature statistics.
     """
     objects = TASK_OBJECTS[task]
     data = collect(n_samples, seed=seed, other=_PASS_OTHER if task == "pass" else None)
-    aic, paper, orders, mean, std = {}, {}, {}, {}, {}
+    aic: dict[int, dict[str, Estimator]] = {cap: {} for cap in LAG_CAPS}
+    paper, orders, mean, std = {}, {}, {}, {}
     for name in objects:
         y = data.y[name]
-        # The results in docs/results/ were made with the paper's in-sample AIC.
-        chosen = identify(data.u, y, l_max=l_max, episode=data.episode, scoring="in_sample").model
+        orders[name] = {}
+        for cap in LAG_CAPS:
+            # The paper's in-sample AIC, as in the paper's Table 1.
+            chosen = identify(data.u, y, l_max=cap, episode=data.episode, scoring="in_sample")
+            aic[cap][name] = estimator_from_model(chosen.model, object_name=name)
+            orders[name][f"aic_l{cap}"] = (chosen.model.l, chosen.model.n)
         l_p, n_p = PAPER_ORDERS[name]
         faithful = fit_cva(data.u, y, l=l_p, n=n_p, episode=data.episode)
-        aic[name] = estimator_from_model(chosen, object_name=name)
         paper[name] = estimator_from_model(faithful, object_name=name)
-        orders[name] = {"aic": (chosen.l, chosen.n), "paper": (l_p, n_p)}
+        orders[name]["paper"] = (l_p, n_p)
         visible = np.isfinite(y).all(axis=1)
         mean[name] = y[visible].mean(axis=0)
         std[name] = np.maximum(y[visible].std(axis=0), 1e-6)
@@ -183,7 +174,9 @@ def build_representation(
             ``forest_episodes`` (teacher episodes it is fitted to),
             ``forest_directions`` (random directions the ball's z also enters along) and
             ``forest_lost_memory`` (while the ball is unseen, the frames since it was
-            seen and the last action enter too).
+            seen and the last action enter too), and ``l_max`` (the lag cap of the CVA
+            models the ``cva`` row encodes with, one of :data:`LAG_CAPS`; the ``window``
+            row's length).
         record: With the forest: runs ``forest_episodes`` teacher-driven episodes on the
             encoder and returns every step's forest input and teacher action.
 
@@ -194,8 +187,11 @@ def build_representation(
     objects = models.objects
     fields = dict(learner)  # what is left are LearnerConfig fields
     state_map = fields.pop("state_map", "tiles")
-    width = fields.pop("tile_width")
-    n_tilings = fields.pop("n_tilings")
+    l_max = fields.pop("l_max", CVA_L_MAX)
+    if l_max not in models.aic:
+        raise ValueError(f"l_max {l_max}: expected one of the identified lag caps {LAG_CAPS}")
+    width = fields.pop("tile_width", 2.0)
+    n_tilings = fields.pop("n_tilings", 12)
     per_object = fields.pop("per_object_tilings", False)
     forest = {
         key: fields.pop(f"forest_{key}", None)
@@ -208,7 +204,7 @@ def build_representation(
         encoder = CvaEncoder([models.paper[o] for o in objects], width_px=width_px)
     elif rep == "cva":
         encoder = CvaEncoder(
-            [models.aic[o] for o in objects],
+            [models.aic[l_max][o] for o in objects],
             width_px=width_px,
             leading=[_LEADING[o] for o in objects],
             current_frame=True,
@@ -216,7 +212,7 @@ def build_representation(
     elif rep in ("current", "current_3bin"):
         encoder = RawEncoder(objects, models.mean, models.std, width_px=width_px, window=1)
     elif rep == "window":
-        window = max(models.aic[o].l for o in objects)
+        window = max(models.aic[l_max][o].l for o in objects)
         encoder = RawEncoder(objects, models.mean, models.std, width_px=width_px, window=window)
     elif rep == "oracle":
         encoder = OracleEncoder(models.task, control_hz=SimConfig().physics.control_hz)

@@ -1,15 +1,15 @@
 """Table 2's work units, run in worker processes: learners and reference policies.
 
-A job trains and evaluates one (task, representation, seed); a reference scores a fixed
-policy.
+A job trains and evaluates one (task, row, run); a reference scores a fixed policy.
 
-Evaluation starts are seeded and shared: seed s of S evaluates episodes
-``EVAL_SEED_BASE + s * per_seed + i``; the references run the union of those starts, so
-every row of a task is measured on the same starts. The other streams have their own
-ranges: validation (learning-curve) starts from 20,000,000, distillation starts from
-30,000,000 + s * distill_starts, the forest's teacher episodes (its state segmentation,
-:mod:`cvarl.offboard.segmentation`) from 40,000,000 + s * episodes, training starts from
-100,000,000 + s * 1,000,000.
+Every start a job draws comes from its run's streams
+(:class:`~cvarl.offboard.experiments.protocol.RunStreams`): training starts in order, the
+forest's teacher episodes (its state segmentation, :mod:`cvarl.offboard.segmentation`)
+from the first half of its teacher block and the distilled copy's DAgger starts from the
+second, evaluation starts from its evaluation block, so every row of one run is scored on
+the same starts; the references run the union of the runs' evaluation starts. The
+learning-curve checkpoints are scored on
+:data:`~cvarl.offboard.experiments.protocol.CHECKPOINT_STARTS`, validation starts.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from cvarl.offboard.experiments.episodes import (
     HoldConfig,
     run_episode,
 )
+from cvarl.offboard.experiments.protocol import CHECKPOINT_STARTS, RunStreams
 from cvarl.offboard.experiments.table2_setup import (
     TaskModels,
     build_representation,
@@ -48,15 +49,8 @@ from cvarl.sim.behaviors import make_behavior, play_episode
 if TYPE_CHECKING:
     from cvarl.offboard.segmentation import ForestInput, TeacherLabels
 
-__all__ = ["EVAL_SEED_BASE", "Job", "Reference", "run_job", "run_reference"]
+__all__ = ["Job", "Reference", "run_job", "run_reference"]
 
-EVAL_SEED_BASE = 10_000_000
-_CURVE_SEED_BASE = 20_000_000
-_DISTILL_SEED_BASE = 30_000_000
-_SEGMENT_SEED_BASE = 40_000_000
-#: Training starts of seed s: _TRAIN_SEED_BASE + s * _TRAIN_SEED_STRIDE + episode.
-_TRAIN_SEED_BASE = 100_000_000
-_TRAIN_SEED_STRIDE = 1_000_000
 _ENV_IDS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
 #: The hand-coded true-state controller of each task: the ceiling and the teacher.
 TEACHERS = {"shoot": "shooter", "pass": "passer"}
@@ -70,8 +64,11 @@ class Job:
 
     Attributes:
         task: ``shoot`` or ``pass``.
-        rep: The representation (a row of Table 2).
-        seed: Index of the seed (0 .. seeds-1); also seeds the learner.
+        row: The row of Table 2 (:data:`~cvarl.offboard.experiments.table2_rows.ROWS`).
+        rep: Its representation.
+        run: Index of the run (identification and training seed) within the split.
+        seed: Seeds the learner (its exploration, ties, tile offsets, forest splits).
+        streams: The run's starts.
         models: The task's identified models.
         train_episodes: Most training episodes.
         train_time_s: Most training wall time in seconds.
@@ -91,9 +88,9 @@ class Job:
         copy_episodes: Evaluation episodes of the distilled copy (the first of this seed's
             evaluation starts).
         keep_best: Evaluate the Q-function of the learning-curve checkpoint that scored best
-            on the curve's starts (validation starts, disjoint from the evaluation starts)
-            instead of the last one, in every row: the greedy policy of tile-coded Q (and
-            of tabular Q under LEM) swings between checkpoints.
+            on the checkpoint starts (validation starts, disjoint from every evaluation
+            start) instead of the last one, in every row: the greedy policy of tile-coded Q
+            (and of tabular Q under LEM) swings between checkpoints.
         demo_rate: Share of training episodes that are lessons (Lin 1992): the teacher
             drives a whole episode from a default start, held like the learner's actions,
             and the learner learns from it off-policy on its own representation, online
@@ -109,8 +106,11 @@ class Job:
     """
 
     task: str
+    row: str
     rep: str
+    run: int
     seed: int
+    streams: RunStreams
     models: TaskModels
     train_episodes: int
     train_time_s: float
@@ -147,9 +147,15 @@ def _make_env(task: str, max_steps: int, objects: tuple[str, ...] | None) -> Any
 
 
 def _eval_starts(job: Job, count: int) -> range:
-    """Return the first ``count`` of the job's seed's evaluation starts."""
-    first = EVAL_SEED_BASE + job.seed * job.eval_episodes
-    return range(first, first + count)
+    """Return the first ``count`` of the job's run's evaluation starts."""
+    return job.streams.evaluation[:count]
+
+
+def _teacher_starts(job: Job, purpose: str, count: int) -> range:
+    """Return starts for the forest's teacher episodes or the copy's DAgger rounds."""
+    half = len(job.streams.teacher) // 2
+    first = 0 if purpose == "forest" else half
+    return job.streams.teacher[first : first + min(count, half)]
 
 
 def run_job(job: Job) -> dict[str, Any]:
@@ -168,8 +174,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
 
     def record(encoder: Encoder, inputs: ForestInput, episodes: int) -> TeacherLabels:
         labels = TeacherLabels()
-        first = _SEGMENT_SEED_BASE + job.seed * episodes
-        for seed in range(first, first + episodes):
+        for seed in _teacher_starts(job, "forest", episodes):
             run_copy_episode(
                 env,
                 job.task,
@@ -193,7 +198,10 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         learner=job.learner,
         record=record,
     )
-    recorded = job.learner["forest_episodes"] if isinstance(features, ForestFeatures) else 0
+    forest = isinstance(features, ForestFeatures)
+    recorded = job.learner["forest_episodes"] if forest else 0
+    # The forest's teacher episodes: every label it was fitted to is a teacher's action.
+    teacher_decisions = features.n_labels if forest else 0
     agent = SparseQ(config, np.random.default_rng(job.seed))
     curriculum = Curriculum(enabled=job.lem)
     guide = Guide(teacher, job.guide_rate) if job.guide_rate > 0 else None
@@ -219,7 +227,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     curve: list[dict[str, float]] = []
 
     def checkpoint() -> None:
-        seeds = range(_CURVE_SEED_BASE, _CURVE_SEED_BASE + job.curve_episodes)
+        seeds = CHECKPOINT_STARTS[: job.curve_episodes]
         weights = greedy_weights()
         success = float(np.mean(evaluate(seeds, 0.0, weights)))
         curve.append(
@@ -239,9 +247,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     def greedy_weights() -> NDArray[np.float64]:
         return agent.W if average is None else average
 
-    steps = lessons = 0
+    steps = lessons = decisions = 0
     episodes = recorded
-    train_seed = _TRAIN_SEED_BASE + _TRAIN_SEED_STRIDE * job.seed
     log: list[Transition] = []
     while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
         is_lesson = job.demo_rate > 0 and lesson_rng.random() < job.demo_rate
@@ -251,7 +258,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             encoder,
             features,
             agent,
-            seed=train_seed + episodes,
+            seed=job.streams.training[episodes],
             difficulty=1.0 if is_lesson else curriculum.difficulty,
             epsilon=config.epsilon,
             learn=True,
@@ -269,6 +276,8 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         if average is not None:
             average += job.average_rate * (agent.W - average)
         steps += outcome.steps
+        teacher_decisions += outcome.teacher_decisions
+        decisions += outcome.decisions
         episodes += 1
         progress = max(
             episodes / job.train_episodes, (time.perf_counter() - started) / job.train_time_s
@@ -287,11 +296,17 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     )
     result = {
         "task": job.task,
+        "row": job.row,
         "rep": job.rep,
+        "run": job.run,
         "seed": job.seed,
+        "evaluation_starts": [job.streams.evaluation.start, job.eval_episodes],
         "train_episodes": episodes,
         "lessons": lessons,
         "forest_episodes": recorded,
+        "teacher_episodes": recorded + lessons,
+        "train_decisions": decisions,
+        "teacher_decisions": teacher_decisions,
         "train_steps": steps,
         "train_s": train_s,
         "difficulty": curriculum.difficulty,
@@ -345,10 +360,7 @@ def _score_copy(
         make_behavior(TEACHERS[job.task], env.config),
         n_features=n_features,
         rounds=job.distill_rounds,
-        seeds=range(
-            _DISTILL_SEED_BASE + job.seed * job.distill_starts,
-            _DISTILL_SEED_BASE + (job.seed + 1) * job.distill_starts,
-        ),
+        seeds=_teacher_starts(job, "distill", job.distill_starts),
         rng=np.random.default_rng(job.seed),
         hold=hold,
     )

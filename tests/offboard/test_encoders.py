@@ -29,7 +29,7 @@ def shoot_models():
 def _encoders(models):
     objects = models.objects
     return [
-        CvaEncoder([models.aic[o] for o in objects], width_px=640, leading=[4, 2]),
+        CvaEncoder([models.aic[2][o] for o in objects], width_px=640, leading=[4, 2]),
         RawEncoder(objects, models.mean, models.std, width_px=640, window=1),
     ]
 
@@ -80,7 +80,7 @@ def test_frames_unseen_count_from_the_last_sighting(shoot_models):
 
 
 def test_the_current_frame_state_is_mu_next_one_frame_sooner(shoot_models):
-    estimators = [shoot_models.aic[o] for o in shoot_models.objects]
+    estimators = [shoot_models.aic[2][o] for o in shoot_models.objects]
     with pytest.raises(ValueError, match="current_frame needs leading"):
         CvaEncoder(estimators, width_px=640, current_frame=True)
     encoder = CvaEncoder(estimators, width_px=640, leading=[4, 2], current_frame=True)

@@ -151,3 +151,14 @@ def test_imitation_lifts_the_label_until_it_leads_by_the_margin():
     np.testing.assert_allclose(agent.W, before, atol=1e-6)
     with pytest.raises(ConfigError, match="imitation_margin"):
         LearnerConfig(n_features=2, imitation_margin=-0.1)
+
+
+def test_without_a_td_target_only_the_teachers_labels_move_the_weights():
+    config = LearnerConfig(n_features=3, n_actions=2, alpha=0.5, imitation_margin=1.0, td=False)
+    agent = SparseQ(config, np.random.default_rng(0))
+    assert agent.update(_x(0), 0, 1.0, 1, _x(1), greedy=True) == 0.0
+    assert not agent.W.any()  # a reward of 1 taught nothing
+    # Q(0, 1) - Q(0, 0) + m = 1 violated: the label's value rises and the rival's falls by
+    # alpha * violation / 2 = 0.25 each.
+    assert agent.imitate(_x(0), 1) == 1.0
+    assert agent.W[0].tolist() == [-0.25, 0.25]

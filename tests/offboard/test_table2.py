@@ -7,7 +7,9 @@ from cvarl.offboard.experiments import table2
 from cvarl.offboard.experiments.table2_report import wilson_interval
 from cvarl.shared.bundle import decode_bundle, layout_state_count
 
-ROWS = ("cva_paper", "cva", "current", "window", "oracle", "floor", "random", "ceiling")
+#: One row of each recipe (every row's jobs are checked in test_table2_protocol.py).
+LEARNERS = ("cva_paper", "cva", "current", "cva/alone")
+ROWS = (*LEARNERS, "floor", "random", "ceiling")
 
 
 @pytest.fixture(scope="module")
@@ -15,23 +17,33 @@ def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("table2")
     parser = argparse.ArgumentParser()
     table2.add_arguments(parser)
-    assert table2.run(parser.parse_args(["--quick", "--out", str(out), "--seed", "0"])) == 0
+    argv = ["--quick", "--out", str(out), "--rows", *LEARNERS]
+    assert table2.run(parser.parse_args(argv)) == 0
     return out, json.loads((out / "results.json").read_text())
 
 
 def test_quick_run_writes_every_row_and_the_run_folder(quick_run):
     out, results = quick_run
     for task in ("shoot", "pass"):
+        starts = set()
         for row in ROWS:
+            if row in results[task]["identical"]:
+                continue  # the tuned row already has what this ablation takes away
             entry = results[task][row]
             assert 0.0 <= entry["ci95"][0] <= entry["success"] <= entry["ci95"][1] <= 1.0
-            assert entry["episodes"] == 100
+            assert entry["episodes"] == 30
+            if row in LEARNERS:
+                starts.add(json.dumps(entry["evaluation_starts"]))
+        assert len(starts) == 1  # every learner row on the same test starts
         assert results[task]["paper_cva"]["success"] in (0.785, 0.532)
+        comparison = set(results[task]["comparison"])
+        assert comparison == {"rows", "success_ratio", "failure_ratio", "apart"}
     assert (out / "learning_curves.png").stat().st_size > 10_000
-    assert json.loads((out / "config.json").read_text())["config"]["seed"] == 0
-    assert "cva_paper" in (out / "table2.txt").read_text()
+    assert json.loads((out / "config.json").read_text())["config"]["split"] == "test"
+    text = (out / "table2.txt").read_text()
+    assert "cva_paper" in text and "teacher dec" in text
     # The faithful learner's model deploys: its bundle decodes with the right layout.
-    bundle = decode_bundle((out / "bundles" / "shoot-cva_paper-seed0.bundle").read_bytes())
+    bundle = decode_bundle((out / "bundles" / "shoot-cva_paper-run0.bundle").read_bytes())
     assert bundle.task == "shoot" and not bundle.signature  # unsigned: the trainer signs
     assert bundle.q_table.shape == (layout_state_count(bundle.objects), 7)
     assert [est.object for est in bundle.objects] == ["ball", "goal"]
@@ -53,35 +65,14 @@ def test_wilson_interval_matches_hand_computed_values():
     assert wilson_interval(0, 50)[0] == 0.0
 
 
-def test_tile_options_reach_the_learner_and_default_to_the_table_settings():
+def test_a_row_without_tuned_settings_is_refused_with_what_to_run(tmp_path):
     parser = argparse.ArgumentParser()
     table2.add_arguments(parser)
-    default = table2._settings(parser.parse_args([]))["learner"]
-    changed = table2._settings(parser.parse_args(["--tile-width", "0.7", "--tilings", "12"]))
-    assert (default["tile_width"], default["n_tilings"]) == (2.0, 12)
-    assert (changed["learner"]["tile_width"], changed["learner"]["n_tilings"]) == (0.7, 12)
-    several = table2._settings(parser.parse_args(["--tile-width", "2", "0.7"]))["learner"]
-    assert several["tile_width"] == [2.0, 0.7]
-    assert {
-        k: v for k, v in changed["learner"].items() if k not in ("tile_width", "n_tilings")
-    } == {k: v for k, v in default.items() if k not in ("tile_width", "n_tilings")}
-
-
-def test_per_task_settings_reach_each_task_and_an_option_overrides_every_task():
-    parser = argparse.ArgumentParser()
-    table2.add_arguments(parser)
-    default = table2._settings(parser.parse_args([]))
-    shoot, passing = default["per_task"]["shoot"], default["per_task"]["pass"]
-    assert shoot["hold_cap_steps"] < passing["hold_cap_steps"]
-    assert shoot["demo_rate"] > 0 and passing["demo_rate"] == 0
-    changed = table2._settings(parser.parse_args(["--hold-cap-steps", "7", "--demo-rate", "0"]))
-    assert {t: s["hold_cap_steps"] for t, s in changed["per_task"].items()} == {
-        "shoot": 7,
-        "pass": 7,
-    }
-    jobs = table2._jobs("shoot", None, {**default, "rows": ["cva_paper", "cva"], "seeds": 1})
-    by_rep = {job.rep: job for job in jobs}
-    assert by_rep["cva"].demo_rate == shoot["demo_rate"]
-    assert by_rep["cva"].learner["action_gap"] == shoot["action_gap"]
-    assert by_rep["cva_paper"].demo_rate == by_rep["cva_paper"].guide_rate == 0.0
-    assert by_rep["cva_paper"].hold_cap_steps == shoot["hold_cap_steps"]
+    tuned = tmp_path / "tuned.json"
+    tuned.write_text(json.dumps({"chosen": {"shoot": {}, "pass": {}}}))
+    args = parser.parse_args(["--quick", "--out", str(tmp_path / "run"), "--tuned", str(tuned)])
+    with pytest.raises(KeyError, match="run `cvarl experiment table2-tune --rows cva`"):
+        table2.run(args)
+    args = parser.parse_args(["--tuned", str(tmp_path / "missing.json")])
+    with pytest.raises(FileNotFoundError, match="no tuned settings; run `cvarl experiment"):
+        table2.run(args)

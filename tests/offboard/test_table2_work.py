@@ -2,8 +2,11 @@ import dataclasses
 
 import pytest
 
+from cvarl.offboard.experiments.table2 import run_streams
 from cvarl.offboard.experiments.table2_setup import build_representation, identify_task
 from cvarl.offboard.experiments.table2_work import Job, run_job
+
+_STREAMS = run_streams("validation", 0, {"identifications": 1, "seeds": 1})[0]
 
 _TILES = {"tile_width": 2.0, "n_tilings": 4, "alpha": 0.3, "trace_lambda": 0.8}
 _FOREST = {
@@ -23,8 +26,11 @@ def shoot_models():
 def _job(models, demo_rate, learner=_TILES):
     return Job(
         task="shoot",
+        row="oracle",
         rep="oracle",
-        seed=0,
+        run=0,
+        seed=_STREAMS.learner,
+        streams=_STREAMS,
         models=models,
         train_episodes=6,
         train_time_s=120.0,
@@ -86,3 +92,29 @@ def test_averaging_changes_what_is_evaluated_not_what_is_learned(shoot_models):
     same = run_job(dataclasses.replace(job, average_rate=1.0))  # the average is the weights
     assert same["greedy"] == plain["greedy"]
     assert [c["success"] for c in same["curve"]] == [c["success"] for c in plain["curve"]]
+
+
+def test_the_checkpoint_kept_is_the_one_with_the_best_validation_score(shoot_models):
+    job = dataclasses.replace(
+        _job(shoot_models, 0.3, {**_TILES, "imitation_margin": 1.0}),
+        row="cva",
+        rep="cva",
+        train_episodes=40,
+        curve_points=4,
+        curve_episodes=8,
+        hold_cap_steps=3,
+        guide_rate=0.5,
+        keep_best=True,
+    )
+    result = run_job(job)
+    scores = [c["success"] for c in result["curve"]]
+    assert len(scores) == 4 and len(set(scores)) > 1
+    best = max(scores)
+    # The latest of the best checkpoints (a later one wins a tie), scored on checkpoint
+    # starts, which are validation starts.
+    kept = [c["episodes"] for c in result["curve"] if c["success"] == best][-1]
+    assert result["chosen_episodes"] == kept
+    # The teacher's decisions are counted in the budget: every decision of a lesson and
+    # about half of the others were its.
+    assert result["lessons"] > 0
+    assert 0.5 < result["teacher_decisions"] / result["train_decisions"] < 1.0
