@@ -93,7 +93,7 @@ def candidates(row: str, task: str) -> list[dict[str, Any]]:
     return changes
 
 
-def _score(
+def _candidate_jobs(
     task: str,
     row: str,
     changes: list[dict[str, Any]],
@@ -119,7 +119,8 @@ def _round(
 ) -> dict[tuple[str, str], list[dict[str, Any]]]:
     """Score every (task, row, candidates) of ``plan`` in one pool; per row its probes."""
     todo = [
-        _score(task, row, changes, by_task[task], streams, budget) for task, row, changes in plan
+        _candidate_jobs(task, row, changes, by_task[task], streams, budget)
+        for task, row, changes in plan
     ]
     outputs = parallel_map(
         work, [job for jobs in todo for job in jobs], processes=processes, desc=desc

@@ -16,7 +16,7 @@ from cvarl.offboard.experiments.protocol import (
     VALIDATION,
     RunStreams,
 )
-from cvarl.offboard.experiments.table2_rows import ROWS, start_settings
+from cvarl.offboard.experiments.table2_rows import ROWS, job_fields, start_settings
 from cvarl.offboard.experiments.table2_setup import build_representation, identify_task
 from cvarl.offboard.experiments.table2_tune import TUNED_ROWS, candidates
 from cvarl.offboard.experiments.table2_work import Job, _make_env
@@ -143,9 +143,8 @@ class _Poisoned:
 
 def _actions(rep, models, poisoned, seed=6_000_123):
     env = _make_env("shoot", 120, models.objects)
-    learner = {**start_settings("guided", "shoot"), "state_map": "tiles", "n_tilings": 4}
-    learner.pop("hold_cap_steps"), learner.pop("guide_rate"), learner.pop("demo_rate")
-    learner.pop("average_rate"), learner.pop("lost_memory")
+    settings = {**start_settings("guided", "shoot"), "state_map": "tiles", "n_tilings": 4}
+    learner = job_fields(settings, forest_episodes=0)["learner"]
     encoder, features, config = build_representation(
         rep, models, width_px=env.config.camera.width_px, seed=0, learner=learner
     )
