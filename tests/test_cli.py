@@ -1,4 +1,6 @@
 import argparse
+import subprocess
+import sys
 
 import pytest
 
@@ -26,3 +28,16 @@ def test_every_subcommand_has_help(path, capsys):
         main([*path, "--help"])
     assert exit_info.value.code == 0
     assert "usage: cvarl" in capsys.readouterr().out
+
+
+def test_building_the_parser_leaves_plotting_and_statistics_unimported():
+    # Every cvarl process (the robots' agents too) builds the whole parser; matplotlib and
+    # scipy.stats took 2 of its 4.5 s of start-up before the reports imported them lazily.
+    probe = (
+        "import sys; from cvarl.shared.cli import build_parser; build_parser(); "
+        "print(sorted(m for m in ('matplotlib', 'scipy.stats') if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=120
+    ).stdout
+    assert out.strip() == "[]"

@@ -22,15 +22,12 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.offboard.cva import identify
 from cvarl.offboard.demo.configs import ROBOTS, TASKS, DemoSettings
+from cvarl.offboard.plotting import pyplot
 from cvarl.offboard.trainer.commands import format_table
 from cvarl.offboard.trainer.dataset import robot_arrays
 from cvarl.offboard.trainer.learning import ExplorerPlayer, evaluate
@@ -247,6 +244,7 @@ class FrameStrip:
 
 
 def _plot_prediction(summary: Summary, path: Path) -> None:
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     labels, values = [], []
     for robot, errors in summary.prediction.items():
@@ -262,6 +260,7 @@ def _plot_prediction(summary: Summary, path: Path) -> None:
 
 
 def _plot_curves(summary: Summary, path: Path) -> None:
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for robot, model in summary.models.items():
         curve = model["training"].get("curve", [])
@@ -295,6 +294,7 @@ def _plot_success(summary: Summary, path: Path) -> None:
     rates = summary.rates()
     names = {"passed": "pass", "goal": "goal", "pass_and_shoot": "pass and shoot"}
     x = np.arange(len(names))
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 3.5))
     ax.bar(x - 0.3, [rates[k][0] for k in names], 0.2, label="exploring")
     ax.bar(x - 0.1, [rates[k][1] for k in names], 0.2, label="learned")

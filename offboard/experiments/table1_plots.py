@@ -9,11 +9,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+
+from cvarl.offboard.plotting import pyplot
 
 __all__ = ["plot_ball_prediction", "plot_orders", "plot_sweep"]
 
@@ -30,6 +28,7 @@ def plot_ball_prediction(window: Mapping[str, Any], path: Path, *, hz: float = 3
     steps = np.arange(len(y))
     error = np.hypot(*(y - y_hat).T)
     boundaries = np.flatnonzero(np.diff(np.asarray(window["episode"]))) + 1
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     axes[0].plot(steps, error, color="tab:red", lw=1)
     axes[0].set_ylabel("error |y - y_hat| (px)")
@@ -56,6 +55,7 @@ def plot_ball_prediction(window: Mapping[str, Any], path: Path, *, hz: float = 3
 def plot_orders(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
     """Plot the chosen n and l per object and seed beside the paper's, with the +-1 band."""
     rows = list(results)
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     rng = np.random.default_rng(0)
     for ax, key in zip(axes, ("n", "l"), strict=True):
@@ -93,6 +93,7 @@ def plot_orders(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
 
 def plot_sweep(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
     """Plot the chosen n against the sample count N per object (median and range over seeds)."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for row, entry in results.items():
         sweep = {int(N): s["per_seed"] for N, s in entry["sweep"].items()}

@@ -14,12 +14,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
-from scipy import stats
+
+from cvarl.offboard.plotting import pyplot
 
 __all__ = ["PAPER", "compare", "format_table", "plot_curves", "summarise", "wilson_interval"]
 
@@ -43,6 +40,8 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[f
 def _seed_interval(rates: Sequence[float]) -> tuple[float, float]:
     if len(rates) < 2:
         return (float("nan"), float("nan"))
+    from scipy import stats  # a second to import: only a report's intervals need it
+
     mean = float(np.mean(rates))
     half = stats.t.ppf(0.975, len(rates) - 1) * float(np.std(rates, ddof=1)) / math.sqrt(len(rates))
     return (max(0.0, mean - half), min(1.0, mean + half))
@@ -191,6 +190,7 @@ def format_table(results: Mapping[str, Mapping[str, Any]]) -> str:
 def plot_curves(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
     """Plot greedy success at the default starts against training episodes, per task."""
     tasks = list(results)
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4.2), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
         for name, row in results[task].items():
