@@ -25,7 +25,17 @@ class ConfigError(CvarlError, ValueError):
 
 
 class SchemaError(CvarlError, ValueError):
-    """An undecodable message, a missing field or an unknown schema version."""
+    """An undecodable message, a missing field or an unknown schema version.
+
+    Attributes:
+        category: What kind of refusal it is, for counters: ``not_msgpack``,
+            ``unknown_version``, ``missing_field``, ``not_finite``, or ``invalid`` (a wrong
+            type, shape or range).
+    """
+
+    def __init__(self, message: str, *, category: str = "invalid") -> None:
+        super().__init__(message)
+        self.category = category
 
 
 class IdentificationError(CvarlError, ValueError):

@@ -22,9 +22,10 @@ per ``boot`` (a random id drawn when the agent starts), without gaps.
 A receiver calls :func:`decode`; it raises :class:`SchemaError` on an unknown version (any
 ``v`` but the int 1), a wrong type tag, a missing field, a wrong type or shape, or a
 non-finite number, and on a value out of its range: every int fits a signed 64-bit
-integer (:data:`INT64_LIMIT`), a ``boot`` is 1 to 64 letters, digits, ``_`` or ``-``, a
-``mode`` one of :data:`MODES`, an ``event`` one of :data:`EVENTS`, an ``action`` an index
-of the action table, counts are >= 0, and a referee's reward is at most
+integer (:data:`INT64_LIMIT`), an int sent for a float too, a ``boot`` is 1 to 64
+letters, digits, ``_`` or ``-``, a ``mode`` one of :data:`MODES`, an ``event`` one of
+:data:`EVENTS`, an ``action`` an index of the action table, counts are >= 0, and a
+referee's reward is at most
 :data:`REWARD_MAX` in magnitude. A refusal names the field and quotes the value short
 (:func:`show`). The same checks run when a message is constructed, so :func:`encode`
 never emits what :func:`decode` would reject.
@@ -113,8 +114,14 @@ def _check_float(
 ) -> None:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise SchemaError(f"{owner}.{name}: expected a number, got {type(value).__name__}")
+    if isinstance(value, int) and not -INT64_LIMIT <= value < INT64_LIMIT:
+        # An int where a float is due is taken like a wire int: signed 64-bit (SQLite
+        # refuses a wider one even in a REAL column).
+        raise SchemaError(f"{owner}.{name}: expected a number, got an int wider than 64 bits")
     if not math.isfinite(value):
-        raise SchemaError(f"{owner}.{name}: expected a finite number, got {value}")
+        raise SchemaError(
+            f"{owner}.{name}: expected a finite number, got {value}", category="not_finite"
+        )
     if not minimum <= value <= maximum:
         raise SchemaError(f"{owner}.{name}: expected {minimum} .. {maximum}, got {value}")
 
@@ -207,7 +214,9 @@ class Message:
                 value = data[name]
                 values[name] = tuple(value) if isinstance(value, list) else value
             elif required:
-                raise SchemaError(f"{cls.__name__}: missing field {name!r}")
+                raise SchemaError(
+                    f"{cls.__name__}: missing field {name!r}", category="missing_field"
+                )
         return cls(**values)
 
 
@@ -340,7 +349,7 @@ class ObsAction(Message):
     @classmethod
     def _from_wire(cls, data: Mapping[str, Any]) -> ObsAction:
         if "objects" not in data:
-            raise SchemaError("ObsAction: missing field 'objects'")
+            raise SchemaError("ObsAction: missing field 'objects'", category="missing_field")
         raw = data["objects"]
         if not isinstance(raw, Mapping):
             raise SchemaError(f"ObsAction.objects: expected a map, got {type(raw).__name__}")
@@ -595,14 +604,17 @@ def decode(data: bytes, expected: type[M]) -> M:
         raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False)
     except (ValueError, TypeError, msgpack.UnpackException) as err:
         # TypeError: a map keyed by an array or a map (unhashable in Python).
-        raise SchemaError(f"{expected.__name__}: payload is not msgpack: {err}") from err
+        raise SchemaError(
+            f"{expected.__name__}: payload is not msgpack: {err}", category="not_msgpack"
+        ) from err
     if not isinstance(raw, dict):
         raise SchemaError(f"{expected.__name__}: expected a msgpack map, got {type(raw).__name__}")
     version = raw.get("v")
     if type(version) is not int or version != SCHEMA_VERSION:
         raise SchemaError(
             f"{expected.__name__}: unknown schema version {show(version)}; this build reads "
-            f"v={SCHEMA_VERSION}, upgrade the older side"
+            f"v={SCHEMA_VERSION}, upgrade the older side",
+            category="unknown_version",
         )
     tag = raw.get("type")
     if tag != expected.TYPE:

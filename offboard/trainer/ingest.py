@@ -204,10 +204,10 @@ class Ingest:
             batch.append(item)
         return batch
 
-    def _reject(self, store: Store, robot: str | None, reason: str) -> None:
+    def _reject(self, store: Store, robot: str | None, reason: str, category: str) -> None:
         name = robot or "?"
         self.counters.rejected[name] += 1
-        self.counters.reasons[_category(reason)] += 1
+        self.counters.reasons[category] += 1
         count, _ = self._batch_rejects.get(robot, (0, ""))
         self._batch_rejects[robot] = (count + 1, reason)  # stored once per batch
         if self._throttle.due(name):
@@ -246,7 +246,7 @@ class Ingest:
             except ValueError:
                 robot = None
             if robot is None:
-                self._reject(store, None, f"key {key!r} is not a robot key")
+                self._reject(store, None, f"key {key!r} is not a robot key", "bad_key")
                 continue
             if len(payload) > self.config.max_payload_bytes:
                 self._reject(
@@ -254,13 +254,14 @@ class Ingest:
                     robot,
                     f"too large: {len(payload)} bytes, expected at most "
                     f"{self.config.max_payload_bytes}",
+                    "too_large",
                 )
                 continue
             kind = ObsAction if key.endswith("/obs") else Telemetry
             try:
                 message = decode(payload, kind)
             except SchemaError as err:
-                self._reject(store, robot, str(err))
+                self._reject(store, robot, str(err), err.category)
                 continue
             if message.robot != robot:
                 self._reject(
@@ -268,6 +269,7 @@ class Ingest:
                     robot,
                     f"robot field {message.robot!r} on the key of robot {robot!r}; a robot "
                     "publishes only under its own key",
+                    "wrong_robot",
                 )
                 continue
             if isinstance(message, Telemetry):
@@ -319,23 +321,3 @@ class Ingest:
         for key, seq in store.acks().items():
             if key in recent:
                 self._send_ack(*key, seq)
-
-
-#: Rejection categories, by a phrase of the reason (first match wins).
-_CATEGORIES = (
-    ("too large", "too_large"),
-    ("not msgpack", "not_msgpack"),
-    ("schema version", "unknown_version"),
-    ("missing field", "missing_field"),
-    ("finite", "not_finite"),
-    ("robot field", "wrong_robot"),
-    ("not a robot key", "bad_key"),
-)
-
-
-def _category(reason: str) -> str:
-    """Return the counter name of a rejection reason (``invalid`` for type and shape)."""
-    for phrase, name in _CATEGORIES:
-        if phrase in reason:
-            return name
-    return "invalid"

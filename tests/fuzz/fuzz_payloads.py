@@ -59,7 +59,12 @@ def _int(minimum: int = 0) -> Check:
 
 
 def _num(minimum: float = -math.inf, maximum: float = math.inf) -> Check:
-    return lambda v: type(v) in (int, float) and math.isfinite(v) and minimum <= v <= maximum
+    def check(v: object) -> bool:
+        if type(v) is int:  # an int for a float is held to the wire ints' 64 bits
+            return -INT64 <= v < INT64 and minimum <= v <= maximum
+        return type(v) is float and math.isfinite(v) and minimum <= v <= maximum
+
+    return check
 
 
 def _optional(check: Check) -> Check:

@@ -156,6 +156,43 @@ def test_missing_field():
     assert decode(msgpack.packb(raw), ObsAction).reward is None
 
 
+def _refusal(data: bytes) -> SchemaError:
+    with pytest.raises(SchemaError) as info:
+        decode(data, ObsAction)
+    return info.value
+
+
+def test_a_refusal_names_its_category_apart_from_its_wording():
+    raw = msgpack.unpackb(encode(obs()))
+    assert _refusal(b"\xc1").category == "not_msgpack"
+    assert _refusal(msgpack.packb({**raw, "v": 9})).category == "unknown_version"
+    assert _refusal(msgpack.packb({k: v for k, v in raw.items() if k != "seq"})).category == (
+        "missing_field"
+    )
+    assert _refusal(msgpack.packb({**raw, "t_s": float("inf")})).category == "not_finite"
+    # The reason quotes the bad value; a boot id that reads "too large" or "missing field"
+    # is still only an invalid boot (the counter was once chosen by searching the text).
+    for boot in ("too large", "missing field", "not msgpack"):
+        refusal = _refusal(msgpack.packb({**raw, "boot": boot}))
+        assert boot in str(refusal) and refusal.category == "invalid"
+
+
+def test_an_int_wider_than_64_bits_is_refused_in_a_float_field_too(tmp_path):
+    # Found by the ingest fuzzer: t_s, reward, u or y = 2**64 as a msgpack int passed as
+    # finite numbers, then killed the trainer's batch insert (SQLite refuses such an int).
+    raw = msgpack.unpackb(encode(obs()))
+    wide = [
+        {**raw, "t_s": 2**64 - 1},
+        {**raw, "reward": 2**63},
+        {**raw, "u": [2**63, 0.0]},
+        {**raw, "objects": {"ball": {"kind": "ball", "y": [2**64 - 1, 1.0]}}},
+    ]
+    for payload in wide:
+        with pytest.raises(SchemaError, match="int wider than 64 bits"):
+            decode(msgpack.packb(payload), ObsAction)
+    assert decode(msgpack.packb({**raw, "t_s": 2**63 - 1}), ObsAction).t_s == 2**63 - 1
+
+
 def test_construction_validates_too():
     with pytest.raises(SchemaError, match="finite"):
         obs(t_s=float("nan"))
