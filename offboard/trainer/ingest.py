@@ -78,12 +78,13 @@ class IngestCounters:
     resends: Counter[str] = field(default_factory=Counter)
     rejected: Counter[str] = field(default_factory=Counter)
     #: Rejections by category: too_large, not_msgpack, unknown_version, missing_field,
-    #: not_finite, wrong_robot, bad_key, invalid (a wrong type or shape).
+    #: not_finite, wrong_robot, bad_key, invalid (a wrong type or shape), unstorable (valid,
+    #: but the store failed on it alone).
     reasons: Counter[str] = field(default_factory=Counter)
     acks_sent: int = 0
     queue_drops: int = 0
     batches: int = 0
-    #: Batches dropped because handling them raised (a store error); never acked.
+    #: Batches whose transaction failed (a store error) and were stored one by one.
     failed_batches: int = 0
 
 
@@ -220,15 +221,37 @@ class Ingest:
             )
 
     def _handle_safely(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
-        """Handle a batch; one that fails is dropped, logged and counted, and ingest goes on.
+        """Handle a batch; if storing it fails, store its payloads one by one.
 
-        Nothing of a failed batch was acked (acks follow the commit), so its robots resend it.
+        One payload the store cannot take must not hold back the rest of the fleet's: each
+        payload that fails alone too is rejected as ``unstorable`` (logged and counted) and
+        ingest goes on. Nothing of a failed transaction was acked (acks follow the commit),
+        so a robot resends what a passing store failure (a full disk) dropped.
         """
         try:
             self._handle(store, batch)
+            return
         except Exception:
             self.counters.failed_batches += 1
-            logger.exception("%s: a batch of %d payloads failed; dropped", self, len(batch))
+            logger.exception(
+                "%s: a batch of %d payloads failed; storing them one by one", self, len(batch)
+            )
+        for key, payload in batch:
+            try:
+                self._handle(store, [(key, payload)])
+            except Exception as err:
+                robot = self._robot_or_unknown(key)
+                self.counters.rejected[robot] += 1
+                self.counters.reasons["unstorable"] += 1
+                if self._throttle.due(f"unstorable {robot}"):
+                    logger.error(
+                        "%s: a payload from %s could not be stored (%s: %s); %d so far",
+                        self,
+                        robot,
+                        type(err).__name__,
+                        err,
+                        self.counters.reasons["unstorable"],
+                    )
 
     def _handle(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
         self._batch_rejects = {}
@@ -238,14 +261,17 @@ class Ingest:
             for robot, (count, reason) in self._batch_rejects.items():
                 store.count_rejected(robot, reason, count)
 
+    def _robot_or_unknown(self, key: str) -> str:
+        try:
+            return self.keys.robot_of(key)
+        except ValueError:
+            return "?"
+
     def _store_batch(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
         records: list[ObsAction] = []
         for key, payload in batch:
-            try:
-                robot: str | None = self.keys.robot_of(key)
-            except ValueError:
-                robot = None
-            if robot is None:
+            robot = self._robot_or_unknown(key)
+            if robot == "?":
                 self._reject(store, None, f"key {key!r} is not a robot key", "bad_key")
                 continue
             if len(payload) > self.config.max_payload_bytes:

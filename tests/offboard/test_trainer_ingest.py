@@ -116,6 +116,37 @@ def test_malformed_payloads_are_rejected_and_counted_while_good_ones_flow(
         assert row["rejected"] == 40 and row["stored"] == 40
 
 
+def test_a_record_the_store_fails_on_holds_back_no_other(trainer, client, tmp_path, monkeypatch):
+    insert = Store._insert
+
+    def failing_on_r2_seq_13(self, records, now_s):
+        if any(r.robot == "r2" and r.seq == 13 for r in records):
+            raise sqlite3.OperationalError("injected: the store fails on r2 seq 13")
+        return insert(self, records, now_s)
+
+    monkeypatch.setattr(Store, "_insert", failing_on_r2_seq_13)
+    acks = AckLog(client)
+    pubs = {
+        robot: client.declare_publisher(
+            KEYS.obs(robot), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        for robot in ("r1", "r2")
+    }
+    time.sleep(0.5)
+    for seq in range(40):
+        for robot, pub in pubs.items():
+            pub.put(encode(obs(seq, robot=robot)))
+    assert wait(lambda: acks.seqs and acks.seqs[-1] == 39, 20.0)
+    assert wait(lambda: trainer.counters.stored["r2"] == 39, 10.0)
+    assert trainer.counters.reasons == {"unstorable": 1}
+    assert trainer.counters.rejected == {"r2": 1}
+    trainer.stop()
+    with Store(tmp_path / "t.db") as store:
+        # r2's ack stops below the record it could not store; r2 resends from there.
+        assert store.acks() == {("r1", "b1"): 39, ("r2", "b1"): 12}
+        assert store.sample_count("r1") == 40 and store.sample_count("r2") == 39
+
+
 def _stream(tmp_path, keys, endpoint, **spool):
     store = ModelStore(tmp_path / "models", robot="r1", public_key=keys[1]).open()
     return Stream(
