@@ -195,16 +195,35 @@ class Stream:
     # -- threads --------------------------------------------------------------------------
 
     def _connect_loop(self) -> None:
-        try:
-            session = open_session(self._zcfg, stop=self._stop)
-        except ConfigError as err:
-            if not self._stop.is_set():
-                logger.error("%s: %s", self, err)
+        """Open the session and declare the robot's keys, retrying until it works or stop.
+
+        The agent refuses an unusable Zenoh config at start; one that becomes unusable
+        later (its file replaced) is logged and retried every ``retry_s``, so a fixed file
+        reconnects the robot without a restart, while it goes on driving and spooling.
+        """
+        while not self._stop.is_set():
+            session = None
+            try:
+                session = open_session(self._zcfg, stop=self._stop)
+                self._declare(session)
+            except (ConfigError, zenoh.ZError) as err:
+                if session is not None:
+                    session.close()
+                if self._stop.is_set():
+                    return
+                if self._throttle.due("connect"):
+                    logger.error(
+                        "%s: no Zenoh session: %s; trying again every %.1f s",
+                        self,
+                        err,
+                        self._zcfg.retry_s,
+                    )
+                self._stop.wait(self._zcfg.retry_s)
+                continue
+            self._session = session
+            self._connected.set()
+            logger.info("%s: zenoh session open (%s)", self, self._zcfg.mode)
             return
-        self._declare(session)
-        self._session = session
-        self._connected.set()
-        logger.info("%s: zenoh session open (%s)", self, self._zcfg.mode)
 
     def _declare(self, session: zenoh.Session) -> None:
         k, rid = self.keys, self.robot

@@ -44,12 +44,12 @@ def obs_bytes(seq, boot="b1"):
     )
 
 
-def make_stream(tmp_path, keys, endpoint, max_bytes=64 << 20, **spool_kw):
+def make_stream(tmp_path, keys, endpoint, max_bytes=64 << 20, config_file="", **spool_kw):
     store = ModelStore(tmp_path / "models", robot="r1", public_key=keys[1]).open()
     spool = Spool(tmp_path / "spool", segment_records=100, max_bytes=max_bytes).open()
     return Stream(
         robot="r1",
-        zenoh_cfg=ZenohConfig(connect=(endpoint,), retry_s=0.2),
+        zenoh_cfg=ZenohConfig(connect=(endpoint,), retry_s=0.2, config_file=config_file),
         spool_cfg=SpoolConfig(resend_after_s=0.3, **spool_kw),
         spool=spool,
         models=ModelManager(store),
@@ -210,6 +210,20 @@ def test_starts_without_router_and_catches_up(tmp_path, keys):
             trainer = Trainer(c)
             assert wait(lambda: trainer.ack() == 49 and stream.spool_stats.records == 0, 15.0)
             trainer.sub.undeclare()
+
+
+def test_an_unusable_zenoh_config_is_retried_until_fixed(tmp_path, keys, router, client):
+    # The agent refuses a missing config file at start; one that goes missing later must
+    # not end the connector for good: the robot reconnects once the file is back.
+    config_file = tmp_path / "zenoh.json5"
+    with make_stream(tmp_path, keys, router[0], config_file=str(config_file)) as stream:
+        stream.submit_obs("b1", 0, obs_bytes(0))
+        assert not stream.wait_connected(1.0)
+        config_file.write_text('{ mode: "client" }')
+        assert stream.wait_connected(10.0)
+        trainer = Trainer(client)
+        assert wait(lambda: trainer.ack() == 0 and stream.spool_stats.records == 0, 15.0)
+        trainer.sub.undeclare()
 
 
 def test_bad_acks_counted_ignored_and_logged_rate_limited(tmp_path, keys, router, client, caplog):
