@@ -107,14 +107,7 @@ class FleetClient:
             )
         data = registry.bundle_bytes(version)
         store.add_deployment(robot, version, "pushed", f"{len(data)} bytes")
-        try:
-            reply = self.query(robot, ModelQuery(op="push", bundle=data))
-        except RobotOfflineError as err:
-            store.add_deployment(robot, version, "rejected", str(err))
-            raise
-        if not reply.ok:
-            store.add_deployment(robot, version, "rejected", reply.reason)
-            raise PushRefusedError(f"robot {robot} refused v{version}: {reply.reason}")
+        reply = self._granted(store, robot, version, ModelQuery(op="push", bundle=data))
         store.add_deployment(robot, reply.active_version, "installed", reply.reason)
         logger.info("robot %s: installed v%s", robot, reply.active_version)
         return reply
@@ -124,12 +117,24 @@ class FleetClient:
 
         Raises:
             PushRefusedError: If the robot refused (no such version installed, or none older).
-            RobotOfflineError: If the robot did not answer.
+            RobotOfflineError: If the robot did not answer (recorded as rejected).
         """
-        reply = self.query(robot, ModelQuery(op="rollback", version=to))
-        if not reply.ok:
-            store.add_deployment(robot, to, "rejected", reply.reason)
-            raise PushRefusedError(f"robot {robot} refused the rollback: {reply.reason}")
+        reply = self._granted(store, robot, to, ModelQuery(op="rollback", version=to))
         store.add_deployment(robot, reply.active_version, "rolled_back", reply.reason)
         logger.info("robot %s: rolled back to v%s", robot, reply.active_version)
+        return reply
+
+    def _granted(
+        self, store: Store, robot: str, version: int | None, query: ModelQuery
+    ) -> ModelReply:
+        """Send a push or rollback; record a refusal or no reply as ``rejected`` and raise."""
+        try:
+            reply = self.query(robot, query)
+        except RobotOfflineError as err:
+            store.add_deployment(robot, version, "rejected", str(err))
+            raise
+        if not reply.ok:
+            store.add_deployment(robot, version, "rejected", reply.reason)
+            what = "the rollback" if query.op == "rollback" else f"v{version}"
+            raise PushRefusedError(f"robot {robot} refused {what}: {reply.reason}")
         return reply

@@ -90,8 +90,11 @@ def test_refused_pushes_show_the_reason_and_exit_non_zero(fleet, capsys):
     assert code != 0 and "no reply" in out, out
     code, out = run(capsys, "model", "rollback", "--robot", "r1", "--to", "7", *c)
     assert code != 0 and "not installed" in out, out
+    code, out = run(capsys, "model", "rollback", "--robot", "r2", "--to", "1", *c)
+    assert code != 0 and "no reply to 'rollback'" in out, out
     assert agree(db, robot) == (2, 2, 2)
     with Store(db) as store:
         rejected = [d for d in store.deployments() if d.status == "rejected"]
-    assert [d.robot for d in rejected] == ["r1", "r2", "r1"]
+    assert [(d.robot, d.version) for d in rejected] == [("r1", 1), ("r2", 3), ("r1", 7), ("r2", 1)]
+    assert "no reply to 'rollback'" in rejected[3].reason
     assert "older version" in rejected[0].reason
