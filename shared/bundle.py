@@ -54,6 +54,7 @@ from cvarl.shared.messages import INT64_LIMIT, show
 
 __all__ = [
     "BUNDLE_FORMAT",
+    "MAX_BUNDLE_BYTES",
     "Estimator",
     "ModelBundle",
     "bundle_manifest",
@@ -74,6 +75,10 @@ __all__ = [
 ]
 
 BUNDLE_FORMAT = 1
+#: The largest encoded bundle decoded, on the robot (whose disk the spool shares) and in
+#: the trainer's registry: a Q-table of 3**9 states x 7 actions is 1.1 MB, so 32 MiB
+#: leaves room for any state space the trainer's settings can ask for.
+MAX_BUNDLE_BYTES = 32 << 20
 
 
 def _array(name: str, value: Any, ndim: int) -> NDArray[np.float64]:
@@ -410,9 +415,15 @@ def decode_bundle(data: bytes) -> ModelBundle:
     """Decode bundle bytes and check their schema and array shapes (not the signature).
 
     Raises:
-        BundleError: If the bytes are not a bundle map, a field is missing or mistyped, or
-            an estimator's arrays have the wrong shape.
+        BundleError: If the bytes are more than :data:`MAX_BUNDLE_BYTES`, not a bundle
+            map, a field is missing or mistyped, or an estimator's arrays have the wrong
+            shape.
     """
+    if len(data) > MAX_BUNDLE_BYTES:
+        raise BundleError(
+            f"bundle: too large: {len(data)} bytes, expected at most {MAX_BUNDLE_BYTES} "
+            "(MAX_BUNDLE_BYTES); fewer state dimensions make a smaller Q-table"
+        )
     try:
         raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False)
     except (ValueError, TypeError, msgpack.UnpackException) as err:  # TypeError: unhashable key

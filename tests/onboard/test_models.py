@@ -11,7 +11,7 @@ from cvarl.onboard.config import SpoolConfig
 from cvarl.onboard.models import ModelManager, ModelStore
 from cvarl.onboard.spool import Spool
 from cvarl.onboard.stream import Stream
-from cvarl.shared.bundle import encode_bundle, generate_keypair, sign_bundle
+from cvarl.shared.bundle import MAX_BUNDLE_BYTES, encode_bundle, generate_keypair, sign_bundle
 from cvarl.shared.errors import BundleError
 from cvarl.shared.keys import Keys
 from cvarl.shared.messages import ModelQuery, ModelReply, decode, encode
@@ -57,6 +57,7 @@ def test_install_activate_and_restart(tmp_path, keys):
         (lambda k: signed(k, 5, q_table=np.zeros((3, 7))), "wrong shape"),
         (lambda k: b"not a bundle", "not msgpack"),
         (lambda k: signed(k, 1), "older version"),
+        (lambda k: signed(k, 5) + bytes(MAX_BUNDLE_BYTES), "too large"),  # the robot's disk
     ],
 )
 def test_rejected_bundle_leaves_active_alone(tmp_path, keys, data, reason):

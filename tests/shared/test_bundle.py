@@ -6,6 +6,7 @@ import pytest
 from bundle_factory import random_bundle, random_estimator
 
 from cvarl.shared.bundle import (
+    MAX_BUNDLE_BYTES,
     Estimator,
     bundle_sha256,
     decode_bundle,
@@ -118,6 +119,8 @@ def test_decode_rejects_garbage(keys):
     data = encode_bundle(random_bundle(key=keys[0]))
     with pytest.raises(BundleError, match="not msgpack"):
         decode_bundle(b"\xc1")
+    with pytest.raises(BundleError, match=f"too large: {MAX_BUNDLE_BYTES + 1} bytes"):
+        decode_bundle(data + bytes(MAX_BUNDLE_BYTES + 1 - len(data)))
     with pytest.raises(BundleError, match="expected a msgpack map"):
         decode_bundle(msgpack.packb([1, 2]))
     raw = msgpack.unpackb(data)
