@@ -23,6 +23,7 @@ kept for status. Nothing here waits on fits or training, which run in worker pro
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -35,7 +36,7 @@ from typing import Any
 import zenoh
 
 from cvarl.offboard.trainer.store import EpisodeRules, Store
-from cvarl.shared.errors import SchemaError
+from cvarl.shared.errors import ConfigError, SchemaError
 from cvarl.shared.keys import Keys
 from cvarl.shared.logs import LogThrottle
 from cvarl.shared.messages import Ack, ObsAction, Telemetry, decode, encode
@@ -59,6 +60,9 @@ class IngestConfig:
         ack_repeat_s: Period of the repeated acks.
         queue_max: Payloads held between the callbacks and the ingest thread; past it they
             are dropped and counted (the robots resend what was not acked).
+        drain_s: On stop, how long the queued payloads are still stored; what is left
+            then is dropped unacked, so the robots resend it to the next trainer (a
+            backlog of minutes would otherwise outlast a service manager's stop timeout).
     """
 
     batch_max: int = 2000
@@ -66,6 +70,17 @@ class IngestConfig:
     max_payload_bytes: int = 64 * 1024
     ack_repeat_s: float = 1.0
     queue_max: int = 1_000_000
+    drain_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        for key in ("batch_max", "max_payload_bytes", "queue_max"):
+            if getattr(self, key) < 1:
+                raise ConfigError(f"ingest.{key}: expected >= 1, got {getattr(self, key)}")
+        for key in ("batch_interval_s", "ack_repeat_s"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f"ingest.{key}: expected > 0, got {getattr(self, key)}")
+        if not self.drain_s >= 0:
+            raise ConfigError(f"ingest.drain_s: expected >= 0, got {self.drain_s}")
 
 
 @dataclass
@@ -125,6 +140,7 @@ class Ingest:
         self._throttle = LogThrottle(_LOG_EVERY_S)
         self._batch_rejects: dict[str | None, tuple[int, str]] = {}
         self._opened = threading.Event()
+        self._drain_until = math.inf
         self._error: BaseException | None = None
         self.counters = IngestCounters()
         #: The last Telemetry of each robot.
@@ -150,13 +166,14 @@ class Ingest:
         return self
 
     def stop(self) -> None:
-        """Unsubscribe, store what is queued, close the store."""
+        """Unsubscribe, store what is queued for up to ``drain_s``, close the store."""
         for sub in self._subscribers:
             sub.undeclare()
         self._subscribers.clear()
+        self._drain_until = time.monotonic() + self.config.drain_s
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=30.0)
+            self._thread.join(timeout=self.config.drain_s + 30.0)
             self._thread = None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -182,6 +199,15 @@ class Ingest:
         next_repeat_s = time.monotonic() + self.config.ack_repeat_s
         try:
             while not (self._stop.is_set() and self._queue.empty()):
+                if self._stop.is_set() and time.monotonic() > self._drain_until:
+                    logger.warning(
+                        "%s: stopping with %d payloads unstored after %.0f s of draining; "
+                        "they were not acked, so the robots resend them",
+                        self,
+                        self._queue.qsize(),
+                        self.config.drain_s,
+                    )
+                    break
                 batch = self._take()
                 if batch:
                     self._handle_safely(store, batch)

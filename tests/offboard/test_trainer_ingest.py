@@ -147,6 +147,35 @@ def test_a_record_the_store_fails_on_holds_back_no_other(trainer, client, tmp_pa
         assert store.sample_count("r1") == 40 and store.sample_count("r2") == 39
 
 
+def test_stop_drains_the_backlog_for_drain_s_only_and_the_rest_is_resent(
+    router, client, tmp_path, monkeypatch, caplog
+):
+    insert = Store._insert
+
+    def slow(self, records, now_s):  # a store far behind the fleet: a backlog builds
+        time.sleep(0.3)
+        return insert(self, records, now_s)
+
+    monkeypatch.setattr(Store, "_insert", slow)
+    config = IngestConfig(batch_max=100, drain_s=1.0)
+    pub = client.declare_publisher(KEYS.obs("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
+    with zenoh.open(zconf("client", connect=[router[0]])) as session:
+        ingest = Ingest(session, tmp_path / "t.db", keys=KEYS, config=config).start()
+        time.sleep(0.5)
+        for seq in range(3000):
+            pub.put(encode(obs(seq)))
+        assert wait(lambda: ingest.backlog() > 1000, 10.0)
+        started = time.monotonic()
+        ingest.stop()
+        took = time.monotonic() - started
+    assert took < 1.0 + 2.0, took  # drain_s, the batch in hand, and the thread's exit
+    assert "payloads unstored after 1 s of draining" in caplog.text
+    with Store(tmp_path / "t.db") as store:
+        stored = store.sample_count("r1")
+        assert 0 < stored < 3000 and store.acks() == {("r1", "b1"): stored - 1}
+        assert store.integrity_check() == "ok"
+
+
 def _stream(tmp_path, keys, endpoint, **spool):
     store = ModelStore(tmp_path / "models", robot="r1", public_key=keys[1]).open()
     return Stream(
