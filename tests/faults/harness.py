@@ -48,6 +48,7 @@ from cvarl.shared.zenoh_config import ZenohConfig
 
 # The trainer's config writer is shared with the trainer's own tests (tests/offboard).
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "offboard"))
+from message_factory import telemetry as make_telemetry
 from trainer_helpers import obs, write_trainer_toml
 from zenoh_helpers import free_port, zconf
 
@@ -625,18 +626,11 @@ class StreamRobot:
 
     def _telemetry(self) -> None:
         stats = self.stream.spool_stats
-        telemetry = Telemetry(
+        telemetry = make_telemetry(
             robot=self.robot,
             boot=self.boot,
             t_s=time.monotonic(),
             frames=self.seq,
-            loop_hz=0.0,
-            loop_ms_median=0.0,
-            loop_ms_p99=0.0,
-            missed_deadlines=0,
-            model_version=0,
-            mode="explore",
-            camera_ok=True,
             link_ok=True,
             stop_reason=None,
             spool_records=stats.records,

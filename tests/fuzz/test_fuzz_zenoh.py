@@ -34,6 +34,8 @@ import zenoh
 from agent_rig import Rig
 from bundle_factory import random_bundle
 from fuzz_payloads import Case, batches, draw_cases, record_surface
+from message_factory import obs_action
+from message_factory import telemetry as make_telemetry
 from reliability import SCALES
 from zenoh_helpers import get_one, zconf
 
@@ -128,45 +130,12 @@ def wait(predicate, timeout_s: float) -> bool:
 
 
 def obs(seq: int, boot: str) -> ObsAction:
-    return ObsAction(
-        robot="r1",
-        boot=boot,
-        seq=seq,
-        t_s=seq / 30,
-        action=1,
-        u=(1.0, 1.0),
-        mode="greedy",
-        model_version=2,
-        state=4,
-        objects={
-            "ball": ObjectFeatures(kind="ball", y=(320.5, 240.0)),
-            "goal": ObjectFeatures(kind="goal", y=None),
-        },
-        reward=0.5,
-        event="goal" if seq % 5 == 0 else None,
-    )
+    event = "goal" if seq % 5 == 0 else None
+    return obs_action(seq, boot=boot, t_s=seq / 30, model_version=2, reward=0.5, event=event)
 
 
 def telemetry(frames: int, boot: str, first: int | None) -> Telemetry:
-    return Telemetry(
-        robot="r1",
-        boot=boot,
-        t_s=frames / 30,
-        frames=frames,
-        loop_hz=30.0,
-        loop_ms_median=1.2,
-        loop_ms_p99=3.0,
-        missed_deadlines=0,
-        model_version=0,
-        mode="explore",
-        camera_ok=True,
-        link_ok=True,
-        stop_reason=None,
-        spool_records=3,
-        spool_dropped_segments=0,
-        rejected_messages=0,
-        spool_first_seq=first,
-    )
+    return make_telemetry(boot=boot, t_s=frames / 30, frames=frames, spool_first_seq=first)
 
 
 def _mix(base_of, n: int, seed: int, **kw) -> list[Case]:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from message_factory import obs_action, telemetry
 
 from cvarl.shared.errors import SchemaError
 from cvarl.shared.keys import Keys
@@ -23,43 +24,10 @@ from cvarl.shared.messages import (
 
 
 def obs(**changes):
-    values = dict(
-        robot="r1",
-        boot="b0",
-        seq=41,
-        t_s=12.5,
-        action=1,
-        u=(1.0, 1.0),
-        mode="greedy",
-        model_version=3,
-        state=17,
-        objects={
-            "ball": ObjectFeatures(kind="ball", y=(320.5, 240.0)),
-            "goal": ObjectFeatures(kind="goal", y=None),
-        },
-    )
-    values.update(changes)
-    return ObsAction(**values)
+    return obs_action(**changes)
 
 
-TELEMETRY = Telemetry(
-    robot="r1",
-    boot="b0",
-    t_s=1.0,
-    frames=10,
-    loop_hz=30.0,
-    loop_ms_median=1.2,
-    loop_ms_p99=3.0,
-    missed_deadlines=0,
-    model_version=0,
-    mode="explore",
-    camera_ok=True,
-    link_ok=False,
-    stop_reason="link fault",
-    spool_records=5,
-    spool_dropped_segments=0,
-    rejected_messages=1,
-)
+TELEMETRY = telemetry()
 
 MESSAGES = [
     obs(),
