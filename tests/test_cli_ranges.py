@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from child_signals import default_sigint
 
 from cvarl.shared.cli import main
 
@@ -157,6 +158,7 @@ def test_ctrl_c_on_table2_prints_one_line_and_leaves_no_process(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=default_sigint,
     )
     try:
         lines = []

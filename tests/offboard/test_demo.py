@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from child_signals import default_sigint
 from zenoh_helpers import free_port
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(600)]
@@ -44,7 +45,9 @@ def start_demo(out, *extra):
         endpoint,
         *extra,
     ]
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    return subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=default_sigint
+    )
 
 
 def wait_for(predicate, timeout_s):
