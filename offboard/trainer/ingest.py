@@ -35,7 +35,7 @@ from typing import Any
 
 import zenoh
 
-from cvarl.offboard.trainer.store import EpisodeRules, Store
+from cvarl.offboard.trainer.store import BatchResult, EpisodeRules, Store
 from cvarl.shared.errors import ConfigError, SchemaError
 from cvarl.shared.keys import Keys
 from cvarl.shared.logs import LogThrottle
@@ -99,7 +99,8 @@ class IngestCounters:
     acks_sent: int = 0
     queue_drops: int = 0
     batches: int = 0
-    #: Batches whose transaction failed (a store error) and were stored one by one.
+    #: Batches whose handling raised (dropped, never acked), or whose transaction failed
+    #: (then stored record by record).
     failed_batches: int = 0
 
 
@@ -247,37 +248,15 @@ class Ingest:
             )
 
     def _handle_safely(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
-        """Handle a batch; if storing it fails, store its payloads one by one.
+        """Handle a batch; one whose handling raises is dropped, logged and counted.
 
-        One payload the store cannot take must not hold back the rest of the fleet's: each
-        payload that fails alone too is rejected as ``unstorable`` (logged and counted) and
-        ingest goes on. Nothing of a failed transaction was acked (acks follow the commit),
-        so a robot resends what a passing store failure (a full disk) dropped.
+        Nothing of a failed batch was acked (acks follow the commit), so its robots resend it.
         """
         try:
             self._handle(store, batch)
-            return
         except Exception:
             self.counters.failed_batches += 1
-            logger.exception(
-                "%s: a batch of %d payloads failed; storing them one by one", self, len(batch)
-            )
-        for key, payload in batch:
-            try:
-                self._handle(store, [(key, payload)])
-            except Exception as err:
-                robot = self._robot_or_unknown(key)
-                self.counters.rejected[robot] += 1
-                self.counters.reasons["unstorable"] += 1
-                if self._throttle.due(f"unstorable {robot}"):
-                    logger.error(
-                        "%s: a payload from %s could not be stored (%s: %s); %d so far",
-                        self,
-                        robot,
-                        type(err).__name__,
-                        err,
-                        self.counters.reasons["unstorable"],
-                    )
+            logger.exception("%s: a batch of %d payloads failed; dropped", self, len(batch))
 
     def _handle(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
         self._batch_rejects = {}
@@ -332,17 +311,51 @@ class Ingest:
             records.append(message)
         if not records:
             return
-        result = store.insert_batch(records)
-        self.counters.batches += 1
-        self.counters.stored.update(result.stored)
-        self.counters.duplicates.update(result.duplicates)
         now = time.monotonic()
         for obs in records:
             self._heard[(obs.robot, obs.boot)] = now
-        for (robot, boot), seq in result.moved.items():
-            self._send_ack(robot, boot, seq)
-        if result.stored and self._on_stored is not None:
-            self._on_stored(set(result.stored))
+        for result in self._insert(store, records):
+            self.counters.batches += 1
+            self.counters.stored.update(result.stored)
+            self.counters.duplicates.update(result.duplicates)
+            for (robot, boot), seq in result.moved.items():
+                self._send_ack(robot, boot, seq)
+            if result.stored and self._on_stored is not None:
+                self._on_stored(set(result.stored))
+
+    def _insert(self, store: Store, records: list[ObsAction]) -> list[BatchResult]:
+        """Insert the records in one transaction; if it fails, one transaction each.
+
+        A record the store cannot take must not hold back the rest of the fleet's: each
+        that fails alone too is counted ``unstorable`` and logged, and left unacked, so
+        its robot resends it (and what a passing store failure, a full disk, dropped).
+        """
+        try:
+            return [store.insert_batch(records)]
+        except Exception:
+            self.counters.failed_batches += 1
+            logger.exception(
+                "%s: a batch of %d records failed; storing them one by one", self, len(records)
+            )
+        results = []
+        for record in records:
+            try:
+                results.append(store.insert_batch([record]))
+            except Exception as err:
+                self.counters.reasons["unstorable"] += 1
+                self.counters.rejected[record.robot] += 1
+                if self._throttle.due(f"unstorable {record.robot}"):
+                    logger.error(
+                        "%s: %s boot %s seq %d could not be stored (%s: %s); %d so far",
+                        self,
+                        record.robot,
+                        record.boot,
+                        record.seq,
+                        type(err).__name__,
+                        err,
+                        self.counters.reasons["unstorable"],
+                    )
+        return results
 
     def _telemetry(self, store: Store, message: Telemetry) -> None:
         self.telemetry[message.robot] = message

@@ -140,6 +140,7 @@ def test_a_record_the_store_fails_on_holds_back_no_other(trainer, client, tmp_pa
     assert wait(lambda: trainer.counters.stored["r2"] == 39, 10.0)
     assert trainer.counters.reasons == {"unstorable": 1}
     assert trainer.counters.rejected == {"r2": 1}
+    assert trainer.counters.received == {"r1": 40, "r2": 40}  # each decoded and counted once
     trainer.stop()
     with Store(tmp_path / "t.db") as store:
         # r2's ack stops below the record it could not store; r2 resends from there.
