@@ -16,6 +16,7 @@ import argparse
 import importlib
 import importlib.util
 import logging
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -59,8 +60,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Returns:
         The process exit status: 0 on success, 2 on a usage or input error, 130 on Ctrl-C
-        (after one line "interrupted" on stderr, no traceback).
+        (after one line "interrupted" on stderr, no traceback). SIGTERM ends a command
+        that does not handle it itself by ``SystemExit(143)`` in the main thread, so its
+        ``with`` and ``finally`` blocks still stop what it started (the demo's router,
+        trainer and agents; an experiment's workers).
     """
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         args = build_parser().parse_args(argv)
         configure_logging(args.log_level, args.log_format)
@@ -72,6 +77,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    logger.warning("terminated (SIGTERM); stopping")
+    raise SystemExit(128 + signum)
 
 
 if __name__ == "__main__":

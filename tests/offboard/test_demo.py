@@ -104,11 +104,12 @@ def test_a_failing_demo_leaves_no_process_behind(tmp_path):
     assert no_children_left(out)
 
 
-def test_sigint_stops_the_demo_and_every_child(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_the_demo_and_every_child(tmp_path, signum):
     out = tmp_path / "demo"
     demo = start_demo(out)
     assert wait_for(lambda: len(processes_naming(f"{out}/state/r")) == 2, 120)  # both agents
-    demo.send_signal(signal.SIGINT)
+    demo.send_signal(signum)
     demo.communicate(timeout=120)
-    assert demo.returncode != 0
+    assert demo.returncode == 128 + signum  # 130 after Ctrl-C, 143 after SIGTERM
     assert no_children_left(out)
