@@ -18,6 +18,7 @@ import importlib.util
 import logging
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from cvarl.shared.errors import CvarlError
@@ -65,7 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ``with`` and ``finally`` blocks still stop what it started (the demo's router,
         trainer and agents; an experiment's workers).
     """
-    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    in_main_thread = threading.current_thread() is threading.main_thread()  # signals go there
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if in_main_thread else None
     try:
         args = build_parser().parse_args(argv)
         configure_logging(args.log_level, args.log_format)
@@ -77,6 +79,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:  # None: not in the main thread, or set outside Python
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _exit_on_sigterm(signum: int, frame: object) -> None:
