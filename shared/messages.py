@@ -25,10 +25,9 @@ non-finite number, and on a value out of its range: every int fits a signed 64-b
 integer (:data:`INT64_LIMIT`), an int sent for a float too, a ``boot`` is 1 to 64
 letters, digits, ``_`` or ``-``, a ``mode`` one of :data:`MODES`, an ``event`` one of
 :data:`EVENTS`, an ``action`` an index of the action table, counts are >= 0, and a
-referee's reward is at most
-:data:`REWARD_MAX` in magnitude. A refusal names the field and quotes the value short
-(:func:`show`). The same checks run when a message is constructed, so :func:`encode`
-never emits what :func:`decode` would reject.
+referee's reward is at most :data:`REWARD_MAX` in magnitude. A refusal names the field
+and quotes the value short (:func:`show`). The same checks run when a message is
+constructed, so :func:`encode` never emits what :func:`decode` would reject.
 """
 
 from __future__ import annotations
