@@ -266,17 +266,14 @@ class Ingest:
             for robot, (count, reason) in self._batch_rejects.items():
                 store.count_rejected(robot, reason, count)
 
-    def _robot_or_unknown(self, key: str) -> str:
-        try:
-            return self.keys.robot_of(key)
-        except ValueError:
-            return "?"
-
     def _store_batch(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
         records: list[ObsAction] = []
         for key, payload in batch:
-            robot = self._robot_or_unknown(key)
-            if robot == "?":
+            try:
+                robot: str | None = self.keys.robot_of(key)
+            except ValueError:
+                robot = None
+            if robot is None:
                 self._reject(store, None, f"key {key!r} is not a robot key", "bad_key")
                 continue
             if len(payload) > self.config.max_payload_bytes:
