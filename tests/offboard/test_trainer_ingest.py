@@ -253,9 +253,10 @@ def test_a_seq_past_64_bits_is_refused_and_ingest_goes_on(trainer, client):
     assert trainer.counters.reasons == {"invalid": 1} and trainer.counters.stored["r1"] == 1
 
 
-def test_a_batch_that_fails_is_dropped_unacked_and_ingest_goes_on(
-    trainer, client, tmp_path, monkeypatch
+def test_a_batch_whose_transaction_fails_once_is_stored_record_by_record_and_acked(
+    trainer, client, monkeypatch
 ):
+    """A passing store failure costs one retry, not the batch: stored once, then acked."""
     acks = AckLog(client)
     real = Store.insert_batch
     calls = []
@@ -270,7 +271,34 @@ def test_a_batch_that_fails_is_dropped_unacked_and_ingest_goes_on(
     pub = client.declare_publisher(KEYS.obs("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(0.5)
     pub.put(encode(obs(0)))
-    assert wait(lambda: trainer.counters.failed_batches == 1, 10.0)
-    assert acks.seqs == []  # nothing of it was acked: the robot resends it
+    assert wait(lambda: 0 in acks.seqs, 10.0)
+    assert calls == [1, 1]  # the batch's transaction, then the record's own
+    assert trainer.counters.failed_batches == 1
+    assert trainer.counters.stored["r1"] == 1 and trainer.counters.reasons == {}
+
+
+def test_a_store_that_fails_every_record_acks_nothing_and_ingest_goes_on(
+    trainer, client, monkeypatch
+):
+    """A full disk: nothing is acked while it lasts, so the robot keeps it and resends."""
+    acks = AckLog(client)
+    real = Store.insert_batch
+    broken = threading.Event()
+    broken.set()
+
+    def failing_while_broken(self, records):
+        if broken.is_set():
+            raise sqlite3.OperationalError("database or disk is full")
+        return real(self, records)
+
+    monkeypatch.setattr(Store, "insert_batch", failing_while_broken)
+    pub = client.declare_publisher(KEYS.obs("r1"), congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.5)
+    pub.put(encode(obs(0)))
+    assert wait(lambda: trainer.counters.reasons.get("unstorable") == 1, 10.0)
+    assert trainer.counters.failed_batches == 1
+    time.sleep(0.5)  # two ack repeats: an unstored record is never acked
+    assert acks.seqs == [] and trainer.counters.stored["r1"] == 0
+    broken.clear()
     pub.put(encode(obs(0, resend=True)))
     assert wait(lambda: 0 in acks.seqs, 10.0) and trainer._thread.is_alive()
