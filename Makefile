@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,ray]'
+	$(BIN)/python -m pip install --quiet -e '.[test,ray,bench]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -38,7 +38,7 @@ systemd-tools:
 
 # pytest exits 5 when it collects nothing; that is a failure here too.
 # The slow tests (full-scale fault injection, load and fuzzing) are left to `make reliability`;
-# their quick forms run here.
+# their quick forms run here, and so do every bench's (tests/test_benches.py).
 test: lint systemd-tools
 	$(BIN)/python -m pytest -q -m 'not slow'
 
@@ -50,8 +50,7 @@ reliability: $(STAMP)
 	$(BIN)/python tests/reliability_report.py $(RELIABILITY_OUT) RELIABILITY.md
 
 bench: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[bench]'
-	for script in bench/*.py; do $(BIN)/python $$script || exit 1; done
+	for script in bench/[!_]*.py; do $(BIN)/python $$script || exit 1; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

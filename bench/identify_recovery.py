@@ -224,7 +224,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--test-rows", type=int, default=2000, help="held-out rows per case")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     parser.add_argument("--cases-out", type=Path, help="write one JSON line per case here")
+    parser.add_argument("--quick", action="store_true", help="one case per cell, one scoring")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.per_cell, args.scorings, args.test_rows = 1, [SCORINGS[0]], 500
     if args.per_cell < 1 or args.test_rows < 100:
         parser.error("--per-cell must be >= 1 and --test-rows >= 100")
     return args

@@ -96,7 +96,10 @@ def main() -> None:
     parser.add_argument("--distinct", type=int, default=200, help="distinct rendered frames")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="last line: JSON of the figures")
+    parser.add_argument("--quick", action="store_true", help="500 frames of 20 distinct")
     args = parser.parse_args()
+    if args.quick:
+        args.frames, args.distinct = 500, 20
     cv2.setNumThreads(1)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -118,7 +121,7 @@ def main() -> None:
         policy.push(action, ys)
         t2 = clock()
         v, phi = ACTION_TABLE[action]
-        encode_frame(Drive(v, phi, 100), seq=i & 0xFFFF)
+        encode_frame(Drive(v, phi, 100), seq=i % 0xFFFF + 1)
         t3 = clock()
         obs = ObsAction(
             robot="bench", boot="b", seq=i, t_s=i / 30, action=action, u=(float(v), float(phi)),

@@ -91,7 +91,7 @@ def parser_frames_per_s(frames: int, repeats: int) -> tuple[float, float]:
         v=1, phi=0, state=0, fault_flags=0, battery_mv=12000, uptime_ms=1, applied_seq=1
     )
     kinds = (Drive(1, -1, 100), Ack(7, 0), telemetry)
-    stream = b"".join(encode_frame(kinds[i % 3], i & 0xFFFF) for i in range(frames))
+    stream = b"".join(encode_frame(kinds[i % 3], i % 0xFFFF + 1) for i in range(frames))
     cpu_rates, wall_rates = [], []
     for _ in range(repeats):
         decoder = FrameDecoder()
@@ -114,7 +114,10 @@ def main() -> None:
     parser.add_argument("--interval-ms", type=float, default=5.0, help="time between DRIVEs")
     parser.add_argument("--parser-frames", type=int, default=60000)
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
+    parser.add_argument("--quick", action="store_true", help="100 round trips, 6,000 frames")
     args = parser.parse_args()
+    if args.quick:
+        args.samples, args.parser_frames = 100, 6000
 
     link_median, link_p99, acked = link_rtt_ms(args.samples, args.interval_ms / 1000)
     raw = raw_rtt_ms(args.samples)

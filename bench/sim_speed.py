@@ -78,7 +78,10 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
+    parser.add_argument("--quick", action="store_true", help="2,000 steps, 200 frames, once")
     args = parser.parse_args()
+    if args.quick:
+        args.steps, args.frames, args.repeats = 2000, 200, 1
 
     def median(fn, n: int) -> float:
         return statistics.median(fn(n) for _ in range(args.repeats))

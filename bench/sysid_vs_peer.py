@@ -250,7 +250,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--m", type=int, default=2, help="inputs")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
+    parser.add_argument("--quick", action="store_true", help="N = 1000 only, 3 cases, l_max 4")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.sizes, args.cases, args.min_cases, args.l_max = [1000], 3, 3, 4
     if args.cases < 1 or args.min_cases < 1 or min(args.sizes) < 1:
         parser.error("--cases, --min-cases and --sizes must be >= 1")
     return args

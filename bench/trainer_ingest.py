@@ -2,7 +2,7 @@
 
 Starts ``cvarl router`` and ``cvarl trainer`` as subprocesses (the real daemon, no robot to
 learn for), and N robots publishing one ObsAction each per 1/30 s on their own keys
-(``bench/sim_robots.py``), spread over ``--publishers`` processes so that no one Python
+(``bench/_sim_robots.py``), spread over ``--publishers`` processes so that no one Python
 process publishing for everyone is what is measured. ``--agents K`` makes K of the N real
 ``cvarl onboard`` agents (each with ``cvarl firmware emulate`` on a pty and a folder of
 rendered frames as its camera). After ``--seconds`` the robots stop; the trainer gets until
@@ -43,12 +43,12 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
-from sim_robots import DRAIN_TIMEOUT_S, HZ, KEYS, FleetResult, open_session, publish_fleet
+from _sim_robots import DRAIN_TIMEOUT_S, HZ, KEYS, FleetResult, open_session, publish_fleet
 
 from cvarl.offboard.trainer.keyfiles import init_keys
 from cvarl.shared.messages import Telemetry, decode
 
-PROFILED = Path(__file__).with_name("profiled.py")
+PROFILED = Path(__file__).with_name("_profiled.py")
 WARMUP_MAX_S = 60.0
 
 
@@ -401,7 +401,10 @@ def main() -> int:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--workdir", type=Path, help="keep the databases and logs here")
     parser.add_argument("--profile", type=Path, help="cProfile the trainer's threads into here")
+    parser.add_argument("--quick", action="store_true", help="2 robots for 10 s, 1 publisher")
     args = parser.parse_args()
+    if args.quick:
+        args.robots, args.seconds, args.publishers = [2], 10.0, 1
     if args.publishers < 1 or args.agents < 0 or args.seconds <= 0:
         parser.error("expected --publishers >= 1, --agents >= 0 and --seconds > 0")
     if any(n - args.agents < args.publishers for n in args.robots):

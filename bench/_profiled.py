@@ -5,7 +5,7 @@ thread; this wraps ``threading.Thread.run`` as well, so each thread (and the mai
 writes ``<dir>/<thread name>.prof`` when it ends. Read them with ``pstats``.
 
 Example:
-    python bench/profiled.py /tmp/prof trainer --config trainer.toml
+    python bench/_profiled.py /tmp/prof trainer --config trainer.toml
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def _safe(name: str) -> str:
 
 
 def main() -> int:
-    """Profile ``cvarl <args>``: ``profiled.py DIR ARGS...``."""
+    """Profile ``cvarl <args>``: ``_profiled.py DIR ARGS...``."""
     if len(sys.argv) < 3:
         print(__doc__, file=sys.stderr)
         return 2
