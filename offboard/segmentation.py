@@ -8,7 +8,7 @@ Ernst & Wehenkel 2006) fitted to the hand-coded controller's action at every ste
 episodes it drives: the trees split z where the controller's choice changes, finely where
 it changes often and coarsely where it does not. Each tree's leaf is one discrete state;
 the forest gives one active feature per tree, like the tilings of tile coding, and the
-learner (:class:`~cvarl.offboard.qlearning.SparseQ`) learns Q over them. The controller
+learner (:class:`~cvarl.offboard.learning.qlearning.SparseQ`) learns Q over them. The controller
 only shapes the cells: what to do in each is learned.
 
 The forest's input is z with the coordinates of objects that are not visible (or warming
@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 from sklearn.ensemble import ExtraTreesClassifier
 
-from cvarl.offboard.encoders import LOST_RIGHT, NO_ACTION, VISIBLE, Observation
+from cvarl.offboard.learning.encoders import LOST_RIGHT, NO_ACTION, VISIBLE, Observation
 from cvarl.shared.actions import ACTION_TABLE
 
 __all__ = [
@@ -51,7 +51,7 @@ __all__ = [
     "TeacherLabels",
 ]
 
-#: Visibility codes per object (see :mod:`cvarl.offboard.encoders`; the last is LOST_RIGHT).
+#: Visibility codes per object (:mod:`cvarl.offboard.learning.encoders`; the last: LOST_RIGHT).
 VISIBILITY_CODES = LOST_RIGHT + 1
 #: The lost-memory input counts unseen frames up to this (1 s at 30 Hz), then stays.
 LOST_FRAMES_CAP = 30

@@ -130,6 +130,7 @@ class SoccerEnv(gym.Env, abc.ABC):
         self._touched = False
         self._done = False
         self._action = 3
+        self._commands: dict[int, int] = {}
 
     # -- task hooks -------------------------------------------------------------------------
 
@@ -154,12 +155,8 @@ class SoccerEnv(gym.Env, abc.ABC):
     ) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
         """Start an episode; ``options={"difficulty": d}`` with d in [0, 1] (default 1)."""
         super().reset(seed=seed)
-        options = dict(options or {})
-        difficulty = float(options.pop("difficulty", 1.0))
-        if options:
-            raise ValueError(f"options: unknown {sorted(options)}; expected 'difficulty'")
-        robots, ball = self._sample_start(difficulty)
-        self.world.reset(robots=robots, ball=ball, seed=int(self.np_random.integers(2**31 - 1)))
+        robots, ball = self._sample_start(_difficulty_option(options))
+        self.world.reset(robots=robots, ball=ball, seed=self._world_seed())
         self._reset_others()
         self._touched = False
         self._done = False
@@ -168,6 +165,10 @@ class SoccerEnv(gym.Env, abc.ABC):
 
     def _reset_others(self) -> None:
         """Reset the scripted robots' behaviours (none in the base)."""
+
+    def _world_seed(self) -> int:
+        """Return the seed of the world's pixel noise for the episode being reset."""
+        return int(self.np_random.integers(2**31 - 1))
 
     def step(
         self, action: int
@@ -178,6 +179,7 @@ class SoccerEnv(gym.Env, abc.ABC):
         self._action = int(action)
         commands = self._others_act()
         commands[0] = self._action
+        self._commands = commands
         self._ball_before = self.world.ball_state()
         events = self.world.step(commands)
         if 0 in events.touches:
@@ -337,8 +339,31 @@ class PassEnv(SoccerEnv):
         return 0.0, None
 
 
+def _difficulty_option(options: Mapping[str, Any] | None) -> float:
+    """Return ``options["difficulty"]`` (default 1), refusing any other option.
+
+    Raises:
+        ValueError: If ``options`` holds another key.
+    """
+    options = dict(options or {})
+    difficulty = float(options.pop("difficulty", 1.0))
+    if options:
+        raise ValueError(f"options: unknown {sorted(options)}; expected 'difficulty'")
+    return difficulty
+
+
 def register_envs() -> None:
-    """Register ``cvarl/Shoot-v0`` and ``cvarl/Pass-v0`` with Gymnasium (idempotent)."""
-    for env_id, entry in (("cvarl/Shoot-v0", "ShootEnv"), ("cvarl/Pass-v0", "PassEnv")):
+    """Register the envs with Gymnasium (idempotent).
+
+    ``cvarl/Shoot-v0`` and ``cvarl/Pass-v0`` (Table 2's single-task envs), and the fleet's
+    game seen by its passer and by its shooter (:mod:`cvarl.sim.fleet_game`).
+    """
+    entries = {
+        "cvarl/Shoot-v0": ("cvarl.sim.envs:ShootEnv", {}),
+        "cvarl/Pass-v0": ("cvarl.sim.envs:PassEnv", {}),
+        "cvarl/FleetPass-v0": ("cvarl.sim.fleet_game:FleetGameEnv", {"role": "passer"}),
+        "cvarl/FleetShoot-v0": ("cvarl.sim.fleet_game:FleetGameEnv", {"role": "shooter"}),
+    }
+    for env_id, (entry, kwargs) in entries.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=f"cvarl.sim.envs:{entry}")
+            gym.register(id=env_id, entry_point=entry, kwargs=kwargs)

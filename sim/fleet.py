@@ -19,12 +19,12 @@ robot would see); ``lockstep = true`` steps it as soon as every agent has acted 
 frame (its DRIVE reached the emulator) and asked for the next, faster than real time on
 an idle machine, for collecting data and evaluating.
 
-Trials (:meth:`Fleet.run_trials`): each starts from a seeded draw of ``cvarl/Pass-v0``'s
-starts (the passer near the ball, facing it give or take its heading error, the shooter
-1.8-2.8 m away where a receiver would stand, the ball rolling slowly), the distribution the
-passer learns on; it runs until a goal, the ball out or ``trial_steps``, and the frame that
-shows the end is served before the world is reset, so the agent's last row of a trial
-carries its event.
+Trials (:meth:`Fleet.run_trials`): each starts from the fleet game's seeded start draw
+(:mod:`cvarl.sim.fleet_game`: the passer near the ball, facing it give or take its heading
+error, the shooter 1.8-2.8 m away where a receiver would stand, the ball rolling slowly),
+the same draw the trainer's episodes of that seed start from; it runs until a goal, the
+ball out or ``trial_steps``, and the frame that shows the end is served before the world
+is reset, so the agent's last row of a trial carries its event.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ from cvarl.shared.keys import Keys, check_chunk
 from cvarl.shared.messages import RefereeEvent, encode
 from cvarl.shared.zenoh_config import ZenohConfig, open_config
 from cvarl.sim.config import SimConfig
-from cvarl.sim.envs import PassEnv
+from cvarl.sim.fleet_game import FleetStarts
 from cvarl.sim.referee import Call, Referee
 from cvarl.sim.world import World
 
@@ -284,7 +284,7 @@ class Fleet:
         roles = {r.role: i for i, r in enumerate(config.robots)}
         self.passer, self.shooter = roles["passer"], roles["shooter"]
         self.world = World(self.sim_config, n_robots=len(config.robots))
-        self._starts = PassEnv(self.sim_config)
+        self._starts = FleetStarts(self.sim_config)
         self.referee = Referee(self.passer, self.shooter, trial_steps=config.trial_steps)
         self._dt_s = 1.0 / self.sim_config.physics.control_hz
         self.t_s = 0.0
@@ -306,14 +306,11 @@ class Fleet:
     def draw_start(self, seed: int) -> dict[str, Any]:
         """Return the world's reset arguments for the trial start of ``seed``.
 
-        The passer is ``cvarl/Pass-v0``'s learner, the shooter its receiver.
+        The start is the fleet game's (:class:`~cvarl.sim.fleet_game.FleetStarts`): a
+        training episode of that seed starts the same.
         """
-        self._starts.reset(seed=seed)
-        start = self._starts.world
-        poses = [start.robot_pose(0), start.robot_pose(1)]
-        if self.passer == 1:
-            poses.reverse()
-        return {"robots": poses, "ball": start.ball_state(), "seed": seed}
+        start = self._starts.draw(seed)
+        return {"robots": start.poses(self.passer), "ball": start.ball, "seed": start.seed}
 
     def run_path(self, robot: FleetRobot, suffix: str) -> Path:
         """Return a robot's socket (``sock``) or pty link (``tty``) path."""

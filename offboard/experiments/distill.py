@@ -26,8 +26,9 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.offboard.encoders import Encoder
-from cvarl.offboard.experiments.episodes import SUCCESS_EVENTS, FeatureMap, HoldConfig
+from cvarl.offboard.learning.encoders import Encoder
+from cvarl.offboard.learning.episodes import FeatureMap, HoldConfig
+from cvarl.offboard.learning.tasks import SUCCESS_EVENTS
 from cvarl.sim.behaviors import Behavior
 
 __all__ = ["EVERY_STEP", "Copy", "VoteCopy", "distill", "run_copy_episode"]
@@ -99,7 +100,7 @@ def run_copy_episode(
         teacher: When given, every step votes for the teacher's action.
         follow_teacher: Act by the teacher instead of the copy (needs ``teacher``).
         hold: Action holding of whoever acts, as the learner's
-            (:func:`~cvarl.offboard.experiments.episodes.run_episode`); the default decides
+            (:func:`~cvarl.offboard.learning.episodes.run_episode`); the default decides
             at every step.
 
     Returns:

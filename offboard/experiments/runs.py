@@ -23,9 +23,10 @@ from typing import Any, TypeVar
 import numpy as np
 from tqdm import tqdm
 
+from cvarl.offboard.pools import kill_workers
+
 __all__ = [
     "default_processes",
-    "kill_workers",
     "parallel_map",
     "prepare_run_folder",
     "to_jsonable",
@@ -223,15 +224,3 @@ def _run_pool(
         except BaseException:
             kill_workers(pool)
             raise
-
-
-def kill_workers(pool: ProcessPoolExecutor) -> None:
-    """Cancel the pool's queued tasks and kill its running workers.
-
-    Python 3.14 has ``ProcessPoolExecutor.terminate_workers``; before it, the live
-    workers are only reachable through the pool's ``_processes`` table.
-    """
-    workers = list((pool._processes or {}).values())  # shutdown empties the table
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in workers:
-        process.kill()

@@ -60,6 +60,7 @@ from cvarl.offboard.experiments.table2_work import (
     run_job,
     run_reference,
 )
+from cvarl.offboard.learning.tasks import MAX_STEPS
 from cvarl.shared.cli_args import float_above, int_at_least, int_in
 
 __all__ = [
@@ -132,7 +133,6 @@ BUDGETS: dict[str, dict[str, Any]] = {
         "demo_sweeps": 3,
     },
 }
-_MAX_STEPS = {"shoot": 300, "pass": 450}
 #: Budget entries passed to every Job unchanged.
 _JOB_BUDGET = (
     "train_episodes",
@@ -261,7 +261,7 @@ def jobs_of(
                     seed=stream.learner,
                     streams=stream,
                     models=models[k // per_identification],
-                    max_steps=_MAX_STEPS[task],
+                    max_steps=MAX_STEPS[task],
                     lem=True,
                     keep_best=True,
                     distill_rounds=budget["distill_rounds"] if name in _COPY_ROWS else 0,
@@ -313,7 +313,7 @@ def identify_runs(
 def references_of(task: str, streams: list[RunStreams], budget: dict[str, Any]) -> list[Reference]:
     """Return the task's reference policies, scored on the union of the runs' starts."""
     starts = tuple(s for stream in streams for s in stream.evaluation[: budget["eval_episodes"]])
-    return [Reference(task, name, starts, _MAX_STEPS[task]) for name in REFERENCES[task]]
+    return [Reference(task, name, starts, MAX_STEPS[task]) for name in REFERENCES[task]]
 
 
 def work(item: Job | Reference) -> dict[str, Any]:

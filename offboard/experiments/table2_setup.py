@@ -26,7 +26,6 @@ these choices is in docs/results/README.md.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -35,7 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.offboard.cva import fit_cva, identify
-from cvarl.offboard.encoders import (
+from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.learning.encoders import (
     CvaEncoder,
     Encoder,
     OracleEncoder,
@@ -43,9 +43,9 @@ from cvarl.offboard.encoders import (
     TabularFeatures,
     TileFeatures,
 )
-from cvarl.offboard.experiments.episodes import FeatureMap
-from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.offboard.qlearning import LearnerConfig
+from cvarl.offboard.learning.episodes import FeatureMap
+from cvarl.offboard.learning.qlearning import LearnerConfig
+from cvarl.offboard.learning.tasks import TASK_OBJECTS
 from cvarl.shared.bundle import Estimator
 from cvarl.sim.collect import collect
 from cvarl.sim.config import SimConfig
@@ -58,17 +58,13 @@ __all__ = [
     "PAPER_ORDERS",
     "REPRESENTATIONS",
     "STATE_MAPS",
-    "TASK_OBJECTS",
     "TaskModels",
     "build_representation",
     "identify_task",
-    "task_config",
 ]
 
 #: The paper's Table 1 (l, n) per object; the robot is the receiver (a moving robot).
 PAPER_ORDERS = {"ball": (2, 4), "goal": (1, 2), "line": (1, 3), "robot": (3, 6)}
-#: The paper's state objects per task (§5.1.1: "the ball and the goal"; §5.1.2).
-TASK_OBJECTS = {"shoot": ("ball", "goal"), "pass": ("ball", "robot")}
 #: The receiver's behaviour while collecting identification data for passing.
 _PASS_OTHER = "patrol"
 #: Leading canonical states per object in the tile-coded CVA row.
@@ -104,12 +100,6 @@ class TaskModels:
     mean: dict[str, NDArray[np.float64]]
     std: dict[str, NDArray[np.float64]]
     n_samples: int
-
-
-def task_config(max_steps: int) -> SimConfig:
-    """Return the simulator config of the experiment: the defaults with its timeout."""
-    config = SimConfig()
-    return dataclasses.replace(config, env=dataclasses.replace(config.env, max_steps=max_steps))
 
 
 def identify_task(task: str, *, n_samples: int, seed: int) -> TaskModels:

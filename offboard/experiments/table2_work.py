@@ -19,30 +19,25 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 import cvarl.sim  # noqa: F401  (registers the envs)
-from cvarl.offboard.encoders import CvaEncoder, Encoder, TabularFeatures
 from cvarl.offboard.experiments.distill import distill, run_copy_episode
-from cvarl.offboard.experiments.episodes import (
-    SUCCESS_EVENTS,
+from cvarl.offboard.experiments.protocol import CHECKPOINT_STARTS, RunStreams
+from cvarl.offboard.experiments.table2_setup import TaskModels, build_representation
+from cvarl.offboard.learning.encoders import CvaEncoder, Encoder, TabularFeatures
+from cvarl.offboard.learning.episodes import (
     Curriculum,
     FeatureMap,
     Guide,
     HoldConfig,
     run_episode,
 )
-from cvarl.offboard.experiments.protocol import CHECKPOINT_STARTS, RunStreams
-from cvarl.offboard.experiments.table2_setup import (
-    TaskModels,
-    build_representation,
-    task_config,
-)
-from cvarl.offboard.export_policy import bundle_from_learner
-from cvarl.offboard.qlearning import SparseQ, Transition, learn_offline
+from cvarl.offboard.learning.export_policy import bundle_from_learner
+from cvarl.offboard.learning.qlearning import SparseQ, Transition, learn_offline
+from cvarl.offboard.learning.tasks import SUCCESS_EVENTS, TEACHERS, make_env
 from cvarl.shared.bundle import encode_bundle
 from cvarl.sim.behaviors import make_behavior, play_episode
 
@@ -51,9 +46,6 @@ if TYPE_CHECKING:
 
 __all__ = ["Job", "Reference", "run_job", "run_reference"]
 
-_ENV_IDS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
-#: The hand-coded true-state controller of each task: the ceiling and the teacher.
-TEACHERS = {"shoot": "shooter", "pass": "passer"}
 #: Reference policies per task: the floor (do nothing, random) and the ceiling.
 REFERENCES = {task: ("do_nothing", "random_held", name) for task, name in TEACHERS.items()}
 
@@ -143,7 +135,7 @@ class Reference:
 
 
 def _make_env(task: str, max_steps: int, objects: tuple[str, ...] | None) -> Any:
-    return gym.make(_ENV_IDS[task], config=task_config(max_steps), objects=objects).unwrapped
+    return make_env(task, "table2", max_steps=max_steps, objects=objects)
 
 
 def _eval_starts(job: Job, count: int) -> range:

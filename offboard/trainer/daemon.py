@@ -183,6 +183,25 @@ class TrainerDaemon:
             logger.warning("trainer: %s", err)
             return registry.store.active_version(robot)
 
+    def _partner_bundle(
+        self, store: Store, registry: Registry, robot: str, task: str
+    ) -> bytes | None:
+        """Return the active bundle of the robot ``robot`` plays the fleet's game with.
+
+        The partner is the first other robot (in ``[tasks]`` order) with the other task;
+        ``None`` when there is none, it has no active model, or training is not on the
+        fleet scenario (the hand-coded controller then plays the partner).
+        """
+        if self.config.training.scenario != "fleet":
+            return None
+        for other, other_task in self.config.tasks.items():
+            if other != robot and other_task != task:
+                active = store.active_version(other)
+                if active is not None and store.model(active) is not None:
+                    return registry.bundle_bytes(active)
+                return None
+        return None
+
     def _start(
         self,
         store: Store,
@@ -198,6 +217,7 @@ class TrainerDaemon:
         active_bundle = None
         if active is not None and store.model(active) is not None:
             active_bundle = registry.bundle_bytes(active)
+        partner_bundle = self._partner_bundle(store, registry, robot, task)
         version = max([store.next_version(), *(j.version + 1 for j in self._running.values())])
         job = RefitJob(
             robot=robot,
@@ -211,6 +231,7 @@ class TrainerDaemon:
             actions=arrays.action,
             settings=self.config.training,
             active_bundle=active_bundle,
+            partner_bundle=partner_bundle,
         )
         now = time.monotonic()
         self._running[robot] = _Running(

@@ -24,7 +24,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
-from cvarl.offboard.experiments.runs import kill_workers
+from cvarl.offboard.pools import kill_workers
 from cvarl.shared.errors import ConfigError
 
 __all__ = [

@@ -14,8 +14,11 @@ returns a :class:`RefitResult`:
    simulator on the robot's own estimators (the sim renders features, the robot's models
    turn them into states), with action holding, Learning from Easy Missions and a share of
    decisions from the hand-coded controller (off-policy; the learner's input stays its
-   own state). With ``mode = "offline"``, the same update swept over the robot's logged
-   transitions and rewards (:func:`~cvarl.offboard.qlearning.learn_offline`), no
+   own state). The simulator plays the robot's ``scenario``
+   (:mod:`cvarl.offboard.learning.tasks`): by default the fleet's game, with the fleet's
+   starts and referee and the partner robot's active bundle (its hand-coded controller
+   while it has none). With ``mode = "offline"``, the same update swept over the robot's logged
+   transitions and rewards (:func:`~cvarl.offboard.learning.qlearning.learn_offline`), no
    simulator.
 3. **Evaluate** the new bundle and the robot's active one (when it has one) with the
    robot's own code (:class:`~cvarl.shared.policy.Policy`) on the same simulator starts,
@@ -32,34 +35,38 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.cva import fit_cva, identify
-from cvarl.offboard.encoders import CvaEncoder, TabularFeatures
-from cvarl.offboard.experiments.episodes import (
-    SUCCESS_EVENTS,
+from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures
+from cvarl.offboard.learning.episodes import (
     Curriculum,
     Guide,
     HoldConfig,
     run_episode,
 )
-from cvarl.offboard.experiments.table2_setup import TASK_OBJECTS, task_config
-from cvarl.offboard.export_policy import bundle_from_learner
-from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.offboard.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
+from cvarl.offboard.learning.export_policy import bundle_from_learner
+from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
+from cvarl.offboard.learning.tasks import (
+    SCENARIOS,
+    SUCCESS_EVENTS,
+    TASK_OBJECTS,
+    TEACHERS,
+    make_env,
+)
 from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
 from cvarl.shared.errors import ConfigError, IdentificationError
 from cvarl.shared.policy import Policy, StatePipeline
 from cvarl.sim.behaviors import make_behavior
+from cvarl.sim.fleet_game import PolicyPartner
 
 __all__ = [
-    "MAX_STEPS",
     "TRAIN_MODES",
     "BundlePlayer",
     "ExplorerPlayer",
@@ -70,15 +77,12 @@ __all__ = [
     "evaluate",
     "evaluate_bundle",
     "identify_objects",
+    "job_env",
     "offline_transitions",
     "run_refit",
 ]
 
 TRAIN_MODES = ("sim", "offline")
-#: Episode timeout per task, control steps (Table 2's).
-MAX_STEPS = {"shoot": 300, "pass": 450}
-_ENV_IDS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
-_TEACHERS = {"shoot": "shooter", "pass": "passer"}
 #: Evaluation starts: disjoint from the training starts (the two streams' seeds).
 EVAL_SEED_BASE = 60_000_000
 _TRAIN_SEED_BASE = 70_000_000
@@ -91,6 +95,10 @@ class TrainSettings:
 
     Attributes:
         mode: ``sim`` (learn in the simulator) or ``offline`` (from logged transitions).
+        scenario: What the simulator plays: ``fleet`` (the fleet's game) or ``table2``
+            (the paper's single-task envs).
+        trial_steps: Episode timeout in control steps in the ``fleet`` scenario: the
+            fleet's ``trial_steps`` (Table 2's envs keep their own).
         l_max: Largest lag of the lag search.
         state_dims_max: Per object, the most canonical states in the deployed state.
         episodes: Training episodes in the simulator.
@@ -110,6 +118,8 @@ class TrainSettings:
     """
 
     mode: str = "sim"
+    scenario: str = "fleet"
+    trial_steps: int = 450
     l_max: int = 2
     state_dims_max: Mapping[str, int] = field(
         default_factory=lambda: {"ball": 4, "goal": 2, "robot": 3, "line": 2}
@@ -131,6 +141,10 @@ class TrainSettings:
     def __post_init__(self) -> None:
         if self.mode not in TRAIN_MODES:
             raise ConfigError(f"training.mode: expected one of {TRAIN_MODES}, got {self.mode!r}")
+        if self.scenario not in SCENARIOS:
+            raise ConfigError(
+                f"training.scenario: expected one of {SCENARIOS}, got {self.scenario!r}"
+            )
         for key in (
             "l_max",
             "episodes",
@@ -139,6 +153,7 @@ class TrainSettings:
             "validation_episodes",
             "hold_cap_steps",
             "offline_sweeps",
+            "trial_steps",
         ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -169,6 +184,8 @@ class RefitJob:
         actions: Logged action indices, shape (N,) (``offline`` mode).
         settings: Training settings.
         active_bundle: The robot's active bundle (encoded), evaluated beside the new one.
+        partner_bundle: In the ``fleet`` scenario, the active bundle (encoded) of the robot
+            it plays with; ``None``: that robot's hand-coded controller stands in.
     """
 
     robot: str
@@ -182,6 +199,7 @@ class RefitJob:
     actions: NDArray[np.int64]
     settings: TrainSettings
     active_bundle: bytes | None = None
+    partner_bundle: bytes | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -240,10 +258,21 @@ def identify_objects(
     return estimators, orders
 
 
-def _make_env(task: str) -> Any:
-    return gym.make(
-        _ENV_IDS[task], config=task_config(MAX_STEPS[task]), objects=TASK_OBJECTS[task]
-    ).unwrapped
+def job_env(job: RefitJob) -> Any:
+    """Return the env a job's robot learns and is evaluated in: its task in its scenario."""
+    settings = job.settings
+    if settings.scenario == "table2":
+        return make_env(job.task, "table2", objects=TASK_OBJECTS[job.task])
+    partner = None
+    if job.partner_bundle is not None:
+        partner = PolicyPartner(decode_bundle(job.partner_bundle), seed=settings.seed)
+    return make_env(
+        job.task,
+        "fleet",
+        max_steps=settings.trial_steps,
+        objects=TASK_OBJECTS[job.task],
+        partner=partner,
+    )
 
 
 class Player(Protocol):
@@ -297,16 +326,19 @@ class ExplorerPlayer:
         """Nothing to remember."""
 
 
-def evaluate(player: Player, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE) -> float:
+def evaluate(
+    player: Player, env: Any, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE
+) -> float:
     """Return a player's success rate on the starts ``seed_base .. seed_base + episodes - 1``.
 
     Args:
         player: The policy under test.
-        task: ``shoot`` or ``pass``.
+        env: The unwrapped env it plays in (:func:`job_env`, or
+            :func:`~cvarl.offboard.learning.tasks.make_env`).
+        task: ``shoot`` or ``pass`` (which event is success).
         episodes: Number of starts, at the default difficulty.
         seed_base: First start.
     """
-    env = _make_env(task)
     dt_s = 1.0 / env.config.physics.control_hz
     wins = 0
     for seed in range(seed_base, seed_base + episodes):
@@ -327,11 +359,11 @@ def evaluate(player: Player, task: str, *, episodes: int, seed_base: int = EVAL_
 
 
 def evaluate_bundle(
-    bundle: bytes, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE
+    bundle: bytes, env: Any, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE
 ) -> float:
     """Return the success rate of a bundle's greedy policy (see :func:`evaluate`)."""
     player = BundlePlayer(bundle, seed_base)
-    return evaluate(player, task, episodes=episodes, seed_base=seed_base)
+    return evaluate(player, env, task, episodes=episodes, seed_base=seed_base)
 
 
 def _bundle(
@@ -354,7 +386,9 @@ def _greedy_success(
     """Score the learner's greedy policy as it would deploy, on the validation starts."""
     data = encode_bundle(_bundle(job, estimators, agent, features))
     episodes = job.settings.validation_episodes
-    return evaluate_bundle(data, job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE)
+    return evaluate_bundle(
+        data, job_env(job), job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE
+    )
 
 
 def _train_in_sim(
@@ -368,7 +402,7 @@ def _train_in_sim(
     (disjoint from the training and the evaluation starts) and the best one is kept.
     """
     settings = job.settings
-    env = _make_env(job.task)
+    env = job_env(job)
     encoder = CvaEncoder(estimators, width_px=env.config.camera.width_px)
     features = TabularFeatures()
     config = LearnerConfig(
@@ -381,7 +415,7 @@ def _train_in_sim(
     agent = SparseQ(config, np.random.default_rng(settings.seed))
     hold = HoldConfig(cap_steps=settings.hold_cap_steps)
     curriculum = Curriculum(enabled=settings.lem)
-    teacher = make_behavior(_TEACHERS[job.task], env.config)
+    teacher = make_behavior(TEACHERS[job.task], env.config)
     guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
     started = time.perf_counter()
     steps = wins = 0
@@ -421,6 +455,7 @@ def _train_in_sim(
     agent.W = best[1] if best[1] is not None else agent.W
     figures = {
         "mode": "sim",
+        "scenario": settings.scenario,
         "episodes": settings.episodes,
         "chosen_episodes": chosen,
         "validation_success": best[0],
@@ -492,11 +527,12 @@ def run_refit(job: RefitJob) -> RefitResult:
         bundle = _bundle(job, estimators, agent, features)
         data = encode_bundle(bundle)
         episodes = job.settings.eval_episodes
-        success = evaluate_bundle(data, job.task, episodes=episodes)
+        env = job_env(job)
+        success = evaluate_bundle(data, env, job.task, episodes=episodes)
         active = (
             None
             if job.active_bundle is None
-            else evaluate_bundle(job.active_bundle, job.task, episodes=episodes)
+            else evaluate_bundle(job.active_bundle, env, job.task, episodes=episodes)
         )
         metrics = {"success": success, "samples": len(job.u), "mode": job.settings.mode}
         bundle = dataclasses.replace(bundle, metrics=metrics)

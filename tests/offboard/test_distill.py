@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from cvarl.offboard.encoders import OracleEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.experiments.distill import VoteCopy, distill, run_copy_episode
-from cvarl.offboard.experiments.episodes import HoldConfig
 from cvarl.offboard.experiments.table2_work import _make_env
+from cvarl.offboard.learning.encoders import OracleEncoder, TabularFeatures, TileFeatures
+from cvarl.offboard.learning.episodes import HoldConfig
 from cvarl.sim.behaviors import make_behavior
 
 

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from cvarl.offboard.encoders import (
+from cvarl.offboard.experiments.table2_setup import identify_task
+from cvarl.offboard.learning.encoders import (
     NEVER_SEEN,
     NO_ACTION,
     VISIBLE,
@@ -16,7 +17,6 @@ from cvarl.offboard.encoders import (
     OracleEncoder,
     RawEncoder,
 )
-from cvarl.offboard.experiments.table2_setup import identify_task
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.policy import StatePipeline
 

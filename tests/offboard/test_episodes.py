@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 import cvarl.sim  # noqa: F401
-from cvarl.offboard.encoders import OracleEncoder, TabularFeatures
-from cvarl.offboard.experiments.episodes import Curriculum, Guide, HoldConfig, run_episode
-from cvarl.offboard.qlearning import LearnerConfig, SparseQ
+from cvarl.offboard.learning.encoders import OracleEncoder, TabularFeatures
+from cvarl.offboard.learning.episodes import Curriculum, Guide, HoldConfig, run_episode
+from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.behaviors import make_behavior, play_episode
 

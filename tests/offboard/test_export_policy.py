@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from cvarl.offboard.encoders import CvaEncoder, TabularFeatures
 from cvarl.offboard.experiments.table2_setup import identify_task
 from cvarl.offboard.experiments.table2_work import _make_env
-from cvarl.offboard.export_policy import bundle_from_learner, q_table_from_learner
-from cvarl.offboard.qlearning import LearnerConfig, SparseQ
+from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures
+from cvarl.offboard.learning.export_policy import bundle_from_learner, q_table_from_learner
+from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.bundle import (
     decode_bundle,
     encode_bundle,

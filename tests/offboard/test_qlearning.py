@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cvarl.offboard.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
+from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
 from cvarl.shared.errors import ConfigError
 
 GAMMA = 0.9

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from sklearn.ensemble import ExtraTreesClassifier
 
-from cvarl.offboard.encoders import (
+from cvarl.offboard.experiments.distill import VoteCopy
+from cvarl.offboard.learning.encoders import (
     LOST_LEFT,
     NEVER_SEEN,
     NO_ACTION,
@@ -14,7 +15,6 @@ from cvarl.offboard.encoders import (
     WARMING_UP,
     Observation,
 )
-from cvarl.offboard.experiments.distill import VoteCopy
 from cvarl.offboard.segmentation import (
     LOST_FRAMES_CAP,
     ForestFeatures,

@@ -6,9 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from cvarl.offboard.encoders import Encoder
 from cvarl.offboard.experiments import table2
-from cvarl.offboard.experiments.episodes import HoldConfig, run_episode
 from cvarl.offboard.experiments.protocol import (
     CHECKPOINT_STARTS,
     MAX_SEEDS,
@@ -20,7 +18,9 @@ from cvarl.offboard.experiments.table2_rows import ROWS, job_fields, start_setti
 from cvarl.offboard.experiments.table2_setup import build_representation, identify_task
 from cvarl.offboard.experiments.table2_tune import TUNED_ROWS, candidates
 from cvarl.offboard.experiments.table2_work import Job, _make_env
-from cvarl.offboard.qlearning import SparseQ
+from cvarl.offboard.learning.encoders import Encoder
+from cvarl.offboard.learning.episodes import HoldConfig, run_episode
+from cvarl.offboard.learning.qlearning import SparseQ
 
 _ALL = list(ROWS)
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cvarl.offboard.encoders import LOST_LEFT, VISIBLE, Observation, TileFeatures
+from cvarl.offboard.learning.encoders import LOST_LEFT, VISIBLE, Observation, TileFeatures
 
 
 def observation(z, visibility=(VISIBLE, VISIBLE)):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from cvarl.offboard.cva import identify
-from cvarl.offboard.encoders import TabularFeatures
-from cvarl.offboard.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
+from cvarl.offboard.learning.encoders import TabularFeatures
+from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
 from cvarl.offboard.trainer.dataset import robot_arrays
 from cvarl.offboard.trainer.executor import LocalExecutor, RayExecutor
 from cvarl.offboard.trainer.learning import RefitJob, TrainSettings, run_refit

@@ -17,14 +17,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cvarl.offboard.encoders import Encoder, Observation
-from cvarl.offboard.qlearning import SparseQ, Transition
+from cvarl.offboard.learning.encoders import Encoder, Observation
+from cvarl.offboard.learning.qlearning import SparseQ, Transition
+from cvarl.offboard.learning.tasks import SUCCESS_EVENTS
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.behaviors import STOP, Behavior
 
 __all__ = ["Curriculum", "EpisodeOutcome", "FeatureMap", "Guide", "HoldConfig", "run_episode"]
-
-SUCCESS_EVENTS = {"shoot": "goal", "pass": "pass"}
 
 
 class FeatureMap(Protocol):

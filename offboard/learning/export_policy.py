@@ -2,8 +2,8 @@
 
 The robot runs :class:`~cvarl.shared.policy.Policy`: the greedy action of a Q-table row
 indexed by the :class:`~cvarl.shared.policy.StatePipeline` state of its estimators. A
-learner trained on :class:`~cvarl.offboard.encoders.CvaEncoder` without ``leading`` (its
-key is that same state index) with :class:`~cvarl.offboard.encoders.TabularFeatures` has
+learner trained on :class:`~cvarl.offboard.learning.encoders.CvaEncoder` without ``leading`` (its
+key is that same state index) with :class:`~cvarl.offboard.learning.encoders.TabularFeatures` has
 one weight row per state, so its Q-table is those rows in state order, and the bundle
 acts as the learner's greedy policy does. Tile-coded learners have no such table and are
 not exported.
@@ -16,8 +16,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.offboard.encoders import TabularFeatures
-from cvarl.offboard.qlearning import SparseQ
+from cvarl.offboard.learning.encoders import TabularFeatures
+from cvarl.offboard.learning.qlearning import SparseQ
 from cvarl.shared.bundle import Estimator, ModelBundle, layout_state_count, make_bundle
 
 __all__ = ["bundle_from_learner", "q_table_from_learner"]

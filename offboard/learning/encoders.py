@@ -17,7 +17,7 @@ tile-coded learner), with a visibility code per object. Encoders:
   learner has.
 
 :class:`TabularFeatures` and :class:`TileFeatures` turn (key, z, visibility) into the active
-feature indices of :class:`~cvarl.offboard.qlearning.SparseQ`.
+feature indices of :class:`~cvarl.offboard.learning.qlearning.SparseQ`.
 """
 
 from __future__ import annotations
