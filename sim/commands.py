@@ -6,11 +6,13 @@ Examples:
     cvarl sim score --env cvarl/Shoot-v0 --policy shooter --episodes 500
     cvarl sim view --env cvarl/Pass-v0 --policy passer --seed 3 --out pass.mp4
     cvarl sim fleet --config fleet.toml --trials 10
+    cvarl sim fleet-eval --passer hand-coded --shooter runs/r2.bundle --trials 100
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import threading
@@ -19,6 +21,7 @@ from pathlib import Path
 import cv2
 import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.shared.cli_args import SEED, float_in, int_at_least
@@ -28,6 +31,7 @@ from cvarl.sim.behaviors import BEHAVIORS, make_behavior
 from cvarl.sim.collect import collect
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet import Fleet, load_fleet_config
+from cvarl.sim.fleet_eval import PLAYER_KINDS, make_player, play_trials, score_trials
 from cvarl.sim.view import record_episode, write_episode
 
 __all__ = ["register"]
@@ -124,8 +128,38 @@ def _fleet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fleet_eval(args: argparse.Namespace) -> int:
+    config = _config(args)
+    passer = make_player(args.passer, "passer", config, seed=args.seed)
+    shooter = make_player(args.shooter, "shooter", config, seed=args.seed + 1)
+    seeds = range(args.seed, args.seed + args.trials)
+    with tqdm(total=args.trials, desc="fleet trials", unit="trial", leave=False) as bar:
+        results = []
+        for seed in seeds:
+            results += play_trials(
+                passer, shooter, [seed], config=config, trial_steps=args.trial_steps
+            )
+            bar.update()
+    rates = score_trials(results)
+    print(
+        f"fleet game, {args.trials} trials from seed {args.seed} ({args.trial_steps} steps): "
+        f"passer {args.passer}, shooter {args.shooter}"
+    )
+    print(f"  {'':<8}{'rate':>7}  95% interval (Wilson)")
+    for name, rate in rates.items():
+        lo, hi = rate.interval
+        print(f"  {name:<8}{rate.rate:>7.1%}  {lo:.1%}-{hi:.1%}  ({rate.successes}/{rate.trials})")
+    if args.json:
+        figures = {
+            name: {"rate": r.rate, "low": r.interval[0], "high": r.interval[1]}
+            for name, r in rates.items()
+        }
+        print(json.dumps({"trials": args.trials, **figures}))
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``cvarl sim collect|render|score|view|fleet`` to the ``cvarl`` parser."""
+    """Add ``cvarl sim collect|render|score|view|fleet|fleet-eval`` to the ``cvarl`` parser."""
     sim = subparsers.add_parser("sim", help="the simulated soccer world")
     sim_sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
 
@@ -194,3 +228,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     fleet.add_argument("--seed", type=SEED, default=0, help="first trial's start seed")
     fleet.set_defaults(handler=_fleet)
+
+    p = add("fleet-eval", "score a passer and a shooter on the fleet's trials, in one process")
+    p.description = (
+        "Play the fleet's trials (its start draw, world and referee) in lockstep in this "
+        "process, each robot a model bundle on its own camera features, the hand-coded "
+        "controller on true state, or the exploring policy; print passes and goals with "
+        "Wilson 95%% intervals. The trial seeds are SEED .. SEED + TRIALS - 1."
+    )
+    player_help = f"one of {', '.join(PLAYER_KINDS)}, or a model bundle file"
+    p.add_argument("--passer", default="hand-coded", help=f"the passer: {player_help}")
+    p.add_argument("--shooter", default="hand-coded", help=f"the shooter: {player_help}")
+    p.add_argument("--trials", type=int_at_least(1), default=100, help="trials (default 100)")
+    p.add_argument(
+        "--trial-steps", type=int_at_least(1), default=450, help="steps before a timeout"
+    )
+    p.add_argument("--json", action="store_true", help="end with the figures as one JSON line")
+    p.set_defaults(handler=_fleet_eval)
