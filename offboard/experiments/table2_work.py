@@ -27,6 +27,7 @@ import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.experiments.distill import distill, run_copy_episode
 from cvarl.offboard.experiments.protocol import CHECKPOINT_STARTS, RunStreams
 from cvarl.offboard.experiments.table2_setup import TaskModels, build_representation
+from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.encoders import CvaEncoder, Encoder, TabularFeatures
 from cvarl.offboard.learning.episodes import (
     Curriculum,
@@ -234,10 +235,12 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             best.update(success=success, episodes=episodes, W=weights.copy())
 
     best: dict[str, Any] = {"success": -1.0, "episodes": 0, "W": None}
-    average = agent.W.copy() if job.average_rate > 0 else None
+    average = PolyakAverage(agent.W, job.average_rate) if job.average_rate > 0 else None
+    if average is not None:
+        agent.on_move = average.moved
 
     def greedy_weights() -> NDArray[np.float64]:
-        return agent.W if average is None else average
+        return agent.W if average is None else average.weights()
 
     steps = lessons = decisions = 0
     episodes = recorded
@@ -266,7 +269,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         else:
             curriculum.record(outcome.success)
         if average is not None:
-            average += job.average_rate * (agent.W - average)
+            average.end_episode()
         steps += outcome.steps
         teacher_decisions += outcome.teacher_decisions
         decisions += outcome.decisions

@@ -32,7 +32,7 @@ The same update runs online (in the simulator) and offline over logged transitio
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -129,6 +129,13 @@ class SparseQ:
         self.W = np.full((config.n_features, config.n_actions), config.initial_q / config.n_active)
         self._visits = np.zeros((config.n_features, config.n_actions), dtype=np.int64)
         self._traces: deque[tuple[Features, int, float]] = deque()
+        #: Told of every change of W as (rows, action, change), e.g. a PolyakAverage.
+        self.on_move: Callable[[Features, int, NDArray[np.float64] | float], None] | None = None
+
+    def _move(self, rows: Features, action: int, change: NDArray[np.float64] | float) -> None:
+        self.W[rows, action] += change
+        if self.on_move is not None:
+            self.on_move(rows, action, change)
 
     def values(self, x: Features) -> NDArray[np.float64]:
         """Return Q(x, .) for every action, shape (n_actions,)."""
@@ -203,7 +210,7 @@ class SparseQ:
             step = cfg.alpha / len(xi)
             if cfg.alpha_decay:
                 step = step / (1.0 + self._visits[xi, ai]) ** cfg.alpha_decay
-            self.W[xi, ai] += step * ei * delta
+            self._move(xi, ai, step * ei * delta)
             if ei * decay > 0.01:
                 kept.append((xi, ai, ei * decay))
         self._traces = kept if (x_next is not None and greedy) else deque()
@@ -229,8 +236,8 @@ class SparseQ:
         if violation <= 0:
             return 0.0
         step = self.config.alpha * violation / (2 * len(x))
-        self.W[x, label] += step
-        self.W[x, rival] -= step
+        self._move(x, label, step)
+        self._move(x, rival, -step)
         return violation
 
     def table(self, rows: Sequence[Features]) -> NDArray[np.float64]:

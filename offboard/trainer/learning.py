@@ -130,7 +130,7 @@ class TrainSettings:
     validation_episodes: int = 40
     hold_cap_steps: int = 15
     guide_rate: float = 0.3
-    imitation_margin: float = 0.0
+    imitation_margin: float = 0.5
     lem: bool = True
     alpha: float = 0.5
     gamma: float = 0.99
