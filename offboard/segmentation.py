@@ -40,8 +40,9 @@ import numpy as np
 from numpy.typing import NDArray
 from sklearn.ensemble import ExtraTreesClassifier
 
-from cvarl.offboard.learning.encoders import LOST_RIGHT, NO_ACTION, VISIBLE, Observation
+from cvarl.offboard.learning.encoders import NO_ACTION, Observation
 from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.canonical_state import VISIBILITY_CODES, VISIBLE
 
 __all__ = [
     "LOST_FRAMES_CAP",
@@ -51,8 +52,6 @@ __all__ = [
     "TeacherLabels",
 ]
 
-#: Visibility codes per object (:mod:`cvarl.offboard.learning.encoders`; the last: LOST_RIGHT).
-VISIBILITY_CODES = LOST_RIGHT + 1
 #: The lost-memory input counts unseen frames up to this (1 s at 30 Hz), then stays.
 LOST_FRAMES_CAP = 30
 

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from cvarl.offboard.cva import identify
 from cvarl.offboard.demo.configs import ROBOTS, TASKS, DemoSettings
-from cvarl.offboard.learning.tasks import make_env
+from cvarl.offboard.learning.tasks import TASK_OBJECTS, make_env
 from cvarl.offboard.plotting import pyplot
 from cvarl.offboard.trainer.commands import format_table
 from cvarl.offboard.trainer.dataset import robot_arrays
@@ -95,7 +95,9 @@ class Summary:
                 # The exploring policy on the very starts the trainer scored the model on.
                 evaluation["exploring_success"] = evaluate(
                     ExplorerPlayer(settings.seed + i),
-                    make_env(task, "fleet", max_steps=settings.trial_steps, objects=()),
+                    make_env(
+                        task, "fleet", max_steps=settings.trial_steps, objects=TASK_OBJECTS[task]
+                    ),
                     task,
                     episodes=evaluation.get("episodes", settings.sim_eval_episodes),
                 )

@@ -32,13 +32,18 @@ from numpy.typing import NDArray
 
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator
-from cvarl.shared.policy import StatePipeline
+from cvarl.shared.canonical_state import (
+    VISIBLE,
+    WARMING_UP,
+    CanonicalState,
+    LostSide,
+    three_bin_key,
+)
 
 __all__ = [
     "NO_ACTION",
     "CvaEncoder",
     "Encoder",
-    "LostSide",
     "Observation",
     "OracleEncoder",
     "RawEncoder",
@@ -48,53 +53,8 @@ __all__ = [
 
 Features = Mapping[str, NDArray[np.float64]]
 
-#: Visibility codes per object. An object that is not visible is "lost" to the side of
-#: the image where it was last seen this episode (left, centre or right third; never seen
-#: is its own code): where it left the image is what a searching robot needs to know.
-VISIBLE, WARMING_UP, NEVER_SEEN, LOST_LEFT, LOST_CENTRE, LOST_RIGHT = range(6)
 #: An observation's ``last_action`` before the first action of an episode.
 NO_ACTION = -1
-
-
-class LostSide:
-    """Remembers, per object, where in the image it was last seen this episode, and when.
-
-    Args:
-        objects: Object names, in order.
-        width_px: Image width; the first feature of every kind is an x coordinate in px.
-    """
-
-    def __init__(self, objects: Sequence[str], width_px: int) -> None:
-        self._third_px = width_px / 3.0
-        self._last = dict.fromkeys(objects, NEVER_SEEN)
-        self._unseen = dict.fromkeys(objects, 0)
-
-    def reset(self) -> None:
-        """Forget where and when the objects were seen."""
-        for name in self._last:
-            self._last[name] = NEVER_SEEN
-            self._unseen[name] = 0
-
-    def code(self, name: str, y: NDArray[np.float64]) -> int:
-        """Return ``VISIBLE`` for a visible ``y`` (remembering its side), else the lost code.
-
-        Call it once per frame and object: it also counts the frames the object is unseen.
-        """
-        x = y[0]
-        if x != x:  # NaN: not visible
-            self._unseen[name] += 1
-            return self._last[name]
-        self._unseen[name] = 0
-        third = int(x // self._third_px)
-        self._last[name] = LOST_LEFT if third <= 0 else LOST_RIGHT if third >= 2 else LOST_CENTRE
-        return VISIBLE
-
-    def frames_unseen(self) -> tuple[int, ...]:
-        """Return, per object, the frames since it was last seen (0 while it is seen).
-
-        An object never seen this episode counts from the episode's first frame.
-        """
-        return tuple(self._unseen.values())
 
 
 class Observation:
@@ -139,14 +99,6 @@ class Encoder(Protocol):
         """Record the action applied at this step with this step's features."""
 
 
-def _three_bin_key(z: NDArray[np.float64], edge: float = 1.0) -> int:
-    """Mixed-radix index of 3 bins per element (< -edge, [-edge, edge), >= edge)."""
-    index = 0
-    for value in z:
-        index = 3 * index + (0 if value < -edge else 1 if value < edge else 2)
-    return index
-
-
 class CvaEncoder:
     """Canonical states of each object from its CVA estimator (see the module docstring).
 
@@ -174,64 +126,36 @@ class CvaEncoder:
         leading: Sequence[int] | None = None,
         current_frame: bool = False,
     ) -> None:
-        if current_frame and leading is None:
-            raise ValueError(
-                "CvaEncoder: current_frame needs leading; without it the key is the "
-                "bundle's state index, which is built from the paper's mu(t)"
-            )
+        self.state = CanonicalState(
+            estimators, width_px=width_px, leading=leading, current_frame=current_frame
+        )
         self.current_frame = current_frame
-        self.pipeline = StatePipeline(estimators)
+        self.pipeline = self.state.pipeline
         self.estimators = tuple(estimators)
-        self.names = tuple(est.object for est in estimators)
+        self.names = self.state.names
         #: Whether the key is the pipeline's state index (a bundle's Q-table row).
-        self.keys_are_states = leading is None
-        counts = leading if leading is not None else [est.n for est in estimators]
-        self.dims = tuple(min(c, est.n) for c, est in zip(counts, estimators, strict=True))
-        self._z = np.zeros(sum(self.dims))
-        self._lost = LostSide(self.names, width_px)
+        self.keys_are_states = self.state.keys_are_states
+        self.dims = self.state.dims
+        self.leading = tuple(leading) if leading is not None else None
+        self.width_px = width_px
         self._actions = np.asarray(ACTION_TABLE, dtype=np.float64)
         self._last_action = NO_ACTION
 
     def reset(self) -> None:
         """Forget every object's history, the canonical states last seen and the action."""
-        self.pipeline.reset()
-        self._lost.reset()
-        self._z[:] = 0.0
+        self.state.reset()
         self._last_action = NO_ACTION
 
     def observe(self, ys: Features, info: Mapping[str, Any]) -> Observation:
-        """Return the pipeline's state index and the objects' canonical states."""
-        values = None if self.current_frame else self.pipeline.values(ys)
-        visibility = []
-        start = 0
-        for i, (name, obj, dim) in enumerate(
-            zip(self.names, self.pipeline.objects, self.dims, strict=True)
-        ):
-            code = self._lost.code(name, ys[name])
-            if code == VISIBLE:
-                if values is None:
-                    mu = obj.mu_next(ys[name])
-                else:  # computed by values()
-                    mu = None if values[i] == obj.warming_up else obj.last_mu
-                if mu is None:
-                    code = WARMING_UP
-                else:
-                    self._z[start : start + dim] = mu[:dim]
-            visibility.append(code)
-            start += dim
-        if self.keys_are_states and values is not None:
-            key = self.pipeline.encode_state(values)
-        else:
-            key = _three_bin_key(self._z)
-            for code in visibility:
-                key = key * 8 + code
+        """Return the key, the objects' canonical states and their visibility codes."""
+        key, visibility = self.state.observe(ys)
         return Observation(
-            key, self._z, tuple(visibility), self._last_action, self._lost.frames_unseen()
+            key, self.state.z, visibility, self._last_action, self.state.lost.frames_unseen()
         )
 
     def push(self, action: int, ys: Features) -> None:
         """Append (u(t), y(t)) to every object's history."""
-        self.pipeline.push(self._actions[action], ys)
+        self.state.push(self._actions[action], ys)
         self._last_action = action
 
 
@@ -292,7 +216,7 @@ class RawEncoder:
                 code = WARMING_UP
             if code == VISIBLE:
                 self._z[start : start + dim] = np.concatenate(frames)
-                key = key * (3**dim + 2) + _three_bin_key(self._z[start : start + dim])
+                key = key * (3**dim + 2) + three_bin_key(self._z[start : start + dim], ())
             else:  # one "not visible" and one "warming up" value, as the CVA states have
                 key = key * (3**dim + 2) + 3**dim + (code == WARMING_UP)
             visibility.append(code)
@@ -376,7 +300,7 @@ class OracleEncoder:
         for i, (dx, dy, scale) in enumerate(vectors):
             z[2 * i] = (c * dx + s * dy) / scale
             z[2 * i + 1] = (-s * dx + c * dy) / scale
-        key = _three_bin_key(z, self.KEY_EDGE)
+        key = three_bin_key(z, (), self.KEY_EDGE)
         return Observation(key, z, self._visibility, self._last_action, self._unseen)
 
     def push(self, action: int, ys: Features) -> None:

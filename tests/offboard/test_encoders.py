@@ -8,16 +8,9 @@ import numpy as np
 import pytest
 
 from cvarl.offboard.experiments.table2_setup import identify_task
-from cvarl.offboard.learning.encoders import (
-    NEVER_SEEN,
-    NO_ACTION,
-    VISIBLE,
-    WARMING_UP,
-    CvaEncoder,
-    OracleEncoder,
-    RawEncoder,
-)
+from cvarl.offboard.learning.encoders import NO_ACTION, CvaEncoder, OracleEncoder, RawEncoder
 from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.canonical_state import NEVER_SEEN, VISIBLE, WARMING_UP
 from cvarl.shared.policy import StatePipeline
 
 

@@ -7,20 +7,14 @@ import pytest
 from sklearn.ensemble import ExtraTreesClassifier
 
 from cvarl.offboard.experiments.distill import VoteCopy
-from cvarl.offboard.learning.encoders import (
-    LOST_LEFT,
-    NEVER_SEEN,
-    NO_ACTION,
-    VISIBLE,
-    WARMING_UP,
-    Observation,
-)
+from cvarl.offboard.learning.encoders import NO_ACTION, Observation
 from cvarl.offboard.segmentation import (
     LOST_FRAMES_CAP,
     ForestFeatures,
     ForestInput,
     TeacherLabels,
 )
+from cvarl.shared.canonical_state import LOST_LEFT, NEVER_SEEN, VISIBLE, WARMING_UP
 
 
 def _obs(z: list[float], visibility: tuple[int, ...]) -> Observation:

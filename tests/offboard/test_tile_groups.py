@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from cvarl.offboard.learning.encoders import LOST_LEFT, VISIBLE, Observation, TileFeatures
+from cvarl.offboard.learning.encoders import Observation, TileFeatures
+from cvarl.shared.canonical_state import LOST_LEFT, VISIBLE
 
 
 def observation(z, visibility=(VISIBLE, VISIBLE)):
