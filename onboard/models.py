@@ -19,9 +19,9 @@ On open, the active bundle is read back and verified again; a missing or damaged
 bundle falls back to the newest installed one that verifies, with a warning.
 
 :class:`ModelManager` wraps a store for the agent: it answers :class:`ModelQuery` messages
-(on the stream's worker thread, never the control loop's) and holds ``policy``, the
-:class:`~cvarl.shared.policy.Policy` of the active model, which the loop reads once a frame;
-replacing it is one reference assignment, so a swap never stalls a frame.
+(on the stream's worker thread, never the control loop's) and holds ``policy``, the policy
+of the active model's kind (:func:`~cvarl.shared.policies.make_policy`), which the loop
+reads once a frame; replacing it is one reference assignment, so a swap never stalls a frame.
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ from cvarl.shared.atomic import fsync_dir, write_atomic
 from cvarl.shared.bundle import ModelBundle, decode_bundle, encode_bundle, verify_bundle
 from cvarl.shared.errors import BundleError, SchemaError
 from cvarl.shared.messages import ModelQuery, ModelReply, decode, show
+from cvarl.shared.policies import TilePolicy, make_policy
 from cvarl.shared.policy import Policy
 
 __all__ = ["ModelManager", "ModelStore", "write_atomic"]
@@ -105,10 +106,7 @@ class ModelStore:
                 f"bundle v{bundle.version}: wrong action table {show(bundle.actions)}: this "
                 f"robot drives {ACTION_TABLE} (cvarl.shared.actions)"
             )
-        try:
-            Policy(bundle)
-        except ValueError as err:
-            raise BundleError(f"bundle v{bundle.version}: does not run: {err}") from err
+        make_policy(bundle)  # raises BundleError naming why it does not run
         if self.observed is None:
             return
         for est in bundle.objects:
@@ -237,10 +235,10 @@ class ModelManager:
         self._rng = rng if rng is not None else np.random.default_rng()
         self.rejected = 0
         #: The active model's policy, ``None`` without a model; replaced on a swap.
-        self.policy: Policy | None = self._policy(store.active)
+        self.policy: Policy | TilePolicy | None = self._policy(store.active)
 
-    def _policy(self, bundle: ModelBundle | None) -> Policy | None:
-        return None if bundle is None else Policy(bundle, rng=self._rng)
+    def _policy(self, bundle: ModelBundle | None) -> Policy | TilePolicy | None:
+        return None if bundle is None else make_policy(bundle, rng=self._rng)
 
     @property
     def active_version(self) -> int:

@@ -2,14 +2,16 @@
 
 A bundle is one msgpack map (keys sorted, so the encoding is canonical)::
 
-    format      1
+    format      2 (1: a tabular policy re-deciding every frame, no ``policy`` map)
     version     int >= 1, the model version, increasing per robot
     robot       robot id the model was fitted for (models are per robot)
     task        task name, for example "shoot"
     created_s   creation time, seconds since the epoch
     objects     [estimator, ...]  one per observed object, in state-layout order
     actions     [[v, phi], ...]   the action table (default cvarl.shared.actions.ACTION_TABLE)
-    q_table     array (n_states, n_actions) float64
+    q_table     array (n_states, n_actions) float64: the Q-table of a tabular policy, or
+                the weight table (tiles.size, n_actions) of a tile-coded one
+    policy      (format 2) {kind, hold_cap_steps[, width_px, tiles]}, see below
     metrics     {str: float | int | str}
     key_id      str or nil, names the trainer key
     sha256      hex digest of the canonical encoding of every other field but signature
@@ -21,6 +23,15 @@ An estimator (one object's CVA state map; Uchibe et al. 1998, §2) is a map::
     l int (lag), n int (state dimension), U_n array (n, l*(m+q)), p_mean array (l*(m+q),),
     edges array (n, E) (per-element bin edges, strictly increasing along each row),
     visibility_values int (2: "not visible", "warming up")
+
+The policy map names how the robot turns frames into actions (:mod:`cvarl.shared.policy`):
+``kind`` is ``tabular`` (the Q-table row of the estimators' discrete state) or ``tiles``
+(the sum of the weight rows of the tile coding of each object's leading canonical states,
+current frame in: :mod:`cvarl.shared.canonical_state`, :mod:`cvarl.shared.tiles`). An
+action is held while the discrete state stays the same, for at most ``hold_cap_steps``
+frames. ``tiles`` also carries ``width_px`` (the image width, for the lost-side codes) and
+``tiles`` {dims, groups, widths, n_tilings, offsets, size}. A kind this build does not
+know is refused, naming it.
 
 Arrays are stored as ``{"dtype": "<f8", "shape": [d0, d1, ...], "data": bytes}`` with the
 data in C order, little-endian float64. The canonical encoding is
@@ -51,10 +62,12 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import BundleError
 from cvarl.shared.features import FEATURE_NAMES
 from cvarl.shared.messages import INT64_LIMIT, show
+from cvarl.shared.tiles import TileSpec
 
 __all__ = [
     "BUNDLE_FORMAT",
     "MAX_BUNDLE_BYTES",
+    "POLICY_KINDS",
     "Estimator",
     "ModelBundle",
     "bundle_manifest",
@@ -74,7 +87,11 @@ __all__ = [
     "write_bundle",
 ]
 
-BUNDLE_FORMAT = 1
+BUNDLE_FORMAT = 2
+#: The formats this build reads (1: tabular, no policy map).
+READABLE_FORMATS = (1, 2)
+#: Policy kinds this build runs.
+POLICY_KINDS = ("tabular", "tiles")
 #: The largest encoded bundle decoded, on the robot (whose disk the spool shares) and in
 #: the trainer's registry: a Q-table of 3**9 states x 7 actions is 1.1 MB, so 32 MiB
 #: leaves room for any state space the trainer's settings can ask for.
@@ -212,12 +229,36 @@ class ModelBundle:
     key_id: str | None = None
     sha256: str = ""
     signature: bytes = b""
+    policy: str = "tabular"
+    hold_cap_steps: int = 1
+    width_px: int = 0
+    tiles: TileSpec | None = None
 
     def __post_init__(self) -> None:
-        if type(self.format) is not int or self.format != BUNDLE_FORMAT:
+        if type(self.format) is not int or self.format not in READABLE_FORMATS:
             raise BundleError(
-                f"bundle format {show(self.format)}: this build reads format {BUNDLE_FORMAT}"
+                f"bundle format {show(self.format)}: this build reads formats "
+                f"{READABLE_FORMATS}; update cvarl on this robot"
             )
+        if self.policy not in POLICY_KINDS:
+            raise BundleError(
+                f"bundle.policy: unknown kind {show(self.policy)}; this build runs "
+                f"{POLICY_KINDS}: update cvarl on this robot"
+            )
+        if self.format == 1 and (self.policy != "tabular" or self.hold_cap_steps != 1):
+            raise BundleError("bundle format 1: only a tabular policy re-deciding every frame")
+        _int("bundle.policy.hold_cap_steps", self.hold_cap_steps, 1)
+        if (self.policy == "tiles") != (self.tiles is not None):
+            raise BundleError("bundle.policy: kind tiles needs its tile coding, and only it")
+        if self.policy == "tiles":
+            _int("bundle.policy.width_px", self.width_px, 1)
+            if len(self.tiles.dims) != len(self.objects) or any(
+                d > o.n for d, o in zip(self.tiles.dims, self.objects, strict=False)
+            ):
+                raise BundleError(
+                    f"bundle.policy.tiles.dims {self.tiles.dims}: expected one per object, "
+                    "each at most the object's n"
+                )
         _int("bundle.version", self.version, 1)
         _str("bundle.robot", self.robot)
         _str("bundle.task", self.task)
@@ -263,6 +304,12 @@ class ModelBundle:
         object.__setattr__(self, "created_s", float(self.created_s))
 
     @property
+    def q_shape(self) -> tuple[int, int]:
+        """The shape the Q-table must have: (states or tile rows, actions)."""
+        rows = self.tiles.size if self.tiles is not None else self.n_states
+        return rows, self.n_actions
+
+    @property
     def n_states(self) -> int:
         """Number of discrete states of the layout (product of object cardinalities)."""
         return layout_state_count(self.objects)
@@ -291,9 +338,17 @@ def make_bundle(
     metrics: Mapping[str, float | int | str] | None = None,
     key_id: str | None = None,
     created_s: float | None = None,
+    policy: str = "tabular",
+    hold_cap_steps: int = 1,
+    width_px: int = 0,
+    tiles: TileSpec | None = None,
 ) -> ModelBundle:
     """Build an unsigned bundle (``created_s`` defaults to now); sign it with sign_bundle."""
     return ModelBundle(
+        policy=policy,
+        hold_cap_steps=hold_cap_steps,
+        width_px=width_px,
+        tiles=tiles,
         version=version,
         robot=robot,
         task=task,
@@ -346,9 +401,30 @@ def _estimator_fields(est: Estimator) -> dict[str, Any]:
     return out
 
 
+def _policy_fields(bundle: ModelBundle) -> dict[str, Any]:
+    out: dict[str, Any] = {"kind": bundle.policy, "hold_cap_steps": bundle.hold_cap_steps}
+    if bundle.tiles is not None:
+        spec = bundle.tiles
+        out["width_px"] = bundle.width_px
+        out["tiles"] = {
+            "dims": list(spec.dims),
+            "groups": [list(g) for g in spec.groups],
+            "widths": list(spec.widths),
+            "n_tilings": spec.n_tilings,
+            "offsets": _pack_array(spec.offsets),
+            "size": spec.size,
+        }
+    return out
+
+
 def _content_fields(bundle: ModelBundle) -> dict[str, Any]:
-    """Every field but sha256 and signature, as plain msgpack-able values."""
+    """Every field but sha256 and signature, as plain msgpack-able values.
+
+    A format-1 bundle has no policy map, so its digest is what it was when it was signed.
+    """
+    policy = {} if bundle.format == 1 else {"policy": _policy_fields(bundle)}
     return {
+        **policy,
         "actions": [list(a) for a in bundle.actions],
         "created_s": bundle.created_s,
         "format": bundle.format,
@@ -433,8 +509,12 @@ def decode_bundle(data: bytes) -> ModelBundle:
     missing = sorted(_BUNDLE_KEYS - set(raw))
     if missing:
         raise BundleError(f"bundle: missing field(s) {missing}")
-    if type(raw["format"]) is not int or raw["format"] != BUNDLE_FORMAT:
-        raise BundleError(f"bundle format {show(raw['format'])}: this build reads {BUNDLE_FORMAT}")
+    if type(raw["format"]) is not int or raw["format"] not in READABLE_FORMATS:
+        raise BundleError(
+            f"bundle format {show(raw['format'])}: this build reads formats {READABLE_FORMATS}; "
+            "update cvarl on this robot"
+        )
+    policy = _decode_policy(raw) if raw["format"] >= 2 else {}
     if not isinstance(raw["objects"], list) or not isinstance(raw["actions"], list):
         raise BundleError("bundle: objects and actions must be arrays")
     objects = []
@@ -466,9 +546,44 @@ def decode_bundle(data: bytes) -> ModelBundle:
             key_id=raw.get("key_id"),
             sha256=raw["sha256"],
             signature=raw["signature"],
+            **policy,
         )
     except TypeError as err:
         raise BundleError(f"bundle: {err}") from err
+
+
+def _decode_policy(raw: Mapping[str, Any]) -> dict[str, Any]:
+    """Return the ModelBundle fields of a format-2 bundle's policy map."""
+    policy = raw.get("policy")
+    if not isinstance(policy, dict) or not {"kind", "hold_cap_steps"} <= set(policy):
+        raise BundleError("bundle.policy: expected a map with kind and hold_cap_steps")
+    kind = policy["kind"]
+    if kind not in POLICY_KINDS:
+        raise BundleError(
+            f"bundle.policy: unknown kind {show(kind)}; this build runs {POLICY_KINDS}: "
+            "update cvarl on this robot"
+        )
+    out: dict[str, Any] = {"policy": kind, "hold_cap_steps": policy["hold_cap_steps"]}
+    if kind == "tiles":
+        tiles = policy.get("tiles")
+        keys = {"dims", "groups", "widths", "n_tilings", "offsets", "size"}
+        if not isinstance(tiles, dict) or set(tiles) != keys or "width_px" not in policy:
+            raise BundleError(f"bundle.policy.tiles: expected width_px and a map of {sorted(keys)}")
+        lists = (tiles["dims"], tiles["groups"], tiles["widths"])
+        if not all(isinstance(v, list) for v in lists) or not all(
+            isinstance(g, list) for g in tiles["groups"]
+        ):
+            raise BundleError("bundle.policy.tiles: dims, groups and widths must be arrays")
+        out["width_px"] = policy["width_px"]
+        out["tiles"] = TileSpec(
+            dims=tuple(tiles["dims"]),
+            groups=tuple(tuple(g) for g in tiles["groups"]),
+            widths=tuple(tiles["widths"]),
+            n_tilings=tiles["n_tilings"],
+            offsets=_unpack_array("bundle.policy.tiles.offsets", tiles["offsets"]),
+            size=tiles["size"],
+        )
+    return out
 
 
 def verify_bundle(
@@ -505,11 +620,12 @@ def verify_bundle(
             f"bundle v{bundle.version}: wrong robot: made for {bundle.robot!r}, this is "
             f"{robot!r}; models are per robot, push the model fitted for {robot!r}"
         )
-    expected = (bundle.n_states, bundle.n_actions)
+    expected = bundle.q_shape
     if bundle.q_table.shape != expected:
+        rows = "tile rows" if bundle.tiles is not None else "states"
         raise BundleError(
             f"bundle v{bundle.version}: wrong shape: q_table is {bundle.q_table.shape}, the "
-            f"layout has {expected[0]} states and {expected[1]} actions"
+            f"layout has {expected[0]} {rows} and {expected[1]} actions"
         )
 
 

@@ -26,6 +26,15 @@ from numpy.typing import NDArray
 
 from cvarl.shared.bundle import Estimator
 from cvarl.shared.policy import StatePipeline
+from cvarl.shared.visibility import (
+    LOST_CENTRE,
+    LOST_LEFT,
+    LOST_RIGHT,
+    NEVER_SEEN,
+    VISIBILITY_CODES,
+    VISIBLE,
+    WARMING_UP,
+)
 
 __all__ = [
     "LOST_CENTRE",
@@ -39,10 +48,6 @@ __all__ = [
     "LostSide",
     "three_bin_key",
 ]
-
-VISIBLE, WARMING_UP, NEVER_SEEN, LOST_LEFT, LOST_CENTRE, LOST_RIGHT = range(6)
-#: Number of visibility codes.
-VISIBILITY_CODES = LOST_RIGHT + 1
 
 Features = Mapping[str, NDArray[np.float64]]
 

@@ -37,14 +37,66 @@ The hot path allocates no arrays per step: the history lives in preallocated rin
 from __future__ import annotations
 
 import bisect
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.shared.bundle import Estimator, ModelBundle
+from cvarl.shared.errors import ConfigError
 
-__all__ = ["ObjectState", "Policy", "StatePipeline"]
+__all__ = [
+    "HeldGreedy",
+    "HoldConfig",
+    "ObjectState",
+    "Policy",
+    "StatePipeline",
+    "greedy_action",
+]
+
+
+def greedy_action(q: NDArray[np.float64], rng: np.random.Generator) -> int:
+    """Return argmax_a q[a], ties broken uniformly at random (one draw, only on a tie).
+
+    Training and the robot's policies break ties with this one rule, so a policy draws the
+    same actions from the same generator on both.
+    """
+    best = int(q.argmax())
+    top = q[best]
+    ties = int(np.count_nonzero(q == top))
+    if ties == 1:
+        return best
+    return int(np.flatnonzero(q == top)[int(rng.integers(ties))])
+
+
+@dataclass(frozen=True, kw_only=True)
+class HoldConfig:
+    """Action holding (Asada et al. 1996): an action lasts while the discrete state does.
+
+    A chosen action is kept until the discrete state changes or ``cap_steps`` control steps
+    pass. Training and the robot's policies hold with this one rule.
+
+    Attributes:
+        enabled: Hold actions until the discrete state changes.
+        cap_steps: The most control steps one action is held.
+    """
+
+    enabled: bool = True
+    cap_steps: int = 15
+
+    def __post_init__(self) -> None:
+        if self.cap_steps < 1:
+            raise ConfigError(f"hold.cap_steps: expected >= 1, got {self.cap_steps}")
+
+    def keeps(self, held: int, *, same_state: bool) -> bool:
+        """Whether an action held for ``held`` steps is kept for another one.
+
+        Args:
+            held: Control steps the action has been held so far.
+            same_state: Whether the discrete state is the one the action was chosen in.
+        """
+        return self.enabled and same_state and held < self.cap_steps
 
 
 class ObjectState:
@@ -282,8 +334,46 @@ class StatePipeline:
         return tuple(values)
 
 
+class HeldGreedy:
+    """The action rule of every policy: greedy with random ties, held while the state lasts.
+
+    Args:
+        hold: How long an action is held (``cap_steps = 1``: re-decided every frame).
+        rng: Random generator for tie-breaking.
+    """
+
+    def __init__(self, hold: HoldConfig, rng: np.random.Generator) -> None:
+        self.hold = hold
+        self.rng = rng
+        self._held = 0
+        self._key = -1
+        self._action = 0
+
+    def reset(self) -> None:
+        """Start an episode: the next frame decides."""
+        self._held = 0
+
+    def act(self, key: int, values: Callable[[], NDArray[np.float64]]) -> int:
+        """Return this frame's action: the held one, or the greedy one of ``values()``.
+
+        Args:
+            key: The frame's discrete state (the hold lasts while it is the same).
+            values: Q of every action in this frame's state (called only on a decision).
+        """
+        if self._held and self.hold.keeps(self._held, same_state=key == self._key):
+            self._held += 1
+            return self._action
+        self._action = greedy_action(values(), self.rng)
+        self._key = key
+        self._held = 1
+        return self._action
+
+
 class Policy:
-    """The greedy policy of a model bundle over the state pipeline.
+    """The greedy policy of a tabular model bundle over the state pipeline.
+
+    Actions are held for at most the bundle's ``hold_cap_steps`` frames while the state
+    stays the same (:class:`HeldGreedy`; a format-1 bundle re-decides every frame).
 
     Args:
         bundle: A verified bundle (its Q-table shape must match the layout).
@@ -291,6 +381,8 @@ class Policy:
     """
 
     def __init__(self, bundle: ModelBundle, rng: np.random.Generator | None = None) -> None:
+        if bundle.policy != "tabular":
+            raise ValueError(f"Policy: runs tabular bundles, got kind {bundle.policy!r}")
         self.bundle = bundle
         self.pipeline = StatePipeline(bundle.objects)
         expected = (self.pipeline.n_states, bundle.n_actions)
@@ -298,7 +390,10 @@ class Policy:
             raise ValueError(f"Policy: q_table is {bundle.q_table.shape}, expected {expected}")
         self._q = bundle.q_table
         self._actions = np.asarray(bundle.actions, dtype=np.float64)
-        self._rng = rng if rng is not None else np.random.default_rng()
+        self._rule = HeldGreedy(
+            HoldConfig(cap_steps=bundle.hold_cap_steps),
+            rng if rng is not None else np.random.default_rng(),
+        )
         #: The state of the last :meth:`act` call, ``None`` before the first.
         self.last_state: int | None = None
 
@@ -310,6 +405,7 @@ class Policy:
     def reset(self) -> None:
         """Forget the history (start of an episode)."""
         self.pipeline.reset()
+        self._rule.reset()
         self.last_state = None
 
     def state(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
@@ -317,21 +413,14 @@ class Policy:
         return self.pipeline.state(ys)
 
     def act(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
-        """Return argmax_a Q(state, a), ties broken at random; does not push.
+        """Return this frame's action (held, or argmax_a Q(state, a)); does not push.
 
         Args:
             ys: The current frame's features by object name.
         """
         state = self.pipeline.state(ys)
         self.last_state = state
-        row = self._q[state]
-        best = int(row.argmax())
-        top = row[best]
-        ties = int(np.count_nonzero(row == top))
-        if ties == 1:
-            return best
-        pick = int(self._rng.integers(ties))
-        return int(np.flatnonzero(row == top)[pick])
+        return self._rule.act(state, lambda: self._q[state])
 
     def action_vector(self, action: int) -> NDArray[np.float64]:
         """Return (v, phi) of an action index of the bundle's table, shape (2,)."""

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.errors import ConfigError
-from cvarl.shared.policy import Policy
+from cvarl.shared.policies import make_policy
 from cvarl.sim.behaviors import Behavior, make_behavior
 from cvarl.sim.config import SimConfig
 from cvarl.sim.envs import PassEnv, SoccerEnv
@@ -148,7 +148,7 @@ class PolicyPartner:
     """
 
     def __init__(self, bundle: ModelBundle, seed: int = 0) -> None:
-        self.policy = Policy(bundle, rng=np.random.default_rng(seed))
+        self.policy = make_policy(bundle, rng=np.random.default_rng(seed))
         self.objects = tuple(est.object for est in bundle.objects)
 
     def reset(self, seed: int) -> None:

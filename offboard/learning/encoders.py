@@ -39,6 +39,7 @@ from cvarl.shared.canonical_state import (
     LostSide,
     three_bin_key,
 )
+from cvarl.shared.tiles import TileCoder, TileSpec
 
 __all__ = [
     "NO_ACTION",
@@ -330,18 +331,7 @@ class TabularFeatures:
 
 
 class TileFeatures:
-    """Tile coding of z (Sutton & Barto 2018, §9.5.4), hashed into a table.
-
-    Each of ``n_tilings`` grids of cell ``width`` (in z units) is offset by a random
-    fraction of a cell per dimension; an object that is not visible (or warming up) puts
-    its visibility code in place of its coordinates. Several widths give each width its
-    own ``n_tilings`` grids (multi-resolution tile coding): the wide cells generalise from
-    few episodes, the narrow ones then refine what the wide ones cannot tell apart. With
-    ``groups``, every group of objects gets its own ``n_tilings`` grids over its objects'
-    coordinates only: a group of all objects tiles the joint state (fine, slow to
-    generalise), a group of one object lets what was learned about it carry over whatever
-    the others do (Sutton & Barto's "different tilings for different subsets of the state
-    variables").
+    """Tile coding of z into a hashed table (:mod:`cvarl.shared.tiles`, as a robot runs it).
 
     Args:
         dims: Dimension of z per object.
@@ -367,40 +357,14 @@ class TileFeatures:
         seed: int = 0,
         groups: Sequence[Sequence[int]] | None = None,
     ) -> None:
-        self._dims = tuple(dims)
-        groups = [tuple(range(len(self._dims)))] if groups is None else [tuple(g) for g in groups]
-        if any(not g or not all(0 <= i < len(self._dims) for i in g) for g in groups):
-            raise ValueError(
-                f"groups: expected non-empty tuples of object indices 0..{len(self._dims) - 1}, "
-                f"got {groups}"
-            )
-        starts = np.concatenate([[0], np.cumsum(self._dims)]).astype(int)
-        self._columns = tuple(
-            tuple(c for i in g for c in range(int(starts[i]), int(starts[i + 1]))) for g in groups
+        widths = [float(w) for w in np.atleast_1d(np.asarray(width, dtype=np.float64))]
+        self.spec = TileSpec.random(
+            dims, n_tilings=n_tilings, widths=widths, size=size, seed=seed, groups=groups
         )
-        widths = np.atleast_1d(np.asarray(width, dtype=np.float64))
-        if widths.ndim != 1 or not widths.size or not (widths > 0).all():
-            raise ValueError(f"width: expected positive widths in z units, got {width!r}")
+        self._coder = TileCoder(self.spec)
         self.size = size
-        self.n_active = n_tilings * len(groups) * widths.size
-        self._n_tilings = n_tilings * widths.size
-        # Row k of the cells is tiling k: every group has its tilings of every width.
-        self._inv_width = np.tile(np.repeat(1.0 / widths, n_tilings), len(groups))[:, None]
-        self._offsets = np.random.default_rng(seed).random((self.n_active, sum(dims)))
-        self._starts = starts
-        self._out = np.empty(self.n_active, dtype=np.intp)
+        self.n_active = self.spec.n_active
 
     def active(self, obs: Observation) -> NDArray[np.intp]:
         """Return one feature index per tiling of every group."""
-        cells = np.floor(obs.z * self._inv_width + self._offsets).astype(np.int64)
-        for i, code in enumerate(obs.visibility):
-            if code != VISIBLE:
-                cells[:, self._starts[i] : self._starts[i + 1]] = -1_000_000 - code
-        rows = cells.tolist()
-        k = 0
-        for g, columns in enumerate(self._columns):
-            for _ in range(self._n_tilings):
-                row = rows[k]
-                self._out[k] = hash((g, k, *(row[c] for c in columns))) % self.size
-                k += 1
-        return self._out.copy()
+        return self._coder.active(obs.z, obs.visibility)

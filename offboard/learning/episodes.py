@@ -21,6 +21,7 @@ from cvarl.offboard.learning.encoders import Encoder, Observation
 from cvarl.offboard.learning.qlearning import SparseQ, Transition
 from cvarl.offboard.learning.tasks import SUCCESS_EVENTS
 from cvarl.shared.errors import ConfigError
+from cvarl.shared.policy import HoldConfig
 from cvarl.sim.behaviors import STOP, Behavior
 
 __all__ = ["Curriculum", "EpisodeOutcome", "FeatureMap", "Guide", "HoldConfig", "run_episode"]
@@ -33,32 +34,6 @@ class FeatureMap(Protocol):
 
     def active(self, obs: Observation) -> np.ndarray:
         """Return the active feature indices."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class HoldConfig:
-    """Action holding.
-
-    Attributes:
-        enabled: Hold actions until the discrete state changes.
-        cap_steps: The most control steps one action is held.
-    """
-
-    enabled: bool = True
-    cap_steps: int = 15
-
-    def __post_init__(self) -> None:
-        if self.cap_steps < 1:
-            raise ConfigError(f"hold.cap_steps: expected >= 1, got {self.cap_steps}")
-
-    def keeps(self, held: int, *, same_state: bool) -> bool:
-        """Whether an action held for ``held`` steps is kept for another one.
-
-        Args:
-            held: Control steps the action has been held so far.
-            same_state: Whether the discrete state is the one the action was chosen in.
-        """
-        return self.enabled and same_state and held < self.cap_steps
 
 
 @dataclass(frozen=True)

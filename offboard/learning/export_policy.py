@@ -5,8 +5,10 @@ indexed by the :class:`~cvarl.shared.policy.StatePipeline` state of its estimato
 learner trained on :class:`~cvarl.offboard.learning.encoders.CvaEncoder` without ``leading`` (its
 key is that same state index) with :class:`~cvarl.offboard.learning.encoders.TabularFeatures` has
 one weight row per state, so its Q-table is those rows in state order, and the bundle
-acts as the learner's greedy policy does. Tile-coded learners have no such table and are
-not exported.
+acts as the learner's greedy policy does. A tile-coded learner over current-frame
+canonical states (:class:`~cvarl.offboard.learning.encoders.TileFeatures`) exports as a
+``tiles`` bundle: its tile coding and weight table, which
+:class:`~cvarl.shared.policies.TilePolicy` runs on the robot.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.offboard.learning.encoders import TabularFeatures
+from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.learning.qlearning import SparseQ
 from cvarl.shared.bundle import Estimator, ModelBundle, layout_state_count, make_bundle
 
@@ -48,10 +50,12 @@ def bundle_from_learner(
     version: int,
     estimators: Sequence[Estimator],
     agent: SparseQ,
-    features: TabularFeatures,
+    features: TabularFeatures | TileFeatures,
+    encoder: CvaEncoder | None = None,
+    hold_cap_steps: int = 1,
     metrics: Mapping[str, float | int | str] | None = None,
 ) -> ModelBundle:
-    """Build the unsigned bundle of a tabular learner (sign it with ``sign_bundle``).
+    """Build the unsigned bundle of a learner's greedy policy (sign it with ``sign_bundle``).
 
     Args:
         robot: The robot the model is for.
@@ -59,15 +63,36 @@ def bundle_from_learner(
         version: The model version.
         estimators: The learner's CVA estimators, in its state-layout order.
         agent: The trained learner.
-        features: Its tabular feature map.
+        features: Its feature map: tabular over the pipeline's states (a ``tabular``
+            bundle) or tiles over the canonical states (a ``tiles`` bundle).
+        encoder: For tiles, the learner's encoder: current-frame canonical states of the
+            tiles' dimensions, whose image width the bundle carries.
+        hold_cap_steps: The most frames the robot holds an action (as in training).
         metrics: Figures to carry (success rate, episodes, ...).
+
+    Raises:
+        ValueError: If a tile learner's encoder is missing or does not match its tiles.
     """
-    q_table = q_table_from_learner(agent, features, layout_state_count(estimators))
+    common = {
+        "version": version,
+        "robot": robot,
+        "task": task,
+        "objects": estimators,
+        "metrics": metrics,
+        "hold_cap_steps": hold_cap_steps,
+    }
+    if isinstance(features, TabularFeatures):
+        q_table = q_table_from_learner(agent, features, layout_state_count(estimators))
+        return make_bundle(q_table=q_table, **common)
+    if encoder is None or not encoder.current_frame or encoder.dims != features.spec.dims:
+        raise ValueError(
+            "bundle_from_learner: a tile learner needs its CvaEncoder (current_frame, leading "
+            f"dims {features.spec.dims}), got {encoder and (encoder.current_frame, encoder.dims)}"
+        )
     return make_bundle(
-        version=version,
-        robot=robot,
-        task=task,
-        objects=estimators,
-        q_table=q_table,
-        metrics=metrics,
+        q_table=agent.W.copy(),
+        policy="tiles",
+        tiles=features.spec,
+        width_px=encoder.width_px,
+        **common,
     )

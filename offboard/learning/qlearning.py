@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.shared.errors import ConfigError
+from cvarl.shared.policy import greedy_action
 
 __all__ = ["LearnerConfig", "SparseQ", "Transition", "learn_offline"]
 
@@ -143,9 +144,7 @@ class SparseQ:
 
     def greedy(self, x: Features) -> int:
         """Return argmax_a Q(x, a), ties broken uniformly at random."""
-        q = self.values(x)
-        best = np.flatnonzero(q == q.max())
-        return int(best[0] if best.size == 1 else best[self.rng.integers(best.size)])
+        return greedy_action(self.values(x), self.rng)
 
     def choose(self, x: Features, epsilon: float | None = None) -> tuple[int, bool]:
         """Return an epsilon-greedy action and whether it was greedy.

@@ -42,7 +42,7 @@ from threadpoolctl import threadpool_limits
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.cva import fit_cva, identify
 from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures
+from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.learning.episodes import (
     Curriculum,
     Guide,
@@ -62,7 +62,8 @@ from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
 from cvarl.shared.errors import ConfigError, IdentificationError
-from cvarl.shared.policy import Policy, StatePipeline
+from cvarl.shared.policies import make_policy
+from cvarl.shared.policy import StatePipeline
 from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.fleet_game import PolicyPartner
 
@@ -83,6 +84,7 @@ __all__ = [
 ]
 
 TRAIN_MODES = ("sim", "offline")
+LEARNERS = ("tabular", "tiles")
 #: Evaluation starts: disjoint from the training starts (the two streams' seeds).
 EVAL_SEED_BASE = 60_000_000
 _TRAIN_SEED_BASE = 70_000_000
@@ -114,6 +116,13 @@ class TrainSettings:
         gamma: Discount per control step.
         epsilon: Exploration rate.
         offline_sweeps: Passes over the logged transitions in ``offline`` mode.
+        learner: ``tabular`` (Q-table over the 3-bin states, the paper's) or ``tiles``
+            (tile-coded Q over the current-frame canonical states); the bundle carries it.
+        tile_width: Tiles: cell width in canonical-state units.
+        n_tilings: Tiles: number of tilings.
+        tile_rows: Tiles: rows of the hashed weight table (the bundle carries
+            tile_rows x 7 float64).
+        lem_window: LEM: episodes judged at one difficulty before a promotion.
         seed: Seeds training and tie-breaking.
     """
 
@@ -127,20 +136,29 @@ class TrainSettings:
     episodes: int = 1500
     eval_episodes: int = 200
     checkpoints: int = 5
-    validation_episodes: int = 40
+    validation_episodes: int = 200
     hold_cap_steps: int = 15
     guide_rate: float = 0.3
     imitation_margin: float = 0.5
-    lem: bool = True
+    lem: bool = False
     alpha: float = 0.5
     gamma: float = 0.99
     epsilon: float = 0.1
     offline_sweeps: int = 20
+    learner: str = "tiles"
+    tile_width: float = 2.0
+    n_tilings: int = 12
+    tile_rows: int = 1 << 16
+    lem_window: int = 40
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.mode not in TRAIN_MODES:
             raise ConfigError(f"training.mode: expected one of {TRAIN_MODES}, got {self.mode!r}")
+        if self.learner not in LEARNERS:
+            raise ConfigError(f"training.learner: expected one of {LEARNERS}, got {self.learner!r}")
+        if not self.tile_width > 0:
+            raise ConfigError(f"training.tile_width: expected > 0, got {self.tile_width}")
         if self.scenario not in SCENARIOS:
             raise ConfigError(
                 f"training.scenario: expected one of {SCENARIOS}, got {self.scenario!r}"
@@ -154,6 +172,9 @@ class TrainSettings:
             "hold_cap_steps",
             "offline_sweeps",
             "trial_steps",
+            "n_tilings",
+            "tile_rows",
+            "lem_window",
         ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -292,7 +313,7 @@ class BundlePlayer:
     """A bundle's greedy policy, run by the robot's own code (:class:`Policy`)."""
 
     def __init__(self, bundle: bytes, seed: int) -> None:
-        self.policy = Policy(decode_bundle(bundle), rng=np.random.default_rng(seed))
+        self.policy = make_policy(decode_bundle(bundle), rng=np.random.default_rng(seed))
 
     def reset(self) -> None:
         """Forget the history."""
@@ -366,55 +387,86 @@ def evaluate_bundle(
     return evaluate(player, env, task, episodes=episodes, seed_base=seed_base)
 
 
-def _bundle(
-    job: RefitJob, estimators: list[Estimator], agent: SparseQ, features: TabularFeatures
-) -> ModelBundle:
+@dataclass
+class _Learner:
+    """A Q-learner with its state representation, as it trains and as it deploys."""
+
+    agent: SparseQ
+    features: TabularFeatures | TileFeatures
+    encoder: CvaEncoder
+    hold_cap_steps: int
+
+
+def _bundle(job: RefitJob, estimators: list[Estimator], learner: _Learner) -> ModelBundle:
     """The learner's greedy policy as the robot would run it: an unsigned bundle."""
     return bundle_from_learner(
         robot=job.robot,
         task=job.task,
         version=job.version,
         estimators=estimators,
-        agent=agent,
-        features=features,
+        agent=learner.agent,
+        features=learner.features,
+        encoder=learner.encoder,
+        hold_cap_steps=learner.hold_cap_steps,
     )
 
 
-def _greedy_success(
-    job: RefitJob, estimators: list[Estimator], agent: SparseQ, features: TabularFeatures
-) -> float:
+def _greedy_success(job: RefitJob, estimators: list[Estimator], learner: _Learner) -> float:
     """Score the learner's greedy policy as it would deploy, on the validation starts."""
-    data = encode_bundle(_bundle(job, estimators, agent, features))
+    data = encode_bundle(_bundle(job, estimators, learner))
     episodes = job.settings.validation_episodes
     return evaluate_bundle(
         data, job_env(job), job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE
     )
 
 
-def _train_in_sim(
-    job: RefitJob, estimators: list[Estimator]
-) -> tuple[SparseQ, TabularFeatures, dict[str, Any]]:
-    """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
-
-    The greedy policy of tabular Q under LEM and guidance swings between checkpoints (the
-    guided training success says little of it: 60% guided, 1.5% greedy was measured), so
-    ``checkpoints`` times the deployable policy is scored on the validation starts
-    (disjoint from the training and the evaluation starts) and the best one is kept.
-    """
-    settings = job.settings
-    env = job_env(job)
-    encoder = CvaEncoder(estimators, width_px=env.config.camera.width_px)
-    features = TabularFeatures()
+def _sim_learner(settings: TrainSettings, estimators: list[Estimator], width_px: int) -> _Learner:
+    """Build the settings' learner: tabular over the 3-bin states, or tiles (module doc)."""
+    if settings.learner == "tabular":
+        encoder = CvaEncoder(estimators, width_px=width_px)
+        features: TabularFeatures | TileFeatures = TabularFeatures()
+        n_active = 1
+    else:
+        encoder = CvaEncoder(
+            estimators,
+            width_px=width_px,
+            leading=[est.n for est in estimators],
+            current_frame=True,
+        )
+        features = TileFeatures(
+            encoder.dims,
+            n_tilings=settings.n_tilings,
+            width=settings.tile_width,
+            size=settings.tile_rows,
+            seed=settings.seed,
+        )
+        n_active = features.n_active
     config = LearnerConfig(
         n_features=features.size,
+        n_active=n_active,
         alpha=settings.alpha,
         gamma=settings.gamma,
         epsilon=settings.epsilon,
         imitation_margin=settings.imitation_margin,
     )
     agent = SparseQ(config, np.random.default_rng(settings.seed))
+    return _Learner(agent, features, encoder, settings.hold_cap_steps)
+
+
+def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner, dict[str, Any]]:
+    """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
+
+    The greedy policy under LEM and guidance swings between checkpoints (the guided
+    training success says little of it: 60% guided, 1.5% greedy was measured), so
+    ``checkpoints`` times the deployable policy is scored on the validation starts
+    (disjoint from the training and the evaluation starts) and the best one is kept.
+    """
+    settings = job.settings
+    env = job_env(job)
+    learner = _sim_learner(settings, estimators, env.config.camera.width_px)
+    agent = learner.agent
     hold = HoldConfig(cap_steps=settings.hold_cap_steps)
-    curriculum = Curriculum(enabled=settings.lem)
+    curriculum = Curriculum(enabled=settings.lem, window=settings.lem_window)
     teacher = make_behavior(TEACHERS[job.task], env.config)
     guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
     started = time.perf_counter()
@@ -426,12 +478,12 @@ def _train_in_sim(
         outcome = run_episode(
             env,
             job.task,
-            encoder,
-            features,
+            learner.encoder,
+            learner.features,
             agent,
             seed=_TRAIN_SEED_BASE + episode,
             difficulty=curriculum.difficulty,
-            epsilon=config.epsilon,
+            epsilon=agent.config.epsilon,
             learn=True,
             hold=hold,
             guide=guide,
@@ -440,31 +492,35 @@ def _train_in_sim(
         steps += outcome.steps
         wins += outcome.success
         if (episode + 1) % every == 0 or episode + 1 == settings.episodes:
-            greedy = _greedy_success(job, estimators, agent, features)
+            greedy = _greedy_success(job, estimators, learner)
             curve.append(
                 {
                     "episodes": episode + 1,
                     "train_success": wins / (episode + 1),
                     "validation_success": greedy,
                     "difficulty": curriculum.difficulty,
+                    "train_s": time.perf_counter() - started,
                 }
             )
             if greedy >= best[0]:
                 best = (greedy, agent.W.copy())
     chosen = next(c["episodes"] for c in curve if c["validation_success"] == best[0])
     agent.W = best[1] if best[1] is not None else agent.W
+    train_s = time.perf_counter() - started
     figures = {
         "mode": "sim",
         "scenario": settings.scenario,
+        "learner": settings.learner,
         "episodes": settings.episodes,
         "chosen_episodes": chosen,
         "validation_success": best[0],
+        "validation_episodes": settings.validation_episodes,
         "steps": steps,
-        "train_s": time.perf_counter() - started,
+        "train_s": train_s,
         "difficulty": curriculum.difficulty,
         "curve": curve,
     }
-    return agent, features, figures
+    return learner, figures
 
 
 def offline_transitions(
@@ -498,9 +554,8 @@ def offline_transitions(
     return out
 
 
-def _train_offline(
-    job: RefitJob, estimators: list[Estimator]
-) -> tuple[SparseQ, TabularFeatures, dict[str, Any]]:
+def _train_offline(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner, dict[str, Any]]:
+    """Learn from the logged one-step transitions (the robot re-decided every frame)."""
     settings = job.settings
     features = TabularFeatures()
     config = LearnerConfig(n_features=features.size, alpha=settings.alpha, gamma=settings.gamma)
@@ -515,7 +570,8 @@ def _train_offline(
         "mean_abs_td": td,
         "train_s": time.perf_counter() - started,
     }
-    return agent, features, figures
+    encoder = CvaEncoder(estimators, width_px=1)  # a tabular learner reads no image width
+    return _Learner(agent, features, encoder, hold_cap_steps=1), figures
 
 
 def run_refit(job: RefitJob) -> RefitResult:
@@ -523,8 +579,8 @@ def run_refit(job: RefitJob) -> RefitResult:
     with threadpool_limits(limits=1):
         estimators, orders = identify_objects(job)
         train = _train_in_sim if job.settings.mode == "sim" else _train_offline
-        agent, features, training = train(job, estimators)
-        bundle = _bundle(job, estimators, agent, features)
+        learner, training = train(job, estimators)
+        bundle = _bundle(job, estimators, learner)
         data = encode_bundle(bundle)
         episodes = job.settings.eval_episodes
         env = job_env(job)

@@ -85,14 +85,17 @@ def _check(result, job):
     direct = identify(job.u, job.y["ball"], l_max=2, episode=job.episode).model
     assert (result.orders["ball"]["l"], result.orders["ball"]["n"]) == (direct.l, direct.n)
     assert result.orders["goal"]["n_deployed"] == min(result.orders["goal"]["n"], 2)
-    assert bundle.q_table.shape == (bundle.n_states, 7)
+    assert bundle.q_table.shape == bundle.q_shape
+    assert bundle.policy == job.settings.learner
+    assert bundle.hold_cap_steps == job.settings.hold_cap_steps  # the robot holds as trained
     assert result.training["episodes"] == 30 and 0.0 <= result.evaluation["success"] <= 1.0
 
 
-def test_a_refit_runs_in_a_local_worker_process(shoot_data):
+@pytest.mark.parametrize("learner", ["tiles", "tabular"])
+def test_a_refit_runs_in_a_local_worker_process(shoot_data, learner):
     executor = LocalExecutor(1)
     try:
-        job = _job(shoot_data)
+        job = _job(shoot_data, learner=learner)
         _check(executor.submit(run_refit, job).result(timeout=240), job)
     finally:
         executor.shutdown()

@@ -48,7 +48,8 @@ def test_arrays_are_documented_maps(keys):
     raw = msgpack.unpackb(encode_bundle(random_bundle(key=keys[0])))
     assert raw["q_table"]["dtype"] == "<f8"
     assert raw["q_table"]["shape"] == [11 * 5, 7]
-    assert raw["format"] == 1 and len(raw["signature"]) == 64
+    assert raw["format"] == 2 and len(raw["signature"]) == 64
+    assert raw["policy"] == {"kind": "tabular", "hold_cap_steps": 1}
     assert raw["sha256"] == bundle_sha256(decode_bundle(encode_bundle(random_bundle(key=keys[0]))))
 
 
@@ -128,7 +129,7 @@ def test_decode_rejects_garbage(keys):
     with pytest.raises(BundleError, match="missing field"):
         decode_bundle(msgpack.packb(raw))
     with pytest.raises(BundleError, match="format"):
-        decode_bundle(tamper(data, format=2))
+        decode_bundle(tamper(data, format=3))
     raw = msgpack.unpackb(data)
     raw["q_table"]["shape"] = [56, 7]
     with pytest.raises(BundleError, match="bytes"):
