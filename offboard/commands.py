@@ -22,6 +22,7 @@ from cvarl.offboard.cva import identify
 from cvarl.offboard.demo import run as fleet_demo_run
 from cvarl.offboard.experiments import table1, table2, table2_tune
 from cvarl.offboard.identification.criteria import CRITERIA
+from cvarl.offboard.identification.flags import DegenerateDataError
 from cvarl.offboard.identification.search import DEFAULT_SCORING, LAG_RULES, SCORINGS, VARIANTS
 from cvarl.offboard.router import register as register_router
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
@@ -113,23 +114,37 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _print_result(args: argparse.Namespace, u, y, episode, true_order: int | None) -> int:
-    result = identify(
-        u,
-        y,
-        l_max=args.l_max,
-        criterion=args.criterion,
-        episode=episode,
-        lag_rule=args.lag_rule,
-        variant=args.variant,
-        scoring=args.scoring,
-    )
+    """Identify and print the table, the choice and every flag; 1 when the data is refused.
+
+    Raises:
+        DegenerateDataError: When the data is refused before any table exists.
+    """
+    try:
+        result = identify(
+            u,
+            y,
+            l_max=args.l_max,
+            criterion=args.criterion,
+            episode=episode,
+            lag_rule=args.lag_rule,
+            variant=args.variant,
+            scoring=args.scoring,
+        )
+    except DegenerateDataError as err:
+        if err.result is None:
+            raise
+        result = err.result
     model = result.model
     print(f"N = {len(u)}, m = {model.m}, q = {model.q}; scored on {result.n_samples} samples")
     print(result.format_table(true_order))
-    print(f"chosen: l = {model.l}, n = {model.n}, log|R| = {model.logdet_R:.4f}")
+    print(result.describe_choice())
     if true_order is not None:
         verdict = "recovered" if model.n == true_order else "missed"
         print(f"true order {true_order}: {verdict}")
+    if result.refusals:
+        kinds = ", ".join(flag.kind for flag in result.refusals)
+        print(f"refused ({kinds}): no model should be deployed from this data")
+        return 1
     return 0
 
 

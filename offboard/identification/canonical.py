@@ -18,8 +18,14 @@ projection is then a Schur complement of covariance blocks. :func:`canonical_ana
 is the same analysis of data matrices.
 
 Numerics: columns are scaled to unit variance first (CCA is invariant to it, and it makes
-the eigenvalue floor unit-free); inverse square roots come from a symmetric
-eigendecomposition with eigenvalues floored at ``eig_floor`` times the largest. No explicit
+the rank tolerance unit-free); inverse square roots come from a symmetric
+eigendecomposition restricted to the numerical range, eigenvalues above ``rank_tol``
+(:data:`~cvarl.offboard.identification.rank.RANK_TOL`) times the largest
+(:func:`~cvarl.offboard.identification.rank.range_inverse_sqrt`). A past or future whose
+covariance is singular (a noiseless trajectory, where y(t-2) is a linear function of
+y(t-1); repeated frames) is analysed in that range: it has as many canonical variates as
+its rank, every one with unit variance, instead of variates along directions of no
+variance that were rounding noise scaled up (and so differed between CPUs). No explicit
 inverse of a covariance is formed.
 """
 
@@ -30,9 +36,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.offboard.identification.rank import RANK_TOL, range_inverse_sqrt
 from cvarl.shared.errors import IdentificationError
 
-__all__ = ["CanonicalAnalysis", "canonical_analysis", "canonical_weights", "inverse_sqrt"]
+__all__ = ["CanonicalAnalysis", "canonical_analysis", "canonical_weights"]
 
 #: A column is dead when its variance is at most this times its mean square.
 _DEAD_RATIO = 1e-14
@@ -43,32 +50,16 @@ class CanonicalAnalysis:
     """The result of a canonical analysis.
 
     Attributes:
-        J: Canonical weights, shape (r, r): row i maps a centred past vector to variate i.
-        correlations: Canonical correlations, shape (min(r, kq),), descending.
+        J: Canonical weights, shape (rank_p, r): row i maps a centred past vector to
+            variate i; rank_p <= r is the numerical rank of the past's covariance.
+        correlations: Canonical correlations, shape (min(rank_p, rank_f),), descending
+            (rank_f <= kq the numerical rank of the future's).
         p_mean: Mean past vector over the windows, shape (r,).
     """
 
     J: NDArray[np.float64]
     correlations: NDArray[np.float64]
     p_mean: NDArray[np.float64]
-
-
-def inverse_sqrt(S: NDArray[np.float64], eig_floor: float) -> NDArray[np.float64]:
-    """Return the symmetric inverse square root of a covariance matrix.
-
-    Eigenvalues below ``eig_floor`` times the largest are raised to that floor, so a
-    nearly singular covariance gives a bounded (regularised) result.
-
-    Args:
-        S: Symmetric positive semi-definite matrix, shape (d, d).
-        eig_floor: Relative floor on the eigenvalues, e.g. 1e-10.
-
-    Returns:
-        S^-1/2, shape (d, d).
-    """
-    w, V = np.linalg.eigh(S)
-    w = np.maximum(w, eig_floor * max(float(w[-1]), np.finfo(float).tiny))
-    return (V / np.sqrt(w)) @ V.T
 
 
 def _dead_columns(variance: NDArray[np.float64], second: NDArray[np.float64]) -> NDArray[np.intp]:
@@ -97,12 +88,12 @@ def canonical_weights(
     future: NDArray[np.intp],
     future_inputs: NDArray[np.intp] | None = None,
     *,
-    eig_floor: float = 1e-10,
+    rank_tol: float = RANK_TOL,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Canonical analysis from the covariance of stacked [past; future; future inputs].
 
     The projection onto the orthogonal complement of the future inputs is the Schur
-    complement S - S_.u Suu^-1/2 Suu^-1/2 S_u. (with the floored inverse square root).
+    complement S - S_.u Suu^+ S_u. (Suu^+ the pseudo-inverse on Suu's numerical range).
 
     Args:
         cov: Covariance of the stacked vectors over the windows, shape (D, D).
@@ -110,11 +101,13 @@ def canonical_weights(
         past: Columns of cov holding the past vector p(t), in its order (r of them).
         future: Columns holding the future outputs f(t) (kq of them).
         future_inputs: Columns holding the future inputs, or None for plain CCA.
-        eig_floor: Relative eigenvalue floor for the inverse square roots.
+        rank_tol: Relative eigenvalue tolerance of the numerical ranges.
 
     Returns:
-        (J, correlations): weights, shape (r, r), in the coordinates of cov's columns,
-        and canonical correlations, shape (min(r, kq),), descending.
+        (J, correlations): weights, shape (rank_p, r), in the coordinates of cov's
+        columns, and canonical correlations, shape (min(rank_p, rank_f),), descending;
+        rank_p and rank_f are the numerical ranks of the past's and the future's
+        covariance (r and kq unless they are singular).
 
     Raises:
         IdentificationError: If a past or future column has no variance (after removing
@@ -126,7 +119,7 @@ def canonical_weights(
         u_var = np.diag(cov)[future_inputs]
         u_std = np.sqrt(np.where(u_var > 0, u_var, 1.0))
         Suu = cov[np.ix_(future_inputs, future_inputs)] / np.outer(u_std, u_std)
-        explained = inverse_sqrt(Suu, eig_floor) @ (
+        explained = range_inverse_sqrt(Suu, rank_tol) @ (
             cov[np.ix_(future_inputs, both)] / u_std[:, None]
         )
         S = S - explained.T @ explained
@@ -139,9 +132,9 @@ def canonical_weights(
     _raise_dead(_dead_columns(variance[r:], second[future]), "future outputs")
     std = np.sqrt(variance)
     Sn = S / np.outer(std, std)
-    Wp = inverse_sqrt(Sn[:r, :r], eig_floor)
-    Wf = inverse_sqrt(Sn[r:, r:], eig_floor)
-    Uaux, s, _ = np.linalg.svd(Wp @ Sn[:r, r:] @ Wf)
+    Wp = range_inverse_sqrt(Sn[:r, :r], rank_tol)
+    Wf = range_inverse_sqrt(Sn[r:, r:], rank_tol)
+    Uaux, s, _ = np.linalg.svd(Wp @ Sn[:r, r:] @ Wf.T)
     J = (Uaux.T @ Wp) / std[:r]
     return J, np.clip(s, 0.0, 1.0)
 
@@ -151,7 +144,7 @@ def canonical_analysis(
     F: NDArray[np.float64],
     Uf: NDArray[np.float64] | None = None,
     *,
-    eig_floor: float = 1e-10,
+    rank_tol: float = RANK_TOL,
 ) -> CanonicalAnalysis:
     """Canonical analysis of past vectors against future outputs.
 
@@ -159,7 +152,7 @@ def canonical_analysis(
         P: Past vectors, shape (N, r), one window per row.
         F: Future outputs, shape (N, kq).
         Uf: Future inputs, shape (N, km), or None for plain CCA.
-        eig_floor: Relative eigenvalue floor for the inverse square roots.
+        rank_tol: Relative eigenvalue tolerance of the numerical ranges.
 
     Returns:
         The canonical weights, correlations and past mean.
@@ -182,6 +175,6 @@ def canonical_analysis(
         columns[:r],
         columns[r : r + f],
         future_inputs,
-        eig_floor=eig_floor,
+        rank_tol=rank_tol,
     )
     return CanonicalAnalysis(J=J, correlations=correlations, p_mean=mean[:r])

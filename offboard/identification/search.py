@@ -21,6 +21,7 @@ scaling y by a diagonal D shifts every log|R| by the same 2 log|D|.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 from collections.abc import Iterator
@@ -36,8 +37,10 @@ from cvarl.offboard.identification.criteria import (
     information_criterion,
     parameter_count,
 )
+from cvarl.offboard.identification.flags import DegenerateDataError, Flag, record_flags
 from cvarl.offboard.identification.model import CVAModel
 from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
+from cvarl.offboard.identification.rank import EXACT_TOL, checked_cholesky, residual_logdet
 from cvarl.offboard.identification.threads import BlasThreads, blas_threads_for, limited_blas
 from cvarl.offboard.identification.windows import Record, check_record, window_mask
 from cvarl.shared.errors import IdentificationError
@@ -98,6 +101,13 @@ class IdentificationResult:
         l_supported: The largest lag (<= l_max) the data supports; the search never
             tries more.
         stop_reason: Why the lag search stopped (the last row's ``note``).
+        scoring: How the table's log|R| was scored (``held_out``, ``in_sample`` or
+            ``out_of_fold``).
+        flags: Every finding about the data and the choice (see
+            :mod:`~cvarl.offboard.identification.flags`): refusals (``exact_fit``,
+            ``repeated_frames``, ``dependent_features``, ``one_episode``; :func:`identify`
+            raises on them, the error carrying this result) and warnings
+            (``order_at_boundary``, ``lag_at_boundary``).
     """
 
     model: CVAModel
@@ -107,20 +117,71 @@ class IdentificationResult:
     lag_rule: str
     l_supported: int = 0
     stop_reason: str = ""
+    scoring: str = DEFAULT_SCORING
+    flags: tuple[Flag, ...] = ()
+
+    @property
+    def refusals(self) -> tuple[Flag, ...]:
+        """The flags that make the model unusable (empty for a usable identification)."""
+        return tuple(flag for flag in self.flags if flag.refuses)
+
+    @property
+    def at_boundary(self) -> bool:
+        """Whether the criterion's minimum lies at the largest order or lag searched."""
+        return any(flag.kind in ("order_at_boundary", "lag_at_boundary") for flag in self.flags)
+
+    @property
+    def chosen_row(self) -> TableRow:
+        """The table row of the chosen (l, n) (the one marked ``*``)."""
+        return next(r for r in self.table if (r.l, r.n) == (self.model.l, self.model.n))
+
+    def describe_choice(self) -> str:
+        """Return the ``chosen:`` line: the starred row's log|R| and the refitted model's.
+
+        The two differ, and say why: the table scores every (l, n) on the same common
+        samples (a full past of ``l_supported`` steps; held out unless
+        ``scoring="in_sample"``), so lags compare; the model is then refitted on every
+        row usable for its own lag, and its log|R| is the in-sample residual on those.
+        """
+        row, model = self.chosen_row, self.model
+        how = "in sample" if self.scoring == "in_sample" else "held out"
+        return (
+            f"chosen: l = {model.l}, n = {model.n}: log|R| = {row.logdet_R:.4f} {how} on the "
+            f"{self.n_samples} common samples (the starred row); the model refitted on all "
+            f"{model.n_samples} rows usable at l = {model.l} has log|R| = "
+            f"{model.logdet_R:.4f} in sample"
+        )
 
     def format_table(self, true_order: int | None = None) -> str:
-        """Return the table as text, the chosen pair marked with ``*``, the stop below."""
+        """Return the table as text, the chosen pair marked with ``*``, the stop and flags below.
+
+        The chosen row also says when it lies at the largest order or lag searched.
+        """
         head = f"{'l':>3} {'n':>3} {'log|R|':>10} {self.criterion.upper():>12}"
         lines = [head + ("  true n" if true_order is not None else "")]
+        kinds = {flag.kind for flag in self.flags}
         for row in self.table:
             chosen = (row.l, row.n) == (self.model.l, self.model.n)
             mark = " *" if chosen else "  "
             line = f"{row.l:>3} {row.n:>3} {row.logdet_R:>10.4f} {row.aic:>12.2f}{mark}"
             if true_order is not None and row.n == true_order:
                 line += "  <- true"
+            if chosen:
+                edges = [
+                    text
+                    for kind, text in (
+                        ("order_at_boundary", "largest n searched"),
+                        ("lag_at_boundary", "largest l searched"),
+                        ("exact_fit", "exact fit"),
+                    )
+                    if kind in kinds
+                ]
+                if edges:
+                    line += "  <- " + ", ".join(edges)
             lines.append(line)
         if self.table and self.stop_reason:
             lines.append(f"lag search stopped at l = {self.table[-1].l}: {self.stop_reason}")
+        lines.extend(str(flag) for flag in self.flags)
         return "\n".join(lines)
 
 
@@ -135,7 +196,9 @@ class _LagFit:
         correlations: Canonical correlations, descending.
         p_mean: Mean scaled past vector over the CVA windows, shape (r,).
         past_cov: Covariance of the scaled past vector over the CVA windows, shape (r, r).
-        n_max: Largest order scored, min(l(m+q), kq).
+        n_max: Largest order scored: the number of canonical variates, min(l(m+q), kq)
+            unless the past's or the future's covariance is singular (then their ranks).
+        n_bound: min(l(m+q), kq), the paper's bound on n.
         windows: Moments of the CVA windows the analysis was run on.
         window_rows: Their rows t.
     """
@@ -147,6 +210,7 @@ class _LagFit:
     p_mean: NDArray[np.float64]
     past_cov: NDArray[np.float64]
     n_max: int
+    n_bound: int
     windows: LaggedMoments
     window_rows: NDArray[np.intp]
 
@@ -212,7 +276,8 @@ def _analyse_windows(
         correlations=correlations,
         p_mean=moments.mean[past],
         past_cov=moments.cov[np.ix_(past, past)],
-        n_max=min(l * moments.d, k * q),
+        n_max=int(correlations.size),
+        n_bound=min(l * moments.d, k * q),
         windows=moments,
         window_rows=rows,
     )
@@ -228,16 +293,6 @@ def _selection(moments: LaggedMoments, columns: NDArray[np.intp]) -> NDArray[np.
     M = np.zeros((columns.size, moments.cov.shape[0]))
     M[np.arange(columns.size), columns] = 1.0
     return M
-
-
-def _cholesky(S: NDArray[np.float64], what: str) -> NDArray[np.float64]:
-    try:
-        return np.linalg.cholesky(S)
-    except np.linalg.LinAlgError as err:
-        raise IdentificationError(
-            f"{what}: the regressors are linearly dependent over the scoring rows, so the "
-            f"least squares has no unique solution; vary the inputs or record more data"
-        ) from err
 
 
 def _order_moments(
@@ -268,11 +323,18 @@ def _check_scoring_rows(fit: _LagFit, moments: LaggedMoments, channels: Channels
         )
 
 
+def _regressor_names(fit: _LagFit, m: int) -> list[str]:
+    """Names of the order search's regressors [u(t); z_1..n_max(t)], for messages."""
+    return [f"u{i}(t)" for i in range(m)] + [f"z{i + 1}" for i in range(fit.n_max)]
+
+
 def _logdets_in_units(sums: NDArray[np.float64], channels: Channels) -> NDArray[np.float64]:
-    """Return log|R(n)| in the units of y from residual covariances in scaled units."""
-    sign, logdet = np.linalg.slogdet(sums)
-    logdet = logdet + 2.0 * np.log(channels.scale[channels.m :]).sum()
-    return np.where(sign > 0, logdet, -np.inf)
+    """Return log|R(n)| in the units of y from residual covariances in scaled units.
+
+    An exact fit (:func:`~cvarl.offboard.identification.rank.is_exact`) is -inf.
+    """
+    log_units = 2.0 * float(np.log(channels.scale[channels.m :]).sum())
+    return np.array([residual_logdet(R, log_units) for R in sums])
 
 
 def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> NDArray[np.float64]:
@@ -287,7 +349,7 @@ def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> 
     m, q = channels.m, channels.d - channels.m
     _, C = _order_moments(fit, moments)
     p = m + fit.n_max
-    L = _cholesky(C[:p, :p], f"order search at l={fit.l}")
+    L = checked_cholesky(C[:p, :p], f"order search at l={fit.l}", _regressor_names(fit, m))
     B = solve_triangular(L, C[:p, p:], lower=True)
     outer = B[:, :, None] * B[:, None, :]
     tails = np.cumsum(outer[::-1], axis=0)[::-1]  # tails[i] = sum over rows i.. of B
@@ -316,7 +378,9 @@ def _held_out_sums(
     train_mean, train_C = _order_moments(fit, train)
     test_mean, test_C = _order_moments(fit, test)
     p = m + fit.n_max
-    L = _cholesky(train_C[:p, :p], f"out-of-fold order search at l={fit.l}")
+    L = checked_cholesky(
+        train_C[:p, :p], f"out-of-fold order search at l={fit.l}", _regressor_names(fit, m)
+    )
     B = solve_triangular(L, train_C[:p, p:], lower=True)
     shift = test_mean - train_mean
     X = test_C + np.outer(shift, shift)  # mean products about the train means
@@ -375,8 +439,7 @@ def _out_of_fold_logdets(
     scored = _regression_rows(record, score_lag)
     edges = np.linspace(0, record.u.shape[0], _FOLDS + 1).astype(np.intp)
     need = _windows_needed(record, l, k)
-    total: NDArray[np.float64] | None = None
-    n_scored = 0
+    folds: list[tuple[_LagFit, LaggedMoments, LaggedMoments]] = []
     for start, stop in itertools.pairwise(edges):
         test_rows = scored[(scored >= start) & (scored < stop)]
         if test_rows.size == 0:
@@ -402,14 +465,19 @@ def _out_of_fold_logdets(
         margin = scored[(scored >= stop) & (scored < stop + score_lag)]
         train = scoring_moments.minus(test).minus(lagged_moments(channels, margin, -score_lag, 0))
         _check_scoring_rows(fold, train, channels)
-        sums = _held_out_sums(fold, train, test, channels)
-        total = sums if total is None else total + sums
-        n_scored += test_rows.size
-    if total is None:
+        folds.append((fold, train, test))
+    if not folds:
         raise IdentificationError(
             f"out-of-fold scoring at l={l}: no rows with a full past of {score_lag} steps; "
             f"record more data or lower l"
         )
+    # Orders every fold has variates for (fewer than fit.n_max only on singular data).
+    n_max = min([fit.n_max, *(fold.n_max for fold, _, _ in folds)])
+    total = sum(
+        _held_out_sums(dataclasses.replace(fold, n_max=n_max), train, test, channels)
+        for fold, train, test in folds
+    )
+    n_scored = sum(test.n_rows for _, _, test in folds)
     return _logdets_in_units(total / n_scored, channels), n_scored
 
 
@@ -494,14 +562,23 @@ def _build_model(
     """
     m, q, l = channels.m, channels.d - channels.m, fit.l
     if not 1 <= n <= fit.n_max:
+        lowered = (
+            f", lowered to {fit.n_max}: the number of canonical variates, as the covariance "
+            f"of the past or of the future is singular (exactly dependent data)"
+            if fit.n_max < fit.n_bound
+            else ""
+        )
         raise IdentificationError(
-            f"n={n}: expected 1 <= n <= min(l(m+q), kq) = {fit.n_max} for l={l}, k={fit.k}"
+            f"n={n}: expected 1 <= n <= min(l(m+q), kq) = {fit.n_bound} for l={l}, "
+            f"k={fit.k}{lowered}"
         )
     J_n = fit.J[:n]
     # Lower-triangular whitening keeps the canonical order (a Gram-Schmidt of the variates)
     # and makes E{mu mu^T} = I_n on the fitting windows; for plain CCA it is the identity.
     U_s = solve_triangular(
-        _cholesky(J_n @ fit.past_cov @ J_n.T, "state whitening"), J_n, lower=True
+        checked_cholesky(J_n @ fit.past_cov @ J_n.T, f"state whitening at l={l}, n={n}"),
+        J_n,
+        lower=True,
     )
     u_now, y_now = moments.columns([0], True), moments.columns([0], False)
     mu_offset = -U_s @ fit.p_mean
@@ -516,7 +593,7 @@ def _build_model(
     offset = np.concatenate([mu_offset, channels.offset[:m], mu_offset, channels.offset[m:]])
     mean, C = moments.mapped(M, offset)
     p = n + m
-    L = _cholesky(C[:p, :p], f"model fit at l={l}, n={n}")
+    L = checked_cholesky(C[:p, :p], f"model fit at l={l}, n={n}")
     B = solve_triangular(L, C[:p, p:], lower=True)
     coef = solve_triangular(L.T, B, lower=False).T  # rows: targets [mu(t+1); y(t)]
     intercept = mean[p:] - coef @ mean[:p]
@@ -537,7 +614,10 @@ def _build_model(
         c_mu=intercept[:n],
         c_y=intercept[n:],
         R=R,
-        logdet_R=float(np.linalg.slogdet(R)[1]),
+        logdet_R=residual_logdet(
+            R / np.outer(channels.scale[m:], channels.scale[m:]),
+            2.0 * float(np.log(channels.scale[m:]).sum()),
+        ),
         aic=aic,
         criterion=criterion,
         canonical_correlations=fit.correlations,
@@ -699,10 +779,22 @@ def identify(
             refitted on all data either way.
         blas_threads: ``"auto"`` (default), None or a thread count; see :func:`fit_cva`.
 
+    The result's ``flags`` say what was found about the data and the choice, and each is
+    logged as a warning (:mod:`~cvarl.offboard.identification.flags`): a minimum at the
+    largest order or lag searched (``order_at_boundary``, ``lag_at_boundary``: the model
+    is returned), and the refusals below.
+
     Returns:
-        The chosen model, the table of every (l, n) tried and why the search stopped.
+        The chosen model, the table of every (l, n) tried, why the search stopped, and
+        the flags.
 
     Raises:
+        DegenerateDataError: (an IdentificationError) When the data is degenerate: the
+            chosen model predicts y exactly (log|R| = -inf: noiseless or constructed
+            data), the frames repeat (a looped camera folder), a feature is a linear
+            combination of the others, or, with ``episode`` given, every visible row is
+            in one episode. Its ``flags`` give the reasons and its ``result`` the
+            identification as far as it went (None when the search could not run).
         IdentificationError: On malformed data, an unknown option, or when not even
             l = 1 fits (the message names how many rows that needs).
     """
@@ -730,8 +822,20 @@ def identify(
         )
     k_top = l_top if k is None else k
     limit = blas_threads_for(blas_threads, n_rows, (l_top + k_top) * (record.m + record.q))
-    with limited_blas(limit):
-        result = _search(record, l_max, l_top, shortfall, k, criterion, lag_rule, variant, scoring)
+    found = record_flags(record, episodes_given=episode is not None)
+    try:
+        with limited_blas(limit):
+            result = _search(
+                record, l_max, l_top, shortfall, k, criterion, lag_rule, variant, scoring
+            )
+    except IdentificationError as err:
+        refusing = tuple(flag for flag in found if flag.refuses)
+        if not refusing:
+            raise
+        raise DegenerateDataError(
+            _refusal_message(refusing) + f" (the search failed too: {err})", flags=refusing
+        ) from err
+    result = dataclasses.replace(result, flags=found + result.flags)
     logger.info(
         "identify: chose l=%d, n=%d; lag search stopped at l=%d: %s",
         result.model.l,
@@ -739,7 +843,18 @@ def identify(
         result.table[-1].l,
         result.stop_reason,
     )
+    for flag in result.flags:
+        logger.warning("identify: %s", flag)
+    if result.refusals:
+        raise DegenerateDataError(
+            _refusal_message(result.refusals), flags=result.refusals, result=result
+        )
     return result
+
+
+def _refusal_message(refusing: tuple[Flag, ...]) -> str:
+    reasons = "; ".join(f"{flag.kind}: {flag.message}" for flag in refusing)
+    return f"identify refused the data, no model should be deployed from it: {reasons}"
 
 
 def _search(
@@ -760,6 +875,7 @@ def _search(
     fits: dict[int, _LagFit] = {}
     best: tuple[float, int, int] | None = None
     stop = ""
+    exhausted = False
     for l in range(1, l_top + 1):
         fits[l] = _analyse_lag(record, channels, l, l if k is None else k, variant)
         logdets, n_scored = _scored_logdets(
@@ -776,6 +892,7 @@ def _search(
             stop = f"log|R| < 0 at l={l} (lag_rule='paper')"
             break
     else:
+        exhausted = True
         stop = (
             f"reached l_max={l_max}"
             if l_top == l_max
@@ -784,12 +901,77 @@ def _search(
     table[-1] = TableRow(table[-1].l, table[-1].n, table[-1].logdet_R, table[-1].aic, stop)
     assert best is not None  # the loop runs at least once: l_top >= 1
     _, l_star, n_star = best
+    model = _fit_lag(record, channels, fits[l_star], n_star, criterion, variant, scoring)
+    flags = _choice_flags(model, table, fits, criterion, l_max, l_top, shortfall, exhausted)
     return IdentificationResult(
-        model=_fit_lag(record, channels, fits[l_star], n_star, criterion, variant, scoring),
+        model=model,
         table=tuple(table),
         n_samples=common.n_rows,
         criterion=criterion,
         lag_rule=lag_rule,
         l_supported=l_top,
         stop_reason=stop,
+        scoring=scoring,
+        flags=flags,
     )
+
+
+def _choice_flags(
+    model: CVAModel,
+    table: list[TableRow],
+    fits: dict[int, _LagFit],
+    criterion: str,
+    l_max: int,
+    l_top: int,
+    shortfall: str,
+    exhausted: bool,
+) -> tuple[Flag, ...]:
+    """Return the findings about the chosen (l, n): exact fit, minimum at the boundary.
+
+    The order is at the boundary when n* is the largest order the search could reach,
+    the paper's bound min(l(m+q), kq) of the longest lag searched. Where exactly
+    dependent data lowers a lag's orders to its rank (below the bound), that rank is the
+    data's own limit, not the search's, and is not flagged.
+    """
+    flags = []
+    fit = max(fits.values(), key=lambda f: f.n_bound)
+    row = next(r for r in table if (r.l, r.n) == (model.l, model.n))
+    if np.isneginf(row.logdet_R) or np.isneginf(model.logdet_R):
+        flags.append(
+            Flag(
+                "exact_fit",
+                f"y is predicted exactly at l = {model.l}, n = {model.n} (log|R| = -inf: a "
+                f"residual variance at most {EXACT_TOL:g} of the features' variance): the "
+                f"data has no noise, as a simulation without noise, constructed or repeated "
+                f"data has, and no camera; {criterion.upper()} cannot weigh orders against "
+                f"an exact fit (this is the smallest exact one); record from a camera",
+            )
+        )
+    if model.n == fit.n_bound:
+        bound = (
+            f"min(l(m+q), kq) = min({fit.l * (model.m + model.q)}, {fit.k * model.q}) "
+            f"at l = {fit.l}"
+        )
+        flags.append(
+            Flag(
+                "order_at_boundary",
+                f"n = {model.n} (at l = {model.l}) is the largest order searched ({bound}): "
+                f"{criterion.upper()}'s minimum lies at the edge of the search, so the order "
+                f"may be higher than the search could see; try a larger lag (--l-max) or "
+                f"future horizon k",
+            )
+        )
+    if exhausted and model.l == l_top:
+        why = (
+            f"l_max = {l_max}; try a larger --l-max"
+            if l_top == l_max
+            else f"the largest the data supports ({shortfall}); record more data"
+        )
+        flags.append(
+            Flag(
+                "lag_at_boundary",
+                f"l = {model.l} is the largest lag searched ({why}), and "
+                f"{criterion.upper()} was still falling there: a longer lag may fit better",
+            )
+        )
+    return tuple(flags)

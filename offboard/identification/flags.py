@@ -1,0 +1,179 @@
+"""What makes an identification unusable or doubtful, found and said in words.
+
+:func:`~cvarl.offboard.identification.search.identify` attaches a :class:`Flag` to its
+result for each of these, logs it, and refuses (raises :class:`DegenerateDataError`) when
+one of them makes the model unusable:
+
+Refusals:
+
+- ``exact_fit``: the chosen model predicts some combination of the features exactly
+  (log|R| = -inf): noiseless, synthetic or repeated data, not a camera.
+- ``repeated_frames``: the visible rows hold few distinct feature vectors, each seen many
+  times (a looped camera folder, a frozen stream).
+- ``dependent_features``: a feature is an exact linear combination of the others
+  (constant features are refused earlier, by name).
+- ``one_episode``: episode ids were given and every visible row is in one episode.
+
+Warnings (the model is returned):
+
+- ``order_at_boundary``: n* is the largest order searched at l* (min(l(m+q), kq), or the
+  rank of exactly dependent data).
+- ``lag_at_boundary``: l* is the largest lag searched (l_max, or the largest the data
+  supports) and the criterion was still falling there.
+
+The refusals are what a trainer must not deploy: an exact fit has no noise for AIC to
+weigh orders against (log|R| = -inf at every order from the minimal one up, so the order is
+the smallest exact one, not a statistical choice), and a loop of a few frames is not the
+object's dynamics at all. A minimum at the boundary is a warning: the model is usable, but
+a wider search (larger ``l_max``, or k) might choose a higher order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cvarl.offboard.identification.rank import RANK_TOL
+from cvarl.offboard.identification.windows import Record
+from cvarl.shared.errors import IdentificationError
+
+__all__ = [
+    "REFUSING_KINDS",
+    "DegenerateDataError",
+    "Flag",
+    "record_flags",
+]
+
+#: The kinds of :class:`Flag` that refuse the data.
+REFUSING_KINDS = ("exact_fit", "repeated_frames", "dependent_features", "one_episode")
+#: Frames repeat when the visible rows are at least this many times the distinct ones.
+_REPEATS = 10
+#: Fewer visible rows than this are not judged for repetition (identify refuses them anyway).
+_MIN_ROWS_JUDGED = 30
+
+
+@dataclass(frozen=True)
+class Flag:
+    """One finding about an identification.
+
+    Attributes:
+        kind: One of ``exact_fit``, ``repeated_frames``, ``dependent_features``,
+            ``one_episode`` (these refuse the data), ``order_at_boundary``,
+            ``lag_at_boundary`` (warnings).
+        message: What was found, with the numbers, and what to do about it.
+    """
+
+    kind: str
+    message: str
+
+    @property
+    def refuses(self) -> bool:
+        """Whether this finding makes the model unusable (see :data:`REFUSING_KINDS`)."""
+        return self.kind in REFUSING_KINDS
+
+    def __str__(self) -> str:
+        """``refused (kind): message`` or ``warning (kind): message``."""
+        return f"{'refused' if self.refuses else 'warning'} ({self.kind}): {self.message}"
+
+
+class DegenerateDataError(IdentificationError):
+    """Identification refused data that no model should be deployed from.
+
+    Attributes:
+        flags: The refusing findings (each with its kind and reason).
+        result: The identification as far as it went (its table, model and every flag),
+            or None when the search itself could not run on the data.
+    """
+
+    def __init__(self, message: str, *, flags: tuple[Flag, ...], result: object = None) -> None:
+        super().__init__(message)
+        self.flags = flags
+        self.result = result
+
+
+def _period(ids: np.ndarray, visible_next: np.ndarray, distinct: int) -> int | None:
+    """Return the smallest P <= 2 * distinct with ids[t + P] == ids[t] on 90% of pairs."""
+    for period in range(1, min(2 * distinct, ids.size // 3) + 1):
+        pairs = visible_next[period:]
+        if pairs.sum() == 0:
+            continue
+        same = ids[period:] == ids[:-period]
+        if same[pairs].mean() >= 0.9:
+            return period
+    return None
+
+
+def _repeated_frames(record: Record) -> Flag | None:
+    y = record.y[record.visible]
+    if y.shape[0] < _MIN_ROWS_JUDGED:
+        return None
+    _, ids = np.unique(y, axis=0, return_inverse=True)
+    ids = ids.reshape(-1)
+    distinct = int(ids.max()) + 1
+    if distinct * _REPEATS > y.shape[0]:
+        return None
+    # Consecutive visible rows of one episode: where a loop would repeat itself.
+    rows = np.flatnonzero(record.visible)
+    same_run = np.ones(rows.size, dtype=bool)
+    same_run[1:] = (np.diff(rows) == 1) & (record.episode[rows[1:]] == record.episode[rows[:-1]])
+    period = _period(ids, same_run, distinct)
+    loop = f"; the sequence repeats with period {period}" if period is not None else ""
+    return Flag(
+        "repeated_frames",
+        f"only {distinct} distinct feature rows among {y.shape[0]} visible samples (each "
+        f"seen {y.shape[0] / distinct:.0f} times on average{loop}): the frames repeat, as "
+        f"from a looped camera folder or a frozen stream, so y says nothing about the "
+        f"actions; record from a live camera with the robot moving (expected at least one "
+        f"distinct row per {_REPEATS} samples)",
+    )
+
+
+def _dependent_features(record: Record) -> Flag | None:
+    y = record.y[record.visible]
+    if y.shape[0] < 2 or y.shape[1] < 2:
+        return None
+    y = y - y.mean(axis=0)
+    std = np.sqrt(np.mean(y * y, axis=0))
+    if np.any(std == 0.0):
+        return None  # a constant feature: the canonical analysis refuses it by name
+    corr = (y.T @ y / y.shape[0]) / np.outer(std, std)
+    w, V = np.linalg.eigh(corr)
+    if w[0] > RANK_TOL * w[-1]:
+        return None
+    weights = np.abs(V[:, 0])
+    involved = np.flatnonzero(weights >= 0.1 * weights.max()).tolist()
+    return Flag(
+        "dependent_features",
+        f"features {involved} of y are linearly dependent over the visible rows (smallest "
+        f"eigenvalue {max(float(w[0]), 0.0):.1e} of their correlation matrix, tolerance "
+        f"{RANK_TOL:g}): one is a linear combination of the others, so it is predicted "
+        f"exactly; drop the duplicate feature",
+    )
+
+
+def _one_episode(record: Record) -> Flag | None:
+    episodes = np.unique(record.episode[record.visible])
+    if episodes.size != 1:
+        return None
+    return Flag(
+        "one_episode",
+        f"every visible sample is in one episode (id {int(episodes[0])}, "
+        f"{int(record.visible.sum())} samples): one start, one stretch of play, nothing "
+        f"to tell the object's dynamics from that one run's; record several episodes (the "
+        f"referee's goal, pass, out and reset events cut them)",
+    )
+
+
+def record_flags(record: Record, episodes_given: bool) -> tuple[Flag, ...]:
+    """Return the findings about the data alone: repeated frames, dependent features, one episode.
+
+    Args:
+        record: The validated record.
+        episodes_given: Whether the caller gave episode ids (without them the record is
+            taken as one continuous run, and not flagged for it).
+    """
+    found = [_repeated_frames(record), _dependent_features(record)]
+    if episodes_given:
+        found.append(_one_episode(record))
+    return tuple(flag for flag in found if flag is not None)
