@@ -81,8 +81,14 @@ def test_npz_export_opens_in_identify(tmp_path, store, capsys):
         assert data["u"].shape == (1500, 2) and np.isnan(data["y"][0]).all()
     with pytest.raises(ConfigError, match="streams \\['ball'\\]"):
         export_npz(store, "r1", tmp_path / "x.npz", object_name="goal")
-    assert main(["identify", str(path), "--l-max", "2"]) == 0
-    assert "chosen: l =" in capsys.readouterr().out
+    # The fixture's ball is a noiseless circle in one episode: identify reads the export,
+    # finds y(t) an exact affine function of y(t-1) (order 2 at l = 1, log|R| = -inf) and
+    # refuses it with its reasons, the same on every BLAS kernel, exit 1.
+    assert main(["identify", str(path), "--l-max", "2"]) == 1
+    out = capsys.readouterr().out
+    assert "N = 1500, m = 2, q = 2" in out
+    assert "chosen: l = 1, n = 2: log|R| = -inf" in out
+    assert "refused (one_episode, exact_fit): no model should be deployed" in out
 
 
 def test_mcap_export_holds_every_sample_as_json(tmp_path, store):
