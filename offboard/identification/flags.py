@@ -1,10 +1,11 @@
 """What makes an identification unusable or doubtful, found and said in words.
 
 :func:`~cvarl.offboard.identification.search.identify` attaches a :class:`Flag` to its
-result for each of these, logs it, and refuses (raises :class:`DegenerateDataError`) when
-one of them makes the model unusable:
+result for each finding below and logs it. A finding whose kind is in ``identify``'s
+``refuse`` (:data:`DEFAULT_REFUSALS` unless told otherwise) refuses the data: ``identify``
+raises :class:`DegenerateDataError`. Any other is a warning and the model is returned.
 
-Refusals:
+Refused by default:
 
 - ``exact_fit``: the chosen model predicts some combination of the features exactly
   (log|R| = -inf): noiseless, synthetic or repeated data, not a camera.
@@ -12,20 +13,22 @@ Refusals:
   times (a looped camera folder, a frozen stream).
 - ``dependent_features``: a feature is an exact linear combination of the others
   (constant features are refused earlier, by name).
-- ``one_episode``: episode ids were given and every visible row is in one episode.
 
-Warnings (the model is returned):
+Warnings by default:
 
-- ``order_at_boundary``: n* is the largest order searched at l* (min(l(m+q), kq), or the
-  rank of exactly dependent data).
+- ``one_episode``: episode ids were given and every visible row is in one episode (one
+  start, one stretch of play). A stream without referee events is one episode, so
+  refusing it is the deployer's choice (``refuse=(*DEFAULT_REFUSALS, "one_episode")``).
+- ``order_at_boundary``: n* is the largest order the search could reach
+  (min(l(m+q), kq) of the longest lag searched).
 - ``lag_at_boundary``: l* is the largest lag searched (l_max, or the largest the data
   supports) and the criterion was still falling there.
 
-The refusals are what a trainer must not deploy: an exact fit has no noise for AIC to
+The default refusals are what no one should deploy: an exact fit has no noise for AIC to
 weigh orders against (log|R| = -inf at every order from the minimal one up, so the order is
 the smallest exact one, not a statistical choice), and a loop of a few frames is not the
-object's dynamics at all. A minimum at the boundary is a warning: the model is usable, but
-a wider search (larger ``l_max``, or k) might choose a higher order.
+object's dynamics at all. A minimum at the boundary says a wider search (larger
+``l_max``, or k) might choose a higher order.
 """
 
 from __future__ import annotations
@@ -39,14 +42,25 @@ from cvarl.offboard.identification.windows import Record
 from cvarl.shared.errors import IdentificationError
 
 __all__ = [
-    "REFUSING_KINDS",
+    "DEFAULT_REFUSALS",
+    "KINDS",
     "DegenerateDataError",
     "Flag",
+    "check_refuse",
     "record_flags",
 ]
 
-#: The kinds of :class:`Flag` that refuse the data.
-REFUSING_KINDS = ("exact_fit", "repeated_frames", "dependent_features", "one_episode")
+#: Every kind of :class:`Flag`.
+KINDS = (
+    "exact_fit",
+    "repeated_frames",
+    "dependent_features",
+    "one_episode",
+    "order_at_boundary",
+    "lag_at_boundary",
+)
+#: The kinds that refuse the data unless ``identify`` is told otherwise.
+DEFAULT_REFUSALS = ("exact_fit", "repeated_frames", "dependent_features")
 #: Frames repeat when the visible rows are at least this many times the distinct ones.
 _REPEATS = 10
 #: Fewer visible rows than this are not judged for repetition (identify refuses them anyway).
@@ -58,19 +72,14 @@ class Flag:
     """One finding about an identification.
 
     Attributes:
-        kind: One of ``exact_fit``, ``repeated_frames``, ``dependent_features``,
-            ``one_episode`` (these refuse the data), ``order_at_boundary``,
-            ``lag_at_boundary`` (warnings).
+        kind: One of :data:`KINDS`.
         message: What was found, with the numbers, and what to do about it.
+        refuses: Whether it refused the data (its kind was in ``identify``'s ``refuse``).
     """
 
     kind: str
     message: str
-
-    @property
-    def refuses(self) -> bool:
-        """Whether this finding makes the model unusable (see :data:`REFUSING_KINDS`)."""
-        return self.kind in REFUSING_KINDS
+    refuses: bool = False
 
     def __str__(self) -> str:
         """``refused (kind): message`` or ``warning (kind): message``."""
@@ -163,6 +172,20 @@ def _one_episode(record: Record) -> Flag | None:
         f"to tell the object's dynamics from that one run's; record several episodes (the "
         f"referee's goal, pass, out and reset events cut them)",
     )
+
+
+def check_refuse(refuse: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """Return ``refuse`` as a tuple after checking every kind is known.
+
+    Raises:
+        IdentificationError: Naming an unknown kind and the known ones.
+    """
+    unknown = [kind for kind in refuse if kind not in KINDS]
+    if unknown or isinstance(refuse, str):
+        raise IdentificationError(
+            f"refuse: expected a sequence of flag kinds out of {KINDS}, got {refuse!r}"
+        )
+    return tuple(refuse)
 
 
 def record_flags(record: Record, episodes_given: bool) -> tuple[Flag, ...]:

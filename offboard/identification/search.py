@@ -37,7 +37,13 @@ from cvarl.offboard.identification.criteria import (
     information_criterion,
     parameter_count,
 )
-from cvarl.offboard.identification.flags import DegenerateDataError, Flag, record_flags
+from cvarl.offboard.identification.flags import (
+    DEFAULT_REFUSALS,
+    DegenerateDataError,
+    Flag,
+    check_refuse,
+    record_flags,
+)
 from cvarl.offboard.identification.model import CVAModel
 from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
 from cvarl.offboard.identification.rank import EXACT_TOL, checked_cholesky, residual_logdet
@@ -104,10 +110,11 @@ class IdentificationResult:
         scoring: How the table's log|R| was scored (``held_out``, ``in_sample`` or
             ``out_of_fold``).
         flags: Every finding about the data and the choice (see
-            :mod:`~cvarl.offboard.identification.flags`): refusals (``exact_fit``,
-            ``repeated_frames``, ``dependent_features``, ``one_episode``; :func:`identify`
-            raises on them, the error carrying this result) and warnings
-            (``order_at_boundary``, ``lag_at_boundary``).
+            :mod:`~cvarl.offboard.identification.flags`), in the order found: the data's
+            (``repeated_frames``, ``dependent_features``, ``one_episode``), then the
+            choice's (``exact_fit``, ``order_at_boundary``, ``lag_at_boundary``). Those
+            with ``refuses`` set made :func:`identify` raise (the error carries this
+            result); the others are warnings.
     """
 
     model: CVAModel
@@ -749,6 +756,7 @@ def identify(
     k: int | None = None,
     scoring: str = DEFAULT_SCORING,
     blas_threads: BlasThreads = "auto",
+    refuse: tuple[str, ...] = DEFAULT_REFUSALS,
 ) -> IdentificationResult:
     """Choose the lag l and order n of a CVA model by the paper's §2.3 procedure.
 
@@ -778,23 +786,28 @@ def identify(
             lag and compares the lags, on the common samples; the chosen model is
             refitted on all data either way.
         blas_threads: ``"auto"`` (default), None or a thread count; see :func:`fit_cva`.
+        refuse: The flag kinds that refuse the data (default ``exact_fit``,
+            ``repeated_frames``, ``dependent_features``); any of
+            :data:`~cvarl.offboard.identification.flags.KINDS`, e.g. add
+            ``one_episode`` to refuse a single episode, or pass ``()`` to only flag.
 
-    The result's ``flags`` say what was found about the data and the choice, and each is
-    logged as a warning (:mod:`~cvarl.offboard.identification.flags`): a minimum at the
-    largest order or lag searched (``order_at_boundary``, ``lag_at_boundary``: the model
-    is returned), and the refusals below.
+    The result's ``flags`` say what was found about the data and the choice
+    (:mod:`~cvarl.offboard.identification.flags`), and each is logged as a warning: a
+    minimum at the largest order or lag searched (``order_at_boundary``,
+    ``lag_at_boundary``), a single episode (``one_episode``, with ``episode`` given), and
+    the refusals below.
 
     Returns:
         The chosen model, the table of every (l, n) tried, why the search stopped, and
         the flags.
 
     Raises:
-        DegenerateDataError: (an IdentificationError) When the data is degenerate: the
-            chosen model predicts y exactly (log|R| = -inf: noiseless or constructed
-            data), the frames repeat (a looped camera folder), a feature is a linear
-            combination of the others, or, with ``episode`` given, every visible row is
-            in one episode. Its ``flags`` give the reasons and its ``result`` the
-            identification as far as it went (None when the search could not run).
+        DegenerateDataError: (an IdentificationError) When a finding of a kind in
+            ``refuse`` is made; by default when the chosen model predicts y exactly
+            (log|R| = -inf: noiseless or constructed data), the frames repeat (a looped
+            camera folder) or a feature is a linear combination of the others. Its
+            ``flags`` give the reasons and its ``result`` the identification as far as
+            it went (None when the search could not run on the data).
         IdentificationError: On malformed data, an unknown option, or when not even
             l = 1 fits (the message names how many rows that needs).
     """
@@ -803,15 +816,24 @@ def identify(
         raise IdentificationError(f"lag_rule: expected one of {LAG_RULES}, got {lag_rule!r}")
     if l_max < 1:
         raise IdentificationError(f"l_max: expected >= 1, got {l_max}")
+    refuse = check_refuse(refuse)
     record = check_record(u, y, episode)
+    found = tuple(
+        dataclasses.replace(flag, refuses=flag.kind in refuse)
+        for flag in record_flags(record, episodes_given=episode is not None)
+    )
+    refusing = tuple(flag for flag in found if flag.refuses)
     n_rows = record.u.shape[0]
     l_top, shortfall = _supported_lag(record, l_max, k, scoring)
     if l_top == 0:
-        raise IdentificationError(
+        message = (
             f"identify: not even l = 1 fits the data ({n_rows} rows, "
             f"{int(record.visible.sum())} visible, {np.unique(record.episode).size} "
             f"episode(s), scoring={scoring!r}): {shortfall}; record more data"
         )
+        if refusing:
+            raise DegenerateDataError(f"{_refusal_message(refusing)} ({message})", flags=refusing)
+        raise IdentificationError(message)
     if l_top < l_max:
         logger.warning(
             "identify: l_max=%d lowered to l=%d, the largest lag the data supports (%d rows): %s",
@@ -822,20 +844,19 @@ def identify(
         )
     k_top = l_top if k is None else k
     limit = blas_threads_for(blas_threads, n_rows, (l_top + k_top) * (record.m + record.q))
-    found = record_flags(record, episodes_given=episode is not None)
     try:
         with limited_blas(limit):
             result = _search(
                 record, l_max, l_top, shortfall, k, criterion, lag_rule, variant, scoring
             )
     except IdentificationError as err:
-        refusing = tuple(flag for flag in found if flag.refuses)
         if not refusing:
             raise
         raise DegenerateDataError(
             _refusal_message(refusing) + f" (the search failed too: {err})", flags=refusing
         ) from err
-    result = dataclasses.replace(result, flags=found + result.flags)
+    chosen = tuple(dataclasses.replace(f, refuses=f.kind in refuse) for f in result.flags)
+    result = dataclasses.replace(result, flags=found + chosen)
     logger.info(
         "identify: chose l=%d, n=%d; lag search stopped at l=%d: %s",
         result.model.l,

@@ -133,15 +133,27 @@ def test_repeated_frames_are_refused_even_where_the_search_cannot_run():
     assert "period 2" in str(err)
 
 
-def test_one_episode_is_refused_when_the_episode_ids_say_so():
+def test_one_episode_is_flagged_and_refused_when_asked():
     u, y = _system_data(2, 2, seed=1, noise_ratio=0.1)
-    err = _refusal(u, y, l_max=2, episode=np.zeros(N_ROWS, dtype=int))
+    one = np.zeros(N_ROWS, dtype=int)
+    result = identify(u, y, l_max=2, episode=one)
+    assert (result.flags[0].kind, result.flags[0].refuses) == ("one_episode", False)
+    assert "every visible sample is in one episode (id 0, 3000 samples)" in str(result.flags[0])
+    assert "warning (one_episode)" in result.format_table()
+    err = _refusal(u, y, l_max=2, episode=one, refuse=("exact_fit", "one_episode"))
     assert [flag.kind for flag in err.flags] == ["one_episode"]
-    assert "every visible sample is in one episode (id 0, 3000 samples)" in str(err)
-    assert err.result.model.n == 2  # the identification itself went through
+    assert err.result.model.n == result.model.n == 2  # the identification itself went through
     # Without episode ids the record is one continuous run by the caller's word.
-    assert identify(u, y, l_max=2).refusals == ()
-    assert identify(u, y, l_max=2, episode=EPISODES).refusals == ()
+    assert "one_episode" not in [f.kind for f in identify(u, y, l_max=2).flags]
+    assert "one_episode" not in [f.kind for f in identify(u, y, l_max=2, episode=EPISODES).flags]
+
+
+def test_an_unknown_refusal_kind_is_rejected_naming_the_kinds():
+    u, y = _system_data(2, 2, seed=1, noise_ratio=0.1)
+    with pytest.raises(IdentificationError, match=r"refuse: expected a sequence of flag kinds"):
+        identify(u, y, refuse=("loops",))
+    with pytest.raises(IdentificationError, match=r"out of \('exact_fit', "):
+        identify(u, y, refuse="exact_fit")
 
 
 def test_a_feature_that_is_a_combination_of_others_is_refused_by_index():

@@ -88,7 +88,8 @@ def test_npz_export_opens_in_identify(tmp_path, store, capsys):
     out = capsys.readouterr().out
     assert "N = 1500, m = 2, q = 2" in out
     assert "chosen: l = 1, n = 2: log|R| = -inf" in out
-    assert "refused (one_episode, exact_fit): no model should be deployed" in out
+    assert "warning (one_episode)" in out
+    assert "refused (exact_fit): no model should be deployed" in out
 
 
 def test_mcap_export_holds_every_sample_as_json(tmp_path, store):
