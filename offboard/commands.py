@@ -35,9 +35,12 @@ __all__ = ["register"]
 logger = logging.getLogger(__name__)
 
 
-def _add_identification_options(parser: argparse.ArgumentParser) -> None:
+def _add_identification_options(parser: argparse.ArgumentParser, *, l_max: int) -> None:
     parser.add_argument(
-        "--l-max", type=int_at_least(1), default=8, help="largest lag tried (default 8)"
+        "--l-max",
+        type=int_at_least(1),
+        default=l_max,
+        help=f"largest lag tried (default {l_max})",
     )
     parser.add_argument("--criterion", choices=CRITERIA, default="aic", help="order criterion")
     parser.add_argument("--lag-rule", choices=LAG_RULES, default="aic", help="lag stop rule")
@@ -56,8 +59,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="identify a CVA model from recorded u, y",
         description="Read arrays u (N, m), y (N, q) and optional episode (N,) from an .npz "
         "file (or u, episode and y_NAME of --object NAME from 'cvarl sim collect') and print "
-        "every (l, n, log|R|, criterion) tried, the chosen pair marked, and where the lag "
-        "search stopped.",
+        "every (l, n, log|R|, criterion) tried, the chosen pair marked, where the lag "
+        "search stopped, and every flag: a minimum at the largest order or lag searched, one "
+        "episode, and the refusals (an exact fit, repeated frames, dependent features), "
+        "which exit 1.",
     )
     parser.add_argument(
         "data", type=Path, help=".npz with u, y [, episode], or from 'cvarl sim collect'"
@@ -67,7 +72,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAME",
         help="the object to identify in a 'cvarl sim collect' record (its y_NAME array)",
     )
-    _add_identification_options(parser)
+    _add_identification_options(parser, l_max=8)
     parser.set_defaults(handler=_identify)
 
     demo = subparsers.add_parser(
@@ -88,8 +93,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--noise", type=float_at_least(0), default=0.02, help="noise/signal ratio (default 0.02)"
     )
     demo.add_argument("--seed", type=SEED, default=1, help="system and data seed (default 1)")
-    _add_identification_options(demo)
-    demo.set_defaults(handler=_demo, l_max=6)
+    _add_identification_options(demo, l_max=6)
+    demo.set_defaults(handler=_demo)
 
     fleet_demo = subparsers.add_parser(
         "demo",

@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from cvarl.shared.cli import main
+from cvarl.shared.cli import build_parser, main
 
 
 @pytest.fixture(scope="module")
@@ -83,3 +83,13 @@ def test_unreadable_or_non_numeric_arrays_get_a_clear_error(tmp_path, capsys, ki
     err = capsys.readouterr().err
     assert re.search(message, err), err
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("command", "l_max"), [("identify", 8), ("identify-demo", 6)])
+def test_the_l_max_help_names_the_default_that_runs(capsys, command, l_max):
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert f"--l-max L_MAX largest lag tried (default {l_max})" in help_text
+    argv = [command] if command == "identify-demo" else [command, "data.npz"]
+    assert build_parser().parse_args(argv).l_max == l_max
