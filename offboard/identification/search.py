@@ -72,6 +72,8 @@ DEFAULT_SCORING = "held_out"
 
 #: Number of contiguous time blocks of ``scoring="out_of_fold"`` and ``"held_out"``.
 _FOLDS = 5
+#: Canonical correlations closer than this are tied (see ``_LagFit.orders``).
+_TIE_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,9 @@ class IdentificationResult:
             choice's (``exact_fit``, ``order_at_boundary``, ``lag_at_boundary``). Those
             with ``refuses`` set made :func:`identify` raise (the error carries this
             result); the others are warnings.
+        tied: The (l, n) pairs not scored because n splits a block of equal canonical
+            correlations (exact data: the block's variates are unique only together, so
+            part of it would be whatever rotation the BLAS kernel gave).
     """
 
     model: CVAModel
@@ -126,6 +131,7 @@ class IdentificationResult:
     stop_reason: str = ""
     scoring: str = DEFAULT_SCORING
     flags: tuple[Flag, ...] = ()
+    tied: tuple[tuple[int, int], ...] = ()
 
     @property
     def refusals(self) -> tuple[Flag, ...]:
@@ -188,6 +194,12 @@ class IdentificationResult:
             lines.append(line)
         if self.table and self.stop_reason:
             lines.append(f"lag search stopped at l = {self.table[-1].l}: {self.stop_reason}")
+        if self.tied:
+            pairs = ", ".join(f"(l={l}, n={n})" for l, n in self.tied)
+            lines.append(
+                f"not scored: {pairs}: each splits a block of equal canonical correlations, "
+                f"whose variates are unique only together"
+            )
         lines.extend(str(flag) for flag in self.flags)
         return "\n".join(lines)
 
@@ -220,6 +232,21 @@ class _LagFit:
     n_bound: int
     windows: LaggedMoments
     window_rows: NDArray[np.intp]
+
+    @property
+    def orders(self) -> tuple[int, ...]:
+        """The orders scored: 1 .. n_max, except those that split a tie of correlations.
+
+        Canonical variates with equal correlations (within ``_TIE_TOL``: in practice the
+        correlations of exactly 1 of noiseless data) are unique only as a subspace; the
+        SVD returns any rotation of them, and which one depends on the BLAS kernel. An
+        order that takes part of such a block scores an arbitrary part, so it is not
+        scored; orders at the block's edges are the same on every CPU.
+        """
+        s = self.correlations
+        return tuple(
+            n for n in range(1, self.n_max + 1) if n == s.size or s[n - 1] - s[n] > _TIE_TOL
+        )
 
 
 def _check_options(criterion: str, variant: str, scoring: str) -> None:
@@ -535,9 +562,15 @@ def _supported_lag(record: Record, l_max: int, k: int | None, scoring: str) -> t
 
 
 def _criterion_values(
-    logdets: NDArray[np.float64], criterion: str, n_samples: int, m: int, q: int, scoring: str
+    fit: _LagFit,
+    logdets: NDArray[np.float64],
+    criterion: str,
+    n_samples: int,
+    m: int,
+    q: int,
+    scoring: str,
 ) -> dict[int, float]:
-    """Return the criterion for every order n, given log|R(n)| from ``scoring``.
+    """Return the criterion for the orders ``fit.orders``, given log|R(n)| from ``scoring``.
 
     With ``held_out`` scoring, AIC's 2 lambda(n) is taken off every criterion: the
     held-out residuals already pay for the fitted parameters (AIC's penalty is the
@@ -547,6 +580,8 @@ def _criterion_values(
     """
     values = {}
     for n, ld in enumerate(logdets, start=1):
+        if n not in fit.orders:
+            continue
         n_params = parameter_count(n, m, q)
         value = information_criterion(criterion, n_samples, float(ld), n_params)
         values[n] = value - 2.0 * n_params if scoring == "held_out" else value
@@ -665,7 +700,7 @@ def _fit_lag(
     """Score every order of one lag on its regression rows and build the chosen model."""
     moments = lagged_moments(channels, _regression_rows(record, fit.l), -fit.l, 0)
     logdets, n_scored = _scored_logdets(record, channels, fit, moments, fit.l, variant, scoring)
-    values = _criterion_values(logdets, criterion, n_scored, record.m, record.q, scoring)
+    values = _criterion_values(fit, logdets, criterion, n_scored, record.m, record.q, scoring)
     chosen = min(values, key=values.__getitem__) if n is None else n
     return _build_model(fit, moments, channels, chosen, criterion, variant, values)
 
@@ -897,13 +932,17 @@ def _search(
     best: tuple[float, int, int] | None = None
     stop = ""
     exhausted = False
+    tied: list[tuple[int, int]] = []
     for l in range(1, l_top + 1):
         fits[l] = _analyse_lag(record, channels, l, l if k is None else k, variant)
         logdets, n_scored = _scored_logdets(
             record, channels, fits[l], common, l_top, variant, scoring
         )
-        values = _criterion_values(logdets, criterion, n_scored, record.m, record.q, scoring)
+        values = _criterion_values(
+            fits[l], logdets, criterion, n_scored, record.m, record.q, scoring
+        )
         table.extend(TableRow(l, n, float(logdets[n - 1]), values[n]) for n in values)
+        tied.extend((l, n) for n in range(1, len(logdets) + 1) if n not in values)
         n_star = min(values, key=values.__getitem__)
         if best is not None and values[n_star] >= best[0]:
             stop = f"{criterion.upper()} did not fall from l={l - 1}, so l={l - 1} is chosen"
@@ -934,6 +973,7 @@ def _search(
         stop_reason=stop,
         scoring=scoring,
         flags=flags,
+        tied=tuple(tied),
     )
 
 

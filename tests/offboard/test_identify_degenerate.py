@@ -72,7 +72,7 @@ def test_noisy_data_of_the_same_systems_is_accepted_without_refusals():
 _DECISION = """
 import json, sys
 import numpy as np
-sys.path.insert(0, {here!r})
+sys.path.insert(0, HERE)
 from test_identify_degenerate import _circle
 from cvarl.offboard.cva import DegenerateDataError, identify
 u, y = _circle()
@@ -81,8 +81,8 @@ try:
     print(json.dumps(None))
 except DegenerateDataError as err:
     r = err.result
-    print(json.dumps([r.model.l, r.model.n, [f.kind for f in r.flags],
-                      [[row.l, row.n] for row in r.table if row.logdet_R == -np.inf]]))
+    rows = [[row.l, row.n, float(f"{row.logdet_R:.6g}")] for row in r.table]
+    print(json.dumps([r.model.l, r.model.n, [f.kind for f in r.flags], rows, r.tied]))
 """
 
 
@@ -91,7 +91,7 @@ def test_a_noiseless_trajectory_gets_the_same_decision_on_every_blas_kernel():
     # The npz export test's failure: on the Haswell kernel the circle failed "the
     # regressors are linearly dependent", on SkylakeX it identified. Both kernels (and
     # the oldest x86-64 one) must now refuse it for the same reason at the same (l, n).
-    script = _DECISION.format(here=os.path.dirname(__file__))
+    script = _DECISION.replace("HERE", repr(os.path.dirname(__file__)))
     decisions = {}
     for kernel in ("Prescott", "Haswell"):
         env = {**os.environ, "OPENBLAS_CORETYPE": kernel, "OPENBLAS_NUM_THREADS": "1"}
@@ -99,11 +99,14 @@ def test_a_noiseless_trajectory_gets_the_same_decision_on_every_blas_kernel():
             [sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True
         )
         decisions[kernel] = json.loads(done.stdout.strip().splitlines()[-1])
+    # The whole table, not only the decision: its finite entries to 6 digits.
     assert decisions["Prescott"] == decisions["Haswell"]
-    l, n, kinds, exact_rows = decisions["Haswell"]
+    l, n, kinds, rows, tied = decisions["Haswell"]
     # The circle is a rotation: y(t) is an affine function of y(t-1), order 2 at l = 1.
     assert (l, n) == (1, 2) and kinds == ["exact_fit"]
-    assert [1, 1] not in exact_rows and [1, 2] in exact_rows
+    assert rows[0] == [1, 2, -math.inf]
+    # n = 1 would take one of two variates of correlation 1: any rotation of them.
+    assert tied[0] == [1, 1]
 
 
 def test_a_looped_camera_folder_is_refused_naming_the_loop():
