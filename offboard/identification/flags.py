@@ -101,14 +101,21 @@ class DegenerateDataError(IdentificationError):
         self.result = result
 
 
-def _period(ids: np.ndarray, visible_next: np.ndarray, distinct: int) -> int | None:
-    """Return the smallest P <= 2 * distinct with ids[t + P] == ids[t] on 90% of pairs."""
-    for period in range(1, min(2 * distinct, ids.size // 3) + 1):
-        pairs = visible_next[period:]
-        if pairs.sum() == 0:
-            continue
-        same = ids[period:] == ids[:-period]
-        if same[pairs].mean() >= 0.9:
+def _period(record: Record, ids: np.ndarray, distinct: int) -> int | None:
+    """Return the loop's period in rows: the smallest P with y(t + P) = y(t) on 90% of rows.
+
+    Rows t and t + P count where both are visible and in one episode; ``ids`` numbers the
+    distinct visible rows (-1 where not visible). Periods up to 2 * distinct + 2 are tried
+    (a loop may include frames where the object is not visible).
+    """
+    n_rows = ids.size
+    for period in range(1, min(2 * distinct + 2, n_rows // 3) + 1):
+        both = (
+            record.visible[period:]
+            & record.visible[:-period]
+            & (record.episode[period:] == record.episode[:-period])
+        )
+        if both.sum() and (ids[period:] == ids[:-period])[both].mean() >= 0.9:
             return period
     return None
 
@@ -117,17 +124,14 @@ def _repeated_frames(record: Record) -> Flag | None:
     y = record.y[record.visible]
     if y.shape[0] < _MIN_ROWS_JUDGED:
         return None
-    _, ids = np.unique(y, axis=0, return_inverse=True)
-    ids = ids.reshape(-1)
-    distinct = int(ids.max()) + 1
+    _, inverse = np.unique(y, axis=0, return_inverse=True)
+    distinct = int(inverse.max()) + 1
     if distinct * _REPEATS > y.shape[0]:
         return None
-    # Consecutive visible rows of one episode: where a loop would repeat itself.
-    rows = np.flatnonzero(record.visible)
-    same_run = np.ones(rows.size, dtype=bool)
-    same_run[1:] = (np.diff(rows) == 1) & (record.episode[rows[1:]] == record.episode[rows[:-1]])
-    period = _period(ids, same_run, distinct)
-    loop = f"; the sequence repeats with period {period}" if period is not None else ""
+    ids = np.full(record.y.shape[0], -1)
+    ids[record.visible] = inverse.reshape(-1)
+    period = _period(record, ids, distinct)
+    loop = f"; the sequence repeats every {period} rows" if period is not None else ""
     return Flag(
         "repeated_frames",
         f"only {distinct} distinct feature rows among {y.shape[0]} visible samples (each "

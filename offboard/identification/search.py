@@ -759,7 +759,10 @@ def fit_cva(
 
     Returns:
         The identified :class:`CVAModel`; ``model.aic`` holds the criterion for every n,
-        scored on all rows with a full past (held out unless ``scoring="in_sample"``).
+        scored on all rows with a full past (held out unless ``scoring="in_sample"``),
+        except an n that splits a block of equal canonical correlations (exact data;
+        see :func:`identify`). Its ``logdet_R`` is -inf when y is predicted exactly.
+        ``fit_cva`` refuses nothing for being degenerate: :func:`identify` does.
 
     Raises:
         IdentificationError: On malformed data, too few usable windows, constant inputs

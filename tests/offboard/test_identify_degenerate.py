@@ -110,17 +110,18 @@ def test_a_noiseless_trajectory_gets_the_same_decision_on_every_blas_kernel():
 
 
 def test_a_looped_camera_folder_is_refused_naming_the_loop():
-    # A folder of 6 frames played in a loop while the robot explores: the same 6 feature
-    # rows over and over, whatever the actions.
+    # A folder of 6 frames played in a loop while the robot explores: the same feature
+    # rows over and over, whatever the actions; on one of the frames the ball is not seen.
     rng = np.random.default_rng(5)
     u = held_random_inputs(1800, 2, rng)
     frames = 320.0 + 40.0 * rng.standard_normal((6, 4))
+    frames[3] = np.nan
     y = frames[np.arange(1800) % 6]
     err = _refusal(u, y, l_max=3, episode=np.arange(1800) // 300)
     assert "repeated_frames" in [flag.kind for flag in err.flags]
     assert re.search(
-        r"only 6 distinct feature rows among 1800 visible samples \(each seen 300 times on "
-        r"average; the sequence repeats with period 6\)",
+        r"only 5 distinct feature rows among 1500 visible samples \(each seen 300 times on "
+        r"average; the sequence repeats every 6 rows\)",
         str(err),
     )
 
@@ -133,7 +134,7 @@ def test_repeated_frames_are_refused_even_where_the_search_cannot_run():
     y = np.array([[300.0, 200.0], [310.0, 205.0]])[np.arange(1200) % 2]
     err = _refusal(u, y, l_max=2, episode=np.arange(1200) // 300)
     assert "repeated_frames" in [flag.kind for flag in err.flags]
-    assert "period 2" in str(err)
+    assert "the sequence repeats every 2 rows" in str(err)
 
 
 def test_one_episode_is_flagged_and_refused_when_asked():
