@@ -37,7 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cvarl.offboard.identification.rank import RANK_TOL
+from cvarl.offboard.identification.model import CVAModel
+from cvarl.offboard.identification.rank import EXACT_TOL, RANK_TOL
 from cvarl.offboard.identification.windows import Record
 from cvarl.shared.errors import IdentificationError
 
@@ -47,6 +48,7 @@ __all__ = [
     "DegenerateDataError",
     "Flag",
     "check_refuse",
+    "choice_flags",
     "record_flags",
 ]
 
@@ -204,3 +206,74 @@ def record_flags(record: Record, episodes_given: bool) -> tuple[Flag, ...]:
     if episodes_given:
         found.append(_one_episode(record))
     return tuple(flag for flag in found if flag is not None)
+
+
+def choice_flags(
+    model: CVAModel,
+    chosen_logdet: float,
+    longest: tuple[int, int, int],
+    *,
+    criterion: str,
+    l_max: int,
+    l_top: int,
+    shortfall: str,
+    exhausted: bool,
+) -> tuple[Flag, ...]:
+    """Return the findings about the chosen (l, n): exact fit, minimum at the boundary.
+
+    The order is at the boundary when n* is the largest order the search could reach,
+    the paper's bound min(l(m+q), kq) of the longest lag searched. Where exactly
+    dependent data lowers a lag's orders to its rank (below the bound), that rank is the
+    data's own limit, not the search's, and is not flagged.
+
+    Args:
+        model: The chosen model (refitted on all rows of its lag).
+        chosen_logdet: The starred table row's log|R| (on the common samples).
+        longest: (l, k, min(l(m+q), kq)) of the longest lag searched.
+        criterion: The criterion's name, for the messages.
+        l_max: The largest lag asked for.
+        l_top: The largest lag the data supports (<= l_max).
+        shortfall: Why l_top + 1 is not supported (empty when l_top = l_max).
+        exhausted: Whether the lag search ran to l_top without the criterion stopping it.
+    """
+    flags = []
+    l_long, k_long, n_bound = longest
+    if np.isneginf(chosen_logdet) or np.isneginf(model.logdet_R):
+        flags.append(
+            Flag(
+                "exact_fit",
+                f"y is predicted exactly at l = {model.l}, n = {model.n} (log|R| = -inf: a "
+                f"residual variance at most {EXACT_TOL:g} of the features' variance): the "
+                f"data has no noise, as a simulation without noise, constructed or repeated "
+                f"data has, and no camera; {criterion.upper()} cannot weigh orders against "
+                f"an exact fit (this is the smallest exact one); record from a camera",
+            )
+        )
+    if model.n == n_bound:
+        bound = (
+            f"min(l(m+q), kq) = min({l_long * (model.m + model.q)}, {k_long * model.q}) "
+            f"at l = {l_long}"
+        )
+        flags.append(
+            Flag(
+                "order_at_boundary",
+                f"n = {model.n} (at l = {model.l}) is the largest order searched ({bound}): "
+                f"{criterion.upper()}'s minimum lies at the edge of the search, so the order "
+                f"may be higher than the search could see; try a larger lag (--l-max) or "
+                f"future horizon k",
+            )
+        )
+    if exhausted and model.l == l_top:
+        why = (
+            f"l_max = {l_max}; try a larger --l-max"
+            if l_top == l_max
+            else f"the largest the data supports ({shortfall}); record more data"
+        )
+        flags.append(
+            Flag(
+                "lag_at_boundary",
+                f"l = {model.l} is the largest lag searched ({why}), and "
+                f"{criterion.upper()} was still falling there: a longer lag may fit better",
+            )
+        )
+    return tuple(flags)

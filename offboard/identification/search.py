@@ -42,11 +42,13 @@ from cvarl.offboard.identification.flags import (
     DegenerateDataError,
     Flag,
     check_refuse,
+    choice_flags,
     record_flags,
 )
 from cvarl.offboard.identification.model import CVAModel
 from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
-from cvarl.offboard.identification.rank import EXACT_TOL, checked_cholesky, residual_logdet
+from cvarl.offboard.identification.rank import checked_cholesky, residual_logdet
+from cvarl.offboard.identification.result import IdentificationResult, TableRow
 from cvarl.offboard.identification.threads import BlasThreads, blas_threads_for, limited_blas
 from cvarl.offboard.identification.windows import Record, check_record, window_mask
 from cvarl.shared.errors import IdentificationError
@@ -74,134 +76,6 @@ DEFAULT_SCORING = "held_out"
 _FOLDS = 5
 #: Canonical correlations closer than this are tied (see ``_LagFit.orders``).
 _TIE_TOL = 1e-9
-
-
-@dataclass(frozen=True)
-class TableRow:
-    """One (l, n) pair tried by :func:`identify`.
-
-    Attributes:
-        l: Lag.
-        n: Order.
-        logdet_R: log|R(n)| on the common samples, in the units of y.
-        aic: The criterion's value (named by ``IdentificationResult.criterion``).
-        note: Empty, except on the last row tried: why the lag search stopped there.
-    """
-
-    l: int
-    n: int
-    logdet_R: float
-    aic: float
-    note: str = ""
-
-
-@dataclass(frozen=True)
-class IdentificationResult:
-    """The outcome of :func:`identify`.
-
-    Attributes:
-        model: The chosen model, refitted on every window usable for its lag.
-        table: Every (l, n, log|R|, criterion) pair tried, on the common samples; the last
-            row's ``note`` says why the lag search stopped.
-        n_samples: Number of common samples the table was scored on.
-        criterion: The information criterion used.
-        lag_rule: The rule that stopped the lag search.
-        l_supported: The largest lag (<= l_max) the data supports; the search never
-            tries more.
-        stop_reason: Why the lag search stopped (the last row's ``note``).
-        scoring: How the table's log|R| was scored (``held_out``, ``in_sample`` or
-            ``out_of_fold``).
-        flags: Every finding about the data and the choice (see
-            :mod:`~cvarl.offboard.identification.flags`), in the order found: the data's
-            (``repeated_frames``, ``dependent_features``, ``one_episode``), then the
-            choice's (``exact_fit``, ``order_at_boundary``, ``lag_at_boundary``). Those
-            with ``refuses`` set made :func:`identify` raise (the error carries this
-            result); the others are warnings.
-        tied: The (l, n) pairs not scored because n splits a block of equal canonical
-            correlations (exact data: the block's variates are unique only together, so
-            part of it would be whatever rotation the BLAS kernel gave).
-    """
-
-    model: CVAModel
-    table: tuple[TableRow, ...]
-    n_samples: int
-    criterion: str
-    lag_rule: str
-    l_supported: int = 0
-    stop_reason: str = ""
-    scoring: str = DEFAULT_SCORING
-    flags: tuple[Flag, ...] = ()
-    tied: tuple[tuple[int, int], ...] = ()
-
-    @property
-    def refusals(self) -> tuple[Flag, ...]:
-        """The flags that make the model unusable (empty for a usable identification)."""
-        return tuple(flag for flag in self.flags if flag.refuses)
-
-    @property
-    def at_boundary(self) -> bool:
-        """Whether the criterion's minimum lies at the largest order or lag searched."""
-        return any(flag.kind in ("order_at_boundary", "lag_at_boundary") for flag in self.flags)
-
-    @property
-    def chosen_row(self) -> TableRow:
-        """The table row of the chosen (l, n) (the one marked ``*``)."""
-        return next(r for r in self.table if (r.l, r.n) == (self.model.l, self.model.n))
-
-    def describe_choice(self) -> str:
-        """Return the ``chosen:`` line: the starred row's log|R| and the refitted model's.
-
-        The two differ, and say why: the table scores every (l, n) on the same common
-        samples (a full past of ``l_supported`` steps; held out unless
-        ``scoring="in_sample"``), so lags compare; the model is then refitted on every
-        row usable for its own lag, and its log|R| is the in-sample residual on those.
-        """
-        row, model = self.chosen_row, self.model
-        how = "in sample" if self.scoring == "in_sample" else "held out"
-        return (
-            f"chosen: l = {model.l}, n = {model.n}: log|R| = {row.logdet_R:.4f} {how} on the "
-            f"{self.n_samples} common samples (the starred row); the model refitted on all "
-            f"{model.n_samples} rows usable at l = {model.l} has log|R| = "
-            f"{model.logdet_R:.4f} in sample"
-        )
-
-    def format_table(self, true_order: int | None = None) -> str:
-        """Return the table as text, the chosen pair marked with ``*``, the stop and flags below.
-
-        The chosen row also says when it lies at the largest order or lag searched.
-        """
-        head = f"{'l':>3} {'n':>3} {'log|R|':>10} {self.criterion.upper():>12}"
-        lines = [head + ("  true n" if true_order is not None else "")]
-        kinds = {flag.kind for flag in self.flags}
-        for row in self.table:
-            chosen = (row.l, row.n) == (self.model.l, self.model.n)
-            mark = " *" if chosen else "  "
-            line = f"{row.l:>3} {row.n:>3} {row.logdet_R:>10.4f} {row.aic:>12.2f}{mark}"
-            if true_order is not None and row.n == true_order:
-                line += "  <- true"
-            if chosen:
-                edges = [
-                    text
-                    for kind, text in (
-                        ("order_at_boundary", "largest n searched"),
-                        ("lag_at_boundary", "largest l searched"),
-                        ("exact_fit", "exact fit"),
-                    )
-                    if kind in kinds
-                ]
-                if edges:
-                    line += "  <- " + ", ".join(edges)
-            lines.append(line)
-        if self.table and self.stop_reason:
-            lines.append(f"lag search stopped at l = {self.table[-1].l}: {self.stop_reason}")
-        if self.tied:
-            pairs = ", ".join(f"(l={l}, n={n})" for l, n in self.tied)
-            lines.append(
-                f"not scored: {pairs}: each splits a block of equal canonical correlations, "
-                f"whose variates are unique only together"
-            )
-        lines.extend(str(flag) for flag in self.flags)
-        return "\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -580,7 +454,7 @@ def _criterion_values(
     """
     values = {}
     for n, ld in enumerate(logdets, start=1):
-        if n not in fit.orders:
+        if n not in fit.orders and n != len(logdets):  # the largest order scored stays
             continue
         n_params = parameter_count(n, m, q)
         value = information_criterion(criterion, n_samples, float(ld), n_params)
@@ -965,7 +839,17 @@ def _search(
     assert best is not None  # the loop runs at least once: l_top >= 1
     _, l_star, n_star = best
     model = _fit_lag(record, channels, fits[l_star], n_star, criterion, variant, scoring)
-    flags = _choice_flags(model, table, fits, criterion, l_max, l_top, shortfall, exhausted)
+    longest = max(fits.values(), key=lambda f: f.n_bound)
+    flags = choice_flags(
+        model,
+        next(r.logdet_R for r in table if (r.l, r.n) == (model.l, model.n)),
+        (longest.l, longest.k, longest.n_bound),
+        criterion=criterion,
+        l_max=l_max,
+        l_top=l_top,
+        shortfall=shortfall,
+        exhausted=exhausted,
+    )
     return IdentificationResult(
         model=model,
         table=tuple(table),
@@ -978,64 +862,3 @@ def _search(
         flags=flags,
         tied=tuple(tied),
     )
-
-
-def _choice_flags(
-    model: CVAModel,
-    table: list[TableRow],
-    fits: dict[int, _LagFit],
-    criterion: str,
-    l_max: int,
-    l_top: int,
-    shortfall: str,
-    exhausted: bool,
-) -> tuple[Flag, ...]:
-    """Return the findings about the chosen (l, n): exact fit, minimum at the boundary.
-
-    The order is at the boundary when n* is the largest order the search could reach,
-    the paper's bound min(l(m+q), kq) of the longest lag searched. Where exactly
-    dependent data lowers a lag's orders to its rank (below the bound), that rank is the
-    data's own limit, not the search's, and is not flagged.
-    """
-    flags = []
-    fit = max(fits.values(), key=lambda f: f.n_bound)
-    row = next(r for r in table if (r.l, r.n) == (model.l, model.n))
-    if np.isneginf(row.logdet_R) or np.isneginf(model.logdet_R):
-        flags.append(
-            Flag(
-                "exact_fit",
-                f"y is predicted exactly at l = {model.l}, n = {model.n} (log|R| = -inf: a "
-                f"residual variance at most {EXACT_TOL:g} of the features' variance): the "
-                f"data has no noise, as a simulation without noise, constructed or repeated "
-                f"data has, and no camera; {criterion.upper()} cannot weigh orders against "
-                f"an exact fit (this is the smallest exact one); record from a camera",
-            )
-        )
-    if model.n == fit.n_bound:
-        bound = (
-            f"min(l(m+q), kq) = min({fit.l * (model.m + model.q)}, {fit.k * model.q}) "
-            f"at l = {fit.l}"
-        )
-        flags.append(
-            Flag(
-                "order_at_boundary",
-                f"n = {model.n} (at l = {model.l}) is the largest order searched ({bound}): "
-                f"{criterion.upper()}'s minimum lies at the edge of the search, so the order "
-                f"may be higher than the search could see; try a larger lag (--l-max) or "
-                f"future horizon k",
-            )
-        )
-    if exhausted and model.l == l_top:
-        why = (
-            f"l_max = {l_max}; try a larger --l-max"
-            if l_top == l_max
-            else f"the largest the data supports ({shortfall}); record more data"
-        )
-        flags.append(
-            Flag(
-                "lag_at_boundary",
-                f"l = {model.l} is the largest lag searched ({why}), and "
-                f"{criterion.upper()} was still falling there: a longer lag may fit better",
-            )
-        )
-    return tuple(flags)
