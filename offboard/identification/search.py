@@ -21,6 +21,7 @@ scaling y by a diagonal D shifts every log|R| by the same 2 log|D|.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 from collections.abc import Iterator
@@ -36,8 +37,18 @@ from cvarl.offboard.identification.criteria import (
     information_criterion,
     parameter_count,
 )
+from cvarl.offboard.identification.flags import (
+    DEFAULT_REFUSALS,
+    DegenerateDataError,
+    Flag,
+    check_refuse,
+    choice_flags,
+    record_flags,
+)
 from cvarl.offboard.identification.model import CVAModel
 from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
+from cvarl.offboard.identification.rank import checked_cholesky, residual_logdet
+from cvarl.offboard.identification.result import IdentificationResult, TableRow
 from cvarl.offboard.identification.threads import BlasThreads, blas_threads_for, limited_blas
 from cvarl.offboard.identification.windows import Record, check_record, window_mask
 from cvarl.shared.errors import IdentificationError
@@ -63,65 +74,8 @@ DEFAULT_SCORING = "held_out"
 
 #: Number of contiguous time blocks of ``scoring="out_of_fold"`` and ``"held_out"``.
 _FOLDS = 5
-
-
-@dataclass(frozen=True)
-class TableRow:
-    """One (l, n) pair tried by :func:`identify`.
-
-    Attributes:
-        l: Lag.
-        n: Order.
-        logdet_R: log|R(n)| on the common samples, in the units of y.
-        aic: The criterion's value (named by ``IdentificationResult.criterion``).
-        note: Empty, except on the last row tried: why the lag search stopped there.
-    """
-
-    l: int
-    n: int
-    logdet_R: float
-    aic: float
-    note: str = ""
-
-
-@dataclass(frozen=True)
-class IdentificationResult:
-    """The outcome of :func:`identify`.
-
-    Attributes:
-        model: The chosen model, refitted on every window usable for its lag.
-        table: Every (l, n, log|R|, criterion) pair tried, on the common samples; the last
-            row's ``note`` says why the lag search stopped.
-        n_samples: Number of common samples the table was scored on.
-        criterion: The information criterion used.
-        lag_rule: The rule that stopped the lag search.
-        l_supported: The largest lag (<= l_max) the data supports; the search never
-            tries more.
-        stop_reason: Why the lag search stopped (the last row's ``note``).
-    """
-
-    model: CVAModel
-    table: tuple[TableRow, ...]
-    n_samples: int
-    criterion: str
-    lag_rule: str
-    l_supported: int = 0
-    stop_reason: str = ""
-
-    def format_table(self, true_order: int | None = None) -> str:
-        """Return the table as text, the chosen pair marked with ``*``, the stop below."""
-        head = f"{'l':>3} {'n':>3} {'log|R|':>10} {self.criterion.upper():>12}"
-        lines = [head + ("  true n" if true_order is not None else "")]
-        for row in self.table:
-            chosen = (row.l, row.n) == (self.model.l, self.model.n)
-            mark = " *" if chosen else "  "
-            line = f"{row.l:>3} {row.n:>3} {row.logdet_R:>10.4f} {row.aic:>12.2f}{mark}"
-            if true_order is not None and row.n == true_order:
-                line += "  <- true"
-            lines.append(line)
-        if self.table and self.stop_reason:
-            lines.append(f"lag search stopped at l = {self.table[-1].l}: {self.stop_reason}")
-        return "\n".join(lines)
+#: Canonical correlations closer than this are tied (see ``_LagFit.orders``).
+_TIE_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -135,7 +89,9 @@ class _LagFit:
         correlations: Canonical correlations, descending.
         p_mean: Mean scaled past vector over the CVA windows, shape (r,).
         past_cov: Covariance of the scaled past vector over the CVA windows, shape (r, r).
-        n_max: Largest order scored, min(l(m+q), kq).
+        n_max: Largest order scored: the number of canonical variates, min(l(m+q), kq)
+            unless the past's or the future's covariance is singular (then their ranks).
+        n_bound: min(l(m+q), kq), the paper's bound on n.
         windows: Moments of the CVA windows the analysis was run on.
         window_rows: Their rows t.
     """
@@ -147,8 +103,24 @@ class _LagFit:
     p_mean: NDArray[np.float64]
     past_cov: NDArray[np.float64]
     n_max: int
+    n_bound: int
     windows: LaggedMoments
     window_rows: NDArray[np.intp]
+
+    @property
+    def orders(self) -> tuple[int, ...]:
+        """The orders scored: 1 .. n_max, except those that split a tie of correlations.
+
+        Canonical variates with equal correlations (within ``_TIE_TOL``: in practice the
+        correlations of exactly 1 of noiseless data) are unique only as a subspace; the
+        SVD returns any rotation of them, and which one depends on the BLAS kernel. An
+        order that takes part of such a block scores an arbitrary part, so it is not
+        scored; orders at the block's edges are the same on every CPU.
+        """
+        s = self.correlations
+        return tuple(
+            n for n in range(1, self.n_max + 1) if n == s.size or s[n - 1] - s[n] > _TIE_TOL
+        )
 
 
 def _check_options(criterion: str, variant: str, scoring: str) -> None:
@@ -212,7 +184,8 @@ def _analyse_windows(
         correlations=correlations,
         p_mean=moments.mean[past],
         past_cov=moments.cov[np.ix_(past, past)],
-        n_max=min(l * moments.d, k * q),
+        n_max=int(correlations.size),
+        n_bound=min(l * moments.d, k * q),
         windows=moments,
         window_rows=rows,
     )
@@ -228,16 +201,6 @@ def _selection(moments: LaggedMoments, columns: NDArray[np.intp]) -> NDArray[np.
     M = np.zeros((columns.size, moments.cov.shape[0]))
     M[np.arange(columns.size), columns] = 1.0
     return M
-
-
-def _cholesky(S: NDArray[np.float64], what: str) -> NDArray[np.float64]:
-    try:
-        return np.linalg.cholesky(S)
-    except np.linalg.LinAlgError as err:
-        raise IdentificationError(
-            f"{what}: the regressors are linearly dependent over the scoring rows, so the "
-            f"least squares has no unique solution; vary the inputs or record more data"
-        ) from err
 
 
 def _order_moments(
@@ -268,11 +231,18 @@ def _check_scoring_rows(fit: _LagFit, moments: LaggedMoments, channels: Channels
         )
 
 
+def _regressor_names(fit: _LagFit, m: int) -> list[str]:
+    """Names of the order search's regressors [u(t); z_1..n_max(t)], for messages."""
+    return [f"u{i}(t)" for i in range(m)] + [f"z{i + 1}" for i in range(fit.n_max)]
+
+
 def _logdets_in_units(sums: NDArray[np.float64], channels: Channels) -> NDArray[np.float64]:
-    """Return log|R(n)| in the units of y from residual covariances in scaled units."""
-    sign, logdet = np.linalg.slogdet(sums)
-    logdet = logdet + 2.0 * np.log(channels.scale[channels.m :]).sum()
-    return np.where(sign > 0, logdet, -np.inf)
+    """Return log|R(n)| in the units of y from residual covariances in scaled units.
+
+    An exact fit (:func:`~cvarl.offboard.identification.rank.is_exact`) is -inf.
+    """
+    log_units = 2.0 * float(np.log(channels.scale[channels.m :]).sum())
+    return np.array([residual_logdet(R, log_units) for R in sums])
 
 
 def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> NDArray[np.float64]:
@@ -287,7 +257,7 @@ def _order_logdets(fit: _LagFit, moments: LaggedMoments, channels: Channels) -> 
     m, q = channels.m, channels.d - channels.m
     _, C = _order_moments(fit, moments)
     p = m + fit.n_max
-    L = _cholesky(C[:p, :p], f"order search at l={fit.l}")
+    L = checked_cholesky(C[:p, :p], f"order search at l={fit.l}", _regressor_names(fit, m))
     B = solve_triangular(L, C[:p, p:], lower=True)
     outer = B[:, :, None] * B[:, None, :]
     tails = np.cumsum(outer[::-1], axis=0)[::-1]  # tails[i] = sum over rows i.. of B
@@ -316,7 +286,9 @@ def _held_out_sums(
     train_mean, train_C = _order_moments(fit, train)
     test_mean, test_C = _order_moments(fit, test)
     p = m + fit.n_max
-    L = _cholesky(train_C[:p, :p], f"out-of-fold order search at l={fit.l}")
+    L = checked_cholesky(
+        train_C[:p, :p], f"out-of-fold order search at l={fit.l}", _regressor_names(fit, m)
+    )
     B = solve_triangular(L, train_C[:p, p:], lower=True)
     shift = test_mean - train_mean
     X = test_C + np.outer(shift, shift)  # mean products about the train means
@@ -375,8 +347,7 @@ def _out_of_fold_logdets(
     scored = _regression_rows(record, score_lag)
     edges = np.linspace(0, record.u.shape[0], _FOLDS + 1).astype(np.intp)
     need = _windows_needed(record, l, k)
-    total: NDArray[np.float64] | None = None
-    n_scored = 0
+    folds: list[tuple[_LagFit, LaggedMoments, LaggedMoments]] = []
     for start, stop in itertools.pairwise(edges):
         test_rows = scored[(scored >= start) & (scored < stop)]
         if test_rows.size == 0:
@@ -402,14 +373,19 @@ def _out_of_fold_logdets(
         margin = scored[(scored >= stop) & (scored < stop + score_lag)]
         train = scoring_moments.minus(test).minus(lagged_moments(channels, margin, -score_lag, 0))
         _check_scoring_rows(fold, train, channels)
-        sums = _held_out_sums(fold, train, test, channels)
-        total = sums if total is None else total + sums
-        n_scored += test_rows.size
-    if total is None:
+        folds.append((fold, train, test))
+    if not folds:
         raise IdentificationError(
             f"out-of-fold scoring at l={l}: no rows with a full past of {score_lag} steps; "
             f"record more data or lower l"
         )
+    # Orders every fold has variates for (fewer than fit.n_max only on singular data).
+    n_max = min([fit.n_max, *(fold.n_max for fold, _, _ in folds)])
+    total = sum(
+        _held_out_sums(dataclasses.replace(fold, n_max=n_max), train, test, channels)
+        for fold, train, test in folds
+    )
+    n_scored = sum(test.n_rows for _, _, test in folds)
     return _logdets_in_units(total / n_scored, channels), n_scored
 
 
@@ -460,9 +436,15 @@ def _supported_lag(record: Record, l_max: int, k: int | None, scoring: str) -> t
 
 
 def _criterion_values(
-    logdets: NDArray[np.float64], criterion: str, n_samples: int, m: int, q: int, scoring: str
+    fit: _LagFit,
+    logdets: NDArray[np.float64],
+    criterion: str,
+    n_samples: int,
+    m: int,
+    q: int,
+    scoring: str,
 ) -> dict[int, float]:
-    """Return the criterion for every order n, given log|R(n)| from ``scoring``.
+    """Return the criterion for the orders ``fit.orders``, given log|R(n)| from ``scoring``.
 
     With ``held_out`` scoring, AIC's 2 lambda(n) is taken off every criterion: the
     held-out residuals already pay for the fitted parameters (AIC's penalty is the
@@ -472,6 +454,8 @@ def _criterion_values(
     """
     values = {}
     for n, ld in enumerate(logdets, start=1):
+        if n not in fit.orders and n != len(logdets):  # the largest order scored stays
+            continue
         n_params = parameter_count(n, m, q)
         value = information_criterion(criterion, n_samples, float(ld), n_params)
         values[n] = value - 2.0 * n_params if scoring == "held_out" else value
@@ -494,14 +478,23 @@ def _build_model(
     """
     m, q, l = channels.m, channels.d - channels.m, fit.l
     if not 1 <= n <= fit.n_max:
+        lowered = (
+            f", lowered to {fit.n_max}: the number of canonical variates, as the covariance "
+            f"of the past or of the future is singular (exactly dependent data)"
+            if fit.n_max < fit.n_bound
+            else ""
+        )
         raise IdentificationError(
-            f"n={n}: expected 1 <= n <= min(l(m+q), kq) = {fit.n_max} for l={l}, k={fit.k}"
+            f"n={n}: expected 1 <= n <= min(l(m+q), kq) = {fit.n_bound} for l={l}, "
+            f"k={fit.k}{lowered}"
         )
     J_n = fit.J[:n]
     # Lower-triangular whitening keeps the canonical order (a Gram-Schmidt of the variates)
     # and makes E{mu mu^T} = I_n on the fitting windows; for plain CCA it is the identity.
     U_s = solve_triangular(
-        _cholesky(J_n @ fit.past_cov @ J_n.T, "state whitening"), J_n, lower=True
+        checked_cholesky(J_n @ fit.past_cov @ J_n.T, f"state whitening at l={l}, n={n}"),
+        J_n,
+        lower=True,
     )
     u_now, y_now = moments.columns([0], True), moments.columns([0], False)
     mu_offset = -U_s @ fit.p_mean
@@ -516,7 +509,7 @@ def _build_model(
     offset = np.concatenate([mu_offset, channels.offset[:m], mu_offset, channels.offset[m:]])
     mean, C = moments.mapped(M, offset)
     p = n + m
-    L = _cholesky(C[:p, :p], f"model fit at l={l}, n={n}")
+    L = checked_cholesky(C[:p, :p], f"model fit at l={l}, n={n}")
     B = solve_triangular(L, C[:p, p:], lower=True)
     coef = solve_triangular(L.T, B, lower=False).T  # rows: targets [mu(t+1); y(t)]
     intercept = mean[p:] - coef @ mean[:p]
@@ -537,7 +530,10 @@ def _build_model(
         c_mu=intercept[:n],
         c_y=intercept[n:],
         R=R,
-        logdet_R=float(np.linalg.slogdet(R)[1]),
+        logdet_R=residual_logdet(
+            R / np.outer(channels.scale[m:], channels.scale[m:]),
+            2.0 * float(np.log(channels.scale[m:]).sum()),
+        ),
         aic=aic,
         criterion=criterion,
         canonical_correlations=fit.correlations,
@@ -578,7 +574,7 @@ def _fit_lag(
     """Score every order of one lag on its regression rows and build the chosen model."""
     moments = lagged_moments(channels, _regression_rows(record, fit.l), -fit.l, 0)
     logdets, n_scored = _scored_logdets(record, channels, fit, moments, fit.l, variant, scoring)
-    values = _criterion_values(logdets, criterion, n_scored, record.m, record.q, scoring)
+    values = _criterion_values(fit, logdets, criterion, n_scored, record.m, record.q, scoring)
     chosen = min(values, key=values.__getitem__) if n is None else n
     return _build_model(fit, moments, channels, chosen, criterion, variant, values)
 
@@ -637,7 +633,10 @@ def fit_cva(
 
     Returns:
         The identified :class:`CVAModel`; ``model.aic`` holds the criterion for every n,
-        scored on all rows with a full past (held out unless ``scoring="in_sample"``).
+        scored on all rows with a full past (held out unless ``scoring="in_sample"``),
+        except an n that splits a block of equal canonical correlations (exact data;
+        see :func:`identify`). Its ``logdet_R`` is -inf when y is predicted exactly.
+        ``fit_cva`` refuses nothing for being degenerate: :func:`identify` does.
 
     Raises:
         IdentificationError: On malformed data, too few usable windows, constant inputs
@@ -669,6 +668,7 @@ def identify(
     k: int | None = None,
     scoring: str = DEFAULT_SCORING,
     blas_threads: BlasThreads = "auto",
+    refuse: tuple[str, ...] = DEFAULT_REFUSALS,
 ) -> IdentificationResult:
     """Choose the lag l and order n of a CVA model by the paper's §2.3 procedure.
 
@@ -698,11 +698,28 @@ def identify(
             lag and compares the lags, on the common samples; the chosen model is
             refitted on all data either way.
         blas_threads: ``"auto"`` (default), None or a thread count; see :func:`fit_cva`.
+        refuse: The flag kinds that refuse the data (default ``exact_fit``,
+            ``repeated_frames``, ``dependent_features``); any of
+            :data:`~cvarl.offboard.identification.flags.KINDS`, e.g. add
+            ``one_episode`` to refuse a single episode, or pass ``()`` to only flag.
+
+    The result's ``flags`` say what was found about the data and the choice
+    (:mod:`~cvarl.offboard.identification.flags`), and each is logged as a warning: a
+    minimum at the largest order or lag searched (``order_at_boundary``,
+    ``lag_at_boundary``), a single episode (``one_episode``, with ``episode`` given), and
+    the refusals below.
 
     Returns:
-        The chosen model, the table of every (l, n) tried and why the search stopped.
+        The chosen model, the table of every (l, n) tried, why the search stopped, and
+        the flags.
 
     Raises:
+        DegenerateDataError: (an IdentificationError) When a finding of a kind in
+            ``refuse`` is made; by default when the chosen model predicts y exactly
+            (log|R| = -inf: noiseless or constructed data), the frames repeat (a looped
+            camera folder) or a feature is a linear combination of the others. Its
+            ``flags`` give the reasons and its ``result`` the identification as far as
+            it went (None when the search could not run on the data).
         IdentificationError: On malformed data, an unknown option, or when not even
             l = 1 fits (the message names how many rows that needs).
     """
@@ -711,15 +728,24 @@ def identify(
         raise IdentificationError(f"lag_rule: expected one of {LAG_RULES}, got {lag_rule!r}")
     if l_max < 1:
         raise IdentificationError(f"l_max: expected >= 1, got {l_max}")
+    refuse = check_refuse(refuse)
     record = check_record(u, y, episode)
+    found = tuple(
+        dataclasses.replace(flag, refuses=flag.kind in refuse)
+        for flag in record_flags(record, episodes_given=episode is not None)
+    )
+    refusing = tuple(flag for flag in found if flag.refuses)
     n_rows = record.u.shape[0]
     l_top, shortfall = _supported_lag(record, l_max, k, scoring)
     if l_top == 0:
-        raise IdentificationError(
+        message = (
             f"identify: not even l = 1 fits the data ({n_rows} rows, "
             f"{int(record.visible.sum())} visible, {np.unique(record.episode).size} "
             f"episode(s), scoring={scoring!r}): {shortfall}; record more data"
         )
+        if refusing:
+            raise DegenerateDataError(f"{_refusal_message(refusing)} ({message})", flags=refusing)
+        raise IdentificationError(message)
     if l_top < l_max:
         logger.warning(
             "identify: l_max=%d lowered to l=%d, the largest lag the data supports (%d rows): %s",
@@ -730,8 +756,19 @@ def identify(
         )
     k_top = l_top if k is None else k
     limit = blas_threads_for(blas_threads, n_rows, (l_top + k_top) * (record.m + record.q))
-    with limited_blas(limit):
-        result = _search(record, l_max, l_top, shortfall, k, criterion, lag_rule, variant, scoring)
+    try:
+        with limited_blas(limit):
+            result = _search(
+                record, l_max, l_top, shortfall, k, criterion, lag_rule, variant, scoring
+            )
+    except IdentificationError as err:
+        if not refusing:
+            raise
+        raise DegenerateDataError(
+            _refusal_message(refusing) + f" (the search failed too: {err})", flags=refusing
+        ) from err
+    chosen = tuple(dataclasses.replace(f, refuses=f.kind in refuse) for f in result.flags)
+    result = dataclasses.replace(result, flags=found + chosen)
     logger.info(
         "identify: chose l=%d, n=%d; lag search stopped at l=%d: %s",
         result.model.l,
@@ -739,7 +776,18 @@ def identify(
         result.table[-1].l,
         result.stop_reason,
     )
+    for flag in result.flags:
+        logger.warning("identify: %s", flag)
+    if result.refusals:
+        raise DegenerateDataError(
+            _refusal_message(result.refusals), flags=result.refusals, result=result
+        )
     return result
+
+
+def _refusal_message(refusing: tuple[Flag, ...]) -> str:
+    reasons = "; ".join(f"{flag.kind}: {flag.message}" for flag in refusing)
+    return f"identify refused the data, no model should be deployed from it: {reasons}"
 
 
 def _search(
@@ -760,13 +808,18 @@ def _search(
     fits: dict[int, _LagFit] = {}
     best: tuple[float, int, int] | None = None
     stop = ""
+    exhausted = False
+    tied: list[tuple[int, int]] = []
     for l in range(1, l_top + 1):
         fits[l] = _analyse_lag(record, channels, l, l if k is None else k, variant)
         logdets, n_scored = _scored_logdets(
             record, channels, fits[l], common, l_top, variant, scoring
         )
-        values = _criterion_values(logdets, criterion, n_scored, record.m, record.q, scoring)
+        values = _criterion_values(
+            fits[l], logdets, criterion, n_scored, record.m, record.q, scoring
+        )
         table.extend(TableRow(l, n, float(logdets[n - 1]), values[n]) for n in values)
+        tied.extend((l, n) for n in range(1, len(logdets) + 1) if n not in values)
         n_star = min(values, key=values.__getitem__)
         if best is not None and values[n_star] >= best[0]:
             stop = f"{criterion.upper()} did not fall from l={l - 1}, so l={l - 1} is chosen"
@@ -776,6 +829,7 @@ def _search(
             stop = f"log|R| < 0 at l={l} (lag_rule='paper')"
             break
     else:
+        exhausted = True
         stop = (
             f"reached l_max={l_max}"
             if l_top == l_max
@@ -784,12 +838,27 @@ def _search(
     table[-1] = TableRow(table[-1].l, table[-1].n, table[-1].logdet_R, table[-1].aic, stop)
     assert best is not None  # the loop runs at least once: l_top >= 1
     _, l_star, n_star = best
+    model = _fit_lag(record, channels, fits[l_star], n_star, criterion, variant, scoring)
+    longest = max(fits.values(), key=lambda f: f.n_bound)
+    flags = choice_flags(
+        model,
+        next(r.logdet_R for r in table if (r.l, r.n) == (model.l, model.n)),
+        (longest.l, longest.k, longest.n_bound),
+        criterion=criterion,
+        l_max=l_max,
+        l_top=l_top,
+        shortfall=shortfall,
+        exhausted=exhausted,
+    )
     return IdentificationResult(
-        model=_fit_lag(record, channels, fits[l_star], n_star, criterion, variant, scoring),
+        model=model,
         table=tuple(table),
         n_samples=common.n_rows,
         criterion=criterion,
         lag_rule=lag_rule,
         l_supported=l_top,
         stop_reason=stop,
+        scoring=scoring,
+        flags=flags,
+        tied=tuple(tied),
     )
