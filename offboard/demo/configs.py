@@ -31,6 +31,7 @@ class DemoSettings:
         trial_steps: Steps before a trial times out.
         train_episodes: Simulator training episodes per robot.
         sim_eval_episodes: The trainer's evaluation episodes per model.
+        validation_episodes: The trainer's validation starts per checkpoint.
         seed: Seeds the trial starts and training.
     """
 
@@ -39,14 +40,25 @@ class DemoSettings:
     trial_steps: int
     train_episodes: int
     sim_eval_episodes: int
+    validation_episodes: int
     seed: int = 0
 
 
 FULL = DemoSettings(
-    samples=6000, eval_trials=20, trial_steps=450, train_episodes=1500, sim_eval_episodes=200
+    samples=6000,
+    eval_trials=30,
+    trial_steps=450,
+    train_episodes=1500,
+    sim_eval_episodes=200,
+    validation_episodes=200,
 )
 QUICK = DemoSettings(
-    samples=1500, eval_trials=10, trial_steps=240, train_episodes=300, sim_eval_episodes=100
+    samples=1500,
+    eval_trials=10,
+    trial_steps=240,
+    train_episodes=300,
+    sim_eval_episodes=100,
+    validation_episodes=40,
 )
 
 
@@ -141,8 +153,11 @@ gate = "never"                 # registered only: the demo pushes once the explo
                                # policy's trials are over
 
 [training]
+scenario = "fleet"
+trial_steps = {settings.trial_steps}
 episodes = {settings.train_episodes}
 eval_episodes = {settings.sim_eval_episodes}
+validation_episodes = {settings.validation_episodes}
 seed = {settings.seed}
 
 [executor]

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,7 @@ from cvarl.offboard.trainer.learning import ExplorerPlayer, evaluate
 from cvarl.offboard.trainer.store import Store
 from cvarl.onboard.blobs import BlobExtractor, BlobsConfig
 from cvarl.sim.fleet import Fleet, TrialResult
+from cvarl.sim.fleet_eval import Rate
 from cvarl.sim.world import World
 
 __all__ = [
@@ -62,6 +63,14 @@ def _rate(results: Sequence[TrialResult], key: str) -> float:
     return float(np.mean([getattr(r, key) for r in results])) if results else 0.0
 
 
+def _wilson(results: Sequence[TrialResult], key: str) -> Rate:
+    return Rate(sum(bool(getattr(r, key)) for r in results), max(len(results), 1))
+
+
+#: The trial figures the demo reports.
+FIGURES = ("passed", "goal", "pass_and_shoot")
+
+
 @dataclass(frozen=True)
 class Summary:
     """Everything the table and the report show."""
@@ -73,6 +82,9 @@ class Summary:
     models: dict[str, dict[str, Any]]
     prediction: dict[str, dict[str, float]]
     elapsed_s: float
+    #: The learned bundles' trials in the trainer's simulator (the in-process fleet game,
+    #: the same starts): what the trainer's figures predict of the fleet.
+    game: list[TrialResult] = field(default_factory=list)
 
     @classmethod
     def build(
@@ -84,6 +96,7 @@ class Summary:
         versions: Mapping[str, int],
         settings: DemoSettings,
         elapsed_s: float,
+        game: list[TrialResult] | None = None,
     ) -> Summary:
         """Gather the figures from the trials and the trainer's store."""
         models, prediction = {}, {}
@@ -109,14 +122,24 @@ class Summary:
                     "evaluation": evaluation,
                 }
                 prediction[robot] = _prediction_errors(store, robot, models[robot]["objects"])
-        return cls(settings, exploring, learned, dict(versions), models, prediction, elapsed_s)
+        return cls(
+            settings,
+            exploring,
+            learned,
+            dict(versions),
+            models,
+            prediction,
+            elapsed_s,
+            list(game or ()),
+        )
 
     def rates(self) -> dict[str, tuple[float, float]]:
         """Per figure: (exploring, learned) rate on the same trials."""
-        return {
-            key: (_rate(self.exploring, key), _rate(self.learned, key))
-            for key in ("passed", "goal", "pass_and_shoot")
-        }
+        return {key: (_rate(self.exploring, key), _rate(self.learned, key)) for key in FIGURES}
+
+    def intervals(self) -> dict[str, tuple[Rate, Rate]]:
+        """Per figure: (exploring, learned) with their Wilson 95% intervals."""
+        return {key: (_wilson(self.exploring, key), _wilson(self.learned, key)) for key in FIGURES}
 
 
 def _prediction_errors(store: Store, robot: str, objects: Mapping[str, Any]) -> dict[str, float]:
@@ -142,32 +165,35 @@ def _pct(value: float | None) -> str:
 def format_summary(summary: Summary) -> str:
     """Return the summary as text tables."""
     n = len(summary.learned)
-    rates = summary.rates()
-    rows = [
-        (
-            "pass (r1 to r2)",
-            _pct(rates["passed"][0]),
-            _pct(rates["passed"][1]),
-            _pct(PAPER["pass"][0]),
-            _pct(PAPER["pass"][1]),
-        ),
-        (
-            "goal (r2 shoots)",
-            _pct(rates["goal"][0]),
-            _pct(rates["goal"][1]),
-            _pct(PAPER["shoot"][0]),
-            _pct(PAPER["shoot"][1]),
-        ),
-        (
-            "pass and shoot",
-            _pct(rates["pass_and_shoot"][0]),
-            _pct(rates["pass_and_shoot"][1]),
-            "",
-            "",
-        ),
-    ]
+    intervals = summary.intervals()
+    game = {key: _wilson(summary.game, key) for key in FIGURES} if summary.game else {}
+    labels = {"passed": "pass (r1 to r2)", "goal": "goal (r2 shoots)", "pass_and_shoot": "both"}
+    paper = {"passed": PAPER["pass"], "goal": PAPER["shoot"]}
+    rows = []
+    for key, (exploring, learned) in intervals.items():
+        cva, current = paper.get(key, (None, None))
+        rows.append(
+            (
+                labels[key],
+                str(exploring),
+                str(learned),
+                "yes" if learned.apart_from(exploring) else "no",
+                str(game[key]) if game else "",
+                _pct(cva),
+                _pct(current),
+            )
+        )
     table = format_table(
-        ("fleet trials", "exploring", "learned", "paper CVA", "paper current"), rows
+        (
+            "fleet trials",
+            "exploring (95%)",
+            "learned (95%)",
+            "apart",
+            "learned in sim",
+            "paper CVA",
+            "paper current",
+        ),
+        rows,
     )
     sim_rows = []
     for robot, model in summary.models.items():
@@ -185,9 +211,10 @@ def format_summary(summary: Summary) -> str:
     sim = format_table(("robot", "task", "model", "exploring", "learned", "starts"), sim_rows)
     return (
         f"\nresults on {n} fleet trials (the same starts for both policies; real agents, "
-        f"rendered frames, blobs, serial):\n{table}\n\n"
-        f"the same policies in the trainer's simulator (the robot's own models and code; "
-        f"the task's starts, the other robot scripted):\n{sim}\n"
+        f"rendered frames, blobs, serial; Wilson 95% intervals; 'learned in sim': the same "
+        f"bundles on the same starts in the trainer's simulator):\n{table}\n\n"
+        f"each policy alone in the trainer's simulator (the robot's own models and code; "
+        f"the fleet's game with the other robot's hand-coded controller):\n{sim}\n"
         f"(the paper's rows are its separate shooting and passing tasks; a demo's few trials "
         f"are noisy, and its budget is small)\n"
         f"wall time {summary.elapsed_s:.0f} s"
@@ -319,6 +346,15 @@ def summary_json(summary: Summary) -> dict[str, Any]:
     return {
         "trials": len(summary.learned),
         "fleet": {key: {"exploring": e, "learned": l} for key, (e, l) in summary.rates().items()},
+        "fleet_intervals": {
+            key: {
+                "exploring": list(e.interval),
+                "learned": list(l.interval),
+                "apart": l.apart_from(e),
+            }
+            for key, (e, l) in summary.intervals().items()
+        },
+        "game": {key: _rate(summary.game, key) for key in FIGURES} if summary.game else {},
         "robots": {
             robot: {
                 "task": model["task"],
@@ -327,7 +363,13 @@ def summary_json(summary: Summary) -> dict[str, Any]:
                 "sim_exploring_success": model["evaluation"].get("exploring_success"),
                 "sim_starts": model["evaluation"].get("episodes"),
                 "orders": {
-                    name: {"l": o["l"], "n": o["n"], "n_deployed": o["n_deployed"]}
+                    name: {
+                        "l": o["l"],
+                        "n": o["n"],
+                        "n_deployed": o["n_deployed"],
+                        "at_boundary": o.get("at_boundary", False),
+                        "flags": list(o.get("flags", ())),
+                    }
                     for name, o in model["objects"].items()
                 },
                 "prediction_nmse": summary.prediction[robot],
@@ -337,6 +379,18 @@ def summary_json(summary: Summary) -> dict[str, Any]:
         "paper": {task: {"cva": c, "current": k} for task, (c, k) in PAPER.items()},
         "elapsed_s": summary.elapsed_s,
     }
+
+
+_EDGES = {"order_at_boundary": "largest n searched", "lag_at_boundary": "largest l searched"}
+
+
+def edge_note(orders: Mapping[str, Any]) -> str:
+    """Return where an object's chosen order lies at the edge of the search ("" if not).
+
+    AIC's minimum at the largest order or lag searched says the search was cut short
+    there: the chosen model may be the edge, not the minimum.
+    """
+    return ", ".join(_EDGES[kind] for kind in orders.get("flags", ()) if kind in _EDGES)
 
 
 def write_report(out: Path, summary: Summary, strip: FrameStrip) -> Path:
@@ -360,6 +414,7 @@ def write_report(out: Path, summary: Summary, strip: FrameStrip) -> Path:
                     f"{o['logdet_R']:.2f}",
                     f"{o['aic']:.0f}",
                     f"{summary.prediction[robot].get(name, float('nan')):.3f}",
+                    edge_note(o) or "-",
                 )
             )
     text = [
@@ -381,7 +436,10 @@ def write_report(out: Path, summary: Summary, strip: FrameStrip) -> Path:
         "## Identification (per robot, from its own data)",
         "",
         "```",
-        format_table(("robot", "object", "l", "n (AIC)", "n used", "log|R|", "AIC", "NMSE"), ident),
+        format_table(
+            ("robot", "object", "l", "n (AIC)", "n used", "log|R|", "AIC", "NMSE", "at the edge"),
+            ident,
+        ),
         "```",
         "",
         "![prediction error](prediction_error.png)",

@@ -42,17 +42,26 @@ import zenoh
 from tqdm import tqdm
 
 from cvarl.offboard.demo.configs import FULL, QUICK, ROBOTS, DemoPaths, DemoSettings, write_configs
-from cvarl.offboard.demo.report import FrameStrip, Summary, format_summary, write_report
+from cvarl.offboard.demo.report import (
+    FrameStrip,
+    Summary,
+    edge_note,
+    format_summary,
+    write_report,
+)
 from cvarl.offboard.router import DEFAULT_ENDPOINT
 from cvarl.offboard.trainer.commands import format_table
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import FleetClient
 from cvarl.offboard.trainer.store import Store
+from cvarl.shared.bundle import decode_bundle
 from cvarl.shared.cli_args import SEED, int_in
 from cvarl.shared.errors import CvarlError
 from cvarl.shared.keys import Keys
 from cvarl.shared.zenoh_config import ZenohConfig, open_session
 from cvarl.sim.fleet import Fleet, FleetConfig, FleetRobot, TrialResult
+from cvarl.sim.fleet_eval import play_trials
+from cvarl.sim.fleet_game import PolicyPartner
 
 __all__ = ["add_arguments", "run"]
 
@@ -196,9 +205,11 @@ def run(args: argparse.Namespace) -> int:
         fleet.on_step = strip.capture
         learned = _trials(fleet, eval_seeds, "evaluate: learned policies")
         fleet.on_step = None
+        game = _game_trials(paths, versions, eval_seeds, settings.trial_steps)
         summary = Summary.build(
             exploring=exploring,
             learned=learned,
+            game=game,
             db=paths.db,
             versions=versions,
             settings=settings,
@@ -251,16 +262,42 @@ def _push(client: FleetClient, db: Path, bundles: Path) -> dict[str, int]:
     return _print_push(client, db)
 
 
+def _game_trials(
+    paths: DemoPaths, versions: dict[str, int], seeds: range, trial_steps: int
+) -> list[TrialResult]:
+    """Play the pushed bundles on the evaluation starts in the trainer's simulator.
+
+    The in-process fleet game (:func:`~cvarl.sim.fleet_eval.play_trials`): the fleet's
+    starts and referee, each bundle on its camera model's features, no agents.
+    """
+    with Store(paths.db) as store:
+        registry = Registry(paths.state / "trainer" / "bundles", store, None)
+        players = {
+            ROBOTS[robot]: PolicyPartner(decode_bundle(registry.bundle_bytes(version)))
+            for robot, version in versions.items()
+        }
+    return play_trials(players["passer"], players["shooter"], seeds, trial_steps=trial_steps)
+
+
 def _print_identification(db: Path) -> None:
     with Store(db) as store:
         for robot in ROBOTS:
             (model, *_) = store.models(robot)
             rows = [
-                (name, o["l"], o["n"], o["n_deployed"], f"{o['logdet_R']:.2f}", f"{o['aic']:.0f}")
+                (
+                    name,
+                    o["l"],
+                    o["n"],
+                    o["n_deployed"],
+                    f"{o['logdet_R']:.2f}",
+                    f"{o['aic']:.0f}",
+                    edge_note(o) or "-",
+                )
                 for name, o in model.objects.items()
             ]
             print(f"\n{robot} ({model.task}), identified from {model.training['samples']} samples")
-            print(format_table(("object", "l", "n (AIC)", "n used", "log|R|", "AIC"), rows))
+            header = ("object", "l", "n (AIC)", "n used", "log|R|", "AIC", "at the edge")
+            print(format_table(header, rows))
 
 
 def _print_push(client: FleetClient, db: Path) -> dict[str, int]:

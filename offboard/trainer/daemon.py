@@ -311,6 +311,9 @@ class TrainerDaemon:
             if evaluation["active_success"] is None
             else f"{100 * evaluation['active_success']:.1f}%",
         )
+        for name, o in result.orders.items():
+            for note in o.get("notes", ()):
+                logger.warning("trainer: %s v%d, %s: %s", job.robot, row.version, name, note)
         if not self._gate(evaluation):
             self.counters.held.append(row.version)
             logger.info(

@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 import cvarl.sim  # noqa: F401  (registers the envs)
-from cvarl.offboard.cva import fit_cva, identify
+from cvarl.offboard.cva import DegenerateDataError, fit_cva, identify
 from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.learning.episodes import (
@@ -250,8 +250,14 @@ def identify_objects(
 ) -> tuple[list[Estimator], dict[str, dict[str, Any]]]:
     """Identify each of the task's objects from the job's data (step 1 of the module doc).
 
+    Each object's orders carry the identification's flags (``order_at_boundary``: AIC's
+    minimum at the largest n searched, ``lag_at_boundary``, ``one_episode``), its
+    ``at_boundary`` and the flags' messages.
+
     Raises:
         IdentificationError: If an object the task needs is missing from the data.
+        DegenerateDataError: If an object's data is refused (an exact fit, frames
+            repeating in a loop, a dependent feature), naming the robot and the object.
     """
     estimators, orders = [], {}
     for name in TASK_OBJECTS[job.task]:
@@ -261,7 +267,12 @@ def identify_objects(
                 f"has {sorted(job.y)}; add it to the robot's blobs.objects"
             )
         y = job.y[name]
-        result = identify(job.u, y, l_max=job.settings.l_max, episode=job.episode)
+        try:
+            result = identify(job.u, y, l_max=job.settings.l_max, episode=job.episode)
+        except DegenerateDataError as err:  # nothing is trained or pushed from such data
+            raise DegenerateDataError(
+                f"robot {job.robot}, object {name}: {err}", flags=err.flags, result=err.result
+            ) from err
         model = result.model
         n_deployed = min(model.n, job.settings.state_dims_max.get(name, model.n))
         if n_deployed != model.n:
@@ -275,6 +286,9 @@ def identify_objects(
             "aic": float(chosen.aic[chosen.n]),
             "n_deployed": n_deployed,
             "samples": int(result.n_samples),
+            "flags": [flag.kind for flag in result.flags],
+            "at_boundary": result.at_boundary,
+            "notes": [str(flag) for flag in result.flags],
         }
     return estimators, orders
 
