@@ -7,7 +7,9 @@ and the other robot in view in most of them) and cycled. Stages:
 - ``action``: state + greedy action + history push (:class:`cvarl.shared.policy.Policy`,
   a ball + goal model with l = 3, n = 2 each);
 - ``drive``: the DRIVE frame's bytes (:func:`cvarl.firmware_bridge.protocol.encode_frame`);
-- ``record`` (not in the total): building and encoding the ObsAction for the stream.
+- ``record`` (not in the total): building and encoding the ObsAction for the stream;
+- ``action_tiles`` (not in the total): the same for a ``tiles`` bundle
+  (:class:`cvarl.shared.policies.TilePolicy`), deciding every frame.
 
 The peer is the naive pipeline of docs/DESIGN.md, "Measured pitfalls" (full-frame HSV, four inRange
 masks, a 3x3 opening each, connected components) on the same frames; the ratio is
@@ -34,7 +36,9 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, layout_state_count, make_bundle
 from cvarl.shared.features import FEATURE_NAMES
 from cvarl.shared.messages import ObjectFeatures, ObsAction, encode
+from cvarl.shared.policies import TilePolicy
 from cvarl.shared.policy import Policy
+from cvarl.shared.tiles import TileSpec
 from cvarl.sim.world import World
 
 
@@ -54,12 +58,16 @@ def render_frames(count: int, seed: int) -> list[np.ndarray]:
     return frames
 
 
-def make_policy(seed: int) -> Policy:
-    """A ball + goal policy with random state maps and Q-table."""
+def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy:
+    """A ball + goal policy with random state maps and weights, of a bundle kind.
+
+    ``tiles``: the trainer's default tile coding (12 tilings of width 2, 2^16 rows) over
+    4 ball and 2 goal states, re-deciding every frame (hold cap 1: the costliest).
+    """
     rng = np.random.default_rng(seed)
     objects = []
-    for name in ("ball", "goal"):
-        q, l, n = len(FEATURE_NAMES[name]), 3, 2
+    for name, n in (("ball", 2 if kind == "tabular" else 4), ("goal", 2)):
+        q, l = len(FEATURE_NAMES[name]), 3
         objects.append(
             Estimator(
                 object=name, kind=name, m=2, q=q, l=l, n=n,
@@ -68,9 +76,24 @@ def make_policy(seed: int) -> Policy:
                 edges=np.tile([-1.0, 1.0], (n, 1)),
             )
         )  # fmt: skip
-    q_table = rng.normal(size=(layout_state_count(objects), len(ACTION_TABLE)))
-    bundle = make_bundle(version=1, robot="bench", task="shoot", objects=objects, q_table=q_table)
-    return Policy(bundle, rng=rng)
+    if kind == "tabular":
+        q_table = rng.normal(size=(layout_state_count(objects), len(ACTION_TABLE)))
+        bundle = make_bundle(
+            version=1, robot="bench", task="shoot", objects=objects, q_table=q_table
+        )
+        return Policy(bundle, rng=rng)
+    tiles = TileSpec.random((4, 2), n_tilings=12, widths=(2.0,), size=1 << 16, seed=seed)
+    bundle = make_bundle(
+        version=1,
+        robot="bench",
+        task="shoot",
+        objects=objects,
+        q_table=rng.normal(size=(tiles.size, len(ACTION_TABLE))),
+        policy="tiles",
+        tiles=tiles,
+        width_px=640,
+    )
+    return TilePolicy(bundle, rng=rng)
 
 
 def naive_features(frame: np.ndarray, config: BlobsConfig, kernel: np.ndarray) -> int:
@@ -107,9 +130,16 @@ def main() -> None:
     config = BlobsConfig()
     extractor = BlobExtractor(config, width_px=640, height_px=480)
     policy = make_policy(args.seed)
+    tile_policy = make_policy(args.seed, "tiles")
     kinds = {name: c.kind for name, c in config.colors().items()}
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
-    stages: dict[str, list[float]] = {"features": [], "action": [], "drive": [], "record": []}
+    stages: dict[str, list[float]] = {
+        "features": [],
+        "action": [],
+        "drive": [],
+        "record": [],
+        "action_tiles": [],
+    }
     totals, naive = [], []
     clock = time.perf_counter
     for i in range(args.frames):
@@ -133,6 +163,9 @@ def main() -> None:
         for name, a, b in (("features", t0, t1), ("action", t1, t2), ("drive", t2, t3)):
             stages[name].append((b - a) * 1e3)
         stages["record"].append((t4 - t3) * 1e3)
+        t5 = clock()
+        tile_policy.push(tile_policy.act(ys), ys)
+        stages["action_tiles"].append((clock() - t5) * 1e3)
         totals.append((t3 - t0) * 1e3)
         if i % 5 == 0:
             n0 = clock()
@@ -156,7 +189,8 @@ def main() -> None:
     n = figures["naive_features"]
     print(f"{'naive features (peer)':<22}{n['median']:>10.3f}{n['p99']:>10.3f}")
     print(f"features speed-up vs naive: {figures['features_speedup_vs_naive']:.2f}x (median)")
-    print("goal: total median <= 3 ms, p99 <= 8 ms")
+    print("(action: a tabular bundle; action_tiles, not in the total: a tiles bundle)")
+    print("goal: total median <= 3 ms, p99 <= 8 ms; a decision (action) p99 <= 2 ms")
     if args.json:
         print(json.dumps(figures))
 
