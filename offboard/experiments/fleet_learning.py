@@ -1,0 +1,258 @@
+"""The fleet's learning judged on the fleet's own trials: what the trainer makes of its data.
+
+``cvarl experiment fleet`` runs the trainer's refit on data the fleet itself streams, and
+scores what it learns on the fleet's trials, in one process:
+
+1. **record**: the passer and the shooter explore (random actions held 0.2-1.5 s, the
+   agent's default) on the fleet's trials (:func:`~cvarl.sim.fleet_eval.play_trials`'
+   world, starts and referee), and each robot's rows are kept as its stream carries them:
+   (u, y per object, the action, the referee's reward and end on the row that shows it);
+2. **refit** each robot exactly as the trainer daemon does
+   (:func:`~cvarl.offboard.trainer.learning.run_refit`): CVA on its own rows, then
+   learning in each ``--modes`` (``sim``: the fleet scenario in the simulator; ``offline``:
+   the logged transitions and rewards, no simulator);
+3. **score** each learned robot on ``--trials`` fleet trials with the other robot's
+   hand-coded controller, the learned pair together, and the exploring and hand-coded
+   pairs, each rate with its Wilson 95% interval.
+
+Seeds come from the protocol's split (:mod:`~cvarl.offboard.experiments.protocol`): the
+``validation`` split for choosing settings, ``test`` for the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cvarl.offboard.experiments.protocol import SPLITS, Split
+from cvarl.offboard.experiments.runs import parallel_map, prepare_run_folder, write_json
+from cvarl.offboard.learning.tasks import TASK_OBJECTS
+from cvarl.offboard.plotting import pyplot
+from cvarl.offboard.trainer.commands import format_table
+from cvarl.offboard.trainer.learning import TRAIN_MODES, RefitJob, TrainSettings, run_refit
+from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.bundle import decode_bundle
+from cvarl.shared.cli_args import int_at_least
+from cvarl.sim.config import SimConfig
+from cvarl.sim.fleet_eval import ExplorerPartner, Rate, make_player, play_trials, score_trials
+from cvarl.sim.fleet_game import FleetStarts, Partner, PolicyPartner
+from cvarl.sim.referee import Referee
+from cvarl.sim.world import World, features_to_arrays
+
+__all__ = ["FleetData", "add_arguments", "record_exploration", "run"]
+
+#: The robots: world index, id, role and task.
+_ROBOTS = ((0, "r1", "passer", "pass"), (1, "r2", "shooter", "shoot"))
+_STOP = ACTION_TABLE.index((0, 0))
+
+
+@dataclass
+class FleetData:
+    """One robot's rows as its stream carries them.
+
+    Attributes:
+        u: Inputs (v, phi) per row, shape (N, 2).
+        y: Per object, features per row (NaN rows: not visible).
+        episode: Trial per row.
+        actions: Action index per row.
+        reward: The referee's reward of the step that led to the row's frame.
+        terminal: Whether that step ended the trial.
+    """
+
+    u: list[tuple[int, int]]
+    y: dict[str, list[np.ndarray]]
+    episode: list[int]
+    actions: list[int]
+    reward: list[float]
+    terminal: list[bool]
+
+    def job(self, robot: str, task: str, settings: TrainSettings, version: int) -> RefitJob:
+        """Return the trainer's refit job on these rows."""
+        n = len(self.u)
+        return RefitJob(
+            robot=robot,
+            task=task,
+            version=version,
+            u=np.asarray(self.u, dtype=np.float64).reshape(n, 2),
+            y={name: np.asarray(rows, dtype=np.float64) for name, rows in self.y.items()},
+            episode=np.asarray(self.episode, dtype=np.int64),
+            reward=np.asarray(self.reward, dtype=np.float64),
+            terminal=np.asarray(self.terminal, dtype=bool),
+            actions=np.asarray(self.actions, dtype=np.int64),
+            settings=settings,
+        )
+
+
+def record_exploration(
+    samples: int, seeds: range, *, trial_steps: int, config: SimConfig | None = None
+) -> dict[str, FleetData]:
+    """Record both robots exploring on fleet trials until each has ``samples`` rows.
+
+    Raises:
+        ValueError: If ``seeds`` runs out first.
+    """
+    config = config or SimConfig()
+    world = World(config, n_robots=2)
+    starts = FleetStarts(config)
+    referee = Referee(0, 1, trial_steps=trial_steps)
+    data = {
+        robot: FleetData([], {name: [] for name in TASK_OBJECTS[task]}, [], [], [], [])
+        for _, robot, _, task in _ROBOTS
+    }
+    players = [ExplorerPartner(seed=index + 1) for index, *_ in _ROBOTS]
+    for trial, seed in enumerate(seeds):
+        if min(len(d.u) for d in data.values()) >= samples:
+            return data
+        start = starts.draw(seed)
+        world.reset(robots=start.poses(0), ball=start.ball, seed=start.seed)
+        referee.reset()
+        for player in players:
+            player.reset(seed)
+        rewards, ended = [0.0, 0.0], False
+        while True:
+            commands = {i: _STOP if ended else players[i].act(world, i) for i, *_ in _ROBOTS}
+            for index, robot, _, task in _ROBOTS:
+                rows = data[robot]
+                ys = features_to_arrays(world.observe_tuples(index, TASK_OBJECTS[task]))
+                rows.u.append(ACTION_TABLE[commands[index]])
+                rows.actions.append(commands[index])
+                rows.episode.append(trial)
+                rows.reward.append(rewards[index])
+                rows.terminal.append(ended)
+                for name, y in ys.items():
+                    rows.y[name].append(y)
+            if ended:
+                break
+            ball_before = world.ball_state()
+            calls = referee.judge(world, world.step(commands), ball_before, commands)
+            rewards = [sum(c.reward for c in calls if c.robot == i) for i in (0, 1)]
+            ended = any(c.ends_trial for c in calls)
+    raise ValueError(f"record_exploration: {len(seeds)} trials gave fewer than {samples} rows")
+
+
+def _refit(job: RefitJob) -> tuple[str, str, bytes, dict[str, Any]]:
+    result = run_refit(job)
+    return job.robot, job.settings.mode, result.bundle, result.training
+
+
+def _learned(bundle: bytes, seed: int) -> Partner:
+    return PolicyPartner(decode_bundle(bundle), seed=seed)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the experiment's options to ``parser``."""
+    parser.add_argument("--out", type=Path, default=Path("runs/fleet"), help="run folder")
+    parser.add_argument("--split", choices=sorted(SPLITS), default="validation")
+    parser.add_argument("--samples", type=int_at_least(500), default=6000, help="rows per robot")
+    parser.add_argument(
+        "--trials", type=int_at_least(1), default=200, help="scored fleet trials per pairing"
+    )
+    parser.add_argument("--modes", nargs="+", choices=TRAIN_MODES, default=list(TRAIN_MODES))
+    parser.add_argument("--episodes", type=int_at_least(1), default=1500, help="sim episodes")
+    parser.add_argument(
+        "--learner", choices=("tiles", "tabular"), default="tiles", help="sim mode's learner"
+    )
+    parser.add_argument("--trial-steps", type=int_at_least(1), default=450)
+    parser.add_argument("--quick", action="store_true", help="1500 rows, 100 episodes, 40 trials")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Record, refit and score (see the module docstring); print the table."""
+    if args.quick:
+        args.samples, args.episodes, args.trials = 1500, 100, 40
+    split: Split = SPLITS[args.split]
+    settings = TrainSettings(
+        episodes=args.episodes,
+        learner=args.learner,
+        trial_steps=args.trial_steps,
+        validation_episodes=min(200, args.trials),
+        eval_episodes=min(200, args.trials),
+        seed=split.learner[0],
+    )
+    config = {
+        key: getattr(args, key)
+        for key in ("split", "samples", "trials", "modes", "episodes", "learner", "trial_steps")
+    }
+    out = prepare_run_folder(args.out, "fleet", config)
+    started = time.monotonic()
+    data = record_exploration(args.samples, split.identification, trial_steps=args.trial_steps)
+    jobs = [
+        data[robot].job(robot, task, replace(settings, mode=mode), version=1)
+        for mode in args.modes
+        for _, robot, _, task in _ROBOTS
+    ]
+    refits = parallel_map(_refit, jobs, processes=min(2, len(jobs)), desc="refit")
+    bundles = {(robot, mode): bundle for robot, mode, bundle, _ in refits}
+    seeds = split.evaluation[: args.trials]
+    sim_config = SimConfig()
+
+    def hand(role: str) -> Partner:
+        return make_player("hand-coded", role, sim_config)
+
+    pairings: dict[str, tuple[Partner, Partner]] = {
+        "exploring pair": (ExplorerPartner(1), ExplorerPartner(2)),
+        "hand-coded pair": (hand("passer"), hand("shooter")),
+    }
+    for mode in args.modes:
+        passer, shooter = bundles[("r1", mode)], bundles[("r2", mode)]
+        pairings[f"{mode}: learned passer, hand-coded shooter"] = (
+            _learned(passer, 1),
+            hand("shooter"),
+        )
+        pairings[f"{mode}: hand-coded passer, learned shooter"] = (
+            hand("passer"),
+            _learned(shooter, 2),
+        )
+        pairings[f"{mode}: learned pair"] = (_learned(passer, 1), _learned(shooter, 2))
+    scores: dict[str, dict[str, Rate]] = {
+        name: score_trials(play_trials(p, s, seeds, trial_steps=args.trial_steps))
+        for name, (p, s) in pairings.items()
+    }
+    wall_s = time.monotonic() - started
+    rows = [(name, str(r["passed"]), str(r["goal"])) for name, r in scores.items()]
+    header = (
+        f"fleet learning, {args.split} split: {args.samples} exploring rows per robot, "
+        f"{args.episodes} sim episodes ({args.learner}), {args.trials} fleet trials per "
+        f"pairing, Wilson 95% intervals; {wall_s:.0f} s"
+    )
+    text = header + "\n" + format_table(("pairing", "passes", "goals"), rows)
+    (out / "fleet.txt").write_text(text + "\n", encoding="utf-8")
+    results = {
+        name: {
+            key: {"rate": r.rate, "low": r.interval[0], "high": r.interval[1], "n": r.trials}
+            for key, r in rates.items()
+        }
+        for name, rates in scores.items()
+    }
+    training = {f"{robot} {mode}": figures for robot, mode, _, figures in refits}
+    write_json(out / "results.json", {"scores": results, "training": training, "wall_s": wall_s})
+    _plot(scores, out / "fleet.png")
+    print(text)
+    print(f"\nwrote {out}/results.json, fleet.txt and fleet.png")
+    return 0
+
+
+def _plot(scores: dict[str, dict[str, Rate]], path: Path) -> None:
+    plt = pyplot()
+    names = list(scores)
+    fig, ax = plt.subplots(figsize=(9, 0.45 * len(names) + 1.5))
+    for offset, key, color in ((-0.2, "passed", "tab:blue"), (0.2, "goal", "tab:orange")):
+        rates = [scores[name][key] for name in names]
+        y = np.arange(len(names)) + offset
+        lo = [r.rate - r.interval[0] for r in rates]
+        hi = [r.interval[1] - r.rate for r in rates]
+        ax.barh(y, [r.rate for r in rates], height=0.4, color=color, label=key)
+        ax.errorbar([r.rate for r in rates], y, xerr=[lo, hi], fmt="none", color="black")
+    ax.set_yticks(np.arange(len(names)), names)
+    ax.invert_yaxis()
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("success on the fleet's trials (Wilson 95% interval)")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
