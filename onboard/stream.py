@@ -6,12 +6,25 @@ threads of its own (docs/DESIGN.md, "Measured pitfalls": never block a Zenoh cal
 slow queryable serialises later queries, BLOCK can hold a put for 5 s):
 
 - *connector*: opens the session (retrying every ``zenoh.retry_s`` while no router
-  answers: a client cannot open without one) and declares the publishers, the liveliness
-  token ``<p>/robot/<id>/alive``, the ack subscriber and the model queryable;
+  answers: a client cannot open without one) and declares the publishers, the ack
+  subscriber, the model queryable and, last, the liveliness token ``<p>/robot/<id>/alive``;
 - *worker*: appends each submitted ObsAction to the :class:`~cvarl.onboard.spool.Spool`
   (before publishing it), publishes it with congestion control BLOCK, applies acks
   (releasing spool segments), fsyncs the spool once a second, and resends (below);
 - *models*: answers model queries (verify + install can take milliseconds) and replies.
+
+Every model query gets exactly one reply, or a logged reason why none could be sent: a
+query that finds the queue full gets a Zenoh error reply ``<id>: model query not served:
+busy ...`` at once, one still waiting when the stream closes gets ``... the robot is
+stopping``, and a reply the session cannot send is logged with the reason.
+
+The token is declared last so that a robot seen alive is a robot that answers its queries.
+The declarations travel in order on the session's one link, and the router registers each
+before it reads the next. A get that reaches the router after the queryable was declared on
+the robot but before that declaration arrived ends at once with no reply. Zenoh says "Send
+final reply (no matching queryables)", the querier gets an empty reply list, and the robot
+never sees the query. ``connected`` only says the declarations were made on this side;
+wait for the token through the router before relying on the queryable (docs/WIRE.md §7).
 
 Referee events (``<p>/referee/<id>``, the simulator's rewards) are queued as they come and
 taken by the control loop with :meth:`Stream.take_events`. Zenoh callbacks only enqueue,
@@ -167,6 +180,7 @@ class Stream:
                 except (RuntimeError, zenoh.ZError) as err:  # in use by a stuck thread
                     logger.warning("%s: undeclare failed: %s", self, err)
             self._declared.clear()
+            self._refuse_waiting("the robot is stopping")  # the queryable is gone now
             session.close()
 
     def __enter__(self) -> Stream:
@@ -236,10 +250,11 @@ class Stream:
         self._declared = [
             self._obs_pub,
             self._tel_pub,
-            session.liveliness().declare_token(k.alive(rid)),
             session.declare_subscriber(k.ack(rid), self._on_ack),
             session.declare_queryable(k.model(rid), self._on_query),
             session.declare_subscriber(k.referee(rid), self._on_referee),
+            # last: whoever sees the token through the router is routed to the rest
+            session.liveliness().declare_token(k.alive(rid)),
         ]
 
     def _on_ack(self, sample: zenoh.Sample) -> None:
@@ -272,7 +287,12 @@ class Stream:
                 events.append(event)
 
     def _on_query(self, query: zenoh.Query) -> None:
-        self._offer(self._queries, query)
+        try:
+            self._queries.put_nowait(query)
+        except queue.Full:
+            self.queue_drops += 1
+            with query:
+                self._refuse(query, f"busy: {_QUERIES_MAX} model queries already waiting")
 
     def _model_loop(self) -> None:
         while not self._stop.is_set():
@@ -281,17 +301,59 @@ class Stream:
             except queue.Empty:
                 continue
             with query:
-                payload = query.payload
-                try:
-                    reply = encode(
-                        self.models.handle_payload(b"" if payload is None else payload.to_bytes())
-                    )
-                except Exception as err:  # a query must never end the thread serving them
-                    self.rejected += 1
-                    logger.exception("%s: model query failed", self)
-                    query.reply_err(f"{self.robot}: model query failed: {show(err)}".encode())
-                    continue
+                self._serve(query)
+
+    def _serve(self, query: zenoh.Query) -> None:
+        """Answer one model query with its ModelReply, or an error reply if handling fails."""
+        payload = query.payload
+        try:
+            reply = encode(
+                self.models.handle_payload(b"" if payload is None else payload.to_bytes())
+            )
+        except Exception as err:  # a query must never end the thread serving them
+            self.rejected += 1
+            logger.exception("%s: model query failed", self)
+            self._send(query, error=f"{self.robot}: model query failed: {show(err)}")
+            return
+        self._send(query, reply)
+
+    def _refuse(self, query: zenoh.Query, why: str) -> None:
+        """Give a query that will not be served an error reply saying why, and log it."""
+        if self._throttle.due(f"refuse {why}"):
+            logger.warning(
+                "%s: model query not served: %s (%d queue drops so far)",
+                self,
+                why,
+                self.queue_drops,
+            )
+        self._send(query, error=f"{self.robot}: model query not served: {why}; ask again")
+
+    def _send(self, query: zenoh.Query, reply: bytes = b"", *, error: str = "") -> None:
+        """Send a query's one reply (``error``: an error reply); log why if it cannot go."""
+        try:
+            if error:
+                query.reply_err(error.encode())
+            else:
                 query.reply(self.keys.model(self.robot), reply)
+        except Exception as err:  # the session closed under it, or Zenoh refused the reply
+            what = "error reply" if error else "reply"
+            logger.error(
+                "%s: could not send the %s to a model query on %s: %s",
+                self,
+                what,
+                query.key_expr,
+                err,
+            )
+
+    def _refuse_waiting(self, why: str) -> None:
+        """Refuse every query still queued (the stream is closing)."""
+        while True:
+            try:
+                query = self._queries.get_nowait()
+            except queue.Empty:
+                return
+            with query:
+                self._refuse(query, why)
 
     def _work_loop(self) -> None:
         next_sync_s = time.monotonic() + _SYNC_INTERVAL_S

@@ -33,3 +33,23 @@ def get_one(session, key, payload, timeout):
     if len(replies) == 1 and replies[0].ok is not None:
         return replies, False
     return list(session.get(key, payload=payload, timeout=timeout)), True
+
+
+def wait_token(session, key, timeout):
+    """Wait until the liveliness token ``key`` reaches ``session``; return whether it did.
+
+    A robot declares its token after its model queryable (onboard/stream.py), and the router
+    registers declarations in the order they come, so a get sent once the token is seen is
+    routed to the queryable. A get sent earlier can reach the router first and end at once
+    with no reply (issue 31).
+    """
+    import threading
+
+    seen = threading.Event()
+    subscriber = session.liveliness().declare_subscriber(
+        key, lambda sample: seen.set(), history=True
+    )
+    try:
+        return seen.wait(timeout)
+    finally:
+        subscriber.undeclare()

@@ -37,7 +37,7 @@ from fuzz_payloads import Case, batches, draw_cases, record_surface
 from message_factory import obs_action
 from message_factory import telemetry as make_telemetry
 from reliability import SCALES
-from zenoh_helpers import get_one, zconf
+from zenoh_helpers import wait_token, zconf
 
 from cvarl.offboard.trainer.ingest import Ingest, IngestConfig
 from cvarl.offboard.trainer.remote import FleetClient, RobotOfflineError
@@ -372,15 +372,19 @@ def test_robot_model_queryable_answers_every_bad_query_and_installs_nothing(
     stream, spool = _stream(tmp_path, keys, router[0], bundles=[v5])
     folder = tmp_path / "models"
     before = _dir_bytes(folder)
-    crashes = wrong = retried = 0
+    crashes = wrong = 0
     with stream:
         assert stream.wait_connected(10.0)
+        # the token is declared after the queryable: once it is seen, queries are routed
+        assert wait_token(client, KEYS.alive("r1"), 10.0)
         for case, message, _ in judged:
-            replies, again = get_one(client, KEYS.model("r1"), case.payload, 10.0)
-            retried += again
+            started_s = time.monotonic()
+            replies = list(client.get(KEYS.model("r1"), payload=case.payload, timeout=10.0))
             if len(replies) != 1 or replies[0].ok is None:
                 crashes += 1
-                print("no reply:", len(replies), [r.err for r in replies], case.faults)
+                took_ms = (time.monotonic() - started_s) * 1e3
+                errors = [r.err.payload.to_bytes() for r in replies if r.err is not None]
+                print("no reply:", len(replies), errors, f"{took_ms:.1f} ms", case.faults)
                 continue
             reply = decode(replies[0].ok.payload.to_bytes(), ModelReply)
             if message is None:
@@ -395,7 +399,7 @@ def test_robot_model_queryable_answers_every_bad_query_and_installs_nothing(
         alive = serving(stream)
     spool.close()
     crashes += int(not alive) + int(not installed.ok)
-    print("alive", alive, "installed", installed, "asked again", retried)
+    print("alive", alive, "installed", installed)
     wrong += int(after != before) + int(installed.versions != (5, 6))
     _record("robot model queryable", len(cases), crashes, wrong, scale)
 
@@ -416,8 +420,9 @@ def test_trainer_refuses_bad_model_replies_with_their_reason(scale, router, clie
     crashes = wrong = 0
     with zenoh.open(zconf("client", connect=[router[0]])) as robot:
         queryable = robot.declare_queryable(KEYS.model("r1"), answer)
+        token = robot.liveliness().declare_token(KEYS.alive("r1"))  # after it, as a robot does
         fleet = FleetClient(client, KEYS, timeout_s=5.0)
-        time.sleep(0.3)
+        assert wait_token(client, KEYS.alive("r1"), 10.0)
         for _, message, reason in judged:
             try:
                 got = fleet.status("r1")
@@ -432,6 +437,7 @@ def test_trainer_refuses_bad_model_replies_with_their_reason(scale, router, clie
                 continue
             wrong += message is None or got != message
         last = fleet.status("r1")
+        token.undeclare()
         queryable.undeclare()
     wrong += last != base
     _record("trainer model reply", len(cases), crashes, wrong, scale)
