@@ -6,11 +6,18 @@ Every operation is a Zenoh get on ``<p>/robot/<id>/model`` with a
 rollback is recorded in the store's ``deployments`` table: ``pushed`` when sent, then
 ``installed``, ``rolled_back`` or ``rejected`` with the robot's reason, so the table and
 what the robot reports agree after every command.
+
+A get with no reply ends in one of two ways, and the error says which (docs/WIRE.md §7):
+at once with no reply at all, when the router knows no queryable on the robot's key (the
+robot is offline, or connected so recently that its declaration has not reached the
+router), so the query reached no robot; or with Zenoh's ``Timeout`` error reply after
+``timeout_s``, when the robot got the query and may still be acting on it.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 
 import zenoh
@@ -63,11 +70,19 @@ class FleetClient:
         """Send one model query and return the robot's reply.
 
         Raises:
-            RobotOfflineError: If no valid reply came within ``timeout_s``.
+            RobotOfflineError: If no valid reply came within ``timeout_s``; its message says
+                whether the query reached no robot or went unanswered.
         """
-        replies = self.session.get(
-            self.keys.model(robot), payload=encode(query), timeout=self.timeout_s
-        )
+        key = self.keys.model(robot)
+        started_s = time.monotonic()
+        replies = list(self.session.get(key, payload=encode(query), timeout=self.timeout_s))
+        if not replies:
+            took_ms = (time.monotonic() - started_s) * 1e3
+            raise RobotOfflineError(
+                f"robot {robot}: no reply to '{query.op}': the router knows no queryable on "
+                f"{key} (answered in {took_ms:.0f} ms), so the query reached no robot; is it "
+                "running and connected to the router ('cvarl model status')?"
+            )
         errors = []
         for reply in replies:
             if reply.ok is None:
@@ -81,10 +96,11 @@ class FleetClient:
             if answer.robot == robot:
                 return answer
             errors.append(f"reply from robot {answer.robot!r}")
-        detail = f" ({'; '.join(errors)})" if errors else ""
+        # a timed-out get was seen to end with the same Timeout error twice: name it once
+        acted = "" if query.op == "status" else "it may still have acted on it; "
         raise RobotOfflineError(
-            f"robot {robot}: no reply to '{query.op}' within {self.timeout_s:.1f} s{detail}; "
-            "is it running and connected to the router ('cvarl model status')?"
+            f"robot {robot}: no reply to '{query.op}' within {self.timeout_s:.1f} s "
+            f"({'; '.join(dict.fromkeys(errors))}); {acted}'cvarl model status' asks what it runs"
         )
 
     def status(self, robot: str) -> ModelReply:

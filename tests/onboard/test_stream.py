@@ -6,7 +6,8 @@ import time
 import pytest
 import zenoh
 from bundle_factory import random_bundle
-from zenoh_helpers import free_port, zconf
+from zenoh.handlers import Callback
+from zenoh_helpers import free_port, wait_token, zconf
 
 from cvarl.onboard.config import SpoolConfig, ZenohConfig
 from cvarl.onboard.models import ModelManager, ModelStore
@@ -185,6 +186,132 @@ def test_model_queryable_status_push_rollback(tmp_path, keys, router, client):
         back = ask(ModelQuery(op="rollback"))
         assert back.ok and back.active_version == 1 and back.versions == (1, 2)
         assert stream.models.policy.version == 1
+
+
+def test_the_token_is_declared_after_the_model_queryable(tmp_path, keys, router, client):
+    # The router registers a robot's declarations in the order they come on its link. Read
+    # on the router's receiving thread as the token arrives (indirect=False), the model
+    # queryable must be routed already: then whoever sees the robot alive reaches it. With
+    # the token declared before the queryable this reads False on every run (issue 31).
+    querier = router[1].declare_querier(KEYS.model("r1"))
+    at_token = []
+
+    def on_token(sample):
+        at_token.append((sample.kind, querier.matching_status.matching))
+
+    tokens = (
+        router[1]
+        .liveliness()
+        .declare_subscriber(KEYS.alive("r1"), Callback(on_token, indirect=False))
+    )
+    status = encode(ModelQuery(op="status"))
+    with make_stream(tmp_path, keys, router[0]):
+        assert wait_token(client, KEYS.alive("r1"), 10.0)
+        replies = list(client.get(KEYS.model("r1"), payload=status, timeout=5.0))
+    tokens.undeclare()
+    assert at_token[0] == (zenoh.SampleKind.PUT, True), at_token
+    assert len(replies) == 1 and replies[0].ok is not None
+
+
+def _held(stream, monkeypatch, until):
+    """Make the model thread wait for ``until`` before each query; return the calls seen."""
+    handle, started = stream.models.handle_payload, []
+
+    def slow(payload):
+        started.append(payload)
+        until.wait(10.0)
+        return handle(payload)
+
+    monkeypatch.setattr(stream.models, "handle_payload", slow)
+    return started
+
+
+def _replies(pending):
+    """Per query, its replies: ('ok', ModelReply) or ('err', text)."""
+    out = []
+    for handler in pending:
+        out.append(
+            [
+                ("ok", decode(r.ok.payload.to_bytes(), ModelReply))
+                if r.ok is not None
+                else ("err", r.err.payload.to_bytes().decode())
+                for r in handler
+            ]
+        )
+    return out
+
+
+def test_a_flood_of_model_queries_gets_one_reply_each(
+    tmp_path, keys, router, client, monkeypatch, caplog
+):
+    # 64 queries wait at most; the others are told the robot is busy at once, never dropped
+    caplog.set_level(logging.WARNING, logger="cvarl.onboard.stream")
+    release = threading.Event()
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        started = _held(stream, monkeypatch, release)
+        assert wait_token(client, KEYS.alive("r1"), 10.0)
+        status = encode(ModelQuery(op="status"))
+        pending = [client.get(KEYS.model("r1"), payload=status, timeout=10.0) for _ in range(100)]
+        assert wait(lambda: stream.queue_drops >= 35, 10.0)
+        release.set()
+        replies = _replies(pending)
+    assert [len(r) for r in replies] == [1] * 100
+    busy = [text for ((kind, text),) in replies if kind == "err"]
+    answered = [reply for ((kind, reply),) in replies if kind == "ok"]
+    assert len(busy) == stream.queue_drops and len(answered) == len(started) == 100 - len(busy)
+    assert all("r1: model query not served: busy: 64 model queries" in text for text in busy)
+    assert 64 <= len(answered) <= 65 and all(r.ok for r in answered)
+    assert any("not served: busy" in r.getMessage() for r in caplog.records)
+
+
+def test_model_queries_waiting_at_close_get_an_error_reply(
+    tmp_path, keys, router, client, monkeypatch
+):
+    stream = make_stream(tmp_path, keys, router[0]).start()
+    started = _held(stream, monkeypatch, stream._stop)  # the first is held until close begins
+    assert wait_token(client, KEYS.alive("r1"), 10.0)
+    status = encode(ModelQuery(op="status"))
+    pending = [client.get(KEYS.model("r1"), payload=status, timeout=10.0) for _ in range(5)]
+    assert wait(lambda: len(started) == 1 and stream._queries.qsize() == 4, 5.0)
+    stream.close()
+    replies = _replies(pending)
+    assert [len(r) for r in replies] == [1] * 5
+    kinds = sorted(kind for ((kind, _),) in replies)
+    assert kinds == ["err"] * 4 + ["ok"], replies
+    assert all("the robot is stopping" in text for ((kind, text),) in replies if kind == "err")
+
+
+class _UnsendableQuery:
+    """A query whose replies the session refuses (closed under it), as zenoh.Query raises."""
+
+    payload = None
+    key_expr = "cvarl/robot/r1/model"
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+    def reply(self, *args):
+        raise zenoh.ZError("session closed")
+
+    reply_err = reply
+
+
+def test_a_reply_that_cannot_be_sent_is_logged_and_serving_goes_on(
+    tmp_path, keys, router, client, caplog
+):
+    caplog.set_level(logging.ERROR, logger="cvarl.onboard.stream")
+    with make_stream(tmp_path, keys, router[0]) as stream:
+        assert wait_token(client, KEYS.alive("r1"), 10.0)
+        stream._queries.put(_UnsendableQuery())
+        assert wait(lambda: any("could not send" in r.getMessage() for r in caplog.records), 5.0)
+        status = encode(ModelQuery(op="status"))
+        replies = list(client.get(KEYS.model("r1"), payload=status, timeout=5.0))
+    assert len(replies) == 1 and replies[0].ok is not None
+    (line,) = [r.getMessage() for r in caplog.records if "could not send" in r.getMessage()]
+    assert "the reply to a model query on cvarl/robot/r1/model: session closed" in line
 
 
 def test_liveliness_token(tmp_path, keys, router, client):

@@ -1,0 +1,68 @@
+"""FleetClient's no-reply errors: a query that reached no robot, and one left unanswered."""
+
+import threading
+import time
+
+import pytest
+import zenoh
+from zenoh_helpers import wait_token, zconf
+
+from cvarl.offboard.trainer.remote import FleetClient, RobotOfflineError
+from cvarl.shared.keys import Keys
+from cvarl.shared.messages import ModelQuery, ModelReply, encode
+
+pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(60)]
+KEYS = Keys()
+PUSH = ModelQuery(op="push", bundle=b"\x00" * 16)
+
+
+def test_a_query_no_robot_serves_ends_at_once_and_says_it_reached_none(router, client):
+    fleet = FleetClient(client, KEYS, timeout_s=5.0)
+    started_s = time.monotonic()
+    with pytest.raises(RobotOfflineError, match="reached no robot") as caught:
+        fleet.query("r1", PUSH)
+    assert time.monotonic() - started_s < 2.5  # the router's final reply, not the timeout
+    assert "no reply to 'push': the router knows no queryable on cvarl/robot/r1/model" in str(
+        caught.value
+    )
+
+
+def test_a_query_the_robot_leaves_unanswered_times_out_and_may_have_acted(router, client):
+    held, took = [], threading.Event()
+
+    def hold(query):  # a robot that got the push and is still installing it
+        held.append(query)
+        took.set()
+
+    with zenoh.open(zconf("client", connect=[router[0]])) as robot:
+        queryable = robot.declare_queryable(KEYS.model("r1"), hold)
+        token = robot.liveliness().declare_token(KEYS.alive("r1"))
+        assert wait_token(client, KEYS.alive("r1"), 10.0)
+        fleet = FleetClient(client, KEYS, timeout_s=0.5)
+        with pytest.raises(RobotOfflineError) as caught:
+            fleet.query("r1", PUSH)
+        assert took.is_set()
+        message = str(caught.value)
+        assert "no reply to 'push' within 0.5 s (Timeout); it may still have acted" in message
+        with pytest.raises(RobotOfflineError) as status:
+            fleet.status("r1")
+        assert "(Timeout); 'cvarl model status' asks" in str(status.value)  # status acts on nothing
+        for query in held:
+            query.drop()
+        token.undeclare()
+        queryable.undeclare()
+
+
+def test_an_answering_robot_is_answered_once(router, client):
+    reply = ModelReply(robot="r1", op="status", ok=True, reason="active", active_version=2)
+
+    def answer(query):
+        query.reply(KEYS.model("r1"), encode(reply))
+
+    with zenoh.open(zconf("client", connect=[router[0]])) as robot:
+        queryable = robot.declare_queryable(KEYS.model("r1"), answer)
+        token = robot.liveliness().declare_token(KEYS.alive("r1"))
+        assert wait_token(client, KEYS.alive("r1"), 10.0)
+        assert FleetClient(client, KEYS, timeout_s=5.0).status("r1") == reply
+        token.undeclare()
+        queryable.undeclare()
