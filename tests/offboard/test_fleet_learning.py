@@ -12,7 +12,7 @@ def test_each_trial_ends_on_a_row_that_carries_its_end_and_both_robots_keep_ever
     passer, shooter = data["r1"], data["r2"]
     assert len(passer.u) == len(shooter.u) >= 600
     episode = np.asarray(passer.episode)
-    last = np.flatnonzero(np.diff(episode)).tolist() + [len(episode) - 1]
+    last = [*np.flatnonzero(np.diff(episode)).tolist(), len(episode) - 1]
     # Every trial's last row is its end (a goal, the ball out or the timeout), and only it.
     assert np.flatnonzero(passer.terminal).tolist() == last
     assert passer.terminal == shooter.terminal
