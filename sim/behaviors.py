@@ -46,6 +46,7 @@ __all__ = [
     "RandomHeld",
     "Stationary",
     "make_behavior",
+    "patrol_action",
     "play_episode",
     "steer_to",
 ]
@@ -227,11 +228,24 @@ class Patrol(_Memoryless):
         self._leg_steps = int(rng.integers(self.leg_steps[0], self.leg_steps[1] + 1))
         self._step = int(rng.integers(2 * self._leg_steps))
 
+    @property
+    def drawn(self) -> tuple[int, int]:
+        """This episode's (leg length in steps, current step of the patrol)."""
+        return self._leg_steps, self._step
+
     def act(self, truth: Mapping[str, Any] | None = None) -> int:
         """Return the current leg's action: forward, then backward."""
-        leg = (self._step // self._leg_steps) % 2
+        action = patrol_action(self._step, self._leg_steps)
         self._step += 1
-        return BACKWARD if leg else FORWARD
+        return action
+
+
+def patrol_action(step: Any, leg_steps: Any) -> Any:
+    """Return :class:`Patrol`'s action at ``step`` with legs of ``leg_steps``.
+
+    Forward on even legs, backward on odd ones; ints give an int, integer arrays an array.
+    """
+    return FORWARD + (BACKWARD - FORWARD) * ((step // leg_steps) % 2)
 
 
 class MoveToBall(_Memoryless):

@@ -57,9 +57,19 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.features import FEATURE_NAMES
 from cvarl.sim.behaviors import Behavior, make_behavior
 from cvarl.sim.config import PassStarts, ShootStarts, SimConfig, interpolate_starts
+from cvarl.sim.field import Field
 from cvarl.sim.world import OBJECTS, StepEvents, World, features_to_arrays
 
-__all__ = ["PassEnv", "ShootEnv", "SoccerEnv", "register_envs"]
+__all__ = [
+    "PassEnv",
+    "ShootEnv",
+    "SoccerEnv",
+    "ball_rolling_at",
+    "draw_pass_start",
+    "draw_shoot_start",
+    "receiver_facing",
+    "register_envs",
+]
 
 _MARGIN_M = 0.35
 _MAX_TRIES = 1000
@@ -80,6 +90,125 @@ def _feature_bounds(name: str, width_px: int, height_px: int) -> tuple[NDArray, 
         return np.array([lo, 0.0, 0.0]), np.array([x_hi, width_px + 1.0, height_px + 1.0])
     n = len(FEATURE_NAMES[name]) // 2
     return np.array([lo, lo] * n), np.array([x_hi, y_hi] * n)
+
+
+Start = tuple[list[tuple[float, float, float]], tuple[float, float, float, float]]
+
+
+def _uniform(rng: np.random.Generator, pair: tuple[float, float]) -> float:
+    return float(rng.uniform(pair[0], pair[1]))
+
+
+def _inside(field: Field, *points: tuple[float, float]) -> bool:
+    return all(field.inside(x, y, _MARGIN_M) for x, y in points)
+
+
+def draw_shoot_start(
+    rng: np.random.Generator, field: Field, config: SimConfig, difficulty: float
+) -> Start:
+    """Draw a ``cvarl/Shoot-v0`` start: the learner's pose and the ball's state.
+
+    The one definition of the shooting starts; the env and the batched world both call it.
+
+    Args:
+        rng: The episode's generator (the env's ``np_random``).
+        field: The field the start must lie inside.
+        config: Simulator settings (its ``starts.shoot_easy`` and ``starts.shoot_default``).
+        difficulty: d in [0, 1] between the easy and the default starts.
+
+    Returns:
+        ``([(x_m, y_m, heading_rad)], (x_m, y_m, vx_mps, vy_mps))``.
+
+    Raises:
+        RuntimeError: If no draw lies inside the field in ``_MAX_TRIES`` tries.
+    """
+    starts = config.starts
+    s: ShootStarts = interpolate_starts(starts.shoot_easy, starts.shoot_default, difficulty)
+    gx = field.half_length_m
+    for _ in range(_MAX_TRIES):
+        dist, bearing = _uniform(rng, s.ball_distance_m), _uniform(rng, s.ball_bearing_rad)
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        bx, by = gx - dist * math.cos(bearing), side * dist * math.sin(bearing)
+        ex, ey = (gx - bx) / dist, -by / dist
+        nx, ny = -ey, ex
+        behind, offset = _uniform(rng, s.robot_behind_m), _uniform(rng, s.robot_side_m)
+        rx, ry = bx - behind * ex + offset * nx, by - behind * ey + offset * ny
+        heading = math.atan2(by - ry, bx - rx) + _uniform(rng, s.heading_error_rad)
+        speed, cross = _uniform(rng, s.ball_speed_mps), _uniform(rng, s.ball_cross_rad)
+        across = 1.0 if rng.random() < 0.5 else -1.0
+        dx = math.cos(cross) * across * nx - math.sin(cross) * ex
+        dy = math.cos(cross) * across * ny - math.sin(cross) * ey
+        if _inside(field, (bx, by), (rx, ry)):
+            return [(rx, ry, heading)], (bx, by, speed * dx, speed * dy)
+    raise RuntimeError(f"starts.shoot: no start inside the field in {_MAX_TRIES} draws")
+
+
+def draw_pass_start(
+    rng: np.random.Generator,
+    field: Field,
+    config: SimConfig,
+    difficulty: float,
+    receiver_facing_rad: float,
+) -> Start:
+    """Draw a ``cvarl/Pass-v0`` start: the learner's and the receiver's poses and the ball.
+
+    The one definition of the passing starts; the env and the batched world both call it.
+
+    Args:
+        rng: The episode's generator (the env's ``np_random``).
+        field: The field the start must lie inside.
+        config: Simulator settings (its ``starts.pass_easy`` and ``starts.pass_default``).
+        difficulty: d in [0, 1] between the easy and the default starts.
+        receiver_facing_rad: The receiver's heading relative to the learner-receiver line.
+
+    Returns:
+        ``([learner pose, receiver pose], (x_m, y_m, vx_mps, vy_mps))``.
+
+    Raises:
+        RuntimeError: If no draw lies inside the field in ``_MAX_TRIES`` tries.
+    """
+    starts = config.starts
+    s: PassStarts = interpolate_starts(starts.pass_easy, starts.pass_default, difficulty)
+    f = field
+    for _ in range(_MAX_TRIES):
+        lx = _uniform(rng, (-f.half_length_m + 1.0, f.half_length_m - 1.0))
+        ly = _uniform(rng, (-f.half_width_m + 1.0, f.half_width_m - 1.0))
+        direction = _uniform(rng, (-math.pi, math.pi))
+        dist = _uniform(rng, s.receiver_distance_m)
+        ox, oy = lx + dist * math.cos(direction), ly + dist * math.sin(direction)
+        frac, side = _uniform(rng, s.ball_fraction), _uniform(rng, s.ball_side_m)
+        nx, ny = -math.sin(direction), math.cos(direction)
+        bx = lx + frac * (ox - lx) + side * nx
+        by = ly + frac * (oy - ly) + side * ny
+        heading = math.atan2(by - ly, bx - lx) + _uniform(rng, s.heading_error_rad)
+        speed, angle = _uniform(rng, s.ball_speed_mps), _uniform(rng, (-math.pi, math.pi))
+        if _inside(field, (lx, ly), (ox, oy), (bx, by)):
+            robots = [(lx, ly, heading), (ox, oy, direction + receiver_facing_rad)]
+            return robots, (bx, by, speed * math.cos(angle), speed * math.sin(angle))
+    raise RuntimeError(f"starts.pass: no start inside the field in {_MAX_TRIES} draws")
+
+
+def receiver_facing(config: SimConfig) -> float:
+    """Return the Pass receiver's start heading relative to the learner-receiver line.
+
+    A patrolling receiver starts side-on, so its patrol crosses the line of the pass; any
+    other receiver starts facing the learner.
+    """
+    return math.pi / 2 if config.env.receiver_behavior == "patrol" else math.pi
+
+
+def ball_rolling_at(
+    ball_before: Sequence[float], x_m: float | NDArray, y_m: float | NDArray
+) -> bool | NDArray[np.bool_]:
+    """Whether a ball, before a step's contact, rolled at (x_m, y_m) fast enough to pass.
+
+    The ball's velocity before the step is what the pass gave it; after the contact it
+    is whatever the receiver's push made of it, so a receiver driving into a ball that
+    lies still (or rolls away) is not a pass. Works on floats and on arrays alike.
+    """
+    bx, by, vx, vy = ball_before
+    dx, dy = x_m - bx, y_m - by
+    return vx * dx + vy * dy >= _PASS_SPEED_MPS * np.hypot(dx, dy)
 
 
 class SoccerEnv(gym.Env, abc.ABC):
@@ -220,14 +349,6 @@ class SoccerEnv(gym.Env, abc.ABC):
         info["touched"] = self._touched
         return info
 
-    # -- start helpers ----------------------------------------------------------------------
-
-    def _uniform(self, pair: tuple[float, float]) -> float:
-        return float(self.np_random.uniform(pair[0], pair[1]))
-
-    def _inside(self, *points: tuple[float, float]) -> bool:
-        return all(self.world.field.inside(x, y, _MARGIN_M) for x, y in points)
-
 
 class ShootEnv(SoccerEnv):
     """``cvarl/Shoot-v0``: shoot a slowly rolling ball into the goal (reward 1)."""
@@ -238,25 +359,7 @@ class ShootEnv(SoccerEnv):
     def _sample_start(
         self, difficulty: float
     ) -> tuple[list[tuple[float, float, float]], tuple[float, float, float, float]]:
-        starts = self.config.starts
-        s: ShootStarts = interpolate_starts(starts.shoot_easy, starts.shoot_default, difficulty)
-        gx = self.world.field.half_length_m
-        for _ in range(_MAX_TRIES):
-            dist, bearing = self._uniform(s.ball_distance_m), self._uniform(s.ball_bearing_rad)
-            side = 1.0 if self.np_random.random() < 0.5 else -1.0
-            bx, by = gx - dist * math.cos(bearing), side * dist * math.sin(bearing)
-            ex, ey = (gx - bx) / dist, -by / dist
-            nx, ny = -ey, ex
-            behind, offset = self._uniform(s.robot_behind_m), self._uniform(s.robot_side_m)
-            rx, ry = bx - behind * ex + offset * nx, by - behind * ey + offset * ny
-            heading = math.atan2(by - ry, bx - rx) + self._uniform(s.heading_error_rad)
-            speed, cross = self._uniform(s.ball_speed_mps), self._uniform(s.ball_cross_rad)
-            across = 1.0 if self.np_random.random() < 0.5 else -1.0
-            dx = math.cos(cross) * across * nx - math.sin(cross) * ex
-            dy = math.cos(cross) * across * ny - math.sin(cross) * ey
-            if self._inside((bx, by), (rx, ry)):
-                return [(rx, ry, heading)], (bx, by, speed * dx, speed * dy)
-        raise RuntimeError(f"starts.shoot: no start inside the field in {_MAX_TRIES} draws")
+        return draw_shoot_start(self.np_random, self.world.field, self.config, difficulty)
 
     def _judge(self, events: StepEvents) -> tuple[float, str | None]:
         if events.goal:
@@ -280,11 +383,7 @@ class PassEnv(SoccerEnv):
     ) -> None:
         super().__init__(config, render_mode, objects)
         self.receiver: Behavior = make_behavior(self.config.env.receiver_behavior, self.config)
-        # A patrolling receiver starts side-on, so its patrol crosses the line of the pass;
-        # any other receiver starts facing the learner.
-        self._receiver_facing = (
-            math.pi / 2 if self.config.env.receiver_behavior == "patrol" else math.pi
-        )
+        self._receiver_facing = receiver_facing(self.config)
 
     def _reset_others(self) -> None:
         self.receiver.reset(int(self.np_random.integers(2**31 - 1)))
@@ -295,37 +394,14 @@ class PassEnv(SoccerEnv):
     def _sample_start(
         self, difficulty: float
     ) -> tuple[list[tuple[float, float, float]], tuple[float, float, float, float]]:
-        starts = self.config.starts
-        s: PassStarts = interpolate_starts(starts.pass_easy, starts.pass_default, difficulty)
-        f = self.world.field
-        for _ in range(_MAX_TRIES):
-            lx = self._uniform((-f.half_length_m + 1.0, f.half_length_m - 1.0))
-            ly = self._uniform((-f.half_width_m + 1.0, f.half_width_m - 1.0))
-            direction = self._uniform((-math.pi, math.pi))
-            dist = self._uniform(s.receiver_distance_m)
-            ox, oy = lx + dist * math.cos(direction), ly + dist * math.sin(direction)
-            frac, side = self._uniform(s.ball_fraction), self._uniform(s.ball_side_m)
-            nx, ny = -math.sin(direction), math.cos(direction)
-            bx = lx + frac * (ox - lx) + side * nx
-            by = ly + frac * (oy - ly) + side * ny
-            heading = math.atan2(by - ly, bx - lx) + self._uniform(s.heading_error_rad)
-            speed, angle = self._uniform(s.ball_speed_mps), self._uniform((-math.pi, math.pi))
-            if self._inside((lx, ly), (ox, oy), (bx, by)):
-                robots = [(lx, ly, heading), (ox, oy, direction + self._receiver_facing)]
-                return robots, (bx, by, speed * math.cos(angle), speed * math.sin(angle))
-        raise RuntimeError(f"starts.pass: no start inside the field in {_MAX_TRIES} draws")
+        return draw_pass_start(
+            self.np_random, self.world.field, self.config, difficulty, self._receiver_facing
+        )
 
     def _rolling_to_receiver(self) -> bool:
-        """Whether the ball, before this step's contact, rolled at the receiver fast enough.
-
-        The ball's velocity before the step is what the pass gave it; after the contact it
-        is whatever the receiver's push made of it, so a receiver driving into a ball that
-        lies still (or rolls away) is not a pass.
-        """
-        bx, by, vx, vy = self._ball_before
+        """Whether the ball, before this step's contact, rolled at the receiver fast enough."""
         rx, ry, _ = self.world.robot_pose(1)
-        dx, dy = rx - bx, ry - by
-        return vx * dx + vy * dy >= _PASS_SPEED_MPS * math.hypot(dx, dy)
+        return bool(ball_rolling_at(self._ball_before, rx, ry))
 
     def _judge(self, events: StepEvents) -> tuple[float, str | None]:
         if ACTION_TABLE[self._action][0] != 0 and any(0 in pair for pair in events.collisions):
@@ -338,7 +414,15 @@ class PassEnv(SoccerEnv):
 
 
 def register_envs() -> None:
-    """Register ``cvarl/Shoot-v0`` and ``cvarl/Pass-v0`` with Gymnasium (idempotent)."""
+    """Register ``cvarl/Shoot-v0`` and ``cvarl/Pass-v0`` with Gymnasium (idempotent).
+
+    Each also has a vector entry point, the batched world (:mod:`cvarl.sim.batch_env`):
+    ``gym.make_vec("cvarl/Shoot-v0", num_envs=N, vectorization_mode="vector_entry_point")``.
+    """
     for env_id, entry in (("cvarl/Shoot-v0", "ShootEnv"), ("cvarl/Pass-v0", "PassEnv")):
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=f"cvarl.sim.envs:{entry}")
+            gym.register(
+                id=env_id,
+                entry_point=f"cvarl.sim.envs:{entry}",
+                vector_entry_point=f"cvarl.sim.batch_env:Batch{entry}",
+            )
