@@ -74,6 +74,8 @@ class BatchWorld:
         pose: Robots' (x_m, y_m, heading_rad), shape (N, R, 3).
         ball: Balls' (x_m, y_m, vx_mps, vy_mps), shape (N, 4).
         steps: Control steps since each world's reset, shape (N,).
+        events: The last step's events (:class:`BatchEvents`).
+        rows: The last observation (:meth:`observe`), shape (N, 17).
     """
 
     def __init__(
@@ -117,14 +119,15 @@ class BatchWorld:
         self.ball = np.zeros((n, 4))
         self.steps = np.zeros(n, dtype=np.int64)
         self._scored = np.zeros(n, dtype=np.bool_)
-        self._events = BatchEvents(
+        self.events = BatchEvents(
             goal=np.zeros(n, dtype=np.bool_),
             ball_out=np.zeros(n, dtype=np.bool_),
             touches=np.zeros((n, n_robots), dtype=np.bool_),
             blocked=np.zeros((n, n_robots), dtype=np.bool_),
             collided=np.zeros((n, n_robots), dtype=np.bool_),
         )
-        self._rows = np.full((n, WIDTH), np.nan)
+        self.rows = np.full((n, WIDTH), np.nan)
+        self._all = np.arange(n, dtype=np.int64)
         self._want = {}
         self._ready = False
 
@@ -195,7 +198,7 @@ class BatchWorld:
         if a.size and (a.min() < 0 or a.max() >= len(ACTION_TABLE)):
             bad = a[(a < 0) | (a >= len(ACTION_TABLE))][0]
             raise IndexError(f"step: action {bad}: expected 0..{len(ACTION_TABLE) - 1}")
-        e = self._events
+        e = self.events
         step_worlds(
             self._geometry,
             self._segments,
@@ -214,7 +217,11 @@ class BatchWorld:
         return e
 
     def observe(
-        self, robot: int = 0, objects: Sequence[str] = OBJECTS, other: int | None = None
+        self,
+        robot: int = 0,
+        objects: Sequence[str] = OBJECTS,
+        other: int | None = None,
+        index: NDArray[np.int64] | None = None,
     ) -> NDArray[np.float64]:
         """Return every world's features seen by robot ``robot``: shape (N, 17), px.
 
@@ -224,6 +231,7 @@ class BatchWorld:
             other: The robot observed as "robot" (and occluding the ball); default the
                 lowest other index, as :meth:`World.default_other
                 <cvarl.sim.world.World.default_other>`.
+            index: Only these worlds' rows are computed (default: every world).
 
         Returns:
             Rows with the columns of :data:`COLUMNS`, NaN where not visible; the array is
@@ -257,12 +265,15 @@ class BatchWorld:
             robot,
             other,
             want,
-            self._rows,
+            self._all if index is None else np.asarray(index, dtype=np.int64),
+            self.rows,
         )
         if self._noise_px > 0:
-            rows = self._rows
+            rows = self.rows if index is None else self.rows[index]
             rows += self._rng.normal(0.0, self._noise_px, rows.shape)
-        return self._rows
+            if index is not None:
+                self.rows[index] = rows
+        return self.rows
 
     def truth(self, world: int, robot: int = 0, other: int | None = None) -> dict[str, object]:
         """Return world ``world``'s true state from robot ``robot``'s view, as World.truth."""

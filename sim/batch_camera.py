@@ -395,9 +395,10 @@ def observe_worlds(
     observer: int,
     other: int,
     want: NDArray[np.bool_],
+    index: NDArray[np.int64],
     out: NDArray[np.float64],
 ) -> None:
-    """Write every world's features seen by robot ``observer`` into ``out``.
+    """Write the features robot ``observer`` sees in the worlds ``index`` into ``out``.
 
     Args:
         k: Camera vector (:func:`camera_vector`).
@@ -410,9 +411,11 @@ def observe_worlds(
         observer: Index of the observing robot.
         other: Index of the robot observed as "robot" (and occluding the ball); -1: none.
         want: Which of ball, goal, line, robot to compute, shape (4,).
+        index: The worlds to compute, shape (k,); the other rows of ``out`` are left alone.
         out: Out: features, shape (N, WIDTH); NaN where not visible or not wanted.
     """
-    for i in prange(pose.shape[0]):
+    for j in prange(index.shape[0]):
+        i = index[j]
         row = out[i]
         row[:] = np.nan
         x, y, h = pose[i, observer, 0], pose[i, observer, 1], pose[i, observer, 2]
