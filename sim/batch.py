@@ -25,13 +25,14 @@ from collections.abc import Sequence
 from types import MappingProxyType
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch_camera import COLUMNS, WIDTH, camera_vector, observe_worlds
-from cvarl.sim.batch_physics import geometry, motion_table, step_worlds, wall_segments
+from cvarl.sim.batch_physics import geometry, motion_table, scratch, step_worlds, wall_segments
 from cvarl.sim.camera import Camera
 from cvarl.sim.config import SimConfig
 from cvarl.sim.field import Field
@@ -66,9 +67,11 @@ class BatchWorld:
         n_worlds: N, the number of worlds; at least 1.
         n_robots: Robots per world; at least 1.
         seed: Seeds the camera-noise generator (used only when ``camera.noise_px`` > 0).
+        threads: Threads the kernels run on (numba's); default numba's own (the cores).
+            On a machine whose cores are busy with other work, 1 is often faster.
 
     Raises:
-        ConfigError: If ``n_worlds`` or ``n_robots`` is below 1.
+        ConfigError: If ``n_worlds``, ``n_robots`` or ``threads`` is below 1.
 
     Attributes:
         pose: Robots' (x_m, y_m, heading_rad), shape (N, R, 3).
@@ -85,13 +88,19 @@ class BatchWorld:
         n_worlds: int,
         n_robots: int = 1,
         seed: int | None = None,
+        threads: int | None = None,
     ) -> None:
         self.config = config = config or SimConfig()
         if n_worlds < 1:
             raise ConfigError(f"n_worlds: expected >= 1, got {n_worlds}")
         if n_robots < 1:
             raise ConfigError(f"n_robots: expected >= 1, got {n_robots}")
+        if threads is not None and not 1 <= threads <= numba.config.NUMBA_NUM_THREADS:
+            raise ConfigError(
+                f"threads: expected 1..{numba.config.NUMBA_NUM_THREADS}, got {threads}"
+            )
         self.n_worlds, self.n_robots = n_worlds, n_robots
+        self.threads = threads
         self.field = Field(config.field)
         self._geometry = geometry(config)
         self._segments = wall_segments(config)
@@ -117,6 +126,8 @@ class BatchWorld:
         n = n_worlds
         self.pose = np.zeros((n, n_robots, 3))
         self.ball = np.zeros((n, 4))
+        self._bias = np.zeros((n, 2))
+        self._contacts, self._robot_work = scratch(n, n_robots, len(self._segments))
         self.steps = np.zeros(n, dtype=np.int64)
         self._scored = np.zeros(n, dtype=np.bool_)
         self.events = BatchEvents(
@@ -162,12 +173,17 @@ class BatchWorld:
             )
         self.pose[idx] = poses
         self.ball[idx] = state
+        self._bias[idx] = 0.0
         self.steps[idx] = 0
         f, rad = self.field, self.config.ball.radius_m
         self._scored[idx] = (state[:, 0] > f.half_length_m + rad) & (
             np.abs(state[:, 1]) < f.goal_half_width_m
         )
         self._ready = True
+
+    def _set_threads(self) -> None:
+        if self.threads is not None:
+            numba.set_num_threads(self.threads)
 
     def _require_reset(self) -> None:
         if not self._ready:
@@ -199,14 +215,18 @@ class BatchWorld:
             bad = a[(a < 0) | (a >= len(ACTION_TABLE))][0]
             raise IndexError(f"step: action {bad}: expected 0..{len(ACTION_TABLE) - 1}")
         e = self.events
+        self._set_threads()
         step_worlds(
             self._geometry,
             self._segments,
             self._motion,
             self.pose,
             self.ball,
+            self._bias,
             self._scored,
             np.ascontiguousarray(a),
+            self._contacts,
+            self._robot_work,
             e.goal,
             e.ball_out,
             e.touches,
@@ -254,6 +274,7 @@ class BatchWorld:
         for name, value in (("robot", robot), ("other", other)):
             if not -1 <= value < self.n_robots or (name == "robot" and value < 0):
                 raise IndexError(f"observe: {name} {value}: expected 0..{self.n_robots - 1}")
+        self._set_threads()
         observe_worlds(
             self._camera,
             self._goal_loop,

@@ -42,7 +42,15 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.sim.config import SimConfig
 from cvarl.sim.world import _TOUCH_SLACK_M, _WALL_RADIUS_M, World
 
-__all__ = ["GEOMETRY_FIELDS", "geometry", "motion_table", "step_worlds", "wall_segments"]
+__all__ = [
+    "CONTACT_FIELDS",
+    "GEOMETRY_FIELDS",
+    "geometry",
+    "motion_table",
+    "scratch",
+    "step_worlds",
+    "wall_segments",
+]
 
 #: Names of the entries of the geometry vector, in order.
 GEOMETRY_FIELDS: tuple[str, ...] = (
@@ -101,8 +109,9 @@ GEOMETRY_FIELDS: tuple[str, ...] = (
 ) = range(len(GEOMETRY_FIELDS))
 
 _SQRT2 = math.sqrt(2.0)
-#: Most contacts one ball can have in a sub-step: every segment and two robots.
-_MAX_CONTACTS = 32
+#: Columns of the contact scratch.
+CONTACT_FIELDS = 10
+_NX, _NY, _OVX, _OVY, _BIAS, _BOUNCE, _U, _JN, _JT, _JB = range(CONTACT_FIELDS)
 _STOP = ACTION_TABLE.index((0, 0))
 
 
@@ -136,6 +145,19 @@ def wall_segments(config: SimConfig) -> NDArray[np.float64]:
     collide the ball with the very same walls, goal sides and net.
     """
     return np.array(_reference_shapes(config)[0], dtype=np.float64)
+
+
+def scratch(
+    n_worlds: int, n_robots: int, n_segments: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return the kernel's scratch arrays: contacts (N, S + R, 10) and robots (N, R, 6).
+
+    One ball touches at most every capsule and every robot at once.
+    """
+    return (
+        np.zeros((n_worlds, n_segments + n_robots, CONTACT_FIELDS)),
+        np.zeros((n_worlds, n_robots, 6)),
+    )
 
 
 def motion_table(config: SimConfig) -> NDArray[np.float64]:
@@ -311,8 +333,11 @@ def _step_one(
     motion: NDArray[np.float64],
     pose: NDArray[np.float64],
     ball: NDArray[np.float64],
+    bias: NDArray[np.float64],
     scored: NDArray[np.bool_],
     actions: NDArray[np.int64],
+    contacts: NDArray[np.float64],
+    robots: NDArray[np.float64],
     i: int,
     goal: NDArray[np.bool_],
     out: NDArray[np.bool_],
@@ -324,37 +349,32 @@ def _step_one(
     dt = g[_DT]
     n_sub = int(g[_SUBSTEPS])
     dts = dt / n_sub
-    prev = pose[i].copy()
-    rvx = np.empty(n_robots)
-    rvy = np.empty(n_robots)
-    rw = np.empty(n_robots)
+    # Per-robot scratch: the pose before the step, then velocity and yaw rate.
+    rb = robots[i]
+    for r in range(n_robots):
+        rb[r, 0], rb[r, 1], rb[r, 2] = pose[i, r, 0], pose[i, r, 1], pose[i, r, 2]
     for r in range(n_robots):
         a = actions[i, r]
         speed, yaw = motion[a, 0], motion[a, 1]
         mid = pose[i, r, 2] + 0.5 * yaw * dt
-        rvx[r] = speed * math.cos(mid)
-        rvy[r] = speed * math.sin(mid)
-        rw[r] = yaw
+        rb[r, 3] = speed * math.cos(mid)
+        rb[r, 4] = speed * math.sin(mid)
+        rb[r, 5] = yaw
     bx, by, vx, vy = ball[i, 0], ball[i, 1], ball[i, 2], ball[i, 3]
     w = 0.0
     m_inv, i_inv, rad = 1.0 / g[_BALL_M], 1.0 / g[_BALL_I], g[_BALL_R]
     n_mass = g[_BALL_M]
     t_mass = 1.0 / (m_inv + rad * rad * i_inv)
-    vbx = vby = 0.0
-    cn = np.empty((_MAX_CONTACTS, 2))
-    cr2 = np.empty((_MAX_CONTACTS, 2))
-    cv2 = np.empty((_MAX_CONTACTS, 3))  # other body's vx, vy, w
-    cbias = np.empty(_MAX_CONTACTS)
-    cbounce = np.empty(_MAX_CONTACTS)
-    cu = np.empty(_MAX_CONTACTS)
-    jn_acc = np.empty(_MAX_CONTACTS)
-    jt_acc = np.empty(_MAX_CONTACTS)
-    jb_acc = np.empty(_MAX_CONTACTS)
+    # Chipmunk keeps the bias velocity until the next position update, across steps.
+    vbx, vby = bias[i, 0], bias[i, 1]
+    # Per-contact scratch: normal, the other body's velocity at the contact, bias and
+    # bounce targets, friction, and the accumulated normal, friction and bias impulses.
+    ct = contacts[i]
     for _ in range(n_sub):
         for r in range(n_robots):
-            pose[i, r, 0] += rvx[r] * dts
-            pose[i, r, 1] += rvy[r] * dts
-            pose[i, r, 2] += rw[r] * dts
+            pose[i, r, 0] += rb[r, 3] * dts
+            pose[i, r, 1] += rb[r, 4] * dts
+            pose[i, r, 2] += rb[r, 5] * dts
         bx += (vx + vbx) * dts
         by += (vy + vby) * dts
         vbx = vby = 0.0
@@ -368,61 +388,58 @@ def _step_one(
             dx, dy = qx - bx, qy - by
             d2 = dx * dx + dy * dy
             rsum = rad + sr
-            if d2 < rsum * rsum and k < _MAX_CONTACTS:
+            if d2 < rsum * rsum and k < ct.shape[0]:
                 d = math.sqrt(d2)
                 nx, ny = dx / d, dy / d
-                cn[k, 0], cn[k, 1] = nx, ny
-                cr2[k, 0], cr2[k, 1] = 0.0, 0.0
-                cv2[k, 0], cv2[k, 1], cv2[k, 2] = 0.0, 0.0, 0.0
-                cbias[k] = -g[_BIAS_COEF] * min(0.0, d - rsum + g[_SLOP]) / dts
-                cbounce[k] = -(vx * nx + vy * ny) * g[_BALL_E] * segs[s, 5]
-                cu[k] = g[_BALL_U] * segs[s, 6]
+                ct[k, _NX], ct[k, _NY], ct[k, _OVX], ct[k, _OVY] = nx, ny, 0.0, 0.0
+                ct[k, _BIAS] = -g[_BIAS_COEF] * min(0.0, d - rsum + g[_SLOP]) / dts
+                ct[k, _BOUNCE] = -(vx * nx + vy * ny) * g[_BALL_E] * segs[s, 5]
+                ct[k, _U] = g[_BALL_U] * segs[s, 6]
                 k += 1
         for r in range(n_robots):
             x, y, h = pose[i, r, 0], pose[i, r, 1], pose[i, r, 2]
             hit, nx, ny, dist, qx, qy = _ball_box_contact(g, bx, by, x, y, h)
-            if hit and k < _MAX_CONTACTS:
+            if hit and k < ct.shape[0]:
                 r2x, r2y = qx - x, qy - y
-                ovx, ovy = rvx[r] - rw[r] * r2y, rvy[r] + rw[r] * r2x
-                cn[k, 0], cn[k, 1] = nx, ny
-                cr2[k, 0], cr2[k, 1] = r2x, r2y
-                cv2[k, 0], cv2[k, 1], cv2[k, 2] = ovx, ovy, rw[r]
-                cbias[k] = -g[_BIAS_COEF] * min(0.0, dist + g[_SLOP]) / dts
+                ovx, ovy = rb[r, 3] - rb[r, 5] * r2y, rb[r, 4] + rb[r, 5] * r2x
+                ct[k, _NX], ct[k, _NY], ct[k, _OVX], ct[k, _OVY] = nx, ny, ovx, ovy
+                ct[k, _BIAS] = -g[_BIAS_COEF] * min(0.0, dist + g[_SLOP]) / dts
                 # Relative normal velocity (other minus ball; the ball's spin is normal-free).
-                cbounce[k] = ((ovx - vx) * nx + (ovy - vy) * ny) * g[_BALL_E] * g[_ROBOT_E]
-                cu[k] = g[_BALL_U] * g[_ROBOT_U]
+                ct[k, _BOUNCE] = ((ovx - vx) * nx + (ovy - vy) * ny) * g[_BALL_E] * g[_ROBOT_E]
+                ct[k, _U] = g[_BALL_U] * g[_ROBOT_U]
                 k += 1
         for c in range(k):
-            jn_acc[c] = jt_acc[c] = jb_acc[c] = 0.0
+            ct[c, _JN] = ct[c, _JT] = ct[c, _JB] = 0.0
         for _it in range(int(g[_ITERATIONS])):
             for c in range(k):
-                nx, ny = cn[c, 0], cn[c, 1]
+                nx, ny = ct[c, _NX], ct[c, _NY]
                 tx, ty = -ny, nx
                 # Ball surface point r1 = rad * n: its velocity v + w x r1 = v + w rad t.
-                rvx_c = cv2[c, 0] - (vx - w * rad * ny)
-                rvy_c = cv2[c, 1] - (vy + w * rad * nx)
+                rvx_c = ct[c, _OVX] - (vx - w * rad * ny)
+                rvy_c = ct[c, _OVY] - (vy + w * rad * nx)
                 vbn = -(vbx * nx + vby * ny)
                 vrn = rvx_c * nx + rvy_c * ny
                 vrt = rvx_c * tx + rvy_c * ty
-                jbn = (cbias[c] - vbn) * n_mass
-                jb_old = jb_acc[c]
-                jb_acc[c] = max(jb_old + jbn, 0.0)
-                jn = -(cbounce[c] + vrn) * n_mass
-                jn_old = jn_acc[c]
-                jn_acc[c] = max(jn_old + jn, 0.0)
-                jt_max = cu[c] * jn_acc[c]
+                jbn = (ct[c, _BIAS] - vbn) * n_mass
+                jb_old = ct[c, _JB]
+                ct[c, _JB] = max(jb_old + jbn, 0.0)
+                jn = -(ct[c, _BOUNCE] + vrn) * n_mass
+                jn_old = ct[c, _JN]
+                ct[c, _JN] = max(jn_old + jn, 0.0)
+                jt_max = ct[c, _U] * ct[c, _JN]
                 jt = -vrt * t_mass
-                jt_old = jt_acc[c]
-                jt_acc[c] = min(max(jt_old + jt, -jt_max), jt_max)
-                djb = jb_acc[c] - jb_old
+                jt_old = ct[c, _JT]
+                ct[c, _JT] = min(max(jt_old + jt, -jt_max), jt_max)
+                djb = ct[c, _JB] - jb_old
                 vbx -= nx * djb * m_inv
                 vby -= ny * djb * m_inv
-                djn, djt = jn_acc[c] - jn_old, jt_acc[c] - jt_old
+                djn, djt = ct[c, _JN] - jn_old, ct[c, _JT] - jt_old
                 jx, jy = nx * djn + tx * djt, ny * djn + ty * djt
                 vx -= jx * m_inv
                 vy -= jy * m_inv
                 # Torque of the impulse at r1 = rad * n: r1 x j = rad * djt.
                 w -= rad * djt * i_inv
+    bias[i, 0], bias[i, 1] = vbx, vby
     # Robots held back by the walls and the posts, then robot-robot overlaps.
     reach = g[_REACH]
     for r in range(n_robots):
@@ -433,7 +450,7 @@ def _step_one(
             continue
         if not _may_stand(g, x, y, h):
             blocked[i, r] = True
-            pose[i, r, 0], pose[i, r, 1], pose[i, r, 2] = prev[r, 0], prev[r, 1], prev[r, 2]
+            pose[i, r, 0], pose[i, r, 1], pose[i, r, 2] = rb[r, 0], rb[r, 1], rb[r, 2]
     close = 4.0 * reach * reach
     for a in range(n_robots):
         for b in range(a + 1, n_robots):
@@ -452,7 +469,7 @@ def _step_one(
                 collided[i, b] = True
     for r in range(n_robots):
         if collided[i, r]:
-            pose[i, r, 0], pose[i, r, 1], pose[i, r, 2] = prev[r, 0], prev[r, 1], prev[r, 2]
+            pose[i, r, 0], pose[i, r, 1], pose[i, r, 2] = rb[r, 0], rb[r, 1], rb[r, 2]
     # The ball: rolling resistance, goal, out, touches (World._update_ball).
     speed = math.hypot(vx, vy)
     if speed > 0.0:
@@ -500,8 +517,11 @@ def step_worlds(
     motion: NDArray[np.float64],
     pose: NDArray[np.float64],
     ball: NDArray[np.float64],
+    bias: NDArray[np.float64],
     scored: NDArray[np.bool_],
     actions: NDArray[np.int64],
+    contacts: NDArray[np.float64],
+    robots: NDArray[np.float64],
     goal: NDArray[np.bool_],
     out: NDArray[np.bool_],
     touches: NDArray[np.bool_],
@@ -516,8 +536,13 @@ def step_worlds(
         motion: (speed_mps, yaw_rad_s) per action (:func:`motion_table`), shape (7, 2).
         pose: Robots' (x_m, y_m, heading_rad), shape (N, R, 3); updated.
         ball: Balls' (x_m, y_m, vx_mps, vy_mps), shape (N, 4); updated.
+        bias: Balls' bias velocities (chipmunk's position correction, applied at the
+            next sub-step's position update), shape (N, 2); updated.
         scored: Whether each world's ball is in the goal already, shape (N,); updated.
         actions: Action index per robot, shape (N, R), each in 0..6.
+        contacts: Scratch, shape (N, C, CONTACT_FIELDS): C bounds one ball's contacts
+            in a sub-step (every capsule and every robot: :func:`scratch`).
+        robots: Scratch, shape (N, R, 6).
         goal: Out: the ball went in during this step, shape (N,).
         out: Out: the ball touched a wall outside the mouth, shape (N,).
         touches: Out: robot touches the ball after the step, shape (N, R).
@@ -526,5 +551,20 @@ def step_worlds(
     """
     for i in prange(pose.shape[0]):
         _step_one(
-            g, segs, motion, pose, ball, scored, actions, i, goal, out, touches, blocked, collided
+            g,
+            segs,
+            motion,
+            pose,
+            ball,
+            bias,
+            scored,
+            actions,
+            contacts,
+            robots,
+            i,
+            goal,
+            out,
+            touches,
+            blocked,
+            collided,
         )
