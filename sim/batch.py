@@ -67,8 +67,9 @@ class BatchWorld:
         n_worlds: N, the number of worlds; at least 1.
         n_robots: Robots per world; at least 1.
         seed: Seeds the camera-noise generator (used only when ``camera.noise_px`` > 0).
-        threads: Threads the kernels run on (numba's); default numba's own (the cores).
-            On a machine whose cores are busy with other work, 1 is often faster.
+        threads: Threads the kernels run on; ``None``: numba's own count (the cores).
+            Default 1: on the 2-core machine shared with other work, one thread was
+            faster than two at every batch size tried (``bench/learn_speed.py``).
 
     Raises:
         ConfigError: If ``n_worlds``, ``n_robots`` or ``threads`` is below 1.
@@ -88,7 +89,7 @@ class BatchWorld:
         n_worlds: int,
         n_robots: int = 1,
         seed: int | None = None,
-        threads: int | None = None,
+        threads: int | None = 1,
     ) -> None:
         self.config = config = config or SimConfig()
         if n_worlds < 1:
@@ -182,8 +183,7 @@ class BatchWorld:
         self._ready = True
 
     def _set_threads(self) -> None:
-        if self.threads is not None:
-            numba.set_num_threads(self.threads)
+        numba.set_num_threads(self.threads or numba.config.NUMBA_NUM_THREADS)
 
     def _require_reset(self) -> None:
         if not self._ready:

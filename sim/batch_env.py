@@ -79,6 +79,7 @@ class BatchSoccerEnv(VectorEnv):
         config: Simulator settings; default :class:`~cvarl.sim.config.SimConfig`.
         objects: Objects the learner observes; default the task's.
         difficulty: Start difficulty of every env until changed (0..1).
+        threads: Threads of the world's kernels (:class:`~cvarl.sim.batch.BatchWorld`).
 
     Raises:
         ConfigError: If ``num_envs`` < 1 or ``difficulty`` is outside [0, 1].
@@ -97,6 +98,7 @@ class BatchSoccerEnv(VectorEnv):
         config: SimConfig | None = None,
         objects: Sequence[str] | None = None,
         difficulty: float = 1.0,
+        threads: int | None = 1,
     ) -> None:
         if num_envs < 1:
             raise ConfigError(f"num_envs: expected >= 1, got {num_envs}")
@@ -112,7 +114,9 @@ class BatchSoccerEnv(VectorEnv):
             name: (space["features"].low, space["features"].high)
             for name, space in self.single_observation_space.items()
         }
-        self.world = BatchWorld(config, n_worlds=num_envs, n_robots=single.n_robots)
+        self.world = BatchWorld(
+            config, n_worlds=num_envs, n_robots=single.n_robots, threads=threads
+        )
         self.field = self.world.field
         self._clip = config.camera.noise_px > 0
         self._max_steps = config.env.max_steps
@@ -314,8 +318,9 @@ class BatchPassEnv(BatchSoccerEnv):
         config: SimConfig | None = None,
         objects: Sequence[str] | None = None,
         difficulty: float = 1.0,
+        threads: int | None = 1,
     ) -> None:
-        super().__init__(num_envs, config, objects, difficulty)
+        super().__init__(num_envs, config, objects, difficulty, threads)
         name = self.config.env.receiver_behavior
         self._facing = receiver_facing(self.config)
         self._receivers: list[Behavior] = [
