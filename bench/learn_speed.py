@@ -81,9 +81,14 @@ def pymunk_env(steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def batched_env(n_envs: int, vector_steps: int) -> float:
+def batched_env(n_envs: int, vector_steps: int, threads: int) -> float:
     """Return env-only steps/s of the batched Shoot-v0 with N envs, random actions."""
-    envs = gym.make_vec("cvarl/Shoot-v0", num_envs=n_envs, vectorization_mode="vector_entry_point")
+    envs = gym.make_vec(
+        "cvarl/Shoot-v0",
+        num_envs=n_envs,
+        vectorization_mode="vector_entry_point",
+        threads=threads,
+    )
     actions = np.random.default_rng(0).integers(7, size=(vector_steps, n_envs))
     envs.reset(seed=0)
     envs.step(actions[0])  # loads the compiled kernels
@@ -121,9 +126,11 @@ def pymunk_learner(ests: Sequence[Estimator], steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def batched_learner(ests: Sequence[Estimator], n_envs: int, vector_steps: int) -> float:
+def batched_learner(
+    ests: Sequence[Estimator], n_envs: int, vector_steps: int, threads: int = 1
+) -> float:
     """Return steps/s of N batched envs with BatchStates and BatchQ learning."""
-    envs = BatchShootEnv(num_envs=n_envs)
+    envs = BatchShootEnv(num_envs=n_envs, threads=threads)
     states = BatchStates(ests, n_envs)
     q = BatchQ(states.n_states, alpha=ALPHA, gamma=GAMMA, rng=np.random.default_rng(0))
     envs.reset(seed=0)
@@ -185,6 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="small budgets: under a minute")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--starts", type=int, default=1000, help="shooter starts per world")
+    parser.add_argument("--threads", type=int, default=1, help="threads of the kernels")
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
     args = parser.parse_args(argv)
     scale = 0.2 if args.quick else 1.0
@@ -198,16 +206,19 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     ests = estimators(seed=50_000)
     env_pymunk = median(lambda: pymunk_env(int(20_000 * scale)))
-    env_batched = {n: median(lambda n=n: batched_env(n, vector_steps(n))) for n in SIZES}
+    env_batched = {
+        n: median(lambda n=n: batched_env(n, vector_steps(n), args.threads)) for n in SIZES
+    }
     learn_pymunk = median(lambda: pymunk_learner(ests, int(10_000 * scale)))
     learn_batched = {
-        n: median(lambda n=n: batched_learner(ests, n, vector_steps(n))) for n in SIZES
+        n: median(lambda n=n: batched_learner(ests, n, vector_steps(n), args.threads))
+        for n in SIZES
     }
     rss = peak_rss_mb(ests, SIZES[-1], vector_steps(SIZES[-1]))
     ceiling = {k: success(play_controller(k, "shoot", starts, seed=60_000)) for k in KINDS}
     top = SIZES[-1]
     n_states = BatchStates(ests, 1).n_states
-    print(f"learner measured: {LEARNER}; {n_states} states")
+    print(f"learner measured: {LEARNER}; {n_states} states; kernels on {args.threads} thread(s)")
     print(f"{f'steps/s (median of {args.repeats})':<34}{'env only':>14}{'env + learner':>16}")
     print(f"{'pymunk, 1 env':<34}{env_pymunk:>14.0f}{learn_pymunk:>16.0f}")
     for n in SIZES:
@@ -224,6 +235,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         figures = {
             "learner": LEARNER,
             "n_states": n_states,
+            "threads": args.threads,
             "pymunk_env_steps_per_s": round(env_pymunk),
             "batched_env_steps_per_s": {str(n): round(v) for n, v in env_batched.items()},
             "pymunk_learner_steps_per_s": round(learn_pymunk),

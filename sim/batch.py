@@ -68,8 +68,8 @@ class BatchWorld:
         n_robots: Robots per world; at least 1.
         seed: Seeds the camera-noise generator (used only when ``camera.noise_px`` > 0).
         threads: Threads the kernels run on; ``None``: numba's own count (the cores).
-            Default 1: on the 2-core machine shared with other work, one thread was
-            faster than two at every batch size tried (``bench/learn_speed.py``).
+            Default 1: on the shared 2-core machine a second thread paid only at large
+            N with the other core free (``bench/learn_speed.py --threads 2``).
 
     Raises:
         ConfigError: If ``n_worlds``, ``n_robots`` or ``threads`` is below 1.
