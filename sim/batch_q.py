@@ -12,11 +12,13 @@ Two pieces, each the batched form of one the project already has:
 - :class:`BatchQ`: one-step tabular Q-learning (the paper's eq. 8) over the batch:
   epsilon-greedy with ties broken uniformly, and the update
   Q(s, a) += alpha (r + gamma max_a' Q(s', a') [not terminal] - Q(s, a)) for every env
-  at once by ``np.add.at``. Every TD error of a batch is computed from the table before
-  the batch's update (a synchronous update); where no two transitions of a batch share
-  (s, a) and none's s' is another's s, that equals applying
-  :class:`cvarl.offboard.qlearning.SparseQ`'s tabular update one transition after another
-  (``tests/sim/test_batch_q.py``).
+  at once. Every TD error of a batch is computed from the table before the batch's
+  update (a synchronous update), and the k transitions of a batch that share one (s, a)
+  move it by alpha times their mean TD error: summed, as ``np.add.at`` alone would,
+  they step it by k alpha, and a thousand envs in one "warming up" state made the table
+  diverge (seen). Where no two transitions of a batch share (s, a) and none's s' is
+  another's s, the update equals :class:`cvarl.offboard.qlearning.SparseQ`'s tabular
+  update applied one transition after another (``tests/sim/test_batch_q.py``).
 
 Example:
     states = BatchStates(estimators, n_envs=1024)
@@ -193,7 +195,9 @@ class BatchQ:
         next_states: NDArray[np.int64],
         terminal: NDArray[np.bool_],
     ) -> NDArray[np.float64]:
-        """Apply one Q-learning update per env from the table before the batch; TD errors.
+        """Apply the batch's Q-learning updates, from the table before it; the TD errors.
+
+        Transitions sharing one (s, a) move it by alpha times their mean TD error.
 
         Args:
             states: s per env, shape (N,).
@@ -205,5 +209,8 @@ class BatchQ:
         """
         v_next = np.where(terminal, 0.0, self.Q[next_states].max(axis=1))
         delta = rewards + self.gamma * v_next - self.Q[states, actions]
-        np.add.at(self.Q, (states, actions), self.alpha * delta)
+        cell = np.asarray(states) * self.Q.shape[1] + np.asarray(actions)
+        cells, which, counts = np.unique(cell, return_inverse=True, return_counts=True)
+        mean_delta = np.bincount(which, weights=delta) / counts
+        self.Q.reshape(-1)[cells] += self.alpha * mean_delta
         return delta

@@ -90,7 +90,7 @@ def test_distinct_transitions_make_the_single_learners_updates_exactly():
     np.testing.assert_allclose(q.Q, single.W, atol=1e-12, rtol=0)
 
 
-def test_a_batch_with_repeats_adds_every_transitions_update_from_the_same_table():
+def test_a_batch_with_repeats_moves_each_cell_by_the_mean_of_its_updates():
     rng = np.random.default_rng(2)
     n_states = 5  # few states: repeats of (s, a) and s' = s within the batch
     q = BatchQ(n_states, alpha=0.3, gamma=0.9, rng=rng)
@@ -98,13 +98,28 @@ def test_a_batch_with_repeats_adds_every_transitions_update_from_the_same_table(
     start = q.Q.copy()
     s, a, r, s_next, done = random_transitions(rng, 64, n_states)
     q.update(s, a, r, s_next, done)
-    expected = start.copy()
+    # Each transition's own update from the same table, as the single learner makes it.
+    updates = {}
     for i in range(64):
         single = sparse_q(n_states, start)
         x_next = None if done[i] else np.array([s_next[i]])
         single.update(np.array([s[i]]), int(a[i]), float(r[i]), 1, x_next, greedy=True)
-        expected += single.W - start
+        updates.setdefault((s[i], a[i]), []).append(single.W[s[i], a[i]] - start[s[i], a[i]])
+    assert max(len(v) for v in updates.values()) > 1
+    expected = start.copy()
+    for (si, ai), moves in updates.items():
+        expected[si, ai] += np.mean(moves)
     np.testing.assert_allclose(q.Q, expected, atol=1e-12, rtol=0)
+
+
+def test_a_thousand_envs_in_one_state_do_not_make_the_table_diverge():
+    q = BatchQ(3, alpha=0.5, gamma=0.99, rng=np.random.default_rng(0))
+    s = np.zeros(1000, dtype=np.int64)
+    for _ in range(200):
+        q.update(s, np.zeros(1000, dtype=np.int64), np.ones(1000), s, np.zeros(1000, bool))
+    # The fixed point of Q = 1 + 0.99 Q.
+    assert q.Q[0, 0] == pytest.approx(100.0, rel=0.5)
+    assert np.isfinite(q.Q).all()
 
 
 def test_epsilon_greedy_breaks_ties_uniformly_and_explores_at_the_rate_asked():
