@@ -14,10 +14,12 @@ Two pieces, each the batched form of one the project already has:
   Q(s, a) += alpha (r + gamma max_a' Q(s', a') [not terminal] - Q(s, a)) for every env
   at once. Every TD error of a batch is computed from the table before the batch's
   update (a synchronous update), and the k transitions of a batch that share one (s, a)
-  move it by alpha times their mean TD error: summed, as ``np.add.at`` alone would,
+  move it as k updates in a row towards their mean target would: by
+  (1 - (1 - alpha)^k) times their mean TD error. Summed, as ``np.add.at`` alone would,
   they step it by k alpha, and a thousand envs in one "warming up" state made the table
-  diverge (seen). Where no two transitions of a batch share (s, a) and none's s' is
-  another's s, the update equals :class:`cvarl.offboard.qlearning.SparseQ`'s tabular
+  diverge (seen); their plain mean (one alpha step per batch) learned far slower. Where
+  no two transitions of a batch share (s, a) and none's s' is another's s, the update
+  equals :class:`cvarl.offboard.qlearning.SparseQ`'s tabular
   update applied one transition after another (``tests/sim/test_batch_q.py``).
 
 Example:
@@ -197,7 +199,8 @@ class BatchQ:
     ) -> NDArray[np.float64]:
         """Apply the batch's Q-learning updates, from the table before it; the TD errors.
 
-        Transitions sharing one (s, a) move it by alpha times their mean TD error.
+        The k transitions sharing one (s, a) move it by (1 - (1 - alpha)^k) times their
+        mean TD error, as k updates in a row towards their mean target would.
 
         Args:
             states: s per env, shape (N,).
@@ -212,5 +215,5 @@ class BatchQ:
         cell = np.asarray(states) * self.Q.shape[1] + np.asarray(actions)
         cells, which, counts = np.unique(cell, return_inverse=True, return_counts=True)
         mean_delta = np.bincount(which, weights=delta) / counts
-        self.Q.reshape(-1)[cells] += self.alpha * mean_delta
+        self.Q.reshape(-1)[cells] += (1.0 - (1.0 - self.alpha) ** counts) * mean_delta
         return delta

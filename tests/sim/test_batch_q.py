@@ -90,7 +90,7 @@ def test_distinct_transitions_make_the_single_learners_updates_exactly():
     np.testing.assert_allclose(q.Q, single.W, atol=1e-12, rtol=0)
 
 
-def test_a_batch_with_repeats_moves_each_cell_by_the_mean_of_its_updates():
+def test_a_batch_with_repeats_moves_each_cell_as_updates_in_a_row_to_their_mean_target():
     rng = np.random.default_rng(2)
     n_states = 5  # few states: repeats of (s, a) and s' = s within the batch
     q = BatchQ(n_states, alpha=0.3, gamma=0.9, rng=rng)
@@ -106,9 +106,10 @@ def test_a_batch_with_repeats_moves_each_cell_by_the_mean_of_its_updates():
         single.update(np.array([s[i]]), int(a[i]), float(r[i]), 1, x_next, greedy=True)
         updates.setdefault((s[i], a[i]), []).append(single.W[s[i], a[i]] - start[s[i], a[i]])
     assert max(len(v) for v in updates.values()) > 1
+    # k updates in a row towards the mean target: a share 1 - (1 - alpha)^k of the way.
     expected = start.copy()
     for (si, ai), moves in updates.items():
-        expected[si, ai] += np.mean(moves)
+        expected[si, ai] += (1 - 0.7 ** len(moves)) * np.mean(moves) / 0.3
     np.testing.assert_allclose(q.Q, expected, atol=1e-12, rtol=0)
 
 
@@ -117,8 +118,8 @@ def test_a_thousand_envs_in_one_state_do_not_make_the_table_diverge():
     s = np.zeros(1000, dtype=np.int64)
     for _ in range(200):
         q.update(s, np.zeros(1000, dtype=np.int64), np.ones(1000), s, np.zeros(1000, bool))
-    # The fixed point of Q = 1 + 0.99 Q.
-    assert q.Q[0, 0] == pytest.approx(100.0, rel=0.5)
+    # Each batch jumps to its target 1 + 0.99 Q: after 200, 100 (1 - 0.99^200) = 86.6.
+    assert q.Q[0, 0] == pytest.approx(100 * (1 - 0.99**200), rel=1e-6)
     assert np.isfinite(q.Q).all()
 
 
