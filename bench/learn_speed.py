@@ -45,6 +45,7 @@ from cvarl.shared.policy import StatePipeline
 from cvarl.sim.batch_check import explore, play_controller
 from cvarl.sim.batch_env import BatchShootEnv
 from cvarl.sim.batch_q import BatchQ, BatchStates
+from cvarl.sim.batch_train import learn
 
 OBJECTS = ("ball", "goal", "line")
 EPSILON, ALPHA, GAMMA = 0.1, 0.5, 0.99
@@ -134,40 +135,9 @@ def batched_learner(
     states = BatchStates(ests, n_envs)
     q = BatchQ(states.n_states, alpha=ALPHA, gamma=GAMMA, rng=np.random.default_rng(0))
     envs.reset(seed=0)
-    ys = envs.features()
-    s = states.state(ys)
     start = time.perf_counter()
-    for _ in range(vector_steps):
-        a = q.act(s, EPSILON)
-        states.push(a, ys)
-        _, rewards, terminated, truncated, infos = envs.step(a)
-        ys = envs.features()
-        done = terminated | truncated
-        if done.any():
-            # The last frames of the ended episodes give their s'; then they start afresh.
-            final = final_features(infos["final_obs"], done, ys)
-            s_next = states.state(final)
-            q.update(s, a, rewards, s_next, terminated)
-            states.reset(np.flatnonzero(done))
-            s = states.state(ys)
-        else:
-            s_next = states.state(ys)
-            q.update(s, a, rewards, s_next, terminated)
-            s = s_next
+    learn(envs, states, q, vector_steps, epsilon=EPSILON)
     return n_envs * vector_steps / (time.perf_counter() - start)
-
-
-def final_features(
-    final_obs: dict[str, dict[str, np.ndarray]], done: np.ndarray, ys: dict[str, np.ndarray]
-) -> dict[str, np.ndarray]:
-    """Return the features with the ended episodes' last frames in their rows."""
-    out = {}
-    for name, y in ys.items():
-        last = np.where(
-            final_obs[name]["visible"][:, None] == 1, final_obs[name]["features"], np.nan
-        )
-        out[name] = np.where(done[:, None], last, y)
-    return out
 
 
 def _learner_rss(ests: Sequence[Estimator], n_envs: int, vector_steps: int) -> float:

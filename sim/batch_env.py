@@ -126,6 +126,7 @@ class BatchSoccerEnv(VectorEnv):
         self._commands = np.full((num_envs, single.n_robots), ACTION_TABLE.index((0, 0)))
         self._touched = np.zeros(num_envs, dtype=np.bool_)
         self._rows = self.world.rows
+        self._final_rows = self._rows.copy()
         self._ready = False
 
     # -- task hooks -----------------------------------------------------------------------
@@ -189,6 +190,7 @@ class BatchSoccerEnv(VectorEnv):
         self._restart(np.arange(self.num_envs))
         self._ready = True
         self.world.observe(0, self.objects)
+        self._final_rows[:] = self._rows
         return self._obs(), self._info(np.zeros(self.num_envs, dtype=np.int64))
 
     def _restart(self, index: NDArray[np.int64]) -> None:
@@ -241,6 +243,7 @@ class BatchSoccerEnv(VectorEnv):
         obs = self._obs()
         infos = self._info(codes)
         done = terminated | truncated
+        self._final_rows[:] = self._rows
         if done.any():
             index = np.flatnonzero(done)
             infos["final_obs"], infos["_final_obs"] = obs, done
@@ -254,6 +257,15 @@ class BatchSoccerEnv(VectorEnv):
     def features(self) -> dict[str, NDArray[np.float64]]:
         """Return every env's current features: name -> (N, q) px, NaN rows when not visible."""
         return {name: self._rows[:, COLUMNS[name]].copy() for name in self.objects}
+
+    def final_features(self) -> dict[str, NDArray[np.float64]]:
+        """Return the features the last step ended on: for a learner's s'.
+
+        An env whose episode the step ended has its episode's last frame here (its
+        :meth:`features` are already the new episode's first); the others have their
+        current frame.
+        """
+        return {name: self._final_rows[:, COLUMNS[name]].copy() for name in self.objects}
 
     def truth(self, i: int) -> dict[str, Any]:
         """Return env i's ground truth as the single env's ``info`` (without ``event``)."""

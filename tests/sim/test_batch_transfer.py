@@ -1,0 +1,80 @@
+"""A policy trained in the batched world keeps its score when the pymunk world scores it.
+
+Tabular Q-learning over the robot's CVA states (ball, goal, line; l <= 2, leading 2
+states each), trained in the batched Shoot task with Learning from Easy Missions, then
+its greedy policy scored on the same starts in both worlds, ties broken at random in
+both as the robot's policy breaks them. Issue 28: the loss when scored in pymunk is at
+most 3 points. The quick form trains 1M steps and scores 200 easy starts (difficulty
+0) and 100 at the difficulty training reached; the slow form trains 3M steps and scores
+1,000 starts at that difficulty and at the default starts.
+"""
+
+import numpy as np
+import pytest
+
+from cvarl.offboard.cva import fit_cva, identify
+from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.shared.errors import ConfigError
+from cvarl.sim.batch_check import explore
+from cvarl.sim.batch_env import BatchShootEnv
+from cvarl.sim.batch_q import BatchQ, BatchStates
+from cvarl.sim.batch_train import EasyMissions, greedy_success, learn
+
+
+@pytest.fixture(scope="module")
+def estimators():
+    u, y, episode = explore("batched", "shoot", 10, 500, seed=50_000)
+    out = []
+    for name in ("ball", "goal", "line"):
+        model = identify(u, y[name], l_max=2, episode=episode).model
+        if model.n > 2:
+            model = fit_cva(u, y[name], l=model.l, n=2, episode=episode)
+        out.append(estimator_from_model(model, object_name=name))
+    return out
+
+
+def train(estimators, n_envs, vector_steps):
+    envs = BatchShootEnv(num_envs=n_envs)
+    states = BatchStates(estimators, n_envs)
+    q = BatchQ(states.n_states, alpha=0.5, gamma=0.99, rng=np.random.default_rng(0))
+    missions = EasyMissions(window=n_envs)
+    envs.reset(seed=70_000, options={"difficulty": missions.difficulty})
+    return learn(envs, states, q, vector_steps, epsilon=0.1, missions=missions)
+
+
+def scores(estimators, q, n_starts, difficulty):
+    return {
+        kind: greedy_success(
+            kind, "shoot", estimators, q.Q, n_starts, seed=80_000, difficulty=difficulty
+        )
+        for kind in ("batched", "pymunk")
+    }
+
+
+def test_a_policy_trained_in_the_batched_world_scores_alike_in_pymunk(estimators):
+    q, stats = train(estimators, 512, 2000)
+    assert stats.episodes > 0 and stats.successes > 0
+    easy = scores(estimators, q, 200, 0.0)
+    assert easy["batched"] > 0.5, easy  # it learned something to transfer
+    assert easy["batched"] - easy["pymunk"] <= 0.03, easy
+    reached = scores(estimators, q, 100, stats.difficulty)
+    assert reached["batched"] - reached["pymunk"] <= 0.03, (stats.difficulty, reached)
+
+
+@pytest.mark.slow
+def test_a_policy_trained_on_3m_steps_loses_at_most_3_points_in_pymunk(estimators):
+    q, stats = train(estimators, 1024, 3000)
+    for difficulty in (stats.difficulty, 1.0):
+        got = scores(estimators, q, 1000, difficulty)
+        assert got["batched"] - got["pymunk"] <= 0.03, (difficulty, got)
+
+
+def test_easy_missions_raise_the_difficulty_only_past_the_threshold():
+    missions = EasyMissions(threshold=0.5, step=0.25, window=4)
+    assert not missions.record([True, False, False])
+    assert not missions.record([False])  # 1 of 4: stays
+    assert missions.difficulty == 0.0
+    assert missions.record([True, True, True, False])
+    assert missions.difficulty == 0.25
+    with pytest.raises(ConfigError, match="threshold"):
+        EasyMissions(threshold=0.0)
