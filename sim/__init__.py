@@ -5,7 +5,9 @@ an onboard camera model (:mod:`cvarl.sim.camera`) and frame rendering
 (:mod:`cvarl.sim.render`), scripted agents and references (:mod:`cvarl.sim.behaviors`),
 Gymnasium envs (:mod:`cvarl.sim.envs`), data collection for CVA (:mod:`cvarl.sim.collect`)
 and the ``cvarl sim`` commands (:mod:`cvarl.sim.commands`). Importing this package
-registers ``cvarl/Shoot-v0`` and ``cvarl/Pass-v0``.
+registers ``cvarl/Shoot-v0`` and ``cvarl/Pass-v0``, each with the batched world
+(:mod:`cvarl.sim.batch`, N worlds as arrays) as its vector entry point:
+``gymnasium.make_vec("cvarl/Shoot-v0", num_envs=N, vectorization_mode="vector_entry_point")``.
 
 Example:
     import gymnasium, cvarl.sim

@@ -176,10 +176,8 @@ class BatchWorld:
         self.ball[idx] = state
         self._bias[idx] = 0.0
         self.steps[idx] = 0
-        f, rad = self.field, self.config.ball.radius_m
-        self._scored[idx] = (state[:, 0] > f.half_length_m + rad) & (
-            np.abs(state[:, 1]) < f.goal_half_width_m
-        )
+        rad = self.config.ball.radius_m
+        self._scored[idx] = [self.field.scored(x, y, rad) for x, y in state[:, :2]]
         self._ready = True
 
     def _set_threads(self) -> None:

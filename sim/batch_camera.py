@@ -17,6 +17,7 @@ not asked for. The intrinsics travel as one float64 vector (:func:`camera_vector
 from __future__ import annotations
 
 import math
+from types import MappingProxyType
 
 import numpy as np
 from numba import njit, prange
@@ -26,16 +27,18 @@ from cvarl.shared.features import FEATURE_NAMES
 from cvarl.sim.camera import Camera
 from cvarl.sim.world import OBJECTS
 
-__all__ = ["COLUMNS", "camera_vector", "observe_worlds"]
+__all__ = ["COLUMNS", "WIDTH", "camera_vector", "observe_worlds"]
 
+_ENDS = np.cumsum([len(FEATURE_NAMES[name]) for name in OBJECTS])
 #: Object name -> slice of its columns in an observation row.
-COLUMNS: dict[str, slice] = {}
-_start = 0
-for _name in OBJECTS:
-    COLUMNS[_name] = slice(_start, _start + len(FEATURE_NAMES[_name]))
-    _start += len(FEATURE_NAMES[_name])
+COLUMNS: MappingProxyType[str, slice] = MappingProxyType(
+    {
+        name: slice(int(end) - len(FEATURE_NAMES[name]), int(end))
+        for name, end in zip(OBJECTS, _ENDS, strict=True)
+    }
+)
 #: Width of an observation row.
-WIDTH = _start
+WIDTH = int(_ENDS[-1])
 
 _FX, _FY, _CX, _CY, _XMIN, _XMAX, _YMIN, _YMAX, _ST, _CT, _NEAR, _OFFSET, _HEIGHT = range(13)
 _MAXV = 32

@@ -9,6 +9,7 @@ import pytest
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch import COLUMNS, BatchWorld
+from cvarl.sim.batch_check import feature_trajectories
 from cvarl.sim.batch_env import EVENTS, BatchPassEnv, BatchShootEnv
 from cvarl.sim.config import EnvConfig, SimConfig
 from cvarl.sim.world import OBJECTS, World
@@ -296,3 +297,14 @@ def test_difficulty_is_per_env_and_checked():
         envs.set_difficulty(np.zeros(3))
     with pytest.raises(ValueError, match="unknown"):
         envs.reset(options={"level": 1})
+
+
+@pytest.mark.parametrize("receiver", ["move_to_ball", "random_walk"])
+def test_a_scripted_receiver_other_than_the_patrol_plays_as_in_the_single_env(receiver):
+    config = SimConfig(env=EnvConfig(receiver_behavior=receiver))
+    ref, got = (
+        feature_trajectories(kind, "pass", 20, 40, seed=3, config=config)
+        for kind in ("pymunk", "batched")
+    )
+    np.testing.assert_array_equal(np.isnan(ref), np.isnan(got))
+    np.testing.assert_allclose(got, ref, atol=1e-6, rtol=0)
