@@ -1,7 +1,7 @@
 """Training speed: the batched world against the pymunk world, with and without a learner.
 
 Figures (shooting, ``cvarl/Shoot-v0``; every speed the median of ``--repeats`` runs, both
-paths measured in the same run, resets included):
+paths measured in the same run, the resets of episodes that end within them included):
 
 - Environment only, random actions: the pymunk env through ``gymnasium.make`` (one env),
   and the batched world's vector env (``gymnasium.make_vec(...,
@@ -51,6 +51,7 @@ OBJECTS = ("ball", "goal", "line")
 EPSILON, ALPHA, GAMMA = 0.1, 0.5, 0.99
 STATE_DIMS = 2
 SIZES = (1, 64, 1024, 4096)
+KINDS = ("pymunk", "batched")
 LEARNER = (
     "tabular one-step Q-learning, epsilon-greedy 0.1, over the CVA 3-bin state of ball, "
     "goal, line (l <= 2, leading 2 canonical states each)"
@@ -223,8 +224,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(figures))
     return 0
 
-
-KINDS = ("pymunk", "batched")
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -22,7 +22,9 @@ truncates it.
 Autoreset: ``metadata["autoreset_mode"]`` is ``AutoresetMode.SAME_STEP``: an env whose
 episode ends is reset within the same ``step``; the observation returned is its new
 episode's first, and ``infos["final_obs"]`` (the batched observation, valid where
-``infos["_final_obs"]``) and ``infos["final_info"]`` hold the last one's.
+``infos["_final_obs"]``) and ``infos["final_info"]`` hold the last one's;
+:meth:`BatchSoccerEnv.final_features` gives the frames every env's step ended on (the
+learner's s').
 
 Observations are the single env's, batched: per object ``{"visible": (N,) int64,
 "features": (N, q) float64}`` (zeros when not visible). ``infos`` holds arrays: ``pose``
