@@ -10,7 +10,7 @@ paths measured in the same run, the resets of episodes that end within them incl
   CVA 3-bin state of ball, goal and line (each identified on exploring data, l <= 2, its
   leading 2 canonical states kept, as the trainer deploys). The pymunk path runs the
   robot's state pipeline (:class:`cvarl.shared.policy.StatePipeline`) and
-  :class:`cvarl.offboard.qlearning.SparseQ` step by step; the batched path
+  :class:`cvarl.offboard.learning.qlearning.SparseQ` step by step; the batched path
   :class:`cvarl.sim.batch_q.BatchStates` and :class:`cvarl.sim.batch_q.BatchQ`. Same
   estimators, same learner, same settings. ``ratio`` = batched (largest N) / pymunk.
 - Peak memory: the resident set of a fresh process running the batched learner at the
@@ -38,7 +38,7 @@ import numpy as np
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.cva import fit_cva, identify
 from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.offboard.qlearning import LearnerConfig, SparseQ
+from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.actions import action_vector
 from cvarl.shared.bundle import Estimator
 from cvarl.shared.policy import StatePipeline

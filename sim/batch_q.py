@@ -19,7 +19,7 @@ Two pieces, each the batched form of one the project already has:
   they step it by k alpha, and a thousand envs in one "warming up" state made the table
   diverge (seen); their plain mean (one alpha step per batch) learned far slower. Where
   no two transitions of a batch share (s, a) and none's s' is another's s, the update
-  equals :class:`cvarl.offboard.qlearning.SparseQ`'s tabular
+  equals :class:`cvarl.offboard.learning.qlearning.SparseQ`'s tabular
   update applied one transition after another (``tests/sim/test_batch_q.py``).
 
 Example:

@@ -5,7 +5,7 @@ import pytest
 
 from cvarl.offboard.cva import fit_cva
 from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.offboard.qlearning import LearnerConfig, SparseQ
+from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import StatePipeline
