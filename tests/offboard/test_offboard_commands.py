@@ -12,7 +12,7 @@ def test_identify_prints_table_with_chosen_pair(tmp_path, capsys):
     np.savez(tmp_path / "data.npz", u=u, y=y, episode=episode)
     assert main(["identify", str(tmp_path / "data.npz"), "--l-max", "3"]) == 0
     out = capsys.readouterr().out
-    assert "chosen: l = " in out and ", n = 2," in out
+    assert "chosen: l = " in out and ", n = 2:" in out
     assert out.count(" *") == 1
 
 
