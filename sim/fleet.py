@@ -319,9 +319,20 @@ class Fleet:
     def start(self) -> Fleet:
         """Start the emulators, the frame channels, the referee's session and the agents.
 
+        Whatever stops the start half way (an agent that does not start, Ctrl-C or SIGTERM
+        while the agents come up) stops what it had started, agents included, before it
+        propagates: the caller's ``with`` never got the fleet to stop.
+
         Raises:
             ConfigError: If the Zenoh session cannot open or an agent does not start.
         """
+        try:
+            return self._start()
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self) -> Fleet:
         Path(self.config.run_dir).mkdir(parents=True, exist_ok=True)
         try:
             self._session = zenoh.open(open_config(self.config.zenoh))
