@@ -20,13 +20,13 @@ from numpy.typing import NDArray
 from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.canonical_state import CanonicalState
 from cvarl.shared.errors import BundleError
-from cvarl.shared.policy import HeldGreedy, HoldConfig, Policy
+from cvarl.shared.policy import BundlePolicy, Policy
 from cvarl.shared.tiles import TileCoder
 
 __all__ = ["TilePolicy", "make_policy"]
 
 
-class TilePolicy:
+class TilePolicy(BundlePolicy):
     """The greedy policy of a ``tiles`` bundle (see the module docstring).
 
     Args:
@@ -44,33 +44,15 @@ class TilePolicy:
             raise ValueError(
                 f"TilePolicy: q_table is {bundle.q_table.shape}, expected {bundle.q_shape}"
             )
-        self.bundle = bundle
         self.state = CanonicalState(
             bundle.objects,
             width_px=bundle.width_px,
             leading=bundle.tiles.dims,
             current_frame=True,
         )
+        super().__init__(bundle, self.state, rng)
         self._coder = TileCoder(bundle.tiles)
         self._weights = bundle.q_table
-        self._actions = np.asarray(bundle.actions, dtype=np.float64)
-        self._rule = HeldGreedy(
-            HoldConfig(cap_steps=bundle.hold_cap_steps),
-            rng if rng is not None else np.random.default_rng(),
-        )
-        #: The hold key of the last :meth:`act` call, ``None`` before the first.
-        self.last_state: int | None = None
-
-    @property
-    def version(self) -> int:
-        """The bundle's model version."""
-        return self.bundle.version
-
-    def reset(self) -> None:
-        """Forget the history (start of an episode)."""
-        self.state.reset()
-        self._rule.reset()
-        self.last_state = None
 
     def values(self, codes: tuple[int, ...]) -> NDArray[np.float64]:
         """Return Q of every action at the state last observed (its visibility ``codes``)."""
@@ -81,14 +63,6 @@ class TilePolicy:
         key, codes = self.state.observe(ys)
         self.last_state = key
         return self._rule.act(key, lambda: self.values(codes))
-
-    def action_vector(self, action: int) -> NDArray[np.float64]:
-        """Return (v, phi) of an action index of the bundle's table, shape (2,)."""
-        return self._actions[action]
-
-    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
-        """Append (u(t), y(t)) after the action of step t was applied."""
-        self.state.push(self._actions[action], ys)
 
 
 def make_policy(bundle: ModelBundle, rng: np.random.Generator | None = None) -> Policy | TilePolicy:

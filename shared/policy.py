@@ -39,6 +39,7 @@ from __future__ import annotations
 import bisect
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +48,7 @@ from cvarl.shared.bundle import Estimator, ModelBundle
 from cvarl.shared.errors import ConfigError
 
 __all__ = [
+    "BundlePolicy",
     "HeldGreedy",
     "HoldConfig",
     "ObjectState",
@@ -369,7 +371,61 @@ class HeldGreedy:
         return self._action
 
 
-class Policy:
+class History(Protocol):
+    """What keeps a policy's frame history: :class:`StatePipeline` or a canonical state."""
+
+    def reset(self) -> None:
+        """Forget the history."""
+
+    def push(
+        self, u: NDArray[np.float64] | Sequence[float], ys: Mapping[str, NDArray[np.float64]]
+    ) -> None:
+        """Append (u(t), y(t))."""
+
+
+class BundlePolicy:
+    """What every bundle's policy shares: the bundle, its history, its action rule.
+
+    Args:
+        bundle: The bundle.
+        history: What keeps the frames' history (``reset()``, ``push(u, ys)``).
+        rng: Random generator for tie-breaking; a fresh unseeded one when ``None``.
+    """
+
+    def __init__(
+        self, bundle: ModelBundle, history: History, rng: np.random.Generator | None
+    ) -> None:
+        self.bundle = bundle
+        self._history = history
+        self._actions = np.asarray(bundle.actions, dtype=np.float64)
+        self._rule = HeldGreedy(
+            HoldConfig(cap_steps=bundle.hold_cap_steps),
+            rng if rng is not None else np.random.default_rng(),
+        )
+        #: The state (hold key) of the last ``act`` call, ``None`` before the first.
+        self.last_state: int | None = None
+
+    @property
+    def version(self) -> int:
+        """The bundle's model version."""
+        return self.bundle.version
+
+    def reset(self) -> None:
+        """Forget the history (start of an episode)."""
+        self._history.reset()
+        self._rule.reset()
+        self.last_state = None
+
+    def action_vector(self, action: int) -> NDArray[np.float64]:
+        """Return (v, phi) of an action index of the bundle's table, shape (2,)."""
+        return self._actions[action]
+
+    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
+        """Append (u(t), y(t)) after the action of step t was applied."""
+        self._history.push(self._actions[action], ys)
+
+
+class Policy(BundlePolicy):
     """The greedy policy of a tabular model bundle over the state pipeline.
 
     Actions are held for at most the bundle's ``hold_cap_steps`` frames while the state
@@ -383,30 +439,12 @@ class Policy:
     def __init__(self, bundle: ModelBundle, rng: np.random.Generator | None = None) -> None:
         if bundle.policy != "tabular":
             raise ValueError(f"Policy: runs tabular bundles, got kind {bundle.policy!r}")
-        self.bundle = bundle
         self.pipeline = StatePipeline(bundle.objects)
         expected = (self.pipeline.n_states, bundle.n_actions)
         if bundle.q_table.shape != expected:
             raise ValueError(f"Policy: q_table is {bundle.q_table.shape}, expected {expected}")
+        super().__init__(bundle, self.pipeline, rng)
         self._q = bundle.q_table
-        self._actions = np.asarray(bundle.actions, dtype=np.float64)
-        self._rule = HeldGreedy(
-            HoldConfig(cap_steps=bundle.hold_cap_steps),
-            rng if rng is not None else np.random.default_rng(),
-        )
-        #: The state of the last :meth:`act` call, ``None`` before the first.
-        self.last_state: int | None = None
-
-    @property
-    def version(self) -> int:
-        """The bundle's model version."""
-        return self.bundle.version
-
-    def reset(self) -> None:
-        """Forget the history (start of an episode)."""
-        self.pipeline.reset()
-        self._rule.reset()
-        self.last_state = None
 
     def state(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
         """Return the discrete state of the current frame's features."""
@@ -421,11 +459,3 @@ class Policy:
         state = self.pipeline.state(ys)
         self.last_state = state
         return self._rule.act(state, lambda: self._q[state])
-
-    def action_vector(self, action: int) -> NDArray[np.float64]:
-        """Return (v, phi) of an action index of the bundle's table, shape (2,)."""
-        return self._actions[action]
-
-    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
-        """Append (u(t), y(t)) after the action of step t was applied."""
-        self.pipeline.push(self._actions[action], ys)

@@ -384,6 +384,23 @@ def summary_json(summary: Summary) -> dict[str, Any]:
 _EDGES = {"order_at_boundary": "largest n searched", "lag_at_boundary": "largest l searched"}
 
 
+#: The columns of :func:`identification_row`.
+IDENTIFICATION_COLUMNS = ("object", "l", "n (AIC)", "n used", "log|R|", "AIC", "at the edge")
+
+
+def identification_row(name: str, orders: Mapping[str, Any]) -> tuple[Any, ...]:
+    """Return one object's identification as a table row (:data:`IDENTIFICATION_COLUMNS`)."""
+    return (
+        name,
+        orders["l"],
+        orders["n"],
+        orders["n_deployed"],
+        f"{orders['logdet_R']:.2f}",
+        f"{orders['aic']:.0f}",
+        edge_note(orders) or "-",
+    )
+
+
 def edge_note(orders: Mapping[str, Any]) -> str:
     """Return where an object's chosen order lies at the edge of the search ("" if not).
 
@@ -404,19 +421,8 @@ def write_report(out: Path, summary: Summary, strip: FrameStrip) -> Path:
     ident = []
     for robot, model in summary.models.items():
         for name, o in model["objects"].items():
-            ident.append(
-                (
-                    robot,
-                    name,
-                    o["l"],
-                    o["n"],
-                    o["n_deployed"],
-                    f"{o['logdet_R']:.2f}",
-                    f"{o['aic']:.0f}",
-                    f"{summary.prediction[robot].get(name, float('nan')):.3f}",
-                    edge_note(o) or "-",
-                )
-            )
+            nmse = f"{summary.prediction[robot].get(name, float('nan')):.3f}"
+            ident.append((robot, *identification_row(name, o), nmse))
     text = [
         "# cvarl demo report",
         "",
@@ -436,10 +442,7 @@ def write_report(out: Path, summary: Summary, strip: FrameStrip) -> Path:
         "## Identification (per robot, from its own data)",
         "",
         "```",
-        format_table(
-            ("robot", "object", "l", "n (AIC)", "n used", "log|R|", "AIC", "NMSE", "at the edge"),
-            ident,
-        ),
+        format_table(("robot", *IDENTIFICATION_COLUMNS, "NMSE"), ident),
         "```",
         "",
         "![prediction error](prediction_error.png)",

@@ -43,10 +43,11 @@ from tqdm import tqdm
 
 from cvarl.offboard.demo.configs import FULL, QUICK, ROBOTS, DemoPaths, DemoSettings, write_configs
 from cvarl.offboard.demo.report import (
+    IDENTIFICATION_COLUMNS,
     FrameStrip,
     Summary,
-    edge_note,
     format_summary,
+    identification_row,
     write_report,
 )
 from cvarl.offboard.router import DEFAULT_ENDPOINT
@@ -283,21 +284,9 @@ def _print_identification(db: Path) -> None:
     with Store(db) as store:
         for robot in ROBOTS:
             (model, *_) = store.models(robot)
-            rows = [
-                (
-                    name,
-                    o["l"],
-                    o["n"],
-                    o["n_deployed"],
-                    f"{o['logdet_R']:.2f}",
-                    f"{o['aic']:.0f}",
-                    edge_note(o) or "-",
-                )
-                for name, o in model.objects.items()
-            ]
+            rows = [identification_row(name, o) for name, o in model.objects.items()]
             print(f"\n{robot} ({model.task}), identified from {model.training['samples']} samples")
-            header = ("object", "l", "n (AIC)", "n used", "log|R|", "AIC", "at the edge")
-            print(format_table(header, rows))
+            print(format_table(IDENTIFICATION_COLUMNS, rows))
 
 
 def _print_push(client: FleetClient, db: Path) -> dict[str, int]:
