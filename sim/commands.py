@@ -164,7 +164,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sim_sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
 
     def add(name: str, help_text: str) -> argparse.ArgumentParser:
-        parser = sim_sub.add_parser(name, help=help_text)
+        parser = sim_sub.add_parser(
+            name, help=help_text, description=help_text[0].upper() + help_text[1:] + "."
+        )
         parser.add_argument("-c", "--config", type=Path, help="a SimConfig TOML file")
         parser.add_argument("--seed", type=SEED, default=0, help="start seed (default 0)")
         return parser
@@ -234,7 +236,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "Play the fleet's trials (its start draw, world and referee) in lockstep in this "
         "process, each robot a model bundle on its own camera features, the hand-coded "
         "controller on true state, or the exploring policy; print passes and goals with "
-        "Wilson 95%% intervals. The trial seeds are SEED .. SEED + TRIALS - 1."
+        "Wilson 95% intervals. The trial seeds are SEED .. SEED + TRIALS - 1."
     )
     player_help = f"one of {', '.join(PLAYER_KINDS)}, or a model bundle file"
     p.add_argument("--passer", default="hand-coded", help=f"the passer: {player_help}")
