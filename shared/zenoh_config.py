@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -31,7 +32,15 @@ from typing import Any
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.keys import DEFAULT_PREFIX, check_chunk
 
-__all__ = ["PLACEHOLDER_PASSWORD", "ZenohConfig", "check_secrets", "open_config", "open_session"]
+__all__ = [
+    "PLACEHOLDER_PASSWORD",
+    "ZenohConfig",
+    "check_secrets",
+    "connect_error",
+    "open_config",
+    "open_now",
+    "open_session",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -162,6 +171,46 @@ def check_secrets(conf: Any, source: str = "") -> None:
             )
 
 
+#: The Rust source location Zenoh appends to its errors: nothing a person can act on.
+_RUST_LOCATION = re.compile(r"\s*at \S+\.rs:\d+\.?")
+
+
+def connect_error(cfg: ZenohConfig, err: Exception) -> str:
+    """Return one line saying which endpoints a session could not reach, and the likely causes.
+
+    Args:
+        cfg: The session's settings.
+        err: Zenoh's error.
+    """
+    reason = _RUST_LOCATION.sub("", str(err)).strip().rstrip("!.") or type(err).__name__
+    endpoints = ", ".join(cfg.connect) or f"the endpoints of {cfg.config_file or 'the config'}"
+    causes = ["the router is not running or not reachable there"]
+    if any(e.startswith("tcp/") for e in cfg.connect):
+        causes.append("a TLS router listens there (connect with tls/ and a client certificate)")
+    if any(e.startswith("tls/") for e in cfg.connect):
+        causes.append(
+            "the router's certificate does not name that address, or the CA, the client "
+            f"certificate or its key in {cfg.config_file or 'the config file'} is missing or "
+            "not the fleet's"
+        )
+    return f"zenoh: cannot connect to {endpoints} ({reason}); likely: " + "; or ".join(causes)
+
+
+def open_now(cfg: ZenohConfig) -> Any:
+    """Open a session once (a command: no retry).
+
+    Raises:
+        ConfigError: If the config file is unusable or no router answers, in one line
+            naming the endpoints and the likely causes (:func:`connect_error`).
+    """
+    import zenoh
+
+    try:
+        return zenoh.open(open_config(cfg))
+    except zenoh.ZError as err:
+        raise ConfigError(connect_error(cfg, err)) from None
+
+
 def open_session(
     cfg: ZenohConfig, *, stop: threading.Event | None = None, timeout_s: float | None = None
 ) -> Any:
@@ -181,6 +230,7 @@ def open_session(
     import zenoh
 
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    failed = False  # the first failure is logged, with its likely causes; the retries not
     while True:
         try:
             return zenoh.open(open_config(cfg))
@@ -189,10 +239,10 @@ def open_session(
                 deadline is not None and time.monotonic() > deadline
             )
             if gave_up:
-                raise ConfigError(
-                    f"zenoh: no session with {list(cfg.connect)} ({err}); is the router up?"
-                ) from err
-            logger.warning("zenoh: %s; retrying in %.1f s", err, cfg.retry_s)
+                raise ConfigError(connect_error(cfg, err)) from None
+            if not failed:
+                logger.warning("%s; retrying every %.1f s", connect_error(cfg, err), cfg.retry_s)
+            failed = True
             if stop is not None:
                 stop.wait(cfg.retry_s)
             else:

@@ -52,7 +52,7 @@ from cvarl.shared.config import load_toml
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.keys import Keys, check_chunk
 from cvarl.shared.messages import RefereeEvent, encode
-from cvarl.shared.zenoh_config import ZenohConfig, open_config
+from cvarl.shared.zenoh_config import ZenohConfig, open_now
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_game import FleetStarts
 from cvarl.sim.referee import Call, Referee
@@ -334,10 +334,7 @@ class Fleet:
 
     def _start(self) -> Fleet:
         Path(self.config.run_dir).mkdir(parents=True, exist_ok=True)
-        try:
-            self._session = zenoh.open(open_config(self.config.zenoh))
-        except zenoh.ZError as err:
-            raise ConfigError(f"{self}: referee session: {err}") from err
+        self._session = open_now(self.config.zenoh)
         self.world.reset(**self.draw_start(0))
         for robot in self.config.robots:
             emulator = Emulator(link_path=str(self.run_path(robot, "tty")))

@@ -27,8 +27,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import zenoh
-
 from cvarl.offboard.trainer.config import DEFAULT_CONFIG_PATH, TrainerConfig, load_trainer_config
 from cvarl.offboard.trainer.daemon import TrainerDaemon
 from cvarl.offboard.trainer.export import EXPORT_FORMATS, export_mcap, export_npz
@@ -39,7 +37,7 @@ from cvarl.offboard.trainer.store import Store
 from cvarl.shared.cli_args import int_in
 from cvarl.shared.errors import CvarlError
 from cvarl.shared.keys import Keys
-from cvarl.shared.zenoh_config import open_config
+from cvarl.shared.zenoh_config import open_now
 
 __all__ = ["format_table", "register"]
 
@@ -71,7 +69,7 @@ def _with_fleet(args: argparse.Namespace, work: Callable[..., int]) -> int:
     store = _store(config)
     try:
         registry = Registry(config.bundles.dir, store, None)
-        with zenoh.open(open_config(config.zenoh)) as session:
+        with open_now(config.zenoh) as session:
             keys = Keys(prefix=config.zenoh.prefix)
             client = FleetClient(session, keys, config.refit.reply_timeout_s)
             return work(store, registry, client)

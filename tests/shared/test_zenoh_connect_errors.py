@@ -1,0 +1,49 @@
+"""A session that cannot connect is one line naming the endpoint and the likely causes."""
+
+import subprocess
+import sys
+
+import pytest
+from zenoh_helpers import free_port
+
+from cvarl.shared.zenoh_config import ZenohConfig, connect_error
+
+RUST_ERROR = (
+    "Unable to connect to any of [tcp/127.0.0.1:7447]! at /home/runner/.cargo/registry/src/"
+    "zenoh-1.0.0/src/net/runtime/orchestrator.rs:447."
+)
+
+
+def test_the_line_names_the_endpoint_and_causes_without_the_rust_location():
+    line = connect_error(ZenohConfig(connect=("tcp/127.0.0.1:7447",)), Exception(RUST_ERROR))
+    assert line.startswith("zenoh: cannot connect to tcp/127.0.0.1:7447 (Unable to connect")
+    assert ".rs:" not in line and "orchestrator" not in line
+    assert "router is not running" in line and "TLS router listens there" in line
+    tls = connect_error(
+        ZenohConfig(connect=("tls/10.0.0.2:7447",), config_file="/etc/cvarl/z.json5"),
+        Exception(RUST_ERROR),
+    )
+    assert "certificate does not name that address" in tls and "/etc/cvarl/z.json5" in tls
+    assert "TLS router listens" not in tls
+
+
+@pytest.mark.timeout(60)
+def test_a_model_command_with_no_router_prints_one_line_and_no_traceback(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    config = tmp_path / "trainer.toml"
+    config.write_text(
+        f'[store]\npath = "{tmp_path / "t.db"}"\n[bundles]\ndir = "{tmp_path / "b"}"\n'
+        f'[zenoh]\nconnect = ["{endpoint}"]\n',
+        encoding="utf-8",
+    )
+    done = subprocess.run(
+        [sys.executable, "-m", "cvarl.shared.cli", "model", "status", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=50,
+    )
+    assert done.returncode == 2
+    errors = [line for line in done.stderr.splitlines() if "zenoh" in line]
+    assert len(errors) == 1, done.stderr  # one line, with the endpoint and the causes
+    assert f"cannot connect to {endpoint}" in errors[0] and "likely:" in errors[0]
+    assert "Traceback" not in done.stderr and ".rs:" not in done.stderr
