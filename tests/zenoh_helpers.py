@@ -23,18 +23,6 @@ def zconf(mode, *, listen=(), connect=()):
     return conf
 
 
-def get_one(session, key, payload, timeout):
-    """Ask ``key`` once more if no reply came: ``(replies, retried)``.
-
-    A query (or its reply) can be lost in transport on a loaded machine; a robot that answers
-    the same query when asked again has not crashed, and the answer it gives is still judged.
-    """
-    replies = list(session.get(key, payload=payload, timeout=timeout))
-    if len(replies) == 1 and replies[0].ok is not None:
-        return replies, False
-    return list(session.get(key, payload=payload, timeout=timeout)), True
-
-
 def wait_token(session, key, timeout):
     """Wait until the liveliness token ``key`` reaches ``session``; return whether it did.
 

@@ -32,7 +32,7 @@ from bundle_factory import random_bundle
 from fuzz_payloads import INT64, deep, draw_cases, foreign, foreign_value, pack, record_surface
 from hypothesis import strategies as st
 from reliability import SCALES, record
-from zenoh_helpers import get_one
+from zenoh_helpers import wait_token
 
 from cvarl.onboard.config import SpoolConfig
 from cvarl.onboard.models import ModelManager, ModelStore
@@ -376,9 +376,12 @@ def test_mutated_bundles_pushed_over_zenoh_are_refused_end_to_end(
     crashes = wrong = 0
     with stream:
         assert stream.wait_connected(10.0)
+        # Once its token is seen, the robot's queryable is routed (issue 31): each case is
+        # asked once, and a query with no reply is a crash.
+        assert wait_token(client, KEYS.alive("r1"), 10.0)
         for data, _ in cases:
             query = encode(ModelQuery(op="push", bundle=data))
-            replies, _ = get_one(client, KEYS.model("r1"), query, 5.0)
+            replies = list(client.get(KEYS.model("r1"), payload=query, timeout=5.0))
             if len(replies) != 1 or replies[0].ok is None:
                 crashes += 1
                 continue
