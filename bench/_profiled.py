@@ -10,6 +10,7 @@ Example:
 
 from __future__ import annotations
 
+import argparse
 import cProfile
 import re
 import sys
@@ -39,17 +40,21 @@ def _safe(name: str) -> str:
 
 def main() -> int:
     """Profile ``cvarl <args>``: ``_profiled.py DIR ARGS...``."""
-    if len(sys.argv) < 3:
-        print(__doc__, file=sys.stderr)
-        return 2
-    folder = Path(sys.argv[1])
-    folder.mkdir(parents=True, exist_ok=True)
-    profile_threads(folder)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("folder", type=Path, help="where the .prof files go")
+    parser.add_argument("args", nargs=argparse.REMAINDER, help="the cvarl command to profile")
+    args = parser.parse_args()
+    if not args.args:
+        parser.error("expected a cvarl command after DIR, for example: trainer --config t.toml")
+    args.folder.mkdir(parents=True, exist_ok=True)
+    profile_threads(args.folder)
     profiler = cProfile.Profile()
     try:
-        return int(profiler.runcall(cli_main, sys.argv[2:]))
+        return int(profiler.runcall(cli_main, args.args))
     finally:
-        profiler.dump_stats(folder / "main.prof")
+        profiler.dump_stats(args.folder / "main.prof")
 
 
 if __name__ == "__main__":

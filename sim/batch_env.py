@@ -37,6 +37,7 @@ or an (N,) array; every later start of env i is drawn at ``difficulty[i]``.
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -73,7 +74,7 @@ _SEED_HIGH = 2**31 - 1
 _DRIVES = np.array([v != 0 for v, _ in ACTION_TABLE])
 
 
-class BatchSoccerEnv(VectorEnv):
+class BatchSoccerEnv(VectorEnv, abc.ABC):
     """N episodes of one task in a :class:`~cvarl.sim.batch.BatchWorld` (learner: robot 0).
 
     Args:
@@ -133,9 +134,9 @@ class BatchSoccerEnv(VectorEnv):
 
     # -- task hooks -----------------------------------------------------------------------
 
+    @abc.abstractmethod
     def _draw(self, i: int) -> Start:
         """Draw env i's next start from its generator (as the single env's reset does)."""
-        raise NotImplementedError
 
     def _reset_others(self, i: int, rng: np.random.Generator) -> None:
         """Reset env i's scripted robots (none in the base)."""
@@ -143,11 +144,11 @@ class BatchSoccerEnv(VectorEnv):
     def _others_act(self, commands: NDArray[np.int64]) -> None:
         """Write the scripted robots' actions into ``commands`` (none in the base)."""
 
+    @abc.abstractmethod
     def _judge(
         self, actions: NDArray[np.int64], ball_before: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Return the step's rewards and event codes (0: the episode goes on)."""
-        raise NotImplementedError
 
     # -- the vector API -------------------------------------------------------------------
 
