@@ -13,7 +13,7 @@ those). Each rate comes with its Wilson 95% interval.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,12 +27,13 @@ from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet import TrialResult
 from cvarl.sim.fleet_game import BehaviorPartner, FleetStarts, Partner, PolicyPartner
-from cvarl.sim.referee import Referee
+from cvarl.sim.referee import Call, Referee
 from cvarl.sim.world import World
 
 __all__ = [
     "PLAYER_KINDS",
     "ExplorerPartner",
+    "FrameHook",
     "Rate",
     "make_player",
     "play_trials",
@@ -40,6 +41,8 @@ __all__ = [
     "wilson_interval",
 ]
 
+#: ``play_trials``'s per-frame hook: (trial, world, commands or None, calls).
+FrameHook = Callable[[int, World, "dict[int, int] | None", "list[Call]"], None]
 #: Players by name; anything else is a bundle file.
 PLAYER_KINDS = ("hand-coded", "explore")
 _Z95 = 1.959963984540054
@@ -148,15 +151,20 @@ def play_trials(
     *,
     config: SimConfig | None = None,
     trial_steps: int = 450,
+    on_frame: FrameHook | None = None,
 ) -> list[TrialResult]:
     """Play one fleet trial per seed; return what happened in each.
 
     Args:
         passer: The passer's player.
         shooter: The shooter's player.
-        seeds: Start seeds (the fleet game's draw: a fleet trial of a seed starts alike).
+        seeds: Start seeds (the fleet game's draw: a fleet trial of a seed starts alike),
+            read one at a time as the trials go.
         config: The simulator's settings.
         trial_steps: Steps before a trial times out.
+        on_frame: Called at every frame of every trial with (trial index, world, the
+            commands the robots apply from this frame or ``None`` on a trial's last frame,
+            the calls of the step that led to this frame), as the robots' streams see it.
     """
     config = config or SimConfig()
     world = World(config, n_robots=2)
@@ -164,7 +172,7 @@ def play_trials(
     referee = Referee(0, 1, trial_steps=trial_steps)
     names = ("passer", "shooter")
     results = []
-    for seed in seeds:
+    for trial, seed in enumerate(seeds):
         start = starts.draw(seed)
         world.reset(robots=start.poses(0), ball=start.ball, seed=start.seed)
         referee.reset()
@@ -172,15 +180,20 @@ def play_trials(
         shooter.reset(seed)
         events: list[tuple[int, str, str]] = []
         steps = 0
-        ended = False
-        while not ended:
+        calls: list[Call] = []
+        while True:
             commands = {0: passer.act(world, 0), 1: shooter.act(world, 1)}
+            if on_frame is not None:
+                on_frame(trial, world, commands, calls)
             ball_before = world.ball_state()
             step_events = world.step(commands)
             steps += 1
             calls = referee.judge(world, step_events, ball_before, commands)
             events += [(steps, names[c.robot], c.event) for c in calls]
-            ended = any(c.ends_trial for c in calls)
+            if any(c.ends_trial for c in calls):
+                break
+        if on_frame is not None:
+            on_frame(trial, world, None, calls)  # the frame that shows the end
         results.append(
             TrialResult(
                 seed=seed,
@@ -193,15 +206,18 @@ def play_trials(
     return results
 
 
-def score_trials(results: Sequence[TrialResult]) -> dict[str, Rate]:
-    """Return the passes and goals of a run of trials, each a :class:`Rate`.
+def score_trials(
+    results: Sequence[TrialResult], figures: Sequence[str] = ("passed", "goal")
+) -> dict[str, Rate]:
+    """Return each figure of a run of trials (a :class:`TrialResult` flag) as a :class:`Rate`.
+
+    Args:
+        results: The trials.
+        figures: Which flags: ``passed``, ``goal``, ``pass_and_shoot``.
 
     Raises:
         ValueError: If there are no trials.
     """
     if not results:
         raise ValueError("score_trials: expected at least one trial")
-    return {
-        "passed": Rate(sum(r.passed for r in results), len(results)),
-        "goal": Rate(sum(r.goal for r in results), len(results)),
-    }
+    return {key: Rate(sum(bool(getattr(r, key)) for r in results), len(results)) for key in figures}

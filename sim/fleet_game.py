@@ -57,8 +57,6 @@ ROLES = ("passer", "shooter")
 ROLE_OBJECTS = {"passer": ("ball", "robot"), "shooter": ("ball", "goal", "line")}
 #: The referee's event that is each role's success.
 LEARNER_SUCCESS = {"passer": "pass", "shooter": "goal"}
-#: The hand-coded true-state controller that plays each role.
-_HAND_CODED = {"passer": "passer", "shooter": "shooter"}
 _OTHER_ROLE = {"passer": "shooter", "shooter": "passer"}
 
 Pose = tuple[float, float, float]
@@ -173,7 +171,8 @@ def default_partner(role: str, config: SimConfig | None = None) -> Partner:
     """
     if role not in ROLES:
         raise ConfigError(f"role: expected one of {ROLES}, got {role!r}")
-    return BehaviorPartner(make_behavior(_HAND_CODED[_OTHER_ROLE[role]], config))
+    # Each role's hand-coded controller is the behaviour of its name (sim/behaviors.py).
+    return BehaviorPartner(make_behavior(_OTHER_ROLE[role], config))
 
 
 class FleetGameEnv(SoccerEnv):

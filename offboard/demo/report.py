@@ -16,7 +16,7 @@ Plots (PNG, beside ``report.md``):
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,7 @@ from cvarl.offboard.trainer.learning import ExplorerPlayer, evaluate
 from cvarl.offboard.trainer.store import Store
 from cvarl.onboard.blobs import BlobExtractor, BlobsConfig
 from cvarl.sim.fleet import Fleet, TrialResult
-from cvarl.sim.fleet_eval import Rate
+from cvarl.sim.fleet_eval import Rate, score_trials
 from cvarl.sim.world import World
 
 __all__ = [
@@ -57,14 +57,6 @@ _COLOURS = {
     "robot": (0, 220, 255),
     "line": (255, 255, 255),
 }
-
-
-def _rate(results: Sequence[TrialResult], key: str) -> float:
-    return float(np.mean([getattr(r, key) for r in results])) if results else 0.0
-
-
-def _wilson(results: Sequence[TrialResult], key: str) -> Rate:
-    return Rate(sum(bool(getattr(r, key)) for r in results), max(len(results), 1))
 
 
 #: The trial figures the demo reports.
@@ -135,11 +127,17 @@ class Summary:
 
     def rates(self) -> dict[str, tuple[float, float]]:
         """Per figure: (exploring, learned) rate on the same trials."""
-        return {key: (_rate(self.exploring, key), _rate(self.learned, key)) for key in FIGURES}
+        return {key: (e.rate, l.rate) for key, (e, l) in self.intervals().items()}
 
     def intervals(self) -> dict[str, tuple[Rate, Rate]]:
         """Per figure: (exploring, learned) with their Wilson 95% intervals."""
-        return {key: (_wilson(self.exploring, key), _wilson(self.learned, key)) for key in FIGURES}
+        exploring = score_trials(self.exploring, FIGURES)
+        learned = score_trials(self.learned, FIGURES)
+        return {key: (exploring[key], learned[key]) for key in FIGURES}
+
+    def game_rates(self) -> dict[str, Rate]:
+        """Per figure, the learned bundles' rate in the trainer's simulator (none: {})."""
+        return score_trials(self.game, FIGURES) if self.game else {}
 
 
 def _prediction_errors(store: Store, robot: str, objects: Mapping[str, Any]) -> dict[str, float]:
@@ -166,7 +164,7 @@ def format_summary(summary: Summary) -> str:
     """Return the summary as text tables."""
     n = len(summary.learned)
     intervals = summary.intervals()
-    game = {key: _wilson(summary.game, key) for key in FIGURES} if summary.game else {}
+    game = summary.game_rates()
     labels = {"passed": "pass (r1 to r2)", "goal": "goal (r2 shoots)", "pass_and_shoot": "both"}
     paper = {"passed": PAPER["pass"], "goal": PAPER["shoot"]}
     rows = []
@@ -354,7 +352,7 @@ def summary_json(summary: Summary) -> dict[str, Any]:
             }
             for key, (e, l) in summary.intervals().items()
         },
-        "game": {key: _rate(summary.game, key) for key in FIGURES} if summary.game else {},
+        "game": {key: rate.rate for key, rate in summary.game_rates().items()},
         "robots": {
             robot: {
                 "task": model["task"],

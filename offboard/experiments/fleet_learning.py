@@ -40,8 +40,8 @@ from cvarl.shared.bundle import decode_bundle
 from cvarl.shared.cli_args import int_at_least
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_eval import ExplorerPartner, Rate, make_player, play_trials, score_trials
-from cvarl.sim.fleet_game import FleetStarts, Partner, PolicyPartner
-from cvarl.sim.referee import Referee
+from cvarl.sim.fleet_game import Partner, PolicyPartner
+from cvarl.sim.referee import Call
 from cvarl.sim.world import World, features_to_arrays
 
 __all__ = ["FleetData", "add_arguments", "record_exploration", "run"]
@@ -96,43 +96,35 @@ def record_exploration(
     Raises:
         ValueError: If ``seeds`` runs out first.
     """
-    config = config or SimConfig()
-    world = World(config, n_robots=2)
-    starts = FleetStarts(config)
-    referee = Referee(0, 1, trial_steps=trial_steps)
     data = {
         robot: FleetData([], {name: [] for name in TASK_OBJECTS[task]}, [], [], [], [])
         for _, robot, _, task in _ROBOTS
     }
+
+    def record(
+        trial: int, world: World, commands: dict[int, int] | None, calls: list[Call]
+    ) -> None:
+        for index, robot, _, task in _ROBOTS:
+            rows = data[robot]
+            action = _STOP if commands is None else commands[index]
+            ys = features_to_arrays(world.observe_tuples(index, TASK_OBJECTS[task]))
+            rows.u.append(ACTION_TABLE[action])
+            rows.actions.append(action)
+            rows.episode.append(trial)
+            rows.reward.append(sum(c.reward for c in calls if c.robot == index))
+            rows.terminal.append(commands is None)
+            for name, y in ys.items():
+                rows.y[name].append(y)
+
+    def enough() -> bool:
+        return min(len(d.u) for d in data.values()) >= samples
+
     players = [ExplorerPartner(seed=index + 1) for index, *_ in _ROBOTS]
-    for trial, seed in enumerate(seeds):
-        if min(len(d.u) for d in data.values()) >= samples:
-            return data
-        start = starts.draw(seed)
-        world.reset(robots=start.poses(0), ball=start.ball, seed=start.seed)
-        referee.reset()
-        for player in players:
-            player.reset(seed)
-        rewards, ended = [0.0, 0.0], False
-        while True:
-            commands = {i: _STOP if ended else players[i].act(world, i) for i, *_ in _ROBOTS}
-            for index, robot, _, task in _ROBOTS:
-                rows = data[robot]
-                ys = features_to_arrays(world.observe_tuples(index, TASK_OBJECTS[task]))
-                rows.u.append(ACTION_TABLE[commands[index]])
-                rows.actions.append(commands[index])
-                rows.episode.append(trial)
-                rows.reward.append(rewards[index])
-                rows.terminal.append(ended)
-                for name, y in ys.items():
-                    rows.y[name].append(y)
-            if ended:
-                break
-            ball_before = world.ball_state()
-            calls = referee.judge(world, world.step(commands), ball_before, commands)
-            rewards = [sum(c.reward for c in calls if c.robot == i) for i in (0, 1)]
-            ended = any(c.ends_trial for c in calls)
-    raise ValueError(f"record_exploration: {len(seeds)} trials gave fewer than {samples} rows")
+    wanted = (seed for seed in seeds if not enough())
+    play_trials(*players, wanted, config=config, trial_steps=trial_steps, on_frame=record)
+    if not enough():
+        raise ValueError(f"record_exploration: {len(seeds)} trials gave fewer than {samples} rows")
+    return data
 
 
 def _refit(job: RefitJob) -> tuple[str, str, bytes, dict[str, Any]]:

@@ -39,6 +39,7 @@ from cvarl.shared.canonical_state import (
     LostSide,
     three_bin_key,
 )
+from cvarl.shared.policy import StatePipeline
 from cvarl.shared.tiles import TileCoder, TileSpec
 
 __all__ = [
@@ -130,17 +131,35 @@ class CvaEncoder:
         self.state = CanonicalState(
             estimators, width_px=width_px, leading=leading, current_frame=current_frame
         )
-        self.current_frame = current_frame
-        self.pipeline = self.state.pipeline
         self.estimators = tuple(estimators)
-        self.names = self.state.names
-        #: Whether the key is the pipeline's state index (a bundle's Q-table row).
-        self.keys_are_states = self.state.keys_are_states
-        self.dims = self.state.dims
-        self.leading = tuple(leading) if leading is not None else None
         self.width_px = width_px
         self._actions = np.asarray(ACTION_TABLE, dtype=np.float64)
         self._last_action = NO_ACTION
+
+    @property
+    def current_frame(self) -> bool:
+        """Whether z holds mu_next (the current frame in)."""
+        return self.state.current_frame
+
+    @property
+    def pipeline(self) -> StatePipeline:
+        """The objects' state pipeline."""
+        return self.state.pipeline
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The objects, in layout order."""
+        return self.state.names
+
+    @property
+    def keys_are_states(self) -> bool:
+        """Whether the key is the pipeline's state index (a bundle's Q-table row)."""
+        return self.state.keys_are_states
+
+    @property
+    def dims(self) -> tuple[int, ...]:
+        """Dimension of z per object."""
+        return self.state.dims
 
     def reset(self) -> None:
         """Forget every object's history, the canonical states last seen and the action."""

@@ -22,7 +22,7 @@ import gymnasium as gym
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.config import SimConfig
-from cvarl.sim.fleet_game import Partner
+from cvarl.sim.fleet_game import LEARNER_SUCCESS, Partner
 
 __all__ = [
     "MAX_STEPS",
@@ -40,11 +40,13 @@ TASKS = ("shoot", "pass")
 SCENARIOS = ("fleet", "table2")
 #: The paper's state objects per task (§5.1.1: "the ball and the goal"; §5.1.2).
 TASK_OBJECTS = {"shoot": ("ball", "goal"), "pass": ("ball", "robot")}
-SUCCESS_EVENTS = {"shoot": "goal", "pass": "pass"}
-#: The hand-coded true-state controller of each task (:func:`cvarl.sim.behaviors.make_behavior`).
-TEACHERS = {"shoot": "shooter", "pass": "passer"}
 #: The fleet role that plays each task.
 ROLES = {"shoot": "shooter", "pass": "passer"}
+#: The hand-coded true-state controller of each task (:func:`cvarl.sim.behaviors.make_behavior`):
+#: the behaviour named after the role.
+TEACHERS = dict(ROLES)
+#: The event that is each task's success (the fleet's referee's, Table 2's envs' alike).
+SUCCESS_EVENTS = {task: LEARNER_SUCCESS[role] for task, role in ROLES.items()}
 #: Table 2's episode timeout per task, control steps.
 MAX_STEPS = {"shoot": 300, "pass": 450}
 _TABLE2_ENVS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}

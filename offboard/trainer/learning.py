@@ -425,13 +425,13 @@ def _bundle(job: RefitJob, estimators: list[Estimator], learner: _Learner) -> Mo
     )
 
 
-def _greedy_success(job: RefitJob, estimators: list[Estimator], learner: _Learner) -> float:
+def _greedy_success(
+    job: RefitJob, estimators: list[Estimator], learner: _Learner, env: Any
+) -> float:
     """Score the learner's greedy policy as it would deploy, on the validation starts."""
     data = encode_bundle(_bundle(job, estimators, learner))
     episodes = job.settings.validation_episodes
-    return evaluate_bundle(
-        data, job_env(job), job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE
-    )
+    return evaluate_bundle(data, env, job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE)
 
 
 def _sim_learner(settings: TrainSettings, estimators: list[Estimator], width_px: int) -> _Learner:
@@ -506,7 +506,7 @@ def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner,
         steps += outcome.steps
         wins += outcome.success
         if (episode + 1) % every == 0 or episode + 1 == settings.episodes:
-            greedy = _greedy_success(job, estimators, learner)
+            greedy = _greedy_success(job, estimators, learner, env)
             curve.append(
                 {
                     "episodes": episode + 1,
