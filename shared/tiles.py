@@ -142,8 +142,6 @@ class TileCoder:
             for i in group:
                 mask[g * per_group : (g + 1) * per_group, starts[i] : starts[i + 1]] = True
         self._mask = mask
-        self._cells = np.empty((self.n_active, int(starts[-1]) + 1), dtype=np.int64)
-        self._cells[:, 0] = np.arange(self.n_active)
 
     def active(self, z: NDArray[np.float64], visibility: Sequence[int]) -> NDArray[np.intp]:
         """Return one table row per tiling, shape (n_active,).
@@ -152,10 +150,24 @@ class TileCoder:
             z: The objects' canonical states, shape (sum(dims),).
             visibility: Each object's visibility code (a lost object's z is not read).
         """
-        cells = np.floor(z * self._inv_width + self.spec.offsets).astype(np.int64)
-        for i, code in enumerate(visibility):
-            if code != VISIBLE:
-                cells[:, self._starts[i] : self._starts[i + 1]] = _CODE_BASE - code
-        cells[~self._mask] = 0
-        self._cells[:, 1:] = cells
-        return hash_cells(self._cells, self.size)
+        return self.active_many(z[None, :], np.asarray(visibility, dtype=np.int64)[None, :])[0]
+
+    def active_many(self, z: NDArray[np.float64], codes: NDArray[np.int64]) -> NDArray[np.intp]:
+        """Return the rows of many states at once (a batch of envs), shape (N, n_active).
+
+        Args:
+            z: The states' canonical states, shape (N, sum(dims)).
+            codes: Each state's visibility code per object, shape (N, objects).
+        """
+        cells = np.floor(z[:, None, :] * self._inv_width + self.spec.offsets).astype(np.int64)
+        for i in range(len(self.spec.dims)):
+            lost = codes[:, i] != VISIBLE
+            if lost.any():
+                cells[lost, :, self._starts[i] : self._starts[i + 1]] = (
+                    _CODE_BASE - codes[lost, i, None, None]
+                )
+        cells[:, ~self._mask] = 0
+        n = len(z)
+        tilings = np.broadcast_to(np.arange(self.n_active)[None, :, None], (n, self.n_active, 1))
+        flat = np.concatenate([tilings, cells], axis=2).reshape(n * self.n_active, -1)
+        return hash_cells(flat, self.size).reshape(n, self.n_active)

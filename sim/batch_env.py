@@ -64,14 +64,14 @@ from cvarl.sim.envs import (
 )
 from cvarl.sim.referee import COLLISION_REWARD
 
-__all__ = ["EVENTS", "BatchPassEnv", "BatchShootEnv", "BatchSoccerEnv"]
+__all__ = ["DRIVES", "EVENTS", "BatchPassEnv", "BatchShootEnv", "BatchSoccerEnv"]
 
 #: Event code -> name (``infos["event"]``); 0 is "nothing ended the step".
 EVENTS: tuple[str | None, ...] = (None, "goal", "pass", "collision", "ball_out", "timeout")
 _GOAL, _PASS, _COLLISION, _OUT, _TIMEOUT = 1, 2, 3, 4, 5
 _SEED_HIGH = 2**31 - 1
-#: v of each action index.
-_DRIVES = np.array([v != 0 for v, _ in ACTION_TABLE])
+#: Whether each action index drives (v != 0).
+DRIVES = np.array([v != 0 for v, _ in ACTION_TABLE])
 
 
 class BatchSoccerEnv(VectorEnv, abc.ABC):
@@ -369,7 +369,7 @@ class BatchPassEnv(BatchSoccerEnv):
         self, actions: NDArray[np.int64], ball_before: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         events, receiver = self.world.events, self.world.pose[:, 1]
-        collision = _DRIVES[actions] & events.collided[:, 0]
+        collision = DRIVES[actions] & events.collided[:, 0]
         rolling = ball_rolling_at(ball_before.T, receiver[:, 0], receiver[:, 1])
         passed = self._touched & events.touches[:, 1] & rolling
         codes = np.select([collision, passed, events.ball_out], [_COLLISION, _PASS, _OUT], 0)

@@ -41,6 +41,7 @@ from cvarl.sim.world import BallState, StepEvents, World, features_to_arrays
 
 __all__ = [
     "LEARNER_SUCCESS",
+    "OTHER_ROLE",
     "ROLES",
     "ROLE_OBJECTS",
     "BehaviorPartner",
@@ -57,7 +58,8 @@ ROLES = ("passer", "shooter")
 ROLE_OBJECTS = {"passer": ("ball", "robot"), "shooter": ("ball", "goal", "line")}
 #: The referee's event that is each role's success.
 LEARNER_SUCCESS = {"passer": "pass", "shooter": "goal"}
-_OTHER_ROLE = {"passer": "shooter", "shooter": "passer"}
+#: The role each role plays with.
+OTHER_ROLE = {"passer": "shooter", "shooter": "passer"}
 
 Pose = tuple[float, float, float]
 
@@ -172,7 +174,7 @@ def default_partner(role: str, config: SimConfig | None = None) -> Partner:
     if role not in ROLES:
         raise ConfigError(f"role: expected one of {ROLES}, got {role!r}")
     # Each role's hand-coded controller is the behaviour of its name (sim/behaviors.py).
-    return BehaviorPartner(make_behavior(_OTHER_ROLE[role], config))
+    return BehaviorPartner(make_behavior(OTHER_ROLE[role], config))
 
 
 class FleetGameEnv(SoccerEnv):

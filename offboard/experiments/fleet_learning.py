@@ -34,7 +34,13 @@ from cvarl.offboard.experiments.runs import parallel_map, prepare_run_folder, wr
 from cvarl.offboard.learning.tasks import TASK_OBJECTS
 from cvarl.offboard.plotting import pyplot
 from cvarl.offboard.trainer.commands import format_table
-from cvarl.offboard.trainer.learning import TRAIN_MODES, RefitJob, TrainSettings, run_refit
+from cvarl.offboard.trainer.learning import (
+    TRAIN_MODES,
+    WORLDS,
+    RefitJob,
+    TrainSettings,
+    run_refit,
+)
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import decode_bundle
 from cvarl.shared.cli_args import int_at_least
@@ -149,6 +155,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--learner", choices=("tiles", "tabular"), default="tiles", help="sim mode's learner"
     )
+    parser.add_argument(
+        "--world",
+        choices=WORLDS,
+        default="batched",
+        help="where sim mode trains (the tabular learner needs pymunk)",
+    )
     parser.add_argument("--trial-steps", type=int_at_least(1), default=450)
     parser.add_argument("--quick", action="store_true", help="1500 rows, 100 episodes, 40 trials")
 
@@ -161,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
     settings = TrainSettings(
         episodes=args.episodes,
         learner=args.learner,
+        world=args.world,
         trial_steps=args.trial_steps,
         validation_episodes=min(200, args.trials),
         eval_episodes=min(200, args.trials),
@@ -168,7 +181,16 @@ def run(args: argparse.Namespace) -> int:
     )
     config = {
         key: getattr(args, key)
-        for key in ("split", "samples", "trials", "modes", "episodes", "learner", "trial_steps")
+        for key in (
+            "split",
+            "samples",
+            "trials",
+            "modes",
+            "episodes",
+            "learner",
+            "world",
+            "trial_steps",
+        )
     }
     out = prepare_run_folder(args.out, "fleet", config)
     started = time.monotonic()

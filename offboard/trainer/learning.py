@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -42,6 +42,11 @@ from threadpoolctl import threadpool_limits
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.cva import DegenerateDataError, fit_cva, identify
 from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.learning.batch_training import (
+    BatchTraining,
+    TrainingProgress,
+    batch_greedy_success,
+)
 from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.learning.episodes import (
     Curriculum,
@@ -52,11 +57,13 @@ from cvarl.offboard.learning.episodes import (
 from cvarl.offboard.learning.export_policy import bundle_from_learner
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
 from cvarl.offboard.learning.tasks import (
+    ROLES,
     SCENARIOS,
     SUCCESS_EVENTS,
     TASK_OBJECTS,
     TEACHERS,
     make_env,
+    task_config,
 )
 from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
@@ -64,11 +71,13 @@ from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bu
 from cvarl.shared.errors import ConfigError, IdentificationError
 from cvarl.shared.policies import make_policy
 from cvarl.shared.policy import StatePipeline
+from cvarl.sim.batch_fleet import BatchFleetEnv, BundlePartners
 from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.fleet_game import PolicyPartner
 
 __all__ = [
     "TRAIN_MODES",
+    "WORLDS",
     "BundlePlayer",
     "ExplorerPlayer",
     "Player",
@@ -84,6 +93,8 @@ __all__ = [
 ]
 
 TRAIN_MODES = ("sim", "offline")
+#: Where ``sim`` mode trains: the batched world (N envs as arrays) or the pymunk world.
+WORLDS = ("batched", "pymunk")
 LEARNERS = ("tabular", "tiles")
 #: Evaluation starts: disjoint from the training starts (the two streams' seeds).
 EVAL_SEED_BASE = 60_000_000
@@ -97,6 +108,11 @@ class TrainSettings:
 
     Attributes:
         mode: ``sim`` (learn in the simulator) or ``offline`` (from logged transitions).
+        world: Where ``sim`` mode trains and validates: ``batched`` (the fleet scenario's
+            tiles learner in :class:`~cvarl.sim.batch_fleet.BatchFleetEnv`, ``batch_envs``
+            episodes at once) or ``pymunk`` (one episode at a time; any learner and
+            scenario). Evaluation runs in pymunk either way.
+        batch_envs: Episodes stepped together in the batched world.
         scenario: What the simulator plays: ``fleet`` (the fleet's game) or ``table2``
             (the paper's single-task envs).
         trial_steps: Episode timeout in control steps in the ``fleet`` scenario: the
@@ -127,6 +143,8 @@ class TrainSettings:
     """
 
     mode: str = "sim"
+    world: str = "batched"
+    batch_envs: int = 64
     scenario: str = "fleet"
     trial_steps: int = 450
     l_max: int = 2
@@ -163,6 +181,14 @@ class TrainSettings:
             raise ConfigError(
                 f"training.scenario: expected one of {SCENARIOS}, got {self.scenario!r}"
             )
+        if self.world not in WORLDS:
+            raise ConfigError(f"training.world: expected one of {WORLDS}, got {self.world!r}")
+        if self.world == "batched" and (self.learner, self.scenario) != ("tiles", "fleet"):
+            raise ConfigError(
+                f"training.world = 'batched' trains the tiles learner on the fleet scenario, "
+                f"got learner {self.learner!r}, scenario {self.scenario!r}: set "
+                f"training.world = 'pymunk' for those"
+            )
         for key in (
             "l_max",
             "episodes",
@@ -175,6 +201,7 @@ class TrainSettings:
             "n_tilings",
             "tile_rows",
             "lem_window",
+            "batch_envs",
         ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -467,73 +494,163 @@ def _sim_learner(settings: TrainSettings, estimators: list[Estimator], width_px:
     return _Learner(agent, features, encoder, settings.hold_cap_steps)
 
 
+class _PymunkTraining:
+    """Training episodes one at a time in the pymunk env (``training.world = "pymunk"``)."""
+
+    def __init__(self, job: RefitJob, learner: _Learner, env: Any, curriculum: Curriculum) -> None:
+        settings = job.settings
+        self.job, self.learner, self.env, self.curriculum = job, learner, env, curriculum
+        self.hold = HoldConfig(cap_steps=settings.hold_cap_steps)
+        teacher = make_behavior(TEACHERS[job.task], env.config)
+        self.guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
+        self._episode = 0
+
+    def run(self, episodes: int) -> TrainingProgress:
+        """Train ``episodes`` more episodes."""
+        progress = TrainingProgress()
+        agent = self.learner.agent
+        for _ in range(episodes):
+            outcome = run_episode(
+                self.env,
+                self.job.task,
+                self.learner.encoder,
+                self.learner.features,
+                agent,
+                seed=_TRAIN_SEED_BASE + self._episode,
+                difficulty=self.curriculum.difficulty,
+                epsilon=agent.config.epsilon,
+                learn=True,
+                hold=self.hold,
+                guide=self.guide,
+            )
+            self._episode += 1
+            self.curriculum.record(outcome.success)
+            progress.episodes += 1
+            progress.steps += outcome.steps
+            progress.successes += outcome.success
+        return progress
+
+    @property
+    def difficulty(self) -> float:
+        """The curriculum's start difficulty."""
+        return self.curriculum.difficulty
+
+
+def _batch_env_maker(job: RefitJob) -> Callable[[int], BatchFleetEnv]:
+    """Return a builder of the job's fleet game in the batched world, N envs at a time."""
+    settings = job.settings
+    config = task_config(settings.trial_steps)
+    partner = None if job.partner_bundle is None else decode_bundle(job.partner_bundle)
+
+    def make(n: int) -> BatchFleetEnv:
+        partners = None if partner is None else BundlePartners(partner, n, seed=settings.seed)
+        return BatchFleetEnv(
+            n, config, objects=TASK_OBJECTS[job.task], role=ROLES[job.task], partner=partners
+        )
+
+    return make
+
+
+def _batched_training(
+    job: RefitJob, estimators: list[Estimator], learner: _Learner, curriculum: Curriculum
+) -> BatchTraining:
+    """The learner's training in the batched world (``training.world = "batched"``)."""
+    settings = job.settings
+    features = learner.features
+    assert isinstance(features, TileFeatures)  # TrainSettings allows tiles only here
+    env = _batch_env_maker(job)(settings.batch_envs)
+    teachers = None
+    if settings.guide_rate > 0 or settings.imitation_margin > 0:
+        teachers = [make_behavior(TEACHERS[job.task], env.config) for _ in range(env.num_envs)]
+    return BatchTraining(
+        env,
+        estimators,
+        learner.encoder.dims,
+        features.spec,
+        learner.agent,
+        hold=HoldConfig(cap_steps=settings.hold_cap_steps),
+        teachers=teachers,
+        guide_rate=settings.guide_rate,
+        curriculum=curriculum,
+        seed=_TRAIN_SEED_BASE,
+    )
+
+
 def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner, dict[str, Any]]:
     """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
 
     The greedy policy under LEM and guidance swings between checkpoints (the guided
     training success says little of it: 60% guided, 1.5% greedy was measured), so
     ``checkpoints`` times the deployable policy is scored on the validation starts
-    (disjoint from the training and the evaluation starts) and the best one is kept.
+    (disjoint from the training and the evaluation starts) and the best one is kept. In
+    the batched world, training and validation run there, and the kept policy is also
+    scored on the same validation starts in the pymunk world (``validation_success_pymunk``:
+    what the batched world's figure is worth where the robots are judged).
     """
     settings = job.settings
     env = job_env(job)
     learner = _sim_learner(settings, estimators, env.config.camera.width_px)
     agent = learner.agent
-    hold = HoldConfig(cap_steps=settings.hold_cap_steps)
     curriculum = Curriculum(enabled=settings.lem, window=settings.lem_window)
-    teacher = make_behavior(TEACHERS[job.task], env.config)
-    guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
+    batched = settings.world == "batched"
+    training = (
+        _batched_training(job, estimators, learner, curriculum)
+        if batched
+        else _PymunkTraining(job, learner, env, curriculum)
+    )
+
+    def validate() -> float:
+        if not batched:
+            return _greedy_success(job, estimators, learner, env)
+        return batch_greedy_success(
+            _batch_env_maker(job),
+            _bundle(job, estimators, learner),
+            episodes=settings.validation_episodes,
+            seed=VALIDATION_SEED_BASE,
+        )
+
     started = time.perf_counter()
-    steps = wins = 0
+    total = TrainingProgress()
     curve: list[dict[str, float]] = []
     best: tuple[float, NDArray[np.float64] | None] = (-1.0, None)
     every = max(settings.episodes // settings.checkpoints, 1)
-    for episode in range(settings.episodes):
-        outcome = run_episode(
-            env,
-            job.task,
-            learner.encoder,
-            learner.features,
-            agent,
-            seed=_TRAIN_SEED_BASE + episode,
-            difficulty=curriculum.difficulty,
-            epsilon=agent.config.epsilon,
-            learn=True,
-            hold=hold,
-            guide=guide,
+    while total.episodes < settings.episodes:
+        progress = training.run(min(every, settings.episodes - total.episodes))
+        total.episodes += progress.episodes
+        total.steps += progress.steps
+        total.successes += progress.successes
+        greedy = validate()
+        curve.append(
+            {
+                "episodes": total.episodes,
+                "train_success": total.successes / total.episodes,
+                "validation_success": greedy,
+                "difficulty": training.difficulty,
+                "train_s": time.perf_counter() - started,
+            }
         )
-        curriculum.record(outcome.success)
-        steps += outcome.steps
-        wins += outcome.success
-        if (episode + 1) % every == 0 or episode + 1 == settings.episodes:
-            greedy = _greedy_success(job, estimators, learner, env)
-            curve.append(
-                {
-                    "episodes": episode + 1,
-                    "train_success": wins / (episode + 1),
-                    "validation_success": greedy,
-                    "difficulty": curriculum.difficulty,
-                    "train_s": time.perf_counter() - started,
-                }
-            )
-            if greedy >= best[0]:
-                best = (greedy, agent.W.copy())
+        if greedy >= best[0]:
+            best = (greedy, agent.W.copy())
     chosen = next(c["episodes"] for c in curve if c["validation_success"] == best[0])
     agent.W = best[1] if best[1] is not None else agent.W
     train_s = time.perf_counter() - started
     figures = {
         "mode": "sim",
+        "world": settings.world,
         "scenario": settings.scenario,
         "learner": settings.learner,
-        "episodes": settings.episodes,
+        "episodes": total.episodes,
         "chosen_episodes": chosen,
         "validation_success": best[0],
         "validation_episodes": settings.validation_episodes,
-        "steps": steps,
+        "steps": total.steps,
         "train_s": train_s,
-        "difficulty": curriculum.difficulty,
+        "episodes_per_s": total.episodes / train_s,
+        "difficulty": training.difficulty,
         "curve": curve,
     }
+    if batched:
+        figures["validation_success_pymunk"] = _greedy_success(job, estimators, learner, env)
     return learner, figures
 
 

@@ -1,0 +1,239 @@
+"""The tile-coded learner's training episodes in the batched world, N at a time.
+
+:class:`BatchTraining` runs what :func:`~cvarl.offboard.learning.episodes.run_episode`
+runs for one episode (with ``learn=True``) in every env of a
+:class:`~cvarl.sim.batch_fleet.BatchFleetEnv` at once, on the learner's own
+:class:`~cvarl.offboard.learning.qlearning.SparseQ` table:
+
+- the state is the robot's canonical states and visibility codes
+  (:class:`~cvarl.sim.batch_canonical.BatchCanonicalState`, as the bundle's
+  ``TilePolicy`` computes them), tile-coded with the learner's
+  :class:`~cvarl.shared.tiles.TileCoder` (:meth:`~cvarl.shared.tiles.TileCoder.active_many`);
+- an action is held while the key lasts, at most ``hold.cap_steps`` (the robot's rule,
+  :class:`~cvarl.sim.batch_tiles.BatchHold`); a decision closes the last one with the
+  SMDP update, and an episode's end closes it with no bootstrap when terminal, from the
+  last frame when truncated;
+- the teacher (the role's hand-coded controller on true state) sees every step of every
+  env; with ``guide_rate`` a decision is its label, and with the learner's
+  ``imitation_margin`` its label takes a large-margin step at every decision;
+- Learning from Easy Missions, when on, moves every env's start difficulty.
+
+The updates of one vector step are computed from the table before it
+(:class:`~cvarl.sim.batch_tiles.BatchTileQ`). :func:`batch_greedy_success` scores a
+``tiles`` bundle's greedy policy on given starts in the batched world.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.offboard.learning.episodes import Curriculum
+from cvarl.offboard.learning.qlearning import SparseQ
+from cvarl.shared.bundle import Estimator, ModelBundle
+from cvarl.shared.policy import HoldConfig
+from cvarl.shared.tiles import TileCoder, TileSpec
+from cvarl.sim.batch_canonical import BatchCanonicalState
+from cvarl.sim.batch_env import EVENTS
+from cvarl.sim.batch_fleet import BatchFleetEnv
+from cvarl.sim.batch_tiles import BatchHold, BatchTilePolicy, BatchTileQ
+from cvarl.sim.behaviors import Behavior
+from cvarl.sim.fleet_game import LEARNER_SUCCESS
+
+__all__ = ["BatchTraining", "TrainingProgress", "batch_greedy_success"]
+
+
+@dataclass
+class TrainingProgress:
+    """What a run of training did: episodes ended, successes among them, env steps.
+
+    Attributes:
+        episodes: Episodes that ended.
+        successes: Those the learner's success event ended.
+        steps: Environment steps taken (every env's, in the batched world).
+    """
+
+    episodes: int = 0
+    successes: int = 0
+    steps: int = 0
+
+
+class BatchTraining:
+    """Training episodes of a tile-coded learner in every env of a batch (module doc).
+
+    Args:
+        env: The batched fleet env, not yet reset.
+        estimators: The robot's estimators, in state-layout order.
+        dims: Leading canonical states per object (the tile spec's ``dims``).
+        spec: The learner's tile coding.
+        agent: The learner; its table ``W`` is learned in place.
+        hold: Action holding.
+        teachers: One hand-coded controller per env (the teacher); ``None``: no teacher.
+        guide_rate: Share of decisions that are the teacher's label.
+        curriculum: Learning from Easy Missions.
+        seed: The first training start's trial seed.
+    """
+
+    def __init__(
+        self,
+        env: BatchFleetEnv,
+        estimators: Sequence[Estimator],
+        dims: Sequence[int],
+        spec: TileSpec,
+        agent: SparseQ,
+        *,
+        hold: HoldConfig,
+        teachers: Sequence[Behavior] | None,
+        guide_rate: float,
+        curriculum: Curriculum,
+        seed: int,
+    ) -> None:
+        n = env.num_envs
+        cfg = agent.config
+        self.env, self.agent, self.curriculum = env, agent, curriculum
+        self.state = BatchCanonicalState(
+            estimators, dims, width_px=env.config.camera.width_px, n_envs=n
+        )
+        self.coder = TileCoder(spec)
+        self.q = BatchTileQ(
+            agent.W,
+            alpha=cfg.alpha,
+            gamma=cfg.gamma,
+            imitation_margin=cfg.imitation_margin,
+            rng=agent.rng,
+        )
+        self.hold = BatchHold(hold, n)
+        self.teachers = list(teachers) if teachers is not None else None
+        self.guide_rate = guide_rate if teachers is not None else 0.0
+        self._imitate = teachers is not None and cfg.imitation_margin > 0
+        self._success = EVENTS.index(LEARNER_SUCCESS[env.role])
+        self._x = np.zeros((n, spec.n_active), dtype=np.intp)
+        self._acc = np.zeros(n)
+        self._discount = np.ones(n)
+        env.reset(seed=seed, options={"difficulty": curriculum.difficulty})
+        self._restart_teachers(np.arange(n))
+
+    def _restart_teachers(self, index: NDArray[np.int64]) -> None:
+        if self.teachers is not None:
+            for i in index:
+                self.teachers[i].reset(int(self.env.seeds[i]))
+
+    def _labels(self) -> NDArray[np.int64]:
+        world = self.env.world
+        return np.array(
+            [t.act(world.truth(i, robot=0, other=1)) for i, t in enumerate(self.teachers)]
+        )
+
+    def run(self, episodes: int) -> TrainingProgress:
+        """Train until ``episodes`` more episodes have ended; return what they did."""
+        env, q, hold, gamma = self.env, self.q, self.hold, self.q.gamma
+        progress = TrainingProgress()
+        epsilon = self.agent.config.epsilon
+        while progress.episodes < episodes:
+            ys = env.features()
+            z, codes, key = self.state.observe(ys)
+            labels = self._labels() if self.teachers is not None else None
+            index = np.flatnonzero(hold.deciding(key))
+            if len(index):
+                x_now = self.coder.active_many(z[index], codes[index])
+                if self._imitate:
+                    q.imitate(x_now, labels[index])
+                choice = q.choose(x_now, epsilon)
+                if self.guide_rate:
+                    guided = self.agent.rng.random(len(index)) < self.guide_rate
+                    choice[guided] = labels[index][guided]
+                closing = hold.held[index] > 0
+                if closing.any():
+                    c = index[closing]
+                    q.update(
+                        self._x[c],
+                        hold.action[c],
+                        self._acc[c],
+                        hold.held[c],
+                        x_now[closing],
+                        np.zeros(len(c), dtype=np.bool_),
+                    )
+                hold.decide(index, choice, key[index])
+                self._x[index] = x_now
+                self._acc[index] = 0.0
+                self._discount[index] = 1.0
+            actions = hold.step()
+            if self.teachers is not None:
+                for teacher, action in zip(self.teachers, actions, strict=True):
+                    teacher.executed(int(action))
+            self.state.push(actions, ys)
+            _, rewards, terminated, truncated, infos = env.step(actions)
+            progress.steps += env.num_envs
+            self._acc += self._discount * rewards
+            self._discount *= gamma
+            done = terminated | truncated
+            if done.any():
+                self._end(np.flatnonzero(done), terminated, infos["event"], progress)
+        return progress
+
+    def _end(
+        self,
+        index: NDArray[np.int64],
+        terminated: NDArray[np.bool_],
+        events: NDArray[np.int64],
+        progress: TrainingProgress,
+    ) -> None:
+        """Close the ended episodes' last decisions and start their envs' next ones."""
+        x_next = np.zeros_like(self._x[index])
+        cut = ~terminated[index]
+        if cut.any():  # a timeout is not a terminal state: bootstrap from where it is
+            z, codes, _ = self.state.observe(self.env.final_features(), index=index[cut])
+            x_next[cut] = self.coder.active_many(z, codes)
+        self.q.update(
+            self._x[index],
+            self.hold.action[index],
+            self._acc[index],
+            self.hold.held[index],
+            x_next,
+            terminated[index],
+        )
+        wins = events[index] == self._success
+        progress.episodes += len(index)
+        progress.successes += int(wins.sum())
+        difficulty = self.curriculum.difficulty
+        for win in wins:
+            self.curriculum.record(bool(win))
+        if self.curriculum.difficulty != difficulty:
+            self.env.set_difficulty(self.curriculum.difficulty)
+        self.state.reset(index)
+        self.hold.reset(index)
+        self._restart_teachers(index)
+
+    @property
+    def difficulty(self) -> float:
+        """The curriculum's current start difficulty."""
+        return self.curriculum.difficulty
+
+
+def batch_greedy_success(
+    make_env: Callable[[int], BatchFleetEnv], bundle: ModelBundle, *, episodes: int, seed: int
+) -> float:
+    """Return a ``tiles`` bundle's greedy success on trials ``seed .. seed + episodes - 1``.
+
+    Args:
+        make_env: Builds the batched env of N envs (its partner included).
+        bundle: The policy (as the robot runs it, batched).
+        episodes: Starts, one env each.
+        seed: The first start's trial seed; also seeds the tie-breaking.
+    """
+    env = make_env(episodes)
+    policy = BatchTilePolicy(bundle, episodes, np.random.default_rng(seed))
+    env.reset(seed=seed, options={"difficulty": 1.0})
+    codes = np.zeros(episodes, dtype=np.int64)
+    active = np.ones(episodes, dtype=np.bool_)
+    while active.any():
+        actions = policy.act(env.features())
+        _, _, terminated, truncated, infos = env.step(actions)
+        ended = terminated | truncated
+        codes[active & ended] = infos["event"][active & ended]
+        active &= ~ended
+        policy.reset(np.flatnonzero(ended))
+    return float(np.mean(codes == EVENTS.index(LEARNER_SUCCESS[env.role])))
