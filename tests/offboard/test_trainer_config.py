@@ -35,6 +35,9 @@ def test_the_shipped_trainer_config_loads():
         ("[executor]\nkind = 'spark'\n", "executor.kind: expected one of"),
         ("[ingest]\nbatch_mx = 3\n", "unknown config key"),
         ("[tasks]\n'r/1' = 'shoot'\n", "robot id"),
+        ("[training]\nworld = 'gpu'\n", "training.world: expected one of"),
+        ("[training]\nlearner = 'tabular'\n", "set training.world = 'pymunk'"),
+        ("[training]\nbatch_envs = 0\n", "training.batch_envs: expected an int >= 1"),
     ],
 )
 def test_bad_trainer_configs_name_the_key(tmp_path, text, match):

@@ -91,11 +91,13 @@ def _check(result, job):
     assert result.training["episodes"] == 30 and 0.0 <= result.evaluation["success"] <= 1.0
 
 
-@pytest.mark.parametrize("learner", ["tiles", "tabular"])
-def test_a_refit_runs_in_a_local_worker_process(shoot_data, learner):
+@pytest.mark.parametrize(
+    ("learner", "world"), [("tiles", "batched"), ("tiles", "pymunk"), ("tabular", "pymunk")]
+)
+def test_a_refit_runs_in_a_local_worker_process(shoot_data, learner, world):
     executor = LocalExecutor(1)
     try:
-        job = _job(shoot_data, learner=learner)
+        job = _job(shoot_data, learner=learner, world=world)
         _check(executor.submit(run_refit, job).result(timeout=240), job)
     finally:
         executor.shutdown()
