@@ -202,7 +202,10 @@ class ModelStore:
                 lower = [v for v in versions if current is None or v < current]
                 if not lower:
                     raise BundleError(
-                        f"rollback: no version below the active v{current}; installed {versions}"
+                        "rollback: no model is installed"
+                        if current is None
+                        else f"rollback: no version below the active v{current}; "
+                        f"installed {versions}"
                     )
                 version = lower[-1]
             elif version not in versions:

@@ -121,6 +121,14 @@ class RefitConfig:
         if self.check_interval_s <= 0 or self.reply_timeout_s <= 0:
             raise ConfigError("refit.check_interval_s, refit.reply_timeout_s: expected > 0")
 
+    def samples_needed(self, tried_at: int | None) -> int:
+        """Return the sample count at which a robot's next refit starts.
+
+        Args:
+            tried_at: Its sample count when its last refit started, ``None`` if never.
+        """
+        return self.min_samples if tried_at is None else tried_at + self.min_new_samples
+
 
 @dataclass(frozen=True, kw_only=True)
 class TrainerConfig:

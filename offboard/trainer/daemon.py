@@ -38,11 +38,12 @@ from typing import Any
 from cvarl.offboard.trainer.config import TrainerConfig
 from cvarl.offboard.trainer.dataset import robot_arrays
 from cvarl.offboard.trainer.executor import make_executor
+from cvarl.offboard.trainer.health import end_refit, samples_at_last_refit, start_refit
 from cvarl.offboard.trainer.ingest import Ingest
 from cvarl.offboard.trainer.keyfiles import load_signing_key
 from cvarl.offboard.trainer.learning import RefitJob, RefitResult, run_refit
 from cvarl.offboard.trainer.registry import Registry
-from cvarl.offboard.trainer.remote import FleetClient, PushRefusedError, RobotOfflineError
+from cvarl.offboard.trainer.remote import FleetClient, NoValidReplyError, version_name
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.config import to_mapping
 from cvarl.shared.errors import CvarlError
@@ -76,6 +77,7 @@ class _Running:
     future: Future[RefitResult]
     started_s: float
     reported_s: float
+    refit_id: int
 
 
 class TrainerDaemon:
@@ -131,7 +133,7 @@ class TrainerDaemon:
                 ).start()
                 registry = Registry(cfg.bundles.dir, store, key)
                 client = FleetClient(session, self.keys, cfg.refit.reply_timeout_s)
-                self._tried_at = self._samples_at_last_fit(store)
+                self._tried_at = samples_at_last_refit(store)
                 self._ready.set()
                 logger.info("trainer: up; learning for %s", cfg.tasks or "no robot")
                 try:
@@ -150,13 +152,6 @@ class TrainerDaemon:
 
     # -- scheduling -----------------------------------------------------------------------
 
-    @staticmethod
-    def _samples_at_last_fit(store: Store) -> dict[str, int]:
-        fitted: dict[str, int] = {}
-        for row in store.models():
-            fitted[row.robot] = int(row.training.get("samples", 0))
-        return fitted
-
     def _schedule(
         self, store: Store, registry: Registry, client: FleetClient, executor: Any
     ) -> None:
@@ -164,22 +159,22 @@ class TrainerDaemon:
         for robot, task in self.config.tasks.items():
             if robot in self._running:
                 continue
-            tried = self._tried_at.get(robot)
-            needed = refit.min_samples if tried is None else tried + refit.min_new_samples
-            if store.sample_count(robot) < needed:
+            count = store.sample_count(robot)
+            if count < refit.samples_needed(self._tried_at.get(robot)):
                 continue
             try:
                 self._start(store, registry, client, executor, robot, task)
             except Exception as err:  # one robot's bad data must not stop the daemon
                 self.counters.refits_failed += 1
-                self._tried_at[robot] = store.sample_count(robot)
+                self._tried_at[robot] = count
+                end_refit(store, start_refit(store, robot, None, count), "failed", str(err))
                 logger.error("trainer: refit %s not started: %s", robot, err)
 
     def _active(self, registry: Registry, client: FleetClient, robot: str) -> int | None:
         """Return the version the robot reports running, ``None`` if none or offline."""
         try:
             return client.status(robot).active_version
-        except RobotOfflineError as err:
+        except NoValidReplyError as err:
             logger.warning("trainer: %s", err)
             return registry.store.active_version(robot)
 
@@ -234,19 +229,19 @@ class TrainerDaemon:
             partner_bundle=partner_bundle,
         )
         now = time.monotonic()
-        self._running[robot] = _Running(
-            robot, version, count, active, executor.submit(run_refit, job), now, now
-        )
+        future = executor.submit(run_refit, job)
+        refit_id = start_refit(store, robot, version, count)
+        self._running[robot] = _Running(robot, version, count, active, future, now, now, refit_id)
         self._tried_at[robot] = count
         self.counters.refits_started += 1
         logger.info(
-            "trainer: refit %s v%d started: task %s, %d samples in %d episodes (active v%s)",
+            "trainer: refit %s v%d started: task %s, %d samples in %d episodes (active %s)",
             robot,
             version,
             task,
             len(arrays),
             int(arrays.episode.max() + 1) if len(arrays) else 0,
-            active,
+            version_name(active),
         )
 
     # -- results --------------------------------------------------------------------------
@@ -269,12 +264,14 @@ class TrainerDaemon:
                 result = job.future.result()
             except Exception as err:  # a job's failure must not stop the daemon
                 self.counters.refits_failed += 1
+                end_refit(store, job.refit_id, "failed", str(err))
                 logger.error("trainer: refit %s v%d failed: %s", robot, job.version, err)
                 continue
             try:
                 self._finish(store, registry, client, job, result, now - job.started_s)
             except Exception as err:
                 self.counters.refits_failed += 1
+                end_refit(store, job.refit_id, "failed", f"not registered: {err}")
                 logger.error("trainer: v%d of %s not registered: %s", job.version, robot, err)
 
     def _finish(
@@ -316,6 +313,7 @@ class TrainerDaemon:
                 logger.warning("trainer: %s v%d, %s: %s", job.robot, row.version, name, note)
         if not self._gate(evaluation):
             self.counters.held.append(row.version)
+            end_refit(store, job.refit_id, "held", f"gate {self.config.refit.gate}")
             logger.info(
                 "trainer: %s v%d kept unpushed (gate %s)",
                 job.robot,
@@ -324,10 +322,12 @@ class TrainerDaemon:
             )
             return
         try:
-            client.push(store, registry, job.robot, row.version)
-        except (PushRefusedError, RobotOfflineError, CvarlError) as err:
+            reply = client.push(store, registry, job.robot, row.version)
+        except CvarlError as err:
+            end_refit(store, job.refit_id, "push_failed", str(err))
             logger.warning("trainer: push of v%d to %s failed: %s", row.version, job.robot, err)
             return
+        end_refit(store, job.refit_id, "pushed", reply.reason)
         self.counters.pushed.append(row.version)
 
     def _gate(self, evaluation: dict[str, Any]) -> bool:

@@ -17,7 +17,10 @@ Zenoh callbacks (on Zenoh's threads) only put the raw payload and its key into a
 
 Telemetry goes through the same queue: its ``spool_first_seq`` tells the trainer which seqs
 the robot's full spool dropped (:meth:`Store.skip_lost`), and its last copy per robot is
-kept for status. Nothing here waits on fits or training, which run in worker processes.
+kept for status, in memory and in the store (one transaction per batch,
+:func:`~cvarl.offboard.trainer.health.record_telemetry`), which ``cvarl fleet status``
+reads. Refusals are stored per robot and category in the same way. Nothing here waits on
+fits or training, which run in worker processes.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from typing import Any
 
 import zenoh
 
+from cvarl.offboard.trainer.health import record_telemetry
 from cvarl.offboard.trainer.store import BatchResult, EpisodeRules, Store
 from cvarl.shared.errors import ConfigError, SchemaError
 from cvarl.shared.keys import Keys
@@ -139,7 +143,8 @@ class Ingest:
         self._subscribers: list[Any] = []
         self._heard: dict[tuple[str, str], float] = {}
         self._throttle = LogThrottle(_LOG_EVERY_S)
-        self._batch_rejects: dict[str | None, tuple[int, str]] = {}
+        self._batch_rejects: dict[str | None, tuple[Counter[str], str]] = {}
+        self._batch_telemetry: dict[str, bytes] = {}
         self._opened = threading.Event()
         self._drain_until = math.inf
         self._error: BaseException | None = None
@@ -236,8 +241,9 @@ class Ingest:
         name = robot or "?"
         self.counters.rejected[name] += 1
         self.counters.reasons[category] += 1
-        count, _ = self._batch_rejects.get(robot, (0, ""))
-        self._batch_rejects[robot] = (count + 1, reason)  # stored once per batch
+        categories, _ = self._batch_rejects.get(robot, (Counter(), ""))
+        categories[category] += 1
+        self._batch_rejects[robot] = (categories, reason)  # stored once per batch
         if self._throttle.due(name):
             logger.warning(
                 "%s: rejected a payload from %s: %s (%d so far)",
@@ -259,12 +265,13 @@ class Ingest:
             logger.exception("%s: a batch of %d payloads failed; dropped", self, len(batch))
 
     def _handle(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
-        self._batch_rejects = {}
+        self._batch_rejects, self._batch_telemetry = {}, {}
         try:
             self._store_batch(store, batch)
         finally:
-            for robot, (count, reason) in self._batch_rejects.items():
-                store.count_rejected(robot, reason, count)
+            for robot, (categories, reason) in self._batch_rejects.items():
+                store.count_rejected(robot, reason, categories)
+            record_telemetry(store, self._batch_telemetry)
 
     def _store_batch(self, store: Store, batch: list[tuple[str, bytes]]) -> None:
         records: list[ObsAction] = []
@@ -301,6 +308,7 @@ class Ingest:
                 )
                 continue
             if isinstance(message, Telemetry):
+                self._batch_telemetry[robot] = payload
                 self._telemetry(store, message)
                 continue
             self.counters.received[robot] += 1

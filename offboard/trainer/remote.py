@@ -7,11 +7,15 @@ rollback is recorded in the store's ``deployments`` table: ``pushed`` when sent,
 ``installed``, ``rolled_back`` or ``rejected`` with the robot's reason, so the table and
 what the robot reports agree after every command.
 
-A get with no reply ends in one of two ways, and the error says which (docs/WIRE.md §7):
-at once with no reply at all, when the router knows no queryable on the robot's key (the
-robot is offline, or connected so recently that its declaration has not reached the
-router), so the query reached no robot; or with Zenoh's ``Timeout`` error reply after
-``timeout_s``, when the robot got the query and may still be acting on it.
+A get with no valid reply ends in one of three ways, each its own error
+(:class:`NoValidReplyError` and its subclasses; docs/WIRE.md §7): at once with no reply at
+all, when the router knows no queryable on the robot's key (the robot is offline, or
+connected so recently that its declaration has not reached the router), so the query
+reached no robot (:class:`RobotOfflineError`); with Zenoh's ``Timeout`` error reply after
+``timeout_s``, when the robot got the query and may still be acting on it
+(:class:`ReplyTimeoutError`); or with replies none of which is this robot's ModelReply:
+error replies (the robot's "not served" or "failed"), or payloads that do not decode
+(:class:`BadReplyError`).
 """
 
 from __future__ import annotations
@@ -28,17 +32,61 @@ from cvarl.shared.errors import CvarlError, SchemaError
 from cvarl.shared.keys import Keys
 from cvarl.shared.messages import ModelQuery, ModelReply, decode, encode
 
-__all__ = ["FleetClient", "PushRefusedError", "RobotOfflineError"]
+__all__ = [
+    "BadReplyError",
+    "FleetClient",
+    "NoValidReplyError",
+    "PushRefusedError",
+    "ReplyTimeoutError",
+    "RobotOfflineError",
+    "version_name",
+]
 
 logger = logging.getLogger(__name__)
 
+#: The error reply Zenoh gives a get whose queryable did not answer in time.
+_TIMEOUT = "Timeout"
 
-class RobotOfflineError(CvarlError, ConnectionError):
-    """A robot did not answer its model queryable in time."""
+
+class NoValidReplyError(CvarlError, ConnectionError):
+    """A model query got no reply that decodes; a subclass says which way it failed.
+
+    Attributes:
+        reason: The way it failed in a few words, for a status table.
+    """
+
+    reason = "no valid reply"
+
+
+class RobotOfflineError(NoValidReplyError):
+    """The query reached no robot: the router knows no queryable on its model key."""
+
+    reason = "no queryable"
+
+
+class ReplyTimeoutError(NoValidReplyError):
+    """The robot got the query and did not answer within the timeout."""
+
+    reason = "no reply"
+
+
+class BadReplyError(NoValidReplyError):
+    """Replies came, but none decodes as this robot's ModelReply (error replies included)."""
+
+    reason = "unreadable reply"
 
 
 class PushRefusedError(CvarlError, RuntimeError):
-    """A robot refused a push or rollback; the message carries its reason."""
+    """A robot refused a push or rollback; the message carries its reason.
+
+    Attributes:
+        reply: The robot's reply (its active and installed versions), or ``None`` when the
+            trainer refused before asking.
+    """
+
+    def __init__(self, message: str, reply: ModelReply | None = None) -> None:
+        super().__init__(message)
+        self.reply = reply
 
 
 @dataclass
@@ -70,8 +118,9 @@ class FleetClient:
         """Send one model query and return the robot's reply.
 
         Raises:
-            RobotOfflineError: If no valid reply came within ``timeout_s``; its message says
-                whether the query reached no robot or went unanswered.
+            RobotOfflineError: If the query reached no robot (no queryable on its key).
+            ReplyTimeoutError: If the robot did not answer within ``timeout_s``.
+            BadReplyError: If the replies that came were error replies or did not decode.
         """
         key = self.keys.model(robot)
         started_s = time.monotonic()
@@ -97,10 +146,16 @@ class FleetClient:
                 return answer
             errors.append(f"reply from robot {answer.robot!r}")
         # a timed-out get was seen to end with the same Timeout error twice: name it once
+        said = "; ".join(dict.fromkeys(errors))
         acted = "" if query.op == "status" else "it may still have acted on it; "
-        raise RobotOfflineError(
-            f"robot {robot}: no reply to '{query.op}' within {self.timeout_s:.1f} s "
-            f"({'; '.join(dict.fromkeys(errors))}); {acted}'cvarl model status' asks what it runs"
+        if set(errors) == {_TIMEOUT}:
+            raise ReplyTimeoutError(
+                f"robot {robot}: no reply to '{query.op}' within {self.timeout_s:.1f} s "
+                f"({said}); {acted}'cvarl model status' asks what it runs"
+            )
+        raise BadReplyError(
+            f"robot {robot}: no readable reply to '{query.op}': {said}; {acted}check that the "
+            "robot runs a cvarl of the same wire version (docs/WIRE.md §7) and read its log"
         )
 
     def status(self, robot: str) -> ModelReply:
@@ -113,7 +168,7 @@ class FleetClient:
         Raises:
             UnknownVersionError: If the version is not registered.
             PushRefusedError: If the version is another robot's, or the robot rejected it.
-            RobotOfflineError: If the robot did not answer (recorded as rejected).
+            NoValidReplyError: If the robot did not answer (recorded as rejected).
         """
         row = registry.model(version)
         if row.robot != robot:
@@ -125,7 +180,7 @@ class FleetClient:
         store.add_deployment(robot, version, "pushed", f"{len(data)} bytes")
         reply = self._granted(store, robot, version, ModelQuery(op="push", bundle=data))
         store.add_deployment(robot, reply.active_version, "installed", reply.reason)
-        logger.info("robot %s: installed v%s", robot, reply.active_version)
+        logger.info("robot %s: installed %s", robot, version_name(reply.active_version))
         return reply
 
     def rollback(self, store: Store, robot: str, to: int | None = None) -> ModelReply:
@@ -133,11 +188,11 @@ class FleetClient:
 
         Raises:
             PushRefusedError: If the robot refused (no such version installed, or none older).
-            RobotOfflineError: If the robot did not answer (recorded as rejected).
+            NoValidReplyError: If the robot did not answer (recorded as rejected).
         """
         reply = self._granted(store, robot, to, ModelQuery(op="rollback", version=to))
         store.add_deployment(robot, reply.active_version, "rolled_back", reply.reason)
-        logger.info("robot %s: rolled back to v%s", robot, reply.active_version)
+        logger.info("robot %s: rolled back to %s", robot, version_name(reply.active_version))
         return reply
 
     def _granted(
@@ -146,11 +201,44 @@ class FleetClient:
         """Send a push or rollback; record a refusal or no reply as ``rejected`` and raise."""
         try:
             reply = self.query(robot, query)
-        except RobotOfflineError as err:
+        except NoValidReplyError as err:
             store.add_deployment(robot, version, "rejected", str(err))
             raise
         if not reply.ok:
             store.add_deployment(robot, version, "rejected", reply.reason)
-            what = "the rollback" if query.op == "rollback" else f"v{version}"
-            raise PushRefusedError(f"robot {robot} refused {what}: {reply.reason}")
+            if query.op == "rollback":
+                what = "the rollback" + ("" if version is None else f" to v{version}")
+                hint = ""
+            else:
+                what, hint = f"v{version}", _push_hint(robot, version, reply)
+            raise PushRefusedError(f"robot {robot} refused {what}: {reply.reason}{hint}", reply)
         return reply
+
+
+def version_name(version: int | None) -> str:
+    """Return ``v3`` for version 3 and ``none`` for no version, for messages and logs."""
+    return "none" if version is None else f"v{version}"
+
+
+def _push_hint(robot: str, version: int | None, reply: ModelReply) -> str:
+    """What to do instead of a refused push of ``version``, from the robot's reply.
+
+    A robot installs only versions above every one it has had (docs/WIRE.md §7): an older
+    one still installed is reached by a rollback, and one pruned away is gone.
+    """
+    installed = list(reply.versions)
+    if version is None or not installed or version > installed[-1]:
+        return ""
+    if version == reply.active_version:
+        return f"; v{version} is already active on {robot}"
+    if version in installed:
+        return (
+            f"; v{version} is still installed on {robot} (active "
+            f"{version_name(reply.active_version)}): 'cvarl model rollback --robot {robot} "
+            f"--to {version}' activates it"
+        )
+    return (
+        f"; v{version} is below {robot}'s highest v{installed[-1]} and no longer installed "
+        f"(installed: {installed}): roll back to one of those with 'cvarl model rollback "
+        f"--robot {robot} --to N', or push a newer version"
+    )

@@ -13,7 +13,12 @@ Tables (schema version :data:`SCHEMA_VERSION`, forward migrations in :data:`MIGR
   gap (:class:`EpisodeRules`), derived in seq order as the ack advances;
 - ``models``: every registered model version with its parent, per-object orders, training
   and evaluation figures, the bundle's sha256 and path;
-- ``deployments``: every push, install, rejection and rollback per robot, with the reason.
+- ``deployments``: every push, install, rejection and rollback per robot, with the reason;
+- ``telemetry`` (version 2): the last Telemetry payload of each robot and when it came;
+- ``rejections`` (version 2): refused payloads per robot and category;
+- ``refits`` (version 2): every refit the daemon started, its sample count and outcome.
+
+The version 2 tables are read and written by :mod:`cvarl.offboard.trainer.health`.
 
 Durability: each :meth:`Store.insert_batch` is one transaction, committed with
 ``synchronous = FULL`` (the WAL is fsynced at commit), and it moves the acks in the same
@@ -131,8 +136,34 @@ CREATE TABLE deployments (
 );
 """
 
-#: MIGRATIONS[i] takes a store from schema version i to i + 1.
-MIGRATIONS: tuple[str, ...] = (_V1,)
+_V2 = """
+CREATE TABLE telemetry (
+    robot TEXT PRIMARY KEY,
+    received_s REAL NOT NULL,
+    message BLOB NOT NULL
+);
+CREATE TABLE rejections (
+    robot TEXT NOT NULL,
+    category TEXT NOT NULL,
+    count INTEGER NOT NULL,
+    PRIMARY KEY (robot, category)
+);
+CREATE TABLE refits (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot TEXT NOT NULL,
+    version INTEGER,
+    samples INTEGER NOT NULL,
+    started_s REAL NOT NULL,
+    finished_s REAL,
+    outcome TEXT NOT NULL
+        CHECK (outcome IN ('running', 'failed', 'held', 'pushed', 'push_failed')),
+    detail TEXT NOT NULL
+);
+"""
+
+#: MIGRATIONS[i] takes a store from schema version i to i + 1; a store of an older cvarl
+#: is brought forward when opened, its rows untouched.
+MIGRATIONS: tuple[str, ...] = (_V1, _V2)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
@@ -233,7 +264,7 @@ class Store:
     ) -> None:
         self.path = Path(path)
         self.rules = rules or EpisodeRules()
-        self._clock = clock
+        self.clock = clock
         self._boots: dict[tuple[str, str], _Boot] = {}
         self._db: sqlite3.Connection | None = None
 
@@ -370,7 +401,7 @@ class Store:
         if not records:
             return BatchResult()
         db = self.db
-        now_s = self._clock()
+        now_s = self.clock()
         db.execute("BEGIN IMMEDIATE")
         try:
             moved = self._insert(records, now_s)
@@ -504,8 +535,8 @@ class Store:
         db = self.db
         db.execute("BEGIN IMMEDIATE")
         try:
-            self._touch_robot(robot, self._clock())
-            self._boot(robot, boot, self._clock())
+            self._touch_robot(robot, self.clock())
+            self._boot(robot, boot, self.clock())
             moved = self._advance(robot, boot, lost_below=first_held_seq)
             db.execute("COMMIT")
         except BaseException:
@@ -514,16 +545,27 @@ class Store:
             raise
         return self._boots[(robot, boot)].acked if moved else None
 
-    def count_rejected(self, robot: str | None, reason: str, count: int = 1) -> None:
-        """Add rejected payloads to a robot's counter (``None``: the robot is unknown)."""
+    def count_rejected(self, robot: str | None, reason: str, categories: Counter[str]) -> None:
+        """Add rejected payloads to a robot's counters (``None``: the robot is unknown).
+
+        Args:
+            robot: The robot of the payloads' key.
+            reason: The last one's reason (its first 500 characters are kept).
+            categories: How many were refused per category (docs/WIRE.md §3).
+        """
         name = robot if robot is not None else "?"
-        now_s = self._clock()
+        now_s = self.clock()
         db = self.db
         db.execute("BEGIN IMMEDIATE")
         self._touch_robot(name, now_s)
         db.execute(
             "UPDATE robots SET rejected = rejected + ?, last_reject = ? WHERE robot = ?",
-            (count, reason[:500], name),
+            (sum(categories.values()), reason[:500], name),
+        )
+        db.executemany(
+            "INSERT INTO rejections VALUES (?, ?, ?) ON CONFLICT (robot, category) "
+            "DO UPDATE SET count = count + excluded.count",
+            [(name, category, count) for category, count in categories.items()],
         )
         db.execute("COMMIT")
 
@@ -660,7 +702,7 @@ class Store:
 
         ``reason`` is kept to its first 1000 characters (a robot's reply names its reason).
         """
-        now_s = self._clock()
+        now_s = self.clock()
         reason = reason[:1000]
         cur = self.db.execute(
             "INSERT INTO deployments (robot, version, time_s, status, reason) VALUES (?,?,?,?,?)",

@@ -9,6 +9,7 @@ from trainer_helpers import write_trainer_toml
 
 from cvarl.offboard.trainer.config import RefitConfig, TrainerConfig, load_trainer_config
 from cvarl.offboard.trainer.daemon import TrainerDaemon
+from cvarl.offboard.trainer.health import last_refits
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.bundle import load_public_key
 from cvarl.shared.keys import Keys
@@ -66,6 +67,13 @@ def test_the_daemon_refits_from_the_stream_and_pushes_a_signed_model(tmp_path, r
         (model,) = store.models("r1")
         assert model.training["samples"] >= 1500 and set(model.objects) == {"ball", "goal"}
         assert [d.status for d in store.deployments("r1")] == ["pushed", "installed"]
+        refit = last_refits(store)["r1"]  # what 'cvarl fleet status' shows
+        assert (refit.version, refit.outcome, refit.samples) == (
+            1,
+            "pushed",
+            model.training["samples"],
+        )
+        assert refit.detail == "installed v1" and refit.finished_s >= refit.started_s
         assert store.sample_count("r1") >= 1600 and store.integrity_check() == "ok"
 
 

@@ -38,7 +38,9 @@ def fleet(tmp_path, router):
 def run(capsys, *argv):
     code = main([*argv])
     out = capsys.readouterr()
-    return code, out.out + out.err
+    text = out.out + out.err
+    assert "vNone" not in text, text  # a missing version is said in words
+    return code, text
 
 
 def agree(db, robot):
@@ -62,6 +64,7 @@ def test_push_rollback_status_keep_the_table_and_the_robot_in_agreement(fleet, c
     assert code == 0 and "r1" in out and "yes" in out, out
     code, out = run(capsys, "model", "rollback", "--robot", "r1", "--to", "2", *c)
     assert code == 0 and agree(db, robot) == (2, 2, 2)
+    assert "rolled back to v2 (forward from v1: --to named a newer installed version)" in out
     code, out = run(capsys, "model", "list", *c)
     assert code == 0 and all(f"\n{v} " in out for v in (1, 2, 3)), out
     with Store(db) as store:
@@ -81,20 +84,64 @@ def test_refused_pushes_show_the_reason_and_exit_non_zero(fleet, capsys):
     c = ("--config", str(config))
     assert run(capsys, "model", "push", "2", "--robot", "r1", *c)[0] == 0
     code, out = run(capsys, "model", "push", "1", "--robot", "r1", *c)  # older than v2
-    assert code != 0 and "older version" in out, out
+    assert code == 1 and "older version" in out, out
+    assert "v1 is below r1's highest v2 and no longer installed" in out  # never installed
+    assert "'cvarl model rollback --robot r1 --to N'" in out
+    assert out.splitlines()[2].split()[:4] == ["r1", "1", "refused", "2"]  # the robot's active
     code, out = run(capsys, "model", "push", "3", "--robot", "r1", *c)  # r2's model
-    assert code != 0 and "fitted for robot r2" in out, out
+    assert code == 1 and "fitted for robot r2" in out, out
     code, out = run(capsys, "model", "push", "9", "--robot", "r1", *c)
-    assert code != 0 and "not registered" in out, out
+    assert code == 1 and "not registered" in out, out
     code, out = run(capsys, "model", "push", "3", "--robot", "r2", *c)  # r2 is offline
-    assert code != 0 and "no reply" in out, out
+    assert code == 1 and "no reply" in out, out
+    assert out.splitlines()[2].split()[:3] == ["r2", "3", "offline"], out
     code, out = run(capsys, "model", "rollback", "--robot", "r1", "--to", "7", *c)
-    assert code != 0 and "not installed" in out, out
+    assert code == 1 and "not installed" in out and "refused the rollback to v7" in out, out
+    assert out.splitlines()[2].split()[:3] == ["r1", "refused", "2"], out
     code, out = run(capsys, "model", "rollback", "--robot", "r2", "--to", "1", *c)
-    assert code != 0 and "no reply to 'rollback'" in out, out
+    assert code == 1 and "no reply to 'rollback'" in out, out
+    assert out.splitlines()[2].split()[:2] == ["r2", "offline"], out
     assert agree(db, robot) == (2, 2, 2)
     with Store(db) as store:
         rejected = [d for d in store.deployments() if d.status == "rejected"]
     assert [(d.robot, d.version) for d in rejected] == [("r1", 1), ("r2", 3), ("r1", 7), ("r2", 1)]
     assert "no reply to 'rollback'" in rejected[3].reason
     assert "older version" in rejected[0].reason
+
+
+def test_a_push_of_an_installed_older_version_points_to_rollback(fleet, capsys):
+    config = fleet[0]
+    c = ("--config", str(config))
+    assert run(capsys, "model", "push", "1", "--robot", "r1", *c)[0] == 0
+    assert run(capsys, "model", "push", "2", "--robot", "r1", *c)[0] == 0
+    code, out = run(capsys, "model", "push", "1", "--robot", "r1", *c)
+    assert code == 1, out
+    assert (
+        "v1 is still installed on r1 (active v2): 'cvarl model rollback --robot r1 --to 1'" in out
+    )
+    code, out = run(capsys, "model", "push", "2", "--robot", "r1", *c)
+    assert code == 1 and "v2 is already active on r1" in out, out
+
+
+@pytest.mark.parametrize(
+    ("argv", "code", "said"),
+    [
+        (
+            ("push", "latest", "--robot", "r9"),
+            1,
+            "no registered model of robot r9 matches 'latest'",
+        ),
+        (("push", "abc", "--robot", "r1"), 2, "VERSION: expected an integer from 1"),
+        (("push", "1"), 2, "one of the arguments --robot --all is required"),
+        (("push", "1", "--robot", "r1", "--all"), 2, "not allowed with argument"),
+        (("rollback", "--robot", "r1", "--to", "0"), 2, "argument --to: expected an integer"),
+    ],
+)
+def test_model_commands_exit_1_on_a_refusal_and_2_on_usage(fleet, capsys, argv, code, said):
+    config = fleet[0]
+    try:
+        got, out = run(capsys, "model", *argv, "--config", str(config))
+    except SystemExit as err:  # argparse's usage errors
+        got, out = err.code, capsys.readouterr().err
+    assert got == code and said in out, out
+    assert "vNone" not in out and "None" not in out

@@ -1,11 +1,27 @@
 import sqlite3
+from collections import Counter
 
 import numpy as np
 import pytest
 from trainer_helpers import circle, obs
 
 from cvarl.offboard.trainer.dataset import robot_arrays
-from cvarl.offboard.trainer.store import SCHEMA_VERSION, EpisodeRules, ModelRow, Store, StoreError
+from cvarl.offboard.trainer.health import (
+    end_refit,
+    last_refits,
+    last_telemetry,
+    rejections_by_category,
+    samples_at_last_refit,
+    start_refit,
+)
+from cvarl.offboard.trainer.store import (
+    MIGRATIONS,
+    SCHEMA_VERSION,
+    EpisodeRules,
+    ModelRow,
+    Store,
+    StoreError,
+)
 
 
 @pytest.fixture
@@ -110,6 +126,33 @@ def test_a_store_from_a_newer_cvarl_is_refused(tmp_path):
         s.db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION + 1,))
     with pytest.raises(StoreError, match="newer cvarl"):
         Store(path).open()
+
+
+def test_a_version_1_store_is_migrated_with_its_rows_kept(tmp_path):
+    path = tmp_path / "t.db"
+    db = sqlite3.connect(path)  # what a cvarl of schema version 1 left
+    db.executescript(MIGRATIONS[0])
+    db.executescript(
+        "CREATE TABLE schema_version (version INTEGER NOT NULL);"
+        "INSERT INTO schema_version VALUES (1);"
+        "INSERT INTO robots (robot, first_seen_s, last_seen_s, rejected) VALUES ('r1', 1, 2, 3);"
+        "INSERT INTO models VALUES (4, 'r1', NULL, 1.0, 'pass', '{}', '{\"samples\": 700}', "
+        "'{}', 0.5, 'ab', 'p');"
+    )
+    db.close()
+    with Store(path) as store:
+        version = store.db.execute("SELECT version FROM schema_version").fetchone()[0]
+        assert version == SCHEMA_VERSION == 2
+        assert store.robots()[0]["rejected"] == 3 and store.models()[0].version == 4
+        assert samples_at_last_refit(store) == {"r1": 700}  # from the model, no refit rows
+        assert rejections_by_category(store) == {} and last_telemetry(store) == {}
+        end_refit(store, start_refit(store, "r1", 5, 900), "failed", "no data")
+        assert samples_at_last_refit(store) == {"r1": 900}
+        assert last_refits(store)["r1"].outcome == "failed"
+        store.count_rejected("r1", "bad", Counter(invalid=2, not_finite=1))
+        store.count_rejected("r1", "worse", Counter(invalid=1))
+        assert rejections_by_category(store) == {"r1": Counter(invalid=3, not_finite=1)}
+        assert store.robots()[0]["rejected"] == 7
 
 
 def test_a_file_that_is_not_a_database_is_refused(tmp_path):

@@ -78,6 +78,12 @@ def test_layout_must_match_observed_objects(tmp_path, keys):
         store.install(signed(keys, 1))
 
 
+def test_a_rollback_with_no_model_says_so_without_a_version(tmp_path, keys):
+    reply = ModelManager(store_at(tmp_path, keys)).handle(ModelQuery(op="rollback"))
+    assert not reply.ok and reply.reason == "rejected: rollback: no model is installed"
+    assert reply.active_version is None  # not "vNone"
+
+
 def test_keep_last_five_and_rollback(tmp_path, keys):
     store = store_at(tmp_path, keys)
     for version in range(1, 9):
