@@ -56,13 +56,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="make a symlink to the pty at PATH (refused if PATH is anything but a symlink "
         "to a pty; removed on exit)",
     )
-    emulate.add_argument("--deadman-ms", type=int_in(10, 60_000), default=EmulatorConfig.deadman_ms)
+    emulate.add_argument(
+        "--deadman-ms",
+        type=int_in(10, 60_000),
+        default=EmulatorConfig.deadman_ms,
+        help=f"stop the motors after this long without a valid frame "
+        f"(default {EmulatorConfig.deadman_ms})",
+    )
     emulate.add_argument(
         "--telemetry-interval-ms",
         type=int_in(5, 60_000),
         default=EmulatorConfig.telemetry_interval_ms,
+        help=f"time between unsolicited TELEMETRY frames "
+        f"(default {EmulatorConfig.telemetry_interval_ms})",
     )
-    emulate.add_argument("--battery-mv", type=int_in(0, 0xFFFF), default=EmulatorConfig.battery_mv)
+    emulate.add_argument(
+        "--battery-mv",
+        type=int_in(0, 0xFFFF),
+        default=EmulatorConfig.battery_mv,
+        help=f"battery voltage reported (default {EmulatorConfig.battery_mv})",
+    )
     emulate.add_argument(
         "--low-battery-mv",
         type=int_in(0, 0xFFFF),
@@ -89,7 +102,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Open a session with the MCU on PORT and time HEARTBEAT -> ACK round trips.",
     )
     ping.add_argument("--port", required=True, help="serial device, e.g. /dev/ttyACM0")
-    ping.add_argument("--baud", type=int_in(50, 4_000_000), default=LinkConfig.baud)
+    ping.add_argument(
+        "--baud",
+        type=int_in(50, 4_000_000),
+        default=LinkConfig.baud,
+        help=f"serial speed in bit/s, as the MCU firmware's (default {LinkConfig.baud})",
+    )
     ping.add_argument("--count", type=int_in(1, 100_000), default=10, help="round trips to time")
     ping.add_argument(
         "--interval-ms", type=int_in(1, 60_000), default=20, help="time between heartbeats"

@@ -42,9 +42,17 @@ def build_parser() -> argparse.ArgumentParser:
         description="Camera robots that build their own RL state space by CVA.",
     )
     parser.add_argument(
-        "--log-level", default="info", choices=("debug", "info", "warning", "error")
+        "--log-level",
+        default="info",
+        choices=("debug", "info", "warning", "error"),
+        help="least severe log records shown, on stderr (default info)",
     )
-    parser.add_argument("--log-format", default="text", choices=("text", "json"))
+    parser.add_argument(
+        "--log-format",
+        default="text",
+        choices=("text", "json"),
+        help="text lines, or one JSON object a line for journald and log shippers (default text)",
+    )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for folder in COMMAND_FOLDERS:
         name = f"cvarl.{folder}.commands"

@@ -160,7 +160,12 @@ def _fleet_eval(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``cvarl sim collect|render|score|view|fleet|fleet-eval`` to the ``cvarl`` parser."""
-    sim = subparsers.add_parser("sim", help="the simulated soccer world")
+    sim = subparsers.add_parser(
+        "sim",
+        help="the simulated soccer world",
+        description="The simulated soccer world: collect identification data, render and "
+        "score episodes, view them, run the simulated fleet and its in-process trials.",
+    )
     sim_sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
 
     def add(name: str, help_text: str) -> argparse.ArgumentParser:
@@ -173,7 +178,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     p = add("collect", "record (u, y) of a learner exploring with held random actions")
     p.add_argument("--steps", type=int_at_least(1), default=20000, help="rows to record")
-    p.add_argument("--other", default="random_walk", choices=[*sorted(BEHAVIORS), "none"])
+    p.add_argument(
+        "--other",
+        default="random_walk",
+        choices=[*sorted(BEHAVIORS), "none"],
+        help="the other robot's scripted behaviour, or none for no other robot",
+    )
     p.add_argument(
         "--hold",
         type=int_at_least(1),
@@ -186,7 +196,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_collect)
 
     p = add("render", "write the learner's camera frame (PNG) of an env's start")
-    p.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS)
+    p.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS, help="the Gymnasium env")
     p.add_argument(
         "--steps",
         type=int_at_least(0),
@@ -194,12 +204,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="steps of 'stop' before rendering; past the episode's end (goal, out, or "
         "env.max_steps) the frame is the last one and the output says at which step",
     )
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="the PNG file to write")
     p.set_defaults(handler=_render)
 
     p = add("score", "score a scripted policy on an env's seeded starts")
-    p.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS)
-    p.add_argument("--policy", default="shooter", choices=sorted(BEHAVIORS))
+    p.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS, help="the Gymnasium env")
+    p.add_argument(
+        "--policy", default="shooter", choices=sorted(BEHAVIORS), help="the scripted policy played"
+    )
     p.add_argument("--episodes", type=int_at_least(1), default=100, help="starts scored")
     p.add_argument(
         "--difficulty",
@@ -210,8 +222,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_score)
 
     p = add("view", "write an episode of a scripted policy as MP4 or a PNG strip")
-    p.add_argument("--env", default=ENV_IDS[1], choices=ENV_IDS)
-    p.add_argument("--policy", default="passer", choices=sorted(BEHAVIORS))
+    p.add_argument("--env", default=ENV_IDS[1], choices=ENV_IDS, help="the Gymnasium env")
+    p.add_argument(
+        "--policy", default="passer", choices=sorted(BEHAVIORS), help="the scripted policy played"
+    )
     p.add_argument(
         "--every", type=int_at_least(1), default=15, help="PNG: one row every this many steps"
     )
@@ -224,7 +238,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run trials of the two-robot task with each robot's agent "
         "(cvarl onboard) as a child process, until SIGTERM or --trials.",
     )
-    fleet.add_argument("--config", "-c", required=True, help="the fleet's TOML (sim/fleet.py)")
+    fleet.add_argument(
+        "--config", "-c", required=True, help="the fleet's TOML (example: deploy/sim/fleet.toml)"
+    )
     fleet.add_argument(
         "--trials", type=int_at_least(0), default=0, help="stop after this many (0: never)"
     )

@@ -1,7 +1,7 @@
 """The simulated fleet: one pymunk world, each robot driven by its own onboard agent process.
 
-``cvarl sim fleet --config fleet.toml`` (or :class:`Fleet` in code, as ``cvarl demo`` does)
-runs, in this process:
+``cvarl sim fleet --config deploy/sim/fleet.toml`` (the shipped example explains every key;
+or :class:`Fleet` in code, as ``cvarl demo`` does) runs, in this process:
 
 1. one :class:`~cvarl.sim.world.World` with a passer and a shooter (the paper's two-robot
    task, :mod:`cvarl.sim.referee`);

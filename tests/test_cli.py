@@ -30,6 +30,29 @@ def test_every_subcommand_has_help(path, capsys):
     assert "usage: cvarl" in capsys.readouterr().out
 
 
+def _parsers(parser, path=("cvarl",)):
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, (*path, name))
+
+
+def test_every_parser_has_a_description_and_every_argument_a_help():
+    missing = []
+    for path, parser in _parsers(build_parser()):
+        name = " ".join(path)
+        if not parser.description:
+            missing.append(f"{name}: no description")
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                listed = {choice.dest for choice in action._choices_actions if choice.help}
+                missing += [f"{name} {sub}: no help line" for sub in set(action.choices) - listed]
+            elif not action.help:
+                missing.append(f"{name} {'/'.join(action.option_strings) or action.dest}: no help")
+    assert not missing, "\n".join(missing)
+
+
 def test_building_the_parser_leaves_plotting_and_statistics_unimported():
     # Every cvarl process (the robots' agents too) builds the whole parser; matplotlib and
     # scipy.stats took 2 of its 4.5 s of start-up before the reports imported them lazily.

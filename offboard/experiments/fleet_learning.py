@@ -139,17 +139,31 @@ def _learned(bundle: bytes, seed: int) -> Partner:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the experiment's options to ``parser``."""
     parser.add_argument("--out", type=Path, default=Path("runs/fleet"), help="run folder")
-    parser.add_argument("--split", choices=sorted(SPLITS), default="validation")
+    parser.add_argument(
+        "--split",
+        choices=sorted(SPLITS),
+        default="validation",
+        help="the fleet starts scored: validation (choosing settings) or test (the figures)",
+    )
     parser.add_argument("--samples", type=int_at_least(500), default=6000, help="rows per robot")
     parser.add_argument(
         "--trials", type=int_at_least(1), default=200, help="scored fleet trials per pairing"
     )
-    parser.add_argument("--modes", nargs="+", choices=TRAIN_MODES, default=list(TRAIN_MODES))
+    parser.add_argument(
+        "--modes",
+        nargs="+",
+        choices=TRAIN_MODES,
+        default=list(TRAIN_MODES),
+        help="how the trainer learns: in the simulator on the fitted models, or offline on "
+        "the logged data (default: both)",
+    )
     parser.add_argument("--episodes", type=int_at_least(1), default=1500, help="sim episodes")
     parser.add_argument(
         "--learner", choices=("tiles", "tabular"), default="tiles", help="sim mode's learner"
     )
-    parser.add_argument("--trial-steps", type=int_at_least(1), default=450)
+    parser.add_argument(
+        "--trial-steps", type=int_at_least(1), default=450, help="steps before a trial times out"
+    )
     parser.add_argument("--quick", action="store_true", help="1500 rows, 100 episodes, 40 trials")
 
 

@@ -169,7 +169,9 @@ def add_arguments(parser: argparse.ArgumentParser, *, rows: tuple[str, ...] = DE
     parser.add_argument(
         "--seeds", type=int_in(1, 10), help="training seeds per identification (full 5)"
     )
-    parser.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS))
+    parser.add_argument(
+        "--tasks", nargs="+", choices=TASKS, default=list(TASKS), help="tasks to run (default: all)"
+    )
     parser.add_argument(
         "--rows", nargs="+", choices=tuple(ROWS), default=list(rows), help="rows to learn"
     )

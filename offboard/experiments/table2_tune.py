@@ -65,7 +65,9 @@ DEFAULT_TUNED = ("cva", "current", "cva/alone", "current/alone")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add table2-tune's options to ``parser``."""
     parser.add_argument("--out", type=Path, default=Path("runs/table2-tune"), help="run folder")
-    parser.add_argument("--tasks", nargs="+", choices=TASKS, default=list(TASKS))
+    parser.add_argument(
+        "--tasks", nargs="+", choices=TASKS, default=list(TASKS), help="tasks to run (default: all)"
+    )
     parser.add_argument(
         "--rows", nargs="+", choices=TUNED_ROWS, default=list(DEFAULT_TUNED), help="rows to tune"
     )

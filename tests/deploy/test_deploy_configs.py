@@ -1,7 +1,8 @@
 """Every TOML and Zenoh config in deploy/ loads with the project's own loaders.
 
 Robot TOMLs go through ``cvarl.onboard.commands.load_config`` (what ``cvarl onboard``
-runs), the trainer's through ``load_trainer_config``, Zenoh JSON5 files through
+runs), the trainer's through ``load_trainer_config``, the simulated fleet's (``sim/``)
+through ``load_fleet_config`` and its robots' through ``load_config``, Zenoh JSON5 files through
 ``zenoh.Config.from_file``. A TOML of a kind not listed here fails, so a new file cannot
 slip by untested. The paths they name must be writable under the systemd units
 (deploy/systemd: ProtectSystem=strict leaves only each unit's StateDirectory writable).
@@ -20,6 +21,7 @@ from cvarl.offboard.trainer.config import TrainerConfig, load_trainer_config
 from cvarl.onboard.commands import load_config
 from cvarl.onboard.config import OnboardConfig
 from cvarl.shared.zenoh_config import PLACEHOLDER_PASSWORD
+from cvarl.sim.fleet import FleetConfig, FleetRobot, load_fleet_config
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 TOMLS = sorted(DEPLOY.rglob("*.toml"))
@@ -45,6 +47,10 @@ def test_toml_loads_with_its_loader(path):
         assert all(ep.startswith("tls/") for ep in config.zenoh.connect)
     elif path.relative_to(DEPLOY) == Path("trainer.toml"):
         check_trainer_paths(load_trainer_config(str(path)))
+    elif path.relative_to(DEPLOY) == Path("sim/fleet.toml"):
+        check_fleet(load_fleet_config(path))
+    elif path.parent.name == "sim":
+        assert load_config(str(path)).robot == path.stem  # fleet.toml names it; checked there
     else:
         pytest.fail(f"{path}: no loader known for this TOML; add it to this test")
 
@@ -53,6 +59,52 @@ def check_trainer_paths(config):
     state = "/var/lib/cvarl/trainer/"  # cvarl-trainer.service: StateDirectory=cvarl/trainer
     assert config.store.path.startswith(state), config.store.path
     assert config.bundles.dir.startswith(state), config.bundles.dir
+
+
+def check_fleet(fleet):
+    """Each robot's config is shipped beside fleet.toml and uses the fleet's socket and pty."""
+    run_dir = Path(fleet.run_dir)
+    for robot in fleet.robots:
+        assert robot.config == f"deploy/sim/{robot.id}.toml"  # relative to the checkout
+        config = load_config(str(DEPLOY.parent / robot.config))
+        assert config.robot == robot.id and config.camera.source == "sim"
+        assert Path(config.camera.sim_socket) == run_dir / f"{robot.id}.sock"
+        assert Path(config.link.port) == run_dir / f"{robot.id}.tty"
+        assert list(config.zenoh.connect) == list(fleet.zenoh.connect)
+
+
+def toml_literal(value):
+    """A default as TOML writes it (tuples as arrays)."""
+    return json.dumps(list(value) if isinstance(value, tuple) else value)
+
+
+def test_fleet_toml_shows_every_key_and_the_defaults_it_claims():
+    path = DEPLOY / "sim" / "fleet.toml"
+    text = path.read_text()
+    data = tomllib.loads(text)
+    fleet_keys = [k for k in _documented_keys(FleetConfig) if k[0] != "robots"]
+    robot_keys = [(f"robots.{name}", default) for name, default in _documented_keys(FleetRobot)]
+    tables = [(data, fleet_keys)] + [(robot, robot_keys) for robot in data["robots"]]
+    claims = {}
+    for node, keys in tables:
+        for dotted, default in keys:
+            table, _, name = dotted.rpartition(".")
+            value = node.get(table, {}).get(name) if table != "robots" and table else node.get(name)
+            assert value is not None, f"{path.name} does not show {dotted}"
+            if default is not dataclasses.MISSING and toml_literal(value) != toml_literal(default):
+                claims[name] = toml_literal(default)
+    # a value other than the default says the default, on its line or the comment below it
+    for name, default in claims.items():
+        said = re.findall(rf"^{name} = .*(?:\n +#.*)*", text, re.MULTILINE)
+        assert any(f"(default {default}" in block for block in said), (name, default)
+    # and every default it claims is the code's
+    code = {
+        d.rpartition(".")[2]: toml_literal(v)
+        for d, v in fleet_keys + robot_keys
+        if v is not dataclasses.MISSING
+    }
+    for name, claimed in re.findall(r"^(\w+) = .*(?:\n +#.*)*?\(default ([^,)]+)", text, re.M):
+        assert code[name] == claimed, (name, claimed, code[name])
 
 
 def test_trainer_defaults_fit_the_unit():
