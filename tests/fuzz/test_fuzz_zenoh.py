@@ -40,7 +40,7 @@ from reliability import SCALES
 from zenoh_helpers import wait_token, zconf
 
 from cvarl.offboard.trainer.ingest import Ingest, IngestConfig
-from cvarl.offboard.trainer.remote import FleetClient, RobotOfflineError
+from cvarl.offboard.trainer.remote import FleetClient, NoValidReplyError
 from cvarl.offboard.trainer.store import Store, decode_objects
 from cvarl.onboard.config import SpoolConfig
 from cvarl.onboard.models import ModelManager, ModelStore
@@ -426,7 +426,7 @@ def test_trainer_refuses_bad_model_replies_with_their_reason(scale, router, clie
         for _, message, reason in judged:
             try:
                 got = fleet.status("r1")
-            except RobotOfflineError as err:
+            except NoValidReplyError as err:
                 if message is not None and message.robot == "r1":
                     wrong += 1  # a valid reply refused
                 elif message is None and reason not in str(err):
