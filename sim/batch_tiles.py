@@ -44,6 +44,7 @@ class BatchTileQ:
         alpha: Step size, shared among a state's active rows.
         gamma: Discount per control step.
         imitation_margin: m of the large-margin loss on a teacher's labels.
+        action_gap: k of persistent advantage learning (``LearnerConfig.action_gap``).
         rng: Generator for exploration and tie-breaking.
 
     Raises:
@@ -57,15 +58,22 @@ class BatchTileQ:
         alpha: float,
         gamma: float,
         imitation_margin: float = 0.0,
+        action_gap: float = 0.0,
         rng: np.random.Generator,
     ) -> None:
-        if not 0.0 < alpha <= 1.0 or not 0.0 <= gamma <= 1.0 or imitation_margin < 0:
+        if (
+            not 0.0 < alpha <= 1.0
+            or not 0.0 <= gamma <= 1.0
+            or imitation_margin < 0
+            or not 0.0 <= action_gap < 1.0
+        ):
             raise ConfigError(
-                f"BatchTileQ: expected alpha in (0, 1], gamma in [0, 1], margin >= 0, got "
-                f"{alpha}, {gamma}, {imitation_margin}"
+                f"BatchTileQ: expected alpha in (0, 1], gamma in [0, 1], margin >= 0, action "
+                f"gap in [0, 1), got {alpha}, {gamma}, {imitation_margin}, {action_gap}"
             )
         self.W = W
         self.alpha, self.gamma, self.margin, self.rng = alpha, gamma, imitation_margin, rng
+        self.action_gap = action_gap
 
     def values(self, x: NDArray[np.intp]) -> NDArray[np.float64]:
         """Return Q(x_i, .) of every state, shape (k, actions), from rows x (k, active)."""
@@ -97,8 +105,15 @@ class BatchTileQ:
             x_next: Rows at the next decision (not read where ``terminal``).
             terminal: The episode ended in a terminal state (no bootstrap).
         """
-        v_next = np.where(terminal, 0.0, self.values(x_next).max(axis=1))
-        delta = r + self.gamma ** np.asarray(tau) * v_next - self.values(x)[np.arange(len(a)), a]
+        k = np.arange(len(a))
+        q, q_next = self.values(x), self.values(x_next)
+        v_next = np.where(terminal, 0.0, q_next.max(axis=1))
+        target = r + self.gamma ** np.asarray(tau) * v_next
+        if self.action_gap:
+            gap = q.max(axis=1) - q[k, a]
+            gap = np.where(terminal, gap, np.minimum(gap, v_next - q_next[k, a]))
+            target -= self.action_gap * gap
+        delta = target - q[k, a]
         self._add(x, a, self.alpha / x.shape[1] * delta)
         return delta
 

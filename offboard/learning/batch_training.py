@@ -103,6 +103,7 @@ class BatchTraining:
             alpha=cfg.alpha,
             gamma=cfg.gamma,
             imitation_margin=cfg.imitation_margin,
+            action_gap=cfg.action_gap,
             rng=agent.rng,
         )
         self.hold = BatchHold(hold, n)

@@ -90,6 +90,7 @@ __all__ = [
     "job_env",
     "offline_transitions",
     "run_refit",
+    "sim_training",
 ]
 
 TRAIN_MODES = ("sim", "offline")
@@ -127,6 +128,8 @@ class TrainSettings:
         guide_rate: Share of training decisions taken from the hand-coded controller.
         imitation_margin: Margin of the large-margin loss on the controller's label at
             every guided-episode decision (deep Q-learning from demonstrations); 0: off.
+        action_gap: k of persistent advantage learning (``LearnerConfig.action_gap``):
+            widens the greedy action's lead so small errors do not flip it; 0: off.
         lem: Learning from Easy Missions (starts near the goal first).
         alpha: Step size of the tabular update.
         gamma: Discount per control step.
@@ -158,6 +161,7 @@ class TrainSettings:
     hold_cap_steps: int = 15
     guide_rate: float = 0.3
     imitation_margin: float = 0.5
+    action_gap: float = 0.0
     lem: bool = False
     alpha: float = 0.5
     gamma: float = 0.99
@@ -213,6 +217,8 @@ class TrainSettings:
                 )
         if not 0.0 <= self.guide_rate <= 1.0:
             raise ConfigError(f"training.guide_rate: expected in [0, 1], got {self.guide_rate}")
+        if not 0.0 <= self.action_gap < 1.0:
+            raise ConfigError(f"training.action_gap: expected in [0, 1), got {self.action_gap}")
         object.__setattr__(self, "state_dims_max", dict(self.state_dims_max))
 
 
@@ -489,6 +495,7 @@ def _sim_learner(settings: TrainSettings, estimators: list[Estimator], width_px:
         gamma=settings.gamma,
         epsilon=settings.epsilon,
         imitation_margin=settings.imitation_margin,
+        action_gap=settings.action_gap,
     )
     agent = SparseQ(config, np.random.default_rng(settings.seed))
     return _Learner(agent, features, encoder, settings.hold_cap_steps)
@@ -576,6 +583,35 @@ def _batched_training(
     )
 
 
+class SimTraining(Protocol):
+    """Training episodes in the simulator, run a share at a time between checkpoints."""
+
+    @property
+    def difficulty(self) -> float:
+        """The curriculum's start difficulty."""
+
+    def run(self, episodes: int) -> TrainingProgress:
+        """Train until ``episodes`` more episodes have ended."""
+
+
+def sim_training(
+    job: RefitJob, estimators: list[Estimator], env: Any
+) -> tuple[_Learner, SimTraining]:
+    """Return the job's fresh learner and its training in ``settings.world``.
+
+    Args:
+        job: The robot's job (its settings choose the learner and the world).
+        estimators: The robot's identified estimators.
+        env: The job's pymunk env (:func:`job_env`): the pymunk world trains in it.
+    """
+    settings = job.settings
+    learner = _sim_learner(settings, estimators, env.config.camera.width_px)
+    curriculum = Curriculum(enabled=settings.lem, window=settings.lem_window)
+    if settings.world == "batched":
+        return learner, _batched_training(job, estimators, learner, curriculum)
+    return learner, _PymunkTraining(job, learner, env, curriculum)
+
+
 def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner, dict[str, Any]]:
     """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
 
@@ -589,15 +625,9 @@ def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner,
     """
     settings = job.settings
     env = job_env(job)
-    learner = _sim_learner(settings, estimators, env.config.camera.width_px)
+    learner, training = sim_training(job, estimators, env)
     agent = learner.agent
-    curriculum = Curriculum(enabled=settings.lem, window=settings.lem_window)
     batched = settings.world == "batched"
-    training = (
-        _batched_training(job, estimators, learner, curriculum)
-        if batched
-        else _PymunkTraining(job, learner, env, curriculum)
-    )
 
     def validate() -> float:
         if not batched:

@@ -81,7 +81,7 @@ def test_tile_rows_of_a_batch_are_each_states_rows():
         np.testing.assert_array_equal(rows[i], coder.active(z[i], tuple(codes[i])))
 
 
-def sparse_q(n_rows, W, margin=0.0):
+def sparse_q(n_rows, W, margin=0.0, gap=0.0):
     agent = SparseQ(
         LearnerConfig(
             n_features=n_rows,
@@ -90,6 +90,7 @@ def sparse_q(n_rows, W, margin=0.0):
             gamma=0.9,
             epsilon=0.0,
             imitation_margin=margin,
+            action_gap=gap,
         ),
         np.random.default_rng(0),
     )
@@ -101,21 +102,22 @@ def disjoint_rows(rng, k, n_active, n_rows):
     return rng.permutation(n_rows)[: k * n_active].reshape(k, n_active).astype(np.intp)
 
 
-def test_a_batch_of_transitions_on_distinct_rows_makes_the_single_learners_updates():
+@pytest.mark.parametrize("gap", [0.0, 0.5])
+def test_a_batch_of_transitions_on_distinct_rows_makes_the_single_learners_updates(gap):
     rng = np.random.default_rng(5)
     n_rows, k = 400, 20
     W = rng.normal(0, 1, (n_rows, 7))
     x, x_next = disjoint_rows(rng, k, 4, n_rows // 2), disjoint_rows(rng, k, 4, n_rows // 2) + 200
     a, r = rng.integers(0, 7, k), rng.normal(0, 1, k)
     tau, terminal = rng.integers(1, 6, k), rng.random(k) < 0.3
-    single = sparse_q(n_rows, W)
+    single = sparse_q(n_rows, W, gap=gap)
     expected = [
         single.update(
             x[i], int(a[i]), r[i], int(tau[i]), None if terminal[i] else x_next[i], greedy=True
         )
         for i in range(k)
     ]
-    batch = BatchTileQ(W.copy(), alpha=0.4, gamma=0.9, rng=np.random.default_rng(0))
+    batch = BatchTileQ(W.copy(), alpha=0.4, gamma=0.9, action_gap=gap, rng=np.random.default_rng(0))
     deltas = batch.update(x, a, r, tau, x_next, terminal)
     np.testing.assert_allclose(deltas, expected, rtol=0, atol=1e-12)
     np.testing.assert_allclose(batch.W, single.W, rtol=0, atol=1e-12)
