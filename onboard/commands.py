@@ -12,7 +12,6 @@ import dataclasses
 import logging
 import signal
 import threading
-from pathlib import Path
 from typing import Any
 
 import cv2
@@ -21,7 +20,8 @@ import numpy as np
 from cvarl.firmware_bridge.link import MotorLink
 from cvarl.onboard.agent import Agent
 from cvarl.onboard.blobs import BlobsConfig
-from cvarl.onboard.calibrate import extract_once, parse_sample, suggest_color, to_toml, write_masks
+from cvarl.onboard.calibrate import parse_sample
+from cvarl.onboard.calibrate_check import calibrate
 from cvarl.onboard.camera import open_camera
 from cvarl.onboard.config import OnboardConfig
 from cvarl.onboard.models import ModelManager, ModelStore
@@ -51,7 +51,11 @@ def register(subparsers: Any) -> None:
         "calibrate",
         help="write colour masks of an image and suggest HSV thresholds from samples",
         description="Write <out>/<object>_mask.png under the current thresholds; with "
-        "--sample NAME:X,Y or NAME:X0,Y0,X1,Y1 (pixels), print suggested [blobs.NAME] tables.",
+        "--sample NAME:X,Y or NAME:X0,Y0,X1,Y1 (pixels), write <out>/<object>_suggested_mask.png "
+        "and print a suggested [blobs.NAME] table to paste into the robot's config, or why "
+        "the suggestion is refused (its mask covers over a third of the frame, or the agent "
+        "finds nothing with it; exit 1). Ends with a summary of every object's mask and "
+        "features.",
     )
     cal.add_argument("image", help="a photo of the field under the robot's lighting")
     cal.add_argument("--config", "-c", dest="calibrate_config", help="robot TOML (thresholds)")
@@ -130,7 +134,11 @@ def main_run(args: argparse.Namespace) -> int:
 
 
 def main_calibrate(args: argparse.Namespace) -> int:
-    """Write masks and print suggested thresholds and the features found."""
+    """Write masks, print checked suggestions and a labelled summary.
+
+    Returns:
+        0, or 1 when a suggestion was refused (the report says why and what to do).
+    """
     image = cv2.imread(args.image, cv2.IMREAD_COLOR)
     if image is None:
         raise ConfigError(f"{args.image}: not an image OpenCV can read")
@@ -144,16 +152,6 @@ def main_calibrate(args: argparse.Namespace) -> int:
                 f"--sample {text!r}: unknown object; expected one of {sorted(colors)}"
             )
         samples.setdefault(name, []).append(box)
-    for name, path in write_masks(image, colors, args.out).items():
-        print(f"{name}: mask written to {path}")
-    suggested = dict(colors)
-    for name, boxes in samples.items():
-        suggested[name] = suggest_color(image, colors[name].kind, boxes)
-        print(to_toml(name, suggested[name]))
-    if samples:
-        write_masks(image, {f"{n}_suggested": suggested[n] for n in samples}, Path(args.out))
-    features = extract_once(image, dataclasses.replace(blobs, **suggested))
-    for name, y in features.items():
-        shown = "not visible" if np.isnan(y).any() else ", ".join(f"{v:.1f}" for v in y)
-        print(f"{name}: {shown}")
-    return 0
+    report = calibrate(image, blobs, samples, args.out)
+    print(report.text)
+    return 1 if report.refused else 0

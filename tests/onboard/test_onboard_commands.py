@@ -57,7 +57,7 @@ def test_suggested_thresholds_find_the_sampled_ball():
     img = drawn_field()
     name, box = parse_sample("ball:310,230,330,250")
     assert name == "ball" and box == (310, 230, 330, 250)
-    color = suggest_color(img, "ball", [box])
+    color = suggest_color(img, BlobsConfig().ball, [box])
     assert color.hsv_min[0] > color.hsv_max[0]  # red wraps through hue 0
     blobs = dataclasses.replace(BlobsConfig(objects=("ball",)), ball=color)
     got = BlobExtractor(blobs, width_px=640, height_px=480).extract(img)["ball"]
@@ -75,7 +75,7 @@ def test_calibrate_cli_writes_masks(tmp_path, capsys):
         == 0
     )
     printed = capsys.readouterr().out
-    assert "[blobs.ball]" in printed and "ball: 320.0, 240.0" in printed
+    assert "[blobs.ball]" in printed and "x_c=320.0  y_c=240.0" in printed
     mask = cv2.imread(str(out / "ball_suggested_mask.png"), cv2.IMREAD_GRAYSCALE)
     assert mask[240, 320] == 255 and mask[10, 10] == 0
     assert (out / "goal_mask.png").exists()
