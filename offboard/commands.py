@@ -24,6 +24,7 @@ from cvarl.offboard.experiments import fleet_learning, table1, table2, table2_tu
 from cvarl.offboard.identification.criteria import CRITERIA
 from cvarl.offboard.identification.flags import DegenerateDataError
 from cvarl.offboard.identification.search import DEFAULT_SCORING, LAG_RULES, SCORINGS, VARIANTS
+from cvarl.offboard.referee import register as register_referee
 from cvarl.offboard.router import register as register_router
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
 from cvarl.offboard.trainer.commands import register as register_trainer
@@ -54,6 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the offboard subcommands to the ``cvarl`` parser."""
     register_router(subparsers)
     register_trainer(subparsers)
+    register_referee(subparsers)
     parser = subparsers.add_parser(
         "identify",
         help="identify a CVA model from recorded u, y",

@@ -19,12 +19,13 @@ as in ``cvarl/Pass-v0``. A collision is reported on its first step only.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.sim.world import BallState, StepEvents, World
 
-__all__ = ["Call", "Referee"]
+__all__ = ["OUTCOMES", "Call", "Referee", "outcome_calls"]
 
 #: Slowest ball that still makes a pass.
 PASS_SPEED_MPS = 0.05
@@ -42,6 +43,30 @@ class Call:
     ends_trial: bool
 
 
+#: Per outcome of a trial: whether it ends the trial, and per role (``pass``, ``shoot``) the
+#: event and reward its robot gets; the rows of the table above but the collision's.
+OUTCOMES: dict[str, tuple[bool, dict[str, tuple[str, float]]]] = {
+    "goal": (True, {"pass": ("goal", 0.0), "shoot": ("goal", 1.0)}),
+    "out": (True, {"pass": ("out", 0.0), "shoot": ("out", 0.0)}),
+    "pass": (False, {"pass": ("pass", 1.0), "shoot": ("pass_received", 0.0)}),
+    "timeout": (True, {"pass": ("timeout", 0.0), "shoot": ("timeout", 0.0)}),
+}
+
+
+def outcome_calls(outcome: str, roles: Mapping[int, str]) -> list[Call]:
+    """Return the calls of one outcome for every robot with a role, in ``roles``' order.
+
+    Args:
+        outcome: A key of :data:`OUTCOMES`.
+        roles: Robot index -> its role, ``pass`` or ``shoot``.
+
+    Raises:
+        KeyError: If the outcome or a role is unknown.
+    """
+    ends, table = OUTCOMES[outcome]
+    return [Call(robot, *table[role], ends) for robot, role in roles.items()]
+
+
 class Referee:
     """Judges the two-robot task.
 
@@ -54,6 +79,7 @@ class Referee:
     def __init__(self, passer: int, shooter: int, *, trial_steps: int) -> None:
         self.passer = passer
         self.shooter = shooter
+        self._roles = {passer: "pass", shooter: "shoot"}
         self.trial_steps = trial_steps
         self.reset()
 
@@ -88,9 +114,9 @@ class Referee:
         self.steps += 1
         both = (self.passer, self.shooter)
         if events.goal:
-            return [Call(r, "goal", 1.0 if r == self.shooter else 0.0, True) for r in both]
+            return outcome_calls("goal", self._roles)
         if events.ball_out:
-            return [Call(r, "out", 0.0, True) for r in both]
+            return outcome_calls("out", self._roles)
         calls = []
         if self.passer in events.touches:
             self.passer_touched = True
@@ -101,10 +127,7 @@ class Referee:
             and self._rolling_at_shooter(world, ball_before)
         ):
             self.passed = True
-            calls += [
-                Call(self.passer, "pass", 1.0, False),
-                Call(self.shooter, "pass_received", 0.0, False),
-            ]
+            calls += outcome_calls("pass", self._roles)
         colliding = any(set(pair) == set(both) for pair in events.collisions)
         if colliding and not self._colliding:
             calls += [
@@ -114,5 +137,5 @@ class Referee:
             ]
         self._colliding = colliding
         if self.steps >= self.trial_steps:
-            calls += [Call(r, "timeout", 0.0, True) for r in both]
+            calls += outcome_calls("timeout", self._roles)
         return calls

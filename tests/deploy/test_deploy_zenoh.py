@@ -156,6 +156,17 @@ def test_trainer_acks_reach_only_their_robot(fleet, declared):
     assert stolen == []
 
 
+def test_referee_events_from_the_trainers_identity_reach_only_their_robot(fleet, declared):
+    # cvarl referee speaks with the trainer's certificate; each robot's agent subscribes
+    # to its own <p>/referee/<id>.
+    events = collect(fleet["r1"], KEYS.referee("r1"), declared)
+    stolen = collect(fleet["r2"], KEYS.referee("r1"), declared)  # r2 may not subscribe here
+    referee = publisher(fleet["trainer"], KEYS.referee("r1"), declared)
+    assert wait_for(lambda: referee.put(b"goal") or events)
+    time.sleep(QUIET_S)
+    assert stolen == []
+
+
 @pytest.mark.reliability
 def test_a_robot_cannot_publish_as_another(fleet, declared):
     got = collect(fleet["trainer"], "cvarl/robot/**", declared)
