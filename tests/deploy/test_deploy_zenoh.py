@@ -147,22 +147,14 @@ def test_trainer_gets_a_reply_from_a_robot_model_queryable(fleet, declared):
     assert sorted(every) == [b"reply from r1: status", b"reply from r2: status"]
 
 
-def test_trainer_acks_reach_only_their_robot(fleet, declared):
-    acks = collect(fleet["r1"], KEYS.ack("r1"), declared)
-    stolen = collect(fleet["r2"], KEYS.ack("r1"), declared)  # r2 may not subscribe here
-    ack = publisher(fleet["trainer"], KEYS.ack("r1"), declared)
-    assert wait_for(lambda: ack.put(b"ack 41") or acks)
-    time.sleep(QUIET_S)
-    assert stolen == []
-
-
-def test_referee_events_from_the_trainers_identity_reach_only_their_robot(fleet, declared):
-    # cvarl referee speaks with the trainer's certificate; each robot's agent subscribes
-    # to its own <p>/referee/<id>.
-    events = collect(fleet["r1"], KEYS.referee("r1"), declared)
-    stolen = collect(fleet["r2"], KEYS.referee("r1"), declared)  # r2 may not subscribe here
-    referee = publisher(fleet["trainer"], KEYS.referee("r1"), declared)
-    assert wait_for(lambda: referee.put(b"goal") or events)
+# The trainer's acks, and the referee events cvarl referee puts with the trainer's
+# certificate: each robot subscribes to its own.
+@pytest.mark.parametrize("key", [KEYS.ack, KEYS.referee], ids=["ack", "referee"])
+def test_what_the_trainer_puts_for_a_robot_reaches_only_that_robot(fleet, declared, key):
+    got = collect(fleet["r1"], key("r1"), declared)
+    stolen = collect(fleet["r2"], key("r1"), declared)  # r2 may not subscribe here
+    put = publisher(fleet["trainer"], key("r1"), declared)
+    assert wait_for(lambda: put.put(b"for r1") or got)
     time.sleep(QUIET_S)
     assert stolen == []
 

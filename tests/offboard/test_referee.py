@@ -6,6 +6,7 @@ import time
 import pytest
 import zenoh
 from agent_rig import Rig
+from trainer_helpers import wait
 from zenoh_helpers import zconf
 
 from cvarl.offboard.referee import OperatorReferee, events_of
@@ -19,15 +20,6 @@ from cvarl.shared.messages import RefereeEvent, decode
 KEYS = Keys()
 ROLES = {"r1": "pass", "r2": "shoot"}
 ROBOTS = ["--robot", "r1=pass", "--robot", "r2=shoot"]
-
-
-def wait(predicate, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def told(events):

@@ -7,7 +7,7 @@ import time
 import msgpack
 import pytest
 import zenoh
-from trainer_helpers import obs
+from trainer_helpers import obs, wait
 from zenoh_helpers import zconf
 
 from cvarl.offboard.trainer.ingest import Ingest, IngestConfig
@@ -22,15 +22,6 @@ from cvarl.shared.zenoh_config import ZenohConfig
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(90)]
 KEYS = Keys()
-
-
-def wait(predicate, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 class AckLog:

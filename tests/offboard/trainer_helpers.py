@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.messages import ObjectFeatures, ObsAction
@@ -35,6 +36,16 @@ def obs(
         event=event,
         resend=resend,
     )
+
+
+def wait(predicate, timeout_s, interval_s=0.05):
+    """Poll ``predicate`` until it is true (True) or ``timeout_s`` passes (False)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval_s)
+    return False
 
 
 def circle(seq):
