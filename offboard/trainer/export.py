@@ -2,7 +2,12 @@
 
 npz: the layout of ``cvarl sim collect`` (``u``, ``actions``, ``episode``, ``y_<name>`` per
 object, plus ``reward``, ``terminal``, ``t_s``); with ``--object NAME`` also ``y``, that
-object's features, so the file opens directly in ``cvarl identify``.
+object's features, so the file opens directly in ``cvarl identify``. It holds each boot's
+contiguous samples only, those the store has cut into episodes (up to the trainer's ack):
+a sample past an unfilled seq gap is stored but not yet in an episode, since a window must
+not span the gap. The npz counts those in ``left_out`` and says why in ``note`` (empty
+when none were); they come in once the gap is filled by a resend or reported lost
+(docs/WIRE.md §5). The MCAP export holds every stored sample.
 
 MCAP (https://mcap.dev, opens in Foxglove): one channel ``/cvarl/<robot>/obs`` of JSON
 messages (Foxglove cannot decode msgpack), each the sample's fields with features as
@@ -16,6 +21,7 @@ Example:
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +33,14 @@ from cvarl.shared.errors import ConfigError
 
 __all__ = ["EXPORT_FORMATS", "export_mcap", "export_npz"]
 
+logger = logging.getLogger(__name__)
+
 EXPORT_FORMATS = ("npz", "mcap")
+_LEFT_OUT_NOTE = (
+    "{n} stored samples left out: they follow an unfilled seq gap, so they are not cut into "
+    "episodes yet (a window must not span the gap); they come in once the gap is filled by a "
+    "resend or reported lost (docs/WIRE.md §5). The MCAP export holds every stored sample."
+)
 
 _SCHEMA = {
     "type": "object",
@@ -49,7 +62,10 @@ _SCHEMA = {
 
 
 def export_npz(store: Store, robot: str, path: Path, *, object_name: str | None) -> int:
-    """Write a robot's samples as ``.npz``; return the rows written.
+    """Write a robot's contiguous samples as ``.npz``; return the rows written.
+
+    Samples past an unfilled seq gap are left out, counted and explained in the file
+    (``left_out``, ``note``; see the module docstring) and in a logged warning.
 
     Raises:
         ConfigError: If the robot has no samples, or ``object_name`` is not in its stream.
@@ -73,6 +89,11 @@ def export_npz(store: Store, robot: str, path: Path, *, object_name: str | None)
                 f"{sorted(arrays.y)}; pick one of them"
             )
         out["y"] = arrays.y[object_name]
+    left_out = store.sample_count(robot) - len(arrays)
+    out["left_out"] = np.int64(left_out)
+    out["note"] = np.str_(_LEFT_OUT_NOTE.format(n=left_out) if left_out else "")
+    if left_out:
+        logger.warning("data export: robot %s: %s", robot, out["note"])
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **out)
     return len(arrays)
