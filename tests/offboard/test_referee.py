@@ -107,15 +107,21 @@ def test_a_call_reaches_the_store_through_the_robots_agent(tmp_path, keys, route
             referee = OperatorReferee(session, KEYS, {"r1": "shoot"})
             robot.agent.run(max_frames=5)
             assert told(referee.call("goal")) == [("r1", "goal", 1.0, True)]
-            assert wait(lambda: not robot.stream._events.empty(), 5.0)  # the agent's queue
+            scored = None
+            deadline = time.monotonic() + 5.0
+            while scored is None and time.monotonic() < deadline:
+                step = robot.agent.step()
+                scored = step if step.event is not None else None
+            assert (scored.reward, scored.event) == (1.0, "goal")
             robot.agent.run(max_frames=5)
-            assert wait(lambda: ingest.counters.stored.get("r1", 0) >= 10, 10.0)
+            last = robot.agent.last_obs.seq
+            assert wait(lambda: ingest.counters.stored.get("r1", 0) > last, 10.0)
         finally:
             ingest.stop()
             robot.close()
     with Store(tmp_path / "t.db") as store:
-        scored = [(s["seq"], s["reward"], s["event"]) for s in store.iter_samples("r1")]
+        rows = [(s["seq"], s["reward"], s["event"]) for s in store.iter_samples("r1")]
         (episode, *rest) = store.episodes("r1")
-    assert [(seq, r, e) for seq, r, e in scored if e is not None] == [(5, 1.0, "goal")]
-    assert (episode["last_seq"], episode["event"], episode["return"]) == (5, "goal", 1.0)
-    assert rest and rest[0]["first_seq"] == 6
+    assert [row for row in rows if row[2] is not None] == [(scored.seq, 1.0, "goal")]
+    assert (episode["last_seq"], episode["event"], episode["return"]) == (scored.seq, "goal", 1.0)
+    assert rest and rest[0]["first_seq"] == scored.seq + 1
