@@ -297,12 +297,24 @@ class BatchWorld:
     def truth(self, world: int, robot: int = 0, other: int | None = None) -> dict[str, object]:
         """Return world ``world``'s true state from robot ``robot``'s view, as World.truth."""
         self._require_reset()
+        return self._truths(slice(world, world + 1), robot, other)[0]
+
+    def truths(self, robot: int = 0, other: int | None = None) -> list[dict[str, object]]:
+        """Return every world's true state from robot ``robot``'s view (:meth:`truth`)."""
+        self._require_reset()
+        return self._truths(slice(None), robot, other)
+
+    def _truths(self, worlds: slice, robot: int, other: int | None) -> list[dict[str, object]]:
         if other is None:
             other = next((i for i in range(self.n_robots) if i != robot), None)
-        return {
-            "pose": tuple(float(v) for v in self.pose[world, robot]),
-            "ball": tuple(float(v) for v in self.ball[world]),
-            "other": None if other is None else tuple(float(v) for v in self.pose[world, other]),
-            "goal": self.goal_truth,
-            "step": int(self.steps[world]),
-        }
+        poses, balls = self.pose[worlds].tolist(), self.ball[worlds].tolist()
+        return [
+            {
+                "pose": tuple(pose[robot]),
+                "ball": tuple(ball),
+                "other": None if other is None else tuple(pose[other]),
+                "goal": self.goal_truth,
+                "step": step,
+            }
+            for pose, ball, step in zip(poses, balls, self.steps[worlds].tolist(), strict=True)
+        ]

@@ -82,8 +82,10 @@ class BehaviorPartners:
     def act(self, world: BatchWorld) -> NDArray[np.int64]:
         """Each controller's action on robot 1's truth, told back as executed."""
         actions = np.empty(len(self.behaviors), dtype=np.int64)
-        for i, behavior in enumerate(self.behaviors):
-            actions[i] = behavior.act(world.truth(i, robot=1, other=0))
+        for i, (behavior, truth) in enumerate(
+            zip(self.behaviors, world.truths(robot=1, other=0), strict=True)
+        ):
+            actions[i] = behavior.act(truth)
             behavior.executed(int(actions[i]))
         return actions
 

@@ -123,10 +123,8 @@ class BatchTraining:
                 self.teachers[i].reset(int(self.env.seeds[i]))
 
     def _labels(self) -> NDArray[np.int64]:
-        world = self.env.world
-        return np.array(
-            [t.act(world.truth(i, robot=0, other=1)) for i, t in enumerate(self.teachers)]
-        )
+        truths = self.env.world.truths(robot=0, other=1)
+        return np.array([t.act(truth) for t, truth in zip(self.teachers, truths, strict=True)])
 
     def run(self, episodes: int) -> TrainingProgress:
         """Train until ``episodes`` more episodes have ended; return what they did."""
