@@ -15,7 +15,8 @@ runs for one episode (with ``learn=True``) in every env of a
   last frame when truncated;
 - the teacher (the role's hand-coded controller on true state) sees every step of every
   env; with ``guide_rate`` a decision is its label, and with the learner's
-  ``imitation_margin`` its label takes a large-margin step at every decision;
+  ``imitation_margin`` its label takes a large-margin step at every decision (with the
+  learner's ``td`` off, that step is all it learns: behaviour cloning);
 - Learning from Easy Missions, when on, moves every env's start difficulty.
 
 The updates of one vector step are computed from the table before it
@@ -110,6 +111,7 @@ class BatchTraining:
         self.teachers = list(teachers) if teachers is not None else None
         self.guide_rate = guide_rate if teachers is not None else 0.0
         self._imitate = teachers is not None and cfg.imitation_margin > 0
+        self._td = cfg.td
         self._success = EVENTS.index(LEARNER_SUCCESS[env.role])
         self._x = np.zeros((n, spec.n_active), dtype=np.intp)
         self._acc = np.zeros(n)
@@ -144,7 +146,7 @@ class BatchTraining:
                 if self.guide_rate:
                     guided = self.agent.rng.random(len(index)) < self.guide_rate
                     choice[guided] = labels[index][guided]
-                closing = hold.held[index] > 0
+                closing = (hold.held[index] > 0) & self._td
                 if closing.any():
                     c = index[closing]
                     q.update(
@@ -181,19 +183,20 @@ class BatchTraining:
         progress: TrainingProgress,
     ) -> None:
         """Close the ended episodes' last decisions and start their envs' next ones."""
-        x_next = np.zeros_like(self._x[index])
-        cut = ~terminated[index]
-        if cut.any():  # a timeout is not a terminal state: bootstrap from where it is
-            z, codes, _ = self.state.observe(self.env.final_features(), index=index[cut])
-            x_next[cut] = self.coder.active_many(z, codes)
-        self.q.update(
-            self._x[index],
-            self.hold.action[index],
-            self._acc[index],
-            self.hold.held[index],
-            x_next,
-            terminated[index],
-        )
+        if self._td:
+            x_next = np.zeros_like(self._x[index])
+            cut = ~terminated[index]
+            if cut.any():  # a timeout is not a terminal state: bootstrap from where it is
+                z, codes, _ = self.state.observe(self.env.final_features(), index=index[cut])
+                x_next[cut] = self.coder.active_many(z, codes)
+            self.q.update(
+                self._x[index],
+                self.hold.action[index],
+                self._acc[index],
+                self.hold.held[index],
+                x_next,
+                terminated[index],
+            )
         wins = events[index] == self._success
         progress.episodes += len(index)
         progress.successes += int(wins.sum())

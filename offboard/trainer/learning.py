@@ -128,6 +128,8 @@ class TrainSettings:
         guide_rate: Share of training decisions taken from the hand-coded controller.
         imitation_margin: Margin of the large-margin loss on the controller's label at
             every guided-episode decision (deep Q-learning from demonstrations); 0: off.
+        td: Learn from the TD target; ``False`` learns the teacher's labels alone
+            (behaviour cloning through the imitation margin, which must then be > 0).
         action_gap: k of persistent advantage learning (``LearnerConfig.action_gap``):
             widens the greedy action's lead so small errors do not flip it; 0: off.
         lem: Learning from Easy Missions (starts near the goal first).
@@ -161,6 +163,7 @@ class TrainSettings:
     hold_cap_steps: int = 15
     guide_rate: float = 0.3
     imitation_margin: float = 0.5
+    td: bool = True
     action_gap: float = 0.0
     lem: bool = False
     alpha: float = 0.5
@@ -217,6 +220,11 @@ class TrainSettings:
                 )
         if not 0.0 <= self.guide_rate <= 1.0:
             raise ConfigError(f"training.guide_rate: expected in [0, 1], got {self.guide_rate}")
+        if not self.td and not self.imitation_margin > 0:
+            raise ConfigError(
+                "training.td = false learns from the teacher's labels alone: set "
+                "training.imitation_margin > 0"
+            )
         if not 0.0 <= self.action_gap < 1.0:
             raise ConfigError(f"training.action_gap: expected in [0, 1), got {self.action_gap}")
         object.__setattr__(self, "state_dims_max", dict(self.state_dims_max))
@@ -496,6 +504,7 @@ def _sim_learner(settings: TrainSettings, estimators: list[Estimator], width_px:
         epsilon=settings.epsilon,
         imitation_margin=settings.imitation_margin,
         action_gap=settings.action_gap,
+        td=settings.td,
     )
     agent = SparseQ(config, np.random.default_rng(settings.seed))
     return _Learner(agent, features, encoder, settings.hold_cap_steps)
