@@ -9,7 +9,8 @@ from cvarl.offboard.learning.batch_training import BatchTraining, batch_greedy_s
 from cvarl.offboard.learning.episodes import Curriculum
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.offboard.learning.tasks import task_config
-from cvarl.shared.bundle import ModelBundle
+from cvarl.offboard.trainer.learning import evaluate_bundle
+from cvarl.shared.bundle import ModelBundle, encode_bundle
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import HoldConfig
 from cvarl.shared.tiles import TileSpec
@@ -20,7 +21,7 @@ from cvarl.sim.behaviors import STOP, make_behavior
 from cvarl.sim.fleet_game import LEARNER_SUCCESS, FleetGameEnv
 
 CONFIG = task_config(450)
-N_STARTS, SEED = 120, 4_000
+SEED = 4_000
 
 
 def test_every_env_starts_as_the_fleets_trial_of_its_seed():
@@ -41,15 +42,15 @@ def test_every_env_starts_as_the_fleets_trial_of_its_seed():
     assert env.seeds.tolist() == list(range(SEED + 5, SEED + 10))
 
 
-def hand_coded_events(role):
+def hand_coded_events(role, n_starts):
     """Each start's ending event: the role's hand-coded controller, both worlds."""
     success = LEARNER_SUCCESS[role]
-    env = BatchFleetEnv(N_STARTS, CONFIG, role=role)
-    teachers = BehaviorPartners([make_behavior(role, CONFIG) for _ in range(N_STARTS)])
+    env = BatchFleetEnv(n_starts, CONFIG, role=role)
+    teachers = BehaviorPartners([make_behavior(role, CONFIG) for _ in range(n_starts)])
     env.reset(seed=SEED)
-    teachers.reset(np.arange(N_STARTS), env.seeds.copy())
-    batched = np.zeros(N_STARTS, dtype=np.int64)
-    active = np.ones(N_STARTS, dtype=np.bool_)
+    teachers.reset(np.arange(n_starts), env.seeds.copy())
+    batched = np.zeros(n_starts, dtype=np.int64)
+    active = np.ones(n_starts, dtype=np.bool_)
     while active.any():
         actions = np.array(
             [t.act(env.world.truth(i, robot=0, other=1)) for i, t in enumerate(teachers.behaviors)]
@@ -62,7 +63,7 @@ def hand_coded_events(role):
         active &= ~ended
     single, controller = FleetGameEnv(CONFIG, role=role), make_behavior(role, CONFIG)
     pymunk = []
-    for seed in range(SEED, SEED + N_STARTS):
+    for seed in range(SEED, SEED + n_starts):
         _, info = single.reset(seed=seed)
         controller.reset(seed)
         while True:
@@ -76,8 +77,11 @@ def hand_coded_events(role):
 
 
 @pytest.mark.parametrize("role", ["passer", "shooter"])
-def test_the_hand_coded_pair_succeeds_alike_in_both_worlds(role):
-    batched, pymunk = hand_coded_events(role)
+@pytest.mark.parametrize(
+    "starts", [120, pytest.param(1000, marks=pytest.mark.slow, id="1000-starts")]
+)
+def test_the_hand_coded_pair_succeeds_alike_in_both_worlds(role, starts):
+    batched, pymunk = hand_coded_events(role, starts)
     assert 0.2 < pymunk.mean() < 0.9  # neither world's rule is trivially met or never
     assert abs(batched.mean() - pymunk.mean()) <= 0.03
     assert np.mean(batched == pymunk) >= 0.9  # start by start, not only on average
@@ -88,7 +92,7 @@ def test_an_unknown_role_is_refused():
         BatchFleetEnv(2, CONFIG, role="keeper")
 
 
-def test_training_guided_by_the_teacher_learns_a_policy_that_passes():
+def test_training_guided_by_the_teacher_learns_a_policy_that_passes_in_both_worlds():
     estimators = _passer_estimators()
     dims = (4, 3)
     spec = TileSpec.random(dims, n_tilings=8, widths=(2.0,), size=1 << 14, seed=0)
@@ -124,6 +128,14 @@ def test_training_guided_by_the_teacher_learns_a_policy_that_passes():
         lambda n: BatchFleetEnv(n, CONFIG, role="passer"), bundle, episodes=100, seed=80_000
     )
     assert greedy > 0.25, greedy  # exploring passes about 10%
+    pymunk = evaluate_bundle(
+        encode_bundle(bundle),
+        FleetGameEnv(CONFIG, role="passer"),
+        "pass",
+        episodes=100,
+        seed_base=80_000,
+    )
+    assert abs(greedy - pymunk) <= 0.03, (greedy, pymunk)  # trained here, judged there
 
 
 def _passer_estimators():
