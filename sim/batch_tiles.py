@@ -16,7 +16,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -74,6 +74,8 @@ class BatchTileQ:
         self.W = W
         self.alpha, self.gamma, self.margin, self.rng = alpha, gamma, imitation_margin, rng
         self.action_gap = action_gap
+        #: Told of every batch of changes of W as (rows, actions, change), e.g. an average.
+        self.on_move: Callable[[NDArray[np.intp], NDArray[np.int64], NDArray], None] | None = None
 
     def values(self, x: NDArray[np.intp]) -> NDArray[np.float64]:
         """Return Q(x_i, .) of every state, shape (k, actions), from rows x (k, active)."""
@@ -137,6 +139,8 @@ class BatchTileQ:
 
     def _add(self, x: NDArray[np.intp], a: NDArray[np.int64], change: NDArray[np.float64]) -> None:
         np.add.at(self.W, (x, a[:, None]), change[:, None])
+        if self.on_move is not None:
+            self.on_move(x, a, change)
 
 
 class BatchHold:

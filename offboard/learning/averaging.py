@@ -45,9 +45,21 @@ class PolyakAverage:
         """Record that ``weights[rows, action]`` just grew by ``change`` (as ``+=`` did)."""
         self._deviation[rows, action] -= change / self._scale
 
-    def end_episode(self) -> None:
-        """Move the average towards the weights: one episode's step."""
-        self._scale *= 1.0 - self.rate
+    def moved_many(
+        self, rows: NDArray[np.intp], actions: NDArray[np.int64], change: NDArray[np.float64]
+    ) -> None:
+        """Record a batch's changes: ``weights[rows[i], actions[i]]`` grew by ``change[i]``.
+
+        Args:
+            rows: Each change's rows, shape (k, active).
+            actions: Each change's action, shape (k,).
+            change: Each change's amount per row, shape (k,).
+        """
+        np.add.at(self._deviation, (rows, actions[:, None]), -change[:, None] / self._scale)
+
+    def end_episode(self, episodes: int = 1) -> None:
+        """Move the average towards the weights: ``episodes`` episodes' steps."""
+        self._scale *= (1.0 - self.rate) ** episodes
         if self._scale < _RESCALE_BELOW:
             self._deviation *= self._scale
             self._scale = 1.0

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.episodes import Curriculum
 from cvarl.offboard.learning.qlearning import SparseQ
 from cvarl.shared.bundle import Estimator, ModelBundle
@@ -76,6 +77,8 @@ class BatchTraining:
         guide_rate: Share of decisions that are the teacher's label.
         curriculum: Learning from Easy Missions.
         seed: The first training start's trial seed.
+        average_rate: Polyak averaging of the weights per ended episode
+            (:class:`~cvarl.offboard.learning.averaging.PolyakAverage`); 0: off.
     """
 
     def __init__(
@@ -91,6 +94,7 @@ class BatchTraining:
         guide_rate: float,
         curriculum: Curriculum,
         seed: int,
+        average_rate: float = 0.0,
     ) -> None:
         n = env.num_envs
         cfg = agent.config
@@ -108,6 +112,9 @@ class BatchTraining:
             rng=agent.rng,
         )
         self.hold = BatchHold(hold, n)
+        self.average = PolyakAverage(agent.W, average_rate) if average_rate > 0 else None
+        if self.average is not None:
+            self.q.on_move = self.average.moved_many
         self.teachers = list(teachers) if teachers is not None else None
         self.guide_rate = guide_rate if teachers is not None else 0.0
         self._imitate = teachers is not None and cfg.imitation_margin > 0
@@ -200,6 +207,8 @@ class BatchTraining:
         wins = events[index] == self._success
         progress.episodes += len(index)
         progress.successes += int(wins.sum())
+        if self.average is not None:
+            self.average.end_episode(len(index))
         difficulty = self.curriculum.difficulty
         for win in wins:
             self.curriculum.record(bool(win))
@@ -213,6 +222,10 @@ class BatchTraining:
     def difficulty(self) -> float:
         """The curriculum's current start difficulty."""
         return self.curriculum.difficulty
+
+    def weights(self) -> NDArray[np.float64]:
+        """Return the policy's weights: the average when averaging, else the table (a copy)."""
+        return self.agent.W.copy() if self.average is None else self.average.weights()
 
 
 def batch_greedy_success(

@@ -42,6 +42,7 @@ from threadpoolctl import threadpool_limits
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.cva import DegenerateDataError, fit_cva, identify
 from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.batch_training import (
     BatchTraining,
     TrainingProgress,
@@ -132,6 +133,8 @@ class TrainSettings:
             (behaviour cloning through the imitation margin, which must then be > 0).
         action_gap: k of persistent advantage learning (``LearnerConfig.action_gap``):
             widens the greedy action's lead so small errors do not flip it; 0: off.
+        average_rate: Polyak averaging of the weights per episode: the checkpoints
+            validated and kept are the average's; 0: off (the last weights).
         lem: Learning from Easy Missions (starts near the goal first).
         alpha: Step size of the tabular update.
         gamma: Discount per control step.
@@ -165,6 +168,7 @@ class TrainSettings:
     imitation_margin: float = 0.5
     td: bool = True
     action_gap: float = 0.0
+    average_rate: float = 0.0
     lem: bool = False
     alpha: float = 0.5
     gamma: float = 0.99
@@ -225,6 +229,8 @@ class TrainSettings:
                 "training.td = false learns from the teacher's labels alone: set "
                 "training.imitation_margin > 0"
             )
+        if not 0.0 <= self.average_rate <= 1.0:
+            raise ConfigError(f"training.average_rate: expected in [0, 1], got {self.average_rate}")
         if not 0.0 <= self.action_gap < 1.0:
             raise ConfigError(f"training.action_gap: expected in [0, 1), got {self.action_gap}")
         object.__setattr__(self, "state_dims_max", dict(self.state_dims_max))
@@ -520,6 +526,10 @@ class _PymunkTraining:
         teacher = make_behavior(TEACHERS[job.task], env.config)
         self.guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
         self._episode = 0
+        rate = settings.average_rate
+        self.average = PolyakAverage(learner.agent.W, rate) if rate > 0 else None
+        if self.average is not None:
+            learner.agent.on_move = self.average.moved
 
     def run(self, episodes: int) -> TrainingProgress:
         """Train ``episodes`` more episodes."""
@@ -540,6 +550,8 @@ class _PymunkTraining:
                 guide=self.guide,
             )
             self._episode += 1
+            if self.average is not None:
+                self.average.end_episode()
             self.curriculum.record(outcome.success)
             progress.episodes += 1
             progress.steps += outcome.steps
@@ -550,6 +562,11 @@ class _PymunkTraining:
     def difficulty(self) -> float:
         """The curriculum's start difficulty."""
         return self.curriculum.difficulty
+
+    def weights(self) -> NDArray[np.float64]:
+        """Return the policy's weights: the average when averaging, else the table (a copy)."""
+        agent = self.learner.agent
+        return agent.W.copy() if self.average is None else self.average.weights()
 
 
 def _batch_env_maker(job: RefitJob) -> Callable[[int], BatchFleetEnv]:
@@ -589,6 +606,7 @@ def _batched_training(
         guide_rate=settings.guide_rate,
         curriculum=curriculum,
         seed=_TRAIN_SEED_BASE,
+        average_rate=settings.average_rate,
     )
 
 
@@ -601,6 +619,9 @@ class SimTraining(Protocol):
 
     def run(self, episodes: int) -> TrainingProgress:
         """Train until ``episodes`` more episodes have ended."""
+
+    def weights(self) -> NDArray[np.float64]:
+        """Return the weights of the policy to validate (a new array)."""
 
 
 def sim_training(
@@ -658,7 +679,9 @@ def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner,
         total.episodes += progress.episodes
         total.steps += progress.steps
         total.successes += progress.successes
+        live, agent.W = agent.W, training.weights()
         greedy = validate()
+        policy, agent.W = agent.W, live
         curve.append(
             {
                 "episodes": total.episodes,
@@ -669,7 +692,7 @@ def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner,
             }
         )
         if greedy >= best[0]:
-            best = (greedy, agent.W.copy())
+            best = (greedy, policy)
     chosen = next(c["episodes"] for c in curve if c["validation_success"] == best[0])
     agent.W = best[1] if best[1] is not None else agent.W
     train_s = time.perf_counter() - started
