@@ -51,10 +51,11 @@ from cvarl.onboard.blobs import BlobExtractor
 from cvarl.onboard.camera import Camera, CameraError, FrameGrabber, StallDetector
 from cvarl.onboard.config import OnboardConfig
 from cvarl.onboard.models import ModelManager
+from cvarl.onboard.snapshot import Snapshotter
 from cvarl.onboard.stream import Stream
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.messages import ENDING_EVENTS, ObjectFeatures, ObsAction, Telemetry, encode
-from cvarl.shared.policy import Policy
+from cvarl.shared.policy import Insight, Policy
 
 __all__ = ["STOP_ACTION", "Agent", "Explorer", "Motors"]
 
@@ -198,6 +199,11 @@ class Agent:
         self.link_ok = True
         self.last_obs: ObsAction | None = None
         self._link_drops = (0, 0)  # spans the link dropped, MCU reports of RX_ERRORS
+        self.snapshots = (
+            Snapshotter(config.snapshot, stream.publish_snapshot)
+            if stream is not None and config.snapshot.hz > 0
+            else None
+        )
 
     def __repr__(self) -> str:
         return f"Agent({self.robot!r}, boot={self.boot})"
@@ -208,9 +214,11 @@ class Agent:
         return self._timing.missed
 
     def close(self) -> None:
-        """Stop the camera thread and command STOP."""
+        """Stop the camera and snapshot threads and command STOP."""
         if self._grabber is not None:
             self._grabber.stop()
+        if self.snapshots is not None:
+            self.snapshots.close()
         self._stop_motors()
 
     def _stop_motors(self) -> None:
@@ -276,6 +284,10 @@ class Agent:
             self._failsafe(f"link: {err}", start_s)
             return None
         self._timing.add((self._clock() - start_s) * 1000.0)
+        snapshot = self.snapshots is not None and self.snapshots.due(start_s)
+        insight: Insight | None = None
+        if snapshot and policy is not None:
+            insight = policy.insight()  # before push: the values the action was chosen on
         reward, event, reset = self._referee()
         if reset:
             self._history.clear()
@@ -302,6 +314,8 @@ class Agent:
         )
         if self.stream is not None:
             self.stream.submit_obs(self.boot, self.seq, encode(obs))
+        if snapshot and self.snapshots is not None:
+            self.snapshots.offer(start_s, frame, obs, insight)
         self.seq += 1
         self.frames += 1
         self._frames_in_period += 1

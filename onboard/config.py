@@ -2,8 +2,9 @@
 
 Tables: ``[camera]``, ``[blobs]`` (with ``[blobs.ball]`` etc.), ``[link]`` (the firmware
 bridge's :class:`~cvarl.firmware_bridge.link.LinkConfig`), ``[zenoh]``, ``[models]``,
-``[spool]`` and ``[agent]``, plus the top-level ``robot`` id. Every key has a default but
-``robot``; unknown keys are rejected by their dotted name.
+``[spool]``, ``[agent]`` and ``[snapshot]`` (the operator's view), plus the top-level
+``robot`` id. Every key has a default but ``robot``; unknown keys are rejected by their
+dotted name.
 
 Example:
     cvarl onboard --config deploy/robots/r1.toml
@@ -15,6 +16,7 @@ from dataclasses import dataclass, field
 
 from cvarl.firmware_bridge.link import LinkConfig
 from cvarl.onboard.blobs import BlobsConfig
+from cvarl.onboard.snapshot import SnapshotConfig
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.keys import check_chunk
 from cvarl.shared.zenoh_config import ZenohConfig
@@ -24,6 +26,7 @@ __all__ = [
     "CameraConfig",
     "ModelsConfig",
     "OnboardConfig",
+    "SnapshotConfig",
     "SpoolConfig",
     "ZenohConfig",
 ]
@@ -169,6 +172,7 @@ class OnboardConfig:
     models: ModelsConfig = field(default_factory=ModelsConfig)
     spool: SpoolConfig = field(default_factory=SpoolConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
+    snapshot: SnapshotConfig = field(default_factory=SnapshotConfig)
 
     def __post_init__(self) -> None:
         try:

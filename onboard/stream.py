@@ -13,6 +13,10 @@ slow queryable serialises later queries, BLOCK can hold a put for 5 s):
   (releasing spool segments), fsyncs the spool once a second, and resends (below);
 - *models*: answers model queries (verify + install can take milliseconds) and replies.
 
+Camera snapshots for the operator's view are put by the agent's
+:class:`~cvarl.onboard.snapshot.Snapshotter` thread through :meth:`Stream.publish_snapshot`,
+on a publisher with congestion control DROP: a slow view loses snapshots, never a step.
+
 Every model query gets exactly one reply, or a logged reason why none could be sent: a
 query that finds the queue full gets a Zenoh error reply ``<id>: model query not served:
 busy ...`` at once, one still waiting when the stream closes gets ``... the robot is
@@ -111,6 +115,7 @@ class Stream:
         self._session: zenoh.Session | None = None
         self._obs_pub: Any = None
         self._tel_pub: Any = None
+        self._snap_pub: Any = None
         self._declared: list[Any] = []
         self._threads: list[threading.Thread] = []
         self._started_s = time.monotonic()
@@ -199,6 +204,17 @@ class Stream:
         """Queue an encoded Telemetry for the network; never blocks."""
         self._offer(self._out, ("telemetry", payload))
 
+    def publish_snapshot(self, payload: bytes) -> None:
+        """Put an encoded Snapshot now (DROP: never blocks); dropped while not connected."""
+        pub = self._snap_pub
+        if pub is None or self._stop.is_set():
+            return
+        try:
+            pub.put(payload)
+        except zenoh.ZError as err:  # the session closing under the snapshot thread
+            if self._throttle.due("snapshot"):
+                logger.warning("%s: snapshot not sent: %s", self, err)
+
     def _offer(self, into: queue.Queue[Any], item: Any) -> None:
         """Put without blocking; a full queue drops the item and counts it."""
         try:
@@ -247,9 +263,13 @@ class Stream:
         self._tel_pub = session.declare_publisher(
             k.telemetry(rid), congestion_control=zenoh.CongestionControl.DROP
         )
+        self._snap_pub = session.declare_publisher(
+            k.snapshot(rid), congestion_control=zenoh.CongestionControl.DROP
+        )
         self._declared = [
             self._obs_pub,
             self._tel_pub,
+            self._snap_pub,
             session.declare_subscriber(k.ack(rid), self._on_ack),
             session.declare_queryable(k.model(rid), self._on_query),
             session.declare_subscriber(k.referee(rid), self._on_referee),

@@ -7,6 +7,7 @@ router. The whole contract is docs/WIRE.md:
 |------------------------------|--------------------|------------------------------|
 | ``<p>/robot/<id>/obs``       | onboard            | :class:`ObsAction`           |
 | ``<p>/robot/<id>/telemetry`` | onboard            | :class:`Telemetry`           |
+| ``<p>/robot/<id>/snapshot``  | onboard            | :class:`Snapshot` (the view) |
 | ``<p>/robot/<id>/alive``     | onboard            | liveliness token             |
 | ``<p>/robot/<id>/model``     | onboard queryable  | :class:`ModelQuery` / reply  |
 | ``<p>/trainer/ack/<id>``     | trainer            | :class:`Ack`                 |
@@ -78,6 +79,10 @@ class Keys:
         """Return the key a robot publishes its Telemetry on."""
         return f"{self.robot(robot_id)}/telemetry"
 
+    def snapshot(self, robot_id: str) -> str:
+        """Return the key a robot publishes its camera snapshots (the operator's view) on."""
+        return f"{self.robot(robot_id)}/snapshot"
+
     def alive(self, robot_id: str) -> str:
         """Return the key of a robot's liveliness token."""
         return f"{self.robot(robot_id)}/alive"
@@ -105,6 +110,14 @@ class Keys:
     def all_telemetry(self) -> str:
         """Return the key expression matching every robot's Telemetry."""
         return f"{self.prefix}/robot/*/telemetry"
+
+    def all_snapshots(self) -> str:
+        """Return the key expression matching every robot's camera snapshots."""
+        return f"{self.prefix}/robot/*/snapshot"
+
+    def all_referee(self) -> str:
+        """Return the key expression matching every robot's referee events."""
+        return f"{self.prefix}/referee/*"
 
     def all_alive(self) -> str:
         """Return the key expression matching every robot's liveliness token."""

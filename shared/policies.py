@@ -18,9 +18,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.shared.bundle import ModelBundle
-from cvarl.shared.canonical_state import CanonicalState
+from cvarl.shared.canonical_state import VISIBLE, CanonicalState
 from cvarl.shared.errors import BundleError
-from cvarl.shared.policy import BundlePolicy, Policy
+from cvarl.shared.policy import BundlePolicy, Insight, Policy
 from cvarl.shared.tiles import TileCoder
 
 __all__ = ["TilePolicy", "make_policy"]
@@ -53,6 +53,7 @@ class TilePolicy(BundlePolicy):
         super().__init__(bundle, self.state, rng)
         self._coder = TileCoder(bundle.tiles)
         self._weights = bundle.q_table
+        self._codes: tuple[int, ...] | None = None
 
     def values(self, codes: tuple[int, ...]) -> NDArray[np.float64]:
         """Return Q of every action at the state last observed (its visibility ``codes``)."""
@@ -61,8 +62,23 @@ class TilePolicy(BundlePolicy):
     def act(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
         """Return this frame's action (held, or the greedy one); does not push."""
         key, codes = self.state.observe(ys)
-        self.last_state = key
+        self.last_state, self._codes = key, codes
         return self._rule.act(key, lambda: self.values(codes))
+
+    def insight(self) -> Insight:
+        """Return Q and each object's leading canonical states in the frame last acted on.
+
+        Raises:
+            ValueError: If no frame was acted on since the last reset.
+        """
+        if self.last_state is None or self._codes is None:
+            raise ValueError("TilePolicy.insight: no frame acted on since the last reset")
+        mu: dict[str, NDArray[np.float64] | None] = {}
+        start = 0
+        for name, dim, code in zip(self.state.names, self.state.dims, self._codes, strict=True):
+            mu[name] = self.state.z[start : start + dim].copy() if code == VISIBLE else None
+            start += dim
+        return Insight(q=self.values(self._codes), mu=mu)
 
 
 def make_policy(bundle: ModelBundle, rng: np.random.Generator | None = None) -> Policy | TilePolicy:

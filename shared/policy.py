@@ -51,6 +51,7 @@ __all__ = [
     "BundlePolicy",
     "HeldGreedy",
     "HoldConfig",
+    "Insight",
     "ObjectState",
     "Policy",
     "StatePipeline",
@@ -371,6 +372,20 @@ class HeldGreedy:
         return self._action
 
 
+@dataclass(frozen=True)
+class Insight:
+    """What a policy saw in the frame it last acted on, for the operator's view.
+
+    Attributes:
+        q: Q of every action in that frame's state, shape (actions,).
+        mu: Per object of the model, the canonical states the policy acted on, shape
+            (dims,), or ``None`` while the object is not visible or warming up.
+    """
+
+    q: NDArray[np.float64]
+    mu: dict[str, NDArray[np.float64] | None]
+
+
 class History(Protocol):
     """What keeps a policy's frame history: :class:`StatePipeline` or a canonical state."""
 
@@ -459,3 +474,20 @@ class Policy(BundlePolicy):
         state = self.pipeline.state(ys)
         self.last_state = state
         return self._rule.act(state, lambda: self._q[state])
+
+    def insight(self) -> Insight:
+        """Return Q and each object's mu(t) in the frame last acted on (copies).
+
+        Raises:
+            ValueError: If no frame was acted on since the last reset.
+        """
+        if self.last_state is None:
+            raise ValueError("Policy.insight: no frame acted on since the last reset")
+        values = self.pipeline.decode_state(self.last_state)
+        mu = {
+            name: obj.last_mu.copy() if value < obj.not_visible else None
+            for name, obj, value in zip(
+                self.pipeline.names, self.pipeline.objects, values, strict=True
+            )
+        }
+        return Insight(q=self._q[self.last_state].copy(), mu=mu)

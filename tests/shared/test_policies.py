@@ -145,3 +145,28 @@ def test_training_and_the_robot_pick_the_same_actions_on_a_recorded_episode(kind
         policy.push(action, ys)
         robot_actions.append(action)
     assert robot_actions == env.actions
+
+
+@pytest.mark.parametrize("kind", ["tabular", "tiles"])
+def test_insight_gives_the_q_values_the_action_was_chosen_on_and_each_objects_states(kind):
+    encoder, features, agent = _learner(kind)
+    env = _Recorder(FleetGameEnv(role="shooter", objects=("ball", "goal")))
+    run_episode(env, "shoot", encoder, features, agent, seed=11, hold=HoldConfig(cap_steps=1))
+    policy = make_policy(_bundle(kind, hold=1), rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match="no frame acted on"):
+        policy.insight()
+    dims = {"ball": 3, "goal": 2}
+    seen = 0
+    for ys in env.frames:
+        action = policy.act(ys)
+        insight = policy.insight()
+        assert insight.q.shape == (7,) and insight.q[action] == insight.q.max()
+        assert set(insight.mu) == {"ball", "goal"}
+        for name, mu in insight.mu.items():
+            if mu is not None:
+                assert mu.shape == (dims[name],) and np.isfinite(mu).all()
+                seen += 1
+            elif np.isfinite(ys[name]).all() and kind == "tiles":
+                assert policy._codes[list(dims).index(name)] != 0  # warming up, not visible
+        policy.push(action, ys)
+    assert seen >= 5
