@@ -4,12 +4,12 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test reliability lint format bench clean systemd-tools
+.PHONY: demo test reliability lint format bench clean systemd-tools chromium
 
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,ray,bench]'
+	$(BIN)/python -m pip install --quiet -e '.[test,ray,bench,view]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -36,10 +36,22 @@ systemd-tools:
 	    echo "systemd-analyze not found and not root: the systemd unit checks will skip"; \
 	  fi; }
 
+# tests/offboard/test_view.py screenshots cvarl view in headless Chromium. Where it is
+# missing it is installed from Debian as root; otherwise that test skips and says why.
+chromium:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing chromium (for the view's screenshot test)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	      apt-get install -y -qq --no-install-recommends chromium; \
+	  else \
+	    echo "chromium not found and not root: the view's screenshot test will skip"; \
+	  fi; }
+
 # pytest exits 5 when it collects nothing; that is a failure here too.
 # The slow tests (full-scale fault injection, load and fuzzing) are left to `make reliability`;
 # their quick forms run here, and so do every bench's (tests/test_benches.py).
-test: lint systemd-tools
+test: lint systemd-tools chromium
 	$(BIN)/python -m pytest -q -m 'not slow'
 
 # Full-scale fault injection, load, fuzzing and security; the figures go to RELIABILITY.md.

@@ -27,6 +27,7 @@ from cvarl.offboard.identification.search import DEFAULT_SCORING, LAG_RULES, SCO
 from cvarl.offboard.router import register as register_router
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
 from cvarl.offboard.trainer.commands import register as register_trainer
+from cvarl.offboard.view import live as view_live
 from cvarl.shared.cli_args import SEED, float_at_least, int_at_least, int_in
 from cvarl.shared.errors import IdentificationError
 
@@ -103,6 +104,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     fleet_demo_run.add_arguments(fleet_demo)
     fleet_demo.set_defaults(handler=fleet_demo_run.run)
+
+    view = subparsers.add_parser(
+        "view",
+        help="every robot's camera, blobs, states, action, Q and telemetry live in a browser",
+        description=view_live.__doc__.splitlines()[0],
+    )
+    view_live.add_arguments(view)
+    view.set_defaults(handler=view_live.run)
 
     experiment = subparsers.add_parser(
         "experiment", help="reproduce the paper's tables", description="The paper's experiments."

@@ -40,8 +40,8 @@ def make_config(tmp_path, endpoint, **agent_kw):
 class Rig:
     """The agent on a simulated robot whose wheels obey the emulated MCU."""
 
-    def __init__(self, tmp_path, keys, endpoint, source=None, threaded=False):
-        self.config = make_config(tmp_path, endpoint)
+    def __init__(self, tmp_path, keys, endpoint, source=None, threaded=False, **agent_kw):
+        self.config = make_config(tmp_path, endpoint, **agent_kw)
         self.mcu = Emulator(link_path=str(tmp_path / "ttyMCU"))
         self.mcu.start()
         self.link = MotorLink(LinkConfig(port=self.mcu.port_path, control_hz=30.0))
