@@ -11,6 +11,13 @@ and the other robot in view in most of them) and cycled. Stages:
 - ``action_tiles`` (not in the total): the same for a ``tiles`` bundle
   (:class:`cvarl.shared.policies.TilePolicy`), deciding every frame.
 
+Snapshots (``--paced-frames``): the loop paced at 30 Hz as on the robot, timed frame to
+DRIVE with the operator's view's snapshots off, then on (the real
+:class:`cvarl.onboard.snapshot.Snapshotter` at 2 Hz of the loop's clock: the policy's
+insight and the offer on the loop, downscale + JPEG + Snapshot encoding on its thread, on
+the same core), in alternating blocks of 150 frames; the ratio is on / off. The publish
+is a no-op here: on the robot it is a DROP put on that same thread.
+
 The peer is the naive pipeline of docs/DESIGN.md, "Measured pitfalls" (full-frame HSV, four inRange
 masks, a 3x3 opening each, connected components) on the same frames; the ratio is
 naive / ours. OpenCV runs on one thread and the process is pinned to one core.
@@ -32,6 +39,7 @@ import numpy as np
 
 from cvarl.firmware_bridge.protocol import Drive, encode_frame
 from cvarl.onboard.blobs import BlobExtractor, BlobsConfig, hsv_mask
+from cvarl.onboard.snapshot import SnapshotConfig, Snapshotter
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, layout_state_count, make_bundle
 from cvarl.shared.features import FEATURE_NAMES
@@ -106,6 +114,57 @@ def naive_features(frame: np.ndarray, config: BlobsConfig, kernel: np.ndarray) -
     return found
 
 
+def paced_totals(
+    frames: list[np.ndarray],
+    extractor: BlobExtractor,
+    policy: Policy,
+    kinds: dict[str, str],
+    *,
+    count: int,
+    block: int = 150,
+    fps: float = 30.0,
+) -> dict[str, list[float]]:
+    """Time frame -> DRIVE at ``fps``, snapshots off and on in alternating blocks.
+
+    Returns:
+        The per-frame totals in ms, under ``off`` and ``on``.
+    """
+    published: list[int] = []
+    snapshotter = Snapshotter(SnapshotConfig(), lambda payload: published.append(len(payload)))
+    totals: dict[str, list[float]] = {"off": [], "on": []}
+    clock = time.perf_counter
+    period_s = 1.0 / fps
+    next_s = clock()
+    try:
+        for i in range(count):
+            on = (i // block) % 2 == 1
+            frame = frames[i % len(frames)]
+            next_s += period_s
+            time.sleep(max(0.0, next_s - clock()))
+            t0 = clock()
+            ys = extractor.extract(frame)
+            action = policy.act(ys)
+            v, phi = ACTION_TABLE[action]
+            encode_frame(Drive(v, phi, 100), seq=i % 0xFFFF + 1)
+            t1 = clock()
+            if on and snapshotter.due(t0):
+                insight = policy.insight()
+                obs = ObsAction(
+                    robot="bench", boot="b", seq=i, t_s=t0, action=action,
+                    u=(float(v), float(phi)), mode="greedy", model_version=1,
+                    state=policy.last_state,
+                    objects={n: ObjectFeatures.from_array(kinds[n], y) for n, y in ys.items()},
+                )  # fmt: skip
+                snapshotter.offer(t0, frame, obs, insight)
+            policy.push(action, ys)
+            totals["on" if on else "off"].append((t1 - t0) * 1e3)
+    finally:
+        snapshotter.close()
+    if not published and totals["on"]:
+        raise RuntimeError("bench: snapshots on, but the Snapshotter published none")
+    return totals
+
+
 def summary(ms: list[float]) -> dict[str, float]:
     """Median and p99 of a list of milliseconds."""
     arr = np.asarray(ms)
@@ -119,10 +178,16 @@ def main() -> None:
     parser.add_argument("--distinct", type=int, default=200, help="distinct rendered frames")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="last line: JSON of the figures")
+    parser.add_argument(
+        "--paced-frames",
+        type=int,
+        default=1800,
+        help="frames timed at 30 Hz, snapshots off and on (default 1800: 60 s)",
+    )
     parser.add_argument("--quick", action="store_true", help="500 frames of 20 distinct")
     args = parser.parse_args()
     if args.quick:
-        args.frames, args.distinct = 500, 20
+        args.frames, args.distinct, args.paced_frames = 500, 20, 300
     cv2.setNumThreads(1)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -171,7 +236,12 @@ def main() -> None:
             n0 = clock()
             naive_features(frame, config, kernel)
             naive.append((clock() - n0) * 1e3)
+    paced = paced_totals(frames, extractor, policy, kinds, count=args.paced_frames)
+    snap_off, snap_on = summary(paced["off"]), summary(paced["on"])
     figures = {
+        "snapshots_off_ms": snap_off,
+        "snapshots_on_ms": snap_on,
+        "snapshots_median_ratio": snap_on["median"] / snap_off["median"],
         "total_ms_median": summary(totals)["median"],
         "total_ms_p99": summary(totals)["p99"],
         "stages": {name: summary(ms) for name, ms in stages.items()},
@@ -190,6 +260,11 @@ def main() -> None:
     print(f"{'naive features (peer)':<22}{n['median']:>10.3f}{n['p99']:>10.3f}")
     print(f"features speed-up vs naive: {figures['features_speedup_vs_naive']:.2f}x (median)")
     print("(action: a tabular bundle; action_tiles, not in the total: a tiles bundle)")
+    print(
+        f"paced at 30 Hz, frame->DRIVE: snapshots off {snap_off['median']:.3f} / "
+        f"{snap_off['p99']:.3f}, on (2 Hz) {snap_on['median']:.3f} / {snap_on['p99']:.3f} "
+        f"(median, p99 ms; median ratio on/off {figures['snapshots_median_ratio']:.3f})"
+    )
     print("goal: total median <= 3 ms, p99 <= 8 ms; a decision (action) p99 <= 2 ms")
     if args.json:
         print(json.dumps(figures))
