@@ -89,6 +89,7 @@ def _serve(args: argparse.Namespace) -> tuple[Any, str]:
             bind_ip=args.bind,
             grpc_port=args.grpc_port,
             server_memory_limit=f"{args.memory_mib}MiB",
+            newest_first=True,  # a browser opened late shows now first, then the history
         )
         rr.serve_web_viewer(
             bind_ip=args.bind, web_port=args.web_port, open_browser=False, connect_to=relay
