@@ -33,6 +33,7 @@ from cvarl.offboard.trainer.export import EXPORT_FORMATS, export_mcap, export_np
 from cvarl.offboard.trainer.keyfiles import init_keys
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import FleetClient
+from cvarl.offboard.trainer.snapshots import SnapshotStore
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.cli_args import int_in
 from cvarl.shared.errors import CvarlError
@@ -254,12 +255,31 @@ def _export(args: argparse.Namespace) -> int:
     out = args.out or Path(f"{args.robot}.{args.format}")
     store = _store(config)
     try:
-        write = export_npz if args.format == "npz" else export_mcap
-        count = write(store, args.robot, out, object_name=args.object)
+        if args.format == "npz":
+            count = export_npz(store, args.robot, out, object_name=args.object)
+            print(f"{out}: {count} samples of robot {args.robot} (npz)")
+            return 0
+        count, images = _export_mcap(config, store, args, out)
     finally:
         store.close()
-    print(f"{out}: {count} samples of robot {args.robot} ({args.format})")
+    print(f"{out}: {count} samples and {images} camera snapshots of robot {args.robot} (mcap)")
     return 0
+
+
+def _export_mcap(
+    config: TrainerConfig, store: Store, args: argparse.Namespace, out: Path
+) -> tuple[int, int]:
+    """Write the MCAP export with the robot's snapshots, if the trainer kept any."""
+    path = config.snapshots.file(config.store.path)
+    if not path.exists():
+        return export_mcap(store, args.robot, out, object_name=args.object)
+    snapshots = SnapshotStore(path, keep_per_robot=config.snapshots.keep_per_robot).open()
+    try:
+        return export_mcap(
+            store, args.robot, out, object_name=args.object, snapshots=snapshots.rows(args.robot)
+        )
+    finally:
+        snapshots.close()
 
 
 def _keys_init(args: argparse.Namespace) -> int:

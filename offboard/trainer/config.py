@@ -1,7 +1,8 @@
 """The trainer daemon's configuration: one TOML file (deploy/trainer.toml).
 
-Tables: ``[store]``, ``[keys]``, ``[bundles]``, ``[zenoh]`` (a
-:class:`~cvarl.shared.zenoh_config.ZenohConfig`, client of the router by default),
+Tables: ``[store]``, ``[snapshots]`` (the robots' camera snapshots), ``[keys]``,
+``[bundles]``, ``[zenoh]`` (a :class:`~cvarl.shared.zenoh_config.ZenohConfig`, client of
+the router by default),
 ``[ingest]``, ``[episodes]``, ``[refit]``, ``[training]`` (with
 ``[training.state_dims_max]``), ``[executor]`` and ``[tasks]`` (robot id -> ``shoot`` or
 ``pass``: the robots the trainer learns for; others are stored only). Every key has a
@@ -20,6 +21,7 @@ from pathlib import Path
 from cvarl.offboard.trainer.executor import ExecutorConfig
 from cvarl.offboard.trainer.ingest import IngestConfig
 from cvarl.offboard.trainer.learning import TrainSettings
+from cvarl.offboard.trainer.snapshots import SnapshotsConfig
 from cvarl.offboard.trainer.store import EpisodeRules
 from cvarl.shared.config import load_toml
 from cvarl.shared.errors import ConfigError
@@ -131,6 +133,7 @@ class TrainerConfig:
     """
 
     store: StoreConfig = field(default_factory=StoreConfig)
+    snapshots: SnapshotsConfig = field(default_factory=SnapshotsConfig)
     keys: KeysConfig = field(default_factory=KeysConfig)
     bundles: BundlesConfig = field(default_factory=BundlesConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)

@@ -43,6 +43,7 @@ from cvarl.offboard.trainer.keyfiles import load_signing_key
 from cvarl.offboard.trainer.learning import RefitJob, RefitResult, run_refit
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import FleetClient, PushRefusedError, RobotOfflineError
+from cvarl.offboard.trainer.snapshots import SnapshotRecorder
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.config import to_mapping
 from cvarl.shared.errors import CvarlError
@@ -134,7 +135,15 @@ class TrainerDaemon:
                 self._tried_at = self._samples_at_last_fit(store)
                 self._ready.set()
                 logger.info("trainer: up; learning for %s", cfg.tasks or "no robot")
+                recorder = None
                 try:
+                    if cfg.snapshots.keep_per_robot > 0:
+                        recorder = SnapshotRecorder(
+                            session,
+                            cfg.snapshots.file(cfg.store.path),
+                            keep_per_robot=cfg.snapshots.keep_per_robot,
+                            keys=self.keys,
+                        ).start()
                     while not self._stop.wait(cfg.refit.check_interval_s):
                         self._collect(store, registry, client)
                         self._schedule(store, registry, client, executor)
@@ -143,6 +152,8 @@ class TrainerDaemon:
                         job.future.cancel()
                     executor.shutdown()
                     self.ingest.stop()
+                    if recorder is not None:
+                        recorder.stop()
                     token.undeclare()
         finally:
             store.close()

@@ -4,10 +4,18 @@ npz: the layout of ``cvarl sim collect`` (``u``, ``actions``, ``episode``, ``y_<
 object, plus ``reward``, ``terminal``, ``t_s``); with ``--object NAME`` also ``y``, that
 object's features, so the file opens directly in ``cvarl identify``.
 
-MCAP (https://mcap.dev, opens in Foxglove): one channel ``/cvarl/<robot>/obs`` of JSON
-messages (Foxglove cannot decode msgpack), each the sample's fields with features as
-arrays or null; log time is the trainer's receive time, publish time the
-same (the robot's ``t_s`` is a monotonic clock of its own and is kept in the message).
+MCAP (https://mcap.dev, opens in Foxglove), JSON messages (Foxglove cannot decode
+msgpack); log time is the trainer's receive time, publish time the same (the robot's
+``t_s`` is a monotonic clock of its own and is kept in the messages):
+
+- ``/cvarl/<robot>/obs``: every stored sample, schema ``cvarl.ObsAction`` (the JSON
+  schema below: the sample's fields, features as arrays or null);
+- ``/cvarl/<robot>/camera``: the camera snapshots the trainer kept
+  (:mod:`~cvarl.offboard.trainer.snapshots`: the newest ``snapshots.keep_per_robot``,
+  with the gaps of a best-effort stream), Foxglove's well-known schema
+  ``foxglove.CompressedImage`` (``timestamp`` the receive time, ``frame_id``
+  ``<robot>/camera``, ``format`` ``jpeg``, ``data`` base64), which Foxglove's Image panel
+  shows as they are.
 
 Example:
     cvarl data export --robot r1 --format npz --object ball --out r1-ball.npz
@@ -15,13 +23,16 @@ Example:
 
 from __future__ import annotations
 
+import base64
 import json
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 from mcap.writer import Writer
 
 from cvarl.offboard.trainer.dataset import robot_arrays
+from cvarl.offboard.trainer.snapshots import SnapshotRow
 from cvarl.offboard.trainer.store import Store, decode_objects
 from cvarl.shared.errors import ConfigError
 
@@ -44,6 +55,32 @@ _SCHEMA = {
         "objects": {"type": "object", "description": "name -> {kind, y (px) or null}"},
         "reward": {"type": ["number", "null"]},
         "event": {"type": ["string", "null"]},
+    },
+}
+
+
+#: Foxglove's well-known schema of a compressed image, in its JSON form.
+_COMPRESSED_IMAGE = {
+    "title": "foxglove.CompressedImage",
+    "description": "A compressed image",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "title": "time",
+            "properties": {
+                "sec": {"type": "integer", "minimum": 0},
+                "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+            },
+            "description": "Timestamp of image",
+        },
+        "frame_id": {"type": "string", "description": "Frame of reference for the image"},
+        "data": {
+            "type": "string",
+            "contentEncoding": "base64",
+            "description": "Compressed image data",
+        },
+        "format": {"type": "string", "description": "Image format: jpeg"},
     },
 }
 
@@ -78,8 +115,25 @@ def export_npz(store: Store, robot: str, path: Path, *, object_name: str | None)
     return len(arrays)
 
 
-def export_mcap(store: Store, robot: str, path: Path, *, object_name: str | None) -> int:
-    """Write a robot's samples as MCAP with JSON messages; return the messages written.
+def export_mcap(
+    store: Store,
+    robot: str,
+    path: Path,
+    *,
+    object_name: str | None,
+    snapshots: Iterable[SnapshotRow] = (),
+) -> tuple[int, int]:
+    """Write a robot's samples and camera snapshots as MCAP with JSON messages.
+
+    Args:
+        store: The trainer's store.
+        robot: The robot.
+        path: The MCAP file to write.
+        object_name: Only this object's features in the samples; ``None``: all.
+        snapshots: The robot's stored snapshots, oldest first.
+
+    Returns:
+        The samples and the images written.
 
     Raises:
         ConfigError: If the robot has no samples.
@@ -123,8 +177,39 @@ def export_mcap(store: Store, robot: str, path: Path, *, object_name: str | None
                 data=json.dumps(message).encode(),
             )
             count += 1
+        images = _write_images(writer, robot, snapshots)
         writer.finish()
     if not count:
         path.unlink()
         raise ConfigError(f"data export: robot {robot} has no stored samples")
+    return count, images
+
+
+def _write_images(writer: Writer, robot: str, snapshots: Iterable[SnapshotRow]) -> int:
+    """Write the snapshots on ``/cvarl/<robot>/camera`` as foxglove.CompressedImage."""
+    schema = writer.register_schema(
+        name="foxglove.CompressedImage",
+        encoding="jsonschema",
+        data=json.dumps(_COMPRESSED_IMAGE).encode(),
+    )
+    channel = writer.register_channel(
+        topic=f"/cvarl/{robot}/camera", message_encoding="json", schema_id=schema
+    )
+    count = 0
+    for row in snapshots:
+        stamp_ns = int(row.received_s * 1e9)
+        message = {
+            "timestamp": {"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000},
+            "frame_id": f"{robot}/camera",
+            "format": "jpeg",
+            "data": base64.b64encode(row.jpeg).decode("ascii"),
+        }
+        writer.add_message(
+            channel_id=channel,
+            log_time=stamp_ns,
+            publish_time=stamp_ns,
+            sequence=count,
+            data=json.dumps(message).encode(),
+        )
+        count += 1
     return count

@@ -94,7 +94,7 @@ def test_npz_export_opens_in_identify(tmp_path, store, capsys):
 
 def test_mcap_export_holds_every_sample_as_json(tmp_path, store):
     path = tmp_path / "r1.mcap"
-    assert export_mcap(store, "r1", path, object_name=None) == 1500
+    assert export_mcap(store, "r1", path, object_name=None) == (1500, 0)
     with open(path, "rb") as f:
         messages = list(make_reader(f).iter_messages())
     assert len(messages) == 1500

@@ -9,6 +9,7 @@ from trainer_helpers import write_trainer_toml
 
 from cvarl.offboard.trainer.config import RefitConfig, TrainerConfig, load_trainer_config
 from cvarl.offboard.trainer.daemon import TrainerDaemon
+from cvarl.offboard.trainer.snapshots import SnapshotStore
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.bundle import load_public_key
 from cvarl.shared.keys import Keys
@@ -67,6 +68,15 @@ def test_the_daemon_refits_from_the_stream_and_pushes_a_signed_model(tmp_path, r
         assert model.training["samples"] >= 1500 and set(model.objects) == {"ball", "goal"}
         assert [d.status for d in store.deployments("r1")] == ["pushed", "installed"]
         assert store.sample_count("r1") >= 1600 and store.integrity_check() == "ok"
+    # The robot's camera snapshots were kept beside the store (for the MCAP export).
+    snapshots = SnapshotStore(tmp_path / "snapshots.db", keep_per_robot=3600).open()
+    try:
+        kept = list(snapshots.rows("r1"))
+    finally:
+        snapshots.close()
+    assert kept and all(
+        row.boot == robot.agent.boot and row.jpeg[:2] == b"\xff\xd8" for row in kept
+    )
 
 
 @pytest.mark.parametrize(
