@@ -23,30 +23,29 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# $(call debian-tool,COMMAND,PACKAGE,WHAT): install PACKAGE from Debian when COMMAND is
+# missing and we are root with apt-get; otherwise say that WHAT will skip.
+define debian-tool
+	@command -v $(1) >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing $(2) (for $(1))"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	      apt-get install -y -qq --no-install-recommends $(2); \
+	  else \
+	    echo "$(1) not found and not root: $(3) will skip"; \
+	  fi; }
+endef
+
 # tests/deploy/test_deploy_systemd.py runs systemd-analyze verify on deploy/systemd/.
 # Where it is missing (a slim container) it is installed from Debian as root; otherwise
 # that test skips and says why.
 systemd-tools:
-	@command -v systemd-analyze >/dev/null 2>&1 || { \
-	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    echo "installing systemd (for systemd-analyze)"; \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
-	      apt-get install -y -qq --no-install-recommends systemd; \
-	  else \
-	    echo "systemd-analyze not found and not root: the systemd unit checks will skip"; \
-	  fi; }
+	$(call debian-tool,systemd-analyze,systemd,the systemd unit checks)
 
 # tests/offboard/test_view.py screenshots cvarl view in headless Chromium. Where it is
 # missing it is installed from Debian as root; otherwise that test skips and says why.
 chromium:
-	@command -v chromium >/dev/null 2>&1 || { \
-	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    echo "installing chromium (for the view's screenshot test)"; \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
-	      apt-get install -y -qq --no-install-recommends chromium; \
-	  else \
-	    echo "chromium not found and not root: the view's screenshot test will skip"; \
-	  fi; }
+	$(call debian-tool,chromium,chromium,the view's screenshot test)
 
 # pytest exits 5 when it collects nothing; that is a failure here too.
 # The slow tests (full-scale fault injection, load and fuzzing) are left to `make reliability`;

@@ -15,6 +15,7 @@ import argparse
 import logging
 import zipfile
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -97,21 +98,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_identification_options(demo, l_max=6)
     demo.set_defaults(handler=_demo)
 
-    fleet_demo = subparsers.add_parser(
+    _add_module(
+        subparsers,
         "demo",
-        help="the whole loop: router, trainer and two simulated robots learning to pass and shoot",
-        description=fleet_demo_run.__doc__.splitlines()[0],
+        fleet_demo_run,
+        "the whole loop: router, trainer and two simulated robots learning to pass and shoot",
     )
-    fleet_demo_run.add_arguments(fleet_demo)
-    fleet_demo.set_defaults(handler=fleet_demo_run.run)
-
-    view = subparsers.add_parser(
+    _add_module(
+        subparsers,
         "view",
-        help="every robot's camera, blobs, states, action, Q and telemetry live in a browser",
-        description=view_live.__doc__.splitlines()[0],
+        view_live,
+        "every robot's camera, blobs, states, action, Q and telemetry live in a browser",
     )
-    view_live.add_arguments(view)
-    view.set_defaults(handler=view_live.run)
 
     experiment = subparsers.add_parser(
         "experiment", help="reproduce the paper's tables", description="The paper's experiments."
@@ -123,9 +121,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ("table2-tune", table2_tune, "choose Table 2's settings per row on validation seeds"),
         ("fleet", fleet_learning, "refit on the fleet's own data, score on the fleet's trials"),
     ):
-        table = tables.add_parser(name, help=text, description=module.__doc__.splitlines()[0])
-        module.add_arguments(table)
-        table.set_defaults(handler=module.run)
+        _add_module(tables, name, module, text)
+
+
+def _add_module(
+    subparsers: argparse._SubParsersAction, name: str, module: ModuleType, text: str
+) -> None:
+    """Add a subcommand that a module runs: its ``add_arguments`` and ``run(args)``.
+
+    The module docstring's first line is the command's description.
+    """
+    parser = subparsers.add_parser(name, help=text, description=module.__doc__.splitlines()[0])
+    module.add_arguments(parser)
+    parser.set_defaults(handler=module.run)
 
 
 def _print_result(args: argparse.Namespace, u, y, episode, true_order: int | None) -> int:

@@ -8,13 +8,14 @@ import pytest
 import zenoh
 from agent_rig import Rig
 from bundle_factory import random_bundle
+from message_factory import obs_action
 from test_stream import wait
 
 from cvarl.onboard.snapshot import SnapshotConfig, Snapshotter
 from cvarl.shared.bundle import encode_bundle, layout_state_count
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.keys import Keys
-from cvarl.shared.messages import ModelQuery, ModelReply, ObsAction, decode, encode
+from cvarl.shared.messages import ModelQuery, ModelReply, decode, encode
 from cvarl.shared.policy import Insight
 from cvarl.shared.snapshot import Snapshot
 
@@ -22,10 +23,6 @@ pytest.importorskip("cvarl.sim.render")
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(90)]
 KEYS = Keys()
-
-
-def _obs():
-    return ObsAction(robot="r1", boot="b1", seq=3, t_s=1.0, action=0, u=(0.0, 0.0), mode="stop")
 
 
 @pytest.fixture
@@ -89,7 +86,7 @@ def test_an_offer_sets_the_next_due_time_and_is_published_off_the_caller():
     frame = np.full((480, 640, 3), 90, np.uint8)
     try:
         assert snapshotter.due(0.0)
-        snapshotter.offer(0.0, frame, _obs(), Insight(q=np.zeros(7), mu={"ball": None}))
+        snapshotter.offer(0.0, frame, obs_action(), Insight(q=np.zeros(7), mu={"ball": None}))
         assert not snapshotter.due(0.49) and snapshotter.due(0.5)
         assert wait(lambda: snapshotter.published == 1, 5.0)
     finally:

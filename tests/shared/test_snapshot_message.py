@@ -6,23 +6,13 @@ import cv2
 import msgpack
 import numpy as np
 import pytest
+from message_factory import obs_action
 
 from cvarl.shared.errors import SchemaError
-from cvarl.shared.messages import ObjectFeatures, ObsAction, decode, encode
+from cvarl.shared.messages import decode, encode
 from cvarl.shared.snapshot import Snapshot
 
-OBS = ObsAction(
-    robot="r1",
-    boot="b1",
-    seq=7,
-    t_s=2.5,
-    action=1,
-    u=(1.0, 1.0),
-    mode="greedy",
-    model_version=3,
-    state=4,
-    objects={"ball": ObjectFeatures(kind="ball", y=(320.0, 240.0))},
-)
+OBS = obs_action(7)
 JPEG = cv2.imencode(".jpg", np.zeros((24, 32, 3), np.uint8))[1].tobytes()
 SNAP = Snapshot(
     robot="r1",
