@@ -14,7 +14,7 @@ def test_the_npz_leaves_out_the_samples_past_a_gap_and_says_why(tmp_path):
     with Store(tmp_path / "t.db") as store:
         store.insert_batch([obs(q, ball=circle(q)) for q in (0, 1, 2, 3, 4, 6, 7, 8)])
         assert export_npz(store, "r1", tmp_path / "r1.npz", object_name="ball") == 5
-        assert export_mcap(store, "r1", tmp_path / "r1.mcap", object_name=None) == 8
+        assert export_mcap(store, "r1", tmp_path / "r1.mcap", object_name=None) == (8, 0)
         store.insert_batch([obs(5, ball=circle(5), resend=True)])  # the gap is filled
         assert export_npz(store, "r1", tmp_path / "full.npz", object_name="ball") == 9
     with open(tmp_path / "r1.mcap", "rb") as f:
