@@ -2,11 +2,10 @@
 
 - :class:`BatchTileQ`: :class:`~cvarl.offboard.learning.qlearning.SparseQ`'s one-step
   (SMDP) Q-learning update and its large-margin imitation step, for a batch of
-  transitions at once. Every change of a batch is computed from the table before it and
-  the changes are added (``np.add.at``): for one transition, or transitions whose rows
-  differ, exactly the single learner's updates one after another
-  (``tests/sim/test_batch_tiles.py``); where two envs share a row, their changes add up
-  as two sequential steps nearly would.
+  transitions at once. Every change of a batch is computed from the table before it: for
+  one transition, or transitions whose rows differ, exactly the single learner's updates
+  one after another (``tests/sim/test_batch_tiles.py``); k changes on one cell move it as
+  k steps in a row towards their mean would (:meth:`BatchTileQ._add`).
 - :class:`BatchHold`: the hold rule of :class:`~cvarl.shared.policy.HeldGreedy` per env
   (an action lasts while the key does, at most ``cap_steps``).
 - :class:`BatchTilePolicy`: a ``tiles`` bundle's greedy policy for N robots, as
@@ -74,7 +73,8 @@ class BatchTileQ:
         self.W = W
         self.alpha, self.gamma, self.margin, self.rng = alpha, gamma, imitation_margin, rng
         self.action_gap = action_gap
-        #: Told of every batch of changes of W as (rows, actions, change), e.g. an average.
+        #: Told of every batch of changes of W as distinct cells (rows, actions, change),
+        #: e.g. a PolyakAverage.
         self.on_move: Callable[[NDArray[np.intp], NDArray[np.int64], NDArray], None] | None = None
 
     def values(self, x: NDArray[np.intp]) -> NDArray[np.float64]:
@@ -138,9 +138,21 @@ class BatchTileQ:
         return violation
 
     def _add(self, x: NDArray[np.intp], a: NDArray[np.int64], change: NDArray[np.float64]) -> None:
-        np.add.at(self.W, (x, a[:, None]), change[:, None])
+        """Add each transition's change to its rows; k changes of one cell move it less.
+
+        k envs whose changes fall on one (row, action) cell move it by their mean change
+        times (1 - (1 - alpha)^k) / alpha: as k updates in a row towards their mean target
+        would move a state whose rows they all share, not k times as far (summed, 64 envs
+        starting alike overshot). One change per cell is added as it is.
+        """
+        cells = (x * self.W.shape[1] + a[:, None]).ravel()
+        unique, which, counts = np.unique(cells, return_inverse=True, return_counts=True)
+        total = np.bincount(which, weights=np.repeat(change, x.shape[1]))
+        scale = (1.0 - (1.0 - self.alpha) ** counts) / (self.alpha * counts)
+        moved = total * scale
+        self.W.reshape(-1)[unique] += moved
         if self.on_move is not None:
-            self.on_move(x, a, change)
+            self.on_move(unique // self.W.shape[1], unique % self.W.shape[1], moved)
 
 
 class BatchHold:

@@ -45,17 +45,17 @@ class PolyakAverage:
         """Record that ``weights[rows, action]`` just grew by ``change`` (as ``+=`` did)."""
         self._deviation[rows, action] -= change / self._scale
 
-    def moved_many(
+    def moved_cells(
         self, rows: NDArray[np.intp], actions: NDArray[np.int64], change: NDArray[np.float64]
     ) -> None:
-        """Record a batch's changes: ``weights[rows[i], actions[i]]`` grew by ``change[i]``.
+        """Record that ``weights[rows[i], actions[i]]`` grew by ``change[i]``, distinct cells.
 
         Args:
-            rows: Each change's rows, shape (k, active).
-            actions: Each change's action, shape (k,).
-            change: Each change's amount per row, shape (k,).
+            rows: Each cell's row, shape (k,).
+            actions: Each cell's action, shape (k,).
+            change: Each cell's change, shape (k,).
         """
-        np.add.at(self._deviation, (rows, actions[:, None]), -change[:, None] / self._scale)
+        self._deviation[rows, actions] -= change / self._scale
 
     def end_episode(self, episodes: int = 1) -> None:
         """Move the average towards the weights: ``episodes`` episodes' steps."""

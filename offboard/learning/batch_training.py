@@ -114,7 +114,7 @@ class BatchTraining:
         self.hold = BatchHold(hold, n)
         self.average = PolyakAverage(agent.W, average_rate) if average_rate > 0 else None
         if self.average is not None:
-            self.q.on_move = self.average.moved_many
+            self.q.on_move = self.average.moved_cells
         self.teachers = list(teachers) if teachers is not None else None
         self.guide_rate = guide_rate if teachers is not None else 0.0
         self._imitate = teachers is not None and cfg.imitation_margin > 0

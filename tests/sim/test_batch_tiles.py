@@ -5,6 +5,7 @@ import pytest
 
 from cvarl.offboard.cva import fit_cva
 from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import ModelBundle
@@ -195,3 +196,52 @@ def test_a_tabular_bundle_is_not_run_as_tiles(stream):
     with pytest.raises(ConfigError, match="tiles bundles, got kind 'tabular'"):
         BatchTilePolicy(tabular, 2, np.random.default_rng(0))
     assert BatchTilePolicy(bundle, 2, np.random.default_rng(0)).coder.n_active == 6
+
+
+def test_many_envs_on_one_state_move_it_as_updates_in_a_row_would():
+    rows = np.arange(4, dtype=np.intp)
+    x = np.tile(rows, (64, 1))  # 64 envs in one state, all towards target 1
+    batch = BatchTileQ(np.zeros((4, 7)), alpha=0.5, gamma=0.9, rng=np.random.default_rng(0))
+    batch.update(
+        x,
+        np.zeros(64, dtype=np.int64),
+        np.ones(64),
+        np.ones(64, dtype=np.int64),
+        x,
+        np.ones(64, dtype=np.bool_),
+    )
+    q = batch.values(x[:1])[0, 0]
+    assert q == pytest.approx(1.0 - 0.5**64)  # not 64 x 0.5 past the target
+    single = BatchTileQ(np.zeros((4, 7)), alpha=0.5, gamma=0.9, rng=np.random.default_rng(0))
+    for _ in range(3):
+        single.update(
+            x[:1],
+            np.zeros(1, dtype=np.int64),
+            np.ones(1),
+            np.ones(1, dtype=np.int64),
+            x[:1],
+            np.ones(1, dtype=np.bool_),
+        )
+    assert single.values(x[:1])[0, 0] == pytest.approx(1.0 - 0.5**3)
+
+
+def test_a_polyak_average_follows_the_batched_updates_exactly():
+    rng = np.random.default_rng(9)
+    W = rng.normal(0, 1, (300, 7))
+    batch = BatchTileQ(W, alpha=0.3, gamma=0.9, rng=np.random.default_rng(0))
+    average = PolyakAverage(W, 0.1)
+    batch.on_move = average.moved_cells
+    dense = W.copy()
+    for _ in range(20):
+        x = rng.integers(0, 300, (16, 4)).astype(np.intp)
+        batch.update(
+            x,
+            rng.integers(0, 7, 16),
+            rng.normal(0, 1, 16),
+            np.ones(16, dtype=np.int64),
+            x,
+            rng.random(16) < 0.5,
+        )
+        average.end_episode(3)
+        dense += (1 - 0.9**3) * (W - dense)
+    np.testing.assert_allclose(average.weights(), dense, rtol=0, atol=1e-9)
