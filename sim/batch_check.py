@@ -59,7 +59,13 @@ def _explorer_plan(n: int, n_steps: int, seed: int) -> NDArray[np.int64]:
 
 
 def play_controller(
-    kind: str, task: str, n_starts: int, *, seed: int, config: SimConfig | None = None
+    kind: str,
+    task: str,
+    n_starts: int,
+    *,
+    seed: int,
+    config: SimConfig | None = None,
+    controller: str | None = None,
 ) -> list[str]:
     """Play the task's hand-coded controller once from each of ``n_starts`` starts.
 
@@ -68,17 +74,22 @@ def play_controller(
         task: ``"shoot"`` or ``"pass"``.
         n_starts: Number of starts (episodes).
         seed: Start i is drawn with seed + i; the controller is reset with it too.
-        config: Simulator settings.
+        config: Simulator settings (``env.receiver_behavior = "crossing"``: the moving
+            receiver's pass, ``cvarl/PassMoving-v0``).
+        controller: The behaviour that plays (a name in
+            :data:`~cvarl.sim.behaviors.BEHAVIORS`); default the task's
+            (:data:`CONTROLLERS`).
 
     Returns:
         Each episode's terminal event (``"goal"``, ``"pass"``, ``"ball_out"``, ...).
 
     Raises:
-        ConfigError: If ``kind`` or ``task`` is unknown.
+        ConfigError: If ``kind``, ``task`` or ``controller`` is unknown.
     """
     _check(kind, task)
     config = config or SimConfig()
-    controllers = [make_behavior(CONTROLLERS[task], config) for _ in range(n_starts)]
+    name = controller or CONTROLLERS[task]
+    controllers = [make_behavior(name, config) for _ in range(n_starts)]
     for i, c in enumerate(controllers):
         c.reset(seed + i)
     if kind == "pymunk":

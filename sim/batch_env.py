@@ -50,10 +50,18 @@ from numpy.typing import ArrayLike, NDArray
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch import COLUMNS, BatchWorld
-from cvarl.sim.behaviors import Behavior, Patrol, make_behavior, patrol_action
+from cvarl.sim.behaviors import (
+    Behavior,
+    Crossing,
+    Patrol,
+    crossing_action,
+    make_behavior,
+    patrol_action,
+)
 from cvarl.sim.config import SimConfig
 from cvarl.sim.envs import (
     PassEnv,
+    PassMovingEnv,
     ShootEnv,
     SoccerEnv,
     Start,
@@ -64,7 +72,14 @@ from cvarl.sim.envs import (
 )
 from cvarl.sim.referee import COLLISION_REWARD
 
-__all__ = ["DRIVES", "EVENTS", "BatchPassEnv", "BatchShootEnv", "BatchSoccerEnv"]
+__all__ = [
+    "DRIVES",
+    "EVENTS",
+    "BatchPassEnv",
+    "BatchPassMovingEnv",
+    "BatchShootEnv",
+    "BatchSoccerEnv",
+]
 
 #: Event code -> name (``infos["event"]``); 0 is "nothing ended the step".
 EVENTS: tuple[str | None, ...] = (None, "goal", "pass", "collision", "ball_out", "timeout")
@@ -105,8 +120,8 @@ class BatchSoccerEnv(VectorEnv, abc.ABC):
     ) -> None:
         if num_envs < 1:
             raise ConfigError(f"num_envs: expected >= 1, got {num_envs}")
-        self.config = config = config or SimConfig()
-        single = self.single_env(config, objects=objects)
+        single = self.single_env(config or SimConfig(), objects=objects)
+        self.config = config = single.config
         self.objects = single.objects
         self.num_envs = num_envs
         self.single_observation_space = single.observation_space
@@ -321,8 +336,9 @@ class BatchShootEnv(BatchSoccerEnv):
 class BatchPassEnv(BatchSoccerEnv):
     """N ``cvarl/Pass-v0`` episodes: kick the ball into a moving receiver (1), not it (-0.8).
 
-    The receiver is ``env.receiver_behavior``: a patrol runs as arrays; any other
-    behaviour is called per env on its ground truth, as the single env calls it.
+    The receiver is ``env.receiver_behavior``: a patrol and a crossing receiver run as
+    arrays; any other behaviour is called per env on its ground truth, as the single env
+    calls it.
     """
 
     single_env = PassEnv
@@ -342,8 +358,11 @@ class BatchPassEnv(BatchSoccerEnv):
             make_behavior(name, self.config) for _ in range(num_envs)
         ]
         self._patrol = all(isinstance(b, Patrol) for b in self._receivers)
+        self._crossing = all(isinstance(b, Crossing) for b in self._receivers)
         self._leg = np.ones(num_envs, dtype=np.int64)
         self._phase = np.zeros(num_envs, dtype=np.int64)
+        self._fraction = np.ones(num_envs)
+        self._direction = np.ones(num_envs)
 
     def _draw(self, i: int) -> Start:
         return draw_pass_start(
@@ -356,10 +375,20 @@ class BatchPassEnv(BatchSoccerEnv):
         if self._patrol:
             assert isinstance(receiver, Patrol)
             self._leg[i], self._phase[i] = receiver.drawn
+        elif self._crossing:
+            assert isinstance(receiver, Crossing)
+            self._fraction[i], self._direction[i], self._phase[i] = receiver.drawn
 
     def _others_act(self, commands: NDArray[np.int64]) -> None:
         if self._patrol:
             commands[:, 1] = patrol_action(self._phase, self._leg)
+            self._phase += 1
+            return
+        if self._crossing:
+            x, y, heading = self.world.pose[:, 1].T
+            commands[:, 1], self._direction = crossing_action(
+                x, y, heading, self._direction, self._phase, self._fraction, self.field
+            )
             self._phase += 1
             return
         for i, receiver in enumerate(self._receivers):
@@ -375,3 +404,9 @@ class BatchPassEnv(BatchSoccerEnv):
         codes = np.select([collision, passed, events.ball_out], [_COLLISION, _PASS, _OUT], 0)
         rewards = np.select([collision, passed], [COLLISION_REWARD, 1.0], 0.0)
         return rewards, codes
+
+
+class BatchPassMovingEnv(BatchPassEnv):
+    """N ``cvarl/PassMoving-v0`` episodes: pass to a receiver crossing the field."""
+
+    single_env = PassMovingEnv

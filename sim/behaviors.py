@@ -13,19 +13,22 @@ Scripted agents (the other robot in the paper's set-ups):
 - :class:`RandomHeld` — random actions held for random durations ("random walk").
 - :class:`MoveToBall` — steers at the ball and drives into it.
 - :class:`Patrol` — drives to and fro along a line (the Pass task's receiver).
+- :class:`Crossing` — crosses the field at a speed drawn per episode, turning back at the
+  walls (the moving-receiver Pass task's receiver, ``cvarl/PassMoving-v0``).
 - :class:`Passer` — gets behind the ball and kicks (or dribbles) it into the moving other
   robot, then waits while the ball rolls into it.
 
 References every learner is judged against: the floor, do-nothing (:class:`Stationary`)
 and random-held-action (:class:`RandomHeld` over all 7 actions); the ceiling, the
 hand-coded true-state shooter (:class:`Kicker` aimed at ``"goal"``) and passer
-(:class:`Passer`).
+(:class:`Passer`; ``passer_still`` is the same passer assuming the receiver stands still).
 :func:`make_behavior` builds any of them by name (:data:`BEHAVIORS`).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol
 
@@ -39,12 +42,14 @@ from cvarl.sim.field import Field
 __all__ = [
     "BEHAVIORS",
     "Behavior",
+    "Crossing",
     "Kicker",
     "MoveToBall",
     "Passer",
     "Patrol",
     "RandomHeld",
     "Stationary",
+    "crossing_action",
     "make_behavior",
     "patrol_action",
     "play_episode",
@@ -117,6 +122,15 @@ def _roll(ball: Sequence[float], t_s: float, decel_mps2: float) -> tuple[float, 
 
 #: Fixed-point steps of the interception estimate (it settles within a few).
 _INTERCEPT_STEPS = 4
+
+
+def _roll_time(speed_mps: float, distance_m: float, decel_mps2: float) -> float:
+    """Return how long a ball rolling at ``speed_mps`` takes to cover ``distance_m``.
+
+    At constant deceleration; a ball that stops short takes the time it rolls for.
+    """
+    rest = math.sqrt(max(speed_mps * speed_mps - 2.0 * decel_mps2 * distance_m, 0.0))
+    return (speed_mps - rest) / decel_mps2
 
 
 def _intercept(
@@ -248,6 +262,95 @@ def patrol_action(step: Any, leg_steps: Any) -> Any:
     return FORWARD + (BACKWARD - FORWARD) * ((step // leg_steps) % 2)
 
 
+#: Crossing: the receiver turns back where the point this far along its way comes within
+#: ``_CROSS_WALL_M`` of a wall (its footprint's circumradius is 0.30 m, and starts lie
+#: 0.35 m inside, so no start turns back and forth on the spot).
+_CROSS_AHEAD_M = 0.05
+_CROSS_WALL_M = 0.3
+
+
+class Crossing(_Memoryless):
+    """Crosses the field at a steady speed drawn per episode, turning back at the walls.
+
+    The paper's "moving goal" for passing: in the moving-receiver Pass task it starts
+    side-on to the learner, so it crosses the line of the pass and a pass must lead it.
+    A car-like robot drives at its top speed or not at all, so a speed s below the top
+    speed v_max is a duty cycle: it drives on the steps k where floor((k + 1) s / v_max)
+    passes an integer (Bresenham's rule), else stops, which is s on average to within one
+    step's travel (0.02 m at 30 Hz). Each episode draws s and the way it starts (forward
+    or backward along its heading); it reverses wherever going on would bring it within
+    ``_CROSS_WALL_M`` of a wall, so it stays inside the field.
+
+    Args:
+        field: The field whose walls it turns back at.
+        max_speed_mps: The robot's top speed (|v| = 1).
+        speed_mps: (lo, hi) of the speed drawn uniformly per episode.
+
+    Raises:
+        ConfigError: If ``speed_mps`` is not 0 < lo <= hi <= ``max_speed_mps``.
+    """
+
+    def __init__(
+        self, field: Field, max_speed_mps: float, speed_mps: tuple[float, float] = (0.3, 0.6)
+    ) -> None:
+        if not 0 < speed_mps[0] <= speed_mps[1] <= max_speed_mps:
+            raise ConfigError(
+                f"speed_mps: expected 0 < lo <= hi <= the top speed {max_speed_mps}, "
+                f"got {speed_mps!r}"
+            )
+        self.field = field
+        self.max_speed_mps = max_speed_mps
+        self.speed_mps = speed_mps
+        self.reset(None)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Draw the speed and the starting way of a new episode."""
+        rng = np.random.default_rng(seed)
+        self._fraction = float(rng.uniform(*self.speed_mps)) / self.max_speed_mps
+        self._direction = 1.0 if rng.random() < 0.5 else -1.0
+        self._step = 0
+
+    @property
+    def drawn(self) -> tuple[float, float, int]:
+        """This episode's (speed / top speed, way: +1 forward or -1 backward, step)."""
+        return self._fraction, self._direction, self._step
+
+    def act(self, truth: Mapping[str, Any]) -> int:
+        """Return forward, backward or stop, turning back where a wall is near."""
+        x, y, heading = truth["pose"]
+        action, direction = crossing_action(
+            x, y, heading, self._direction, self._step, self._fraction, self.field
+        )
+        self._direction = float(direction)
+        self._step += 1
+        return int(action)
+
+
+def crossing_action(
+    x: Any, y: Any, heading: Any, direction: Any, step: Any, fraction: Any, field: Field
+) -> tuple[Any, Any]:
+    """Return :class:`Crossing`'s action and its way (+1 forward, -1 backward) at ``step``.
+
+    Args:
+        x: The robot's x in m.
+        y: The robot's y in m.
+        heading: The robot's heading in rad.
+        direction: The way it went last step (+1 forward, -1 backward).
+        step: Steps since the episode started (the duty cycle's count).
+        fraction: Its speed as a fraction of the top speed, in (0, 1].
+        field: The field whose walls it turns back at.
+
+    Returns:
+        ``(action, direction)``: floats give 0-d values, arrays (one entry per robot) give
+        arrays.
+    """
+    ahead = direction * _CROSS_AHEAD_M
+    clear = field.inside(x + ahead * np.cos(heading), y + ahead * np.sin(heading), _CROSS_WALL_M)
+    direction = np.where(clear, direction, -direction)
+    drive = np.floor((step + 1) * fraction) > np.floor(step * fraction)
+    return np.where(drive, np.where(direction > 0, FORWARD, BACKWARD), STOP), direction
+
+
 class MoveToBall(_Memoryless):
     """Steers at the ball and drives into it (the paper's "move to the ball" agent)."""
 
@@ -330,8 +433,21 @@ class Kicker(_Memoryless):
         return steer_to(pose, bx - carrot * ex, by - carrot * ey, tolerance_rad=0.05)
 
 
-#: Passer: how far ahead it extrapolates the receiver's motion (a random walker turns often).
+#: Passer: how far ahead it extrapolates the receiver's motion by default (a random walker
+#: turns often, a patrol's legs last 0.5-1 s).
 _LEAD_CAP_S = 0.15
+#: Passer: what it knows of each receiver's motion (keywords of :class:`Passer`), where
+#: the defaults do not fit: a crossing receiver keeps its course until a wall and turns
+#: back there, and its duty cycle makes one step's velocity 0 or the top speed.
+_RECEIVER_MOTION: Mapping[str, Mapping[str, Any]] = {
+    "crossing": {
+        "lead_cap_s": 4.0,
+        "velocity_window_steps": 10,
+        "turn_margin_m": _CROSS_WALL_M + _CROSS_AHEAD_M,
+    }
+}
+#: Passer: bisection steps of the distance a receiver may go before it turns back.
+_ROOM_STEPS = 20
 #: Passer: speed of a ball the robot kicks at top speed (used for the flight time).
 _KICK_MPS = 0.78
 #: Passer: the ball's path passes this close to the receiver's centre: it will hit it.
@@ -356,10 +472,11 @@ _STUCK_STEPS = 10
 class Passer:
     """A hand-coded true-state passer: kicks the ball so that it rolls into a moving robot.
 
-    Each step it estimates the receiver's velocity from its last two poses, predicts where
-    the rolling ball will be when it gets there, and aims at the receiver a little ahead
-    (at most ``_LEAD_CAP_S``: a random walker changes course often). Near a wall it turns
-    the kicking line until the spot behind the ball lies inside the field. Then:
+    Each step it estimates the receiver's velocity from its last ``velocity_window_steps``
+    + 1 poses, predicts where the rolling ball will be when it gets there, and aims where
+    the receiver will be when a kicked ball reaches it (at most ``lead_cap_s`` ahead: a
+    random walker changes course often). Near a wall it turns the kicking line until the
+    spot behind the ball lies inside the field. Then:
 
     - a ball it has touched that will roll into the receiver: stop and let it arrive;
     - too close to the ball to line up: back off (reversing turns it towards the line);
@@ -376,6 +493,18 @@ class Passer:
             touches the ball (half the robot's length plus the ball's radius).
         control_hz: Control rate, for the receiver's velocity.
         field: The field, for kicking lines near the walls; ``None``: no walls.
+        receiver_velocity: ``False``: assume the receiver stands still (aim at it and
+            judge a rolling ball's hit where it is now), the ablation that shows whether a
+            task needs the receiver's velocity.
+        lead_cap_s: The longest time ahead it extrapolates the receiver's motion.
+        velocity_window_steps: Steps the receiver's velocity is averaged over.
+        turn_margin_m: The receiver turns back where its centre comes this close to a
+            wall (:class:`Crossing`), so its predicted path folds back there; ``None``:
+            it goes straight on. Needs ``field``.
+
+    Raises:
+        ConfigError: If ``lead_cap_s`` < 0, ``velocity_window_steps`` < 1, or
+            ``turn_margin_m`` is given without a ``field``.
     """
 
     def __init__(
@@ -386,17 +515,33 @@ class Passer:
         contact_m: float = _DEFAULT_HANDLING["contact_m"],
         control_hz: float = 30.0,
         field: Field | None = None,
+        receiver_velocity: bool = True,
+        lead_cap_s: float = _LEAD_CAP_S,
+        velocity_window_steps: int = 1,
+        turn_margin_m: float | None = None,
     ) -> None:
+        if turn_margin_m is not None and field is None:
+            raise ConfigError("turn_margin_m: expected a field to turn back at, got field=None")
+        if not lead_cap_s >= 0:
+            raise ConfigError(f"lead_cap_s: expected >= 0, got {lead_cap_s!r}")
+        if not (isinstance(velocity_window_steps, int) and velocity_window_steps >= 1):
+            raise ConfigError(
+                f"velocity_window_steps: expected an integer >= 1, got {velocity_window_steps!r}"
+            )
         self.speed_mps = speed_mps
         self.decel_mps2 = decel_mps2
         self.contact_m = contact_m
         self.control_hz = control_hz
         self.field = field
+        self.receiver_velocity = receiver_velocity
+        self.lead_cap_s = lead_cap_s
+        self.velocity_window_steps = velocity_window_steps
+        self.turn_margin_m = turn_margin_m
         self.reset(None)
 
     def reset(self, seed: int | None = None) -> None:
         """Forget the last episode (the passer is deterministic; ``seed`` is unused)."""
-        self._prev_other: Sequence[float] | None = None
+        self._others: deque[Sequence[float]] = deque(maxlen=self.velocity_window_steps + 1)
         self._prev_pose: Sequence[float] | None = None
         self._prev_action = STOP
         self._other_v = (0.0, 0.0)
@@ -424,13 +569,11 @@ class Passer:
         pose, ball, other = truth["pose"], truth["ball"], truth["other"]
         if other is None:
             return STOP
-        if self._prev_other is not None:
-            hz = self.control_hz
-            self._other_v = (
-                (other[0] - self._prev_other[0]) * hz,
-                (other[1] - self._prev_other[1]) * hz,
-            )
-        self._prev_other = other
+        self._others.append(other)
+        if self.receiver_velocity and len(self._others) > 1:
+            first = self._others[0]
+            rate = self.control_hz / (len(self._others) - 1)
+            self._other_v = ((other[0] - first[0]) * rate, (other[1] - first[1]) * rate)
         moved = self._prev_pose is None or tuple(pose) != tuple(self._prev_pose)
         self._prev_pose = pose
         v_prev = ACTION_TABLE[self._prev_action][0]
@@ -450,8 +593,7 @@ class Passer:
         rx, ry, h = pose
         d_ball = math.hypot(ball[0] - rx, ball[1] - ry)
         bx, by = _roll(ball, d_ball / self.speed_mps, self.decel_mps2)
-        tau = min(math.hypot(other[0] - bx, other[1] - by) / _KICK_MPS, _LEAD_CAP_S)
-        tx, ty = other[0] + self._other_v[0] * tau, other[1] + self._other_v[1] * tau
+        tx, ty = self._lead(bx, by, other)
         dist = math.hypot(tx - bx, ty - by) or 1e-9
         ex, ey = self._feasible(bx, by, (tx - bx) / dist, (ty - by) / dist)
         wx, wy = rx - bx, ry - by
@@ -487,6 +629,50 @@ class Passer:
         carrot = max(behind - _LOOKAHEAD_M, c + 1.5 * abs(lateral))
         return steer_to(pose, bx - carrot * ex, by - carrot * ey, tolerance_rad=0.05)
 
+    def _lead(self, bx: float, by: float, other: Sequence[float]) -> tuple[float, float]:
+        """Return where the receiver will be when a ball kicked from (bx, by) reaches it.
+
+        The flight time is the kicked ball's rolling time to the receiver's predicted
+        spot (capped at ``lead_cap_s``), so the estimate is iterated from where it is now.
+        """
+        tx, ty = other[0], other[1]
+        for _ in range(_INTERCEPT_STEPS):
+            d = math.hypot(tx - bx, ty - by)
+            tau = min(_roll_time(_KICK_MPS, d, self.decel_mps2), self.lead_cap_s)
+            tx, ty = self._predict(other, tau)
+        return tx, ty
+
+    def _predict(self, other: Sequence[float], t_s: float) -> tuple[float, float]:
+        """Return where the receiver will be after ``t_s`` at its estimated velocity.
+
+        With ``turn_margin_m`` its path runs to and fro between the two points of its line
+        where it turns back (a triangle wave along it); otherwise straight on.
+        """
+        vx, vy = self._other_v
+        speed = math.hypot(vx, vy)
+        if self.turn_margin_m is None or speed < 1e-6:
+            return other[0] + vx * t_s, other[1] + vy * t_s
+        ux, uy = vx / speed, vy / speed
+        ahead, behind = self._room(other, ux, uy), self._room(other, -ux, -uy)
+        span = ahead + behind
+        if span < 1e-6:
+            return other[0], other[1]
+        along = (behind + speed * t_s) % (2.0 * span)
+        offset = (along if along <= span else 2.0 * span - along) - behind
+        return other[0] + offset * ux, other[1] + offset * uy
+
+    def _room(self, other: Sequence[float], ux: float, uy: float) -> float:
+        """Return how far the receiver can go along (ux, uy) before it turns back."""
+        assert self.field is not None and self.turn_margin_m is not None
+        lo, hi = 0.0, 2.0 * (self.field.half_length_m + self.field.half_width_m)
+        if not self.field.inside(other[0], other[1], self.turn_margin_m):
+            return 0.0
+        for _ in range(_ROOM_STEPS):
+            mid = 0.5 * (lo + hi)
+            inside = self.field.inside(other[0] + mid * ux, other[1] + mid * uy, self.turn_margin_m)
+            lo, hi = (mid, hi) if inside else (lo, mid)
+        return lo
+
     def _will_hit(self, ball: Sequence[float], other: Sequence[float]) -> bool:
         """Return whether the rolling ball will run into the receiver (moving on)."""
         bx, by, vx, vy = ball
@@ -498,10 +684,8 @@ class Passer:
         along = (other[0] - bx) * dx + (other[1] - by) * dy
         if along <= 0:
             return False
-        travel = min(along, reach)
-        t_s = speed - math.sqrt(max(speed * speed - 2.0 * self.decel_mps2 * travel, 0.0))
-        t_s = min(t_s / self.decel_mps2, _LEAD_CAP_S)
-        ox, oy = other[0] + self._other_v[0] * t_s, other[1] + self._other_v[1] * t_s
+        t_s = min(_roll_time(speed, min(along, reach), self.decel_mps2), self.lead_cap_s)
+        ox, oy = self._predict(other, t_s)
         along = (ox - bx) * dx + (oy - by) * dy
         perp = abs(-(ox - bx) * dy + (oy - by) * dx)
         return perp < _HIT_M and 0 < along - 0.25 < reach
@@ -549,11 +733,13 @@ def _shooter(config: SimConfig) -> Behavior:
     return Kicker("goal", **_ball_handling(config))
 
 
-def _passer(config: SimConfig) -> Behavior:
+def _passer(config: SimConfig, *, receiver_velocity: bool = True) -> Behavior:
     return Passer(
         **_ball_handling(config),
         control_hz=config.physics.control_hz,
         field=Field(config.field),
+        receiver_velocity=receiver_velocity,
+        **_RECEIVER_MOTION.get(config.env.receiver_behavior, {}),
     )
 
 
@@ -563,10 +749,12 @@ BEHAVIORS: Mapping[str, Callable[[SimConfig], Behavior]] = {
     "do_nothing": lambda config: Stationary(),
     "random_walk": lambda config: RandomHeld(hold_steps=(10, 40)),
     "patrol": lambda config: Patrol(),
+    "crossing": lambda config: Crossing(Field(config.field), config.robot.max_speed_mps),
     "random_held": lambda config: RandomHeld(),
     "move_to_ball": lambda config: MoveToBall(),
     "shooter": _shooter,
     "passer": _passer,
+    "passer_still": lambda config: _passer(config, receiver_velocity=False),
 }
 
 

@@ -46,7 +46,7 @@ __all__ = [
 
 Range = tuple[float, float]
 #: Behaviours the Pass task's receiver may have (names in cvarl.sim.behaviors.BEHAVIORS).
-RECEIVER_BEHAVIORS = ("patrol", "random_walk", "stationary", "move_to_ball")
+RECEIVER_BEHAVIORS = ("patrol", "crossing", "random_walk", "stationary", "move_to_ball")
 
 
 def _positive(key: str, value: float) -> None:
@@ -367,6 +367,16 @@ class SimConfig:
     starts: StartsConfig = dataclasses.field(default_factory=StartsConfig)
     env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
     collect: CollectConfig = dataclasses.field(default_factory=CollectConfig)
+
+    def with_receiver(self, behavior: str) -> SimConfig:
+        """Return these settings with the Pass task's receiver ``behavior``.
+
+        Raises:
+            ConfigError: If ``behavior`` is not one of :data:`RECEIVER_BEHAVIORS`.
+        """
+        return dataclasses.replace(
+            self, env=dataclasses.replace(self.env, receiver_behavior=behavior)
+        )
 
 
 S = TypeVar("S", ShootStarts, PassStarts)

@@ -15,6 +15,11 @@ Registered on ``import cvarl.sim``:
   when the learner, driving (v != 0), collides with the receiver (``collision``; a
   receiver bumping into a stopped learner is put back and play goes on); ``ball_out``
   ends it with 0. Observed objects: ball, robot.
+- ``cvarl/PassMoving-v0``: Pass-v0 with ``env.receiver_behavior = "crossing"``: the
+  receiver crosses the field side-on at 0.3-0.6 m/s (drawn per episode), turning back at
+  the walls, so a pass must lead it (:class:`~cvarl.sim.behaviors.Crossing`). The paper's
+  passing task, "shooting a ball toward the moving goal"; Pass-v0's patrol moves too
+  little in a pass's flight for the receiver's velocity to matter.
 
 Both truncate after ``env.max_steps`` control steps (``timeout``). Actions: Discrete(7),
 indices into :data:`cvarl.shared.actions.ACTION_TABLE`. Observation: a dict per object,
@@ -62,6 +67,7 @@ from cvarl.sim.world import OBJECTS, StepEvents, World, features_to_arrays
 
 __all__ = [
     "PassEnv",
+    "PassMovingEnv",
     "ShootEnv",
     "SoccerEnv",
     "ball_rolling_at",
@@ -191,10 +197,10 @@ def draw_pass_start(
 def receiver_facing(config: SimConfig) -> float:
     """Return the Pass receiver's start heading relative to the learner-receiver line.
 
-    A patrolling receiver starts side-on, so its patrol crosses the line of the pass; any
-    other receiver starts facing the learner.
+    A patrolling or crossing receiver starts side-on, so it crosses the line of the pass;
+    any other receiver starts facing the learner.
     """
-    return math.pi / 2 if config.env.receiver_behavior == "patrol" else math.pi
+    return math.pi / 2 if config.env.receiver_behavior in ("patrol", "crossing") else math.pi
 
 
 def ball_rolling_at(
@@ -376,6 +382,8 @@ class PassEnv(SoccerEnv):
 
     task_objects: ClassVar[tuple[str, ...]] = ("ball", "robot")
     n_robots: ClassVar[int] = 2
+    #: The receiver's behaviour; ``None``: the config's ``env.receiver_behavior``.
+    receiver_behavior: ClassVar[str | None] = None
 
     def __init__(
         self,
@@ -383,6 +391,9 @@ class PassEnv(SoccerEnv):
         render_mode: str | None = None,
         objects: Sequence[str] | None = None,
     ) -> None:
+        config = config or SimConfig()
+        if self.receiver_behavior is not None:
+            config = config.with_receiver(self.receiver_behavior)
         super().__init__(config, render_mode, objects)
         self.receiver: Behavior = make_behavior(self.config.env.receiver_behavior, self.config)
         self._receiver_facing = receiver_facing(self.config)
@@ -415,6 +426,16 @@ class PassEnv(SoccerEnv):
         return 0.0, None
 
 
+class PassMovingEnv(PassEnv):
+    """``cvarl/PassMoving-v0``: pass to a receiver crossing the field (a pass must lead it).
+
+    Pass-v0 with ``env.receiver_behavior = "crossing"`` whatever the given config says
+    (``self.config`` is the config played).
+    """
+
+    receiver_behavior: ClassVar[str | None] = "crossing"
+
+
 def _difficulty_option(options: Mapping[str, Any] | None) -> float:
     """Return ``options["difficulty"]`` (default 1), refusing any other option.
 
@@ -431,14 +452,20 @@ def _difficulty_option(options: Mapping[str, Any] | None) -> float:
 def register_envs() -> None:
     """Register the envs with Gymnasium (idempotent).
 
-    ``cvarl/Shoot-v0`` and ``cvarl/Pass-v0`` (Table 2's single-task envs), each with a
-    vector entry point, the batched world (:mod:`cvarl.sim.batch_env`):
+    ``cvarl/Shoot-v0``, ``cvarl/Pass-v0`` (Table 2's single-task envs) and
+    ``cvarl/PassMoving-v0`` (the moving-receiver pass), each with a vector entry point,
+    the batched world (:mod:`cvarl.sim.batch_env`):
     ``gym.make_vec("cvarl/Shoot-v0", num_envs=N, vectorization_mode="vector_entry_point")``;
     and the fleet's game seen by its passer and by its shooter (:mod:`cvarl.sim.fleet_game`).
     """
     entries = {
         "cvarl/Shoot-v0": ("cvarl.sim.envs:ShootEnv", "cvarl.sim.batch_env:BatchShootEnv", {}),
         "cvarl/Pass-v0": ("cvarl.sim.envs:PassEnv", "cvarl.sim.batch_env:BatchPassEnv", {}),
+        "cvarl/PassMoving-v0": (
+            "cvarl.sim.envs:PassMovingEnv",
+            "cvarl.sim.batch_env:BatchPassMovingEnv",
+            {},
+        ),
         "cvarl/FleetPass-v0": ("cvarl.sim.fleet_game:FleetGameEnv", None, {"role": "passer"}),
         "cvarl/FleetShoot-v0": ("cvarl.sim.fleet_game:FleetGameEnv", None, {"role": "shooter"}),
     }

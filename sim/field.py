@@ -10,6 +10,7 @@ the camera (floor, wall and goal polygons) both read this one description.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from cvarl.sim.config import FieldConfig
 
@@ -80,13 +81,16 @@ class Field:
         self.lines = config.lines_m
         self.observed_line = config.lines_m[config.observed_line]
 
-    def inside(self, x: float, y: float, margin_m: float = 0.0) -> bool:
-        """Return whether (x, y) lies inside the walls by at least ``margin_m``."""
+    def inside(self, x: Any, y: Any, margin_m: float = 0.0) -> Any:
+        """Return whether (x, y) lies inside the walls by at least ``margin_m``.
+
+        Floats give a bool; arrays of x and y give a boolean array, point by point.
+        """
         ax, ay = abs(x), abs(y)
         return (
-            ax <= self.half_length_m - margin_m
-            and ay <= self.half_width_m - margin_m
-            and ax + ay <= self._diag - margin_m * _SQRT2
+            (ax <= self.half_length_m - margin_m)
+            & (ay <= self.half_width_m - margin_m)
+            & (ax + ay <= self._diag - margin_m * _SQRT2)
         )
 
     def robot_may_stand(self, x: float, y: float) -> bool:

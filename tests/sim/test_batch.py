@@ -10,7 +10,7 @@ import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch import COLUMNS, BatchWorld
 from cvarl.sim.batch_check import feature_trajectories
-from cvarl.sim.batch_env import EVENTS, BatchPassEnv, BatchShootEnv
+from cvarl.sim.batch_env import EVENTS, BatchPassEnv, BatchPassMovingEnv, BatchShootEnv
 from cvarl.sim.config import EnvConfig, SimConfig
 from cvarl.sim.world import OBJECTS, World
 
@@ -226,7 +226,7 @@ def test_step_before_reset_and_a_partial_first_reset_are_refused():
 # -- the vector envs ------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("task", ["Shoot", "Pass"])
+@pytest.mark.parametrize("task", ["Shoot", "Pass", "PassMoving"])
 def test_make_vec_builds_the_batched_env_with_its_autoreset_mode(task):
     envs = gym.make_vec(f"cvarl/{task}-v0", num_envs=4, vectorization_mode="vector_entry_point")
     assert envs.metadata["autoreset_mode"] == gym.vector.AutoresetMode.SAME_STEP
@@ -239,7 +239,10 @@ def test_make_vec_builds_the_batched_env_with_its_autoreset_mode(task):
     envs.close()
 
 
-@pytest.mark.parametrize(("cls", "task"), [(BatchShootEnv, "Shoot"), (BatchPassEnv, "Pass")])
+@pytest.mark.parametrize(
+    ("cls", "task"),
+    [(BatchShootEnv, "Shoot"), (BatchPassEnv, "Pass"), (BatchPassMovingEnv, "PassMoving")],
+)
 def test_env_i_seeded_s_starts_as_the_single_env_seeded_s_plus_i(cls, task):
     envs = cls(num_envs=5)
     envs.reset(seed=40)

@@ -9,7 +9,7 @@ import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.sim.behaviors import BEHAVIORS, make_behavior
 from cvarl.sim.config import RECEIVER_BEHAVIORS, EnvConfig, SimConfig
 
-ENV_IDS = ["cvarl/Shoot-v0", "cvarl/Pass-v0"]
+ENV_IDS = ["cvarl/Shoot-v0", "cvarl/Pass-v0", "cvarl/PassMoving-v0"]
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
