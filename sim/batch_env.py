@@ -291,6 +291,13 @@ class BatchSoccerEnv(VectorEnv, abc.ABC):
         truth["touched"] = bool(self._touched[i])
         return truth
 
+    def truths(self) -> list[dict[str, Any]]:
+        """Return every env's :meth:`truth`, in one pass (what a teacher acts on)."""
+        truths = self.world.truths()
+        for truth, touched in zip(truths, self._touched.tolist(), strict=True):
+            truth["touched"] = touched
+        return truths
+
     def _obs(self) -> dict[str, dict[str, NDArray]]:
         obs = {}
         for name in self.objects:

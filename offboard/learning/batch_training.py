@@ -132,7 +132,7 @@ class BatchTraining:
                 self.teachers[i].reset(int(self.env.seeds[i]))
 
     def _labels(self) -> NDArray[np.int64]:
-        truths = self.env.world.truths(robot=0, other=1)
+        truths = self.env.truths()  # the single env's info, "touched" included
         return np.array([t.act(truth) for t, truth in zip(self.teachers, truths, strict=True)])
 
     def run(self, episodes: int) -> TrainingProgress:

@@ -35,6 +35,9 @@ def test_every_env_starts_as_the_fleets_trial_of_its_seed():
         np.testing.assert_allclose(truth["pose"], info["pose"], atol=1e-12)
         np.testing.assert_allclose(truth["ball"], info["ball"], atol=1e-12)
         np.testing.assert_allclose(truth["other"], info["other"], atol=1e-12)
+    truths = env.truths()  # what a teacher reads: the single env's info, "touched" in
+    assert [t["touched"] for t in truths] == [False] * 5
+    assert set(truths[0]) == set(info) - {"event"}
     # An episode that ends takes the next trial seed.
     stop = np.full(5, STOP)
     for _ in range(CONFIG.env.max_steps):
@@ -53,7 +56,7 @@ def hand_coded_events(role, n_starts):
     active = np.ones(n_starts, dtype=np.bool_)
     while active.any():
         actions = np.array(
-            [t.act(env.world.truth(i, robot=0, other=1)) for i, t in enumerate(teachers.behaviors)]
+            [t.act(truth) for t, truth in zip(teachers.behaviors, env.truths(), strict=True)]
         )
         for t, a in zip(teachers.behaviors, actions, strict=True):
             t.executed(int(a))
