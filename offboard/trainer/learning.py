@@ -123,7 +123,9 @@ class TrainSettings:
         state_dims_max: Per object, the most canonical states in the deployed state.
         episodes: Training episodes in the simulator.
         eval_episodes: Evaluation episodes (the same starts for the new and active model).
-        checkpoints: Times the greedy policy is scored during training; the best is kept.
+        checkpoints: Times the greedy policy is scored during training; the best is kept
+            (its success swings by up to 25 points between checkpoints 150 episodes
+            apart; in the batched world 200 starts are scored in about 2 s).
         validation_episodes: Validation starts per checkpoint.
         hold_cap_steps: The most control steps an action is held while learning.
         guide_rate: Share of training decisions taken from the hand-coded controller.
@@ -161,7 +163,7 @@ class TrainSettings:
     )
     episodes: int = 1500
     eval_episodes: int = 200
-    checkpoints: int = 5
+    checkpoints: int = 20
     validation_episodes: int = 200
     hold_cap_steps: int = 15
     guide_rate: float = 0.3
