@@ -41,9 +41,24 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator
 from cvarl.shared.errors import ConfigError
 
-__all__ = ["BatchQ", "BatchStates"]
+__all__ = ["BatchQ", "BatchStates", "epsilon_greedy", "greedy_rows"]
 
 _U = np.asarray(ACTION_TABLE, dtype=np.float64)
+
+
+def greedy_rows(q: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.int64]:
+    """Return argmax_a q[i, a] per row, ties broken uniformly at random."""
+    best = q == q.max(axis=1, keepdims=True)
+    return np.argmax(best * rng.random(q.shape), axis=1)
+
+
+def epsilon_greedy(
+    greedy: NDArray[np.int64], epsilon: float, n_actions: int, rng: np.random.Generator
+) -> NDArray[np.int64]:
+    """Replace each of ``greedy``'s actions, with probability ``epsilon``, by a uniform one."""
+    explore = rng.random(greedy.shape[0]) < epsilon
+    greedy[explore] = rng.integers(0, n_actions, int(explore.sum()))
+    return greedy
 
 
 class _ObjectHistory:
@@ -178,16 +193,11 @@ class BatchQ:
 
     def greedy(self, states: NDArray[np.int64]) -> NDArray[np.int64]:
         """Return argmax_a Q(s, a) per env, ties broken uniformly at random."""
-        q = self.Q[states]
-        best = q == q.max(axis=1, keepdims=True)
-        return np.argmax(best * self.rng.random(q.shape), axis=1)
+        return greedy_rows(self.Q[states], self.rng)
 
     def act(self, states: NDArray[np.int64], epsilon: float) -> NDArray[np.int64]:
         """Return epsilon-greedy actions per env: uniform with probability ``epsilon``."""
-        actions = self.greedy(states)
-        explore = self.rng.random(actions.shape[0]) < epsilon
-        actions[explore] = self.rng.integers(0, self.Q.shape[1], int(explore.sum()))
-        return actions
+        return epsilon_greedy(self.greedy(states), epsilon, self.Q.shape[1], self.rng)
 
     def update(
         self,

@@ -25,14 +25,9 @@ from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import HoldConfig
 from cvarl.shared.tiles import TileCoder
 from cvarl.sim.batch_canonical import BatchCanonicalState
+from cvarl.sim.batch_q import epsilon_greedy, greedy_rows
 
-__all__ = ["BatchHold", "BatchTilePolicy", "BatchTileQ", "greedy_rows"]
-
-
-def greedy_rows(q: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.int64]:
-    """Return argmax_a q[i, a] per row, ties broken uniformly at random."""
-    best = q == q.max(axis=1, keepdims=True)
-    return np.argmax(best * (1.0 + rng.random(q.shape)), axis=1)
+__all__ = ["BatchHold", "BatchTilePolicy", "BatchTileQ"]
 
 
 class BatchTileQ:
@@ -83,10 +78,8 @@ class BatchTileQ:
 
     def choose(self, x: NDArray[np.intp], epsilon: float) -> NDArray[np.int64]:
         """Return epsilon-greedy actions: uniform with probability ``epsilon``."""
-        actions = greedy_rows(self.values(x), self.rng)
-        explore = self.rng.random(len(actions)) < epsilon
-        actions[explore] = self.rng.integers(0, self.W.shape[1], int(explore.sum()))
-        return actions
+        greedy = greedy_rows(self.values(x), self.rng)
+        return epsilon_greedy(greedy, epsilon, self.W.shape[1], self.rng)
 
     def update(
         self,
