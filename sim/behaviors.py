@@ -87,6 +87,14 @@ class _Memoryless:
         """Ignore the applied action: nothing here depends on it."""
 
 
+def remembers(behavior: Behavior) -> bool:
+    """Whether a behaviour's next action depends on the steps before (it must see each one).
+
+    A memoryless one (a kicker, a patrol) may be asked only when its action is needed.
+    """
+    return not isinstance(behavior, _Memoryless)
+
+
 def _ball_handling(config: SimConfig) -> dict[str, float]:
     """Return the kicker's and passer's knowledge of the robot and ball, as keywords.
 

@@ -14,7 +14,8 @@ runs for one episode (with ``learn=True``) in every env of a
   SMDP update, and an episode's end closes it with no bootstrap when terminal, from the
   last frame when truncated;
 - the teacher (the role's hand-coded controller on true state) sees every step of every
-  env; with ``guide_rate`` a decision is its label, and with the learner's
+  env (a memoryless one, the shooter's kicker, only the decisions that need its label);
+  with ``guide_rate`` a decision is its label, and with the learner's
   ``imitation_margin`` its label takes a large-margin step at every decision (with the
   learner's ``td`` off, that step is all it learns: behaviour cloning);
 - Learning from Easy Missions, when on, moves every env's start difficulty.
@@ -42,7 +43,7 @@ from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_env import EVENTS
 from cvarl.sim.batch_fleet import BatchFleetEnv
 from cvarl.sim.batch_tiles import BatchHold, BatchTilePolicy, BatchTileQ
-from cvarl.sim.behaviors import Behavior
+from cvarl.sim.behaviors import Behavior, remembers
 from cvarl.sim.fleet_game import LEARNER_SUCCESS
 
 __all__ = ["BatchTraining", "TrainingProgress", "batch_greedy_success"]
@@ -116,6 +117,9 @@ class BatchTraining:
         if self.average is not None:
             self.q.on_move = self.average.moved_cells
         self.teachers = list(teachers) if teachers is not None else None
+        self._teacher_remembers = self.teachers is not None and any(
+            remembers(t) for t in self.teachers
+        )
         self.guide_rate = guide_rate if teachers is not None else 0.0
         self._imitate = teachers is not None and cfg.imitation_margin > 0
         self._td = cfg.td
@@ -131,9 +135,16 @@ class BatchTraining:
             for i in index:
                 self.teachers[i].reset(int(self.env.seeds[i]))
 
-    def _labels(self) -> NDArray[np.int64]:
+    def _labels(self, index: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Return the teachers' actions at this frame for the envs ``index``.
+
+        Teachers that remember all see the frame; memoryless ones are asked only where a
+        decision needs the label.
+        """
         truths = self.env.truths()  # the single env's info, "touched" included
-        return np.array([t.act(truth) for t, truth in zip(self.teachers, truths, strict=True)])
+        asked = np.arange(len(truths)) if self._teacher_remembers else index
+        labels = np.array([self.teachers[i].act(truths[i]) for i in asked], dtype=np.int64)
+        return labels[index] if self._teacher_remembers else labels
 
     def run(self, episodes: int) -> TrainingProgress:
         """Train until ``episodes`` more episodes have ended; return what they did."""
@@ -143,16 +154,16 @@ class BatchTraining:
         while progress.episodes < episodes:
             ys = env.features()
             z, codes, key = self.state.observe(ys)
-            labels = self._labels() if self.teachers is not None else None
             index = np.flatnonzero(hold.deciding(key))
+            labels = self._labels(index) if self.teachers is not None else None
             if len(index):
                 x_now = self.coder.active_many(z[index], codes[index])
                 if self._imitate:
-                    q.imitate(x_now, labels[index])
+                    q.imitate(x_now, labels)
                 choice = q.choose(x_now, epsilon)
                 if self.guide_rate:
                     guided = self.agent.rng.random(len(index)) < self.guide_rate
-                    choice[guided] = labels[index][guided]
+                    choice[guided] = labels[guided]
                 closing = (hold.held[index] > 0) & self._td
                 if closing.any():
                     c = index[closing]
@@ -169,7 +180,7 @@ class BatchTraining:
                 self._acc[index] = 0.0
                 self._discount[index] = 1.0
             actions = hold.step()
-            if self.teachers is not None:
+            if self._teacher_remembers:
                 for teacher, action in zip(self.teachers, actions, strict=True):
                     teacher.executed(int(action))
             self.state.push(actions, ys)
