@@ -17,7 +17,7 @@ from cvarl.shared.tiles import TileSpec
 from cvarl.sim.batch_check import explore
 from cvarl.sim.batch_env import EVENTS
 from cvarl.sim.batch_fleet import BatchFleetEnv, BehaviorPartners
-from cvarl.sim.behaviors import STOP, make_behavior
+from cvarl.sim.behaviors import STOP, make_behavior, remembers
 from cvarl.sim.fleet_game import LEARNER_SUCCESS, FleetGameEnv
 
 CONFIG = task_config(450)
@@ -162,3 +162,8 @@ def _tiles_bundle(estimators, spec, W):
         width_px=CONFIG.camera.width_px,
         tiles=spec,
     )
+
+
+def test_only_memoryless_teachers_may_skip_the_frames_between_decisions():
+    assert not remembers(make_behavior("shooter", CONFIG))  # the kicker: state in, action out
+    assert remembers(make_behavior("passer", CONFIG))  # tracks the receiver and itself
