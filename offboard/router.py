@@ -9,6 +9,13 @@ storage plugins load only there.
 Multicast scouting is off unless the config file turns it on, and ``--listen`` overrides
 the file's listen endpoints.
 
+What it logs: each session's link opening and closing, with the client's Zenoh id, its
+address and, under mutual TLS, its certificate's common name (zenoh-python's link events,
+``SessionInfo.declare_link_events_listener``, whose ``auth_identifier`` is that name); and,
+when the config enables access control, each denial (``cvarl.offboard.zenoh_log``: Zenoh
+logs denials only at TRACE, to standard output, so the command reads them back from there;
+``--no-denial-log`` spares the router formatting a line per routed message).
+
 Example:
     cvarl router --listen tcp/127.0.0.1:7447
     cvarl router --config /etc/cvarl/zenoh-router.json5
@@ -26,6 +33,7 @@ from typing import Any
 
 import zenoh
 
+from cvarl.offboard.zenoh_log import capture_zenoh_log
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.zenoh_config import check_secrets
 
@@ -67,8 +75,23 @@ def router_config(config_file: str | None, listen: Sequence[str]) -> zenoh.Confi
     return conf
 
 
+def log_link_event(event: zenoh.LinkEvent) -> None:
+    """Log a session's link opening or closing: the peer's id, address and identity."""
+    link = event.link
+    opened = event.kind == zenoh.SampleKind.PUT
+    logger.info(
+        "router: session %s: %s from %s (%s)",
+        "opened" if opened else "closed",
+        link.zid,
+        link.dst,
+        f"certificate CN {link.auth_identifier}"
+        if link.auth_identifier and link.dst.startswith(("tls/", "quic/"))
+        else f"identity {link.auth_identifier or 'none'}",
+    )
+
+
 def run_router(conf: zenoh.Config, stop: threading.Event) -> None:
-    """Open the router session and hold it until ``stop`` is set.
+    """Open the router session and hold it until ``stop`` is set, logging its sessions.
 
     Raises:
         ConfigError: If Zenoh refuses to open (a port in use, a bad certificate path).
@@ -78,13 +101,17 @@ def run_router(conf: zenoh.Config, stop: threading.Event) -> None:
     except zenoh.ZError as err:
         raise ConfigError(f"router: zenoh could not open: {err}") from err
     with session:
+        links = session.info.declare_link_events_listener(log_link_event, history=True)
         logger.info("router %s: up", session.zid())
         stop.wait()
+        links.undeclare()
         logger.info("router %s: stopping", session.zid())
 
 
 def _main(args: argparse.Namespace) -> int:
     conf = router_config(args.config, args.listen)
+    acl = json.loads(conf.get_json("access_control/enabled"))
+    capture_zenoh_log(acl=acl and not args.no_denial_log)
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
@@ -110,5 +137,11 @@ def register(subparsers: Any) -> None:
         default=[],
         metavar="ENDPOINT",
         help=f"listen endpoint, repeatable (default without --config: {DEFAULT_ENDPOINT})",
+    )
+    parser.add_argument(
+        "--no-denial-log",
+        action="store_true",
+        help="do not log access-control denials (reading them makes Zenoh format a line "
+        "per routed message)",
     )
     parser.set_defaults(handler=_main)
