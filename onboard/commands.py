@@ -24,6 +24,7 @@ from cvarl.onboard.calibrate import parse_sample
 from cvarl.onboard.calibrate_check import calibrate
 from cvarl.onboard.camera import open_camera
 from cvarl.onboard.config import OnboardConfig
+from cvarl.onboard.identity import check_certificate
 from cvarl.onboard.models import ModelManager, ModelStore
 from cvarl.onboard.spool import Spool
 from cvarl.onboard.stream import Stream
@@ -84,7 +85,8 @@ def main_run(args: argparse.Namespace) -> int:
         raise ConfigError("cvarl onboard: --config ROBOT.toml is required to run the agent")
     config = load_config(args.config)
     logger.info("onboard config: %s", to_mapping(config))
-    open_config(config.zenoh)  # a missing or bad zenoh.config_file stops here, named
+    # A missing or bad zenoh.config_file, or another robot's certificate, stops here.
+    check_certificate(open_config(config.zenoh), config.robot)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     key = load_public_key(config.models.trainer_public_key)
