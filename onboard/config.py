@@ -102,6 +102,8 @@ class SpoolConfig:
             long while records are held, one pass resends the held records from the last
             ack on (each marked ``resend``), and the next pass waits as long again.
         resend_max_hz: The most records resent per second, on top of the live stream.
+        ack_warn_after_s: Warn, once per outage, when no ack has come for this long while
+            records were published (and log when acks resume).
     """
 
     dir: str = "/var/lib/cvarl/spool"
@@ -109,8 +111,11 @@ class SpoolConfig:
     max_bytes: int = 256 << 20
     resend_after_s: float = 2.0
     resend_max_hz: float = 300.0
+    ack_warn_after_s: float = 10.0
 
     def __post_init__(self) -> None:
+        if self.ack_warn_after_s <= 0:
+            raise ConfigError(f"spool.ack_warn_after_s: expected > 0, got {self.ack_warn_after_s}")
         if self.segment_records < 1 or self.max_bytes < 1:
             raise ConfigError("spool.segment_records, spool.max_bytes: expected >= 1")
         if self.resend_after_s <= 0:

@@ -45,6 +45,11 @@ the next one waits for another ack timeout, twice as long after a pass that move
 (up to 8 ack timeouts), so a slow trainer is not buried in copies. A trainer that acks
 keeps the pass from ever starting; one that stores but does not ack sees the live stream
 plus at most ``resend_max_hz`` copies a second.
+
+Ack outages: when no ack has come for ``spool.ack_warn_after_s`` (10 s) since a record was
+published, the worker logs one warning naming the likely causes (the trainer down, or the
+router's access control dropping this robot's puts: a certificate of another robot id, a
+key prefix that differs from the trainer's), and once an ack comes, how long the outage was.
 """
 
 from __future__ import annotations
@@ -130,6 +135,10 @@ class Stream:
         self._resend_end: dict[str, int] = {}
         self._resend_tokens = 0.0
         self._resend_at_s = 0.0
+        #: When a record was first published since the last ack (``None``: all heard of).
+        self._unacked_since_s: float | None = None
+        self._last_ack_s: float | None = None
+        self._ack_outage = False
         #: Counters read by telemetry (written by this stream's threads only).
         self.published = 0
         self.resent = 0
@@ -395,6 +404,7 @@ class Stream:
             now = time.monotonic()
             if not stopping:
                 self._resend(now)
+                self._watch_acks(now)
             if now >= next_sync_s:
                 self.spool.sync()
                 next_sync_s = now + _SYNC_INTERVAL_S
@@ -413,6 +423,8 @@ class Stream:
         if publish and self._obs_pub is not None:
             self._obs_pub.put(payload)
             self.published += 1
+            if self._unacked_since_s is None:
+                self._unacked_since_s = time.monotonic()
 
     def _ack(self, payload: bytes) -> None:
         try:
@@ -434,11 +446,44 @@ class Stream:
                     self.rejected,
                 )
             return
+        self._heard_ack(time.monotonic())
         if ack.seq > self.spool.acked(ack.boot):
             self.spool.ack(ack.boot, ack.seq)
             self._ack_progress_s[ack.boot] = time.monotonic()
             self._acked_in_pass, self._pass_backoff = True, 1
             self._refresh_stats()
+
+    def ack_wait_s(self, now_s: float) -> float:
+        """Seconds since a record was published with no ack heard since (0 when none)."""
+        since = self._unacked_since_s
+        return 0.0 if since is None else max(now_s - since, 0.0)
+
+    def _heard_ack(self, now_s: float) -> None:
+        if self._ack_outage:
+            logger.info(
+                "%s: acks resumed after %.1f s without one",
+                self,
+                now_s - (self._last_ack_s or self._started_s),
+            )
+            self._ack_outage = False
+        self._last_ack_s, self._unacked_since_s = now_s, None
+
+    def _watch_acks(self, now_s: float) -> None:
+        """Warn once per outage when no ack has come for ``ack_warn_after_s``."""
+        if self._ack_outage or self.ack_wait_s(now_s) < self._scfg.ack_warn_after_s:
+            return
+        self._ack_outage = True
+        logger.warning(
+            "%s: no ack for %.0f s while streaming (%d records held); is the trainer "
+            "running and connected? If it is, the router's access control is dropping "
+            "this robot's puts: check that its certificate names robot-%s (not another "
+            "robot's) and that zenoh.prefix %r is the trainer's",
+            self,
+            self.ack_wait_s(now_s),
+            self.spool_stats.records,
+            self.robot,
+            self._zcfg.prefix,
+        )
 
     def _timed_out_boots(self, now_s: float) -> dict[str, int]:
         """Return, per boot holding unacked records past the ack timeout, its newest seq."""

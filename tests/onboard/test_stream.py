@@ -396,3 +396,25 @@ def test_resend_passes_that_move_no_ack_back_off(tmp_path, keys, router, client)
         trainer.ack()
         assert wait(lambda: stream.spool_stats.records == 0, 5.0)
     trainer.sub.undeclare()
+
+
+def test_an_ack_outage_is_warned_once_with_its_causes_and_its_end_logged(
+    tmp_path, keys, router, client, caplog
+):
+    caplog.set_level(logging.INFO, logger="cvarl.onboard.stream")
+    with make_stream(tmp_path, keys, router[0], ack_warn_after_s=0.5) as stream:
+        assert stream.wait_connected(5.0)
+        end = time.monotonic() + 1.5  # three warning periods of streaming with no trainer
+        seq = 0
+        while time.monotonic() < end:
+            stream.submit_obs("b1", seq, obs_bytes(seq))
+            seq += 1
+            time.sleep(0.02)
+        warnings = [r.getMessage() for r in caplog.records if "no ack for" in r.getMessage()]
+        assert len(warnings) == 1, warnings
+        assert "trainer" in warnings[0] and "robot-r1" in warnings[0] and "'cvarl'" in warnings[0]
+        trainer = Trainer(client)
+        assert wait(lambda: "acks resumed after" in caplog.text, 10.0, step=trainer.ack)
+        trainer.sub.undeclare()
+    resumed = next(r.getMessage() for r in caplog.records if "acks resumed" in r.getMessage())
+    assert float(resumed.split("after ")[1].split(" s")[0]) >= 1.5
