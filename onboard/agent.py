@@ -15,7 +15,10 @@ One step per frame (:meth:`Agent.step`):
    queue put: spooling and Zenoh happen on the stream's threads), with the reward and
    event of any referee events received since the last step (the outcome of the last
    action, seen in this frame); at ``agent.telemetry_hz`` also a Telemetry. A referee
-   event that resets the world (a trial's end) restarts the policy's history.
+   event that resets the world (a trial's end) restarts the policy's history. Every
+   ``agent.status_interval_s`` (30 s) one status line goes to the log: loop rate, mode,
+   camera, link, spool backlog, ack lag (how long the oldest record not yet heard of has
+   waited for an ack) and the active model.
 
 Failsafe: no frame within the stall timeout, or a link fault, commands STOP, sets the mode
 to ``failsafe`` and puts the reason in telemetry (``stop_reason``) and the log (the link's
@@ -191,6 +194,8 @@ class Agent:
         self._stall.start(clock())
         self._frames_in_period = 0
         self._period_start_s = clock()
+        self._status_period_s = a.status_interval_s
+        self._status_at = (clock(), 0)  # time and frame count of the last status line
         self.seq = 0
         self.frames = 0
         self.mode = "stop"
@@ -376,7 +381,27 @@ class Agent:
             spool_first_seq=self.stream.spool_first_seq if self.stream is not None else None,
         )
 
+    def _maybe_status(self, now_s: float) -> None:
+        at_s, frames = self._status_at
+        if now_s - at_s < self._status_period_s:
+            return
+        self._status_at = (now_s, self.frames)
+        stream = self.stream
+        logger.info(
+            "%s: status: loop %.1f Hz, mode %s, camera %s, link %s, spool %s records, "
+            "ack lag %s, model %s",
+            self,
+            (self.frames - frames) / (now_s - at_s),
+            self.mode,
+            "ok" if self.camera_ok else "stalled",
+            "ok" if self.link_ok else "faulted",
+            stream.spool_stats.records if stream is not None else "no",
+            f"{stream.ack_wait_s(time.monotonic()):.1f} s" if stream is not None else "-",
+            f"v{self.models.active_version}" if self.models.active_version else "none",
+        )
+
     def _maybe_telemetry(self, now_s: float) -> None:
+        self._maybe_status(now_s)
         if now_s < self._next_telemetry_s:
             return
         self._next_telemetry_s = now_s + self._telemetry_period_s

@@ -134,6 +134,8 @@ class AgentConfig:
         explore_hold_min_s: Shortest hold of an exploring action.
         explore_hold_max_s: Longest hold.
         telemetry_hz: Telemetry rate.
+        status_interval_s: Seconds between two status lines in the log (loop rate, camera,
+            link, spool backlog, ack lag, model version).
         seed: Seed of the explorer and the tie-breaking; none draws one.
         max_frames: Stop after this many frames (0: run until stopped).
     """
@@ -142,6 +144,7 @@ class AgentConfig:
     explore_hold_min_s: float = 0.2
     explore_hold_max_s: float = 1.5
     telemetry_hz: float = 2.0
+    status_interval_s: float = 30.0
     seed: int | None = None
     max_frames: int = 0
 
@@ -157,6 +160,10 @@ class AgentConfig:
             )
         if self.telemetry_hz <= 0:
             raise ConfigError(f"agent.telemetry_hz: expected > 0, got {self.telemetry_hz}")
+        if self.status_interval_s <= 0:
+            raise ConfigError(
+                f"agent.status_interval_s: expected > 0, got {self.status_interval_s}"
+            )
         if self.max_frames < 0:
             raise ConfigError(f"agent.max_frames: expected >= 0, got {self.max_frames}")
 

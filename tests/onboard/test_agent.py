@@ -1,5 +1,7 @@
 """End to end: sim frames -> agent -> emulated MCU on a pty, records over real Zenoh."""
 
+import logging
+import re
 import threading
 import time
 
@@ -198,3 +200,18 @@ def test_a_pass_then_a_collision_in_one_step_still_ends_the_episode(rig, monkeyp
     assert record.event == "pass" and record.reward == pytest.approx(0.9)
     monkeypatch.setattr(r.agent.stream, "take_events", lambda: events[1:] + events[1:])
     assert r.agent.step().event == "collision"
+
+
+def test_the_agent_logs_a_status_line_each_interval(rig, caplog):
+    caplog.set_level(logging.INFO, logger="cvarl.onboard.agent")
+    r = rig(status_interval_s=0.5)
+    end = time.monotonic() + 1.8
+    while time.monotonic() < end:
+        r.agent.step()
+    lines = [rec.getMessage() for rec in caplog.records if ": status: " in rec.getMessage()]
+    assert 2 <= len(lines) <= 4, lines
+    assert re.search(
+        r"loop \d+\.\d Hz, mode explore, camera ok, link ok, spool \d+ records, "
+        r"ack lag \d+\.\d s, model none",
+        lines[-1],
+    ), lines[-1]
