@@ -138,6 +138,8 @@ class TrainerConfig:
 
     Attributes:
         tasks: Robot id -> task (``shoot`` or ``pass``) of the robots it learns for.
+        status_interval_s: Seconds between two status lines in the log (robots seen,
+            samples stored since the last line, refits running and queued, refusals).
     """
 
     store: StoreConfig = field(default_factory=StoreConfig)
@@ -151,8 +153,11 @@ class TrainerConfig:
     training: TrainSettings = field(default_factory=TrainSettings)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     tasks: Mapping[str, str] = field(default_factory=dict)
+    status_interval_s: float = 30.0
 
     def __post_init__(self) -> None:
+        if self.status_interval_s <= 0:
+            raise ConfigError(f"status_interval_s: expected > 0, got {self.status_interval_s}")
         if not isinstance(self.tasks, Mapping):
             raise ConfigError(f"tasks: expected a table robot = task, got {self.tasks!r}")
         for robot, task in self.tasks.items():

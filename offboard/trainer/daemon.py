@@ -17,6 +17,10 @@
      passes (the robot's active version, asked of the robot, was evaluated in the same
      job on the same starts), recording every step in ``deployments``.
 
+Every ``status_interval_s`` (30 s) one status line goes to the log: the robots heard from
+since start, the samples stored and payloads refused since the last line, and the refits
+running and queued on the executor.
+
 A failed job is logged and counted, and the robot is tried again after the next
 ``min_new_samples``. SIGTERM (or :meth:`TrainerDaemon.stop`): running jobs are cancelled
 or awaited, the ingest stores what it holds and closes the database, the liveliness token
@@ -102,6 +106,8 @@ class TrainerDaemon:
         self._running: dict[str, _Running] = {}
         #: Per robot, its sample count when its last refit (done or failed) started.
         self._tried_at: dict[str, int] = {}
+        #: When the last status line was logged, and the stored and refused totals then.
+        self._status_at = (time.monotonic(), 0, 0)
 
     def __repr__(self) -> str:
         return "TrainerDaemon()"
@@ -150,9 +156,11 @@ class TrainerDaemon:
                             keep_per_robot=cfg.snapshots.keep_per_robot,
                             keys=self.keys,
                         ).start()
-                    while not self._stop.wait(cfg.refit.check_interval_s):
+                    wait_s = min(cfg.refit.check_interval_s, cfg.status_interval_s)
+                    while not self._stop.wait(wait_s):
                         self._collect(store, registry, client)
                         self._schedule(store, registry, client, executor)
+                        self._status(time.monotonic())
                 finally:
                     for job in self._running.values():
                         job.future.cancel()
@@ -164,6 +172,27 @@ class TrainerDaemon:
         finally:
             store.close()
             logger.info("trainer: stopped")
+
+    def _status(self, now_s: float) -> None:
+        at_s, stored_then, refused_then = self._status_at
+        if now_s - at_s < self.config.status_interval_s or self.ingest is None:
+            return
+        counters = self.ingest.counters
+        stored, refused = counters.stored.total(), counters.rejected.total()
+        self._status_at = (now_s, stored, refused)
+        robots = sorted(r for r, n in counters.received.items() if n)
+        running = sum(job.future.running() for job in self._running.values())
+        logger.info(
+            "trainer: status: %d robots seen (%s), %d samples stored and %d payloads refused "
+            "in the last %.0f s, refits %d running, %d queued",
+            len(robots),
+            ", ".join(robots) or "none",
+            stored - stored_then,
+            refused - refused_then,
+            now_s - at_s,
+            running,
+            len(self._running) - running,
+        )
 
     # -- scheduling -----------------------------------------------------------------------
 

@@ -1,5 +1,8 @@
 """The whole loop on loopback: a real agent streams, the daemon refits, signs and pushes."""
 
+import dataclasses
+import logging
+import re
 import threading
 import time
 
@@ -101,3 +104,26 @@ def test_the_daemon_refits_from_the_stream_and_pushes_a_signed_model(tmp_path, r
 def test_the_gate_pushes_only_what_is_at_least_as_good(gate, margin, new, active, pushed):
     daemon = TrainerDaemon(TrainerConfig(refit=RefitConfig(gate=gate, gate_margin=margin)))
     assert daemon._gate({"success": new, "active_success": active}) is pushed
+
+
+def test_the_daemon_logs_a_status_line_each_interval(tmp_path, router, caplog):
+    caplog.set_level(logging.INFO, logger="cvarl.offboard.trainer.daemon")
+    config = load_trainer_config(write_trainer_toml(tmp_path, router[0]))
+    daemon = TrainerDaemon(dataclasses.replace(config, status_interval_s=0.5))
+    (tmp_path / "robot").mkdir()
+    robot = Rig(tmp_path / "robot", (None, None), router[0])
+    thread = threading.Thread(target=daemon.run)
+    thread.start()
+    try:
+        assert daemon.wait_ready(60.0)
+        assert robot.agent.run(max_frames=60) == 60
+        assert wait(lambda: daemon.ingest.counters.stored["r1"] >= 60, 20.0)
+        assert wait(lambda: "status: 1 robots seen (r1), 0 samples" in caplog.text, 10.0)
+    finally:
+        daemon.stop()
+        thread.join(60.0)
+        robot.close()
+    lines = [r.getMessage() for r in caplog.records if "trainer: status:" in r.getMessage()]
+    stored = [int(re.search(r"(\d+) samples stored", line)[1]) for line in lines]
+    assert sum(stored) == 60, lines
+    assert all("refits 0 running, 0 queued" in line for line in lines)
