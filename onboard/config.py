@@ -102,6 +102,8 @@ class SpoolConfig:
             long while records are held, one pass resends the held records from the last
             ack on (each marked ``resend``), and the next pass waits as long again.
         resend_max_hz: The most records resent per second, on top of the live stream.
+        ack_warn_after_s: Warn, once per outage, when no ack has come for this long while
+            records were published (and log when acks resume).
     """
 
     dir: str = "/var/lib/cvarl/spool"
@@ -109,8 +111,11 @@ class SpoolConfig:
     max_bytes: int = 256 << 20
     resend_after_s: float = 2.0
     resend_max_hz: float = 300.0
+    ack_warn_after_s: float = 10.0
 
     def __post_init__(self) -> None:
+        if self.ack_warn_after_s <= 0:
+            raise ConfigError(f"spool.ack_warn_after_s: expected > 0, got {self.ack_warn_after_s}")
         if self.segment_records < 1 or self.max_bytes < 1:
             raise ConfigError("spool.segment_records, spool.max_bytes: expected >= 1")
         if self.resend_after_s <= 0:
@@ -129,6 +134,8 @@ class AgentConfig:
         explore_hold_min_s: Shortest hold of an exploring action.
         explore_hold_max_s: Longest hold.
         telemetry_hz: Telemetry rate.
+        status_interval_s: Seconds between two status lines in the log (loop rate, camera,
+            link, spool backlog, ack lag, model version).
         seed: Seed of the explorer and the tie-breaking; none draws one.
         max_frames: Stop after this many frames (0: run until stopped).
     """
@@ -137,6 +144,7 @@ class AgentConfig:
     explore_hold_min_s: float = 0.2
     explore_hold_max_s: float = 1.5
     telemetry_hz: float = 2.0
+    status_interval_s: float = 30.0
     seed: int | None = None
     max_frames: int = 0
 
@@ -152,6 +160,10 @@ class AgentConfig:
             )
         if self.telemetry_hz <= 0:
             raise ConfigError(f"agent.telemetry_hz: expected > 0, got {self.telemetry_hz}")
+        if self.status_interval_s <= 0:
+            raise ConfigError(
+                f"agent.status_interval_s: expected > 0, got {self.status_interval_s}"
+            )
         if self.max_frames < 0:
             raise ConfigError(f"agent.max_frames: expected >= 0, got {self.max_frames}")
 
