@@ -32,20 +32,28 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
 from concurrent.futures import Future
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from cvarl.offboard.trainer.config import TrainerConfig
 from cvarl.offboard.trainer.dataset import robot_arrays
 from cvarl.offboard.trainer.executor import make_executor
-from cvarl.offboard.trainer.health import end_refit, samples_at_last_refit, start_refit
+from cvarl.offboard.trainer.health import (
+    end_refit,
+    note_refit,
+    samples_at_last_refit,
+    start_refit,
+)
 from cvarl.offboard.trainer.ingest import Ingest
 from cvarl.offboard.trainer.keyfiles import load_signing_key
 from cvarl.offboard.trainer.learning import RefitJob, RefitResult, run_refit
+from cvarl.offboard.trainer.progress import read_progress
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import (
     FleetClient,
@@ -87,6 +95,7 @@ class _Running:
     started_s: float
     reported_s: float
     refit_id: int
+    progress_path: Path
 
 
 class TrainerDaemon:
@@ -272,10 +281,16 @@ class TrainerDaemon:
             active_bundle=active_bundle,
             partner_bundle=partner_bundle,
         )
+        progress_path = Path(self.config.store.path).parent / "progress" / f"{robot}-v{version}"
+        progress_path.parent.mkdir(parents=True, exist_ok=True)
+        progress_path.unlink(missing_ok=True)
+        job = dataclasses.replace(job, progress_path=str(progress_path))
         now = time.monotonic()
         future = executor.submit(run_refit, job)
         refit_id = start_refit(store, robot, version, count)
-        self._running[robot] = _Running(robot, version, count, active, future, now, now, refit_id)
+        self._running[robot] = _Running(
+            robot, version, count, active, future, now, now, refit_id, progress_path
+        )
         self._tried_at[robot] = count
         self.counters.refits_started += 1
         logger.info(
@@ -296,14 +311,19 @@ class TrainerDaemon:
             if not job.future.done():
                 if now - job.reported_s >= _PROGRESS_EVERY_S:
                     job.reported_s = now
+                    progress = read_progress(job.progress_path)
+                    phase = "starting" if progress is None else progress.describe()
+                    note_refit(store, job.refit_id, phase)
                     logger.info(
-                        "trainer: refit %s v%d running for %.0f s",
+                        "trainer: refit %s v%d running for %.0f s: %s",
                         robot,
                         job.version,
                         now - job.started_s,
+                        phase,
                     )
                 continue
             del self._running[robot]
+            job.progress_path.unlink(missing_ok=True)
             try:
                 result = job.future.result()
             except Exception as err:  # a job's failure must not stop the daemon

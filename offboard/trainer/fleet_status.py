@@ -305,7 +305,7 @@ def _refit(row: RefitRow | None, now_s: float) -> str:
     what = row.outcome.replace("_", " ")
     name = "" if row.version is None else f"{version_name(row.version)} "
     if row.outcome == "running":
-        return f"{name}running for {ago}"
+        return f"{name}running for {ago}" + (f": {row.detail[:60]}" if row.detail else "")
     detail = f": {row.detail[:60]}" if row.outcome in ("failed", "push_failed") else ""
     return f"{name}{what} {ago} ago{detail}"
 

@@ -31,6 +31,7 @@ __all__ = [
     "end_refit",
     "last_refits",
     "last_telemetry",
+    "note_refit",
     "record_telemetry",
     "rejections_by_category",
     "samples_at_last_refit",
@@ -114,6 +115,14 @@ def start_refit(store: Store, robot: str, version: int | None, samples: int) -> 
         (robot, version, samples, store.clock()),
     )
     return int(cur.lastrowid or 0)
+
+
+def note_refit(store: Store, refit_id: int, detail: str) -> None:
+    """Record how far a running refit is (its phase and time left), as its detail."""
+    store.db.execute(
+        "UPDATE refits SET detail = ? WHERE id = ? AND outcome = 'running'",
+        (detail[:1000], refit_id),
+    )
 
 
 def end_refit(store: Store, refit_id: int, outcome: str, detail: str = "") -> None:

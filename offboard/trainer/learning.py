@@ -66,6 +66,7 @@ from cvarl.offboard.learning.tasks import (
     make_env,
     task_config,
 )
+from cvarl.offboard.trainer.progress import ProgressFile
 from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
@@ -256,6 +257,8 @@ class RefitJob:
         active_bundle: The robot's active bundle (encoded), evaluated beside the new one.
         partner_bundle: In the ``fleet`` scenario, the active bundle (encoded) of the robot
             it plays with; ``None``: that robot's hand-coded controller stands in.
+        progress_path: Where the worker reports its phase and the episodes trained
+            (:mod:`cvarl.offboard.trainer.progress`); ``None``: not reported.
     """
 
     robot: str
@@ -270,6 +273,7 @@ class RefitJob:
     settings: TrainSettings
     active_bundle: bytes | None = None
     partner_bundle: bytes | None = None
+    progress_path: str | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -644,7 +648,9 @@ def sim_training(
     return learner, _PymunkTraining(job, learner, env, curriculum)
 
 
-def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner, dict[str, Any]]:
+def _train_in_sim(
+    job: RefitJob, estimators: list[Estimator], progress: ProgressFile | None = None
+) -> tuple[_Learner, dict[str, Any]]:
     """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
 
     The greedy policy under LEM and guidance swings between checkpoints (the guided
@@ -677,10 +683,12 @@ def _train_in_sim(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner,
     best: tuple[float, NDArray[np.float64] | None] = (-1.0, None)
     every = max(settings.episodes // settings.checkpoints, 1)
     while total.episodes < settings.episodes:
-        progress = training.run(min(every, settings.episodes - total.episodes))
-        total.episodes += progress.episodes
-        total.steps += progress.steps
-        total.successes += progress.successes
+        ran = training.run(min(every, settings.episodes - total.episodes))
+        total.episodes += ran.episodes
+        total.steps += ran.steps
+        total.successes += ran.successes
+        if progress is not None:
+            progress.report("train", total.episodes, settings.episodes)
         live, agent.W = agent.W, training.weights()
         greedy = validate()
         policy, agent.W = agent.W, live
@@ -749,7 +757,9 @@ def offline_transitions(
     return out
 
 
-def _train_offline(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner, dict[str, Any]]:
+def _train_offline(
+    job: RefitJob, estimators: list[Estimator], progress: ProgressFile | None = None
+) -> tuple[_Learner, dict[str, Any]]:
     """Learn from the logged one-step transitions (the robot re-decided every frame)."""
     settings = job.settings
     features = TabularFeatures()
@@ -771,10 +781,17 @@ def _train_offline(job: RefitJob, estimators: list[Estimator]) -> tuple[_Learner
 
 def run_refit(job: RefitJob) -> RefitResult:
     """Identify, learn and evaluate one robot's model (see the module docstring)."""
+    progress = None if job.progress_path is None else ProgressFile(job.progress_path)
     with threadpool_limits(limits=1):
+        if progress is not None:
+            progress.report("identify")
         estimators, orders = identify_objects(job)
         train = _train_in_sim if job.settings.mode == "sim" else _train_offline
-        learner, training = train(job, estimators)
+        if progress is not None:
+            progress.report("train")
+        learner, training = train(job, estimators, progress)
+        if progress is not None:
+            progress.report("evaluate")
         bundle = _bundle(job, estimators, learner)
         data = encode_bundle(bundle)
         episodes = job.settings.eval_episodes

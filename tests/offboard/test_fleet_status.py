@@ -17,7 +17,13 @@ from message_factory import telemetry
 from trainer_helpers import obs, write_trainer_toml
 from zenoh_helpers import wait_token, zconf
 
-from cvarl.offboard.trainer.health import end_refit, last_telemetry, start_refit
+from cvarl.offboard.trainer.health import (
+    end_refit,
+    last_refits,
+    last_telemetry,
+    note_refit,
+    start_refit,
+)
 from cvarl.offboard.trainer.ingest import Ingest
 from cvarl.offboard.trainer.keyfiles import load_signing_key
 from cvarl.offboard.trainer.registry import Registry
@@ -160,3 +166,14 @@ def test_model_status_tells_offline_from_no_reply(fleet, capsys):
     assert states["r4"] == ["unreadable", "reply"]
     code, out = run(capsys, "model", "status", "--robot", "r3", "--config", str(fleet))
     assert code == 1 and out.splitlines()[2].split()[:2] == ["r3", "offline"]
+
+
+def test_a_running_refits_phase_is_kept_until_it_ends(tmp_path):
+    with Store(tmp_path / "t.db") as store:
+        refit = start_refit(store, "r1", 3, 100)
+        note_refit(store, refit, "train 600/1500 episodes, ~45 s left")
+        assert last_refits(store)["r1"].detail == "train 600/1500 episodes, ~45 s left"
+        end_refit(store, refit, "held", "worse than active")
+        note_refit(store, refit, "evaluate")  # too late: an ended refit keeps its outcome
+        row = last_refits(store)["r1"]
+        assert (row.outcome, row.detail) == ("held", "worse than active")

@@ -1,5 +1,7 @@
 """Refits on stored data: identification as on the raw arrays, training, Ray, offline Q."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,7 @@ from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition
 from cvarl.offboard.trainer.dataset import robot_arrays
 from cvarl.offboard.trainer.executor import LocalExecutor, RayExecutor
 from cvarl.offboard.trainer.learning import RefitJob, TrainSettings, run_refit
+from cvarl.offboard.trainer.progress import ProgressFile, RefitProgress, read_progress
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.bundle import decode_bundle
 from cvarl.shared.messages import ObjectFeatures, ObsAction
@@ -177,3 +180,34 @@ def test_offline_mode_learns_from_the_stored_rewards(tmp_path, shoot_data):
     assert result.training["mode"] == "offline"
     assert result.training["transitions"] == n - episodes  # every row but each episode's last
     assert bundle.q_table.max() > 0.5 and np.count_nonzero(bundle.q_table) > episodes
+
+
+def test_a_refit_reports_its_phases_and_the_episodes_trained(shoot_data, tmp_path, monkeypatch):
+    reports = []
+    real = ProgressFile.report
+
+    def record(self, phase, done=0, total=0):
+        reports.append((phase, done, total))
+        real(self, phase, done, total)
+
+    monkeypatch.setattr(ProgressFile, "report", record)
+    path = tmp_path / "r1-v4"
+    job = dataclasses.replace(_job(shoot_data), progress_path=str(path))
+    run_refit(job)
+    phases = [phase for phase, _, _ in reports]
+    assert phases[0] == "identify" and phases[-1] == "evaluate"
+    trained = [(done, total) for phase, done, total in reports if phase == "train" and total]
+    assert trained[-1] == (30, 30) and len(trained) == 2  # one report per checkpoint
+    assert read_progress(path) == RefitProgress("evaluate", 0, 0, read_progress(path).phase_s)
+
+
+def test_progress_reads_as_a_person_would_and_a_bad_file_reads_as_none(tmp_path):
+    assert RefitProgress("train", 600, 1500, 30.0).describe() == (
+        "train 600/1500 episodes, ~45 s left"
+    )
+    assert RefitProgress("identify", 0, 0, 3.0).describe() == "identify"
+    (tmp_path / "broken").write_text("{not json")
+    assert read_progress(tmp_path / "broken") is None
+    assert read_progress(tmp_path / "missing") is None
+    with pytest.raises(ValueError, match="expected one of"):
+        ProgressFile(tmp_path / "p").report("dance")
