@@ -174,6 +174,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="where sim mode trains (the tabular learner needs pymunk)",
     )
     parser.add_argument(
+        "--restarts",
+        type=int_at_least(1),
+        default=TrainSettings().restarts,
+        help="sim mode: learners per robot, the best validated kept",
+    )
+    parser.add_argument(
         "--trial-steps", type=int_at_least(1), default=450, help="steps before a trial times out"
     )
     parser.add_argument("--quick", action="store_true", help="1500 rows, 100 episodes, 40 trials")
@@ -188,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         learner=args.learner,
         world=args.world,
+        restarts=args.restarts,
         trial_steps=args.trial_steps,
         validation_episodes=min(200, args.trials),
         eval_episodes=min(200, args.trials),
@@ -203,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
             "episodes",
             "learner",
             "world",
+            "restarts",
             "trial_steps",
         )
     }

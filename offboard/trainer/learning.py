@@ -102,6 +102,8 @@ LEARNERS = ("tabular", "tiles")
 #: Evaluation starts: disjoint from the training starts (the two streams' seeds).
 EVAL_SEED_BASE = 60_000_000
 _TRAIN_SEED_BASE = 70_000_000
+#: Training starts per restart (restart k's begin k of these past the base).
+_RESTART_SEEDS = 1_000_000
 VALIDATION_SEED_BASE = 80_000_000
 
 
@@ -128,6 +130,8 @@ class TrainSettings:
             (its success swings by up to 25 points between checkpoints 150 episodes
             apart; in the batched world 200 starts are scored in about 2 s).
         validation_episodes: Validation starts per checkpoint.
+        restarts: Learners trained, each from its own seed and training starts; the best
+            checkpoint of all is kept (``episodes`` each).
         hold_cap_steps: The most control steps an action is held while learning.
         guide_rate: Share of training decisions taken from the hand-coded controller.
         imitation_margin: Margin of the large-margin loss on the controller's label at
@@ -166,6 +170,7 @@ class TrainSettings:
     eval_episodes: int = 200
     checkpoints: int = 20
     validation_episodes: int = 200
+    restarts: int = 1
     hold_cap_steps: int = 15
     guide_rate: float = 0.3
     imitation_margin: float = 0.5
@@ -216,6 +221,7 @@ class TrainSettings:
             "tile_rows",
             "lem_window",
             "batch_envs",
+            "restarts",
         ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -525,12 +531,15 @@ def _sim_learner(settings: TrainSettings, estimators: list[Estimator], width_px:
 class _PymunkTraining:
     """Training episodes one at a time in the pymunk env (``training.world = "pymunk"``)."""
 
-    def __init__(self, job: RefitJob, learner: _Learner, env: Any, curriculum: Curriculum) -> None:
+    def __init__(
+        self, job: RefitJob, learner: _Learner, env: Any, curriculum: Curriculum, first: int
+    ) -> None:
         settings = job.settings
         self.job, self.learner, self.env, self.curriculum = job, learner, env, curriculum
         self.hold = HoldConfig(cap_steps=settings.hold_cap_steps)
         teacher = make_behavior(TEACHERS[job.task], env.config)
         self.guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
+        self._first = first
         self._episode = 0
         rate = settings.average_rate
         self.average = PolyakAverage(learner.agent.W, rate) if rate > 0 else None
@@ -548,7 +557,7 @@ class _PymunkTraining:
                 self.learner.encoder,
                 self.learner.features,
                 agent,
-                seed=_TRAIN_SEED_BASE + self._episode,
+                seed=self._first + self._episode,
                 difficulty=self.curriculum.difficulty,
                 epsilon=agent.config.epsilon,
                 learn=True,
@@ -591,7 +600,11 @@ def _batch_env_maker(job: RefitJob) -> Callable[[int], BatchFleetEnv]:
 
 
 def _batched_training(
-    job: RefitJob, estimators: list[Estimator], learner: _Learner, curriculum: Curriculum
+    job: RefitJob,
+    estimators: list[Estimator],
+    learner: _Learner,
+    curriculum: Curriculum,
+    first: int,
 ) -> BatchTraining:
     """The learner's training in the batched world (``training.world = "batched"``)."""
     settings = job.settings
@@ -611,7 +624,7 @@ def _batched_training(
         teachers=teachers,
         guide_rate=settings.guide_rate,
         curriculum=curriculum,
-        seed=_TRAIN_SEED_BASE,
+        seed=first,
         average_rate=settings.average_rate,
     )
 
@@ -631,7 +644,7 @@ class SimTraining(Protocol):
 
 
 def sim_training(
-    job: RefitJob, estimators: list[Estimator], env: Any
+    job: RefitJob, estimators: list[Estimator], env: Any, *, restart: int = 0
 ) -> tuple[_Learner, SimTraining]:
     """Return the job's fresh learner and its training in ``settings.world``.
 
@@ -639,36 +652,46 @@ def sim_training(
         job: The robot's job (its settings choose the learner and the world).
         estimators: The robot's identified estimators.
         env: The job's pymunk env (:func:`job_env`): the pymunk world trains in it.
+        restart: Which of the job's learners: each trains on its own starts (restart k's
+            begin at trial seed 70,000,000 + k x 1,000,000).
     """
     settings = job.settings
     learner = _sim_learner(settings, estimators, env.config.camera.width_px)
     curriculum = Curriculum(enabled=settings.lem, window=settings.lem_window)
+    first = _TRAIN_SEED_BASE + restart * _RESTART_SEEDS
     if settings.world == "batched":
-        return learner, _batched_training(job, estimators, learner, curriculum)
-    return learner, _PymunkTraining(job, learner, env, curriculum)
+        return learner, _batched_training(job, estimators, learner, curriculum, first)
+    return learner, _PymunkTraining(job, learner, env, curriculum, first)
 
 
-def _train_in_sim(
-    job: RefitJob, estimators: list[Estimator], progress: ProgressFile | None = None
-) -> tuple[_Learner, dict[str, Any]]:
-    """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
+@dataclass
+class _Run:
+    """One training run's kept checkpoint and its record."""
 
-    The greedy policy under LEM and guidance swings between checkpoints (the guided
-    training success says little of it: 60% guided, 1.5% greedy was measured), so
-    ``checkpoints`` times the deployable policy is scored on the validation starts
-    (disjoint from the training and the evaluation starts) and the best one is kept. In
-    the batched world, training and validation run there, and the kept policy is also
-    scored on the same validation starts in the pymunk world (``validation_success_pymunk``:
-    what the batched world's figure is worth where the robots are judged).
-    """
-    settings = job.settings
-    env = job_env(job)
-    learner, training = sim_training(job, estimators, env)
+    learner: _Learner
+    score: float
+    weights: NDArray[np.float64]
+    chosen_episodes: int
+    total: TrainingProgress
+    difficulty: float
+    curve: list[dict[str, float]]
+
+
+def _train_run(
+    job: RefitJob,
+    estimators: list[Estimator],
+    env: Any,
+    restart: int,
+    progress: ProgressFile | None,
+) -> _Run:
+    """Train one learner (restart ``restart``: its own seed and training starts)."""
+    settings = dataclasses.replace(job.settings, seed=job.settings.seed + restart)
+    job = dataclasses.replace(job, settings=settings)
+    learner, training = sim_training(job, estimators, env, restart=restart)
     agent = learner.agent
-    batched = settings.world == "batched"
 
     def validate() -> float:
-        if not batched:
+        if settings.world == "pymunk":
             return _greedy_success(job, estimators, learner, env)
         return batch_greedy_success(
             _batch_env_maker(job),
@@ -680,7 +703,7 @@ def _train_in_sim(
     started = time.perf_counter()
     total = TrainingProgress()
     curve: list[dict[str, float]] = []
-    best: tuple[float, NDArray[np.float64] | None] = (-1.0, None)
+    best: tuple[float, NDArray[np.float64], int] = (-1.0, agent.W, 0)
     every = max(settings.episodes // settings.checkpoints, 1)
     while total.episodes < settings.episodes:
         ran = training.run(min(every, settings.episodes - total.episodes))
@@ -688,12 +711,14 @@ def _train_in_sim(
         total.steps += ran.steps
         total.successes += ran.successes
         if progress is not None:
-            progress.report("train", total.episodes, settings.episodes)
+            done = restart * settings.episodes + total.episodes
+            progress.report("train", done, settings.restarts * settings.episodes)
         live, agent.W = agent.W, training.weights()
         greedy = validate()
         policy, agent.W = agent.W, live
         curve.append(
             {
+                "restart": restart,
                 "episodes": total.episodes,
                 "train_success": total.successes / total.episodes,
                 "validation_success": greedy,
@@ -702,26 +727,53 @@ def _train_in_sim(
             }
         )
         if greedy >= best[0]:
-            best = (greedy, policy)
-    chosen = next(c["episodes"] for c in curve if c["validation_success"] == best[0])
-    agent.W = best[1] if best[1] is not None else agent.W
+            best = (greedy, policy, total.episodes)
+    return _Run(learner, best[0], best[1], best[2], total, training.difficulty, curve)
+
+
+def _train_in_sim(
+    job: RefitJob, estimators: list[Estimator], progress: ProgressFile | None = None
+) -> tuple[_Learner, dict[str, Any]]:
+    """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
+
+    The greedy policy under LEM and guidance swings between checkpoints (the guided
+    training success says little of it: 60% guided, 1.5% greedy was measured), so
+    ``checkpoints`` times the deployable policy is scored on the validation starts
+    (disjoint from the training and the evaluation starts) and the best one is kept; with
+    ``restarts`` > 1, over that many learners trained from their own seeds and starts. In
+    the batched world, training and validation run there, and the kept policy is also
+    scored on the same validation starts in the pymunk world (``validation_success_pymunk``:
+    what the batched world's figure is worth where the robots are judged).
+    """
+    settings = job.settings
+    env = job_env(job)
+    started = time.perf_counter()
+    runs = [
+        _train_run(job, estimators, env, restart, progress) for restart in range(settings.restarts)
+    ]
+    best = max(runs, key=lambda run: run.score)
+    learner = best.learner
+    learner.agent.W = best.weights
     train_s = time.perf_counter() - started
+    episodes = sum(run.total.episodes for run in runs)
     figures = {
         "mode": "sim",
         "world": settings.world,
         "scenario": settings.scenario,
         "learner": settings.learner,
-        "episodes": total.episodes,
-        "chosen_episodes": chosen,
-        "validation_success": best[0],
+        "episodes": episodes,
+        "restarts": settings.restarts,
+        "chosen_restart": runs.index(best),
+        "chosen_episodes": best.chosen_episodes,
+        "validation_success": best.score,
         "validation_episodes": settings.validation_episodes,
-        "steps": total.steps,
+        "steps": sum(run.total.steps for run in runs),
         "train_s": train_s,
-        "episodes_per_s": total.episodes / train_s,
-        "difficulty": training.difficulty,
-        "curve": curve,
+        "episodes_per_s": episodes / train_s,
+        "difficulty": best.difficulty,
+        "curve": [point for run in runs for point in run.curve],
     }
-    if batched:
+    if settings.world == "batched":
         figures["validation_success_pymunk"] = _greedy_success(job, estimators, learner, env)
     return learner, figures
 
