@@ -211,3 +211,14 @@ def test_progress_reads_as_a_person_would_and_a_bad_file_reads_as_none(tmp_path)
     assert read_progress(tmp_path / "missing") is None
     with pytest.raises(ValueError, match="expected one of"):
         ProgressFile(tmp_path / "p").report("dance")
+
+
+def test_restarts_train_learners_of_their_own_and_keep_the_best_validated(shoot_data):
+    result = run_refit(_job(shoot_data, restarts=2))
+    training = result.training
+    assert training["episodes"] == 60 and training["restarts"] == 2
+    best = max(point["validation_success"] for point in training["curve"])
+    assert training["validation_success"] == best
+    chosen = [p for p in training["curve"] if p["validation_success"] == best][0]
+    assert training["chosen_restart"] in (0, 1) and chosen["restart"] in (0, 1)
+    assert {p["restart"] for p in training["curve"]} == {0, 1}
