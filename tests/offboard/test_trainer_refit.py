@@ -219,6 +219,6 @@ def test_restarts_train_learners_of_their_own_and_keep_the_best_validated(shoot_
     assert training["episodes"] == 60 and training["restarts"] == 2
     best = max(point["validation_success"] for point in training["curve"])
     assert training["validation_success"] == best
-    chosen = [p for p in training["curve"] if p["validation_success"] == best][0]
-    assert training["chosen_restart"] in (0, 1) and chosen["restart"] in (0, 1)
+    chosen = next(p for p in training["curve"] if p["validation_success"] == best)
+    assert training["chosen_restart"] == chosen["restart"]
     assert {p["restart"] for p in training["curve"]} == {0, 1}
