@@ -49,7 +49,7 @@ def _stop(view):
     if view.poll() is None:
         view.send_signal(signal.SIGINT)
         try:
-            view.wait(timeout=15)
+            view.wait(timeout=60)
         except subprocess.TimeoutExpired:
             view.kill()
             view.wait(timeout=10)
