@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from agent_rig import Rig
+from child_signals import default_sigint
 from headless_chromium import Chromium, find_chromium
 from zenoh_helpers import free_port
 
@@ -49,7 +50,7 @@ def _stop(view):
     if view.poll() is None:
         view.send_signal(signal.SIGINT)
         try:
-            view.wait(timeout=60)
+            view.wait(timeout=15)
         except subprocess.TimeoutExpired:
             view.kill()
             view.wait(timeout=10)
@@ -76,7 +77,7 @@ def test_view_draws_the_robots_camera_and_its_ball_in_a_browser(tmp_path, keys, 
     command = [sys.executable, "-m", "cvarl.shared.cli", "view", "--connect", router[0]]
     command += ["--web-port", str(free_port()), "--grpc-port", str(free_port())]
     command += ["--memory-mib", "64", "--seconds", "200"]
-    view = subprocess.Popen(command, stdout=subprocess.PIPE, text=True)
+    view = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, preexec_fn=default_sigint)
     try:
         url = _url(view, 60.0)
         deadline = time.monotonic() + 30.0
