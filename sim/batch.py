@@ -299,12 +299,25 @@ class BatchWorld:
         self._require_reset()
         return self._truths(slice(world, world + 1), robot, other)[0]
 
-    def truths(self, robot: int = 0, other: int | None = None) -> list[dict[str, object]]:
-        """Return every world's true state from robot ``robot``'s view (:meth:`truth`)."""
-        self._require_reset()
-        return self._truths(slice(None), robot, other)
+    def truths(
+        self,
+        robot: int = 0,
+        other: int | None = None,
+        index: NDArray[np.int64] | None = None,
+    ) -> list[dict[str, object]]:
+        """Return the worlds' true states from robot ``robot``'s view (:meth:`truth`).
 
-    def _truths(self, worlds: slice, robot: int, other: int | None) -> list[dict[str, object]]:
+        Args:
+            robot: The robot whose view.
+            other: The robot seen as "other"; default the lowest other index.
+            index: Only these worlds, in this order (default every world).
+        """
+        self._require_reset()
+        return self._truths(slice(None) if index is None else index, robot, other)
+
+    def _truths(
+        self, worlds: slice | NDArray[np.int64], robot: int, other: int | None
+    ) -> list[dict[str, object]]:
         if other is None:
             other = next((i for i in range(self.n_robots) if i != robot), None)
         poses, balls = self.pose[worlds].tolist(), self.ball[worlds].tolist()

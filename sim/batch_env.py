@@ -291,11 +291,16 @@ class BatchSoccerEnv(VectorEnv, abc.ABC):
         truth["touched"] = bool(self._touched[i])
         return truth
 
-    def truths(self) -> list[dict[str, Any]]:
-        """Return every env's :meth:`truth`, in one pass (what a teacher acts on)."""
-        truths = self.world.truths()
-        for truth, touched in zip(truths, self._touched.tolist(), strict=True):
-            truth["touched"] = touched
+    def truths(self, index: NDArray[np.int64] | None = None) -> list[dict[str, Any]]:
+        """Return the envs' :meth:`truth` in one pass (what a teacher acts on).
+
+        Args:
+            index: Only these envs, in this order (default every env).
+        """
+        truths = self.world.truths(index=index)
+        touched = self._touched if index is None else self._touched[index]
+        for truth, was in zip(truths, touched.tolist(), strict=True):
+            truth["touched"] = was
         return truths
 
     def _obs(self) -> dict[str, dict[str, NDArray]]:

@@ -41,7 +41,7 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator
 from cvarl.shared.errors import ConfigError
 
-__all__ = ["BatchQ", "BatchStates", "epsilon_greedy", "greedy_rows"]
+__all__ = ["BatchQ", "BatchStates", "epsilon_greedy", "greedy_rows", "move_cells"]
 
 _U = np.asarray(ACTION_TABLE, dtype=np.float64)
 
@@ -59,6 +59,32 @@ def epsilon_greedy(
     explore = rng.random(greedy.shape[0]) < epsilon
     greedy[explore] = rng.integers(0, n_actions, int(explore.sum()))
     return greedy
+
+
+def move_cells(
+    table: NDArray[np.float64], cells: NDArray[np.int64], changes: NDArray[np.float64], alpha: float
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Add a batch's changes to a table's flat cells; k changes on one cell move it less.
+
+    The k changes falling on one cell move it by their mean times (1 - (1 - alpha)^k) /
+    alpha: as k steps of size alpha in a row towards their mean target would, not k times
+    as far (summed, a thousand envs in one state stepped it by 1000 alpha and the table
+    diverged). One change on a cell is added as it is.
+
+    Args:
+        table: The table, changed in place (any shape; ``cells`` index it flat).
+        cells: Each change's flat cell index.
+        changes: Each change (a step of size alpha).
+        alpha: The step size the changes were taken with.
+
+    Returns:
+        The distinct cells moved and how far each moved.
+    """
+    unique, which, counts = np.unique(cells, return_inverse=True, return_counts=True)
+    total = np.bincount(which, weights=changes)
+    moved = total * ((1.0 - (1.0 - alpha) ** counts) / (alpha * counts))
+    table.reshape(-1)[unique] += moved
+    return unique, moved
 
 
 class _ObjectHistory:
@@ -222,8 +248,6 @@ class BatchQ:
         """
         v_next = np.where(terminal, 0.0, self.Q[next_states].max(axis=1))
         delta = rewards + self.gamma * v_next - self.Q[states, actions]
-        cell = np.asarray(states) * self.Q.shape[1] + np.asarray(actions)
-        cells, which, counts = np.unique(cell, return_inverse=True, return_counts=True)
-        mean_delta = np.bincount(which, weights=delta) / counts
-        self.Q.reshape(-1)[cells] += (1.0 - (1.0 - self.alpha) ** counts) * mean_delta
+        cells = np.asarray(states) * self.Q.shape[1] + np.asarray(actions)
+        move_cells(self.Q, cells, self.alpha * delta, self.alpha)
         return delta

@@ -25,7 +25,7 @@ from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import HoldConfig
 from cvarl.shared.tiles import TileCoder
 from cvarl.sim.batch_canonical import BatchCanonicalState
-from cvarl.sim.batch_q import epsilon_greedy, greedy_rows
+from cvarl.sim.batch_q import epsilon_greedy, greedy_rows, move_cells
 
 __all__ = ["BatchHold", "BatchTilePolicy", "BatchTileQ"]
 
@@ -131,21 +131,16 @@ class BatchTileQ:
         return violation
 
     def _add(self, x: NDArray[np.intp], a: NDArray[np.int64], change: NDArray[np.float64]) -> None:
-        """Add each transition's change to its rows; k changes of one cell move it less.
+        """Add each transition's change to its rows.
 
-        k envs whose changes fall on one (row, action) cell move it by their mean change
-        times (1 - (1 - alpha)^k) / alpha: as k updates in a row towards their mean target
-        would move a state whose rows they all share, not k times as far (summed, 64 envs
-        starting alike overshot). One change per cell is added as it is.
+        Through :func:`~cvarl.sim.batch_q.move_cells`: k changes on one cell move it as k
+        steps in a row would.
         """
-        cells = (x * self.W.shape[1] + a[:, None]).ravel()
-        unique, which, counts = np.unique(cells, return_inverse=True, return_counts=True)
-        total = np.bincount(which, weights=np.repeat(change, x.shape[1]))
-        scale = (1.0 - (1.0 - self.alpha) ** counts) / (self.alpha * counts)
-        moved = total * scale
-        self.W.reshape(-1)[unique] += moved
+        n_actions = self.W.shape[1]
+        cells = (x * n_actions + a[:, None]).ravel()
+        unique, moved = move_cells(self.W, cells, np.repeat(change, x.shape[1]), self.alpha)
         if self.on_move is not None:
-            self.on_move(unique // self.W.shape[1], unique % self.W.shape[1], moved)
+            self.on_move(unique // n_actions, unique % n_actions, moved)
 
 
 class BatchHold:

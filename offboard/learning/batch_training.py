@@ -141,10 +141,14 @@ class BatchTraining:
         Teachers that remember all see the frame; memoryless ones are asked only where a
         decision needs the label.
         """
-        truths = self.env.truths()  # the single env's info, "touched" included
-        asked = np.arange(len(truths)) if self._teacher_remembers else index
-        labels = np.array([self.teachers[i].act(truths[i]) for i in asked], dtype=np.int64)
-        return labels[index] if self._teacher_remembers else labels
+        asked = None if self._teacher_remembers else index
+        truths = self.env.truths(asked)  # the single env's info, "touched" included
+        which = range(self.env.num_envs) if asked is None else asked
+        labels = np.array(
+            [self.teachers[i].act(truth) for i, truth in zip(which, truths, strict=True)],
+            dtype=np.int64,
+        )
+        return labels[index] if asked is None else labels
 
     def run(self, episodes: int) -> TrainingProgress:
         """Train until ``episodes`` more episodes have ended; return what they did."""
