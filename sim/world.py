@@ -31,6 +31,7 @@ rate = 2 * speed * tan(phi * max_steer_rad) / wheelbase_m; velocities change ins
 
 from __future__ import annotations
 
+import gc
 import math
 from collections.abc import Mapping, Sequence
 from types import MappingProxyType
@@ -313,8 +314,18 @@ class World:
             _cp.cpBodySetVelocity(ptrs[rid], (speed * math.cos(mid), speed * math.sin(mid)))
             _cp.cpBodySetAngularVelocity(ptrs[rid], yaw)
         space_ptr, dt_sub = self._space_ptr, self._dt_sub
-        for _ in range(self._substeps):
-            _cp.cpSpaceStep(space_ptr, dt_sub)
+        # cffi lets go of the GIL inside cpSpaceStep: a collection run meanwhile by another
+        # thread can finalise a dropped world's pymunk objects, whose removal chipmunk
+        # refuses while a space is locked, aborting the process ("!space->locked", seen
+        # twice in ~80 exploration runs). No automatic collection runs during the step.
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            for _ in range(self._substeps):
+                _cp.cpSpaceStep(space_ptr, dt_sub)
+        finally:
+            if collecting:
+                gc.enable()
         poses = []
         for ptr in ptrs:
             p = _cp.cpBodyGetPosition(ptr)
