@@ -39,6 +39,7 @@ from cvarl.offboard.experiments.runs import (
     write_json,
 )
 from cvarl.offboard.experiments.table2_report import (
+    COMPARED,
     compare,
     format_table,
     plot_curves,
@@ -82,6 +83,10 @@ logger = logging.getLogger(__name__)
 _COUNT = int_at_least(1)
 TASKS = ("shoot", "pass")
 DEFAULT_ROWS = (
+    "cva/alone",
+    "current/alone",
+    "cva_paper",
+    "current_3bin",
     "cva",
     "current",
     "cva/bc",
@@ -89,16 +94,19 @@ DEFAULT_ROWS = (
     "cva/no-guide",
     "cva/tiles",
     "cva/no-lost-memory",
-    "cva/alone",
-    "current/alone",
 )
 #: Rows whose representation's distilled copy is scored (the ``copy`` column).
 _COPY_ROWS = ("cva", "current")
 #: Full and quick budgets (the tuning uses the full one on validation seeds); command-line
 #: options override them. Every learner trains by episode count, so a run's figures follow
-#: from its seeds, and every row of a task learns from the same number of environment
-#: episodes (what a real robot pays for). The time limit is a guard only a loaded machine
-#: reaches (a row's ``episodes`` then falls short).
+#: from its seeds, and every row of a task trained in one world learns from the same
+#: number of environment episodes (what a real robot pays for). The time limit is a guard
+#: only a loaded machine reaches (a row's ``episodes`` then falls short). ``world``: where
+#: the reward-only rows (recipes ``alone`` and ``paper``) train, ``batched_episodes`` each,
+#: ``batch_envs`` at a time, keeping the best of ``batched_checkpoints`` scored there on
+#: ``batched_checkpoint_starts`` validation starts (the guided rows always train in pymunk,
+#: ``train_episodes`` each); ``receiver``: the pass task's (``crossing``: PassMoving-v0;
+#: ``patrol``: Pass-v0).
 BUDGETS: dict[str, dict[str, Any]] = {
     "full": {
         "identifications": 2,
@@ -115,6 +123,12 @@ BUDGETS: dict[str, dict[str, Any]] = {
         "copy_episodes": 50,
         "forest_episodes": 100,
         "demo_sweeps": 3,
+        "world": "batched",
+        "batched_episodes": 10_000,
+        "batched_checkpoints": 10,
+        "batched_checkpoint_starts": 200,
+        "batch_envs": 64,
+        "receiver": "crossing",
     },
     "quick": {
         "identifications": 1,
@@ -131,8 +145,16 @@ BUDGETS: dict[str, dict[str, Any]] = {
         "copy_episodes": 10,
         "forest_episodes": 20,
         "demo_sweeps": 3,
+        "world": "batched",
+        "batched_episodes": 400,
+        "batched_checkpoints": 2,
+        "batched_checkpoint_starts": 30,
+        "batch_envs": 16,
+        "receiver": "crossing",
     },
 }
+#: Recipes that learn from reward alone: the ones the batched world trains.
+_REWARD_ONLY = ("alone", "paper")
 #: Budget entries passed to every Job unchanged.
 _JOB_BUDGET = (
     "train_episodes",
@@ -179,8 +201,8 @@ def add_arguments(parser: argparse.ArgumentParser, *, rows: tuple[str, ...] = DE
     parser.add_argument(
         "--train-episodes",
         type=_COUNT,
-        help=f"training episodes per learner ({BUDGETS['full']['train_episodes']}, "
-        f"quick {BUDGETS['quick']['train_episodes']})",
+        help="training episodes per learner trained in pymunk "
+        f"({BUDGETS['full']['train_episodes']}, quick {BUDGETS['quick']['train_episodes']})",
     )
     parser.add_argument(
         "--train-time-s",
@@ -190,6 +212,23 @@ def add_arguments(parser: argparse.ArgumentParser, *, rows: tuple[str, ...] = DE
     )
     parser.add_argument(
         "--eval-episodes", type=_COUNT, help="greedy evaluation episodes per learner (100)"
+    )
+    parser.add_argument(
+        "--world",
+        choices=("batched", "pymunk"),
+        help="where the reward-only rows train (batched; the guided rows train in pymunk, "
+        "every row is scored in pymunk)",
+    )
+    parser.add_argument(
+        "--batched-episodes",
+        type=_COUNT,
+        help=f"training episodes per reward-only learner in the batched world "
+        f"({BUDGETS['full']['batched_episodes']}, quick {BUDGETS['quick']['batched_episodes']})",
+    )
+    parser.add_argument(
+        "--receiver",
+        choices=("crossing", "patrol"),
+        help="the pass task's receiver: crossing (PassMoving-v0, the default) or patrol (Pass-v0)",
     )
     parser.add_argument(
         "--tuned",
@@ -211,6 +250,9 @@ def budget_of(args: argparse.Namespace) -> dict[str, Any]:
         "train_episodes",
         "train_time_s",
         "eval_episodes",
+        "world",
+        "batched_episodes",
+        "receiver",
     ):
         value = getattr(args, key)
         if value is not None:
@@ -254,6 +296,12 @@ def jobs_of(
                 continue
             row = ROWS[name]
             fields = job_fields(row_settings(row, task, tuned), budget["forest_episodes"])
+            batched = budget["world"] == "batched" and row.recipe in _REWARD_ONLY
+            given = {key: budget[key] for key in _JOB_BUDGET}
+            if batched:
+                given["train_episodes"] = budget["batched_episodes"]
+                given["curve_points"] = budget["batched_checkpoints"]
+                given["curve_episodes"] = budget["batched_checkpoint_starts"]
             jobs.append(
                 Job(
                     task=task,
@@ -267,8 +315,11 @@ def jobs_of(
                     lem=True,
                     keep_best=True,
                     distill_rounds=budget["distill_rounds"] if name in _COPY_ROWS else 0,
+                    receiver=_receiver(task, budget),
+                    world="batched" if batched else "pymunk",
+                    batch_envs=budget["batch_envs"],
                     **fields,
-                    **{key: budget[key] for key in _JOB_BUDGET},
+                    **given,
                 )
             )
     return jobs
@@ -291,9 +342,13 @@ def identical_rows(task: str, rows: list[str], tuned: dict[str, Any]) -> dict[st
     return same
 
 
-def _identify(args: tuple[str, int, int]) -> TaskModels:
-    task, samples, seed = args
-    return identify_task(task, n_samples=samples, seed=seed)
+def _receiver(task: str, budget: dict[str, Any]) -> str | None:
+    return budget["receiver"] if task == "pass" else None
+
+
+def _identify(args: tuple[str, int, int, str]) -> TaskModels:
+    task, samples, seed, receiver = args
+    return identify_task(task, n_samples=samples, seed=seed, receiver=receiver)
 
 
 def identify_runs(
@@ -304,7 +359,11 @@ def identify_runs(
     firsts = streams[:: budget["seeds"]]
     identified = parallel_map(
         _identify,
-        [(t, budget["samples"], s.identification[t]) for t in tasks for s in firsts],
+        [
+            (t, budget["samples"], s.identification[t], budget["receiver"])
+            for t in tasks
+            for s in firsts
+        ],
         processes=processes,
         desc="identify",
     )
@@ -315,7 +374,8 @@ def identify_runs(
 def references_of(task: str, streams: list[RunStreams], budget: dict[str, Any]) -> list[Reference]:
     """Return the task's reference policies, scored on the union of the runs' starts."""
     starts = tuple(s for stream in streams for s in stream.evaluation[: budget["eval_episodes"]])
-    return [Reference(task, name, starts, MAX_STEPS[task]) for name in REFERENCES[task]]
+    receiver = _receiver(task, budget)
+    return [Reference(task, name, starts, MAX_STEPS[task], receiver) for name in REFERENCES[task]]
 
 
 def work(item: Job | Reference) -> dict[str, Any]:
@@ -384,7 +444,9 @@ def run(args: argparse.Namespace) -> int:
             for m in models
         ]
         results[task]["identification_samples"] = budget["samples"]
-        results[task]["comparison"] = compare(results[task])
+        results[task]["comparisons"] = [
+            c for c in (compare(results[task], *pair) for pair in COMPARED) if c
+        ]
         results[task]["identical"] = identical_rows(task, list(args.rows), tuned)
     write_json(out / "results.json", results)
     elapsed = time.perf_counter() - started

@@ -18,7 +18,15 @@ import numpy as np
 
 from cvarl.offboard.plotting import pyplot
 
-__all__ = ["PAPER", "compare", "format_table", "plot_curves", "summarise", "wilson_interval"]
+__all__ = [
+    "COMPARED",
+    "PAPER",
+    "compare",
+    "format_table",
+    "plot_curves",
+    "summarise",
+    "wilson_interval",
+]
 
 #: Uchibe et al. (1998), Table 2: success (%) with the current observation and with CVA.
 PAPER = {"shoot": {"cva": 0.785, "current": 0.102}, "pass": {"cva": 0.532, "current": 0.098}}
@@ -108,6 +116,11 @@ _PER_RUN = (
 )
 
 
+#: The rows compared, CVA first: from reward alone (the paper's claim), the paper's tabular
+#: learner, and the guided learner (an ablation).
+COMPARED = (("cva/alone", "current/alone"), ("cva_paper", "current_3bin"), ("cva", "current"))
+
+
 def compare(rows: Mapping[str, Any], better: str = "cva", worse: str = "current") -> dict[str, Any]:
     """Compare two rows: success ratio, failure ratio, and whether the intervals are apart.
 
@@ -176,8 +189,7 @@ def format_table(results: Mapping[str, Mapping[str, Any]]) -> str:
             )
         for name, base in rows.get("identical", {}).items():
             lines.append(f"{task:<6} {name:<19} not run: the tuned {base} row already has it")
-        comparison = rows.get("comparison")
-        if comparison:
+        for comparison in rows.get("comparisons", []):
             better, worse = comparison["rows"]
             lines.append(
                 f"{task:<6} {better} / {worse}: success x{comparison['success_ratio']:.2f}, "
@@ -219,7 +231,8 @@ def plot_curves(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
                 label="hand-coded, true state",
             )
         ax.set_title(f"{task}: greedy success at the checkpoints (validation starts)")
-        ax.set_xlabel("training episodes")
+        ax.set_xscale("log")
+        ax.set_xlabel("training episodes (log scale)")
         ax.set_ylabel("success (%)")
         ax.set_ylim(0, 100)
         ax.legend(fontsize=7)

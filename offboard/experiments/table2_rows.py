@@ -7,8 +7,10 @@ A row is what one learner is given: its state representation
 - ``guided``: leaf Q(lambda) over a forest fitted to the teacher's actions (or tiles),
   taking a share of its training decisions from the teacher, learning from lessons it
   drives and from its labels by a large-margin loss.
-- ``alone``: Q(lambda) on tile-coded states with actions held until the state changes and
+- ``alone``: Q-learning on tile-coded states with actions held until the state changes and
   Learning from Easy Missions starts: nothing from the teacher at all, the paper's setting.
+  In the batched world (the default for this recipe and ``paper``) its returns span
+  ``n_step`` decisions; in the pymunk world it is Watkins's Q(lambda).
 
 A tuned row's settings start from its recipe's :func:`start_settings` and take the
 values :mod:`~cvarl.offboard.experiments.table2_tune` chose on validation seeds (kept in
@@ -111,6 +113,7 @@ KNOBS: dict[str, dict[str, tuple[Any, ...]]] = {
     "alone": {
         "hold_cap_steps": (3, 15),
         "l_max": (2, 4),
+        "n_step": (1, 16),
     },
 }
 #: Knobs that only change the rows of these representations.
@@ -169,6 +172,7 @@ def start_settings(recipe: str, task: str) -> dict[str, Any]:
             "guide_rate": 0.0,
             "demo_rate": 0.0,
             "average_rate": 0.0,
+            "n_step": 1,  # eq. 8: one-step Q-learning
             **{k: _COMMON[k] for k in ("gamma", "epsilon")},
         }
     if recipe == "guided":
@@ -192,6 +196,8 @@ def start_settings(recipe: str, task: str) -> dict[str, Any]:
             "lost_memory": 0,
             "state_map": "tiles",
             "forest_directions": 0,
+            # The batched world's return length (its learner has no traces).
+            "n_step": 4,
         }
     raise ValueError(f"recipe {recipe!r}: expected paper, guided or alone")
 
@@ -257,7 +263,8 @@ def job_fields(settings: Mapping[str, Any], forest_episodes: int) -> dict[str, A
     learner = dict(settings)
     fields_ = {
         key: learner.pop(key)
-        for key in ("hold_cap_steps", "guide_rate", "demo_rate", "average_rate")
+        for key in ("hold_cap_steps", "guide_rate", "demo_rate", "average_rate", "n_step")
+        if key in learner
     }
     if "lost_memory" in learner:
         learner["forest_lost_memory"] = bool(learner.pop("lost_memory"))

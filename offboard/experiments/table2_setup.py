@@ -65,8 +65,6 @@ __all__ = [
 
 #: The paper's Table 1 (l, n) per object; the robot is the receiver (a moving robot).
 PAPER_ORDERS = {"ball": (2, 4), "goal": (1, 2), "line": (1, 3), "robot": (3, 6)}
-#: The receiver's behaviour while collecting identification data for passing.
-_PASS_OTHER = "patrol"
 #: Leading canonical states per object in the tile-coded CVA row.
 _LEADING = {"ball": 4, "goal": 2, "line": 2, "robot": 3}
 #: Largest lag of the ``cva`` row unless its tuned settings say otherwise (see the module
@@ -102,19 +100,21 @@ class TaskModels:
     n_samples: int
 
 
-def identify_task(task: str, *, n_samples: int, seed: int) -> TaskModels:
+def identify_task(task: str, *, n_samples: int, seed: int, receiver: str = "patrol") -> TaskModels:
     """Collect exploration data for a task's objects and identify each by CVA.
 
     Args:
         task: ``shoot`` or ``pass``.
         n_samples: Rows to collect (random actions held for random durations).
         seed: Seeds the collection.
+        receiver: For passing, the receiver's behaviour while collecting (the task's:
+            ``patrol`` for Pass-v0, ``crossing`` for PassMoving-v0).
 
     Returns:
         The task's models and feature statistics.
     """
     objects = TASK_OBJECTS[task]
-    data = collect(n_samples, seed=seed, other=_PASS_OTHER if task == "pass" else None)
+    data = collect(n_samples, seed=seed, other=receiver if task == "pass" else None)
     aic: dict[int, dict[str, Estimator]] = {cap: {} for cap in LAG_CAPS}
     paper, orders, mean, std = {}, {}, {}, {}
     for name in objects:

@@ -26,6 +26,7 @@ from threadpoolctl import threadpool_limits
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.experiments.distill import distill, run_copy_episode
 from cvarl.offboard.experiments.protocol import CHECKPOINT_STARTS, RunStreams
+from cvarl.offboard.experiments.table2_batched import train_in_batch
 from cvarl.offboard.experiments.table2_setup import TaskModels, build_representation
 from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.encoders import CvaEncoder, Encoder, TabularFeatures
@@ -96,6 +97,13 @@ class Job:
             evaluation use an exponential average of the Q-weights, moved towards the
             weights by this share after every training episode, instead of the weights
             themselves; 0: the weights themselves.
+        receiver: The pass task's receiver (``crossing``: PassMoving-v0, ``patrol``:
+            Pass-v0); ``None``: the env's default.
+        world: Where the learner trains: ``pymunk`` (one episode at a time) or
+            ``batched`` (:mod:`~cvarl.offboard.experiments.table2_batched`, reward-only
+            rows; the checkpoints are kept there, the evaluation stays in pymunk).
+        batch_envs: Episodes stepped together in the batched world.
+        n_step: Decisions an n-step return spans in the batched world.
     """
 
     task: str
@@ -123,6 +131,10 @@ class Job:
     demo_rate: float = 0.0
     demo_sweeps: int = 0
     average_rate: float = 0.0
+    receiver: str | None = None
+    world: str = "pymunk"
+    batch_envs: int = 64
+    n_step: int = 1
 
 
 @dataclass(frozen=True)
@@ -133,10 +145,13 @@ class Reference:
     name: str
     seeds: tuple[int, ...]
     max_steps: int
+    receiver: str | None = None
 
 
-def _make_env(task: str, max_steps: int, objects: tuple[str, ...] | None) -> Any:
-    return make_env(task, "table2", max_steps=max_steps, objects=objects)
+def _make_env(
+    task: str, max_steps: int, objects: tuple[str, ...] | None, receiver: str | None = None
+) -> Any:
+    return make_env(task, "table2", max_steps=max_steps, objects=objects, receiver=receiver)
 
 
 def _eval_starts(job: Job, count: int) -> range:
@@ -161,7 +176,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     # Imported here, not at the top: see build_representation.
     from cvarl.offboard.segmentation import ForestFeatures, TeacherLabels
 
-    env = _make_env(job.task, job.max_steps, job.models.objects)
+    env = _make_env(job.task, job.max_steps, job.models.objects, job.receiver)
     hold = HoldConfig(cap_steps=job.hold_cap_steps)
     teacher = make_behavior(TEACHERS[job.task], env.config)
 
@@ -245,7 +260,16 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     steps = lessons = decisions = 0
     episodes = recorded
     log: list[Transition] = []
-    while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
+    if job.world == "batched":
+        trained = train_in_batch(job, encoder, features, config, hold)
+        episodes, steps, decisions = trained.episodes, trained.steps, trained.decisions
+        curriculum.difficulty, curve[:] = trained.difficulty, trained.curve
+        best.update(episodes=trained.chosen_episodes, W=trained.weights)
+    while (
+        job.world == "pymunk"
+        and episodes < job.train_episodes
+        and time.perf_counter() - started < job.train_time_s
+    ):
         is_lesson = job.demo_rate > 0 and lesson_rng.random() < job.demo_rate
         outcome = run_episode(
             env,
@@ -280,8 +304,11 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         if len(curve) < len(marks) - 1 and progress >= marks[len(curve)]:
             checkpoint()
     train_s = time.perf_counter() - started
-    checkpoint()
-    agent.W = best["W"] if job.keep_best else greedy_weights()
+    if job.world == "pymunk":
+        checkpoint()
+    # The batched world keeps the best checkpoint always: one is scored there in seconds.
+    keeps_best = job.keep_best or job.world == "batched"
+    agent.W = best["W"] if keeps_best else greedy_weights()
     greedy = evaluate(_eval_starts(job, job.eval_episodes), 0.0, agent.W)
     noisy = evaluate(_eval_starts(job, job.eps_episodes), 0.05, agent.W)
     copied = (
@@ -305,7 +332,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         "train_steps": steps,
         "train_s": train_s,
         "difficulty": curriculum.difficulty,
-        "chosen_episodes": best["episodes"] if job.keep_best else episodes,
+        "chosen_episodes": best["episodes"] if keeps_best else episodes,
         "curve": curve,
         "greedy": greedy,
         "eps": noisy,
@@ -367,7 +394,7 @@ def _score_copy(
 
 def run_reference(ref: Reference) -> dict[str, Any]:
     """Score a reference policy (acting on true state) on every seed's evaluation starts."""
-    env = _make_env(ref.task, ref.max_steps, None)
+    env = _make_env(ref.task, ref.max_steps, None, ref.receiver)
     policy = make_behavior(ref.name, env.config)
     successes: list[bool] = []
     events: Counter[str] = Counter()

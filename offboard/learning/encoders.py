@@ -203,9 +203,10 @@ class RawEncoder:
             raise ValueError(f"window: expected >= 1, got {window}")
         self.objects = tuple(objects)
         self.window = window
-        self._mean = {name: np.asarray(mean[name], dtype=np.float64) for name in self.objects}
-        self._inv_std = {name: 1.0 / np.asarray(std[name], dtype=np.float64) for name in objects}
-        self.dims = tuple(window * len(self._mean[name]) for name in self.objects)
+        #: Per object, the features' mean and the reciprocal of their deviation.
+        self.mean = {name: np.asarray(mean[name], dtype=np.float64) for name in self.objects}
+        self.inv_std = {name: 1.0 / np.asarray(std[name], dtype=np.float64) for name in objects}
+        self.dims = tuple(window * len(self.mean[name]) for name in self.objects)
         self._history: dict[str, deque[NDArray[np.float64]]] = {
             name: deque(maxlen=window - 1) for name in self.objects
         }
@@ -227,7 +228,7 @@ class RawEncoder:
         visibility = []
         start = 0
         for name, dim in zip(self.objects, self.dims, strict=True):
-            now = (ys[name] - self._mean[name]) * self._inv_std[name]
+            now = (ys[name] - self.mean[name]) * self.inv_std[name]
             frames = [now, *reversed(self._history[name])]
             code = self._lost.code(name, ys[name])
             if code == VISIBLE and (
@@ -249,7 +250,7 @@ class RawEncoder:
         """Remember this step's normalised features for the window, and the action."""
         if self.window > 1:
             for name in self.objects:
-                self._history[name].append((ys[name] - self._mean[name]) * self._inv_std[name])
+                self._history[name].append((ys[name] - self.mean[name]) * self.inv_std[name])
         self._last_action = action
 
 

@@ -53,10 +53,17 @@ _TABLE2_ENVS = {"shoot": "cvarl/Shoot-v0", "pass": "cvarl/Pass-v0"}
 _FLEET_ENVS = {"shoot": "cvarl/FleetShoot-v0", "pass": "cvarl/FleetPass-v0"}
 
 
-def task_config(max_steps: int) -> SimConfig:
-    """Return the simulator config with an episode timeout of ``max_steps`` control steps."""
+def task_config(max_steps: int, receiver: str | None = None) -> SimConfig:
+    """Return the simulator config with an episode timeout of ``max_steps`` control steps.
+
+    Args:
+        max_steps: The timeout.
+        receiver: The pass task's receiver behaviour (``env.receiver_behavior``: ``patrol``
+            is Pass-v0's, ``crossing`` PassMoving-v0's); ``None`` keeps the default.
+    """
     config = SimConfig()
-    return dataclasses.replace(config, env=dataclasses.replace(config.env, max_steps=max_steps))
+    config = dataclasses.replace(config, env=dataclasses.replace(config.env, max_steps=max_steps))
+    return config if receiver is None else config.with_receiver(receiver)
 
 
 def make_env(
@@ -66,6 +73,7 @@ def make_env(
     max_steps: int | None = None,
     objects: Sequence[str] | None = None,
     partner: Partner | None = None,
+    receiver: str | None = None,
 ) -> Any:
     """Return the unwrapped env of a task in a scenario.
 
@@ -77,6 +85,7 @@ def make_env(
         objects: The objects observed; default the env's own (:data:`TASK_OBJECTS` is
             what a robot's state is built from).
         partner: The fleet scenario's other robot; default its hand-coded controller.
+        receiver: The table2 pass task's receiver (see :func:`task_config`).
 
     Raises:
         ConfigError: If the task or scenario is unknown, or a partner is given outside the
@@ -86,7 +95,7 @@ def make_env(
         raise ConfigError(f"task: expected one of {TASKS}, got {task!r}")
     if scenario not in SCENARIOS:
         raise ConfigError(f"scenario: expected one of {SCENARIOS}, got {scenario!r}")
-    config = task_config(MAX_STEPS[task] if max_steps is None else max_steps)
+    config = task_config(MAX_STEPS[task] if max_steps is None else max_steps, receiver)
     if scenario == "table2":
         if partner is not None:
             raise ConfigError("scenario table2: its envs script their other robot; no partner")

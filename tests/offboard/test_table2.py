@@ -36,8 +36,14 @@ def test_quick_run_writes_every_row_and_the_run_folder(quick_run):
                 starts.add(json.dumps(entry["evaluation_starts"]))
         assert len(starts) == 1  # every learner row on the same test starts
         assert results[task]["paper_cva"]["success"] in (0.785, 0.532)
-        comparison = set(results[task]["comparison"])
-        assert comparison == {"rows", "success_ratio", "failure_ratio", "apart"}
+        (comparison,) = results[task]["comparisons"]  # cva / current: the others not run
+        assert comparison["rows"] == ["cva", "current"]
+        assert set(comparison) == {"rows", "success_ratio", "failure_ratio", "apart"}
+        # The reward-only rows train in the batched world, on its own budget of episodes;
+        # the guided rows in pymunk.
+        alone, guided = results[task]["cva/alone"], results[task]["cva"]
+        assert min(alone["train_episodes"]) >= table2.BUDGETS["quick"]["batched_episodes"]
+        assert max(guided["train_episodes"]) <= table2.BUDGETS["quick"]["train_episodes"]
     assert (out / "learning_curves.png").stat().st_size > 10_000
     assert json.loads((out / "config.json").read_text())["config"]["split"] == "test"
     text = (out / "table2.txt").read_text()

@@ -1,0 +1,168 @@
+"""n-step returns over held decisions, for N envs at once.
+
+A learner that holds actions makes a decision, holds it for tau control steps, then
+decides again. One-step (SMDP) Q-learning backs each decision up from the next one:
+``r + gamma^tau max_a Q(x', a)``. The n-step return backs it up from the decision n
+later (Sutton & Barto 2018, §7.5, over decisions instead of steps):
+
+    G = sum of the discounted rewards from decision t to decision t+n,
+        + gamma^(steps from t to t+n) max_a Q(x_{t+n}, a),
+
+with no bootstrap when the episode terminates in between, and a bootstrap from the last
+frame when it is cut by the timeout (not a terminal state of the task). The rewards
+are those of whatever actions were taken, greedy or exploring: the traces are never cut
+at an exploratory action, unlike Watkins's Q(lambda), whose traces a learner exploring
+one decision in ten loses every few decisions. Peng's Q(lambda) makes the same trade
+(Peng & Williams 1996): a little bias towards the behaviour policy's values for returns
+that carry reward back n decisions at once.
+
+:class:`NStepReturns` keeps, per env, the last n decisions still waiting for their
+target, and hands each back as one SMDP transition ``(x, a, G_rewards, tau, x_next,
+terminal)``, which :meth:`~cvarl.sim.batch_tiles.BatchTileQ.update` takes as it is
+(``tests/offboard/test_nstep.py`` checks the returns on a chain by hand). With n = 1 the
+transitions are the one-step learner's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cvarl.shared.errors import ConfigError
+
+__all__ = ["NStepReturns", "Transitions"]
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """SMDP transitions, one row each.
+
+    Attributes:
+        x: Rows where each action was chosen, shape (k, active).
+        a: The actions, shape (k,).
+        r: Rewards from the decision to ``x_next``, discounted to the decision.
+        tau: Control steps from the decision to ``x_next``.
+        x_next: Rows at the decision backed up from (not read where ``terminal``).
+        terminal: The episode terminated in between (no bootstrap).
+    """
+
+    x: NDArray[np.intp]
+    a: NDArray[np.int64]
+    r: NDArray[np.float64]
+    tau: NDArray[np.int64]
+    x_next: NDArray[np.intp]
+    terminal: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+
+class NStepReturns:
+    """Per env, the decisions waiting for their n-step target (see the module docstring).
+
+    Args:
+        n: Decisions a return spans (1: one-step SMDP Q-learning).
+        gamma: Discount per control step.
+        n_envs: N.
+        n_active: Active rows per state.
+
+    Raises:
+        ConfigError: If ``n`` or ``n_envs`` is below 1 or ``gamma`` is outside [0, 1].
+    """
+
+    def __init__(self, n: int, *, gamma: float, n_envs: int, n_active: int) -> None:
+        if n < 1 or n_envs < 1 or n_active < 1 or not 0.0 <= gamma <= 1.0:
+            raise ConfigError(
+                f"NStepReturns: expected n, n_envs, n_active >= 1 and gamma in [0, 1], got "
+                f"{n}, {n_envs}, {n_active}, {gamma}"
+            )
+        self.n, self.gamma = n, gamma
+        self._x = np.zeros((n_envs, n, n_active), dtype=np.intp)
+        self._a = np.zeros((n_envs, n), dtype=np.int64)
+        self._g = np.zeros((n_envs, n))
+        self._tau = np.zeros((n_envs, n), dtype=np.int64)
+        self._discount = np.ones((n_envs, n))
+        self._waiting = np.zeros((n_envs, n), dtype=np.bool_)
+        # Slot of each env's oldest waiting decision, and how many wait.
+        self._head = np.zeros(n_envs, dtype=np.int64)
+        self._count = np.zeros(n_envs, dtype=np.int64)
+
+    def decide(
+        self, index: NDArray[np.int64], x: NDArray[np.intp], a: NDArray[np.int64]
+    ) -> Transitions:
+        """Record the envs' new decisions; return the ones now n decisions old, backed up.
+
+        Args:
+            index: The deciding envs, distinct.
+            x: Their rows, shape (k, active).
+            a: Their actions.
+
+        Returns:
+            One transition per env of ``index`` that had n decisions waiting: its oldest,
+            with ``x`` of this decision as ``x_next``.
+        """
+        index = np.asarray(index, dtype=np.int64)
+        full = self._count[index] == self.n
+        envs, which = index[full], np.flatnonzero(full)
+        slot = self._head[envs]
+        done = Transitions(
+            self._x[envs, slot],
+            self._a[envs, slot],
+            self._g[envs, slot],
+            self._tau[envs, slot],
+            x[which],
+            np.zeros(len(envs), dtype=np.bool_),
+        )
+        self._waiting[envs, slot] = False
+        self._head[envs] = (slot + 1) % self.n
+        self._count[envs] -= 1
+        new = (self._head[index] + self._count[index]) % self.n
+        self._x[index, new] = x
+        self._a[index, new] = a
+        self._g[index, new] = 0.0
+        self._tau[index, new] = 0
+        self._discount[index, new] = 1.0
+        self._waiting[index, new] = True
+        self._count[index] += 1
+        return done
+
+    def reward(self, rewards: NDArray[np.float64]) -> None:
+        """Add one control step's rewards (every env's) to every waiting decision."""
+        w = self._waiting
+        self._g += np.where(w, self._discount * rewards[:, None], 0.0)
+        self._tau += w
+        self._discount = np.where(w, self._discount * self.gamma, self._discount)
+
+    def end(
+        self, index: NDArray[np.int64], terminal: NDArray[np.bool_], x_last: NDArray[np.intp]
+    ) -> Transitions:
+        """End the envs' episodes: every waiting decision is backed up, and none waits on.
+
+        Args:
+            index: The envs whose episode ended, distinct.
+            terminal: Per env of ``index``, whether it ended in a terminal state.
+            x_last: Per env of ``index``, the rows of its last frame (the bootstrap of a
+                timeout; not read where terminal), shape (k, active).
+
+        Returns:
+            The waiting decisions of those envs, oldest first within each env.
+        """
+        index = np.asarray(index, dtype=np.int64)
+        order = (self._head[index, None] + np.arange(self.n)) % self.n
+        waiting = self._waiting[index[:, None], order]
+        rows, cols = np.nonzero(waiting)
+        envs, slots = index[rows], order[rows, cols]
+        done = Transitions(
+            self._x[envs, slots],
+            self._a[envs, slots],
+            self._g[envs, slots],
+            self._tau[envs, slots],
+            x_last[rows],
+            np.asarray(terminal, dtype=np.bool_)[rows],
+        )
+        self._waiting[index] = False
+        self._count[index] = 0
+        self._head[index] = 0
+        return done
