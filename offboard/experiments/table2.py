@@ -82,6 +82,8 @@ logger = logging.getLogger(__name__)
 
 _COUNT = int_at_least(1)
 TASKS = ("shoot", "pass")
+#: The rows of a default run: the reward-only learners first (the paper's claim), then the
+#: guided learner and behaviour cloning as ablations (the other ablations by ``--rows``).
 DEFAULT_ROWS = (
     "cva/alone",
     "current/alone",
@@ -91,9 +93,6 @@ DEFAULT_ROWS = (
     "current",
     "cva/bc",
     "current/bc",
-    "cva/no-guide",
-    "cva/tiles",
-    "cva/no-lost-memory",
 )
 #: Rows whose representation's distilled copy is scored (the ``copy`` column).
 _COPY_ROWS = ("cva", "current")
@@ -422,14 +421,17 @@ def run(args: argparse.Namespace) -> int:
         todo.extend(jobs_of(task, list(args.rows), by_task[task], streams, budget, tuned))
         todo.extend(references_of(task, streams, budget))
     logger.info(
-        "table2: %s split, training %d learner(s) (%s; %d identification(s) x %d seed(s), "
-        "%d episodes each) and scoring %d reference(s)",
+        "table2: %s split, training %d learner(s) (%s; %d identification(s) x %d seed(s); "
+        "%d episodes each in pymunk, %d each in the %s world for the reward-only rows) and "
+        "scoring %d reference(s)",
         args.split,
         sum(isinstance(w, Job) for w in todo),
         ", ".join(args.rows),
         budget["identifications"],
         budget["seeds"],
         budget["train_episodes"],
+        budget["batched_episodes"] if budget["world"] == "batched" else budget["train_episodes"],
+        budget["world"],
         sum(isinstance(w, Reference) for w in todo),
     )
     outputs = parallel_map(work, todo, processes=processes, desc="learn and evaluate")

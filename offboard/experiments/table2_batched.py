@@ -5,8 +5,10 @@
 :mod:`cvarl.sim.batch_env`'s envs, ``job.batch_envs`` episodes at a time, by n-step
 Q-learning over held decisions (:mod:`~cvarl.offboard.learning.nstep`) with Learning
 from Easy Missions (the pymunk learner's :class:`~cvarl.offboard.learning.episodes.Curriculum`).
-Its checkpoints are scored in the batched world on the validation checkpoint starts and
-the best is kept; :mod:`~cvarl.offboard.experiments.table2_work` then scores that table in
+With ``job.average_rate`` the checkpoints are of the Polyak average of the weights
+(:class:`~cvarl.offboard.learning.averaging.PolyakAverage`, moved once per ended episode),
+as in the pymunk loop. Its checkpoints are scored in the batched world on the validation
+checkpoint starts and the best is kept; :mod:`~cvarl.offboard.experiments.table2_work` then scores that table in
 the pymunk world, with the row's single-env encoder and feature map (the same weights,
 rows and hold rule), as it scores every row.
 """
@@ -21,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.offboard.experiments.protocol import CHECKPOINT_STARTS
+from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.batch_encoders import BatchRepresentation, batch_representation
 from cvarl.offboard.learning.batch_episodes import BatchEpisodes, batch_success
 from cvarl.offboard.learning.encoders import Encoder
@@ -115,6 +118,13 @@ def train_in_batch(
     play = BatchEpisodes(
         envs, make_rep(n), q, hold, epsilon=config.epsilon, success=success, returns=returns
     )
+    average = PolyakAverage(q.W, job.average_rate) if job.average_rate > 0 else None
+    if average is not None:
+        q.on_move = average.moved_cells
+
+    def greedy_weights() -> NDArray[np.float64]:
+        return q.W.copy() if average is None else average.weights()
+
     trained = BatchTrained(weights=q.W.copy())
     best = -1.0
     judge_rng = np.random.default_rng([job.seed, 2])
@@ -122,10 +132,11 @@ def train_in_batch(
 
     def checkpoint() -> None:
         nonlocal best
+        weights = greedy_weights()
         won = batch_success(
             make_envs,
             make_rep,
-            q.W,
+            weights,
             hold,
             starts=CHECKPOINT_STARTS[: job.curve_episodes],
             success=success,
@@ -142,7 +153,7 @@ def train_in_batch(
         )
         if rate >= best:
             best = rate
-            trained.weights, trained.chosen_episodes = q.W.copy(), trained.episodes
+            trained.weights, trained.chosen_episodes = weights, trained.episodes
 
     marks = [k / job.curve_points for k in range(1, job.curve_points)]
     while (
@@ -151,6 +162,8 @@ def train_in_batch(
         _, won = play.step()
         if len(won):
             trained.episodes += len(won)
+            if average is not None:
+                average.end_episode(len(won))
             level = curriculum.difficulty
             for outcome in won:
                 curriculum.record(bool(outcome))

@@ -114,6 +114,9 @@ KNOBS: dict[str, dict[str, tuple[Any, ...]]] = {
         "hold_cap_steps": (3, 15),
         "l_max": (2, 4),
         "n_step": (1, 16),
+        "average_rate": (0.0, 0.01),
+        "tile_width": (1.0, 2.0),
+        "per_object_tilings": (False, True),
     },
 }
 #: Knobs that only change the rows of these representations.
@@ -198,6 +201,7 @@ def start_settings(recipe: str, task: str) -> dict[str, Any]:
             "forest_directions": 0,
             # The batched world's return length (its learner has no traces).
             "n_step": 4,
+            "per_object_tilings": False,
         }
     raise ValueError(f"recipe {recipe!r}: expected paper, guided or alone")
 
@@ -205,7 +209,7 @@ def start_settings(recipe: str, task: str) -> dict[str, Any]:
 #: Settings only one state map reads.
 _MAP_ONLY = {
     "forest": ("forest_trees", "forest_min_leaf", "forest_directions", "lost_memory"),
-    "tiles": ("tile_width", "n_tilings"),
+    "tiles": ("tile_width", "n_tilings", "per_object_tilings"),
 }
 
 

@@ -19,10 +19,13 @@ learner seeds, training and teacher starts and evaluation starts are all validat
 Example:
     cvarl experiment table2-tune --out runs/table2-tune
 
-Writes ``DIR/tuned.json`` (``{"split", "budget", "chosen": {task: {row: settings}},
-"probes": {task: {row: [{"change", "success", "per_run", "round"}]}}}``) and
-``DIR/tuning.txt``. Copy ``tuned.json`` to ``offboard/experiments/table2_tuned.json`` to
-make its choices the default of ``cvarl experiment table2``.
+Writes ``DIR/tuned.json`` (``{"split", "budget", "tuned_here", "kept_from",
+"chosen": {task: {row: settings}}, "probes": {task: {row: [{"change", "success",
+"per_run", "round"}]}}}``) and
+``DIR/tuning.txt``. Rows not tuned in the run keep their settings from ``--base`` (the
+shipped file by default), so a run of some rows still writes every row's settings. Copy
+``tuned.json`` to ``offboard/experiments/table2_tuned.json`` to make its choices the
+default of ``cvarl experiment table2``.
 """
 
 from __future__ import annotations
@@ -48,7 +51,14 @@ from cvarl.offboard.experiments.table2 import (
     jobs_of,
     work,
 )
-from cvarl.offboard.experiments.table2_rows import KNOBS, ROWS, applies, start_settings
+from cvarl.offboard.experiments.table2_rows import (
+    KNOBS,
+    ROWS,
+    TUNED_FILE,
+    applies,
+    load_tuned,
+    start_settings,
+)
 from cvarl.offboard.experiments.table2_setup import TaskModels
 from cvarl.shared.cli_args import int_in
 
@@ -79,6 +89,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--quick", action="store_true", help="the quick budget (checks the search, not settings)"
+    )
+    parser.add_argument(
+        "--base",
+        type=Path,
+        default=TUNED_FILE,
+        help="tuned settings the rows not tuned here keep in tuned.json (default: the shipped "
+        "file; a missing file keeps none)",
     )
     parser.add_argument("--processes", type=int_in(1, 256), default=None, help="workers")
 
@@ -175,7 +192,10 @@ def run(args: argparse.Namespace) -> int:
             combined, by_task, streams, budget, processes, "tune, round 2"
         ).items():
             probes[key].extend({**entry, "round": 2} for entry in entries)
-    chosen: dict[str, dict[str, Any]] = {task: {} for task in args.tasks}
+    kept = load_tuned(args.base) if args.base.is_file() else {}
+    chosen: dict[str, dict[str, Any]] = {task: dict(rows) for task, rows in kept.items()}
+    for task in args.tasks:
+        chosen.setdefault(task, {})
     lines = [f"{'task':<6} {'row':<14} {'round':>5} {'success':>8}  change"]
     for (task, row), entries in probes.items():
         best = max(entries, key=lambda e: e["success"])  # the first (the start) on ties
@@ -190,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
         "split": "validation",
         "budget": budget,
         "candidates": {f"{t}:{r}": len(e) for (t, r), e in probes.items()},
+        "tuned_here": [f"{t}:{r}" for t, r in probes],
+        "kept_from": str(args.base) if kept else None,
         "chosen": chosen,
         "probes": {
             task: {row: probes[(task, row)] for (t, row) in probes if t == task}

@@ -104,7 +104,7 @@ def test_every_tuned_row_gets_the_same_search_and_the_lag_cap_only_where_it_appl
     cva, current = candidates("cva", "shoot"), candidates("current", "shoot")
     assert cva[0] == current[0] == {}  # the start
     assert [c for c in cva if "l_max" not in c] == current
-    assert len(cva) == 7 and len(candidates("cva/alone", "pass")) == 5
+    assert len(cva) == 7 and len(candidates("cva/alone", "pass")) == 8
 
 
 def test_an_ablation_that_changes_nothing_is_not_run():
