@@ -4,13 +4,14 @@
 (no guided decisions, no lessons, no teacher labels, no true state) in
 :mod:`cvarl.sim.batch_env`'s envs, ``job.batch_envs`` episodes at a time, by n-step
 Q-learning over held decisions (:mod:`~cvarl.offboard.learning.nstep`) with Learning
-from Easy Missions (the pymunk learner's :class:`~cvarl.offboard.learning.episodes.Curriculum`).
-With ``job.average_rate`` the checkpoints are of the Polyak average of the weights
+from Easy Missions (the pymunk learner's
+:class:`~cvarl.offboard.learning.episodes.Curriculum`). With ``job.average_rate`` the
+checkpoints are of the Polyak average of the weights
 (:class:`~cvarl.offboard.learning.averaging.PolyakAverage`, moved once per ended episode),
-as in the pymunk loop. Its checkpoints are scored in the batched world on the validation
-checkpoint starts and the best is kept; :mod:`~cvarl.offboard.experiments.table2_work` then scores that table in
-the pymunk world, with the row's single-env encoder and feature map (the same weights,
-rows and hold rule), as it scores every row.
+as in the pymunk loop. The checkpoints are scored in the batched world on the validation
+checkpoint starts and the best is kept; :mod:`~cvarl.offboard.experiments.table2_work`
+then scores that table in the pymunk world, with the row's single-env encoder and feature
+map (the same weights, rows and hold rule), as it scores every row.
 """
 
 from __future__ import annotations
