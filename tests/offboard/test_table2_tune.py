@@ -19,9 +19,9 @@ def test_a_tuning_run_of_one_row_keeps_the_other_rows_settings_from_its_base(tmp
     assert tuned["tuned_here"] == ["shoot:current/alone"]
     # The searched row: its start and each single change were scored, on validation seeds.
     probes = tuned["probes"]["shoot"]["current/alone"]
-    assert probes[0]["change"] == {} and len(probes) >= len(table2_tune.candidates(
-        "current/alone", "shoot"
-    ))
+    assert probes[0]["change"] == {} and len(probes) >= len(
+        table2_tune.candidates("current/alone", "shoot")
+    )
     assert tuned["split"] == "validation"
     # Every other row, of both tasks, is the shipped file's.
     for task, rows in shipped.items():
