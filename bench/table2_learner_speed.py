@@ -7,7 +7,9 @@ episode at a time, Watkins's Q(lambda)) and once in the batched world (``--envs`
 episodes stepped together, n-step returns), on the same identification. Figures per
 task and world, the median of ``--repeats`` runs: training episodes and environment steps
 per second of training wall time (one process, one kernel thread; the checkpoint is one
-small evaluation), and ``ratio`` = batched / pymunk episodes per second. A full Table 2
+small evaluation), and ``ratio`` and ``steps_ratio``: batched / pymunk episodes and steps
+per second. Steps are the fairer figure: LEM's early starts are short episodes, and the
+two worlds' learners reach different difficulties. A full Table 2
 run is budgeted from these: its reward-only learners train ``batched_episodes`` each.
 
 Example:
@@ -73,16 +75,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         models = identify_task(
             task, n_samples=3000 if args.quick else 20_000, seed=0, receiver=receiver
         )
-        per_world = {}
+        per_world: dict[str, tuple[float, float]] = {}
         for world, episodes in budgets.items():
             runs = [speed(task, models, world, episodes, args.envs) for _ in range(repeats)]
             eps, steps = (statistics.median(r[i] for r in runs) for i in (0, 1))
-            per_world[world] = eps
+            per_world[world] = (eps, steps)
             figures[f"{task}_{world}_episodes_per_s"] = eps
             figures[f"{task}_{world}_steps_per_s"] = steps
             rows.append([task, world, str(episodes), f"{eps:.1f}", f"{steps:,.0f}"])
-        figures[f"{task}_ratio"] = per_world["batched"] / per_world["pymunk"]
-        rows.append([task, "ratio", "", f"{figures[f'{task}_ratio']:.1f}x", ""])
+        for i, key in enumerate(("ratio", "steps_ratio")):
+            figures[f"{task}_{key}"] = per_world["batched"][i] / per_world["pymunk"][i]
+        ratios = [f"{figures[f'{task}_{key}']:.1f}x" for key in ("ratio", "steps_ratio")]
+        rows.append([task, "batched / pymunk", "", *ratios])
     print(format_table(["task", "world", "episodes", "episodes/s", "steps/s"], rows))
     if args.json:
         print(json.dumps(figures))

@@ -107,14 +107,7 @@ class NStepReturns:
         full = self._count[index] == self.n
         envs, which = index[full], np.flatnonzero(full)
         slot = self._head[envs]
-        done = Transitions(
-            self._x[envs, slot],
-            self._a[envs, slot],
-            self._g[envs, slot],
-            self._tau[envs, slot],
-            x[which],
-            np.zeros(len(envs), dtype=np.bool_),
-        )
+        done = self._backed_up(envs, slot, x[which], np.zeros(len(envs), dtype=np.bool_))
         self._waiting[envs, slot] = False
         self._head[envs] = (slot + 1) % self.n
         self._count[envs] -= 1
@@ -154,15 +147,27 @@ class NStepReturns:
         waiting = self._waiting[index[:, None], order]
         rows, cols = np.nonzero(waiting)
         envs, slots = index[rows], order[rows, cols]
-        done = Transitions(
-            self._x[envs, slots],
-            self._a[envs, slots],
-            self._g[envs, slots],
-            self._tau[envs, slots],
-            x_last[rows],
-            np.asarray(terminal, dtype=np.bool_)[rows],
+        done = self._backed_up(
+            envs, slots, x_last[rows], np.asarray(terminal, dtype=np.bool_)[rows]
         )
         self._waiting[index] = False
         self._count[index] = 0
         self._head[index] = 0
         return done
+
+    def _backed_up(
+        self,
+        envs: NDArray[np.int64],
+        slots: NDArray[np.int64],
+        x_next: NDArray[np.intp],
+        terminal: NDArray[np.bool_],
+    ) -> Transitions:
+        """Return the waiting decisions at (envs, slots) as transitions to ``x_next``."""
+        return Transitions(
+            self._x[envs, slots],
+            self._a[envs, slots],
+            self._g[envs, slots],
+            self._tau[envs, slots],
+            x_next,
+            terminal,
+        )
