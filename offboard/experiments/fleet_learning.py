@@ -180,6 +180,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="sim mode: learners per robot, the best validated kept",
     )
     parser.add_argument(
+        "--n-step",
+        type=int_at_least(1),
+        default=TrainSettings().n_step,
+        help="sim mode, batched world: decisions an n-step return spans (1: one-step)",
+    )
+    parser.add_argument(
         "--trial-steps", type=int_at_least(1), default=450, help="steps before a trial times out"
     )
     parser.add_argument("--quick", action="store_true", help="1500 rows, 100 episodes, 40 trials")
@@ -195,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
         learner=args.learner,
         world=args.world,
         restarts=args.restarts,
+        n_step=args.n_step,
         trial_steps=args.trial_steps,
         validation_episodes=min(200, args.trials),
         eval_episodes=min(200, args.trials),
@@ -211,6 +218,7 @@ def run(args: argparse.Namespace) -> int:
             "learner",
             "world",
             "restarts",
+            "n_step",
             "trial_steps",
         )
     }

@@ -10,9 +10,10 @@ runs for one episode (with ``learn=True``) in every env of a
   ``TilePolicy`` computes them), tile-coded with the learner's
   :class:`~cvarl.shared.tiles.TileCoder` (:meth:`~cvarl.shared.tiles.TileCoder.active_many`);
 - an action is held while the key lasts, at most ``hold.cap_steps`` (the robot's rule,
-  :class:`~cvarl.sim.batch_tiles.BatchHold`); a decision closes the last one with the
-  SMDP update, and an episode's end closes it with no bootstrap when terminal, from the
-  last frame when truncated;
+  :class:`~cvarl.sim.batch_tiles.BatchHold`); a decision closes the one ``n_step``
+  decisions before it (:class:`~cvarl.offboard.learning.nstep.NStepReturns`; n = 1: the
+  last one, the SMDP update), and an episode's end closes every waiting one with no
+  bootstrap when terminal, from the last frame when truncated;
 - the teacher (the role's hand-coded controller on true state) sees every step of every
   env (a memoryless one, the shooter's kicker, only the decisions that need its label);
   with ``guide_rate`` a decision is its label, and with the learner's
@@ -35,6 +36,7 @@ from numpy.typing import NDArray
 
 from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.episodes import Curriculum
+from cvarl.offboard.learning.nstep import NStepReturns, Transitions
 from cvarl.offboard.learning.qlearning import SparseQ
 from cvarl.shared.bundle import Estimator, ModelBundle
 from cvarl.shared.policy import HoldConfig
@@ -80,6 +82,8 @@ class BatchTraining:
         seed: The first training start's trial seed.
         average_rate: Polyak averaging of the weights per ended episode
             (:class:`~cvarl.offboard.learning.averaging.PolyakAverage`); 0: off.
+        n_step: Decisions a return spans (:class:`~cvarl.offboard.learning.nstep.NStepReturns`);
+            1: the one-step SMDP update.
     """
 
     def __init__(
@@ -96,6 +100,7 @@ class BatchTraining:
         curriculum: Curriculum,
         seed: int,
         average_rate: float = 0.0,
+        n_step: int = 1,
     ) -> None:
         n = env.num_envs
         cfg = agent.config
@@ -124,9 +129,7 @@ class BatchTraining:
         self._imitate = teachers is not None and cfg.imitation_margin > 0
         self._td = cfg.td
         self._success = EVENTS.index(LEARNER_SUCCESS[env.role])
-        self._x = np.zeros((n, spec.n_active), dtype=np.intp)
-        self._acc = np.zeros(n)
-        self._discount = np.ones(n)
+        self.returns = NStepReturns(n_step, gamma=cfg.gamma, n_envs=n, n_active=spec.n_active)
         env.reset(seed=seed, options={"difficulty": curriculum.difficulty})
         self._restart_teachers(np.arange(n))
 
@@ -152,7 +155,7 @@ class BatchTraining:
 
     def run(self, episodes: int) -> TrainingProgress:
         """Train until ``episodes`` more episodes have ended; return what they did."""
-        env, q, hold, gamma = self.env, self.q, self.hold, self.q.gamma
+        env, q, hold = self.env, self.q, self.hold
         progress = TrainingProgress()
         epsilon = self.agent.config.epsilon
         while progress.episodes < episodes:
@@ -168,21 +171,9 @@ class BatchTraining:
                 if self.guide_rate:
                     guided = self.agent.rng.random(len(index)) < self.guide_rate
                     choice[guided] = labels[guided]
-                closing = (hold.held[index] > 0) & self._td
-                if closing.any():
-                    c = index[closing]
-                    q.update(
-                        self._x[c],
-                        hold.action[c],
-                        self._acc[c],
-                        hold.held[c],
-                        x_now[closing],
-                        np.zeros(len(c), dtype=np.bool_),
-                    )
+                if self._td:
+                    self._learn(self.returns.decide(index, x_now, choice))
                 hold.decide(index, choice, key[index])
-                self._x[index] = x_now
-                self._acc[index] = 0.0
-                self._discount[index] = 1.0
             actions = hold.step()
             if self._teacher_remembers:
                 for teacher, action in zip(self.teachers, actions, strict=True):
@@ -190,8 +181,8 @@ class BatchTraining:
             self.state.push(actions, ys)
             _, rewards, terminated, truncated, infos = env.step(actions)
             progress.steps += env.num_envs
-            self._acc += self._discount * rewards
-            self._discount *= gamma
+            if self._td:
+                self.returns.reward(rewards)
             done = terminated | truncated
             if done.any():
                 self._end(np.flatnonzero(done), terminated, infos["event"], progress)
@@ -206,19 +197,12 @@ class BatchTraining:
     ) -> None:
         """Close the ended episodes' last decisions and start their envs' next ones."""
         if self._td:
-            x_next = np.zeros_like(self._x[index])
+            x_last = np.zeros((len(index), self.coder.n_active), dtype=np.intp)
             cut = ~terminated[index]
             if cut.any():  # a timeout is not a terminal state: bootstrap from where it is
                 z, codes, _ = self.state.observe(self.env.final_features(), index=index[cut])
-                x_next[cut] = self.coder.active_many(z, codes)
-            self.q.update(
-                self._x[index],
-                self.hold.action[index],
-                self._acc[index],
-                self.hold.held[index],
-                x_next,
-                terminated[index],
-            )
+                x_last[cut] = self.coder.active_many(z, codes)
+            self._learn(self.returns.end(index, terminated[index], x_last))
         wins = events[index] == self._success
         progress.episodes += len(index)
         progress.successes += int(wins.sum())
@@ -232,6 +216,10 @@ class BatchTraining:
         self.state.reset(index)
         self.hold.reset(index)
         self._restart_teachers(index)
+
+    def _learn(self, t: Transitions) -> None:
+        if len(t):
+            self.q.update(t.x, t.a, t.r, t.tau, t.x_next, t.terminal)
 
     @property
     def difficulty(self) -> float:

@@ -142,6 +142,8 @@ class TrainSettings:
             widens the greedy action's lead so small errors do not flip it; 0: off.
         average_rate: Polyak averaging of the weights per episode: the checkpoints
             validated and kept are the average's; 0: off (the last weights).
+        n_step: Batched world: decisions a return spans (n-step Q over held decisions,
+            :mod:`~cvarl.offboard.learning.nstep`); 1: the one-step SMDP update.
         lem: Learning from Easy Missions (starts near the goal first).
         alpha: Step size of the tabular update.
         gamma: Discount per control step.
@@ -177,6 +179,7 @@ class TrainSettings:
     td: bool = True
     action_gap: float = 0.0
     average_rate: float = 0.0
+    n_step: int = 1
     lem: bool = False
     alpha: float = 0.5
     gamma: float = 0.99
@@ -222,6 +225,7 @@ class TrainSettings:
             "lem_window",
             "batch_envs",
             "restarts",
+            "n_step",
         ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -242,6 +246,11 @@ class TrainSettings:
             raise ConfigError(f"training.average_rate: expected in [0, 1], got {self.average_rate}")
         if not 0.0 <= self.action_gap < 1.0:
             raise ConfigError(f"training.action_gap: expected in [0, 1), got {self.action_gap}")
+        if self.n_step != 1 and self.world != "batched":
+            raise ConfigError(
+                f"training.n_step = {self.n_step}: n-step returns are the batched world's; set "
+                "training.world = 'batched' or n_step = 1"
+            )
         object.__setattr__(self, "state_dims_max", dict(self.state_dims_max))
 
 
@@ -626,6 +635,7 @@ def _batched_training(
         curriculum=curriculum,
         seed=first,
         average_rate=settings.average_rate,
+        n_step=settings.n_step,
     )
 
 

@@ -38,6 +38,8 @@ def test_the_shipped_trainer_config_loads():
         ("[training]\nworld = 'gpu'\n", "training.world: expected one of"),
         ("[training]\nlearner = 'tabular'\n", "set training.world = 'pymunk'"),
         ("[training]\nbatch_envs = 0\n", "training.batch_envs: expected an int >= 1"),
+        ("[training]\nn_step = 0\n", "training.n_step: expected an int >= 1"),
+        ("[training]\nworld = 'pymunk'\nn_step = 4\n", "n-step returns are the batched world's"),
     ],
 )
 def test_bad_trainer_configs_name_the_key(tmp_path, text, match):
