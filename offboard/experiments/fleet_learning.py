@@ -43,7 +43,7 @@ from cvarl.offboard.trainer.learning import (
 )
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import decode_bundle
-from cvarl.shared.cli_args import int_at_least
+from cvarl.shared.cli_args import float_at_least, float_in, int_at_least
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_eval import ExplorerPartner, Rate, make_player, play_trials, score_trials
 from cvarl.sim.fleet_game import Partner, PolicyPartner
@@ -180,6 +180,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="sim mode: learners per robot, the best validated kept",
     )
     parser.add_argument(
+        "--guide-rate",
+        type=float_in(0.0, 1.0),
+        default=TrainSettings().guide_rate,
+        help="sim mode: share of training decisions from the hand-coded controller "
+        "(0 with --imitation-margin 0: from reward alone)",
+    )
+    parser.add_argument(
+        "--imitation-margin",
+        type=float_at_least(0.0),
+        default=TrainSettings().imitation_margin,
+        help="sim mode: large-margin loss on the controller's labels (0: off)",
+    )
+    parser.add_argument(
         "--n-step",
         type=int_at_least(1),
         default=TrainSettings().n_step,
@@ -202,6 +215,8 @@ def run(args: argparse.Namespace) -> int:
         world=args.world,
         restarts=args.restarts,
         n_step=args.n_step,
+        guide_rate=args.guide_rate,
+        imitation_margin=args.imitation_margin,
         trial_steps=args.trial_steps,
         validation_episodes=min(200, args.trials),
         eval_episodes=min(200, args.trials),
@@ -219,6 +234,8 @@ def run(args: argparse.Namespace) -> int:
             "world",
             "restarts",
             "n_step",
+            "guide_rate",
+            "imitation_margin",
             "trial_steps",
         )
     }

@@ -12,6 +12,7 @@ from message_factory import obs_action
 from test_stream import wait
 
 from cvarl.onboard.snapshot import SnapshotConfig, Snapshotter
+from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import encode_bundle, layout_state_count
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.keys import Keys
@@ -38,6 +39,10 @@ def test_agent_publishes_its_steps_at_snapshot_hz_with_q_and_states(rig, client,
         KEYS.snapshot("r1"), lambda s: got.append(decode(s.payload.to_bytes(), Snapshot))
     )
     q = np.arange(layout_state_count(random_bundle().objects) * 7, dtype=float).reshape(-1, 7)
+    # Every state's greedy action stops: the robot stands facing the ball and the goal, so
+    # once its models have warmed up each snapshot's states are there to see, however many
+    # frames the machine renders between two snapshots (driving on, it lost them).
+    q[:, ACTION_TABLE.index((0, 0))] += 1e6
     (reply,) = client.get(
         KEYS.model("r1"),
         payload=encode(
