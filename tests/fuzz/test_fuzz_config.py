@@ -17,7 +17,8 @@ cut or has bytes changed in its TOML text. Allowed outcomes: a valid config, or 
 ``table:`` (a check across fields of one table), or, for mangled text, the file. Anything else,
 another exception included, is a crash.
 
-Quick: 200 cases per surface (``make test``); full: 10,000 (``make reliability``).
+Quick: 200 cases per surface, the same ones every run (``make test``); full: 10,000 drawn
+afresh (``make reliability``).
 """
 
 from __future__ import annotations
@@ -304,10 +305,14 @@ def test_fuzz_config_loader(scale, surface):
     crashes, unnamed = [], []
     examples = scale.pick(200, 10_000)
 
+    # The quick run's cases are the same every run (derandomized): at 200 cases the fleet's
+    # surface, with few keys present in its sparse documents, once drew no "delete" at
+    # all, and the coverage check below failed by chance. The full run draws afresh.
     @settings(
         max_examples=examples,
         deadline=None,
         database=None,
+        derandomize=scale.quick,
         suppress_health_check=[HealthCheck.too_slow],
     )
     @given(seed=st.integers(0, 2**32 - 1), scalars=st.lists(SCALARS, max_size=4))
