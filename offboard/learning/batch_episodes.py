@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.offboard.learning.batch_encoders import BatchRepresentation
-from cvarl.offboard.learning.nstep import NStepReturns, Transitions
+from cvarl.offboard.learning.nstep import NStepReturns, back_up
 from cvarl.shared.policy import HoldConfig
 from cvarl.sim.batch_env import EVENTS, BatchSoccerEnv
 from cvarl.sim.batch_tiles import BatchHold, BatchTileQ
@@ -79,7 +79,7 @@ class BatchEpisodes:
             x = self.rep.rows(z[deciding], codes[deciding], key[deciding])
             actions = self.q.choose(x, self.epsilon)
             if self.returns is not None:
-                self._learn(self.returns.decide(deciding, x, actions))
+                back_up(self.q, self.returns.decide(deciding, x, actions))
             self.hold.decide(deciding, actions, key[deciding])
             self.decisions += len(deciding)
         actions = self.hold.step()
@@ -92,16 +92,12 @@ class BatchEpisodes:
             if len(ended):
                 z, codes, key = self.rep.observe(self.envs.final_features(), ended)
                 x_last = self.rep.rows(z, codes, key)
-                self._learn(self.returns.end(ended, terminated[ended], x_last))
+                back_up(self.q, self.returns.end(ended, terminated[ended], x_last))
         if len(ended):
             self.rep.reset(ended)
             self.hold.reset(ended)
         self._ys = self.envs.features()
         return ended, infos["event"][ended] == self._success
-
-    def _learn(self, t: Transitions) -> None:
-        if len(t):
-            self.q.update(t.x, t.a, t.r, t.tau, t.x_next, t.terminal)
 
 
 def batch_success(

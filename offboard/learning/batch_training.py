@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.episodes import Curriculum
-from cvarl.offboard.learning.nstep import NStepReturns, Transitions
+from cvarl.offboard.learning.nstep import NStepReturns, back_up
 from cvarl.offboard.learning.qlearning import SparseQ
 from cvarl.shared.bundle import Estimator, ModelBundle
 from cvarl.shared.policy import HoldConfig
@@ -172,7 +172,7 @@ class BatchTraining:
                     guided = self.agent.rng.random(len(index)) < self.guide_rate
                     choice[guided] = labels[guided]
                 if self._td:
-                    self._learn(self.returns.decide(index, x_now, choice))
+                    back_up(self.q, self.returns.decide(index, x_now, choice))
                 hold.decide(index, choice, key[index])
             actions = hold.step()
             if self._teacher_remembers:
@@ -202,7 +202,7 @@ class BatchTraining:
             if cut.any():  # a timeout is not a terminal state: bootstrap from where it is
                 z, codes, _ = self.state.observe(self.env.final_features(), index=index[cut])
                 x_last[cut] = self.coder.active_many(z, codes)
-            self._learn(self.returns.end(index, terminated[index], x_last))
+            back_up(self.q, self.returns.end(index, terminated[index], x_last))
         wins = events[index] == self._success
         progress.episodes += len(index)
         progress.successes += int(wins.sum())
@@ -216,10 +216,6 @@ class BatchTraining:
         self.state.reset(index)
         self.hold.reset(index)
         self._restart_teachers(index)
-
-    def _learn(self, t: Transitions) -> None:
-        if len(t):
-            self.q.update(t.x, t.a, t.r, t.tau, t.x_next, t.terminal)
 
     @property
     def difficulty(self) -> float:

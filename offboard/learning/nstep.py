@@ -31,8 +31,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.shared.errors import ConfigError
+from cvarl.sim.batch_tiles import BatchTileQ
 
-__all__ = ["NStepReturns", "Transitions"]
+__all__ = ["NStepReturns", "Transitions", "back_up"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,12 @@ class Transitions:
 
     def __len__(self) -> int:
         return len(self.a)
+
+
+def back_up(q: BatchTileQ, t: Transitions) -> None:
+    """Apply the transitions' Q-learning updates to ``q`` (nothing when there are none)."""
+    if len(t):
+        q.update(t.x, t.a, t.r, t.tau, t.x_next, t.terminal)
 
 
 class NStepReturns:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cvarl.offboard.learning.nstep import NStepReturns
+from cvarl.offboard.learning.nstep import NStepReturns, back_up
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch_tiles import BatchTileQ
 
@@ -77,8 +77,7 @@ def test_the_learner_takes_an_n_step_transition_as_its_target() -> None:
         returns.reward(np.array([r]))
     _decide(returns, 0, 1, 4)
     returns.reward(np.array([0.0]))
-    t = _decide(returns, 0, 2, 5)
-    q.update(t.x, t.a, t.r, t.tau, t.x_next, t.terminal)
+    back_up(q, _decide(returns, 0, 2, 5))
     assert W[0, 3] == pytest.approx(1.0 + GAMMA**4 * 2.0)
 
 
