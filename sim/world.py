@@ -246,10 +246,17 @@ class World:
         Letting the garbage collector free a space, its bodies and shapes in arbitrary order
         can crash chipmunk (pymunk issue #209; a segfault seen here once in ~10^5 resets).
         """
-        old = self.space
+        old = getattr(self, "space", None)
         if old is not None:
             self.space = None
             old.remove(*old.shapes, *old.bodies)
+
+    def __del__(self) -> None:
+        # The last episode's space is emptied too, as reset empties the earlier ones: a
+        # dropped world's space, bodies and shapes were freed in the order its attributes
+        # went (the hot path keeps chipmunk pointers of its own), and a refit worker died
+        # of a segfault in chipmunk once in about 10 full test runs.
+        self._release_space()
 
     @staticmethod
     def _add_wall(

@@ -113,6 +113,9 @@ def test_it_installs_a_pushed_bundle_and_acts_as_the_agent(tmp_path, keys, route
     data = bundle_of(kind, keys[0])
     rig = Rig(tmp_path, keys, router[0])
     try:
+        # Its token comes after its model queryable: a push sent before it is seen can
+        # reach the router first and end with no reply (it did once in a CI run).
+        assert wait_token(client, KEYS.alive("r1"), 5.0)
         assert push(client, data).ok
         records = record(rig, client, 150)
     finally:

@@ -10,6 +10,7 @@ import pytest
 from agent_rig import Rig, make_config
 from bundle_factory import random_bundle
 from test_stream import wait
+from zenoh_helpers import wait_token
 
 from cvarl.onboard.agent import STOP_ACTION, Explorer
 from cvarl.shared.actions import ACTION_TABLE
@@ -84,6 +85,8 @@ def test_pushed_model_used_from_next_frame_then_rollback(rig, client, keys):
     def ask(query):
         (reply,) = list(client.get(KEYS.model("r1"), payload=encode(query), timeout=5.0))
         return decode(reply.ok.payload.to_bytes(), ModelReply)
+
+    assert wait_token(client, KEYS.alive("r1"), 5.0)  # its model queryable is declared first
 
     q1 = np.zeros((layout_state_count(random_bundle().objects), 7))
     q1[:, 1] = 1.0  # v1 always turns forward-left

@@ -10,6 +10,7 @@ from agent_rig import Rig
 from bundle_factory import random_bundle
 from message_factory import obs_action
 from test_stream import wait
+from zenoh_helpers import wait_token
 
 from cvarl.onboard.snapshot import SnapshotConfig, Snapshotter
 from cvarl.shared.actions import ACTION_TABLE
@@ -43,6 +44,7 @@ def test_agent_publishes_its_steps_at_snapshot_hz_with_q_and_states(rig, client,
     # once its models have warmed up each snapshot's states are there to see, however many
     # frames the machine renders between two snapshots (driving on, it lost them).
     q[:, ACTION_TABLE.index((0, 0))] += 1e6
+    assert wait_token(client, KEYS.alive("r1"), 5.0)  # its model queryable is declared first
     (reply,) = client.get(
         KEYS.model("r1"),
         payload=encode(

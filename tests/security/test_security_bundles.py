@@ -20,7 +20,7 @@ import zenoh
 from agent_rig import Rig
 from bundle_factory import random_bundle
 from reliability import SCALES, record
-from zenoh_helpers import free_port, zconf
+from zenoh_helpers import free_port, wait_token, zconf
 
 from cvarl.offboard.trainer.remote import FleetClient
 from cvarl.shared.bundle import bundle_sha256, encode_bundle, generate_keypair
@@ -41,6 +41,9 @@ def robot(tmp_path_factory, keys):
         try:
             with zenoh.open(zconf("client", connect=[endpoint])) as session:
                 client = FleetClient(session=session, keys=Keys(), timeout_s=5.0)
+                # The robot's token follows its model queryable: a push before it is seen
+                # can reach the router first and end with no reply.
+                assert wait_token(session, Keys().alive("r1"), 5.0)
                 for version in (1, 2):
                     assert push(client, signed(keys, version)).ok
                 yield rig, client
