@@ -30,7 +30,7 @@ from cvarl.offboard.learning.batch_episodes import BatchEpisodes, batch_success
 from cvarl.offboard.learning.encoders import Encoder
 from cvarl.offboard.learning.episodes import Curriculum, FeatureMap
 from cvarl.offboard.learning.nstep import NStepReturns
-from cvarl.offboard.learning.qlearning import LearnerConfig
+from cvarl.offboard.learning.qlearning import SparseQ
 from cvarl.offboard.learning.tasks import SUCCESS_EVENTS, task_config
 from cvarl.shared.policy import HoldConfig
 from cvarl.sim.batch_env import BatchPassEnv, BatchShootEnv, BatchSoccerEnv
@@ -70,7 +70,7 @@ def train_in_batch(
     job: Job,
     encoder: Encoder,
     features: FeatureMap,
-    config: LearnerConfig,
+    agent: SparseQ,
     hold: HoldConfig,
 ) -> BatchTrained:
     """Train a Table 2 job's learner from reward alone in the batched world.
@@ -80,8 +80,9 @@ def train_in_batch(
             alone (``guide_rate`` and ``demo_rate`` 0).
         encoder: The row's single-env encoder.
         features: Its feature map.
-        config: Its learner settings (alpha, gamma, epsilon; ``trace_lambda`` is not read:
-            the return spans ``job.n_step`` decisions instead).
+        agent: Its learner, fresh: its table is trained in place, with its random stream
+            and settings (alpha, gamma, epsilon; ``trace_lambda`` is not read: the return
+            spans ``job.n_step`` decisions instead).
         hold: The hold rule.
 
     Raises:
@@ -103,13 +104,8 @@ def train_in_batch(
     def make_rep(n: int) -> BatchRepresentation:
         return batch_representation(encoder, features, width_px=width_px, n_envs=n)
 
-    rng = np.random.default_rng(job.seed)
-    q = BatchTileQ(
-        np.full((config.n_features, config.n_actions), config.initial_q / config.n_active),
-        alpha=config.alpha,
-        gamma=config.gamma,
-        rng=rng,
-    )
+    config = agent.config
+    q = BatchTileQ(agent.W, alpha=config.alpha, gamma=config.gamma, rng=agent.rng)
     n = job.batch_envs
     envs = make_envs(n)
     curriculum = Curriculum(enabled=job.lem)
@@ -165,10 +161,7 @@ def train_in_batch(
             trained.episodes += len(won)
             if average is not None:
                 average.end_episode(len(won))
-            level = curriculum.difficulty
-            for outcome in won:
-                curriculum.record(bool(outcome))
-            if curriculum.difficulty != level:
+            if curriculum.record_many(won):
                 envs.set_difficulty(curriculum.difficulty)
         progress = max(
             trained.episodes / job.train_episodes,

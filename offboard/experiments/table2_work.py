@@ -261,50 +261,47 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     episodes = recorded
     log: list[Transition] = []
     if job.world == "batched":
-        trained = train_in_batch(job, encoder, features, config, hold)
+        trained = train_in_batch(job, encoder, features, agent, hold)
         episodes, steps, decisions = trained.episodes, trained.steps, trained.decisions
         curriculum.difficulty, curve[:] = trained.difficulty, trained.curve
         best.update(episodes=trained.chosen_episodes, W=trained.weights)
-    while (
-        job.world == "pymunk"
-        and episodes < job.train_episodes
-        and time.perf_counter() - started < job.train_time_s
-    ):
-        is_lesson = job.demo_rate > 0 and lesson_rng.random() < job.demo_rate
-        outcome = run_episode(
-            env,
-            job.task,
-            encoder,
-            features,
-            agent,
-            seed=job.streams.training[episodes],
-            difficulty=1.0 if is_lesson else curriculum.difficulty,
-            epsilon=config.epsilon,
-            learn=True,
-            hold=hold,
-            guide=lesson if is_lesson else guide,
-            log=log if is_lesson else None,
-        )
-        if is_lesson:
-            if job.demo_sweeps:
-                learn_offline(agent, log[::-1], sweeps=job.demo_sweeps)
-            log.clear()
-            lessons += 1
-        else:
-            curriculum.record(outcome.success)
-        if average is not None:
-            average.end_episode()
-        steps += outcome.steps
-        teacher_decisions += outcome.teacher_decisions
-        decisions += outcome.decisions
-        episodes += 1
-        progress = max(
-            episodes / job.train_episodes, (time.perf_counter() - started) / job.train_time_s
-        )
-        if len(curve) < len(marks) - 1 and progress >= marks[len(curve)]:
-            checkpoint()
-    train_s = time.perf_counter() - started
-    if job.world == "pymunk":
+        train_s = time.perf_counter() - started
+    else:
+        while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
+            is_lesson = job.demo_rate > 0 and lesson_rng.random() < job.demo_rate
+            outcome = run_episode(
+                env,
+                job.task,
+                encoder,
+                features,
+                agent,
+                seed=job.streams.training[episodes],
+                difficulty=1.0 if is_lesson else curriculum.difficulty,
+                epsilon=config.epsilon,
+                learn=True,
+                hold=hold,
+                guide=lesson if is_lesson else guide,
+                log=log if is_lesson else None,
+            )
+            if is_lesson:
+                if job.demo_sweeps:
+                    learn_offline(agent, log[::-1], sweeps=job.demo_sweeps)
+                log.clear()
+                lessons += 1
+            else:
+                curriculum.record(outcome.success)
+            if average is not None:
+                average.end_episode()
+            steps += outcome.steps
+            teacher_decisions += outcome.teacher_decisions
+            decisions += outcome.decisions
+            episodes += 1
+            progress = max(
+                episodes / job.train_episodes, (time.perf_counter() - started) / job.train_time_s
+            )
+            if len(curve) < len(marks) - 1 and progress >= marks[len(curve)]:
+                checkpoint()
+        train_s = time.perf_counter() - started
         checkpoint()
     # The batched world keeps the best checkpoint always: one is scored there in seconds.
     keeps_best = job.keep_best or job.world == "batched"

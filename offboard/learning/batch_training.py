@@ -208,10 +208,7 @@ class BatchTraining:
         progress.successes += int(wins.sum())
         if self.average is not None:
             self.average.end_episode(len(index))
-        difficulty = self.curriculum.difficulty
-        for win in wins:
-            self.curriculum.record(bool(win))
-        if self.curriculum.difficulty != difficulty:
+        if self.curriculum.record_many(wins):
             self.env.set_difficulty(self.curriculum.difficulty)
         self.state.reset(index)
         self.hold.reset(index)

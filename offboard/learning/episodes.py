@@ -12,6 +12,7 @@ current difficulty reaches ``lem_threshold``. Evaluation always runs the default
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -109,6 +110,13 @@ class Curriculum:
         if full and np.mean(self._recent) >= self.threshold:
             self.difficulty = min(1.0, round(self.difficulty + self.step, 6))
             self._recent.clear()
+
+    def record_many(self, successes: Iterable[bool]) -> bool:
+        """Record ended episodes in turn (a batch's); return whether the difficulty moved."""
+        level = self.difficulty
+        for success in successes:
+            self.record(bool(success))
+        return self.difficulty != level
 
 
 def run_episode(
