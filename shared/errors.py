@@ -13,6 +13,7 @@ __all__ = [
     "IdentificationError",
     "LinkError",
     "SchemaError",
+    "SingularDataError",
 ]
 
 
@@ -40,6 +41,15 @@ class SchemaError(CvarlError, ValueError):
 
 class IdentificationError(CvarlError, ValueError):
     """Data that CVA identification cannot use (too short, singular, mis-shaped)."""
+
+
+class SingularDataError(IdentificationError):
+    """Windows or regressors whose covariance is singular over the rows fitted.
+
+    A column without variance, or columns that depend linearly on each other (an input
+    held through every window of a lag, a feature that never changes), leave the
+    canonical analysis or the least squares without a unique solution.
+    """
 
 
 class BundleError(CvarlError, ValueError):

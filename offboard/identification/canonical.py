@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.offboard.identification.rank import RANK_TOL, range_inverse_sqrt
-from cvarl.shared.errors import IdentificationError
+from cvarl.shared.errors import SingularDataError
 
 __all__ = ["CanonicalAnalysis", "canonical_analysis", "canonical_weights"]
 
@@ -74,7 +74,7 @@ def _dead_columns(variance: NDArray[np.float64], second: NDArray[np.float64]) ->
 
 def _raise_dead(dead: NDArray[np.intp], what: str) -> None:
     if dead.size:
-        raise IdentificationError(
+        raise SingularDataError(
             f"{what}: column(s) {dead.tolist()} have no variance over the "
             f"fitting windows, so the covariance is singular; vary the inputs (hold random "
             f"actions for random durations) or drop features that never change"
@@ -110,7 +110,7 @@ def canonical_weights(
         covariance (r and kq unless they are singular).
 
     Raises:
-        IdentificationError: If a past or future column has no variance (after removing
+        SingularDataError: If a past or future column has no variance (after removing
             the future inputs' effect).
     """
     both = np.concatenate([past, future])
@@ -158,7 +158,7 @@ def canonical_analysis(
         The canonical weights, correlations and past mean.
 
     Raises:
-        IdentificationError: If a past or future column has no variance (after removing
+        SingularDataError: If a past or future column has no variance (after removing
             the future inputs' effect).
     """
     blocks = [P, F] if Uf is None else [P, F, Uf]

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.shared.errors import IdentificationError
+from cvarl.shared.errors import SingularDataError
 
 __all__ = [
     "EXACT_TOL",
@@ -79,7 +79,7 @@ def checked_cholesky(
         names: Optional regressor names, to say which ones are dependent.
 
     Raises:
-        IdentificationError: If a regressor has no variance or some combination of them
+        SingularDataError: If a regressor has no variance or some combination of them
             has at most ``RANK_TOL`` of the largest variance.
     """
     std = np.sqrt(np.clip(np.diag(S), 0.0, None))
@@ -87,7 +87,7 @@ def checked_cholesky(
         return np.zeros((0, 0))
     if np.any(std == 0.0):
         dead = np.flatnonzero(std == 0.0).tolist()
-        raise IdentificationError(
+        raise SingularDataError(
             f"{what}: regressor(s) {_named(dead, names)} have no variance over the scoring "
             f"rows, so the least squares has no unique solution; vary the inputs or record "
             f"more data"
@@ -97,7 +97,7 @@ def checked_cholesky(
     if w[0] <= RANK_TOL * w[-1]:
         weights = np.abs(V[:, 0])
         involved = np.flatnonzero(weights >= 0.1 * weights.max()).tolist()
-        raise IdentificationError(
+        raise SingularDataError(
             f"{what}: the regressors are linearly dependent over the scoring rows "
             f"(smallest eigenvalue {max(float(w[0]), 0.0):.1e} of their correlation matrix, "
             f"tolerance {RANK_TOL:g}; mainly {_named(involved, names)}), so the least "

@@ -51,7 +51,7 @@ from cvarl.offboard.identification.rank import checked_cholesky, residual_logdet
 from cvarl.offboard.identification.result import IdentificationResult, TableRow
 from cvarl.offboard.identification.threads import BlasThreads, blas_threads_for, limited_blas
 from cvarl.offboard.identification.windows import Record, check_record, window_mask
-from cvarl.shared.errors import IdentificationError
+from cvarl.shared.errors import IdentificationError, SingularDataError
 
 __all__ = [
     "DEFAULT_SCORING",
@@ -811,10 +811,19 @@ def _search(
     exhausted = False
     tied: list[tuple[int, int]] = []
     for l in range(1, l_top + 1):
-        fits[l] = _analyse_lag(record, channels, l, l if k is None else k, variant)
-        logdets, n_scored = _scored_logdets(
-            record, channels, fits[l], common, l_top, variant, scoring
-        )
+        try:
+            fit = _analyse_lag(record, channels, l, l if k is None else k, variant)
+            logdets, n_scored = _scored_logdets(
+                record, channels, fit, common, l_top, variant, scoring
+            )
+        except SingularDataError as err:
+            if l == 1:
+                raise
+            l_top, shortfall = l - 1, f"at l={l}, {err}"
+            logger.warning("identify: the lag search stops at l=%d: %s", l_top, shortfall)
+            exhausted = True
+            break
+        fits[l] = fit
         values = _criterion_values(
             fits[l], logdets, criterion, n_scored, record.m, record.q, scoring
         )
@@ -830,6 +839,7 @@ def _search(
             break
     else:
         exhausted = True
+    if exhausted:
         stop = (
             f"reached l_max={l_max}"
             if l_top == l_max

@@ -57,7 +57,11 @@ def test_the_daemon_refits_from_the_stream_and_pushes_a_signed_model(tmp_path, r
     try:
         assert daemon.wait_ready(60.0)
         assert robot.agent.run(max_frames=1600) == 1600
-        assert wait(lambda: robot.models.store.active is not None, 240.0), daemon.counters
+        assert wait(
+            lambda: robot.models.store.active is not None or daemon.counters.refits_failed,
+            240.0,
+        ), daemon.counters
+        assert robot.models.store.active is not None, daemon.counters
         assert robot.agent.step().model_version == 1
         assert robot.agent.last_obs.mode == "greedy"
     finally:
