@@ -20,7 +20,8 @@ Writes ``DIR/config.json``, ``DIR/results.json`` (``{task: {row: {"success", "ci
 random, ceiling, the paper's figures and the comparison of cva with current),
 ``DIR/table2.txt``, ``DIR/learning_curves.png`` and, where ``cva_paper`` is among the rows,
 ``DIR/bundles/TASK-cva_paper-runK.bundle``: the faithful learner's unsigned model bundle
-per run, ready to sign and push to a robot.
+per run, ready to sign and push to a robot (``TASK-cva_paper-fitted-runK.bundle`` for
+the ``cva_paper/fitted`` row).
 """
 
 from __future__ import annotations
@@ -388,7 +389,8 @@ def _write_bundles(folder: Path, jobs: list[dict[str, Any]]) -> None:
         data = job.pop("bundle", None)
         if data is not None:
             folder.mkdir(exist_ok=True)
-            (folder / f"{job['task']}-{job['row']}-run{job['run']}.bundle").write_bytes(data)
+            row = job["row"].replace("/", "-")  # an ablation's name is no folder
+            (folder / f"{job['task']}-{row}-run{job['run']}.bundle").write_bytes(data)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -9,8 +9,11 @@ from Easy Missions (the pymunk learner's
 checkpoints are of the Polyak average of the weights
 (:class:`~cvarl.offboard.learning.averaging.PolyakAverage`, moved once per ended episode),
 as in the pymunk loop. The checkpoints are scored in the batched world on the validation
-checkpoint starts and the best is kept; :mod:`~cvarl.offboard.experiments.table2_work`
-then scores that table in the pymunk world, with the row's single-env encoder and feature
+checkpoint starts and the best is kept. With ``job.backup`` ``fitted`` the learner is
+fitted Q iteration instead (:class:`~cvarl.offboard.learning.fitted_q.FittedTileQ`): the
+same episodes, each checkpoint's weights refitted on every transition so far, and no
+averaging (a fit has no steps to average). Then :mod:`~cvarl.offboard.experiments.table2_work`
+scores that table in the pymunk world, with the row's single-env encoder and feature
 map (the same weights, rows and hold rule), as it scores every row.
 """
 
@@ -29,6 +32,7 @@ from cvarl.offboard.learning.batch_encoders import BatchRepresentation, batch_re
 from cvarl.offboard.learning.batch_episodes import BatchEpisodes, batch_success
 from cvarl.offboard.learning.encoders import Encoder
 from cvarl.offboard.learning.episodes import Curriculum, FeatureMap
+from cvarl.offboard.learning.fitted_q import FittedTileQ
 from cvarl.offboard.learning.nstep import NStepReturns
 from cvarl.offboard.learning.qlearning import SparseQ
 from cvarl.offboard.learning.tasks import SUCCESS_EVENTS, task_config
@@ -39,7 +43,10 @@ from cvarl.sim.batch_tiles import BatchTileQ
 if TYPE_CHECKING:
     from cvarl.offboard.experiments.table2_work import Job
 
-__all__ = ["BatchTrained", "train_in_batch"]
+__all__ = ["BACKUPS", "BatchTrained", "train_in_batch"]
+
+#: How the learner backs its transitions up (``Job.backup``).
+BACKUPS = ("online", "fitted")
 
 
 @dataclass
@@ -86,13 +93,15 @@ def train_in_batch(
         hold: The hold rule.
 
     Raises:
-        ValueError: If the job takes anything from the teacher.
+        ValueError: If the job takes anything from the teacher, or its backup is unknown.
     """
     if job.guide_rate or job.demo_rate:
         raise ValueError(
             f"row {job.row!r}: the batched world trains reward-only rows; got guide_rate "
             f"{job.guide_rate} and demo_rate {job.demo_rate} (use --world pymunk)"
         )
+    if job.backup not in BACKUPS:
+        raise ValueError(f"row {job.row!r}: backup {job.backup!r}, expected one of {BACKUPS}")
     sim = task_config(job.max_steps, job.receiver)
     env_class = BatchShootEnv if job.task == "shoot" else BatchPassEnv
     objects = job.models.objects
@@ -105,7 +114,12 @@ def train_in_batch(
         return batch_representation(encoder, features, width_px=width_px, n_envs=n)
 
     config = agent.config
-    q = BatchTileQ(agent.W, alpha=config.alpha, gamma=config.gamma, rng=agent.rng)
+    fitted = job.backup == "fitted"
+    q = (
+        FittedTileQ(agent.W, gamma=config.gamma, rng=agent.rng)
+        if fitted
+        else BatchTileQ(agent.W, alpha=config.alpha, gamma=config.gamma, rng=agent.rng)
+    )
     n = job.batch_envs
     envs = make_envs(n)
     curriculum = Curriculum(enabled=job.lem)
@@ -115,7 +129,7 @@ def train_in_batch(
     play = BatchEpisodes(
         envs, make_rep(n), q, hold, epsilon=config.epsilon, success=success, returns=returns
     )
-    average = PolyakAverage(q.W, job.average_rate) if job.average_rate > 0 else None
+    average = PolyakAverage(q.W, job.average_rate) if job.average_rate > 0 and not fitted else None
     if average is not None:
         q.on_move = average.moved_cells
 
@@ -129,6 +143,8 @@ def train_in_batch(
 
     def checkpoint() -> None:
         nonlocal best
+        if isinstance(q, FittedTileQ):
+            q.fit()
         weights = greedy_weights()
         won = batch_success(
             make_envs,

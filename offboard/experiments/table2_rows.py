@@ -10,7 +10,8 @@ A row is what one learner is given: its state representation
 - ``alone``: Q-learning on tile-coded states with actions held until the state changes and
   Learning from Easy Missions starts: nothing from the teacher at all, the paper's setting.
   In the batched world (the default for this recipe and ``paper``) its returns span
-  ``n_step`` decisions; in the pymunk world it is Watkins's Q(lambda).
+  ``n_step`` decisions; in the pymunk world it is Watkins's Q(lambda). Its ``fitted`` rows
+  back the same episodes' transitions up by fitted Q iteration instead.
 
 A tuned row's settings start from its recipe's :func:`start_settings` and take the
 values :mod:`~cvarl.offboard.experiments.table2_tune` chose on validation seeds (kept in
@@ -72,6 +73,22 @@ def _rows(*rows: Row) -> dict[str, Row]:
 ROWS = _rows(
     Row("cva_paper", "cva_paper", "paper", None, doc="the paper's learner on CVA states"),
     Row("current_3bin", "current_3bin", "paper", None, doc="the paper's learner, current obs."),
+    Row(
+        "cva_paper/fitted",
+        "cva_paper",
+        "paper",
+        None,
+        {"backup": "fitted"},
+        "the paper's states, value iteration on the empirical model",
+    ),
+    Row(
+        "current_3bin/fitted",
+        "current_3bin",
+        "paper",
+        None,
+        {"backup": "fitted"},
+        "3-bin current obs., value iteration on the empirical model",
+    ),
     Row("cva", "cva", "guided", "cva", doc="CVA states, the best learner"),
     Row("current", "current", "guided", "current", doc="current observation, the best learner"),
     Row("window", "window", "guided", "window", doc="the last l raw observations"),
@@ -97,6 +114,22 @@ ROWS = _rows(
     ),
     Row("cva/alone", "cva", "alone", "cva/alone", doc="reward alone, CVA states"),
     Row("current/alone", "current", "alone", "current/alone", doc="reward alone, current obs."),
+    Row(
+        "cva/fitted",
+        "cva",
+        "alone",
+        "cva/alone",
+        {"backup": "fitted"},
+        "reward alone, fitted Q iteration on every transition",
+    ),
+    Row(
+        "current/fitted",
+        "current",
+        "alone",
+        "current/alone",
+        {"backup": "fitted"},
+        "reward alone, fitted Q iteration, current obs.",
+    ),
 )
 
 #: The settings each recipe's rows tune and the values each may take; the search starts from
@@ -199,8 +232,9 @@ def start_settings(recipe: str, task: str) -> dict[str, Any]:
             "lost_memory": 0,
             "state_map": "tiles",
             "forest_directions": 0,
-            # The batched world's return length (its learner has no traces).
+            # The batched world's return length (its learner has no traces) and backup.
             "n_step": 4,
+            "backup": "online",
             "per_object_tilings": False,
         }
     raise ValueError(f"recipe {recipe!r}: expected paper, guided or alone")
@@ -267,7 +301,14 @@ def job_fields(settings: Mapping[str, Any], forest_episodes: int) -> dict[str, A
     learner = dict(settings)
     fields_ = {
         key: learner.pop(key)
-        for key in ("hold_cap_steps", "guide_rate", "demo_rate", "average_rate", "n_step")
+        for key in (
+            "hold_cap_steps",
+            "guide_rate",
+            "demo_rate",
+            "average_rate",
+            "n_step",
+            "backup",
+        )
         if key in learner
     }
     if "lost_memory" in learner:

@@ -104,6 +104,10 @@ class Job:
             rows; the checkpoints are kept there, the evaluation stays in pymunk).
         batch_envs: Episodes stepped together in the batched world.
         n_step: Decisions an n-step return spans in the batched world.
+        backup: How the batched world's learner backs its transitions up: ``online``
+            (n-step Q-learning as they come) or ``fitted`` (fitted Q iteration on every
+            transition kept, refitted at each checkpoint,
+            :mod:`~cvarl.offboard.learning.fitted_q`).
     """
 
     task: str
@@ -135,6 +139,7 @@ class Job:
     world: str = "pymunk"
     batch_envs: int = 64
     n_step: int = 1
+    backup: str = "online"
 
 
 @dataclass(frozen=True)
@@ -176,6 +181,11 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     # Imported here, not at the top: see build_representation.
     from cvarl.offboard.segmentation import ForestFeatures, TeacherLabels
 
+    if job.world != "batched" and job.backup != "online":
+        raise ValueError(
+            f"row {job.row!r}: backup {job.backup!r} trains in the batched world only "
+            "(use --world batched)"
+        )
     env = _make_env(job.task, job.max_steps, job.models.objects, job.receiver)
     hold = HoldConfig(cap_steps=job.hold_cap_steps)
     teacher = make_behavior(TEACHERS[job.task], env.config)

@@ -50,8 +50,9 @@ def _no_truth(*args, **kwargs):
     raise AssertionError("a reward-only learner read the world's truth")
 
 
+@pytest.mark.parametrize("row", ["cva/alone", "cva/fitted"])
 def test_a_reward_only_row_learns_to_shoot_in_the_batched_world_without_the_truth(
-    shoot_models, monkeypatch
+    row, shoot_models, monkeypatch
 ):
     # Every way to the truth of the batched world raises: training and the checkpoints
     # get observations and rewards only.
@@ -59,7 +60,7 @@ def test_a_reward_only_row_learns_to_shoot_in_the_batched_world_without_the_trut
     monkeypatch.setattr(BatchWorld, "truths", _no_truth)
     monkeypatch.setattr(BatchSoccerEnv, "truth", _no_truth)
     monkeypatch.setattr(BatchSoccerEnv, "truths", _no_truth)
-    result = run_job(_job(shoot_models, "cva/alone", 1500))
+    result = run_job(_job(shoot_models, row, 1500))
     assert result["train_episodes"] >= 1500
     assert result["teacher_decisions"] == result["teacher_episodes"] == 0
     assert [c["episodes"] for c in result["curve"]] == sorted(
@@ -68,13 +69,21 @@ def test_a_reward_only_row_learns_to_shoot_in_the_batched_world_without_the_trut
     assert len(result["curve"]) == 3
     assert result["chosen_episodes"] in [c["episodes"] for c in result["curve"]]
     # Scored in pymunk on 60 validation starts: random held actions shoot 2.4% (Table 2's
-    # test starts), doing nothing 0%; this learner shot 18% here (11 of 60) when written.
+    # test starts), doing nothing 0%; when written, the online learner shot 17% here (10 of
+    # 60) and the fitted one 18% (11 of 60).
     assert np.mean(result["greedy"]) > 0.05
 
 
-def test_the_paper_row_trains_its_tabular_q_in_the_batched_world(shoot_models):
-    result = run_job(_job(shoot_models, "cva_paper", 300))
+@pytest.mark.parametrize("row", ["cva_paper", "cva_paper/fitted"])
+def test_the_paper_row_trains_its_tabular_q_in_the_batched_world(row, shoot_models):
+    result = run_job(_job(shoot_models, row, 300))
     assert result["train_episodes"] >= 300 and "bundle" in result
+
+
+def test_fitted_q_iteration_is_refused_in_the_pymunk_world(shoot_models):
+    job = dataclasses.replace(_job(shoot_models, "cva/fitted", 10), world="pymunk")
+    with pytest.raises(ValueError, match="trains in the batched world only"):
+        run_job(job)
 
 
 def test_a_row_that_takes_from_the_teacher_is_refused_in_the_batched_world(shoot_models):
