@@ -54,7 +54,7 @@ FULL = DemoSettings(
 )
 QUICK = DemoSettings(
     samples=1500,
-    eval_trials=20,
+    eval_trials=60,
     trial_steps=240,
     train_episodes=300,
     sim_eval_episodes=100,

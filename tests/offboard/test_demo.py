@@ -82,13 +82,15 @@ def test_quick_demo_learns_pushes_and_beats_the_exploring_policy(tmp_path):
     # ... and the two learned policies beat the exploring ones on their 200 starts together.
     learned = sum(entry["sim_success"] for entry in entries)
     assert learned > sum(entry["sim_exploring_success"] for entry in entries), entries
-    # On the fleet's own trials (real agents, the same 20 starts for both policies), the
+    # On the fleet's own trials (real agents, the same 60 starts for both policies), the
     # learned pair makes more passes and goals together than the exploring pair (measured:
-    # 60% passes and 13% goals against 17% and 3% on 30 trials of the full demo).
+    # 60% passes and 13% goals against 17% and 3% on 30 trials of the full demo; quick
+    # runs 32% + 5% and 53% + 5% against 5% + 2% and 15% + 2%). At 20 trials a quick run
+    # whose passer learned little (39% in sim) fell below: 15% + 5% against 20% + 5%.
     fleet = summary["fleet"]
     learned_fleet = fleet["passed"]["learned"] + fleet["goal"]["learned"]
     assert learned_fleet > fleet["passed"]["exploring"] + fleet["goal"]["exploring"], fleet
-    assert summary["trials"] == 20 and set(summary["fleet_intervals"]) == set(fleet)
+    assert summary["trials"] == 60 and set(summary["fleet_intervals"]) == set(fleet)
     for name in (
         "report.md",
         "success.png",
