@@ -43,6 +43,8 @@ logger = logging.getLogger(__name__)
 
 #: Where the demo, the example configs and a robot's default ``zenoh.connect`` point.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: How often the router's main thread wakes to run a signal's handler.
+SIGNAL_POLL_S = 0.2
 
 
 def router_config(config_file: str | None, listen: Sequence[str]) -> zenoh.Config:
@@ -103,7 +105,11 @@ def run_router(conf: zenoh.Config, stop: threading.Event) -> None:
     with session:
         links = session.info.declare_link_events_listener(log_link_event, history=True)
         logger.info("router %s: up", session.zid())
-        stop.wait()
+        # Not stop.wait(): when the kernel hands SIGTERM to one of Zenoh's threads, Python
+        # runs the handler (which sets stop) only once the main thread wakes, and a
+        # wait without a timeout never wakes (1 stop in 7 hung so).
+        while not stop.wait(SIGNAL_POLL_S):
+            pass
         links.undeclare()
         logger.info("router %s: stopping", session.zid())
 
