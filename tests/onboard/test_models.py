@@ -5,6 +5,7 @@ import msgpack
 import numpy as np
 import pytest
 from bundle_factory import random_bundle
+from zenoh_helpers import wait_token
 
 from cvarl.onboard import models as models_mod
 from cvarl.onboard.config import SpoolConfig
@@ -194,7 +195,7 @@ def test_the_model_queryable_keeps_serving_after_a_query_raised(tmp_path, keys, 
         models=manager,
     )
     with stream:
-        assert stream.wait_connected(10.0)
+        assert wait_token(client, KEYS.alive("r1"), 10.0)  # declared after the queryable
         query = encode(ModelQuery(op="status"))
         (first,) = client.get(KEYS.model("r1"), payload=query, timeout=5.0)
         assert first.ok is None and b"model query failed" in first.err.payload.to_bytes()

@@ -174,8 +174,7 @@ def test_model_queryable_status_push_rollback(tmp_path, keys, router, client):
         return decode(replies[0].ok.payload.to_bytes(), ModelReply)
 
     with make_stream(tmp_path, keys, router[0]) as stream:
-        assert stream.wait_connected(5.0)
-        time.sleep(0.2)
+        assert wait_token(client, KEYS.alive("r1"), 10.0)  # declared after the queryable
         assert ask(ModelQuery(op="status")).active_version is None
         for version in (1, 2):
             bundle = encode_bundle(random_bundle(key=keys[0], version=version))
