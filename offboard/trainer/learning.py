@@ -30,6 +30,7 @@ The bundle comes back unsigned: the private key stays with the daemon.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -70,12 +71,14 @@ from cvarl.offboard.trainer.progress import ProgressFile
 from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
-from cvarl.shared.errors import ConfigError, IdentificationError
+from cvarl.shared.errors import ConfigError, IdentificationError, SingularDataError
 from cvarl.shared.policies import make_policy
 from cvarl.shared.policy import StatePipeline
 from cvarl.sim.batch_fleet import BatchFleetEnv, BundlePartners
 from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.fleet_game import PolicyPartner
+
+logger = logging.getLogger(__name__)
 
 __all__ = [
     "TRAIN_MODES",
@@ -335,8 +338,19 @@ def identify_objects(
                 f"has {sorted(job.y)}; add it to the robot's blobs.objects"
             )
         y = job.y[name]
+        notes = []
         try:
-            result = identify(job.u, y, l_max=job.settings.l_max, episode=job.episode)
+            try:
+                result = identify(job.u, y, l_max=job.settings.l_max, episode=job.episode)
+            except SingularDataError as err:
+                # The held-out scoring fits on the last 80% of the rows: an object seen
+                # only in short runs under one held action there leaves an input without
+                # variance in that fold alone. All rows may still fit.
+                notes.append(f"held-out scoring refused ({err}); the orders were chosen in sample")
+                logger.warning("robot %s, object %s: %s", job.robot, name, notes[-1])
+                result = identify(
+                    job.u, y, l_max=job.settings.l_max, episode=job.episode, scoring="in_sample"
+                )
         except DegenerateDataError as err:  # nothing is trained or pushed from such data
             raise DegenerateDataError(
                 f"robot {job.robot}, object {name}: {err}", flags=err.flags, result=err.result
@@ -356,7 +370,7 @@ def identify_objects(
             "samples": int(result.n_samples),
             "flags": [flag.kind for flag in result.flags],
             "at_boundary": result.at_boundary,
-            "notes": [str(flag) for flag in result.flags],
+            "notes": notes + [str(flag) for flag in result.flags],
         }
     return estimators, orders
 
