@@ -35,8 +35,10 @@ def test_the_fit_of_a_chain_is_its_discounted_distance_to_the_goal():
     assert q.fit() <= q.tolerance
     # Q(s, RIGHT) = gamma^(2 - s); Q(s, STAY) = gamma * max_a Q(s, a) = gamma^(3 - s).
     expected = np.array([[GAMMA**2, GAMMA**3], [GAMMA, GAMMA**2], [1.0, GAMMA]])
-    np.testing.assert_allclose(q.W, expected, atol=1e-3)
-    assert 1 < q.last_sweeps < q.sweeps
+    np.testing.assert_allclose(q.W, expected, rtol=1e-12)
+    # From W = 0 each sweep settles one more cell: Q(2, RIGHT), then Q(1, RIGHT) and
+    # Q(2, STAY), then Q(0, RIGHT) and Q(1, STAY), then Q(0, STAY); the fifth moves none.
+    assert q.last_sweeps == 5
 
 
 def test_a_hold_discounts_by_its_steps_and_a_timeout_bootstraps():
