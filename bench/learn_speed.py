@@ -11,7 +11,8 @@ paths measured in the same run, the resets of episodes that end within them incl
   leading 2 canonical states kept, as the trainer deploys). The pymunk path runs the
   robot's state pipeline (:class:`cvarl.shared.policy.StatePipeline`) and
   :class:`cvarl.offboard.learning.qlearning.SparseQ` step by step; the batched path
-  :class:`cvarl.sim.batch_q.BatchStates` and :class:`cvarl.sim.batch_q.BatchQ`. Same
+  :class:`cvarl.sim.batch_states.BatchStates` and
+  :class:`cvarl.offboard.learning.learners.BatchQ`. Same
   estimators, same learner, same settings. ``ratio`` = batched (largest N) / pymunk.
 - Peak memory: the resident set of a fresh process running the batched learner at the
   largest N (interpreter, numpy and numba included).
@@ -38,14 +39,15 @@ import numpy as np
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.cva import fit_cva, identify
 from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.learning.batch_tabular import learn
+from cvarl.offboard.learning.learners import BatchQ
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.actions import action_vector
 from cvarl.shared.bundle import Estimator
 from cvarl.shared.policy import StatePipeline
 from cvarl.sim.batch_check import explore, play_controller
 from cvarl.sim.batch_env import BatchShootEnv
-from cvarl.sim.batch_q import BatchQ, BatchStates
-from cvarl.sim.batch_train import learn
+from cvarl.sim.batch_states import BatchStates
 
 OBJECTS = ("ball", "goal", "line")
 EPSILON, ALPHA, GAMMA = 0.1, 0.5, 0.99

@@ -56,16 +56,15 @@ from cvarl.onboard.config import OnboardConfig
 from cvarl.onboard.models import ModelManager
 from cvarl.onboard.snapshot import Snapshotter
 from cvarl.onboard.stream import Stream
-from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.actions import ACTION_TABLE, STOP_ACTION
+from cvarl.shared.explore import Explorer
 from cvarl.shared.messages import ENDING_EVENTS, ObjectFeatures, ObsAction, Telemetry, encode
 from cvarl.shared.policy import Insight, Policy
 
-__all__ = ["STOP_ACTION", "Agent", "Explorer", "Motors"]
+__all__ = ["Agent", "Motors"]
 
 logger = logging.getLogger(__name__)
 
-#: Index of (0, 0) in the action table.
-STOP_ACTION = ACTION_TABLE.index((0, 0))
 _HISTORY = 32
 _TIMING_WINDOW = 512
 
@@ -89,33 +88,6 @@ class Motors(Protocol):
     def stats(self) -> LinkStats:
         """The link's counters (frames dropped by reason among them)."""
         ...
-
-
-class Explorer:
-    """Random actions held for random durations (the paper's data collection, §4).
-
-    Args:
-        rng: Random generator.
-        hold_min_s: Shortest hold.
-        hold_max_s: Longest hold.
-        n_actions: Size of the action table.
-    """
-
-    def __init__(
-        self, rng: np.random.Generator, hold_min_s: float, hold_max_s: float, n_actions: int
-    ) -> None:
-        self._rng = rng
-        self._lo, self._hi = hold_min_s, hold_max_s
-        self._n = n_actions
-        self._action = STOP_ACTION
-        self._until_s = -np.inf
-
-    def act(self, t_s: float) -> int:
-        """Return the action to apply at time ``t_s``, drawing a new one when the hold ends."""
-        if t_s >= self._until_s:
-            self._action = int(self._rng.integers(self._n))
-            self._until_s = t_s + float(self._rng.uniform(self._lo, self._hi))
-        return self._action
 
 
 class _Timing:

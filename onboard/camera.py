@@ -16,10 +16,8 @@ time since the last good frame into a camera-health flag.
 
 :func:`open_camera` picks one from ``camera.source``.
 
-The fleet's frame protocol (``sim/fleet.py`` serves it): a stream Unix socket per robot. The
-camera sends one byte ``0x01`` to ask for the next frame; the fleet answers with a 20-byte
-header, little-endian ``float64 t_s | uint32 height | uint32 width | uint32 channels``, then
-height x width x channels bytes of BGR pixels, row-major. In lockstep the fleet steps the
+The fleet's frame protocol (``sim/fleet.py`` serves it) is
+:mod:`cvarl.shared.frame_socket`'s. In lockstep the fleet steps the
 world only when every robot has asked for its next frame (so after each has sent the
 command of the last one); in real time it steps at the control rate and answers each ask
 with the next frame rendered. The camera is read on the control loop's thread (no frame
@@ -31,7 +29,6 @@ from __future__ import annotations
 import abc
 import logging
 import socket
-import struct
 import threading
 import time
 from pathlib import Path
@@ -43,6 +40,7 @@ from numpy.typing import NDArray
 
 from cvarl.onboard.config import CameraConfig
 from cvarl.shared.errors import CvarlError
+from cvarl.shared.frame_socket import FRAME_HEADER, FRAME_REQUEST
 
 __all__ = [
     "Camera",
@@ -215,12 +213,6 @@ class SourceCamera(Camera):
             return self.source.read()
         except (OSError, RuntimeError, ValueError) as err:
             raise CameraError(f"{self}: frame source failed: {err}") from err
-
-
-#: The frame header of the fleet's protocol (see the module docstring).
-FRAME_HEADER = struct.Struct("<dIII")
-#: The request byte: "the next frame, please".
-FRAME_REQUEST = b"\x01"
 
 
 class SimSocketCamera(Camera):

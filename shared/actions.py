@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["ACTION_NAMES", "ACTION_TABLE", "action_vector"]
+__all__ = ["ACTION_NAMES", "ACTION_TABLE", "STOP_ACTION", "action_vector"]
 
 ACTION_NAMES: tuple[str, ...] = (
     "forward",
@@ -33,6 +33,10 @@ ACTION_TABLE: tuple[tuple[int, int], ...] = (
     (-1, 1),
     (-1, -1),
 )
+
+
+#: Index of (0, 0), the stop command, in the action table.
+STOP_ACTION = ACTION_TABLE.index((0, 0))
 
 
 def action_vector(index: int) -> NDArray[np.float64]:

@@ -7,7 +7,7 @@ or :class:`Fleet` in code, as ``cvarl demo`` does) runs, in this process:
    task, :mod:`cvarl.sim.referee`);
 2. per robot, an MCU emulator on a pty (``firmware_bridge``), whose applied command moves
    that robot's body, and a frame channel: a Unix socket serving that robot's rendered
-   camera frames (the protocol is in :mod:`cvarl.onboard.camera`);
+   camera frames (the protocol is in :mod:`cvarl.shared.frame_socket`);
 3. per robot, ``cvarl onboard --config <robot.toml>`` as a child process: its camera is
    ``source = "sim"`` on that socket and its link the emulator's pty, so the real agent
    runs closed loop: frames in, blobs, policy, DRIVE out over serial, body moves;
@@ -46,10 +46,10 @@ import zenoh
 from numpy.typing import NDArray
 
 from cvarl.firmware_bridge.emulator import Emulator
-from cvarl.onboard.camera import FRAME_HEADER, FRAME_REQUEST
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.config import load_toml
 from cvarl.shared.errors import ConfigError
+from cvarl.shared.frame_socket import FRAME_HEADER, FRAME_REQUEST
 from cvarl.shared.keys import Keys, check_chunk
 from cvarl.shared.messages import RefereeEvent, encode
 from cvarl.shared.zenoh_config import ZenohConfig, open_now

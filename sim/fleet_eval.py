@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import read_bundle
 from cvarl.shared.errors import BundleError, ConfigError
+from cvarl.shared.explore import Explorer
 from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet import TrialResult

@@ -27,11 +27,12 @@ from numpy.typing import NDArray
 
 from cvarl.offboard.cva import identify
 from cvarl.offboard.demo.configs import ROBOTS, TASKS, DemoSettings
+from cvarl.offboard.learning.scoring import ExplorerPlayer, evaluate
 from cvarl.offboard.learning.tasks import TASK_OBJECTS, make_env
 from cvarl.offboard.plotting import pyplot
 from cvarl.offboard.trainer.commands import format_table
 from cvarl.offboard.trainer.dataset import robot_arrays
-from cvarl.offboard.trainer.learning import ExplorerPlayer, evaluate
+from cvarl.offboard.trainer.learning import EVAL_SEED_BASE
 from cvarl.offboard.trainer.store import Store
 from cvarl.onboard.blobs import BlobExtractor, BlobsConfig
 from cvarl.sim.fleet import Fleet, TrialResult
@@ -105,6 +106,7 @@ class Summary:
                     ),
                     task,
                     episodes=evaluation.get("episodes", settings.sim_eval_episodes),
+                    seed_base=EVAL_SEED_BASE,
                 )
                 models[robot] = {
                     "version": versions[robot],

@@ -29,16 +29,17 @@ from numpy.typing import NDArray
 from cvarl.offboard.experiments.protocol import CHECKPOINT_STARTS
 from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.batch_encoders import BatchRepresentation, batch_representation
-from cvarl.offboard.learning.batch_episodes import BatchEpisodes, batch_success
+from cvarl.offboard.learning.batch_episodes import BatchEpisodes
 from cvarl.offboard.learning.encoders import Encoder
 from cvarl.offboard.learning.episodes import Curriculum, FeatureMap
 from cvarl.offboard.learning.fitted_q import FittedTileQ
+from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.offboard.learning.nstep import NStepReturns
 from cvarl.offboard.learning.qlearning import SparseQ
+from cvarl.offboard.learning.scoring import RepresentationPolicy, greedy_success
 from cvarl.offboard.learning.tasks import SUCCESS_EVENTS, task_config
 from cvarl.shared.policy import HoldConfig
 from cvarl.sim.batch_env import BatchPassEnv, BatchShootEnv, BatchSoccerEnv
-from cvarl.sim.batch_tiles import BatchTileQ
 
 if TYPE_CHECKING:
     from cvarl.offboard.experiments.table2_work import Job
@@ -146,15 +147,9 @@ def train_in_batch(
         if isinstance(q, FittedTileQ):
             q.fit()
         weights = greedy_weights()
-        won = batch_success(
-            make_envs,
-            make_rep,
-            weights,
-            hold,
-            starts=CHECKPOINT_STARTS[: job.curve_episodes],
-            success=success,
-            rng=judge_rng,
-        )
+        starts = CHECKPOINT_STARTS[: job.curve_episodes]
+        policy = RepresentationPolicy(make_rep(len(starts)), weights, hold, len(starts), judge_rng)
+        won = greedy_success(policy, make_envs(len(starts)), seed=starts.start, success=success)
         rate = float(np.mean(won))
         trained.curve.append(
             {

@@ -11,7 +11,7 @@ are then played unchanged by the single-env learner in pymunk.
 - :class:`~cvarl.offboard.learning.encoders.CvaEncoder` with the current frame:
   :class:`~cvarl.sim.batch_canonical.BatchCanonicalState`.
 - :class:`~cvarl.offboard.learning.encoders.CvaEncoder` keyed by the robot's state index
-  (the paper's row): :class:`~cvarl.sim.batch_q.BatchStates`.
+  (the paper's row): :class:`~cvarl.sim.batch_states.BatchStates`.
 - :class:`~cvarl.offboard.learning.encoders.RawEncoder` of one frame (the current
   observation): :class:`BatchCurrentObservation`.
 
@@ -41,7 +41,7 @@ from cvarl.shared.visibility import (
     WARMING_UP,
 )
 from cvarl.sim.batch_canonical import BatchCanonicalState
-from cvarl.sim.batch_q import BatchStates
+from cvarl.sim.batch_states import BatchStates
 
 __all__ = ["BatchCurrentObservation", "BatchRepresentation", "batch_representation"]
 

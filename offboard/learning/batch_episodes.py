@@ -11,27 +11,25 @@ batched env (:class:`~cvarl.sim.batch_env.BatchSoccerEnv`) at once:
 - epsilon-greedy decisions, ties broken at random;
 - learning, when given :class:`~cvarl.offboard.learning.nstep.NStepReturns`, is n-step
   Q-learning over decisions, every batch of updates computed from the table before it
-  (:class:`~cvarl.sim.batch_tiles.BatchTileQ`). An episode's end backs its waiting
+  (:class:`~cvarl.offboard.learning.learners.BatchTileQ`). An episode's end backs its waiting
   decisions up with no bootstrap when terminal and from its last frame at a timeout.
 
-:func:`batch_success` scores the greedy policy of a weight table from given starts.
 Nothing here reads the world's truth: the envs' observations and rewards are all it gets.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.offboard.learning.batch_encoders import BatchRepresentation
+from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.offboard.learning.nstep import NStepReturns, back_up
 from cvarl.shared.policy import HoldConfig
 from cvarl.sim.batch_env import EVENTS, BatchSoccerEnv
-from cvarl.sim.batch_tiles import BatchHold, BatchTileQ
+from cvarl.sim.batch_tiles import BatchHold
 
-__all__ = ["BatchEpisodes", "batch_success"]
+__all__ = ["BatchEpisodes"]
 
 
 class BatchEpisodes:
@@ -98,44 +96,3 @@ class BatchEpisodes:
             self.hold.reset(ended)
         self._ys = self.envs.features()
         return ended, infos["event"][ended] == self._success
-
-
-def batch_success(
-    make_envs: Callable[[int], BatchSoccerEnv],
-    make_rep: Callable[[int], BatchRepresentation],
-    weights: NDArray[np.float64],
-    hold: HoldConfig,
-    *,
-    starts: range,
-    success: str,
-    rng: np.random.Generator,
-) -> list[bool]:
-    """Return, per start, whether the greedy policy of ``weights`` succeeded from it.
-
-    Args:
-        make_envs: Builds the batched env for N envs.
-        make_rep: Builds the representation for N envs.
-        weights: The Q-weights (rows x actions); not changed.
-        hold: The hold rule.
-        starts: Consecutive seeds of the single env; one episode each, at difficulty 1.
-        success: The success event's name.
-        rng: Breaks ties.
-
-    Raises:
-        ValueError: If ``starts`` is empty or not consecutive.
-    """
-    if not starts or starts.step != 1:
-        raise ValueError(f"starts: expected a non-empty range of consecutive seeds, got {starts}")
-    n = len(starts)
-    envs = make_envs(n)
-    envs.reset(seed=starts.start, options={"difficulty": 1.0})
-    judge = BatchTileQ(weights, alpha=1.0, gamma=1.0, rng=rng)
-    play = BatchEpisodes(envs, make_rep(n), judge, hold, epsilon=0.0, success=success)
-    result = np.zeros(n, dtype=np.bool_)
-    running = np.ones(n, dtype=np.bool_)
-    while running.any():
-        ended, won = play.step()
-        first = running[ended]
-        result[ended[first]] = won[first]
-        running[ended] = False
-    return result.tolist()

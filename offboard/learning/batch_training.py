@@ -22,13 +22,12 @@ runs for one episode (with ``learn=True``) in every env of a
 - Learning from Easy Missions, when on, moves every env's start difficulty.
 
 The updates of one vector step are computed from the table before it
-(:class:`~cvarl.sim.batch_tiles.BatchTileQ`). :func:`batch_greedy_success` scores a
-``tiles`` bundle's greedy policy on given starts in the batched world.
+(:class:`~cvarl.offboard.learning.learners.BatchTileQ`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,19 +35,20 @@ from numpy.typing import NDArray
 
 from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.episodes import Curriculum
+from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.offboard.learning.nstep import NStepReturns, back_up
 from cvarl.offboard.learning.qlearning import SparseQ
-from cvarl.shared.bundle import Estimator, ModelBundle
+from cvarl.shared.bundle import Estimator
 from cvarl.shared.policy import HoldConfig
 from cvarl.shared.tiles import TileCoder, TileSpec
 from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_env import EVENTS
 from cvarl.sim.batch_fleet import BatchFleetEnv
-from cvarl.sim.batch_tiles import BatchHold, BatchTilePolicy, BatchTileQ
+from cvarl.sim.batch_tiles import BatchHold
 from cvarl.sim.behaviors import Behavior, remembers
 from cvarl.sim.fleet_game import LEARNER_SUCCESS
 
-__all__ = ["BatchTraining", "TrainingProgress", "batch_greedy_success"]
+__all__ = ["BatchTraining", "TrainingProgress"]
 
 
 @dataclass
@@ -222,29 +222,3 @@ class BatchTraining:
     def weights(self) -> NDArray[np.float64]:
         """Return the policy's weights: the average when averaging, else the table (a copy)."""
         return self.agent.W.copy() if self.average is None else self.average.weights()
-
-
-def batch_greedy_success(
-    make_env: Callable[[int], BatchFleetEnv], bundle: ModelBundle, *, episodes: int, seed: int
-) -> float:
-    """Return a ``tiles`` bundle's greedy success on trials ``seed .. seed + episodes - 1``.
-
-    Args:
-        make_env: Builds the batched env of N envs (its partner included).
-        bundle: The policy (as the robot runs it, batched).
-        episodes: Starts, one env each.
-        seed: The first start's trial seed; also seeds the tie-breaking.
-    """
-    env = make_env(episodes)
-    policy = BatchTilePolicy(bundle, episodes, np.random.default_rng(seed))
-    env.reset(seed=seed, options={"difficulty": 1.0})
-    codes = np.zeros(episodes, dtype=np.int64)
-    active = np.ones(episodes, dtype=np.bool_)
-    while active.any():
-        actions = policy.act(env.features())
-        _, _, terminated, truncated, infos = env.step(actions)
-        ended = terminated | truncated
-        codes[active & ended] = infos["event"][active & ended]
-        active &= ~ended
-        policy.reset(np.flatnonzero(ended))
-    return float(np.mean(codes == EVENTS.index(LEARNER_SUCCESS[env.role])))

@@ -20,7 +20,7 @@ model. The weights are :class:`~cvarl.offboard.learning.qlearning.SparseQ`'s (ro
 actions, Q summed over the active rows), so the pymunk learner plays them unchanged.
 
 :class:`FittedTileQ` takes the place of
-:class:`~cvarl.sim.batch_tiles.BatchTileQ` in
+:class:`~cvarl.offboard.learning.learners.BatchTileQ` in
 :class:`~cvarl.offboard.learning.batch_episodes.BatchEpisodes`: it chooses as that does
 (epsilon-greedy on the current weights, ties at random, so an empty table explores
 uniformly) and its :meth:`~FittedTileQ.update` keeps the transitions instead of
@@ -33,8 +33,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.shared.errors import ConfigError
-from cvarl.sim.batch_tiles import BatchTileQ
 
 __all__ = ["FittedTileQ"]
 
@@ -87,7 +87,8 @@ class FittedTileQ(BatchTileQ):
     ) -> NDArray[np.float64]:
         """Keep a batch of SMDP transitions for the next :meth:`fit`; W is not changed.
 
-        The arguments are :meth:`BatchTileQ.update <cvarl.sim.batch_tiles.BatchTileQ.update>`'s.
+        The arguments are those of
+        :meth:`BatchTileQ.update <cvarl.offboard.learning.learners.BatchTileQ.update>`.
 
         Returns:
             The TD errors on the current weights (what online Q-learning would step by).

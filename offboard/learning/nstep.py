@@ -18,7 +18,7 @@ that carry reward back n decisions at once.
 
 :class:`NStepReturns` keeps, per env, the last n decisions still waiting for their
 target, and hands each back as one SMDP transition ``(x, a, G_rewards, tau, x_next,
-terminal)``, which :meth:`~cvarl.sim.batch_tiles.BatchTileQ.update` takes as it is
+terminal)``, which :meth:`~cvarl.offboard.learning.learners.BatchTileQ.update` takes as it is
 (``tests/offboard/test_nstep.py`` checks the returns on a chain by hand). With n = 1 the
 transitions are the one-step learner's.
 """
@@ -30,8 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.shared.errors import ConfigError
-from cvarl.sim.batch_tiles import BatchTileQ
 
 __all__ = ["NStepReturns", "Transitions", "back_up"]
 

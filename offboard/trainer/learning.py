@@ -44,11 +44,7 @@ import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.cva import DegenerateDataError, fit_cva, identify
 from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.learning.averaging import PolyakAverage
-from cvarl.offboard.learning.batch_training import (
-    BatchTraining,
-    TrainingProgress,
-    batch_greedy_success,
-)
+from cvarl.offboard.learning.batch_training import BatchTraining, TrainingProgress
 from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.learning.episodes import (
     Curriculum,
@@ -58,21 +54,19 @@ from cvarl.offboard.learning.episodes import (
 )
 from cvarl.offboard.learning.export_policy import bundle_from_learner
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
+from cvarl.offboard.learning.scoring import bundle_success, evaluate_bundle
 from cvarl.offboard.learning.tasks import (
     ROLES,
     SCENARIOS,
-    SUCCESS_EVENTS,
     TASK_OBJECTS,
     TEACHERS,
     make_env,
     task_config,
 )
 from cvarl.offboard.trainer.progress import ProgressFile
-from cvarl.onboard.agent import Explorer
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
 from cvarl.shared.errors import ConfigError, IdentificationError, SingularDataError
-from cvarl.shared.policies import make_policy
 from cvarl.shared.policy import StatePipeline
 from cvarl.sim.batch_fleet import BatchFleetEnv, BundlePartners
 from cvarl.sim.behaviors import make_behavior
@@ -83,14 +77,9 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "TRAIN_MODES",
     "WORLDS",
-    "BundlePlayer",
-    "ExplorerPlayer",
-    "Player",
     "RefitJob",
     "RefitResult",
     "TrainSettings",
-    "evaluate",
-    "evaluate_bundle",
     "identify_objects",
     "job_env",
     "offline_transitions",
@@ -392,97 +381,6 @@ def job_env(job: RefitJob) -> Any:
     )
 
 
-class Player(Protocol):
-    """What plays an evaluation episode: the robot's policy, or its explorer."""
-
-    def reset(self) -> None:
-        """Start an episode."""
-
-    def act(self, ys: Mapping[str, NDArray[np.float64]], t_s: float) -> int:
-        """Return the action for this frame."""
-
-    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
-        """Record the action applied on this frame."""
-
-
-class BundlePlayer:
-    """A bundle's greedy policy, run by the robot's own code (:class:`Policy`)."""
-
-    def __init__(self, bundle: bytes, seed: int) -> None:
-        self.policy = make_policy(decode_bundle(bundle), rng=np.random.default_rng(seed))
-
-    def reset(self) -> None:
-        """Forget the history."""
-        self.policy.reset()
-
-    def act(self, ys: Mapping[str, NDArray[np.float64]], t_s: float) -> int:
-        """The greedy action of the frame's state."""
-        return self.policy.act(ys)
-
-    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
-        """Append (u, y) to the history."""
-        self.policy.push(action, ys)
-
-
-class ExplorerPlayer:
-    """The robot's exploring policy: random actions held 0.2-1.5 s (the agent's default)."""
-
-    def __init__(self, seed: int) -> None:
-        self._rng = np.random.default_rng(seed)
-        self._explorer = Explorer(self._rng, 0.2, 1.5, len(ACTION_TABLE))
-
-    def reset(self) -> None:
-        """A new hold starts with the episode."""
-        self._explorer = Explorer(self._rng, 0.2, 1.5, len(ACTION_TABLE))
-
-    def act(self, ys: Mapping[str, NDArray[np.float64]], t_s: float) -> int:
-        """The held random action."""
-        return self._explorer.act(t_s)
-
-    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
-        """Nothing to remember."""
-
-
-def evaluate(
-    player: Player, env: Any, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE
-) -> float:
-    """Return a player's success rate on the starts ``seed_base .. seed_base + episodes - 1``.
-
-    Args:
-        player: The policy under test.
-        env: The unwrapped env it plays in (:func:`job_env`, or
-            :func:`~cvarl.offboard.learning.tasks.make_env`).
-        task: ``shoot`` or ``pass`` (which event is success).
-        episodes: Number of starts, at the default difficulty.
-        seed_base: First start.
-    """
-    dt_s = 1.0 / env.config.physics.control_hz
-    wins = 0
-    for seed in range(seed_base, seed_base + episodes):
-        env.reset(seed=seed, options={"difficulty": 1.0})
-        player.reset()
-        info: dict[str, Any] = {}
-        step = 0
-        while True:
-            ys = env.features()
-            action = player.act(ys, step * dt_s)
-            _, _, terminated, truncated, info = env.step(action)
-            player.push(action, ys)
-            step += 1
-            if terminated or truncated:
-                break
-        wins += info.get("event") == SUCCESS_EVENTS[task]
-    return wins / episodes
-
-
-def evaluate_bundle(
-    bundle: bytes, env: Any, task: str, *, episodes: int, seed_base: int = EVAL_SEED_BASE
-) -> float:
-    """Return the success rate of a bundle's greedy policy (see :func:`evaluate`)."""
-    player = BundlePlayer(bundle, seed_base)
-    return evaluate(player, env, task, episodes=episodes, seed_base=seed_base)
-
-
 @dataclass
 class _Learner:
     """A Q-learner with its state representation, as it trains and as it deploys."""
@@ -717,7 +615,7 @@ def _train_run(
     def validate() -> float:
         if settings.world == "pymunk":
             return _greedy_success(job, estimators, learner, env)
-        return batch_greedy_success(
+        return bundle_success(
             _batch_env_maker(job),
             _bundle(job, estimators, learner),
             episodes=settings.validation_episodes,
@@ -872,11 +770,13 @@ def run_refit(job: RefitJob) -> RefitResult:
         data = encode_bundle(bundle)
         episodes = job.settings.eval_episodes
         env = job_env(job)
-        success = evaluate_bundle(data, env, job.task, episodes=episodes)
+        success = evaluate_bundle(data, env, job.task, episodes=episodes, seed_base=EVAL_SEED_BASE)
         active = (
             None
             if job.active_bundle is None
-            else evaluate_bundle(job.active_bundle, env, job.task, episodes=episodes)
+            else evaluate_bundle(
+                job.active_bundle, env, job.task, episodes=episodes, seed_base=EVAL_SEED_BASE
+            )
         )
         metrics = {"success": success, "samples": len(job.u), "mode": job.settings.mode}
         bundle = dataclasses.replace(bundle, metrics=metrics)

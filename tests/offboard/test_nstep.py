@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.offboard.learning.nstep import NStepReturns, back_up
 from cvarl.shared.errors import ConfigError
-from cvarl.sim.batch_tiles import BatchTileQ
 
 GAMMA = 0.9
 

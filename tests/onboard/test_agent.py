@@ -12,9 +12,9 @@ from bundle_factory import random_bundle
 from test_stream import wait
 from zenoh_helpers import wait_token
 
-from cvarl.onboard.agent import STOP_ACTION, Explorer
-from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.actions import ACTION_TABLE, STOP_ACTION
 from cvarl.shared.bundle import encode_bundle, layout_state_count
+from cvarl.shared.explore import Explorer
 from cvarl.shared.keys import Keys
 from cvarl.shared.messages import (
     ModelQuery,

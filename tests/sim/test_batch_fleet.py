@@ -5,11 +5,11 @@ import pytest
 
 from cvarl.offboard.cva import fit_cva
 from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.offboard.learning.batch_training import BatchTraining, batch_greedy_success
+from cvarl.offboard.learning.batch_training import BatchTraining
 from cvarl.offboard.learning.episodes import Curriculum
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
+from cvarl.offboard.learning.scoring import bundle_success, evaluate_bundle
 from cvarl.offboard.learning.tasks import task_config
-from cvarl.offboard.trainer.learning import evaluate_bundle
 from cvarl.shared.bundle import ModelBundle, encode_bundle
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import HoldConfig
@@ -127,7 +127,7 @@ def test_training_guided_by_the_teacher_learns_a_policy_that_passes_in_both_worl
     assert progress.episodes >= 320 and progress.steps >= 320 * 10
     assert progress.successes > 0.2 * progress.episodes  # the teacher's share passes
     bundle = _tiles_bundle(estimators, spec, agent.W)
-    greedy = batch_greedy_success(
+    greedy = bundle_success(
         lambda n: BatchFleetEnv(n, CONFIG, role="passer"), bundle, episodes=100, seed=80_000
     )
     assert greedy > 0.25, greedy  # exploring passes about 10%

@@ -6,6 +6,7 @@ import pytest
 from cvarl.offboard.cva import fit_cva
 from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.learning.averaging import PolyakAverage
+from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import ModelBundle
@@ -15,7 +16,7 @@ from cvarl.shared.policies import TilePolicy
 from cvarl.shared.tiles import TileCoder, TileSpec
 from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_check import explore
-from cvarl.sim.batch_tiles import BatchTilePolicy, BatchTileQ
+from cvarl.sim.batch_tiles import BatchTilePolicy
 
 N_ENVS, N_STEPS, WIDTH_PX = 6, 300, 320
 DIMS = (2, 1, 2)

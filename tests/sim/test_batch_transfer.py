@@ -14,11 +14,14 @@ import pytest
 
 from cvarl.offboard.cva import fit_cva, identify
 from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.shared.errors import ConfigError
+from cvarl.offboard.learning.batch_tabular import learn
+from cvarl.offboard.learning.episodes import Curriculum
+from cvarl.offboard.learning.learners import BatchQ
+from cvarl.offboard.learning.scoring import TablePlayer, TablePolicy, evaluate, greedy_success
 from cvarl.sim.batch_check import explore
 from cvarl.sim.batch_env import BatchShootEnv
-from cvarl.sim.batch_q import BatchQ, BatchStates
-from cvarl.sim.batch_train import EasyMissions, greedy_success, learn
+from cvarl.sim.batch_states import BatchStates
+from cvarl.sim.envs import ShootEnv
 
 
 @pytest.fixture(scope="module")
@@ -37,18 +40,25 @@ def train(estimators, n_envs, vector_steps):
     envs = BatchShootEnv(num_envs=n_envs)
     states = BatchStates(estimators, n_envs)
     q = BatchQ(states.n_states, alpha=0.5, gamma=0.99, rng=np.random.default_rng(0))
-    missions = EasyMissions(window=n_envs)
-    envs.reset(seed=70_000, options={"difficulty": missions.difficulty})
-    return learn(envs, states, q, vector_steps, epsilon=0.1, missions=missions)
+    curriculum = Curriculum(enabled=True, threshold=0.5, window=n_envs)
+    envs.reset(seed=70_000, options={"difficulty": curriculum.difficulty})
+    return learn(envs, states, q, vector_steps, epsilon=0.1, curriculum=curriculum)
 
 
 def scores(estimators, q, n_starts, difficulty):
-    return {
-        kind: greedy_success(
-            kind, "shoot", estimators, q.Q, n_starts, seed=80_000, difficulty=difficulty
-        )
-        for kind in ("batched", "pymunk")
-    }
+    rng = np.random.default_rng(80_000)
+    batched = greedy_success(
+        TablePolicy(estimators, q.Q, n_starts, rng),
+        BatchShootEnv(num_envs=n_starts),
+        seed=80_000,
+        success="goal",
+        difficulty=difficulty,
+    )
+    player = TablePlayer(estimators, q.Q, rng)
+    pymunk = evaluate(
+        player, ShootEnv(), "shoot", episodes=n_starts, seed_base=80_000, difficulty=difficulty
+    )
+    return {"batched": float(batched.mean()), "pymunk": pymunk}
 
 
 def test_a_policy_trained_in_the_batched_world_scores_alike_in_pymunk(estimators):
@@ -67,14 +77,3 @@ def test_a_policy_trained_on_3m_steps_loses_at_most_3_points_in_pymunk(estimator
     for difficulty in (stats.difficulty, 1.0):
         got = scores(estimators, q, 1000, difficulty)
         assert got["batched"] - got["pymunk"] <= 0.03, (difficulty, got)
-
-
-def test_easy_missions_raise_the_difficulty_only_past_the_threshold():
-    missions = EasyMissions(threshold=0.5, step=0.25, window=4)
-    assert not missions.record([True, False, False])
-    assert not missions.record([False])  # 1 of 4: stays
-    assert missions.difficulty == 0.0
-    assert missions.record([True, True, True, False])
-    assert missions.difficulty == 0.25
-    with pytest.raises(ConfigError, match="threshold"):
-        EasyMissions(threshold=0.0)

@@ -5,12 +5,13 @@ import pytest
 
 from cvarl.offboard.cva import fit_cva
 from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.learning.learners import BatchQ
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import StatePipeline
 from cvarl.sim.batch_check import explore
-from cvarl.sim.batch_q import BatchQ, BatchStates
+from cvarl.sim.batch_states import BatchStates
 
 N_ENVS, N_STEPS = 6, 300
 
