@@ -49,7 +49,18 @@ def _add_identification_options(parser: argparse.ArgumentParser, *, l_max: int) 
     parser.add_argument("--lag-rule", choices=LAG_RULES, default="aic", help="lag stop rule")
     parser.add_argument("--variant", choices=VARIANTS, default="larimore", help="CVA variant")
     parser.add_argument(
-        "--scoring", choices=SCORINGS, default=DEFAULT_SCORING, help="how R(n) is scored"
+        "--scoring",
+        choices=SCORINGS,
+        default=DEFAULT_SCORING,
+        help="how R(n) is scored; a held-out fold that is singular falls back to in_sample, "
+        "flagged scoring_fallback",
+    )
+    parser.add_argument(
+        "--n-deployed-max",
+        type=int_at_least(1),
+        metavar="N",
+        help="also refit the chosen lag at n = N when the chosen n is larger, as the "
+        "trainer's training.state_dims_max does, and print the deployed model's line",
     )
 
 
@@ -65,8 +76,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "file (or u, episode and y_NAME of --object NAME from 'cvarl sim collect') and print "
         "every (l, n, log|R|, criterion) tried, the chosen pair marked, where the lag "
         "search stopped, and every flag: a minimum at the largest order or lag searched, one "
-        "episode, and the refusals (an exact fit, repeated frames, dependent features), "
-        "which exit 1.",
+        "episode, a fall back to in-sample scoring, and the refusals (an exact fit, repeated "
+        "frames, dependent features), which exit 1.",
     )
     parser.add_argument(
         "data", type=Path, help=".npz with u, y [, episode], or from 'cvarl sim collect'"
@@ -154,6 +165,7 @@ def _print_result(args: argparse.Namespace, u, y, episode, true_order: int | Non
             lag_rule=args.lag_rule,
             variant=args.variant,
             scoring=args.scoring,
+            n_deployed_max=args.n_deployed_max,
         )
     except DegenerateDataError as err:
         if err.result is None:
@@ -163,6 +175,9 @@ def _print_result(args: argparse.Namespace, u, y, episode, true_order: int | Non
     print(f"N = {len(u)}, m = {model.m}, q = {model.q}; scored on {result.n_samples} samples")
     print(result.format_table(true_order))
     print(result.describe_choice())
+    deployed = result.describe_deployed()
+    if deployed is not None:
+        print(deployed)
     if true_order is not None:
         verdict = "recovered" if model.n == true_order else "missed"
         print(f"true order {true_order}: {verdict}")

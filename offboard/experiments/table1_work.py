@@ -212,6 +212,7 @@ def _row_result(
         "logdet_R": model.logdet_R,
         "aic": model.aic[model.n],
         "n_samples": result.n_samples,
+        "scoring": result.scoring,
         **prediction_errors(model, data.u, y, data.episode),
     }, model
 
@@ -280,8 +281,9 @@ def run_task(task: Task) -> dict[str, Any]:
 
     Returns:
         ``task`` (the task's fields), ``rows`` (row -> option -> per-seed record: l, n,
-        logdet_R, aic, n_samples, nmse, rel_logdet, rmse_px, visible, l_max) and, when
-        ``task.figure``, ``figure`` (:func:`ball_window`).
+        logdet_R, aic, n_samples, scoring, nmse, rel_logdet, rmse_px, visible, l_max) and,
+        when ``task.figure``, ``figure`` (:func:`ball_window`). ``scoring`` is the option's,
+        or ``in_sample`` where a singular held-out fold made ``identify`` fall back.
     """
     with threadpool_limits(limits=1):
         return _run(task)

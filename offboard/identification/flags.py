@@ -23,6 +23,10 @@ Warnings by default:
   (min(l(m+q), kq) of the longest lag searched).
 - ``lag_at_boundary``: l* is the largest lag searched (l_max, or the largest the data
   supports) and the criterion was still falling there.
+- ``scoring_fallback``: the held-out (or out-of-fold) scoring asked for is singular on a
+  fold although all rows fit, so the lags and orders were chosen in sample (see
+  :func:`scoring_fallback`). Refusing it (``refuse=(*DEFAULT_REFUSALS,
+  "scoring_fallback")``) is for callers that must not get an in-sample choice.
 
 The default refusals are what no one should deploy: an exact fit has no noise for AIC to
 weigh orders against (log|R| = -inf at every order from the minimal one up, so the order is
@@ -50,6 +54,7 @@ __all__ = [
     "check_refuse",
     "choice_flags",
     "record_flags",
+    "scoring_fallback",
 ]
 
 #: Every kind of :class:`Flag`.
@@ -60,6 +65,7 @@ KINDS = (
     "one_episode",
     "order_at_boundary",
     "lag_at_boundary",
+    "scoring_fallback",
 )
 #: The kinds that refuse the data unless ``identify`` is told otherwise.
 DEFAULT_REFUSALS = ("exact_fit", "repeated_frames", "dependent_features")
@@ -177,6 +183,28 @@ def _one_episode(record: Record) -> Flag | None:
         f"{int(record.visible.sum())} samples): one start, one stretch of play, nothing "
         f"to tell the object's dynamics from that one run's; record several episodes (the "
         f"referee's goal, pass, out and reset events cut them)",
+    )
+
+
+def scoring_fallback(scoring: str, err: IdentificationError) -> Flag:
+    """Return the finding that ``scoring`` was singular on a fold, so n was chosen in sample.
+
+    Held-out and out-of-fold scoring fit every fold on the record with one time block held
+    out. An input or feature that varies only inside that block (an object seen in the
+    other blocks only in short runs under one held action) has no variance in the fold's
+    fitting rows, though it has over all rows, so the in-sample scoring still runs.
+
+    Args:
+        scoring: The scoring asked for (``held_out`` or ``out_of_fold``).
+        err: Why it could not run (the fold and the singular columns).
+    """
+    return Flag(
+        "scoring_fallback",
+        f"{scoring} scoring could not run ({err}); all rows fit, so the lags and orders "
+        f"were chosen in sample (the paper's least-squares R, which may pick n one or two "
+        f"higher); held-out scoring needs every input and feature to vary in each fold's "
+        f"fitting rows (the record without one fifth of it), which an object seen there "
+        f"only under one held action does not",
     )
 
 

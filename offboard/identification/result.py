@@ -1,9 +1,9 @@
 """What :func:`~cvarl.offboard.identification.search.identify` returns: its table and choice.
 
 :class:`IdentificationResult` holds the chosen model, every (l, n) pair tried
-(:class:`TableRow`), why the lag search stopped, and the flags found
-(:mod:`~cvarl.offboard.identification.flags`); it prints them as the table that
-``cvarl identify`` shows.
+(:class:`TableRow`), why the lag search stopped, the flags found
+(:mod:`~cvarl.offboard.identification.flags`) and, when the order was capped, the model to
+deploy; it prints them as the table that ``cvarl identify`` shows.
 """
 
 from __future__ import annotations
@@ -53,13 +53,18 @@ class IdentificationResult:
             ``out_of_fold``).
         flags: Every finding about the data and the choice (see
             :mod:`~cvarl.offboard.identification.flags`), in the order found: the data's
-            (``repeated_frames``, ``dependent_features``, ``one_episode``), then the
-            choice's (``exact_fit``, ``order_at_boundary``, ``lag_at_boundary``). Those
-            with ``refuses`` set made :func:`identify` raise (the error carries this
-            result); the others are warnings.
+            (``repeated_frames``, ``dependent_features``, ``one_episode``), the scoring's
+            (``scoring_fallback``: ``scoring`` is then ``in_sample``), then the choice's
+            (``exact_fit``, ``order_at_boundary``, ``lag_at_boundary``). Those with
+            ``refuses`` set made :func:`identify` raise (the error carries this result);
+            the others are warnings.
         tied: The (l, n) pairs not scored because n splits a block of equal canonical
             correlations (exact data: the block's variates are unique only together, so
             part of it would be whatever rotation the BLAS kernel gave).
+        capped_model: ``model`` refitted at the smaller order n = ``n_deployed_max`` of
+            :func:`identify` when the chosen n exceeds that cap (same l, k and data;
+            its ``aic`` is ``model.aic``), else None. ``model`` stays the criterion's
+            choice either way; :attr:`deployed` is the model to deploy.
     """
 
     model: CVAModel
@@ -72,6 +77,17 @@ class IdentificationResult:
     scoring: str = "held_out"
     flags: tuple[Flag, ...] = ()
     tied: tuple[tuple[int, int], ...] = ()
+    capped_model: CVAModel | None = None
+
+    @property
+    def deployed(self) -> CVAModel:
+        """The model to deploy: ``capped_model`` when the order was capped, else ``model``."""
+        return self.model if self.capped_model is None else self.capped_model
+
+    @property
+    def n_deployed(self) -> int:
+        """The deployed order: ``model.n``, or the cap when it was lower."""
+        return self.deployed.n
 
     @property
     def refusals(self) -> tuple[Flag, ...]:
@@ -103,6 +119,18 @@ class IdentificationResult:
             f"{self.n_samples} common samples (the starred row); the model refitted on all "
             f"{model.n_samples} rows usable at l = {model.l} has log|R| = "
             f"{model.logdet_R:.4f} in sample"
+        )
+
+    def describe_deployed(self) -> str | None:
+        """Return the ``deployed:`` line when the order was capped, else None."""
+        if self.capped_model is None:
+            return None
+        capped = self.capped_model
+        return (
+            f"deployed: l = {capped.l}, n = {capped.n} (n_deployed_max = {capped.n}, below "
+            f"the chosen n = {self.model.n}): the model refitted on the same "
+            f"{capped.n_samples} rows at n = {capped.n} has log|R| = {capped.logdet_R:.4f} "
+            f"in sample"
         )
 
     def format_table(self, true_order: int | None = None) -> str:

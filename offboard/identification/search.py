@@ -17,10 +17,16 @@ not compare. The paper also stops as soon as log|R| < 0 (``lag_rule="paper"``); 
 threshold depends on the units of y (pixels or metres move it), so the default rule
 (``lag_rule="aic"``) keeps only the criterion test, which is unit-free: on common samples,
 scaling y by a diagonal D shifts every log|R| by the same 2 log|D|.
+
+Two decisions that every caller needs are :func:`identify`'s own, so the CLI, Table 1 and
+the trainer make them alike: a held-out fold that is singular though all rows fit runs
+the search again in sample (flag ``scoring_fallback``), and ``n_deployed_max`` refits the
+chosen lag at a smaller deployed order (``result.deployed``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import logging
@@ -44,6 +50,7 @@ from cvarl.offboard.identification.flags import (
     check_refuse,
     choice_flags,
     record_flags,
+    scoring_fallback,
 )
 from cvarl.offboard.identification.model import CVAModel
 from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
@@ -321,6 +328,17 @@ def _folds(record: Record, score_lag: int) -> Iterator[tuple[int, int, Record, N
         yield int(start), int(stop), rest, scored[(scored >= start) & (scored < stop)]
 
 
+@contextlib.contextmanager
+def _in_fold(l: int, start: int, stop: int) -> Iterator[None]:
+    """Name the fold in a :class:`SingularDataError` raised while fitting it."""
+    try:
+        yield
+    except SingularDataError as err:
+        raise SingularDataError(
+            f"the fold fitted at l={l} with rows {start}..{stop - 1} held out: {err}"
+        ) from err
+
+
 def _out_of_fold_logdets(
     record: Record,
     channels: Channels,
@@ -347,7 +365,7 @@ def _out_of_fold_logdets(
     scored = _regression_rows(record, score_lag)
     edges = np.linspace(0, record.u.shape[0], _FOLDS + 1).astype(np.intp)
     need = _windows_needed(record, l, k)
-    folds: list[tuple[_LagFit, LaggedMoments, LaggedMoments]] = []
+    folds: list[tuple[_LagFit, LaggedMoments, LaggedMoments, tuple[int, int]]] = []
     for start, stop in itertools.pairwise(edges):
         test_rows = scored[(scored >= start) & (scored < stop)]
         if test_rows.size == 0:
@@ -362,30 +380,31 @@ def _out_of_fold_logdets(
                 f"{rows.size - cut.size} usable windows remain, need at least {need}; record "
                 f"more data or lower l"
             )
-        fold = _analyse_windows(
-            fit.windows.minus(lagged_moments(channels, cut, -l, k - 1)),
-            rows[~touching],
-            l,
-            k,
-            variant,
-        )
+        with _in_fold(l, start, stop):
+            fold = _analyse_windows(
+                fit.windows.minus(lagged_moments(channels, cut, -l, k - 1)),
+                rows[~touching],
+                l,
+                k,
+                variant,
+            )
         test = lagged_moments(channels, test_rows, -score_lag, 0)
         margin = scored[(scored >= stop) & (scored < stop + score_lag)]
         train = scoring_moments.minus(test).minus(lagged_moments(channels, margin, -score_lag, 0))
         _check_scoring_rows(fold, train, channels)
-        folds.append((fold, train, test))
+        folds.append((fold, train, test, (int(start), int(stop))))
     if not folds:
         raise IdentificationError(
             f"out-of-fold scoring at l={l}: no rows with a full past of {score_lag} steps; "
             f"record more data or lower l"
         )
     # Orders every fold has variates for (fewer than fit.n_max only on singular data).
-    n_max = min([fit.n_max, *(fold.n_max for fold, _, _ in folds)])
-    total = sum(
-        _held_out_sums(dataclasses.replace(fold, n_max=n_max), train, test, channels)
-        for fold, train, test in folds
-    )
-    n_scored = sum(test.n_rows for _, _, test in folds)
+    n_max = min([fit.n_max, *(fold.n_max for fold, _, _, _ in folds)])
+    total = np.zeros((n_max, channels.d - channels.m, channels.d - channels.m))
+    for fold, train, test, (start, stop) in folds:
+        with _in_fold(l, start, stop):
+            total += _held_out_sums(dataclasses.replace(fold, n_max=n_max), train, test, channels)
+    n_scored = sum(test.n_rows for _, _, test, _ in folds)
     return _logdets_in_units(total / n_scored, channels), n_scored
 
 
@@ -669,6 +688,7 @@ def identify(
     scoring: str = DEFAULT_SCORING,
     blas_threads: BlasThreads = "auto",
     refuse: tuple[str, ...] = DEFAULT_REFUSALS,
+    n_deployed_max: int | None = None,
 ) -> IdentificationResult:
     """Choose the lag l and order n of a CVA model by the paper's §2.3 procedure.
 
@@ -696,18 +716,27 @@ def identify(
         scoring: ``held_out`` (default), ``in_sample`` (the paper's least-squares R)
             or ``out_of_fold``; see :func:`fit_cva`. The same scoring chooses n at every
             lag and compares the lags, on the common samples; the chosen model is
-            refitted on all data either way.
+            refitted on all data either way. When held-out or out-of-fold scoring is
+            singular (``SingularDataError``: a fold's fitting rows leave an input or
+            feature without variance, as an object seen there only under one held
+            action does) the whole search is run again in sample, and the result carries
+            a ``scoring_fallback`` flag and ``scoring="in_sample"``; add
+            ``scoring_fallback`` to ``refuse`` to refuse such data instead.
         blas_threads: ``"auto"`` (default), None or a thread count; see :func:`fit_cva`.
         refuse: The flag kinds that refuse the data (default ``exact_fit``,
             ``repeated_frames``, ``dependent_features``); any of
             :data:`~cvarl.offboard.identification.flags.KINDS`, e.g. add
             ``one_episode`` to refuse a single episode, or pass ``()`` to only flag.
+        n_deployed_max: The largest order to deploy, or None (default) for no cap. When
+            the chosen n exceeds it, the result's ``capped_model`` is the chosen lag's
+            model refitted at n = ``n_deployed_max`` (its leading canonical states) and
+            ``result.deployed`` returns it; ``result.model`` stays the criterion's choice.
 
     The result's ``flags`` say what was found about the data and the choice
     (:mod:`~cvarl.offboard.identification.flags`), and each is logged as a warning: a
     minimum at the largest order or lag searched (``order_at_boundary``,
-    ``lag_at_boundary``), a single episode (``one_episode``, with ``episode`` given), and
-    the refusals below.
+    ``lag_at_boundary``), a single episode (``one_episode``, with ``episode`` given), a
+    fall back to in-sample scoring (``scoring_fallback``), and the refusals below.
 
     Returns:
         The chosen model, the table of every (l, n) tried, why the search stopped, and
@@ -722,12 +751,20 @@ def identify(
             it went (None when the search could not run on the data).
         IdentificationError: On malformed data, an unknown option, or when not even
             l = 1 fits (the message names how many rows that needs).
+        SingularDataError: (an IdentificationError) When the data is singular in sample
+            too (an input or feature without variance over all rows).
     """
     _check_options(criterion, variant, scoring)
     if lag_rule not in LAG_RULES:
         raise IdentificationError(f"lag_rule: expected one of {LAG_RULES}, got {lag_rule!r}")
     if l_max < 1:
         raise IdentificationError(f"l_max: expected >= 1, got {l_max}")
+    if n_deployed_max is not None and (
+        not isinstance(n_deployed_max, int | np.integer) or n_deployed_max < 1
+    ):
+        raise IdentificationError(
+            f"n_deployed_max: expected None or an int >= 1, got {n_deployed_max!r}"
+        )
     refuse = check_refuse(refuse)
     record = check_record(u, y, episode)
     found = tuple(
@@ -735,32 +772,9 @@ def identify(
         for flag in record_flags(record, episodes_given=episode is not None)
     )
     refusing = tuple(flag for flag in found if flag.refuses)
-    n_rows = record.u.shape[0]
-    l_top, shortfall = _supported_lag(record, l_max, k, scoring)
-    if l_top == 0:
-        message = (
-            f"identify: not even l = 1 fits the data ({n_rows} rows, "
-            f"{int(record.visible.sum())} visible, {np.unique(record.episode).size} "
-            f"episode(s), scoring={scoring!r}): {shortfall}; record more data"
-        )
-        if refusing:
-            raise DegenerateDataError(f"{_refusal_message(refusing)} ({message})", flags=refusing)
-        raise IdentificationError(message)
-    if l_top < l_max:
-        logger.warning(
-            "identify: l_max=%d lowered to l=%d, the largest lag the data supports (%d rows): %s",
-            l_max,
-            l_top,
-            n_rows,
-            shortfall,
-        )
-    k_top = l_top if k is None else k
-    limit = blas_threads_for(blas_threads, n_rows, (l_top + k_top) * (record.m + record.q))
+    search = _Search(record, l_max, k, criterion, lag_rule, variant, blas_threads, n_deployed_max)
     try:
-        with limited_blas(limit):
-            result = _search(
-                record, l_max, l_top, shortfall, k, criterion, lag_rule, variant, scoring
-            )
+        result = search.falling_back(scoring)
     except IdentificationError as err:
         if not refusing:
             raise
@@ -790,6 +804,78 @@ def _refusal_message(refusing: tuple[Flag, ...]) -> str:
     return f"identify refused the data, no model should be deployed from it: {reasons}"
 
 
+@dataclass(frozen=True)
+class _Search:
+    """The lag search of :func:`identify` on one record, with every option but the scoring."""
+
+    record: Record
+    l_max: int
+    k: int | None
+    criterion: str
+    lag_rule: str
+    variant: str
+    blas_threads: BlasThreads
+    n_deployed_max: int | None
+
+    def falling_back(self, scoring: str) -> IdentificationResult:
+        """Run the search scored by ``scoring``, in sample if a fold of it is singular.
+
+        Raises:
+            SingularDataError: When the in-sample search is singular too (the error of
+                the held-out one is its cause).
+            IdentificationError: When the data supports no lag under ``scoring``.
+        """
+        try:
+            return self.run(scoring)
+        except SingularDataError as err:
+            if scoring == "in_sample":
+                raise
+            flag = scoring_fallback(scoring, err)
+            try:
+                result = self.run("in_sample")
+            except IdentificationError as in_sample:
+                raise in_sample from err
+        return dataclasses.replace(result, flags=(flag, *result.flags))
+
+    def run(self, scoring: str) -> IdentificationResult:
+        """Find the largest lag the data supports under ``scoring`` and search up to it."""
+        record, l_max = self.record, self.l_max
+        n_rows = record.u.shape[0]
+        l_top, shortfall = _supported_lag(record, l_max, self.k, scoring)
+        if l_top == 0:
+            raise IdentificationError(
+                f"identify: not even l = 1 fits the data ({n_rows} rows, "
+                f"{int(record.visible.sum())} visible, {np.unique(record.episode).size} "
+                f"episode(s), scoring={scoring!r}): {shortfall}; record more data"
+            )
+        if l_top < l_max:
+            logger.warning(
+                "identify: l_max=%d lowered to l=%d, the largest lag the data supports "
+                "(%d rows): %s",
+                l_max,
+                l_top,
+                n_rows,
+                shortfall,
+            )
+        k_top = l_top if self.k is None else self.k
+        threads = blas_threads_for(
+            self.blas_threads, n_rows, (l_top + k_top) * (record.m + record.q)
+        )
+        with limited_blas(threads):
+            return _search(
+                record,
+                l_max,
+                l_top,
+                shortfall,
+                self.k,
+                self.criterion,
+                self.lag_rule,
+                self.variant,
+                scoring,
+                self.n_deployed_max,
+            )
+
+
 def _search(
     record: Record,
     l_max: int,
@@ -800,8 +886,13 @@ def _search(
     lag_rule: str,
     variant: str,
     scoring: str,
+    n_deployed_max: int | None,
 ) -> IdentificationResult:
-    """Run the lag search over l = 1 .. l_top on the rows with a full past of l_top."""
+    """Run the lag search over l = 1 .. l_top on the rows with a full past of l_top.
+
+    When the chosen n exceeds ``n_deployed_max``, the chosen lag's model is also fitted
+    at n = ``n_deployed_max`` (the result's ``capped_model``).
+    """
     channels = Channels.of(record)
     common = lagged_moments(channels, _regression_rows(record, l_top), -l_top, 0)
     table: list[TableRow] = []
@@ -849,6 +940,15 @@ def _search(
     assert best is not None  # the loop runs at least once: l_top >= 1
     _, l_star, n_star = best
     model = _fit_lag(record, channels, fits[l_star], n_star, criterion, variant, scoring)
+    capped = None
+    if n_deployed_max is not None and model.n > n_deployed_max:
+        moments = lagged_moments(channels, _regression_rows(record, l_star), -l_star, 0)
+        capped = _build_model(
+            fits[l_star], moments, channels, n_deployed_max, criterion, variant, dict(model.aic)
+        )
+        logger.info(
+            "identify: n=%d capped to n_deployed_max=%d at l=%d", model.n, n_deployed_max, l_star
+        )
     longest = max(fits.values(), key=lambda f: f.n_bound)
     flags = choice_flags(
         model,
@@ -871,4 +971,5 @@ def _search(
         scoring=scoring,
         flags=flags,
         tied=tuple(tied),
+        capped_model=capped,
     )

@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 import cvarl.sim  # noqa: F401  (registers the envs)
-from cvarl.offboard.cva import DegenerateDataError, fit_cva, identify
+from cvarl.offboard.cva import DegenerateDataError, identify
 from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.batch_training import BatchTraining, TrainingProgress
@@ -66,7 +66,7 @@ from cvarl.offboard.learning.tasks import (
 from cvarl.offboard.trainer.progress import ProgressFile
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
-from cvarl.shared.errors import ConfigError, IdentificationError, SingularDataError
+from cvarl.shared.errors import ConfigError, IdentificationError
 from cvarl.shared.policy import StatePipeline
 from cvarl.sim.batch_fleet import BatchFleetEnv, BundlePartners
 from cvarl.sim.behaviors import make_behavior
@@ -310,9 +310,12 @@ def identify_objects(
 ) -> tuple[list[Estimator], dict[str, dict[str, Any]]]:
     """Identify each of the task's objects from the job's data (step 1 of the module doc).
 
-    Each object's orders carry the identification's flags (``order_at_boundary``: AIC's
-    minimum at the largest n searched, ``lag_at_boundary``, ``one_episode``), its
-    ``at_boundary`` and the flags' messages.
+    :func:`~cvarl.offboard.cva.identify` decides everything: it falls back to in-sample
+    scoring when a held-out fold is singular (flag ``scoring_fallback``) and refits the
+    chosen lag at ``min(n, state_dims_max[object])`` for the deployed estimator. Each
+    object's orders carry the identification's flags (``order_at_boundary``: AIC's
+    minimum at the largest n searched, ``lag_at_boundary``, ``one_episode``,
+    ``scoring_fallback``), its ``at_boundary`` and the flags' messages as ``notes``.
 
     Raises:
         IdentificationError: If an object the task needs is missing from the data.
@@ -326,40 +329,30 @@ def identify_objects(
                 f"robot {job.robot}: task {job.task} needs object {name!r}, but its stream "
                 f"has {sorted(job.y)}; add it to the robot's blobs.objects"
             )
-        y = job.y[name]
-        notes = []
         try:
-            try:
-                result = identify(job.u, y, l_max=job.settings.l_max, episode=job.episode)
-            except SingularDataError as err:
-                # The held-out scoring fits on the last 80% of the rows: an object seen
-                # only in short runs under one held action there leaves an input without
-                # variance in that fold alone. All rows may still fit.
-                notes.append(f"held-out scoring refused ({err}); the orders were chosen in sample")
-                logger.warning("robot %s, object %s: %s", job.robot, name, notes[-1])
-                result = identify(
-                    job.u, y, l_max=job.settings.l_max, episode=job.episode, scoring="in_sample"
-                )
+            result = identify(
+                job.u,
+                job.y[name],
+                l_max=job.settings.l_max,
+                episode=job.episode,
+                n_deployed_max=job.settings.state_dims_max.get(name),
+            )
         except DegenerateDataError as err:  # nothing is trained or pushed from such data
             raise DegenerateDataError(
                 f"robot {job.robot}, object {name}: {err}", flags=err.flags, result=err.result
             ) from err
-        model = result.model
-        n_deployed = min(model.n, job.settings.state_dims_max.get(name, model.n))
-        if n_deployed != model.n:
-            model = fit_cva(job.u, y, l=model.l, n=n_deployed, episode=job.episode)
-        estimators.append(estimator_from_model(model, object_name=name))
+        estimators.append(estimator_from_model(result.deployed, object_name=name))
         chosen = result.model
         orders[name] = {
             "l": chosen.l,
             "n": chosen.n,
             "logdet_R": float(chosen.logdet_R),
             "aic": float(chosen.aic[chosen.n]),
-            "n_deployed": n_deployed,
+            "n_deployed": result.n_deployed,
             "samples": int(result.n_samples),
             "flags": [flag.kind for flag in result.flags],
             "at_boundary": result.at_boundary,
-            "notes": notes + [str(flag) for flag in result.flags],
+            "notes": [str(flag) for flag in result.flags],
         }
     return estimators, orders
 

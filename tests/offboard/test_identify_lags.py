@@ -4,6 +4,7 @@ import logging
 
 import numpy as np
 import pytest
+from identify_helpers import inputs_held_through_every_long_window
 
 from cvarl.offboard.cva import fit_cva, identify
 from cvarl.offboard.systems import held_random_inputs, random_system, simulate
@@ -77,29 +78,8 @@ def test_only_when_not_even_l1_fits_does_identify_fail_naming_the_rows_needed(
         identify(u, y, episode=episode, scoring=scoring)
 
 
-def _inputs_held_through_every_long_window(rng: np.random.Generator):
-    """Return (u, y) of an object seen in runs, out of view for a row between them.
-
-    Runs of 12 rows keep one action; runs of 3 rows change it every row. Only the long
-    runs hold windows of l = 2 (4 rows), and in each of them the past input equals the
-    future inputs.
-    """
-    u_rows, y_rows, y = [], [], np.zeros(2)
-    for run in range(120):
-        n = 12 if run % 2 == 0 else 3
-        held = np.full(n, rng.choice([-1.0, 1.0]))
-        for action in held if n == 12 else rng.choice([-1.0, 1.0], n):
-            y = np.array([[0.8, 0.1], [0.0, 0.5]]) @ y + np.array([1.0, 0.5]) * action
-            y = y + 0.1 * rng.standard_normal(2)
-            u_rows.append([action])
-            y_rows.append(y)
-        u_rows.append([0.0])
-        y_rows.append(np.full(2, np.nan))  # out of view between runs
-    return np.array(u_rows), np.array(y_rows)
-
-
 def test_a_lag_whose_windows_are_singular_ends_the_search_at_the_lag_below():
-    u, y = _inputs_held_through_every_long_window(np.random.default_rng(0))
+    u, y = inputs_held_through_every_long_window(np.random.default_rng(0))
     with pytest.raises(SingularDataError, match=r"past vector .* no variance"):
         fit_cva(u, y, l=2)
     result = identify(u, y, l_max=4)

@@ -8,14 +8,12 @@ import pytest
 from cvarl.offboard.cva import identify
 from cvarl.offboard.learning.encoders import TabularFeatures
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
-from cvarl.offboard.trainer import learning
 from cvarl.offboard.trainer.dataset import robot_arrays
 from cvarl.offboard.trainer.executor import LocalExecutor, RayExecutor
 from cvarl.offboard.trainer.learning import RefitJob, TrainSettings, run_refit
 from cvarl.offboard.trainer.progress import ProgressFile, RefitProgress, read_progress
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.bundle import decode_bundle
-from cvarl.shared.errors import SingularDataError
 from cvarl.shared.messages import ObjectFeatures, ObsAction
 from cvarl.sim.collect import collect
 
@@ -224,21 +222,3 @@ def test_restarts_train_learners_of_their_own_and_keep_the_best_validated(shoot_
     chosen = next(p for p in training["curve"] if p["validation_success"] == best)
     assert training["chosen_restart"] == chosen["restart"]
     assert {p["restart"] for p in training["curve"]} == {0, 1}
-
-
-def test_an_object_whose_held_out_fold_is_singular_is_identified_in_sample(shoot_data, monkeypatch):
-    # As the daemon test's robot once did: the ball seen only in short runs under one held
-    # speed in the held-out scoring's fitting rows, so that fold alone is singular.
-    def identify_refusing_the_fold(u, y, *, scoring="held_out", **kwargs):
-        if scoring != "in_sample" and y is shoot_data.y["ball"]:
-            raise SingularDataError("out-of-fold order search at l=1: regressor(s) ['u0(t)']")
-        return identify(u, y, scoring=scoring, **kwargs)
-
-    monkeypatch.setattr(learning, "identify", identify_refusing_the_fold)
-    _, orders = learning.identify_objects(_job(shoot_data))
-    direct = identify(
-        shoot_data.u, shoot_data.y["ball"], l_max=2, episode=shoot_data.episode, scoring="in_sample"
-    ).model
-    assert (orders["ball"]["l"], orders["ball"]["n"]) == (direct.l, direct.n)
-    assert orders["ball"]["notes"][0].startswith("held-out scoring refused (out-of-fold")
-    assert not any("held-out" in note for note in orders["goal"]["notes"])
