@@ -211,7 +211,7 @@ def plot_curves(results: Mapping[str, Mapping[str, Any]], path: Path) -> None:
                 continue
             length = min(len(c) for c in curves)
             x = np.mean([[p["episodes"] for p in c[:length]] for c in curves], axis=0)
-            y = np.mean([[p["success"] for p in c[:length]] for c in curves], axis=0)
+            y = np.mean([[p["validation_success"] for p in c[:length]] for c in curves], axis=0)
             ax.plot(x, 100 * y, marker="o", label=name)
         for key, style in (("paper_cva", "--"), ("paper_current", ":")):
             if key in results[task]:

@@ -26,9 +26,8 @@ from threadpoolctl import threadpool_limits
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.experiments.distill import distill, run_copy_episode
 from cvarl.offboard.experiments.protocol import CHECKPOINT_STARTS, RunStreams
-from cvarl.offboard.experiments.table2_batched import train_in_batch
+from cvarl.offboard.experiments.table2_batched import batch_work
 from cvarl.offboard.experiments.table2_setup import TaskModels, build_representation
-from cvarl.offboard.learning.averaging import PolyakAverage
 from cvarl.offboard.learning.encoders import CvaEncoder, Encoder, TabularFeatures
 from cvarl.offboard.learning.episodes import (
     Curriculum,
@@ -38,8 +37,10 @@ from cvarl.offboard.learning.episodes import (
     run_episode,
 )
 from cvarl.offboard.learning.export_policy import bundle_from_learner
-from cvarl.offboard.learning.qlearning import SparseQ, Transition, learn_offline
+from cvarl.offboard.learning.pymunk_training import Lessons, PymunkTraining
+from cvarl.offboard.learning.qlearning import SparseQ
 from cvarl.offboard.learning.tasks import SUCCESS_EVENTS, TEACHERS, make_env
+from cvarl.offboard.learning.training import Schedule, Training, train
 from cvarl.shared.bundle import encode_bundle
 from cvarl.sim.behaviors import make_behavior, play_episode
 
@@ -221,14 +222,6 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
     # The forest's teacher episodes: every label it was fitted to is a teacher's action.
     teacher_decisions = features.n_labels if forest else 0
     agent = SparseQ(config, np.random.default_rng(job.seed))
-    curriculum = Curriculum(enabled=job.lem)
-    guide = Guide(teacher, job.guide_rate) if job.guide_rate > 0 else None
-    lesson = Guide(teacher, 1.0)
-    lesson_rng = np.random.default_rng([job.seed, 1])
-    # Checkpoint k of K falls at k/K of the episode budget or of the time budget, whichever
-    # comes first; the last one is always taken when training ends.
-    marks = [k / job.curve_points for k in range(1, job.curve_points + 1)]
-
     # A learner of its own plays the policy under evaluation: its ties draw from their own
     # random stream, so evaluating never changes what training draws next.
     judge = SparseQ(config, np.random.default_rng([job.seed, 2]))
@@ -242,80 +235,52 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             for s in seeds
         ]
 
-    curve: list[dict[str, float]] = []
-
-    def checkpoint() -> None:
-        seeds = CHECKPOINT_STARTS[: job.curve_episodes]
-        weights = greedy_weights()
-        success = float(np.mean(evaluate(seeds, 0.0, weights)))
-        curve.append(
-            {
-                "episodes": episodes,
-                "success": success,
-                "difficulty": curriculum.difficulty,
-                "train_s": time.perf_counter() - started,
-            }
-        )
-        if job.keep_best and success >= best["success"]:
-            best.update(success=success, episodes=episodes, W=weights.copy())
-
-    best: dict[str, Any] = {"success": -1.0, "episodes": 0, "W": None}
-    average = PolyakAverage(agent.W, job.average_rate) if job.average_rate > 0 else None
-    if average is not None:
-        agent.on_move = average.moved
-
-    def greedy_weights() -> NDArray[np.float64]:
-        return agent.W if average is None else average.weights()
-
-    steps = lessons = decisions = 0
-    episodes = recorded
-    log: list[Transition] = []
+    training: Training
     if job.world == "batched":
-        trained = train_in_batch(job, encoder, features, agent, hold)
-        episodes, steps, decisions = trained.episodes, trained.steps, trained.decisions
-        curriculum.difficulty, curve[:] = trained.difficulty, trained.curve
-        best.update(episodes=trained.chosen_episodes, W=trained.weights)
-        train_s = time.perf_counter() - started
+        work = batch_work(job, encoder, features, agent, hold)
+        training, validate = work.training, work.validate
     else:
-        while episodes < job.train_episodes and time.perf_counter() - started < job.train_time_s:
-            is_lesson = job.demo_rate > 0 and lesson_rng.random() < job.demo_rate
-            outcome = run_episode(
-                env,
-                job.task,
-                encoder,
-                features,
-                agent,
-                seed=job.streams.training[episodes],
-                difficulty=1.0 if is_lesson else curriculum.difficulty,
-                epsilon=config.epsilon,
-                learn=True,
-                hold=hold,
-                guide=lesson if is_lesson else guide,
-                log=log if is_lesson else None,
+        lessons = (
+            Lessons(
+                Guide(teacher, 1.0),
+                job.demo_rate,
+                job.demo_sweeps,
+                np.random.default_rng([job.seed, 1]),
             )
-            if is_lesson:
-                if job.demo_sweeps:
-                    learn_offline(agent, log[::-1], sweeps=job.demo_sweeps)
-                log.clear()
-                lessons += 1
-            else:
-                curriculum.record(outcome.success)
-            if average is not None:
-                average.end_episode()
-            steps += outcome.steps
-            teacher_decisions += outcome.teacher_decisions
-            decisions += outcome.decisions
-            episodes += 1
-            progress = max(
-                episodes / job.train_episodes, (time.perf_counter() - started) / job.train_time_s
-            )
-            if len(curve) < len(marks) - 1 and progress >= marks[len(curve)]:
-                checkpoint()
-        train_s = time.perf_counter() - started
-        checkpoint()
+            if job.demo_rate > 0
+            else None
+        )
+        training = PymunkTraining(
+            env,
+            job.task,
+            encoder,
+            features,
+            agent,
+            hold=hold,
+            seeds=job.streams.training[recorded:],
+            curriculum=Curriculum(enabled=job.lem),
+            guide=Guide(teacher, job.guide_rate) if job.guide_rate > 0 else None,
+            lessons=lessons,
+            average_rate=job.average_rate,
+        )
+
+        def validate(restart: int, weights: NDArray[np.float64]) -> float:
+            return float(np.mean(evaluate(CHECKPOINT_STARTS[: job.curve_episodes], 0.0, weights)))
+
     # The batched world keeps the best checkpoint always: one is scored there in seconds.
-    keeps_best = job.keep_best or job.world == "batched"
-    agent.W = best["W"] if keeps_best else greedy_weights()
+    # The forest's teacher episodes took training episodes and time already.
+    schedule = Schedule(
+        episodes=max(job.train_episodes - recorded, 1),
+        checkpoints=job.curve_points,
+        time_s=max(job.train_time_s - (time.perf_counter() - started), 1e-9),
+        keep_best=job.keep_best or job.world == "batched",
+    )
+    trained = train(lambda restart: training, validate, schedule)
+    agent.W = trained.weights
+    if isinstance(training, PymunkTraining):
+        lessons_played, taught = training.lessons_played, training.teacher_decisions
+    else:
+        lessons_played, taught = 0, 0
     greedy = evaluate(_eval_starts(job, job.eval_episodes), 0.0, agent.W)
     noisy = evaluate(_eval_starts(job, job.eps_episodes), 0.05, agent.W)
     copied = (
@@ -330,17 +295,17 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         "run": job.run,
         "seed": job.seed,
         "evaluation_starts": [job.streams.evaluation.start, job.eval_episodes],
-        "train_episodes": episodes,
-        "lessons": lessons,
+        "train_episodes": recorded + trained.progress.episodes,
+        "lessons": lessons_played,
         "forest_episodes": recorded,
-        "teacher_episodes": recorded + lessons,
-        "train_decisions": decisions,
-        "teacher_decisions": teacher_decisions,
-        "train_steps": steps,
-        "train_s": train_s,
-        "difficulty": curriculum.difficulty,
-        "chosen_episodes": best["episodes"] if keeps_best else episodes,
-        "curve": curve,
+        "teacher_episodes": recorded + lessons_played,
+        "train_decisions": trained.progress.decisions,
+        "teacher_decisions": teacher_decisions + taught,
+        "train_steps": trained.progress.steps,
+        "train_s": time.perf_counter() - started,
+        "difficulty": trained.difficulty,
+        "chosen_episodes": recorded + trained.chosen_episodes,
+        "curve": [{**point, "episodes": recorded + point["episodes"]} for point in trained.curve],
         "greedy": greedy,
         "eps": noisy,
         "copy": copied,

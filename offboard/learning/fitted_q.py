@@ -21,7 +21,7 @@ actions, Q summed over the active rows), so the pymunk learner plays them unchan
 
 :class:`FittedTileQ` takes the place of
 :class:`~cvarl.offboard.learning.learners.BatchTileQ` in
-:class:`~cvarl.offboard.learning.batch_episodes.BatchEpisodes`: it chooses as that does
+:class:`~cvarl.offboard.learning.batch_training.BatchTraining`: it chooses as that does
 (epsilon-greedy on the current weights, ties at random, so an empty table explores
 uniformly) and its :meth:`~FittedTileQ.update` keeps the transitions instead of
 learning from them; :meth:`~FittedTileQ.fit` backs them all up. Between fits the data

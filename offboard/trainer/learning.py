@@ -34,7 +34,7 @@ import logging
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,26 +43,29 @@ from threadpoolctl import threadpool_limits
 import cvarl.sim  # noqa: F401  (registers the envs)
 from cvarl.offboard.cva import DegenerateDataError, identify
 from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.offboard.learning.averaging import PolyakAverage
-from cvarl.offboard.learning.batch_training import BatchTraining, TrainingProgress
+from cvarl.offboard.learning.batch_encoders import batch_representation
+from cvarl.offboard.learning.batch_training import BatchTraining
 from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.learning.episodes import (
     Curriculum,
     Guide,
     HoldConfig,
-    run_episode,
 )
 from cvarl.offboard.learning.export_policy import bundle_from_learner
+from cvarl.offboard.learning.learners import BatchTileQ
+from cvarl.offboard.learning.pymunk_training import PymunkTraining
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
 from cvarl.offboard.learning.scoring import bundle_success, evaluate_bundle
 from cvarl.offboard.learning.tasks import (
     ROLES,
     SCENARIOS,
+    SUCCESS_EVENTS,
     TASK_OBJECTS,
     TEACHERS,
     make_env,
     task_config,
 )
+from cvarl.offboard.learning.training import Schedule, Training, train
 from cvarl.offboard.trainer.progress import ProgressFile
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
@@ -442,62 +445,6 @@ def _sim_learner(settings: TrainSettings, estimators: list[Estimator], width_px:
     return _Learner(agent, features, encoder, settings.hold_cap_steps)
 
 
-class _PymunkTraining:
-    """Training episodes one at a time in the pymunk env (``training.world = "pymunk"``)."""
-
-    def __init__(
-        self, job: RefitJob, learner: _Learner, env: Any, curriculum: Curriculum, first: int
-    ) -> None:
-        settings = job.settings
-        self.job, self.learner, self.env, self.curriculum = job, learner, env, curriculum
-        self.hold = HoldConfig(cap_steps=settings.hold_cap_steps)
-        teacher = make_behavior(TEACHERS[job.task], env.config)
-        self.guide = Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None
-        self._first = first
-        self._episode = 0
-        rate = settings.average_rate
-        self.average = PolyakAverage(learner.agent.W, rate) if rate > 0 else None
-        if self.average is not None:
-            learner.agent.on_move = self.average.moved
-
-    def run(self, episodes: int) -> TrainingProgress:
-        """Train ``episodes`` more episodes."""
-        progress = TrainingProgress()
-        agent = self.learner.agent
-        for _ in range(episodes):
-            outcome = run_episode(
-                self.env,
-                self.job.task,
-                self.learner.encoder,
-                self.learner.features,
-                agent,
-                seed=self._first + self._episode,
-                difficulty=self.curriculum.difficulty,
-                epsilon=agent.config.epsilon,
-                learn=True,
-                hold=self.hold,
-                guide=self.guide,
-            )
-            self._episode += 1
-            if self.average is not None:
-                self.average.end_episode()
-            self.curriculum.record(outcome.success)
-            progress.episodes += 1
-            progress.steps += outcome.steps
-            progress.successes += outcome.success
-        return progress
-
-    @property
-    def difficulty(self) -> float:
-        """The curriculum's start difficulty."""
-        return self.curriculum.difficulty
-
-    def weights(self) -> NDArray[np.float64]:
-        """Return the policy's weights: the average when averaging, else the table (a copy)."""
-        agent = self.learner.agent
-        return agent.W.copy() if self.average is None else self.average.weights()
-
-
 def _batch_env_maker(job: RefitJob) -> Callable[[int], BatchFleetEnv]:
     """Return a builder of the job's fleet game in the batched world, N envs at a time."""
     settings = job.settings
@@ -522,19 +469,29 @@ def _batched_training(
 ) -> BatchTraining:
     """The learner's training in the batched world (``training.world = "batched"``)."""
     settings = job.settings
-    features = learner.features
-    assert isinstance(features, TileFeatures)  # TrainSettings allows tiles only here
     env = _batch_env_maker(job)(settings.batch_envs)
     teachers = None
     if settings.guide_rate > 0 or settings.imitation_margin > 0:
         teachers = [make_behavior(TEACHERS[job.task], env.config) for _ in range(env.num_envs)]
+    config = learner.agent.config
+    rep = batch_representation(
+        learner.encoder, learner.features, width_px=env.config.camera.width_px, n_envs=env.num_envs
+    )
+    q = BatchTileQ(
+        learner.agent.W,
+        alpha=config.alpha,
+        gamma=config.gamma,
+        imitation_margin=config.imitation_margin,
+        action_gap=config.action_gap,
+        rng=learner.agent.rng,
+    )
     return BatchTraining(
         env,
-        estimators,
-        learner.encoder.dims,
-        features.spec,
-        learner.agent,
+        rep,
+        q,
+        config=config,
         hold=HoldConfig(cap_steps=settings.hold_cap_steps),
+        success=SUCCESS_EVENTS[job.task],
         teachers=teachers,
         guide_rate=settings.guide_rate,
         curriculum=curriculum,
@@ -544,106 +501,40 @@ def _batched_training(
     )
 
 
-class SimTraining(Protocol):
-    """Training episodes in the simulator, run a share at a time between checkpoints."""
-
-    @property
-    def difficulty(self) -> float:
-        """The curriculum's start difficulty."""
-
-    def run(self, episodes: int) -> TrainingProgress:
-        """Train until ``episodes`` more episodes have ended."""
-
-    def weights(self) -> NDArray[np.float64]:
-        """Return the weights of the policy to validate (a new array)."""
-
-
 def sim_training(
     job: RefitJob, estimators: list[Estimator], env: Any, *, restart: int = 0
-) -> tuple[_Learner, SimTraining]:
+) -> tuple[_Learner, Training]:
     """Return the job's fresh learner and its training in ``settings.world``.
 
     Args:
         job: The robot's job (its settings choose the learner and the world).
         estimators: The robot's identified estimators.
         env: The job's pymunk env (:func:`job_env`): the pymunk world trains in it.
-        restart: Which of the job's learners: each trains on its own starts (restart k's
-            begin at trial seed 70,000,000 + k x 1,000,000).
+        restart: Which of the job's learners: each has its own seed (``seed + restart``)
+            and trains on its own starts (restart k's begin at trial seed
+            70,000,000 + k x 1,000,000).
     """
-    settings = job.settings
+    settings = dataclasses.replace(job.settings, seed=job.settings.seed + restart)
+    job = dataclasses.replace(job, settings=settings)
     learner = _sim_learner(settings, estimators, env.config.camera.width_px)
     curriculum = Curriculum(enabled=settings.lem, window=settings.lem_window)
     first = _TRAIN_SEED_BASE + restart * _RESTART_SEEDS
     if settings.world == "batched":
         return learner, _batched_training(job, estimators, learner, curriculum, first)
-    return learner, _PymunkTraining(job, learner, env, curriculum, first)
-
-
-@dataclass
-class _Run:
-    """One training run's kept checkpoint and its record."""
-
-    learner: _Learner
-    score: float
-    weights: NDArray[np.float64]
-    chosen_episodes: int
-    total: TrainingProgress
-    difficulty: float
-    curve: list[dict[str, float]]
-
-
-def _train_run(
-    job: RefitJob,
-    estimators: list[Estimator],
-    env: Any,
-    restart: int,
-    progress: ProgressFile | None,
-) -> _Run:
-    """Train one learner (restart ``restart``: its own seed and training starts)."""
-    settings = dataclasses.replace(job.settings, seed=job.settings.seed + restart)
-    job = dataclasses.replace(job, settings=settings)
-    learner, training = sim_training(job, estimators, env, restart=restart)
-    agent = learner.agent
-
-    def validate() -> float:
-        if settings.world == "pymunk":
-            return _greedy_success(job, estimators, learner, env)
-        return bundle_success(
-            _batch_env_maker(job),
-            _bundle(job, estimators, learner),
-            episodes=settings.validation_episodes,
-            seed=VALIDATION_SEED_BASE,
-        )
-
-    started = time.perf_counter()
-    total = TrainingProgress()
-    curve: list[dict[str, float]] = []
-    best: tuple[float, NDArray[np.float64], int] = (-1.0, agent.W, 0)
-    every = max(settings.episodes // settings.checkpoints, 1)
-    while total.episodes < settings.episodes:
-        ran = training.run(min(every, settings.episodes - total.episodes))
-        total.episodes += ran.episodes
-        total.steps += ran.steps
-        total.successes += ran.successes
-        if progress is not None:
-            done = restart * settings.episodes + total.episodes
-            progress.report("train", done, settings.restarts * settings.episodes)
-        live, agent.W = agent.W, training.weights()
-        greedy = validate()
-        policy, agent.W = agent.W, live
-        curve.append(
-            {
-                "restart": restart,
-                "episodes": total.episodes,
-                "train_success": total.successes / total.episodes,
-                "validation_success": greedy,
-                "difficulty": training.difficulty,
-                "train_s": time.perf_counter() - started,
-            }
-        )
-        if greedy >= best[0]:
-            best = (greedy, policy, total.episodes)
-    return _Run(learner, best[0], best[1], best[2], total, training.difficulty, curve)
+    teacher = make_behavior(TEACHERS[job.task], env.config)
+    training = PymunkTraining(
+        env,
+        job.task,
+        learner.encoder,
+        learner.features,
+        learner.agent,
+        hold=HoldConfig(cap_steps=settings.hold_cap_steps),
+        seeds=range(first, first + _RESTART_SEEDS),
+        curriculum=curriculum,
+        guide=Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None,
+        average_rate=settings.average_rate,
+    )
+    return learner, training
 
 
 def _train_in_sim(
@@ -655,42 +546,68 @@ def _train_in_sim(
     training success says little of it: 60% guided, 1.5% greedy was measured), so
     ``checkpoints`` times the deployable policy is scored on the validation starts
     (disjoint from the training and the evaluation starts) and the best one is kept; with
-    ``restarts`` > 1, over that many learners trained from their own seeds and starts. In
-    the batched world, training and validation run there, and the kept policy is also
-    scored on the same validation starts in the pymunk world (``validation_success_pymunk``:
-    what the batched world's figure is worth where the robots are judged).
+    ``restarts`` > 1, over that many learners trained from their own seeds and starts
+    (:func:`~cvarl.offboard.learning.training.train`). In the batched world, training and
+    validation run there, and the kept policy is also scored on the same validation starts
+    in the pymunk world (``validation_success_pymunk``: what the batched world's figure is
+    worth where the robots are judged).
     """
     settings = job.settings
     env = job_env(job)
-    started = time.perf_counter()
-    runs = [
-        _train_run(job, estimators, env, restart, progress) for restart in range(settings.restarts)
-    ]
-    best = max(runs, key=lambda run: run.score)
-    learner = best.learner
-    learner.agent.W = best.weights
-    train_s = time.perf_counter() - started
-    episodes = sum(run.total.episodes for run in runs)
+    learners: dict[int, _Learner] = {}
+
+    def start(restart: int) -> Training:
+        learners[restart], training = sim_training(job, estimators, env, restart=restart)
+        return training
+
+    def validate(restart: int, weights: NDArray[np.float64]) -> float:
+        learner = _with_weights(learners[restart], weights)
+        if settings.world == "pymunk":
+            return _greedy_success(job, estimators, learner, env)
+        return bundle_success(
+            _batch_env_maker(job),
+            _bundle(job, estimators, learner),
+            episodes=settings.validation_episodes,
+            seed=VALIDATION_SEED_BASE,
+        )
+
+    def report(done: int, planned: int) -> None:
+        if progress is not None:
+            progress.report("train", done, planned)
+
+    schedule = Schedule(
+        episodes=settings.episodes, checkpoints=settings.checkpoints, restarts=settings.restarts
+    )
+    trained = train(start, validate, schedule, on_progress=report)
+    learner = learners[trained.restart]
+    learner.agent.W = trained.weights
     figures = {
         "mode": "sim",
         "world": settings.world,
         "scenario": settings.scenario,
         "learner": settings.learner,
-        "episodes": episodes,
+        "episodes": trained.progress.episodes,
         "restarts": settings.restarts,
-        "chosen_restart": runs.index(best),
-        "chosen_episodes": best.chosen_episodes,
-        "validation_success": best.score,
+        "chosen_restart": trained.restart,
+        "chosen_episodes": trained.chosen_episodes,
+        "validation_success": trained.score,
         "validation_episodes": settings.validation_episodes,
-        "steps": sum(run.total.steps for run in runs),
-        "train_s": train_s,
-        "episodes_per_s": episodes / train_s,
-        "difficulty": best.difficulty,
-        "curve": [point for run in runs for point in run.curve],
+        "steps": trained.progress.steps,
+        "train_s": trained.train_s,
+        "episodes_per_s": trained.progress.episodes / trained.train_s,
+        "difficulty": trained.difficulty,
+        "curve": trained.curve,
     }
     if settings.world == "batched":
         figures["validation_success_pymunk"] = _greedy_success(job, estimators, learner, env)
     return learner, figures
+
+
+def _with_weights(learner: _Learner, weights: NDArray[np.float64]) -> _Learner:
+    """The learner's policy with other weights (its live table left as it is)."""
+    agent = SparseQ(learner.agent.config, learner.agent.rng)
+    agent.W = weights
+    return dataclasses.replace(learner, agent=agent)
 
 
 def offline_transitions(

@@ -78,7 +78,9 @@ def test_a_job_run_again_gives_the_same_figures(shoot_models):
     first, again = run_job(job), run_job(job)
     for key in ("train_episodes", "lessons", "train_steps", "greedy", "eps", "chosen_episodes"):
         assert first[key] == again[key], key
-    assert [c["success"] for c in first["curve"]] == [c["success"] for c in again["curve"]]
+    assert [c["validation_success"] for c in first["curve"]] == [
+        c["validation_success"] for c in again["curve"]
+    ]
 
 
 def test_averaging_changes_what_is_evaluated_not_what_is_learned(shoot_models):
@@ -91,7 +93,9 @@ def test_averaging_changes_what_is_evaluated_not_what_is_learned(shoot_models):
     assert averaged["train_steps"] == plain["train_steps"]
     same = run_job(dataclasses.replace(job, average_rate=1.0))  # the average is the weights
     assert same["greedy"] == plain["greedy"]
-    assert [c["success"] for c in same["curve"]] == [c["success"] for c in plain["curve"]]
+    assert [c["validation_success"] for c in same["curve"]] == [
+        c["validation_success"] for c in plain["curve"]
+    ]
 
 
 def test_the_checkpoint_kept_is_the_one_with_the_best_validation_score(shoot_models):
@@ -107,12 +111,12 @@ def test_the_checkpoint_kept_is_the_one_with_the_best_validation_score(shoot_mod
         keep_best=True,
     )
     result = run_job(job)
-    scores = [c["success"] for c in result["curve"]]
+    scores = [c["validation_success"] for c in result["curve"]]
     assert len(scores) == 4 and len(set(scores)) > 1
     best = max(scores)
     # The latest of the best checkpoints (a later one wins a tie), scored on checkpoint
     # starts, which are validation starts.
-    kept = [c["episodes"] for c in result["curve"] if c["success"] == best][-1]
+    kept = [c["episodes"] for c in result["curve"] if c["validation_success"] == best][-1]
     assert result["chosen_episodes"] == kept
     # The teacher's decisions are counted in the budget: every decision of a lesson and
     # about half of the others were its.
