@@ -5,15 +5,18 @@ import pytest
 
 from cvarl.offboard.cva import fit_cva
 from cvarl.offboard.identification.export import estimator_from_model
+from cvarl.offboard.learning.batch_encoders import BatchRepresentation
 from cvarl.offboard.learning.batch_training import BatchTraining
 from cvarl.offboard.learning.episodes import Curriculum
+from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.offboard.learning.scoring import bundle_success, evaluate_bundle
 from cvarl.offboard.learning.tasks import task_config
 from cvarl.shared.bundle import ModelBundle, encode_bundle
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import HoldConfig
-from cvarl.shared.tiles import TileSpec
+from cvarl.shared.tiles import TileCoder, TileSpec
+from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_check import explore
 from cvarl.sim.batch_env import EVENTS
 from cvarl.sim.batch_fleet import BatchFleetEnv, BehaviorPartners
@@ -111,13 +114,18 @@ def test_training_guided_by_the_teacher_learns_a_policy_that_passes_in_both_worl
     )
     env = BatchFleetEnv(32, CONFIG, role="passer")
     teachers = [make_behavior("passer", CONFIG) for _ in range(32)]
+    state = BatchCanonicalState(estimators, dims, width_px=CONFIG.camera.width_px, n_envs=32)
+    config = agent.config
+    q = BatchTileQ(
+        agent.W, alpha=config.alpha, gamma=config.gamma, imitation_margin=0.5, rng=agent.rng
+    )
     training = BatchTraining(
         env,
-        estimators,
-        dims,
-        spec,
-        agent,
+        BatchRepresentation(state, TileCoder(spec), spec.size),
+        q,
+        config=config,
         hold=HoldConfig(cap_steps=15),
+        success="pass",
         teachers=teachers,
         guide_rate=0.3,
         curriculum=Curriculum(enabled=False),
