@@ -50,6 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch import COLUMNS, BatchWorld
+from cvarl.sim.batch_truth import BatchTruth, world_truth
 from cvarl.sim.behaviors import (
     Behavior,
     Crossing,
@@ -302,6 +303,15 @@ class BatchSoccerEnv(VectorEnv, abc.ABC):
         for truth, was in zip(truths, touched.tolist(), strict=True):
             truth["touched"] = was
         return truths
+
+    def batch_truth(self, index: NDArray[np.int64] | None = None) -> BatchTruth:
+        """Return the envs' :meth:`truths` as arrays (what a batched teacher acts on).
+
+        Args:
+            index: Only these envs, in this order (default every env).
+        """
+        touched = self._touched if index is None else self._touched[index]
+        return world_truth(self.world, index=index, touched=touched.copy())
 
     def _obs(self) -> dict[str, dict[str, NDArray]]:
         obs = {}

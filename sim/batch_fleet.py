@@ -14,8 +14,13 @@ the robot playing ``role``, world index 0, its partner at index 1) over a
   passer's 1 and ends the passer's episode; a collision's first step costs a driving
   learner ``COLLISION_REWARD`` and goes on; ``env.max_steps`` truncates;
 - the **partner**: a :class:`BatchPartner`: the other role's hand-coded controller on
-  true state (:class:`BehaviorPartners`), or a bundle's greedy policy on its own
-  features (:class:`BundlePartners`: a ``tiles`` bundle as arrays, a tabular one per env).
+  true state, by default batched over every env (:class:`BatchBehaviorPartners`, a
+  :mod:`~cvarl.sim.batch_behaviors` controller) or one scalar controller per env
+  (:class:`BehaviorPartners`), or a bundle's greedy policy on its own features
+  (:class:`BundlePartners`: a ``tiles`` bundle as arrays, a tabular one per env).
+
+:meth:`BatchFleetEnv.batch_truth` is :meth:`~cvarl.sim.batch_env.BatchSoccerEnv.truths` as
+arrays, what a batched teacher acts on.
 
 ``infos["event"]`` codes are :data:`~cvarl.sim.batch_env.EVENTS` (the referee's ``out`` is
 ``ball_out`` there). ``tests/sim/test_batch_fleet.py`` checks starts, events and the
@@ -34,9 +39,11 @@ from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policies import make_policy
 from cvarl.sim.batch import COLUMNS, BatchWorld
+from cvarl.sim.batch_behaviors import make_batch_behavior
 from cvarl.sim.batch_env import DRIVES, EVENTS, BatchSoccerEnv
 from cvarl.sim.batch_tiles import BatchTilePolicy
-from cvarl.sim.behaviors import Behavior, make_behavior
+from cvarl.sim.batch_truth import BatchBehavior, world_truth
+from cvarl.sim.behaviors import Behavior
 from cvarl.sim.config import SimConfig
 from cvarl.sim.envs import Start, ball_rolling_at
 from cvarl.sim.fleet_game import (
@@ -49,7 +56,13 @@ from cvarl.sim.fleet_game import (
 )
 from cvarl.sim.referee import COLLISION_REWARD
 
-__all__ = ["BatchFleetEnv", "BatchPartner", "BehaviorPartners", "BundlePartners"]
+__all__ = [
+    "BatchBehaviorPartners",
+    "BatchFleetEnv",
+    "BatchPartner",
+    "BehaviorPartners",
+    "BundlePartners",
+]
 
 _GOAL, _PASS, _OUT = EVENTS.index("goal"), EVENTS.index("pass"), EVENTS.index("ball_out")
 
@@ -87,6 +100,29 @@ class BehaviorPartners:
         ):
             actions[i] = behavior.act(truth)
             behavior.executed(int(actions[i]))
+        return actions
+
+
+class BatchBehaviorPartners:
+    """A batched hand-coded controller for every env at once on robot 1's true state.
+
+    What :class:`BehaviorPartners` does env by env, in one call: the same actions.
+
+    Args:
+        behavior: The controller, over the env's N.
+    """
+
+    def __init__(self, behavior: BatchBehavior) -> None:
+        self.behavior = behavior
+
+    def reset(self, index: NDArray[np.int64], seeds: NDArray[np.int64]) -> None:
+        """Reset the envs' controllers with their trials' seeds."""
+        self.behavior.reset(index, seeds)
+
+    def act(self, world: BatchWorld) -> NDArray[np.int64]:
+        """The controller's actions on robot 1's truth, told back as executed."""
+        actions = self.behavior.act(world_truth(world, robot=1, other=0))
+        self.behavior.executed(actions)
         return actions
 
 
@@ -144,7 +180,7 @@ class BatchFleetEnv(BatchSoccerEnv):
         difficulty: Start difficulty of every env until changed (Pass-v0's, 0..1).
         threads: Threads of the world's kernels.
         role: ``passer`` or ``shooter``.
-        partner: The other robot; default its hand-coded controller in every env.
+        partner: The other robot; default its hand-coded controller, batched.
 
     Raises:
         ConfigError: If ``role`` is unknown (and as :class:`BatchSoccerEnv`).
@@ -168,8 +204,8 @@ class BatchFleetEnv(BatchSoccerEnv):
         objects = ROLE_OBJECTS[role] if objects is None else objects
         super().__init__(num_envs, config, objects, difficulty, threads)
         self.role = role
-        self.partner = partner or BehaviorPartners(
-            [make_behavior(OTHER_ROLE[role], self.config) for _ in range(num_envs)]
+        self.partner = partner or BatchBehaviorPartners(
+            make_batch_behavior(OTHER_ROLE[role], self.config, num_envs)
         )
         self.starts = FleetStarts(self.config)
         self._passer, self._shooter = (0, 1) if role == "passer" else (1, 0)

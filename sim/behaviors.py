@@ -161,18 +161,28 @@ def _intercept(
     return bx, by
 
 
-def steer_to(pose: Sequence[float], x: float, y: float, *, tolerance_rad: float = 0.12) -> int:
+#: :func:`steer_to`'s action by how far the target is off the heading (row: within the
+#: tolerance, ahead, far behind) and on which side (column: right, left).
+_STEERING = np.array(
+    [[FORWARD, FORWARD], [FORWARD_RIGHT, FORWARD_LEFT], [BACKWARD_LEFT, BACKWARD_RIGHT]]
+)
+
+
+def steer_to(pose: Sequence[Any], x: Any, y: Any, *, tolerance_rad: float = 0.12) -> Any:
     """Return the action that drives a car-like robot at ``pose`` towards (x, y).
 
     Straight ahead within ``tolerance_rad``; otherwise forward-left/right; a target far
     behind is turned towards by reversing with the opposite steering.
+
+    Floats give an int; arrays (``pose`` as three arrays x, y, heading, one entry per robot,
+    and x, y alike) give an int array. ``math.atan2`` and ``np.arctan2`` agree bit for bit.
     """
-    bearing = _wrap(math.atan2(y - pose[1], x - pose[0]) - pose[2])
-    if abs(bearing) <= tolerance_rad:
-        return FORWARD
-    if abs(bearing) > 2.4:
-        return BACKWARD_RIGHT if bearing > 0 else BACKWARD_LEFT
-    return FORWARD_LEFT if bearing > 0 else FORWARD_RIGHT
+    dx, dy = x - pose[0], y - pose[1]
+    many = isinstance(dx, np.ndarray)
+    bearing = _wrap((np.arctan2 if many else math.atan2)(dy, dx) - pose[2])
+    off = abs(bearing)
+    action = _STEERING[(off > tolerance_rad) * (1 + (off > 2.4)), (bearing > 0) * 1]
+    return action if many else int(action)
 
 
 class Stationary(_Memoryless):
@@ -728,10 +738,13 @@ class Passer:
 
 
 def _go_round(
-    pose: Sequence[float], bx: float, by: float, ex: float, ey: float, lateral: float, c: float
-) -> int:
-    """Steer round the ball on the robot's side, well clear, to get behind it."""
-    side = 1.0 if lateral >= 0 else -1.0
+    pose: Sequence[Any], bx: Any, by: Any, ex: Any, ey: Any, lateral: Any, c: float
+) -> Any:
+    """Steer round the ball on the robot's side, well clear, to get behind it.
+
+    Floats give an int, arrays an array (as :func:`steer_to`).
+    """
+    side = 2.0 * (lateral >= 0) - 1.0
     ax = bx - (c + 0.15) * ex + side * -ey * (c + 0.1)
     ay = by - (c + 0.15) * ey + side * ex * (c + 0.1)
     return steer_to(pose, ax, ay)

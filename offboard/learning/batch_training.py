@@ -30,7 +30,6 @@ The updates of one vector step are computed from the table before it
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,7 +45,7 @@ from cvarl.offboard.learning.qlearning import LearnerConfig
 from cvarl.shared.policy import HoldConfig
 from cvarl.sim.batch_env import EVENTS, BatchSoccerEnv
 from cvarl.sim.batch_tiles import BatchHold
-from cvarl.sim.behaviors import Behavior, remembers
+from cvarl.sim.batch_truth import BatchBehavior
 
 __all__ = ["BatchTraining", "TrainingProgress"]
 
@@ -83,7 +82,8 @@ class BatchTraining:
         hold: Action holding.
         success: The event that is the learner's success (an
             :data:`~cvarl.sim.batch_env.EVENTS` name).
-        teachers: One hand-coded controller per env on its true state (the fleet's game
+        teacher: The hand-coded controller on every env's true state, batched
+            (:func:`~cvarl.sim.batch_behaviors.make_batch_behavior`; the fleet's game
             only); ``None``: no teacher.
         guide_rate: Share of decisions that are the teacher's label.
         curriculum: Learning from Easy Missions.
@@ -103,7 +103,7 @@ class BatchTraining:
         config: LearnerConfig,
         hold: HoldConfig,
         success: str,
-        teachers: Sequence[Behavior] | None = None,
+        teacher: BatchBehavior | None = None,
         guide_rate: float = 0.0,
         curriculum: Curriculum,
         seed: int,
@@ -117,12 +117,9 @@ class BatchTraining:
         self.average = PolyakAverage(q.W, average_rate) if average_rate > 0 else None
         if self.average is not None:
             self.q.on_move = self.average.moved_cells
-        self.teachers = list(teachers) if teachers is not None else None
-        self._teacher_remembers = self.teachers is not None and any(
-            remembers(t) for t in self.teachers
-        )
-        self.guide_rate = guide_rate if teachers is not None else 0.0
-        self._imitate = teachers is not None and config.imitation_margin > 0
+        self.teacher = teacher
+        self.guide_rate = guide_rate if teacher is not None else 0.0
+        self._imitate = teacher is not None and config.imitation_margin > 0
         self._td = config.td
         self._success = EVENTS.index(success)
         self.returns = NStepReturns(n_step, gamma=config.gamma, n_envs=n, n_active=config.n_active)
@@ -131,24 +128,21 @@ class BatchTraining:
         self._restart_teachers(np.arange(n))
 
     def _restart_teachers(self, index: NDArray[np.int64]) -> None:
-        if self.teachers is not None:
-            for i in index:
-                self.teachers[i].reset(int(self.env.seeds[i]))
+        if self.teacher is not None:
+            self.teacher.reset(index, self.env.seeds[index])
 
     def _labels(self, index: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Return the teachers' actions at this frame for the envs ``index``.
+        """Return the teacher's actions at this frame for the envs ``index``.
 
-        Teachers that remember all see the frame; memoryless ones are asked only where a
-        decision needs the label.
+        A teacher that remembers sees every env's frame; a memoryless one is asked only
+        where a decision needs its label.
         """
-        asked = None if self._teacher_remembers else index
-        truths = self.env.truths(asked)  # the single env's info, "touched" included
-        which = range(self.env.num_envs) if asked is None else asked
-        labels = np.array(
-            [self.teachers[i].act(truth) for i, truth in zip(which, truths, strict=True)],
-            dtype=np.int64,
-        )
-        return labels[index] if asked is None else labels
+        teacher = self.teacher
+        if not len(index) and not teacher.remembers:
+            return np.zeros(0, dtype=np.int64)
+        if teacher.remembers:
+            return teacher.act(self.env.batch_truth())[index]
+        return teacher.act(self.env.batch_truth(index), index)
 
     def run(self, episodes: int) -> TrainingProgress:
         """Train until ``episodes`` more episodes have ended; return what they did."""
@@ -158,7 +152,7 @@ class BatchTraining:
             ys = env.features()
             z, codes, key = self.rep.observe(ys)
             index = np.flatnonzero(hold.deciding(key))
-            labels = self._labels(index) if self.teachers is not None else None
+            labels = self._labels(index) if self.teacher is not None else None
             if len(index):
                 x_now = self.rep.rows(z[index], codes[index], key[index])
                 if self._imitate:
@@ -172,9 +166,8 @@ class BatchTraining:
                 hold.decide(index, choice, key[index])
                 progress.decisions += len(index)
             actions = hold.step()
-            if self._teacher_remembers:
-                for teacher, action in zip(self.teachers, actions, strict=True):
-                    teacher.executed(int(action))
+            if self.teacher is not None and self.teacher.remembers:
+                self.teacher.executed(actions)
             self.rep.push(actions, ys)
             _, rewards, terminated, truncated, infos = env.step(actions)
             progress.steps += env.num_envs

@@ -71,6 +71,7 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
 from cvarl.shared.errors import ConfigError, IdentificationError
 from cvarl.shared.policy import StatePipeline
+from cvarl.sim.batch_behaviors import make_batch_behavior
 from cvarl.sim.batch_fleet import BatchFleetEnv, BundlePartners
 from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.fleet_game import PolicyPartner
@@ -470,9 +471,9 @@ def _batched_training(
     """The learner's training in the batched world (``training.world = "batched"``)."""
     settings = job.settings
     env = _batch_env_maker(job)(settings.batch_envs)
-    teachers = None
+    teacher = None
     if settings.guide_rate > 0 or settings.imitation_margin > 0:
-        teachers = [make_behavior(TEACHERS[job.task], env.config) for _ in range(env.num_envs)]
+        teacher = make_batch_behavior(TEACHERS[job.task], env.config, env.num_envs)
     config = learner.agent.config
     rep = batch_representation(
         learner.encoder, learner.features, width_px=env.config.camera.width_px, n_envs=env.num_envs
@@ -492,7 +493,7 @@ def _batched_training(
         config=config,
         hold=HoldConfig(cap_steps=settings.hold_cap_steps),
         success=SUCCESS_EVENTS[job.task],
-        teachers=teachers,
+        teacher=teacher,
         guide_rate=settings.guide_rate,
         curriculum=curriculum,
         seed=first,

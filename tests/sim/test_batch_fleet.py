@@ -16,6 +16,7 @@ from cvarl.shared.bundle import ModelBundle, encode_bundle
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import HoldConfig
 from cvarl.shared.tiles import TileCoder, TileSpec
+from cvarl.sim.batch_behaviors import make_batch_behavior
 from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_check import explore
 from cvarl.sim.batch_env import EVENTS
@@ -113,7 +114,7 @@ def test_training_guided_by_the_teacher_learns_a_policy_that_passes_in_both_worl
         np.random.default_rng(0),
     )
     env = BatchFleetEnv(32, CONFIG, role="passer")
-    teachers = [make_behavior("passer", CONFIG) for _ in range(32)]
+    teacher = make_batch_behavior("passer", CONFIG, 32)
     state = BatchCanonicalState(estimators, dims, width_px=CONFIG.camera.width_px, n_envs=32)
     config = agent.config
     q = BatchTileQ(
@@ -126,7 +127,7 @@ def test_training_guided_by_the_teacher_learns_a_policy_that_passes_in_both_worl
         config=config,
         hold=HoldConfig(cap_steps=15),
         success="pass",
-        teachers=teachers,
+        teacher=teacher,
         guide_rate=0.3,
         curriculum=Curriculum(enabled=False),
         seed=70_000,
