@@ -20,7 +20,7 @@ Example:
     policy = BatchTilePolicy(bundle, 200, np.random.default_rng(0))
     won = greedy_success(policy, make_env(200), seed=80_000_000, success="goal")
     rate = bundle_success(make_env, bundle, episodes=200, seed=80_000_000)
-    rate = evaluate(BundlePlayer(data, 0), env, "shoot", episodes=200, seed_base=80_000_000)
+    rate = evaluate(BundlePlayer(bundle, 0), env, "shoot", episodes=200, seed_base=80_000_000)
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from cvarl.offboard.learning.batch_encoders import BatchRepresentation
 from cvarl.offboard.learning.tasks import SUCCESS_EVENTS
 from cvarl.shared.actions import ACTION_TABLE, action_vector
-from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle
+from cvarl.shared.bundle import Estimator, ModelBundle
 from cvarl.shared.explore import Explorer
 from cvarl.shared.policies import make_policy
 from cvarl.shared.policy import HoldConfig, StatePipeline
@@ -200,8 +200,8 @@ class Player(Protocol):
 class BundlePlayer:
     """A bundle's greedy policy, run by the robot's own code (``make_policy``)."""
 
-    def __init__(self, bundle: bytes, seed: int) -> None:
-        self.policy = make_policy(decode_bundle(bundle), rng=np.random.default_rng(seed))
+    def __init__(self, bundle: ModelBundle, seed: int) -> None:
+        self.policy = make_policy(bundle, rng=np.random.default_rng(seed))
 
     def reset(self) -> None:
         """Forget the history."""
@@ -300,7 +300,9 @@ def evaluate(
     return wins / episodes
 
 
-def evaluate_bundle(bundle: bytes, env: Any, task: str, *, episodes: int, seed_base: int) -> float:
-    """Return the success rate of an encoded bundle's greedy policy (see :func:`evaluate`)."""
+def evaluate_bundle(
+    bundle: ModelBundle, env: Any, task: str, *, episodes: int, seed_base: int
+) -> float:
+    """Return the success rate of a bundle's greedy policy (see :func:`evaluate`)."""
     player = BundlePlayer(bundle, seed_base)
     return evaluate(player, env, task, episodes=episodes, seed_base=seed_base)

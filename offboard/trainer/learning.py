@@ -30,6 +30,7 @@ The bundle comes back unsigned: the private key stays with the daemon.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import time
 from collections.abc import Callable, Mapping
@@ -286,6 +287,11 @@ class RefitJob:
     partner_bundle: bytes | None = None
     progress_path: str | None = None
 
+    @functools.cached_property
+    def partner(self) -> ModelBundle | None:
+        """The partner's bundle, decoded once (``None``: its hand-coded controller plays)."""
+        return None if self.partner_bundle is None else decode_bundle(self.partner_bundle)
+
 
 @dataclass(frozen=True, kw_only=True)
 class RefitResult:
@@ -366,9 +372,7 @@ def job_env(job: RefitJob) -> Any:
     settings = job.settings
     if settings.scenario == "table2":
         return make_env(job.task, "table2", objects=TASK_OBJECTS[job.task])
-    partner = None
-    if job.partner_bundle is not None:
-        partner = PolicyPartner(decode_bundle(job.partner_bundle), seed=settings.seed)
+    partner = None if job.partner is None else PolicyPartner(job.partner, seed=settings.seed)
     return make_env(
         job.task,
         "fleet",
@@ -406,9 +410,9 @@ def _greedy_success(
     job: RefitJob, estimators: list[Estimator], learner: _Learner, env: Any
 ) -> float:
     """Score the learner's greedy policy as it would deploy, on the validation starts."""
-    data = encode_bundle(_bundle(job, estimators, learner))
+    bundle = _bundle(job, estimators, learner)
     episodes = job.settings.validation_episodes
-    return evaluate_bundle(data, env, job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE)
+    return evaluate_bundle(bundle, env, job.task, episodes=episodes, seed_base=VALIDATION_SEED_BASE)
 
 
 def _sim_learner(settings: TrainSettings, estimators: list[Estimator], width_px: int) -> _Learner:
@@ -450,7 +454,7 @@ def _batch_env_maker(job: RefitJob) -> Callable[[int], BatchFleetEnv]:
     """Return a builder of the job's fleet game in the batched world, N envs at a time."""
     settings = job.settings
     config = task_config(settings.trial_steps)
-    partner = None if job.partner_bundle is None else decode_bundle(job.partner_bundle)
+    partner = job.partner
 
     def make(n: int) -> BatchFleetEnv:
         partners = None if partner is None else BundlePartners(partner, n, seed=settings.seed)
@@ -678,15 +682,20 @@ def run_refit(job: RefitJob) -> RefitResult:
         if progress is not None:
             progress.report("evaluate")
         bundle = _bundle(job, estimators, learner)
-        data = encode_bundle(bundle)
         episodes = job.settings.eval_episodes
         env = job_env(job)
-        success = evaluate_bundle(data, env, job.task, episodes=episodes, seed_base=EVAL_SEED_BASE)
+        success = evaluate_bundle(
+            bundle, env, job.task, episodes=episodes, seed_base=EVAL_SEED_BASE
+        )
         active = (
             None
             if job.active_bundle is None
             else evaluate_bundle(
-                job.active_bundle, env, job.task, episodes=episodes, seed_base=EVAL_SEED_BASE
+                decode_bundle(job.active_bundle),
+                env,
+                job.task,
+                episodes=episodes,
+                seed_base=EVAL_SEED_BASE,
             )
         )
         metrics = {"success": success, "samples": len(job.u), "mode": job.settings.mode}

@@ -12,7 +12,7 @@ from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.offboard.learning.scoring import bundle_success, evaluate_bundle
 from cvarl.offboard.learning.tasks import task_config
-from cvarl.shared.bundle import ModelBundle, encode_bundle
+from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import HoldConfig
 from cvarl.shared.tiles import TileCoder, TileSpec
@@ -141,7 +141,7 @@ def test_training_guided_by_the_teacher_learns_a_policy_that_passes_in_both_worl
     )
     assert greedy > 0.25, greedy  # exploring passes about 10%
     pymunk = evaluate_bundle(
-        encode_bundle(bundle),
+        bundle,
         FleetGameEnv(CONFIG, role="passer"),
         "pass",
         episodes=100,
