@@ -309,11 +309,10 @@ class ObsAction(Message):
     resend: bool = False
 
     def _check(self) -> None:
-        if self.seq < 0 or self.action < 0 or self.model_version < 0:
-            raise SchemaError(
-                f"ObsAction: seq, action and model_version must be >= 0, got "
-                f"{self.seq}, {self.action}, {self.model_version}"
-            )
+        for name in ("seq", "action", "model_version"):  # one fault, one reason
+            value = getattr(self, name)
+            if value < 0:
+                raise SchemaError(f"ObsAction.{name}: expected >= 0, got {value}")
         _check_boot("ObsAction", self.boot)
         if self.action >= len(ACTION_TABLE):
             raise SchemaError(

@@ -238,3 +238,13 @@ def test_decode_refuses_with_the_field_named(message, changes, error):
 
 def test_referee_event_round_trips():
     assert decode(encode(REFEREE), RefereeEvent) == REFEREE
+
+
+@pytest.mark.parametrize("name", ["seq", "action", "model_version"])
+def test_a_negative_counter_is_refused_by_its_own_name_and_value_alone(name):
+    # The fuzzer drew model_version = -2**63 beside a valid seq and action: the reason
+    # named all three, so its oracle could not tell which one was wrong.
+    raw = msgpack.unpackb(encode(obs()))
+    raw[name] = -(2**63)
+    reason = str(_refusal(msgpack.packb(raw)))
+    assert reason == f"ObsAction.{name}: expected >= 0, got {-(2**63)}"
