@@ -63,6 +63,7 @@ def no_children_left(out):
     return wait_for(lambda: not processes_naming(str(out)), 20.0)
 
 
+@pytest.mark.slow  # about 3.5 minutes on 2 cores: make reliability runs it, make demo is it
 def test_quick_demo_learns_pushes_and_beats_the_exploring_policy(tmp_path):
     out = tmp_path / "demo"
     demo = start_demo(out)
