@@ -105,7 +105,7 @@ def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy:
 
 
 def naive_features(frame: np.ndarray, config: BlobsConfig, kernel: np.ndarray) -> int:
-    """The naive full-frame pipeline (PITFALLS.md), the peer; returns the blob count."""
+    """The naive full-frame pipeline (DESIGN.md, measured pitfalls), the peer; blob count."""
     hsv = cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
     found = 0
     for color in config.colors().values():
