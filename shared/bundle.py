@@ -11,7 +11,7 @@ A bundle is one msgpack map (keys sorted, so the encoding is canonical)::
     actions     [[v, phi], ...]   the action table (default cvarl.shared.actions.ACTION_TABLE)
     q_table     array (n_states, n_actions) float64: the Q-table of a tabular policy, or
                 the weight table (tiles.size, n_actions) of a tile-coded one
-    policy      (format 2) {kind, hold_cap_steps[, width_px, tiles]}, see below
+    policy      (format 2) {kind, hold_cap_steps[, hold_rule, width_px, tiles]}, see below
     metrics     {str: float | int | str}
     key_id      str or nil, names the trainer key
     sha256      hex digest of the canonical encoding of every other field but signature
@@ -29,9 +29,11 @@ The policy map names how the robot turns frames into actions (:mod:`cvarl.shared
 (the sum of the weight rows of the tile coding of each object's leading canonical states,
 current frame in: :mod:`cvarl.shared.canonical_state`, :mod:`cvarl.shared.tiles`). An
 action is held while the discrete state stays the same, for at most ``hold_cap_steps``
-frames. ``tiles`` also carries ``width_px`` (the image width, for the lost-side codes) and
-``tiles`` {dims, groups, widths, n_tilings, offsets, size}. A kind this build does not
-know is refused, naming it.
+frames (``hold_rule`` ``state``, the default, left out of the map), or for exactly
+``hold_cap_steps`` frames whatever the state does (``hold_rule`` ``fixed``). ``tiles``
+also carries ``width_px`` (the image width, for the lost-side codes) and ``tiles``
+{dims, groups, widths, n_tilings, offsets, size}. A kind or rule this build does not know
+is refused, naming it.
 
 Arrays are stored as ``{"dtype": "<f8", "shape": [d0, d1, ...], "data": bytes}`` with the
 data in C order, little-endian float64. The canonical encoding is
@@ -92,6 +94,9 @@ BUNDLE_FORMAT = 2
 READABLE_FORMATS = (1, 2)
 #: Policy kinds this build runs.
 POLICY_KINDS = ("tabular", "tiles")
+#: The hold rules: ``state`` holds while the discrete state lasts (the paper's), ``fixed``
+#: holds every action for exactly ``hold_cap_steps`` frames whatever the state does.
+HOLD_RULES = ("state", "fixed")
 #: The largest encoded bundle decoded, on the robot (whose disk the spool shares) and in
 #: the trainer's registry: a Q-table of 3**9 states x 7 actions is 1.1 MB, so 32 MiB
 #: leaves room for any state space the trainer's settings can ask for.
@@ -231,6 +236,7 @@ class ModelBundle:
     signature: bytes = b""
     policy: str = "tabular"
     hold_cap_steps: int = 1
+    hold_rule: str = "state"
     width_px: int = 0
     tiles: TileSpec | None = None
 
@@ -248,6 +254,11 @@ class ModelBundle:
         if self.format == 1 and (self.policy != "tabular" or self.hold_cap_steps != 1):
             raise BundleError("bundle format 1: only a tabular policy re-deciding every frame")
         _int("bundle.policy.hold_cap_steps", self.hold_cap_steps, 1)
+        if self.hold_rule not in HOLD_RULES:
+            raise BundleError(
+                f"bundle.policy.hold_rule: unknown rule {show(self.hold_rule)}; this build "
+                f"runs {HOLD_RULES}: update cvarl on this robot"
+            )
         if (self.policy == "tiles") != (self.tiles is not None):
             raise BundleError("bundle.policy: kind tiles needs its tile coding, and only it")
         if self.policy == "tiles":
@@ -340,6 +351,7 @@ def make_bundle(
     created_s: float | None = None,
     policy: str = "tabular",
     hold_cap_steps: int = 1,
+    hold_rule: str = "state",
     width_px: int = 0,
     tiles: TileSpec | None = None,
 ) -> ModelBundle:
@@ -347,6 +359,7 @@ def make_bundle(
     return ModelBundle(
         policy=policy,
         hold_cap_steps=hold_cap_steps,
+        hold_rule=hold_rule,
         width_px=width_px,
         tiles=tiles,
         version=version,
@@ -403,6 +416,8 @@ def _estimator_fields(est: Estimator) -> dict[str, Any]:
 
 def _policy_fields(bundle: ModelBundle) -> dict[str, Any]:
     out: dict[str, Any] = {"kind": bundle.policy, "hold_cap_steps": bundle.hold_cap_steps}
+    if bundle.hold_rule != "state":  # left out by default: older bundles encode unchanged
+        out["hold_rule"] = bundle.hold_rule
     if bundle.tiles is not None:
         spec = bundle.tiles
         out["width_px"] = bundle.width_px
@@ -563,7 +578,11 @@ def _decode_policy(raw: Mapping[str, Any]) -> dict[str, Any]:
             f"bundle.policy: unknown kind {show(kind)}; this build runs {POLICY_KINDS}: "
             "update cvarl on this robot"
         )
-    out: dict[str, Any] = {"policy": kind, "hold_cap_steps": policy["hold_cap_steps"]}
+    out: dict[str, Any] = {
+        "policy": kind,
+        "hold_cap_steps": policy["hold_cap_steps"],
+        "hold_rule": policy.get("hold_rule", "state"),
+    }
     if kind == "tiles":
         tiles = policy.get("tiles")
         keys = {"dims", "groups", "widths", "n_tilings", "offsets", "size"}

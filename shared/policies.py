@@ -63,7 +63,7 @@ class TilePolicy(BundlePolicy):
         """Return this frame's action (held, or the greedy one); does not push."""
         key, codes = self.state.observe(ys)
         self.last_state, self._codes = key, codes
-        return self._rule.act(key, lambda: self.values(codes))
+        return self._rule.act_greedy(key, lambda: self.values(codes))
 
     def insight(self) -> Insight:
         """Return Q and each object's leading canonical states in the frame last acted on.

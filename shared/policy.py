@@ -39,22 +39,24 @@ from __future__ import annotations
 import bisect
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.shared.bundle import Estimator, ModelBundle
+from cvarl.shared.bundle import HOLD_RULES, Estimator, ModelBundle
 from cvarl.shared.errors import ConfigError
 
 __all__ = [
     "BundlePolicy",
+    "HeldChoice",
     "HeldGreedy",
     "HoldConfig",
     "Insight",
     "ObjectState",
     "Policy",
     "StatePipeline",
+    "bundle_hold",
     "greedy_action",
 ]
 
@@ -75,31 +77,46 @@ def greedy_action(q: NDArray[np.float64], rng: np.random.Generator) -> int:
 
 @dataclass(frozen=True, kw_only=True)
 class HoldConfig:
-    """Action holding (Asada et al. 1996): an action lasts while the discrete state does.
+    """Action holding: how long a chosen action lasts before the next decision.
 
-    A chosen action is kept until the discrete state changes or ``cap_steps`` control steps
-    pass. Training and the robot's policies hold with this one rule.
+    With the ``state`` rule (Asada et al. 1996) a chosen action is kept until the discrete
+    state changes or ``cap_steps`` control steps pass; with ``fixed`` it is kept for
+    exactly ``cap_steps`` steps. Training, the robot's policies and the teachers held like
+    a robot (:class:`HeldChoice`) hold with this one rule.
 
     Attributes:
-        enabled: Hold actions until the discrete state changes.
+        enabled: Hold actions at all; ``False`` re-decides every frame.
         cap_steps: The most control steps one action is held.
+        rule: One of :data:`~cvarl.shared.bundle.HOLD_RULES`.
     """
 
     enabled: bool = True
     cap_steps: int = 15
+    rule: str = "state"
 
     def __post_init__(self) -> None:
         if self.cap_steps < 1:
             raise ConfigError(f"hold.cap_steps: expected >= 1, got {self.cap_steps}")
+        if self.rule not in HOLD_RULES:
+            raise ConfigError(f"hold.rule: expected one of {HOLD_RULES}, got {self.rule!r}")
 
-    def keeps(self, held: int, *, same_state: bool) -> bool:
+    def keeps(self, held: Any, *, same_state: Any) -> Any:
         """Whether an action held for ``held`` steps is kept for another one.
+
+        Scalars give a bool, arrays (one value per env) a boolean array: the robot and the
+        batched training decide with this one expression.
 
         Args:
             held: Control steps the action has been held so far.
             same_state: Whether the discrete state is the one the action was chosen in.
         """
-        return self.enabled and same_state and held < self.cap_steps
+        within = np.less(held, self.cap_steps) & self.enabled
+        return within & same_state if self.rule == "state" else within
+
+
+def bundle_hold(bundle: ModelBundle) -> HoldConfig:
+    """Return the hold a bundle's policy runs with (its ``hold_cap_steps`` and ``hold_rule``)."""
+    return HoldConfig(cap_steps=bundle.hold_cap_steps, rule=bundle.hold_rule)
 
 
 class ObjectState:
@@ -337,17 +354,15 @@ class StatePipeline:
         return tuple(values)
 
 
-class HeldGreedy:
-    """The action rule of every policy: greedy with random ties, held while the state lasts.
+class HeldChoice:
+    """The hold rule over any chooser: the held action, or a fresh choice on a decision.
 
     Args:
-        hold: How long an action is held (``cap_steps = 1``: re-decided every frame).
-        rng: Random generator for tie-breaking.
+        hold: How long an action is held.
     """
 
-    def __init__(self, hold: HoldConfig, rng: np.random.Generator) -> None:
+    def __init__(self, hold: HoldConfig) -> None:
         self.hold = hold
-        self.rng = rng
         self._held = 0
         self._key = -1
         self._action = 0
@@ -356,20 +371,42 @@ class HeldGreedy:
         """Start an episode: the next frame decides."""
         self._held = 0
 
-    def act(self, key: int, values: Callable[[], NDArray[np.float64]]) -> int:
-        """Return this frame's action: the held one, or the greedy one of ``values()``.
+    def act(self, key: int, choose: Callable[[], int]) -> int:
+        """Return this frame's action: the held one, or ``choose()`` on a decision.
 
         Args:
-            key: The frame's discrete state (the hold lasts while it is the same).
-            values: Q of every action in this frame's state (called only on a decision).
+            key: The frame's discrete state (the ``state`` rule holds while it is the same).
+            choose: Returns the action of a decision (called only on one).
         """
         if self._held and self.hold.keeps(self._held, same_state=key == self._key):
             self._held += 1
             return self._action
-        self._action = greedy_action(values(), self.rng)
+        self._action = choose()
         self._key = key
         self._held = 1
         return self._action
+
+
+class HeldGreedy(HeldChoice):
+    """The action rule of every policy: greedy with random ties, held by :class:`HeldChoice`.
+
+    Args:
+        hold: How long an action is held (``cap_steps = 1``: re-decided every frame).
+        rng: Random generator for tie-breaking.
+    """
+
+    def __init__(self, hold: HoldConfig, rng: np.random.Generator) -> None:
+        super().__init__(hold)
+        self.rng = rng
+
+    def act_greedy(self, key: int, values: Callable[[], NDArray[np.float64]]) -> int:
+        """Return this frame's action: the held one, or the greedy one of ``values()``.
+
+        Args:
+            key: The frame's discrete state.
+            values: Q of every action in this frame's state (called only on a decision).
+        """
+        return self.act(key, lambda: greedy_action(values(), self.rng))
 
 
 @dataclass(frozen=True)
@@ -414,7 +451,7 @@ class BundlePolicy:
         self._history = history
         self._actions = np.asarray(bundle.actions, dtype=np.float64)
         self._rule = HeldGreedy(
-            HoldConfig(cap_steps=bundle.hold_cap_steps),
+            bundle_hold(bundle),
             rng if rng is not None else np.random.default_rng(),
         )
         #: The state (hold key) of the last ``act`` call, ``None`` before the first.
@@ -473,7 +510,7 @@ class Policy(BundlePolicy):
         """
         state = self.pipeline.state(ys)
         self.last_state = state
-        return self._rule.act(state, lambda: self._q[state])
+        return self._rule.act_greedy(state, lambda: self._q[state])
 
     def insight(self) -> Insight:
         """Return Q and each object's mu(t) in the frame last acted on (copies).

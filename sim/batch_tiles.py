@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.errors import ConfigError
-from cvarl.shared.policy import HoldConfig
+from cvarl.shared.policy import HoldConfig, bundle_hold
 from cvarl.shared.tiles import TileCoder
 from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_states import greedy_rows
@@ -44,7 +44,7 @@ class BatchHold:
 
     def deciding(self, key: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Return which envs choose an action at this frame of discrete states ``key``."""
-        keeps = self.hold.enabled & (key == self.key) & (self.held < self.hold.cap_steps)
+        keeps = self.hold.keeps(self.held, same_state=key == self.key)
         return (self.held == 0) | ~keeps
 
     def decide(self, index: NDArray[np.int64], actions: NDArray[np.int64], key: NDArray) -> None:
@@ -80,7 +80,7 @@ class BatchTilePolicy:
         )
         self.coder = TileCoder(bundle.tiles)
         self.weights = np.asarray(bundle.q_table, dtype=np.float64)
-        self.hold = BatchHold(HoldConfig(cap_steps=bundle.hold_cap_steps), n_envs)
+        self.hold = BatchHold(bundle_hold(bundle), n_envs)
         self.rng = rng
 
     def reset(self, index: NDArray[np.int64]) -> None:

@@ -21,7 +21,7 @@ from cvarl.shared.bundle import (
 )
 from cvarl.shared.errors import BundleError
 from cvarl.shared.policies import TilePolicy, make_policy
-from cvarl.shared.policy import HoldConfig, Policy
+from cvarl.shared.policy import HeldChoice, HoldConfig, Policy
 from cvarl.sim.fleet_game import FleetGameEnv
 
 OBSERVED = {"ball": "ball", "goal": "goal", "line": "line", "robot": "robot"}
@@ -170,3 +170,38 @@ def test_insight_gives_the_q_values_the_action_was_chosen_on_and_each_objects_st
                 assert policy._codes[list(dims).index(name)] != 0  # warming up, not visible
         policy.push(action, ys)
     assert seen >= 5
+
+
+@pytest.mark.parametrize(
+    ("hold", "decisions"),
+    [
+        (HoldConfig(cap_steps=3, rule="fixed"), [0, 3, 6, 9]),  # every 3 frames, keys aside
+        (HoldConfig(cap_steps=3), [0, 2, 5, 8]),  # where the key changes, then every 3
+        (HoldConfig(enabled=False), list(range(10))),
+    ],
+)
+def test_the_hold_rules_decide_where_they_say_on_scalars_and_arrays_alike(hold, decisions):
+    keys = [7, 7, 8, 8, 8, 8, 8, 8, 8, 8]
+    choice = HeldChoice(hold)
+    asked = []
+    for frame, key in enumerate(keys):
+        choice.act(key, lambda f=frame: asked.append(f) or f)
+    assert asked == decisions
+    # The batched rule decides the same frames from the same expression.
+    held = np.array([1, 1, 2, 3])
+    same = np.array([True, False, True, True])
+    expected = [hold.keeps(int(h), same_state=bool(s)) for h, s in zip(held, same, strict=True)]
+    assert hold.keeps(held, same_state=same).tolist() == expected
+
+
+def test_a_fixed_hold_round_trips_in_the_bundle_and_an_unknown_rule_is_refused(keys):
+    bundle = dataclasses.replace(_bundle("tiles", hold=2), hold_rule="fixed")
+    again = decode_bundle(encode_bundle(sign_bundle(bundle, keys[0])))
+    assert (again.hold_rule, again.hold_cap_steps) == ("fixed", 2)
+    assert make_policy(again)._rule.hold == HoldConfig(cap_steps=2, rule="fixed")
+    # The default rule is left out of the map, so a bundle of it encodes as before.
+    raw = msgpack.unpackb(encode_bundle(_bundle("tiles")), raw=False)
+    assert "hold_rule" not in raw["policy"]
+    raw["policy"]["hold_rule"] = "whenever"
+    with pytest.raises(BundleError, match="hold_rule: unknown rule 'whenever'"):
+        decode_bundle(msgpack.packb(raw, use_bin_type=True))

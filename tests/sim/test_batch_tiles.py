@@ -145,7 +145,7 @@ def test_bad_learner_settings_are_refused():
         BatchTileQ(np.zeros((4, 7)), alpha=0.0, gamma=0.9, rng=np.random.default_rng(0))
 
 
-def tiles_bundle(estimators, seed=1):
+def tiles_bundle(estimators, seed=1, hold_rule="state"):
     spec = TileSpec.random(DIMS, n_tilings=6, widths=(1.0,), size=2048, seed=seed)
     q = np.random.default_rng(seed).normal(0, 1, (spec.size, len(ACTION_TABLE)))
     return ModelBundle(
@@ -157,14 +157,16 @@ def tiles_bundle(estimators, seed=1):
         q_table=q,
         policy="tiles",
         hold_cap_steps=5,
+        hold_rule=hold_rule,
         width_px=WIDTH_PX,
         tiles=spec,
     )
 
 
-def test_the_batched_bundle_policy_picks_the_robots_actions_on_recorded_streams(stream):
+@pytest.mark.parametrize("hold_rule", ["state", "fixed"])
+def test_the_batched_bundle_policy_picks_the_robots_actions_on_recorded_streams(stream, hold_rule):
     _, _, _, estimators = stream
-    bundle = tiles_bundle(estimators)
+    bundle = tiles_bundle(estimators, hold_rule=hold_rule)
     batch = BatchTilePolicy(bundle, N_ENVS, np.random.default_rng(0))
     robots = [TilePolicy(bundle, rng=np.random.default_rng(0)) for _ in range(N_ENVS)]
     held = 0
@@ -179,6 +181,8 @@ def test_the_batched_bundle_policy_picks_the_robots_actions_on_recorded_streams(
             robot.push(action, frame)
             assert got[i] == action
         held += int((batch.hold.held > 1).sum())
+        if hold_rule == "fixed":  # a decision every 5 frames of an episode, whatever the key
+            assert set(batch.hold.held.tolist()) <= {1, 2, 3, 4, 5}
     assert held > 0  # actions were held, not only re-decided
 
 
