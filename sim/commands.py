@@ -7,6 +7,7 @@ Examples:
     cvarl sim view --env cvarl/Pass-v0 --policy passer --seed 3 --out pass.mp4
     cvarl sim fleet --config fleet.toml --trials 10
     cvarl sim fleet-eval --passer hand-coded --shooter runs/r2.bundle --trials 100
+    cvarl sim fleet-eval --shooter planner --trials 20
 """
 
 from __future__ import annotations
@@ -130,8 +131,9 @@ def _fleet(args: argparse.Namespace) -> int:
 
 def _fleet_eval(args: argparse.Namespace) -> int:
     config = _config(args)
-    passer = make_player(args.passer, "passer", config, seed=args.seed)
-    shooter = make_player(args.shooter, "shooter", config, seed=args.seed + 1)
+    steps = args.trial_steps
+    passer = make_player(args.passer, "passer", config, seed=args.seed, trial_steps=steps)
+    shooter = make_player(args.shooter, "shooter", config, seed=args.seed + 1, trial_steps=steps)
     seeds = range(args.seed, args.seed + args.trials)
     with tqdm(total=args.trials, desc="fleet trials", unit="trial", leave=False) as bar:
         results = []
@@ -251,8 +253,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.description = (
         "Play the fleet's trials (its start draw, world and referee) in lockstep in this "
         "process, each robot a model bundle on its own camera features, the hand-coded "
-        "controller on true state, or the exploring policy; print passes and goals with "
-        "Wilson 95% intervals. The trial seeds are SEED .. SEED + TRIALS - 1."
+        "controller or the planning teacher on true state, or the exploring policy; print "
+        "passes and goals with Wilson 95% intervals. The trial seeds are SEED .. SEED + TRIALS - 1."
     )
     player_help = f"one of {', '.join(PLAYER_KINDS)}, or a model bundle file"
     p.add_argument("--passer", default="hand-coded", help=f"the passer: {player_help}")

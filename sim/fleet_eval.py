@@ -2,7 +2,8 @@
 
 ``cvarl sim fleet-eval`` scores a passer and a shooter, each a model bundle (its greedy
 policy on that robot's own camera features, as the robot runs it), the hand-coded
-controller on true state, or the exploring policy (random actions held 0.2-1.5 s, what a
+controller on true state, the planning teacher on true state (:mod:`cvarl.sim.planner`),
+or the exploring policy (random actions held 0.2-1.5 s, what a
 robot without a model does), on the fleet's trials: the fleet game's start draw, world and
 referee (:mod:`cvarl.sim.fleet_game`), stepped in lockstep. It runs in this process, with
 no agent processes, serial links or rendered frames: a bundle acts on the camera model's
@@ -27,6 +28,7 @@ from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet import TrialResult
 from cvarl.sim.fleet_game import BehaviorPartner, FleetStarts, Partner, PolicyPartner
+from cvarl.sim.planner import PlanningPartner
 from cvarl.sim.referee import Call, Referee
 from cvarl.sim.world import World
 
@@ -44,7 +46,7 @@ __all__ = [
 #: ``play_trials``'s per-frame hook: (trial, world, commands or None, calls).
 FrameHook = Callable[[int, World, "dict[int, int] | None", "list[Call]"], None]
 #: Players by name; anything else is a bundle file.
-PLAYER_KINDS = ("hand-coded", "explore")
+PLAYER_KINDS = ("hand-coded", "explore", "planner")
 _Z95 = 1.959963984540054
 
 
@@ -119,14 +121,18 @@ class ExplorerPartner:
         return self._explorer.act(world.steps / world.config.physics.control_hz)
 
 
-def make_player(spec: str, role: str, config: SimConfig, seed: int = 0) -> Partner:
+def make_player(
+    spec: str, role: str, config: SimConfig, seed: int = 0, *, trial_steps: int = 450
+) -> Partner:
     """Return the player a name or a bundle file stands for.
 
     Args:
-        spec: ``hand-coded``, ``explore``, or the path of a model bundle.
-        role: ``passer`` or ``shooter`` (whose hand-coded controller).
+        spec: ``hand-coded``, ``explore``, ``planner`` (the planning teacher on true state,
+            :mod:`cvarl.sim.planner`), or the path of a model bundle.
+        role: ``passer`` or ``shooter`` (whose hand-coded controller or planner).
         config: The simulator's settings.
         seed: Seeds the explorer and a bundle's tie-breaking.
+        trial_steps: The trial's length (the planner's rollouts time out with it).
 
     Raises:
         ConfigError: If ``spec`` is neither a player kind nor a readable bundle.
@@ -135,6 +141,8 @@ def make_player(spec: str, role: str, config: SimConfig, seed: int = 0) -> Partn
         return BehaviorPartner(make_behavior(role, config))
     if spec == "explore":
         return ExplorerPartner(seed)
+    if spec == "planner":
+        return PlanningPartner(role, config, trial_steps=trial_steps)
     path = Path(spec)
     if not path.is_file():
         raise ConfigError(f"{role} {spec!r}: expected one of {PLAYER_KINDS} or a model bundle file")

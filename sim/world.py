@@ -50,7 +50,7 @@ from cvarl.sim.config import CameraConfig, SimConfig
 from cvarl.sim.field import Field
 from cvarl.sim.render import blank_frame, render_frame
 
-__all__ = ["OBJECTS", "StepEvents", "World", "features_to_arrays"]
+__all__ = ["OBJECTS", "StepEvents", "World", "WorldSnapshot", "features_to_arrays"]
 
 #: Object kinds a robot observes, in this order.
 OBJECTS: tuple[str, ...] = tuple(FEATURE_NAMES)
@@ -81,6 +81,15 @@ class StepEvents(NamedTuple):
     collisions: tuple[tuple[int, int], ...]
     touches: tuple[int, ...]
     blocked: tuple[int, ...]
+
+
+class WorldSnapshot(NamedTuple):
+    """A world's state (:meth:`World.snapshot`): poses, ball, steps and the goal flag."""
+
+    poses: tuple[Pose, ...]
+    ball: BallState
+    steps: int
+    scored: bool
 
 
 def _boxes_overlap(a: Pose, b: Pose, half_l: float, half_w: float) -> bool:
@@ -420,7 +429,7 @@ class World:
             ball_out = self._ball_out_on_wall and field.touches_wall(x, y, r)
         self._ball_xy = (x, y)
         self._ball_state = (x, y, vx, vy)
-        touches = tuple(rid for rid in range(self.n_robots) if self._touching(rid, x, y))
+        touches = self.touches()
         self.steps += 1
         return StepEvents(
             goal=goal, ball_out=ball_out, collisions=collisions, touches=touches, blocked=blocked
@@ -449,6 +458,39 @@ class World:
         """Return the ball's (x_m, y_m, vx_mps, vy_mps)."""
         self._require_reset()
         return self._ball_state
+
+    def snapshot(self) -> WorldSnapshot:
+        """Return the world's state: what :meth:`restore` puts back (a planner's start)."""
+        self._require_reset()
+        return WorldSnapshot(tuple(self._poses), self._ball_state, self.steps, self._scored)
+
+    def restore(self, snapshot: WorldSnapshot) -> None:
+        """Put the robots, the ball, the step count and the goal flag back to a snapshot.
+
+        The space is kept (no rebuild): a planner restores one scratch world thousands of
+        times a trial. Robots stand still until their next command, as after a reset; the
+        physics engine's contact cache is not part of the state, so a restored world's
+        future matches the snapshotted one's exactly until the ball touches something
+        and closely after.
+        """
+        self._require_reset()
+        for rid, pose in enumerate(snapshot.poses):
+            self._put_back(rid, pose)
+        self._poses = list(snapshot.poses)
+        x, y, vx, vy = snapshot.ball
+        _cp.cpBodySetPosition(self._ball_ptr, (x, y))
+        _cp.cpBodySetVelocity(self._ball_ptr, (vx, vy))
+        _cp.cpBodySetAngularVelocity(self._ball_ptr, 0.0)
+        self._ball_xy = (x, y)
+        self._ball_state = snapshot.ball
+        self.steps = snapshot.steps
+        self._scored = snapshot.scored
+
+    def touches(self) -> tuple[int, ...]:
+        """Return the robots whose body touches the ball now (a step reports them too)."""
+        self._require_reset()
+        x, y = self._ball_xy
+        return tuple(rid for rid in range(self.n_robots) if self._touching(rid, x, y))
 
     def set_ball(self, state: BallState) -> None:
         """Move the ball and set its velocity (a re-launch or a referee's placement)."""
