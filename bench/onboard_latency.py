@@ -9,7 +9,9 @@ and the other robot in view in most of them) and cycled. Stages:
 - ``drive``: the DRIVE frame's bytes (:func:`cvarl.firmware_bridge.protocol.encode_frame`);
 - ``record`` (not in the total): building and encoding the ObsAction for the stream;
 - ``action_tiles`` (not in the total): the same for a ``tiles`` bundle
-  (:class:`cvarl.shared.policies.TilePolicy`), deciding every frame.
+  (:class:`cvarl.shared.policies.TilePolicy`), deciding every frame;
+- ``action_mlp`` (not in the total): the same for an ``mlp`` bundle (the student,
+  :class:`cvarl.shared.policies.MlpPolicy`, two hidden layers of 64), deciding every frame.
 
 Snapshots (``--paced-frames``): the loop paced at 30 Hz as on the robot, timed frame to
 DRIVE with the operator's view's snapshots off, then on (the real
@@ -44,7 +46,8 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, layout_state_count, make_bundle
 from cvarl.shared.features import FEATURE_NAMES
 from cvarl.shared.messages import ObjectFeatures, ObsAction, encode
-from cvarl.shared.policies import TilePolicy
+from cvarl.shared.mlp import N_CODES, MlpSpec
+from cvarl.shared.policies import MlpPolicy, TilePolicy
 from cvarl.shared.policy import Policy
 from cvarl.shared.tiles import TileSpec
 from cvarl.sim.world import World
@@ -66,11 +69,12 @@ def render_frames(count: int, seed: int) -> list[np.ndarray]:
     return frames
 
 
-def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy:
+def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy | MlpPolicy:
     """A ball + goal policy with random state maps and weights, of a bundle kind.
 
     ``tiles``: the trainer's default tile coding (12 tilings of width 2, 2^16 rows) over
-    4 ball and 2 goal states, re-deciding every frame (hold cap 1: the costliest).
+    4 ball and 2 goal states, re-deciding every frame (hold cap 1: the costliest);
+    ``mlp``: a network over the same states and the visibility codes, hidden 64 x 64.
     """
     rng = np.random.default_rng(seed)
     objects = []
@@ -90,6 +94,27 @@ def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy:
             version=1, robot="bench", task="shoot", objects=objects, q_table=q_table
         )
         return Policy(bundle, rng=rng)
+    if kind == "mlp":
+        n_in = 4 + 2 + 2 * N_CODES
+        spec = MlpSpec(
+            (4, 2),
+            rng.normal(size=n_in),
+            rng.uniform(0.5, 2.0, size=n_in),
+            ((rng.normal(size=(n_in, 64)), rng.normal(size=64)),
+             (rng.normal(size=(64, 64)), rng.normal(size=64))),
+            rng.normal(size=len(ACTION_TABLE)),
+        )  # fmt: skip
+        bundle = make_bundle(
+            version=1,
+            robot="bench",
+            task="shoot",
+            objects=objects,
+            q_table=rng.normal(size=(64, len(ACTION_TABLE))),
+            policy="mlp",
+            mlp=spec,
+            width_px=640,
+        )
+        return MlpPolicy(bundle, rng=rng)
     tiles = TileSpec.random((4, 2), n_tilings=12, widths=(2.0,), size=1 << 16, seed=seed)
     bundle = make_bundle(
         version=1,
@@ -196,6 +221,7 @@ def main() -> None:
     extractor = BlobExtractor(config, width_px=640, height_px=480)
     policy = make_policy(args.seed)
     tile_policy = make_policy(args.seed, "tiles")
+    mlp_policy = make_policy(args.seed, "mlp")
     kinds = {name: c.kind for name, c in config.colors().items()}
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
     stages: dict[str, list[float]] = {
@@ -204,6 +230,7 @@ def main() -> None:
         "drive": [],
         "record": [],
         "action_tiles": [],
+        "action_mlp": [],
     }
     totals, naive = [], []
     clock = time.perf_counter
@@ -231,6 +258,9 @@ def main() -> None:
         t5 = clock()
         tile_policy.push(tile_policy.act(ys), ys)
         stages["action_tiles"].append((clock() - t5) * 1e3)
+        t6 = clock()
+        mlp_policy.push(mlp_policy.act(ys), ys)
+        stages["action_mlp"].append((clock() - t6) * 1e3)
         totals.append((t3 - t0) * 1e3)
         if i % 5 == 0:
             n0 = clock()
@@ -259,7 +289,10 @@ def main() -> None:
     n = figures["naive_features"]
     print(f"{'naive features (peer)':<22}{n['median']:>10.3f}{n['p99']:>10.3f}")
     print(f"features speed-up vs naive: {figures['features_speedup_vs_naive']:.2f}x (median)")
-    print("(action: a tabular bundle; action_tiles, not in the total: a tiles bundle)")
+    print(
+        "(action: a tabular bundle; action_tiles and action_mlp, not in the total: a tiles "
+        "and an mlp bundle)"
+    )
     print(
         f"paced at 30 Hz, frame->DRIVE: snapshots off {snap_off['median']:.3f} / "
         f"{snap_off['p99']:.3f}, on (2 Hz) {snap_on['median']:.3f} / {snap_on['p99']:.3f} "

@@ -21,7 +21,14 @@ import numpy as np
 
 from cvarl.offboard.cva import identify
 from cvarl.offboard.demo import run as fleet_demo_run
-from cvarl.offboard.experiments import action_rules, fleet_learning, table1, table2, table2_tune
+from cvarl.offboard.experiments import (
+    action_rules,
+    fleet_learning,
+    student_fleet,
+    table1,
+    table2,
+    table2_tune,
+)
 from cvarl.offboard.identification.criteria import CRITERIA
 from cvarl.offboard.identification.flags import DegenerateDataError
 from cvarl.offboard.identification.search import DEFAULT_SCORING, LAG_RULES, SCORINGS, VARIANTS
@@ -134,6 +141,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ("table2-tune", table2_tune, "choose Table 2's settings per row on validation seeds"),
         ("fleet", fleet_learning, "refit on the fleet's own data, score on the fleet's trials"),
         ("action-rules", action_rules, "score the hand-coded controllers held by each action rule"),
+        ("student", student_fleet, "copy the planning teacher from the robot's view (DAgger)"),
     ):
         _add_module(tables, name, module, text)
 

@@ -43,8 +43,9 @@ def plot_rates(rates: Mapping[str, Any], path: Path, *, xlabel: str) -> None:
     plt = pyplot()
     names = list(rates)
     values = [rates[name].rate for name in names]
-    low = [rates[name].rate - rates[name].interval[0] for name in names]
-    high = [rates[name].interval[1] - rates[name].rate for name in names]
+    # Clipped at 0: at a rate of 0 or 1 the interval's end can miss it by a rounding error.
+    low = [max(0.0, rates[name].rate - rates[name].interval[0]) for name in names]
+    high = [max(0.0, rates[name].interval[1] - rates[name].rate) for name in names]
     fig, ax = plt.subplots(figsize=(9, 0.35 * len(names) + 1.5))
     ax.barh(range(len(names)), values, height=0.6, color="tab:blue")
     ax.errorbar(values, range(len(names)), xerr=[low, high], fmt="none", color="black")

@@ -10,8 +10,9 @@ A bundle is one msgpack map (keys sorted, so the encoding is canonical)::
     objects     [estimator, ...]  one per observed object, in state-layout order
     actions     [[v, phi], ...]   the action table (default cvarl.shared.actions.ACTION_TABLE)
     q_table     array (n_states, n_actions) float64: the Q-table of a tabular policy, or
-                the weight table (tiles.size, n_actions) of a tile-coded one
-    policy      (format 2) {kind, hold_cap_steps[, hold_rule, width_px, tiles]}, see below
+                the weight table (tiles.size, n_actions) of a tile-coded one, or the
+                output weights (last hidden width, n_actions) of a network
+    policy      (format 2) {kind, hold_cap_steps[, hold_rule, width_px, tiles | mlp]}
     metrics     {str: float | int | str}
     key_id      str or nil, names the trainer key
     sha256      hex digest of the canonical encoding of every other field but signature
@@ -25,15 +26,17 @@ An estimator (one object's CVA state map; Uchibe et al. 1998, §2) is a map::
     visibility_values int (2: "not visible", "warming up")
 
 The policy map names how the robot turns frames into actions (:mod:`cvarl.shared.policy`):
-``kind`` is ``tabular`` (the Q-table row of the estimators' discrete state) or ``tiles``
+``kind`` is ``tabular`` (the Q-table row of the estimators' discrete state), ``tiles``
 (the sum of the weight rows of the tile coding of each object's leading canonical states,
-current frame in: :mod:`cvarl.shared.canonical_state`, :mod:`cvarl.shared.tiles`). An
-action is held while the discrete state stays the same, for at most ``hold_cap_steps``
-frames (``hold_rule`` ``state``, the default, left out of the map), or for exactly
-``hold_cap_steps`` frames whatever the state does (``hold_rule`` ``fixed``). ``tiles``
-also carries ``width_px`` (the image width, for the lost-side codes) and ``tiles``
-{dims, groups, widths, n_tilings, offsets, size}. A kind or rule this build does not know
-is refused, naming it.
+current frame in: :mod:`cvarl.shared.canonical_state`, :mod:`cvarl.shared.tiles`) or
+``mlp`` (a small network over the same states and the visibility codes, its output
+weights in ``q_table``: :mod:`cvarl.shared.mlp`). An action is held while the discrete
+state stays the same, for at most ``hold_cap_steps`` frames (``hold_rule`` ``state``, the
+default, left out of the map), or for exactly ``hold_cap_steps`` frames whatever the state
+does (``hold_rule`` ``fixed``). ``tiles`` also carries ``width_px`` (the image width, for
+the lost-side codes) and ``tiles`` {dims, groups, widths, n_tilings, offsets, size};
+``mlp`` carries ``width_px`` and ``mlp`` {dims, mean, scale, hidden, out_bias}. A kind or
+rule this build does not know is refused, naming it.
 
 Arrays are stored as ``{"dtype": "<f8", "shape": [d0, d1, ...], "data": bytes}`` with the
 data in C order, little-endian float64. The canonical encoding is
@@ -64,6 +67,8 @@ from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import BundleError
 from cvarl.shared.features import FEATURE_NAMES
 from cvarl.shared.messages import INT64_LIMIT, show
+from cvarl.shared.mlp import MlpSpec, decode_mlp, mlp_fields
+from cvarl.shared.packed_arrays import pack_array, unpack_array
 from cvarl.shared.tiles import TileSpec
 
 __all__ = [
@@ -93,7 +98,7 @@ BUNDLE_FORMAT = 2
 #: The formats this build reads (1: tabular, no policy map).
 READABLE_FORMATS = (1, 2)
 #: Policy kinds this build runs.
-POLICY_KINDS = ("tabular", "tiles")
+POLICY_KINDS = ("tabular", "tiles", "mlp")
 #: The hold rules: ``state`` holds while the discrete state lasts (the paper's), ``fixed``
 #: holds every action for exactly ``hold_cap_steps`` frames whatever the state does.
 HOLD_RULES = ("state", "fixed")
@@ -239,6 +244,7 @@ class ModelBundle:
     hold_rule: str = "state"
     width_px: int = 0
     tiles: TileSpec | None = None
+    mlp: MlpSpec | None = None
 
     def __post_init__(self) -> None:
         if type(self.format) is not int or self.format not in READABLE_FORMATS:
@@ -261,13 +267,16 @@ class ModelBundle:
             )
         if (self.policy == "tiles") != (self.tiles is not None):
             raise BundleError("bundle.policy: kind tiles needs its tile coding, and only it")
-        if self.policy == "tiles":
+        if (self.policy == "mlp") != (self.mlp is not None):
+            raise BundleError("bundle.policy: kind mlp needs its network, and only it")
+        spec = self.tiles or self.mlp
+        if spec is not None:
             _int("bundle.policy.width_px", self.width_px, 1)
-            if len(self.tiles.dims) != len(self.objects) or any(
-                d > o.n for d, o in zip(self.tiles.dims, self.objects, strict=False)
+            if len(spec.dims) != len(self.objects) or any(
+                d > o.n for d, o in zip(spec.dims, self.objects, strict=False)
             ):
                 raise BundleError(
-                    f"bundle.policy.tiles.dims {self.tiles.dims}: expected one per object, "
+                    f"bundle.policy.{self.policy}.dims {spec.dims}: expected one per object, "
                     "each at most the object's n"
                 )
         _int("bundle.version", self.version, 1)
@@ -316,9 +325,12 @@ class ModelBundle:
 
     @property
     def q_shape(self) -> tuple[int, int]:
-        """The shape the Q-table must have: (states or tile rows, actions)."""
-        rows = self.tiles.size if self.tiles is not None else self.n_states
-        return rows, self.n_actions
+        """The shape the Q-table must have: (states, tile rows or last hidden width, actions)."""
+        if self.tiles is not None:
+            return self.tiles.size, self.n_actions
+        if self.mlp is not None:
+            return self.mlp.width, self.n_actions
+        return self.n_states, self.n_actions
 
     @property
     def n_states(self) -> int:
@@ -354,6 +366,7 @@ def make_bundle(
     hold_rule: str = "state",
     width_px: int = 0,
     tiles: TileSpec | None = None,
+    mlp: MlpSpec | None = None,
 ) -> ModelBundle:
     """Build an unsigned bundle (``created_s`` defaults to now); sign it with sign_bundle."""
     return ModelBundle(
@@ -362,6 +375,7 @@ def make_bundle(
         hold_rule=hold_rule,
         width_px=width_px,
         tiles=tiles,
+        mlp=mlp,
         version=version,
         robot=robot,
         task=task,
@@ -374,43 +388,11 @@ def make_bundle(
     )
 
 
-def _pack_array(arr: NDArray[np.float64]) -> dict[str, Any]:
-    data = np.ascontiguousarray(arr, dtype="<f8")
-    return {"data": data.tobytes(), "dtype": "<f8", "shape": list(data.shape)}
-
-
-def _unpack_array(name: str, value: Any) -> NDArray[np.float64]:
-    """Return a stored array; its size is checked against its bytes before any allocation."""
-    if isinstance(value, list):
-        try:
-            return np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError, OverflowError) as err:
-            raise BundleError(f"{name}: expected nested lists of numbers: {err}") from err
-    if not isinstance(value, dict) or set(value) != {"data", "dtype", "shape"}:
-        raise BundleError(f"{name}: expected an array map {{dtype, shape, data}} or nested lists")
-    if value["dtype"] != "<f8" or not isinstance(value["data"], bytes):
-        raise BundleError(
-            f"{name}: expected dtype '<f8' with bytes data, got {show(value['dtype'])}"
-        )
-    shape = value["shape"]
-    if (
-        not isinstance(shape, list)
-        or not 1 <= len(shape) <= 2
-        or not all(type(d) is int and 0 <= d < INT64_LIMIT for d in shape)
-    ):
-        raise BundleError(f"{name}: bad shape {show(shape)}; expected 1 or 2 sizes >= 0")
-    if math.prod(shape) * 8 != len(value["data"]):
-        raise BundleError(
-            f"{name}: shape {shape} needs {math.prod(shape) * 8} bytes, got {len(value['data'])}"
-        )
-    return np.frombuffer(value["data"], dtype="<f8").reshape(shape).astype(np.float64)
-
-
 def _estimator_fields(est: Estimator) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in fields(est):
         value = getattr(est, f.name)
-        out[f.name] = _pack_array(value) if isinstance(value, np.ndarray) else value
+        out[f.name] = pack_array(value) if isinstance(value, np.ndarray) else value
     return out
 
 
@@ -426,9 +408,12 @@ def _policy_fields(bundle: ModelBundle) -> dict[str, Any]:
             "groups": [list(g) for g in spec.groups],
             "widths": list(spec.widths),
             "n_tilings": spec.n_tilings,
-            "offsets": _pack_array(spec.offsets),
+            "offsets": pack_array(spec.offsets),
             "size": spec.size,
         }
+    if bundle.mlp is not None:
+        out["width_px"] = bundle.width_px
+        out["mlp"] = mlp_fields(bundle.mlp)
     return out
 
 
@@ -446,7 +431,7 @@ def _content_fields(bundle: ModelBundle) -> dict[str, Any]:
         "key_id": bundle.key_id,
         "metrics": dict(bundle.metrics),
         "objects": [_estimator_fields(o) for o in bundle.objects],
-        "q_table": _pack_array(bundle.q_table),
+        "q_table": pack_array(bundle.q_table),
         "robot": bundle.robot,
         "task": bundle.task,
         "version": bundle.version,
@@ -538,7 +523,7 @@ def decode_bundle(data: bytes) -> ModelBundle:
             raise BundleError(f"bundle.objects[{i}]: expected fields {sorted(_ESTIMATOR_KEYS)}")
         values = {k: obj[k] for k in obj if k in _ESTIMATOR_KEYS | {"visibility_values"}}
         for name in ("U_n", "p_mean", "edges"):
-            values[name] = _unpack_array(f"bundle.objects[{i}].{name}", obj[name])
+            values[name] = unpack_array(f"bundle.objects[{i}].{name}", obj[name])
         try:
             objects.append(Estimator(**values))
         except TypeError as err:
@@ -556,7 +541,7 @@ def decode_bundle(data: bytes) -> ModelBundle:
             created_s=raw["created_s"],
             objects=tuple(objects),
             actions=tuple(tuple(a) for a in raw["actions"]),
-            q_table=_unpack_array("bundle.q_table", raw["q_table"]),
+            q_table=unpack_array("bundle.q_table", raw["q_table"]),
             metrics=raw["metrics"],
             key_id=raw.get("key_id"),
             sha256=raw["sha256"],
@@ -599,9 +584,14 @@ def _decode_policy(raw: Mapping[str, Any]) -> dict[str, Any]:
             groups=tuple(tuple(g) for g in tiles["groups"]),
             widths=tuple(tiles["widths"]),
             n_tilings=tiles["n_tilings"],
-            offsets=_unpack_array("bundle.policy.tiles.offsets", tiles["offsets"]),
+            offsets=unpack_array("bundle.policy.tiles.offsets", tiles["offsets"]),
             size=tiles["size"],
         )
+    if kind == "mlp":
+        if "width_px" not in policy:
+            raise BundleError("bundle.policy: kind mlp expected width_px and mlp")
+        out["width_px"] = policy["width_px"]
+        out["mlp"] = decode_mlp(policy.get("mlp"))
     return out
 
 
@@ -640,8 +630,13 @@ def verify_bundle(
             f"{robot!r}; models are per robot, push the model fitted for {robot!r}"
         )
     expected = bundle.q_shape
+    if bundle.mlp is not None and bundle.mlp.out_bias.shape != (bundle.n_actions,):
+        raise BundleError(
+            f"bundle v{bundle.version}: wrong shape: mlp.out_bias has "
+            f"{bundle.mlp.out_bias.shape[0]} values, the action table {bundle.n_actions}"
+        )
     if bundle.q_table.shape != expected:
-        rows = "tile rows" if bundle.tiles is not None else "states"
+        rows = {"tiles": "tile rows", "mlp": "hidden units"}.get(bundle.policy, "states")
         raise BundleError(
             f"bundle v{bundle.version}: wrong shape: q_table is {bundle.q_table.shape}, the "
             f"layout has {expected[0]} {rows} and {expected[1]} actions"

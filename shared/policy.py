@@ -366,6 +366,8 @@ class HeldChoice:
         self._held = 0
         self._key = -1
         self._action = 0
+        #: Whether the last ``act`` made a decision (``False``: it held).
+        self.decided = False
 
     def reset(self) -> None:
         """Start an episode: the next frame decides."""
@@ -378,7 +380,8 @@ class HeldChoice:
             key: The frame's discrete state (the ``state`` rule holds while it is the same).
             choose: Returns the action of a decision (called only on one).
         """
-        if self._held and self.hold.keeps(self._held, same_state=key == self._key):
+        self.decided = not (self._held and self.hold.keeps(self._held, same_state=key == self._key))
+        if not self.decided:
             self._held += 1
             return self._action
         self._action = choose()
@@ -461,6 +464,11 @@ class BundlePolicy:
     def version(self) -> int:
         """The bundle's model version."""
         return self.bundle.version
+
+    @property
+    def decided(self) -> bool:
+        """Whether the last ``act`` chose an action (``False``: it held the last one)."""
+        return self._rule.decided
 
     def reset(self) -> None:
         """Forget the history (start of an episode)."""

@@ -2,7 +2,7 @@
 
 ``cvarl experiment action-rules`` measures what the robot's action rule costs before any
 student is trained. Both robots explore on the fleet's trials and are identified as the
-trainer identifies them (:func:`~cvarl.offboard.trainer.learning.identify_objects`); then
+trainer identifies them (:mod:`~cvarl.offboard.experiments.fleet_models`); then
 each role's hand-coded controller plays the fleet's trials held by each candidate rule
 (:class:`~cvarl.sim.held_teacher.HeldTeacherPartner`: it decides on true state only where
 the rule, keyed on the robot's own camera features through its models, makes a decision),
@@ -20,17 +20,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cvarl.offboard.experiments.fleet_learning import record_exploration
+from cvarl.offboard.experiments.fleet_models import FleetModels, identify_fleet
 from cvarl.offboard.experiments.protocol import SPLITS, Split
 from cvarl.offboard.experiments.runs import parallel_map, prepare_run_folder, write_json
-from cvarl.offboard.learning.encoders import TileFeatures
 from cvarl.offboard.plotting import plot_rates
 from cvarl.offboard.trainer.commands import format_table
-from cvarl.offboard.trainer.learning import TrainSettings, identify_objects
-from cvarl.shared.bundle import Estimator
 from cvarl.shared.cli_args import float_in, int_at_least
 from cvarl.shared.policy import HoldConfig
-from cvarl.shared.tiles import TileSpec
 from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_eval import Rate, make_player, play_trials, score_trials
@@ -50,16 +46,6 @@ CANDIDATE_RULES = (
     ActionRule("3-bin key, cap 3", HoldConfig(cap_steps=3), key="three_bin"),
     ActionRule("tile key, cap 15", HoldConfig(cap_steps=15), key="tiles"),
 )
-#: The robots: world index, id, role and task (as the fleet experiment records them).
-_ROBOTS = (("r1", "passer", "pass"), ("r2", "shooter", "shoot"))
-
-
-@dataclass(frozen=True)
-class _Models:
-    """A robot's identified models and the tile coding its ``tiles`` bundle would carry."""
-
-    estimators: tuple[Estimator, ...]
-    tiles: TileSpec
 
 
 @dataclass(frozen=True)
@@ -68,27 +54,9 @@ class _Task:
 
     rule: ActionRule
     held: tuple[str, ...]
-    models: dict[str, _Models]
+    models: dict[str, FleetModels]
     seeds: tuple[int, ...]
     trial_steps: int
-
-
-def _identify(samples: int, split: Split, trial_steps: int) -> dict[str, _Models]:
-    """Record both robots exploring and identify each as the trainer does."""
-    settings = TrainSettings()
-    data = record_exploration(samples, split.identification, trial_steps=trial_steps)
-    models = {}
-    for robot, role, task in _ROBOTS:
-        estimators, _ = identify_objects(data[robot].job(robot, task, settings, version=1))
-        spec = TileFeatures(
-            [est.n for est in estimators],
-            n_tilings=settings.n_tilings,
-            width=settings.tile_width,
-            size=settings.tile_rows,
-            seed=settings.seed,
-        ).spec
-        models[role] = _Models(tuple(estimators), spec)
-    return models
 
 
 def _player(task: _Task, role: str, config: SimConfig) -> Partner:
@@ -139,7 +107,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _tasks(
-    rules: Sequence[ActionRule], models: dict[str, _Models], seeds: tuple[int, ...], steps: int
+    rules: Sequence[ActionRule], models: dict[str, FleetModels], seeds: tuple[int, ...], steps: int
 ) -> list[_Task]:
     helds = (("shooter",), ("passer",), ("passer", "shooter"))
     return [_Task(rule, held, models, seeds, steps) for rule in rules for held in helds]
@@ -155,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     config = {k: getattr(args, k) for k in ("split", "samples", "trials", "keep", "trial_steps")}
     out = prepare_run_folder(args.out, "action-rules", config)
     started = time.monotonic()
-    models = _identify(args.samples, split, args.trial_steps)
+    models = identify_fleet(args.samples, split, args.trial_steps)
     seeds = tuple(split.evaluation[: args.trials])
     tasks = _tasks(rules, models, seeds, args.trial_steps)
     scored = parallel_map(_score, tasks, processes=args.processes, desc="rules")

@@ -1,0 +1,248 @@
+"""A student copies the planning teacher from the robot's own view, round after round.
+
+``cvarl experiment student`` identifies both robots as the trainer does
+(:mod:`~cvarl.offboard.experiments.fleet_models`), then runs DAgger
+(:mod:`~cvarl.offboard.learning.student`) for one role on the fleet's trials, the other
+role's hand-coded controller as its partner: round 0 lets the teacher (``planner`` or
+``hand-coded``, on true state) drive, held by the deployed action rule; every later round
+lets the student's ``mlp`` bundle drive as the robot runs it while the teacher labels each
+decision. Each round is reported on the student's own rollouts (successes, agreement with
+the teacher), and the last round's student, the teacher under the same rule and the
+hand-coded controller are scored on ``--trials`` evaluation trials, with Wilson 95%
+intervals. The student's bundle (unsigned) is written to the run folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cvarl.offboard.experiments.fleet_models import FleetModels, identify_fleet
+from cvarl.offboard.experiments.protocol import SPLITS, Split
+from cvarl.offboard.experiments.runs import parallel_map, prepare_run_folder, write_json
+from cvarl.offboard.learning.student import (
+    DaggerPlayer,
+    StudentFrames,
+    fit_student,
+    student_bundle,
+)
+from cvarl.offboard.plotting import plot_rates
+from cvarl.offboard.trainer.commands import format_table
+from cvarl.shared.bundle import ModelBundle, write_bundle
+from cvarl.shared.cli_args import int_at_least
+from cvarl.shared.policy import HoldConfig
+from cvarl.sim.config import SimConfig
+from cvarl.sim.fleet_eval import Rate, make_player, play_trials
+from cvarl.sim.fleet_game import OTHER_ROLE, ROLES, Partner, PolicyPartner
+
+__all__ = ["DEPLOYED_RULE", "add_arguments", "run"]
+
+#: The action rule the student runs: re-decide every frame, the rule that keeps all of the
+#: teacher's skill in ``cvarl experiment action-rules`` (fixed 2 frames keeps >= 90% too).
+DEPLOYED_RULE = HoldConfig(enabled=False)
+#: The trial flag that is each role's success.
+_FIGURE = {"passer": "passed", "shooter": "goal"}
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """Some trials of one DAgger round, played in a worker."""
+
+    role: str
+    teacher: str
+    models: FleetModels
+    student: ModelBundle | None
+    seeds: tuple[int, ...]
+    trial_steps: int
+
+
+def _play_chunk(chunk: _Chunk) -> tuple[StudentFrames, int, int, int, int]:
+    """Play a chunk; return its frames, successes, trials, decisions and agreements."""
+    config = SimConfig()
+    teacher = make_player(chunk.teacher, chunk.role, config, trial_steps=chunk.trial_steps)
+    player = DaggerPlayer(
+        teacher,
+        chunk.models.estimators,
+        chunk.models.dims,
+        width_px=config.camera.width_px,
+        hold=DEPLOYED_RULE,
+        student=chunk.student,
+    )
+    partner = make_player("hand-coded", OTHER_ROLE[chunk.role], config)
+    pair = (player, partner) if chunk.role == "passer" else (partner, player)
+    results = play_trials(*pair, chunk.seeds, config=config, trial_steps=chunk.trial_steps)
+    wins = sum(bool(getattr(r, _FIGURE[chunk.role])) for r in results)
+    return player.frames, wins, len(results), player.decisions, player.agreed
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the experiment's options to ``parser``."""
+    parser.add_argument("--out", type=Path, default=Path("runs/student"), help="run folder")
+    parser.add_argument("--role", choices=ROLES, default="shooter", help="the student's role")
+    parser.add_argument(
+        "--teacher", choices=("planner", "hand-coded"), default="planner", help="who labels"
+    )
+    parser.add_argument(
+        "--split", choices=sorted(SPLITS), default="validation", help="the starts scored"
+    )
+    parser.add_argument(
+        "--samples", type=int_at_least(500), default=6000, help="exploring rows per robot"
+    )
+    parser.add_argument("--rounds", type=int_at_least(1), default=10, help="DAgger rounds")
+    parser.add_argument(
+        "--round-trials", type=int_at_least(1), default=30, help="trials per DAgger round"
+    )
+    parser.add_argument("--trials", type=int_at_least(1), default=200, help="scored trials")
+    parser.add_argument(
+        "--hidden", type=int_at_least(1), nargs="+", default=[64, 64], help="hidden widths"
+    )
+    parser.add_argument("--trial-steps", type=int_at_least(1), default=450, help="trial length")
+    parser.add_argument("--processes", type=int_at_least(1), default=2, help="worker processes")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="hand-coded teacher, 1500 rows, 2 rounds of 3 trials, hidden 16, 6 scored trials",
+    )
+
+
+def _chunks(seeds: range, size: int) -> list[tuple[int, ...]]:
+    return [tuple(seeds[i : i + size]) for i in range(0, len(seeds), size)]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Identify, run the DAgger rounds, score (see the module docstring); print the tables."""
+    if args.quick:
+        args.teacher, args.samples, args.rounds, args.round_trials = "hand-coded", 1500, 2, 3
+        args.trials, args.hidden = min(args.trials, 6), [16]
+    split: Split = SPLITS[args.split]
+    keys = ("role", "teacher", "split", "samples", "rounds", "round_trials", "trials", "hidden")
+    out = prepare_run_folder(args.out, "student", {k: getattr(args, k) for k in keys})
+    started = time.monotonic()
+    models = identify_fleet(args.samples, split, args.trial_steps)[args.role]
+    width_px = SimConfig().camera.width_px
+    frames, student, rounds = StudentFrames(), None, []
+    per_worker = max(1, -(-args.round_trials // args.processes))
+    for k in range(args.rounds):
+        seeds = split.teacher[k * args.round_trials : (k + 1) * args.round_trials]
+        chunks = [
+            _Chunk(args.role, args.teacher, models, student, c, args.trial_steps)
+            for c in _chunks(seeds, per_worker)
+        ]
+        played = parallel_map(_play_chunk, chunks, processes=args.processes, desc=f"round {k}")
+        for chunk_frames, *_ in played:
+            frames.extend(chunk_frames)
+        wins, trials, decisions, agreed = (sum(p[i] for p in played) for i in range(1, 5))
+        spec, weights = fit_student(frames, models.dims, hidden=args.hidden, seed=k)
+        student = student_bundle(
+            robot=models.robot,
+            task=models.task,
+            version=k + 1,
+            estimators=models.estimators,
+            spec=spec,
+            out_weights=weights,
+            hold=DEPLOYED_RULE,
+            width_px=width_px,
+            metrics={"dagger_round": k, "frames": len(frames.labels)},
+        )
+        rounds.append(
+            {
+                "round": k,
+                "driver": "teacher" if k == 0 else "student",
+                "own_rollouts": {"successes": wins, "trials": trials},
+                "agreement": agreed / max(1, decisions),
+                "frames": len(frames.labels),
+            }
+        )
+    assert student is not None  # rounds >= 1
+    write_bundle(out / "student.bundle", student)
+    scores = _score(args, student, split)
+    wall_s = time.monotonic() - started
+    text = _report(args, rounds, scores, wall_s)
+    (out / "student.txt").write_text(text + "\n", encoding="utf-8")
+    figures = {name: {"successes": r.successes, "trials": r.trials} for name, r in scores.items()}
+    write_json(out / "results.json", {"rounds": rounds, "scores": figures, "wall_s": wall_s})
+    plot_rates(scores, out / "student.png", xlabel=f"{_FIGURE[args.role]} (Wilson 95%)")
+    print(text)
+    print(f"\nwrote {out}/results.json, student.txt, student.png and student.bundle")
+    return 0
+
+
+@dataclass(frozen=True)
+class _Scoring:
+    """Some evaluation trials of one player of the final table, played in a worker."""
+
+    role: str
+    player: str
+    student: ModelBundle
+    seeds: tuple[int, ...]
+    trial_steps: int
+
+
+def _score_chunk(task: _Scoring) -> list[bool]:
+    """Play the chunk's trials; return each one's success."""
+    config = SimConfig()
+    if task.player == "student":
+        player: Partner = PolicyPartner(task.student)
+    else:  # the deployed rule re-decides every frame: the teacher under it plays free
+        player = make_player(task.player, task.role, config, trial_steps=task.trial_steps)
+    partner = make_player("hand-coded", OTHER_ROLE[task.role], config)
+    pair = (player, partner) if task.role == "passer" else (partner, player)
+    results = play_trials(*pair, task.seeds, config=config, trial_steps=task.trial_steps)
+    return [bool(getattr(r, _FIGURE[task.role])) for r in results]
+
+
+def _score(args: argparse.Namespace, student: ModelBundle, split: Split) -> dict[str, Rate]:
+    """Score the student, the teacher and the hand-coded controller on the same trials."""
+    players = ["student", args.teacher] + (["hand-coded"] if args.teacher != "hand-coded" else [])
+    seeds = split.evaluation[: args.trials]
+    per_worker = max(1, -(-args.trials // args.processes))
+    tasks = [
+        _Scoring(args.role, player, student, chunk, args.trial_steps)
+        for player in players
+        for chunk in _chunks(seeds, per_worker)
+    ]
+    played = parallel_map(_score_chunk, tasks, processes=args.processes, desc="scoring")
+    outcomes: dict[str, list[bool]] = {player: [] for player in players}
+    for task, chunk in zip(tasks, played, strict=True):
+        outcomes[task.player] += chunk
+    return {player: Rate(sum(flags), len(flags)) for player, flags in outcomes.items()}
+
+
+def _report(
+    args: argparse.Namespace,
+    rounds: list[dict[str, Any]],
+    scores: dict[str, Rate],
+    wall_s: float,
+) -> str:
+    """The rounds' table and the final scores' table, with a header."""
+    figure = _FIGURE[args.role]
+    header = (
+        f"student ({args.role}, teacher {args.teacher}, network {args.hidden}), {args.split} "
+        f"split: {args.rounds} DAgger rounds of {args.round_trials} trials, the deployed rule "
+        f"re-deciding every frame; {wall_s:.0f} s"
+    )
+    round_rows = [
+        (
+            str(r["round"]),
+            r["driver"],
+            str(Rate(r["own_rollouts"]["successes"], r["own_rollouts"]["trials"])),
+            f"{r['agreement']:.2f}",
+            str(r["frames"]),
+        )
+        for r in rounds
+    ]
+    columns = ("round", "driver", f"{figure} (own rollouts)", "agrees with teacher", "frames")
+    score_rows = [(name, str(rate)) for name, rate in scores.items()]
+    return "\n".join(
+        [
+            header,
+            format_table(columns, round_rows),
+            "",
+            f"scored on {args.trials} evaluation trials with the hand-coded "
+            f"{OTHER_ROLE[args.role]}, Wilson 95%:",
+            format_table(("player", figure), score_rows),
+        ]
+    )

@@ -1,0 +1,168 @@
+"""The student: its network as an ``mlp`` bundle the robot runs, and DAgger's rounds."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from bundle_factory import random_estimator
+
+from cvarl.offboard.learning.student import (
+    DaggerPlayer,
+    StudentFrames,
+    fit_student,
+    student_bundle,
+)
+from cvarl.onboard.models import ModelManager, ModelStore
+from cvarl.shared.bundle import decode_bundle, encode_bundle, sign_bundle, verify_bundle
+from cvarl.shared.cli import main
+from cvarl.shared.errors import BundleError
+from cvarl.shared.mlp import N_CODES, student_input
+from cvarl.shared.policies import MlpPolicy, make_policy
+from cvarl.shared.policy import HoldConfig
+from cvarl.sim.config import SimConfig
+from cvarl.sim.fleet_eval import make_player, play_trials
+
+CONFIG = SimConfig()
+ESTIMATORS = (
+    random_estimator("ball", seed=1, n=3),
+    random_estimator("goal", seed=2),
+    random_estimator("line", seed=3),
+)
+DIMS = (3, 2, 2)
+OBSERVED = {"ball": "ball", "goal": "goal", "line": "line"}
+EVERY_FRAME = HoldConfig(enabled=False)
+SEEDS = (20_000_000, 20_000_001)
+
+
+def _teacher_frames(seeds=SEEDS):
+    """Frames of the hand-coded shooter driving, labelled by itself."""
+    player = DaggerPlayer(
+        make_player("hand-coded", "shooter", CONFIG),
+        ESTIMATORS,
+        DIMS,
+        width_px=640,
+        hold=EVERY_FRAME,
+    )
+    play_trials(make_player("hand-coded", "passer", CONFIG), player, seeds)
+    return player
+
+
+def _bundle(frames, version=1, seed=0):
+    spec, weights = fit_student(frames, DIMS, hidden=(16, 8), seed=seed, max_iter=60)
+    return student_bundle(
+        robot="r2",
+        task="shoot",
+        version=version,
+        estimators=ESTIMATORS,
+        spec=spec,
+        out_weights=weights,
+        hold=EVERY_FRAME,
+        width_px=640,
+    )
+
+
+@pytest.fixture(scope="module")
+def teacher():
+    return _teacher_frames()
+
+
+def test_the_student_input_is_the_states_then_each_objects_code_one_hot():
+    x = student_input(np.array([0.5, -1.0, 2.0]), (0, 5))
+    expected = np.zeros(3 + 2 * N_CODES)
+    expected[:3] = (0.5, -1.0, 2.0)
+    expected[3 + 0] = expected[3 + N_CODES + 5] = 1.0
+    np.testing.assert_array_equal(x, expected)
+
+
+@pytest.mark.parametrize("classes", [(2,), (0, 4), (0, 1, 3, 6)])
+def test_the_exported_network_maps_the_classes_it_saw_onto_all_seven_actions(classes):
+    rng = np.random.default_rng(0)
+    n_in = sum(DIMS) + len(DIMS) * N_CODES
+    x = rng.normal(size=(2000, n_in))
+    labels = np.asarray(classes)[np.argmax(x[:, : len(classes)], axis=1)]
+    frames = StudentFrames(list(x), labels.tolist())
+    spec, weights = fit_student(frames, DIMS, hidden=(32,), seed=0, max_iter=200)
+    picked = spec.values(x, weights).argmax(axis=1)
+    assert set(picked.tolist()) <= set(classes)  # an action never seen is never picked
+    assert (picked == labels).mean() >= 0.9
+
+
+def test_an_mlp_bundle_round_trips_through_sign_verify_install_and_rollback(
+    teacher, keys, tmp_path
+):
+    first, second = _bundle(teacher.frames, 1), _bundle(teacher.frames, 2, seed=1)
+    store = ModelStore(tmp_path, robot="r2", public_key=keys[1], observed=OBSERVED).open()
+    for bundle in (first, second):
+        data = encode_bundle(sign_bundle(bundle, keys[0]))
+        again = decode_bundle(data)
+        assert again == sign_bundle(bundle, keys[0]) and again.policy == "mlp"
+        verify_bundle(again, keys[1], robot="r2")
+        store.install(data)
+    assert isinstance(ModelManager(store).policy, MlpPolicy)
+    assert store.rollback().version == 1
+    assert isinstance(ModelManager(store).policy, MlpPolicy)
+
+
+def test_a_mis_shaped_network_is_refused_with_its_reason(teacher):
+    bundle = _bundle(teacher.frames)
+    with pytest.raises(BundleError, match="kind mlp needs its network"):
+        dataclasses.replace(bundle, mlp=None)
+    with pytest.raises(BundleError, match=r"mlp\.mean and mlp\.scale: expected 17 values"):
+        dataclasses.replace(bundle.mlp, dims=(3, 2))
+    with pytest.raises(BundleError, match=r"mlp\.dims"):
+        dataclasses.replace(bundle, mlp=dataclasses.replace(bundle.mlp, dims=(2, 3, 2)))
+
+
+def test_the_robots_decisions_match_the_trainers_to_1e_9_on_recorded_frames(teacher):
+    bundle = decode_bundle(encode_bundle(_bundle(teacher.frames)))
+    robot = make_policy(bundle)
+    trainer = DaggerPlayer(
+        make_player("hand-coded", "shooter", CONFIG),
+        ESTIMATORS,
+        DIMS,
+        width_px=640,
+        hold=EVERY_FRAME,
+        student=bundle,
+    )
+    frames = []
+
+    def record(trial, world, commands, calls):
+        if commands is not None:
+            frames.append(trainer.frames.x[-1])
+
+    play_trials(make_player("hand-coded", "passer", CONFIG), trainer, SEEDS[:1], on_frame=record)
+    # Replay the robot's own view of the same frames: the student's inputs and values.
+    assert len(frames) > 50
+    values = bundle.mlp.values(np.asarray(frames), bundle.q_table)
+    robot_values = [robot._mlp.values(x, bundle.q_table) for x in frames]
+    np.testing.assert_allclose(robot_values, values, rtol=0, atol=1e-9)
+
+
+def test_a_dagger_round_scores_the_student_on_its_own_rollouts(teacher):
+    student = _bundle(teacher.frames)
+    player = DaggerPlayer(
+        make_player("hand-coded", "shooter", CONFIG),
+        ESTIMATORS,
+        DIMS,
+        width_px=640,
+        hold=EVERY_FRAME,
+        student=student,
+    )
+    results = play_trials(make_player("hand-coded", "passer", CONFIG), player, SEEDS)
+    # Every frame of the student's own trials is a decision, labelled by the teacher there.
+    assert player.decisions == len(player.frames.labels) == sum(r.steps for r in results)
+    assert teacher.agreed == teacher.decisions  # the teacher agrees with itself
+    assert 0 < player.agreed < player.decisions  # the student does not, on its own states
+
+
+def test_the_quick_experiment_runs_rounds_and_scores_the_student(tmp_path, capsys):
+    out = tmp_path / "student"
+    assert main(["experiment", "student", "--quick", "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert [r["driver"] for r in results["rounds"]] == ["teacher", "student"]
+    assert results["rounds"][1]["own_rollouts"]["trials"] == 3
+    assert results["rounds"][1]["frames"] > results["rounds"][0]["frames"]
+    assert set(results["scores"]) == {"student", "hand-coded"}
+    assert decode_bundle((out / "student.bundle").read_bytes()).policy == "mlp"
+    assert "agrees with teacher" in capsys.readouterr().out
