@@ -31,16 +31,11 @@ import numpy as np
 
 from cvarl.offboard.experiments.protocol import SPLITS, Split
 from cvarl.offboard.experiments.runs import parallel_map, prepare_run_folder, write_json
+from cvarl.offboard.learning.settings import WORLDS
 from cvarl.offboard.learning.tasks import TASK_OBJECTS
 from cvarl.offboard.plotting import pyplot
 from cvarl.offboard.trainer.commands import format_table
-from cvarl.offboard.trainer.learning import (
-    TRAIN_MODES,
-    WORLDS,
-    RefitJob,
-    TrainSettings,
-    run_refit,
-)
+from cvarl.offboard.trainer.learning import TRAIN_MODES, RefitJob, TrainSettings, run_refit
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import decode_bundle
 from cvarl.shared.cli_args import float_at_least, float_in, int_at_least
@@ -163,14 +158,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="how the trainer learns: in the simulator on the fitted models, or offline on "
         "the logged data (default: both)",
     )
-    parser.add_argument("--episodes", type=int_at_least(1), default=1500, help="sim episodes")
     parser.add_argument(
-        "--learner", choices=("tiles", "tabular"), default="tiles", help="sim mode's learner"
+        "--episodes", type=int_at_least(1), default=TrainSettings().episodes, help="sim episodes"
+    )
+    parser.add_argument(
+        "--learner",
+        choices=("tiles", "tabular"),
+        default=TrainSettings().learner,
+        help="sim mode's learner",
     )
     parser.add_argument(
         "--world",
         choices=WORLDS,
-        default="batched",
+        default=TrainSettings().world,
         help="where sim mode trains (the tabular learner needs pymunk)",
     )
     parser.add_argument(

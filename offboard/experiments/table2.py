@@ -62,6 +62,7 @@ from cvarl.offboard.experiments.table2_work import (
     run_job,
     run_reference,
 )
+from cvarl.offboard.learning.settings import WORLDS
 from cvarl.offboard.learning.tasks import MAX_STEPS
 from cvarl.shared.cli_args import float_above, int_at_least, int_in
 
@@ -157,16 +158,26 @@ BUDGETS: dict[str, dict[str, Any]] = {
 _REWARD_ONLY = ("alone", "paper")
 #: Budget entries passed to every Job unchanged.
 _JOB_BUDGET = (
-    "train_episodes",
     "train_time_s",
     "eval_episodes",
     "eps_episodes",
-    "curve_points",
-    "curve_episodes",
     "distill_starts",
     "copy_episodes",
     "demo_sweeps",
 )
+#: Per world a job trains in, the budget entries its schedule's knobs come from.
+_SCHEDULE_BUDGET = {
+    "pymunk": {
+        "episodes": "train_episodes",
+        "checkpoints": "curve_points",
+        "validation_episodes": "curve_episodes",
+    },
+    "batched": {
+        "episodes": "batched_episodes",
+        "checkpoints": "batched_checkpoints",
+        "validation_episodes": "batched_checkpoint_starts",
+    },
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, rows: tuple[str, ...] = DEFAULT_ROWS) -> None:
@@ -215,7 +226,7 @@ def add_arguments(parser: argparse.ArgumentParser, *, rows: tuple[str, ...] = DE
     )
     parser.add_argument(
         "--world",
-        choices=("batched", "pymunk"),
+        choices=WORLDS,
         help="where the reward-only rows train (batched; the guided rows train in pymunk, "
         "every row is scored in pymunk)",
     )
@@ -297,11 +308,9 @@ def jobs_of(
             row = ROWS[name]
             fields = job_fields(row_settings(row, task, tuned), budget["forest_episodes"])
             batched = budget["world"] == "batched" and row.recipe in _REWARD_ONLY
+            world = "batched" if batched else "pymunk"
             given = {key: budget[key] for key in _JOB_BUDGET}
-            if batched:
-                given["train_episodes"] = budget["batched_episodes"]
-                given["curve_points"] = budget["batched_checkpoints"]
-                given["curve_episodes"] = budget["batched_checkpoint_starts"]
+            given.update({key: budget[entry] for key, entry in _SCHEDULE_BUDGET[world].items()})
             jobs.append(
                 Job(
                     task=task,
@@ -316,7 +325,7 @@ def jobs_of(
                     keep_best=True,
                     distill_rounds=budget["distill_rounds"] if name in _COPY_ROWS else 0,
                     receiver=_receiver(task, budget),
-                    world="batched" if batched else "pymunk",
+                    world=world,
                     batch_envs=budget["batch_envs"],
                     **fields,
                     **given,

@@ -122,7 +122,7 @@ def batch_work(
         n_step=job.n_step,
     )
     judge_rng = np.random.default_rng([job.seed, 2])
-    starts = CHECKPOINT_STARTS[: job.curve_episodes]
+    starts = CHECKPOINT_STARTS[: job.validation_episodes]
 
     def validate(restart: int, weights: NDArray[np.float64]) -> float:
         policy = RepresentationPolicy(make_rep(len(starts)), weights, hold, len(starts), judge_rng)

@@ -297,10 +297,10 @@ def row_settings(
 
 
 def job_fields(settings: Mapping[str, Any], forest_episodes: int) -> dict[str, Any]:
-    """Split a row's settings into :class:`~.table2_work.Job` fields and its learner dict."""
-    learner = dict(settings)
+    """Split a row's settings into :class:`~.table2_work.Job` fields and its ``rep_settings``."""
+    rep = dict(settings)
     fields_ = {
-        key: learner.pop(key)
+        key: rep.pop(key)
         for key in (
             "hold_cap_steps",
             "guide_rate",
@@ -309,10 +309,10 @@ def job_fields(settings: Mapping[str, Any], forest_episodes: int) -> dict[str, A
             "n_step",
             "backup",
         )
-        if key in learner
+        if key in rep
     }
-    if "lost_memory" in learner:
-        learner["forest_lost_memory"] = bool(learner.pop("lost_memory"))
-    if "forest_trees" in learner:
-        learner["forest_episodes"] = forest_episodes
-    return {**fields_, "learner": learner}
+    if "lost_memory" in rep:
+        rep["forest_lost_memory"] = bool(rep.pop("lost_memory"))
+    if "forest_trees" in rep:
+        rep["forest_episodes"] = forest_episodes
+    return {**fields_, "rep_settings": rep}

@@ -39,6 +39,7 @@ from cvarl.offboard.learning.episodes import (
 from cvarl.offboard.learning.export_policy import bundle_from_learner
 from cvarl.offboard.learning.pymunk_training import Lessons, PymunkTraining
 from cvarl.offboard.learning.qlearning import SparseQ
+from cvarl.offboard.learning.settings import LearningSettings
 from cvarl.offboard.learning.tasks import SUCCESS_EVENTS, TEACHERS, make_env
 from cvarl.offboard.learning.training import Schedule, Training, train
 from cvarl.shared.bundle import encode_bundle
@@ -53,30 +54,31 @@ __all__ = ["Job", "Reference", "run_job", "run_reference"]
 REFERENCES = {task: ("do_nothing", "random_held", name) for task, name in TEACHERS.items()}
 
 
-@dataclass(frozen=True)
-class Job:
+@dataclass(frozen=True, kw_only=True)
+class Job(LearningSettings):
     """One learner to train and evaluate.
+
+    The knobs every learner shares are
+    :class:`~cvarl.offboard.learning.settings.LearningSettings`'; a job gives ``seed``
+    (its run's learner seed; it also seeds the forest's splits), ``episodes``,
+    ``checkpoints``, ``validation_episodes`` (scored on :data:`CHECKPOINT_STARTS`) and
+    ``eval_episodes``, and defaults the others. The batched world
+    (:mod:`~cvarl.offboard.experiments.table2_batched`) trains the reward-only rows and
+    scores their checkpoints there (``n_step`` and ``batch_envs`` are read there only);
+    the evaluation stays in pymunk.
 
     Attributes:
         task: ``shoot`` or ``pass``.
         row: The row of Table 2 (:data:`~cvarl.offboard.experiments.table2_rows.ROWS`).
         rep: Its representation.
         run: Index of the run (identification and training seed) within the split.
-        seed: Seeds the learner (its exploration, ties, tile offsets, forest splits).
         streams: The run's starts.
         models: The task's identified models.
-        train_episodes: Most training episodes.
         train_time_s: Most training wall time in seconds.
-        eval_episodes: Greedy evaluation episodes of this seed.
         eps_episodes: Evaluation episodes with epsilon = 0.05.
-        curve_points: Checkpoints of the learning curve.
-        curve_episodes: Greedy episodes per checkpoint.
         max_steps: Episode timeout in control steps (a failure).
-        learner: Learner settings for the tile-coded rows.
-        hold_cap_steps: The most steps an action is held.
-        lem: Train with Learning from Easy Missions.
-        guide_rate: Probability that a training decision is the hand-coded controller's
-            (teacher-guided exploration, :class:`Guide`); 0: the learner explores alone.
+        rep_settings: The representation's and its Q-learner's settings (the ``learner``
+            of :func:`~cvarl.offboard.experiments.table2_setup.build_representation`).
         distill_rounds: DAgger rounds of the representation's expressible ceiling
             (:mod:`~cvarl.offboard.experiments.distill`); 0 skips it.
         distill_starts: Starts per DAgger round.
@@ -94,52 +96,40 @@ class Job:
         demo_sweeps: Backward replays of each lesson: one backward sweep carries the
             reward from the last decision to the first, where one-step updates in time
             order carry it back one decision per episode.
-        average_rate: Polyak averaging (Polyak & Juditsky 1992): the checkpoints and the
-            evaluation use an exponential average of the Q-weights, moved towards the
-            weights by this share after every training episode, instead of the weights
-            themselves; 0: the weights themselves.
         receiver: The pass task's receiver (``crossing``: PassMoving-v0, ``patrol``:
             Pass-v0); ``None``: the env's default.
-        world: Where the learner trains: ``pymunk`` (one episode at a time) or
-            ``batched`` (:mod:`~cvarl.offboard.experiments.table2_batched`, reward-only
-            rows; the checkpoints are kept there, the evaluation stays in pymunk).
-        batch_envs: Episodes stepped together in the batched world.
-        n_step: Decisions an n-step return spans in the batched world.
         backup: How the batched world's learner backs its transitions up: ``online``
             (n-step Q-learning as they come) or ``fitted`` (fitted Q iteration on every
             transition kept, refitted at each checkpoint,
             :mod:`~cvarl.offboard.learning.fitted_q`).
     """
 
+    # The shared knobs' defaults.
+    world: str = "pymunk"
+    batch_envs: int = 64
+    n_step: int = 1
+    hold_cap_steps: int = 15
+    lem: bool = True
+    guide_rate: float = 0.0
+    average_rate: float = 0.0
+    # The job's own.
     task: str
     row: str
     rep: str
     run: int
-    seed: int
     streams: RunStreams
     models: TaskModels
-    train_episodes: int
     train_time_s: float
-    eval_episodes: int
     eps_episodes: int
-    curve_points: int
-    curve_episodes: int
     max_steps: int
-    learner: dict[str, Any] = field(default_factory=dict)
-    hold_cap_steps: int = 15
-    lem: bool = True
-    guide_rate: float = 0.0
+    rep_settings: dict[str, Any] = field(default_factory=dict)
     distill_rounds: int = 0
     distill_starts: int = 100
     copy_episodes: int = 200
     keep_best: bool = False
     demo_rate: float = 0.0
     demo_sweeps: int = 0
-    average_rate: float = 0.0
     receiver: str | None = None
-    world: str = "pymunk"
-    batch_envs: int = 64
-    n_step: int = 1
     backup: str = "online"
 
 
@@ -188,7 +178,7 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             "(use --world batched)"
         )
     env = _make_env(job.task, job.max_steps, job.models.objects, job.receiver)
-    hold = HoldConfig(cap_steps=job.hold_cap_steps)
+    hold = job.hold()
     teacher = make_behavior(TEACHERS[job.task], env.config)
 
     def record(encoder: Encoder, inputs: ForestInput, episodes: int) -> TeacherLabels:
@@ -214,11 +204,11 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
         job.models,
         width_px=env.config.camera.width_px,
         seed=job.seed,
-        learner=job.learner,
+        learner=job.rep_settings,
         record=record,
     )
     forest = isinstance(features, ForestFeatures)
-    recorded = job.learner["forest_episodes"] if forest else 0
+    recorded = job.rep_settings["forest_episodes"] if forest else 0
     # The forest's teacher episodes: every label it was fitted to is a teacher's action.
     teacher_decisions = features.n_labels if forest else 0
     agent = SparseQ(config, np.random.default_rng(job.seed))
@@ -259,19 +249,20 @@ def _train_and_evaluate(job: Job) -> dict[str, Any]:
             hold=hold,
             seeds=job.streams.training[recorded:],
             curriculum=Curriculum(enabled=job.lem),
-            guide=Guide(teacher, job.guide_rate) if job.guide_rate > 0 else None,
+            guide=job.guide(teacher),
             lessons=lessons,
             average_rate=job.average_rate,
         )
 
         def validate(restart: int, weights: NDArray[np.float64]) -> float:
-            return float(np.mean(evaluate(CHECKPOINT_STARTS[: job.curve_episodes], 0.0, weights)))
+            starts = CHECKPOINT_STARTS[: job.validation_episodes]
+            return float(np.mean(evaluate(starts, 0.0, weights)))
 
     # The batched world keeps the best checkpoint always: one is scored there in seconds.
     # The forest's teacher episodes took training episodes and time already.
     schedule = Schedule(
-        episodes=max(job.train_episodes - recorded, 1),
-        checkpoints=job.curve_points,
+        episodes=max(job.episodes - recorded, 1),
+        checkpoints=job.checkpoints,
         time_s=max(job.train_time_s - (time.perf_counter() - started), 1e-9),
         keep_best=job.keep_best or job.world == "batched",
     )

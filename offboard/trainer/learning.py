@@ -35,7 +35,7 @@ import logging
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,16 +47,13 @@ from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.learning.batch_encoders import batch_representation
 from cvarl.offboard.learning.batch_training import BatchTraining
 from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures, TileFeatures
-from cvarl.offboard.learning.episodes import (
-    Curriculum,
-    Guide,
-    HoldConfig,
-)
+from cvarl.offboard.learning.episodes import Curriculum
 from cvarl.offboard.learning.export_policy import bundle_from_learner
 from cvarl.offboard.learning.learners import BatchTileQ
 from cvarl.offboard.learning.pymunk_training import PymunkTraining
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
 from cvarl.offboard.learning.scoring import bundle_success, evaluate_bundle
+from cvarl.offboard.learning.settings import LearningSettings
 from cvarl.offboard.learning.tasks import (
     ROLES,
     SCENARIOS,
@@ -81,7 +78,6 @@ logger = logging.getLogger(__name__)
 
 __all__ = [
     "TRAIN_MODES",
-    "WORLDS",
     "RefitJob",
     "RefitResult",
     "TrainSettings",
@@ -93,8 +89,6 @@ __all__ = [
 ]
 
 TRAIN_MODES = ("sim", "offline")
-#: Where ``sim`` mode trains: the batched world (N envs as arrays) or the pymunk world.
-WORLDS = ("batched", "pymunk")
 LEARNERS = ("tabular", "tiles")
 #: Evaluation starts: disjoint from the training starts (the two streams' seeds).
 EVAL_SEED_BASE = 60_000_000
@@ -105,43 +99,35 @@ VALIDATION_SEED_BASE = 80_000_000
 
 
 @dataclass(frozen=True, kw_only=True)
-class TrainSettings:
-    """How a robot's models are refitted and its policy learned.
+class TrainSettings(LearningSettings):
+    """How a robot's models are refitted and its policy learned (trainer.toml's ``[training]``).
+
+    The knobs every learner shares (``seed``, ``episodes``, ``checkpoints``,
+    ``validation_episodes``, ``eval_episodes``, ``world``, ``batch_envs``, ``n_step``,
+    ``hold_cap_steps``, ``lem``, ``guide_rate``, ``average_rate``) are
+    :class:`~cvarl.offboard.learning.settings.LearningSettings`'; the trainer gives them
+    its defaults. In ``sim`` mode, ``world = "batched"`` trains the fleet scenario's tiles
+    learner in :class:`~cvarl.sim.batch_fleet.BatchFleetEnv`; ``pymunk`` any learner and
+    scenario. The checkpoints' best is kept: the greedy policy's success swings by up to
+    25 points between checkpoints 150 episodes apart, and in the batched world 200
+    starts are scored in about 2 s. ``n_step`` > 1 needs the batched world.
 
     Attributes:
         mode: ``sim`` (learn in the simulator) or ``offline`` (from logged transitions).
-        world: Where ``sim`` mode trains and validates: ``batched`` (the fleet scenario's
-            tiles learner in :class:`~cvarl.sim.batch_fleet.BatchFleetEnv`, ``batch_envs``
-            episodes at once) or ``pymunk`` (one episode at a time; any learner and
-            scenario). Evaluation runs in pymunk either way.
-        batch_envs: Episodes stepped together in the batched world.
         scenario: What the simulator plays: ``fleet`` (the fleet's game) or ``table2``
             (the paper's single-task envs).
         trial_steps: Episode timeout in control steps in the ``fleet`` scenario: the
             fleet's ``trial_steps`` (Table 2's envs keep their own).
         l_max: Largest lag of the lag search.
         state_dims_max: Per object, the most canonical states in the deployed state.
-        episodes: Training episodes in the simulator.
-        eval_episodes: Evaluation episodes (the same starts for the new and active model).
-        checkpoints: Times the greedy policy is scored during training; the best is kept
-            (its success swings by up to 25 points between checkpoints 150 episodes
-            apart; in the batched world 200 starts are scored in about 2 s).
-        validation_episodes: Validation starts per checkpoint.
         restarts: Learners trained, each from its own seed and training starts; the best
             checkpoint of all is kept (``episodes`` each).
-        hold_cap_steps: The most control steps an action is held while learning.
-        guide_rate: Share of training decisions taken from the hand-coded controller.
         imitation_margin: Margin of the large-margin loss on the controller's label at
             every guided-episode decision (deep Q-learning from demonstrations); 0: off.
         td: Learn from the TD target; ``False`` learns the teacher's labels alone
             (behaviour cloning through the imitation margin, which must then be > 0).
         action_gap: k of persistent advantage learning (``LearnerConfig.action_gap``):
             widens the greedy action's lead so small errors do not flip it; 0: off.
-        average_rate: Polyak averaging of the weights per episode: the checkpoints
-            validated and kept are the average's; 0: off (the last weights).
-        n_step: Batched world: decisions a return spans (n-step Q over held decisions,
-            :mod:`~cvarl.offboard.learning.nstep`); 1: the one-step SMDP update.
-        lem: Learning from Easy Missions (starts near the goal first).
         alpha: Step size of the tabular update.
         gamma: Discount per control step.
         epsilon: Exploration rate.
@@ -153,31 +139,35 @@ class TrainSettings:
         tile_rows: Tiles: rows of the hashed weight table (the bundle carries
             tile_rows x 7 float64).
         lem_window: LEM: episodes judged at one difficulty before a promotion.
-        seed: Seeds training and tie-breaking.
     """
 
-    mode: str = "sim"
+    KEY_PREFIX: ClassVar[str] = "training."
+
+    # The shared knobs' defaults.
+    seed: int = 0
+    episodes: int = 1500
+    checkpoints: int = 20
+    validation_episodes: int = 200
+    eval_episodes: int = 200
     world: str = "batched"
     batch_envs: int = 64
+    n_step: int = 1
+    hold_cap_steps: int = 15
+    lem: bool = False
+    guide_rate: float = 0.3
+    average_rate: float = 0.0
+    # The trainer's own knobs.
+    mode: str = "sim"
     scenario: str = "fleet"
     trial_steps: int = 450
     l_max: int = 2
     state_dims_max: Mapping[str, int] = field(
         default_factory=lambda: {"ball": 4, "goal": 2, "robot": 3, "line": 2}
     )
-    episodes: int = 1500
-    eval_episodes: int = 200
-    checkpoints: int = 20
-    validation_episodes: int = 200
     restarts: int = 1
-    hold_cap_steps: int = 15
-    guide_rate: float = 0.3
     imitation_margin: float = 0.5
     td: bool = True
     action_gap: float = 0.0
-    average_rate: float = 0.0
-    n_step: int = 1
-    lem: bool = False
     alpha: float = 0.5
     gamma: float = 0.99
     epsilon: float = 0.1
@@ -187,62 +177,42 @@ class TrainSettings:
     n_tilings: int = 12
     tile_rows: int = 1 << 16
     lem_window: int = 40
-    seed: int = 0
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.mode not in TRAIN_MODES:
-            raise ConfigError(f"training.mode: expected one of {TRAIN_MODES}, got {self.mode!r}")
+            raise self._error("mode", f"one of {TRAIN_MODES}", self.mode)
         if self.learner not in LEARNERS:
-            raise ConfigError(f"training.learner: expected one of {LEARNERS}, got {self.learner!r}")
+            raise self._error("learner", f"one of {LEARNERS}", self.learner)
         if not self.tile_width > 0:
-            raise ConfigError(f"training.tile_width: expected > 0, got {self.tile_width}")
+            raise self._error("tile_width", "> 0", self.tile_width)
         if self.scenario not in SCENARIOS:
-            raise ConfigError(
-                f"training.scenario: expected one of {SCENARIOS}, got {self.scenario!r}"
-            )
-        if self.world not in WORLDS:
-            raise ConfigError(f"training.world: expected one of {WORLDS}, got {self.world!r}")
+            raise self._error("scenario", f"one of {SCENARIOS}", self.scenario)
         if self.world == "batched" and (self.learner, self.scenario) != ("tiles", "fleet"):
             raise ConfigError(
                 f"training.world = 'batched' trains the tiles learner on the fleet scenario, "
                 f"got learner {self.learner!r}, scenario {self.scenario!r}: set "
                 f"training.world = 'pymunk' for those"
             )
-        for key in (
+        self._check_counts(
             "l_max",
-            "episodes",
-            "eval_episodes",
-            "checkpoints",
-            "validation_episodes",
-            "hold_cap_steps",
             "offline_sweeps",
             "trial_steps",
             "n_tilings",
             "tile_rows",
             "lem_window",
-            "batch_envs",
             "restarts",
-            "n_step",
-        ):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"training.{key}: expected an int >= 1, got {value!r}")
+        )
         for name, dims in self.state_dims_max.items():
             if isinstance(dims, bool) or not isinstance(dims, int) or dims < 1:
-                raise ConfigError(
-                    f"training.state_dims_max.{name}: expected an int >= 1, got {dims!r}"
-                )
-        if not 0.0 <= self.guide_rate <= 1.0:
-            raise ConfigError(f"training.guide_rate: expected in [0, 1], got {self.guide_rate}")
+                raise self._error(f"state_dims_max.{name}", "an int >= 1", dims)
         if not self.td and not self.imitation_margin > 0:
             raise ConfigError(
                 "training.td = false learns from the teacher's labels alone: set "
                 "training.imitation_margin > 0"
             )
-        if not 0.0 <= self.average_rate <= 1.0:
-            raise ConfigError(f"training.average_rate: expected in [0, 1], got {self.average_rate}")
         if not 0.0 <= self.action_gap < 1.0:
-            raise ConfigError(f"training.action_gap: expected in [0, 1), got {self.action_gap}")
+            raise self._error("action_gap", "in [0, 1)", self.action_gap)
         if self.n_step != 1 and self.world != "batched":
             raise ConfigError(
                 f"training.n_step = {self.n_step}: n-step returns are the batched world's; set "
@@ -495,7 +465,7 @@ def _batched_training(
         rep,
         q,
         config=config,
-        hold=HoldConfig(cap_steps=settings.hold_cap_steps),
+        hold=settings.hold(),
         success=SUCCESS_EVENTS[job.task],
         teacher=teacher,
         guide_rate=settings.guide_rate,
@@ -533,10 +503,10 @@ def sim_training(
         learner.encoder,
         learner.features,
         learner.agent,
-        hold=HoldConfig(cap_steps=settings.hold_cap_steps),
+        hold=settings.hold(),
         seeds=range(first, first + _RESTART_SEEDS),
         curriculum=curriculum,
-        guide=Guide(teacher, settings.guide_rate) if settings.guide_rate > 0 else None,
+        guide=settings.guide(teacher),
         average_rate=settings.average_rate,
     )
     return learner, training

@@ -14,7 +14,7 @@ from cvarl.offboard.experiments.protocol import (
     VALIDATION,
     RunStreams,
 )
-from cvarl.offboard.experiments.table2_rows import ROWS, job_fields, start_settings
+from cvarl.offboard.experiments.table2_rows import ROWS, job_fields, load_tuned, start_settings
 from cvarl.offboard.experiments.table2_setup import build_representation, identify_task
 from cvarl.offboard.experiments.table2_tune import TUNED_ROWS, candidates
 from cvarl.offboard.experiments.table2_work import Job, _make_env
@@ -95,9 +95,46 @@ def test_the_cva_and_current_jobs_differ_only_in_representation_and_chosen_setti
     differ = {
         f.name for f in dataclasses.fields(Job) if getattr(cva, f.name) != getattr(current, f.name)
     }
-    assert differ == {"row", "rep", "hold_cap_steps", "learner"}
-    learner_diff = {k for k in cva.learner if cva.learner[k] != current.learner[k]}
-    assert learner_diff == {"l_max"}  # chosen, though the current observation has no lags
+    assert differ == {"row", "rep", "hold_cap_steps", "rep_settings"}
+    rep_diff = {k for k in cva.rep_settings if cva.rep_settings[k] != current.rep_settings[k]}
+    assert rep_diff == {"l_max"}  # chosen, though the current observation has no lags
+
+
+def test_every_shipped_choice_reaches_its_rows_job_unchanged():
+    tuned = load_tuned()
+    streams = table2.run_streams("test", 0, {"identifications": 1, "seeds": 1})
+    budget = table2.BUDGETS["full"] | {"identifications": 1, "seeds": 1}
+    knobs = {f.name for f in dataclasses.fields(Job)}
+    for task, rows in tuned.items():
+        for row, chosen in rows.items():
+            (job,) = table2.jobs_of(task, [row], [None], streams, budget, tuned)
+            for key, value in chosen.items():
+                if key in knobs:
+                    assert getattr(job, key) == value, (task, row, key)
+                elif key == "lost_memory":
+                    assert job.rep_settings["forest_lost_memory"] == bool(value)
+                else:
+                    assert job.rep_settings[key] == value, (task, row, key)
+
+
+def test_a_job_takes_the_budgets_schedule_of_the_world_it_trains_in():
+    budget = table2.BUDGETS["quick"]
+    streams = table2.run_streams("test", 0, budget)
+    alone, guided = table2.jobs_of(
+        "shoot", ["cva/alone", "cva"], [None], streams, budget, load_tuned()
+    )
+    assert (alone.world, alone.episodes, alone.checkpoints, alone.validation_episodes) == (
+        "batched",
+        budget["batched_episodes"],
+        budget["batched_checkpoints"],
+        budget["batched_checkpoint_starts"],
+    )
+    assert (guided.world, guided.episodes, guided.checkpoints, guided.validation_episodes) == (
+        "pymunk",
+        budget["train_episodes"],
+        budget["curve_points"],
+        budget["curve_episodes"],
+    )
 
 
 def test_every_tuned_row_gets_the_same_search_and_the_lag_cap_only_where_it_applies():
@@ -144,7 +181,7 @@ class _Poisoned:
 def _actions(rep, models, poisoned, seed=6_000_123):
     env = _make_env("shoot", 120, models.objects)
     settings = {**start_settings("guided", "shoot"), "state_map": "tiles", "n_tilings": 4}
-    learner = job_fields(settings, forest_episodes=0)["learner"]
+    learner = job_fields(settings, forest_episodes=0)["rep_settings"]
     encoder, features, config = build_representation(
         rep, models, width_px=env.config.camera.width_px, seed=0, learner=learner
     )

@@ -32,14 +32,14 @@ def _job(models, demo_rate, learner=_TILES):
         seed=_STREAMS.learner,
         streams=_STREAMS,
         models=models,
-        train_episodes=6,
+        episodes=6,
         train_time_s=120.0,
         eval_episodes=2,
         eps_episodes=1,
-        curve_points=1,
-        curve_episodes=1,
+        checkpoints=1,
+        validation_episodes=1,
         max_steps=150,
-        learner=learner,
+        rep_settings=learner,
         hold_cap_steps=5,
         demo_rate=demo_rate,
         demo_sweeps=2,
@@ -84,7 +84,7 @@ def test_a_job_run_again_gives_the_same_figures(shoot_models):
 
 
 def test_averaging_changes_what_is_evaluated_not_what_is_learned(shoot_models):
-    job = dataclasses.replace(_job(shoot_models, 0.0), train_episodes=12, curve_points=3)
+    job = dataclasses.replace(_job(shoot_models, 0.0), episodes=12, checkpoints=3)
     plain = run_job(job)
     averaged = run_job(dataclasses.replace(job, average_rate=1e-9))
     # Two checkpoints fall inside training; evaluating them draws nothing from training's
@@ -103,9 +103,9 @@ def test_the_checkpoint_kept_is_the_one_with_the_best_validation_score(shoot_mod
         _job(shoot_models, 0.3, {**_TILES, "imitation_margin": 1.0}),
         row="cva",
         rep="cva",
-        train_episodes=40,
-        curve_points=4,
-        curve_episodes=8,
+        episodes=40,
+        checkpoints=4,
+        validation_episodes=8,
         hold_cap_steps=3,
         guide_rate=0.5,
         keep_best=True,

@@ -175,14 +175,14 @@ def test_the_trainer_table2_and_the_fleet_experiment_all_train_through_one_train
             seed=streams.learner,
             streams=streams,
             models=identify_task("shoot", n_samples=1500, seed=0),
-            train_episodes=4,
+            episodes=4,
             train_time_s=60.0,
             eval_episodes=1,
             eps_episodes=1,
-            curve_points=2,
-            curve_episodes=1,
+            checkpoints=2,
+            validation_episodes=1,
             max_steps=60,
-            learner={"tile_width": 2.0, "n_tilings": 4, "alpha": 0.3},
+            rep_settings={"tile_width": 2.0, "n_tilings": 4, "alpha": 0.3},
         )
     )
     assert [s.checkpoints for s in spy] == [2, 2, 2]
