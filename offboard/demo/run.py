@@ -150,9 +150,15 @@ def _wait(what: str, done: Callable[[], bool], check: Callable[[], None], timeou
         time.sleep(0.5)
 
 
-def _trials(fleet: Fleet, seeds: range, desc: str) -> list[TrialResult]:
+def _trials(fleet: Fleet, seeds: range, desc: str, check: Callable[[], None]) -> list[TrialResult]:
+    """Run the trials of ``seeds``, calling ``check`` after each (a dead child stops them)."""
     with tqdm(total=len(seeds), desc=desc, unit="trial", leave=True) as bar:
-        return fleet.run_trials(seeds, on_trial=lambda _: bar.update())
+
+        def done(_: TrialResult) -> None:
+            bar.update()
+            check()
+
+        return fleet.run_trials(seeds, on_trial=done)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -197,14 +203,14 @@ def run(args: argparse.Namespace) -> int:
             EVAL_SEED_BASE + settings.seed * 1000,
             EVAL_SEED_BASE + settings.seed * 1000 + settings.eval_trials,
         )
-        exploring = _trials(fleet, eval_seeds, "explore: evaluation starts")
+        exploring = _trials(fleet, eval_seeds, "explore: evaluation starts", children.check)
         _explore(fleet, paths.db, settings, children.check)
         print("demo: identify and learn (the trainer, from each robot's own data)")
         _wait_models(paths.db, children.check)
         _print_identification(paths.db)
         versions = _push(client, paths.db, paths.state / "trainer" / "bundles")
         fleet.on_step = strip.capture
-        learned = _trials(fleet, eval_seeds, "evaluate: learned policies")
+        learned = _trials(fleet, eval_seeds, "evaluate: learned policies", children.check)
         fleet.on_step = None
         game = _game_trials(paths, versions, eval_seeds, settings.trial_steps)
         summary = Summary.build(

@@ -108,6 +108,10 @@ def test_a_failing_demo_leaves_no_process_behind(tmp_path):
     demo = start_demo(out)
     trainer_log = out / "logs" / "trainer.log"
     assert wait_for(lambda: trainer_log.exists() and b"up;" in trainer_log.read_bytes(), 120)
+    # Both agents up: the demo is in its trials, which check the children after each trial
+    # (killed before, the wait for the trainer's start noticed; killed here, the 60
+    # evaluation trials ran out first, over 120 s on a loaded machine).
+    assert wait_for(lambda: len(processes_naming(f"{out}/state/r")) == 2, 120)
     (trainer,) = [
         p
         for p in processes_naming(str(out))
