@@ -95,9 +95,11 @@ def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy | MlpPo
         )
         return Policy(bundle, rng=rng)
     if kind == "mlp":
-        n_in = 4 + 2 + 2 * N_CODES
+        features = tuple(est.q for est in objects)
+        n_in = 4 + 2 + 2 * N_CODES + sum(features)
         spec = MlpSpec(
             (4, 2),
+            features,
             rng.normal(size=n_in),
             rng.uniform(0.5, 2.0, size=n_in),
             ((rng.normal(size=(n_in, 64)), rng.normal(size=64)),

@@ -2,14 +2,15 @@
 
 A student copying a teacher (:mod:`cvarl.offboard.learning.student`) acts on the input
 :func:`student_input`: each object's leading canonical states z (current frame in,
-:class:`~cvarl.shared.canonical_state.CanonicalState`) followed by each object's
-visibility code one-hot (visible, warming up, lost left, centre or right, never seen).
+:class:`~cvarl.shared.canonical_state.CanonicalState`), each object's visibility code
+one-hot (visible, warming up, never seen, lost left, centre or right), and each object's
+current features as the camera gives them (0 where the object is not visible).
 The input is standardized (``(x - mean) / scale``), passed through ReLU hidden layers,
 and the bundle's ``q_table`` (last hidden width x actions) plus ``out_bias`` gives one
 score per action; the robot takes the highest (:class:`~cvarl.shared.policy.HeldGreedy`).
 
-Stored in the bundle's policy map as ``mlp`` {dims, mean, scale, hidden: [{W, b}, ...],
-out_bias}, every array a packed float64 array (:mod:`cvarl.shared.packed_arrays`).
+Stored in the bundle's policy map as ``mlp`` {dims, features, mean, scale, hidden:
+[{W, b}, ...], out_bias}, every array a packed float64 array (:mod:`cvarl.shared.packed_arrays`).
 """
 
 from __future__ import annotations
@@ -31,16 +32,20 @@ __all__ = ["N_CODES", "MlpSpec", "decode_mlp", "mlp_fields", "student_input"]
 N_CODES = VISIBILITY_CODES
 
 
-def student_input(z: NDArray[np.float64], codes: Sequence[int]) -> NDArray[np.float64]:
-    """Return the student's input: z, then each object's visibility code one-hot.
+def student_input(
+    z: NDArray[np.float64], codes: Sequence[int], ys: Sequence[NDArray[np.float64]]
+) -> NDArray[np.float64]:
+    """Return the student's input: z, each object's visibility code one-hot, its features.
 
     Args:
         z: The objects' leading canonical states, concatenated.
         codes: Each object's visibility code (0 .. N_CODES - 1).
+        ys: Each object's current features, in object order (NaN: not visible, given as 0).
     """
     onehot = np.zeros(len(codes) * N_CODES)
     onehot[np.arange(len(codes)) * N_CODES + np.asarray(codes, dtype=np.int64)] = 1.0
-    return np.concatenate([z, onehot])
+    raw = np.nan_to_num(np.concatenate([np.asarray(y, dtype=np.float64) for y in ys]), nan=0.0)
+    return np.concatenate([z, onehot, raw])
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,6 +54,7 @@ class MlpSpec:
 
     Attributes:
         dims: Leading canonical states per object, in object order.
+        features: Current features per object (its kind's count), in object order.
         mean: Input centring, shape (n_inputs,).
         scale: Input scaling (> 0), shape (n_inputs,).
         hidden: (W, b) per hidden layer: W (fan_in, width), b (width,).
@@ -56,6 +62,7 @@ class MlpSpec:
     """
 
     dims: tuple[int, ...]
+    features: tuple[int, ...]
     mean: NDArray[np.float64]
     scale: NDArray[np.float64]
     hidden: tuple[tuple[NDArray[np.float64], NDArray[np.float64]], ...]
@@ -65,12 +72,17 @@ class MlpSpec:
         dims = tuple(self.dims)
         if not dims or any(type(d) is not int or d < 1 for d in dims):
             raise BundleError(f"mlp.dims: expected ints >= 1 per object, got {dims}")
-        n_in = sum(dims) + len(dims) * N_CODES
+        features = tuple(self.features)
+        if len(features) != len(dims) or any(type(f) is not int or f < 1 for f in features):
+            raise BundleError(
+                f"mlp.features: expected an int >= 1 per object ({len(dims)}), got {features}"
+            )
+        n_in = sum(dims) + len(dims) * N_CODES + sum(features)
         mean, scale = _vector("mlp.mean", self.mean), _vector("mlp.scale", self.scale)
         if mean.shape != (n_in,) or scale.shape != (n_in,) or not (scale > 0).all():
             raise BundleError(
                 f"mlp.mean and mlp.scale: expected {n_in} values each (scale > 0) for dims "
-                f"{dims}, got {mean.shape} and {scale.shape}"
+                f"{dims} and features {features}, got {mean.shape} and {scale.shape}"
             )
         if not self.hidden:
             raise BundleError("mlp.hidden: expected at least one hidden layer")
@@ -88,6 +100,7 @@ class MlpSpec:
             layers.append((W, b))
             fan_in = W.shape[1]
         object.__setattr__(self, "dims", dims)
+        object.__setattr__(self, "features", features)
         object.__setattr__(self, "mean", mean)
         object.__setattr__(self, "scale", scale)
         object.__setattr__(self, "hidden", tuple(layers))
@@ -98,7 +111,7 @@ class MlpSpec:
         """The last hidden layer's width: the rows of the output weights."""
         return int(self.hidden[-1][0].shape[1])
 
-    def features(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+    def activations(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return the last hidden layer's activations of inputs ``x`` (shape (..., n_in))."""
         h = (x - self.mean) / self.scale
         for W, b in self.hidden:
@@ -107,7 +120,7 @@ class MlpSpec:
 
     def values(self, x: NDArray[np.float64], out: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return each action's score at inputs ``x``, given the output weights ``out``."""
-        return self.features(x) @ out + self.out_bias
+        return self.activations(x) @ out + self.out_bias
 
 
 def _vector(name: str, value: Any) -> NDArray[np.float64]:
@@ -121,6 +134,7 @@ def mlp_fields(spec: MlpSpec) -> dict[str, Any]:
     """Return the spec as the bundle's ``policy.mlp`` map."""
     return {
         "dims": list(spec.dims),
+        "features": list(spec.features),
         "mean": pack_array(spec.mean),
         "scale": pack_array(spec.scale),
         "hidden": [{"W": pack_array(W), "b": pack_array(b)} for W, b in spec.hidden],
@@ -134,18 +148,22 @@ def decode_mlp(raw: Any) -> MlpSpec:
     Raises:
         BundleError: If the map's keys, arrays or shapes are not an MlpSpec's.
     """
-    keys = {"dims", "mean", "scale", "hidden", "out_bias"}
+    keys = {"dims", "features", "mean", "scale", "hidden", "out_bias"}
     if not isinstance(raw, Mapping) or set(raw) != keys:
         raise BundleError(f"bundle.policy.mlp: expected a map of {sorted(keys)}")
     layers = raw["hidden"]
     if (
         not isinstance(raw["dims"], list)
+        or not isinstance(raw["features"], list)
         or not isinstance(layers, list)
         or not all(isinstance(layer, Mapping) and set(layer) == {"W", "b"} for layer in layers)
     ):
-        raise BundleError("bundle.policy.mlp: dims must be an array, hidden an array of {W, b}")
+        raise BundleError(
+            "bundle.policy.mlp: dims and features must be arrays, hidden an array of {W, b}"
+        )
     return MlpSpec(
         dims=tuple(raw["dims"]),
+        features=tuple(raw["features"]),
         mean=unpack_array("bundle.policy.mlp.mean", raw["mean"]),
         scale=unpack_array("bundle.policy.mlp.scale", raw["scale"]),
         hidden=tuple(

@@ -118,10 +118,17 @@ class MlpPolicy(_CanonicalPolicy):
             raise ValueError(f"MlpPolicy: runs mlp bundles, got kind {bundle.policy!r}")
         super().__init__(bundle, bundle.mlp.dims, rng)
         self._mlp = bundle.mlp
+        self._ys: list[NDArray[np.float64]] = []
+
+    def act(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
+        """Return this frame's action (held, or the network's best); does not push."""
+        self._ys = [ys[name] for name in self.state.names]
+        return super().act(ys)
 
     def values(self, codes: tuple[int, ...]) -> NDArray[np.float64]:
-        """Return the network's score of every action at the state last observed."""
-        return self._mlp.values(student_input(self.state.z, codes), self._weights)
+        """Return the network's score of every action at the frame last observed."""
+        x = student_input(self.state.z, codes, self._ys)
+        return self._mlp.values(x, self._weights)
 
 
 def make_policy(

@@ -46,6 +46,11 @@ class FleetModels:
         """Leading canonical states per object: every deployed one."""
         return tuple(est.n for est in self.estimators)
 
+    @property
+    def features(self) -> tuple[int, ...]:
+        """Current features per object (its kind's count)."""
+        return tuple(est.q for est in self.estimators)
+
 
 def identify_fleet(samples: int, split: Split, trial_steps: int) -> dict[str, FleetModels]:
     """Record both robots exploring and identify each as the trainer does; by role."""

@@ -135,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
         for chunk_frames, *_ in played:
             frames.extend(chunk_frames)
         wins, trials, decisions, agreed = (sum(p[i] for p in played) for i in range(1, 5))
-        spec, weights = fit_student(frames, models.dims, hidden=args.hidden, seed=k)
+        spec, weights = fit_student(
+            frames, models.dims, models.features, hidden=args.hidden, seed=k
+        )
         student = student_bundle(
             robot=models.robot,
             task=models.task,

@@ -62,6 +62,7 @@ class StudentFrames:
 def fit_student(
     frames: StudentFrames,
     dims: Sequence[int],
+    features: Sequence[int],
     *,
     hidden: Sequence[int] = (64, 64),
     seed: int = 0,
@@ -72,6 +73,7 @@ def fit_student(
     Args:
         frames: The decision frames.
         dims: Leading canonical states per object (the input's layout).
+        features: Current features per object.
         hidden: Hidden layer widths.
         seed: Seeds the network's initial weights and its batches.
         max_iter: Training epochs at most; it stops earlier once the score on a tenth of
@@ -97,7 +99,7 @@ def fit_student(
         ]
         bias = np.full(n_actions, _ABSENT_BIAS)
         bias[classes[0]] = 0.0
-        spec = MlpSpec(tuple(dims), mean, scale, tuple(layers), bias)
+        spec = MlpSpec(tuple(dims), tuple(features), mean, scale, tuple(layers), bias)
         return spec, np.zeros((width, n_actions))
     net = MLPClassifier(
         hidden_layer_sizes=tuple(hidden),
@@ -122,7 +124,7 @@ def fit_student(
     else:
         out_w[:, classes] = net.coefs_[-1]
         bias[classes] = net.intercepts_[-1]
-    return MlpSpec(tuple(dims), mean, scale, layers, bias), out_w
+    return MlpSpec(tuple(dims), tuple(features), mean, scale, layers, bias), out_w
 
 
 def student_bundle(
@@ -205,7 +207,7 @@ class DaggerPlayer:
         """Return the driver's action; record the frame if the driver decided."""
         ys = features_to_arrays(world.observe_tuples(robot, self.objects))
         key, codes = self.view.observe(ys)
-        x = student_input(self.view.z, codes)
+        x = student_input(self.view.z, codes, [ys[name] for name in self.objects])
         label = self.teacher.act(world, robot)
         if self.policy is None:
             action = self._choice.act(key, lambda: label)

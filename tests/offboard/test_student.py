@@ -30,6 +30,7 @@ ESTIMATORS = (
     random_estimator("line", seed=3),
 )
 DIMS = (3, 2, 2)
+FEATURES = tuple(est.q for est in ESTIMATORS)
 OBSERVED = {"ball": "ball", "goal": "goal", "line": "line"}
 EVERY_FRAME = HoldConfig(enabled=False)
 SEEDS = (20_000_000, 20_000_001)
@@ -49,7 +50,7 @@ def _teacher_frames(seeds=SEEDS):
 
 
 def _bundle(frames, version=1, seed=0):
-    spec, weights = fit_student(frames, DIMS, hidden=(16, 8), seed=seed, max_iter=60)
+    spec, weights = fit_student(frames, DIMS, FEATURES, hidden=(16, 8), seed=seed, max_iter=60)
     return student_bundle(
         robot="r2",
         task="shoot",
@@ -67,22 +68,24 @@ def teacher():
     return _teacher_frames()
 
 
-def test_the_student_input_is_the_states_then_each_objects_code_one_hot():
-    x = student_input(np.array([0.5, -1.0, 2.0]), (0, 5))
-    expected = np.zeros(3 + 2 * N_CODES)
+def test_the_student_input_is_the_states_each_objects_code_one_hot_then_its_features():
+    ys = [np.array([320.0, 200.0]), np.array([np.nan, np.nan, np.nan])]
+    x = student_input(np.array([0.5, -1.0, 2.0]), (0, 5), ys)
+    expected = np.zeros(3 + 2 * N_CODES + 5)
     expected[:3] = (0.5, -1.0, 2.0)
     expected[3 + 0] = expected[3 + N_CODES + 5] = 1.0
+    expected[3 + 2 * N_CODES : 3 + 2 * N_CODES + 2] = (320.0, 200.0)  # not visible: zeros
     np.testing.assert_array_equal(x, expected)
 
 
 @pytest.mark.parametrize("classes", [(2,), (0, 4), (0, 1, 3, 6)])
 def test_the_exported_network_maps_the_classes_it_saw_onto_all_seven_actions(classes):
     rng = np.random.default_rng(0)
-    n_in = sum(DIMS) + len(DIMS) * N_CODES
+    n_in = sum(DIMS) + len(DIMS) * N_CODES + sum(FEATURES)
     x = rng.normal(size=(2000, n_in))
     labels = np.asarray(classes)[np.argmax(x[:, : len(classes)], axis=1)]
     frames = StudentFrames(list(x), labels.tolist())
-    spec, weights = fit_student(frames, DIMS, hidden=(32,), seed=0, max_iter=200)
+    spec, weights = fit_student(frames, DIMS, FEATURES, hidden=(32,), seed=0, max_iter=200)
     picked = spec.values(x, weights).argmax(axis=1)
     assert set(picked.tolist()) <= set(classes)  # an action never seen is never picked
     assert (picked == labels).mean() >= 0.9
@@ -108,8 +111,10 @@ def test_a_mis_shaped_network_is_refused_with_its_reason(teacher):
     bundle = _bundle(teacher.frames)
     with pytest.raises(BundleError, match="kind mlp needs its network"):
         dataclasses.replace(bundle, mlp=None)
-    with pytest.raises(BundleError, match=r"mlp\.mean and mlp\.scale: expected 17 values"):
+    with pytest.raises(BundleError, match=r"mlp\.features: expected an int >= 1 per object"):
         dataclasses.replace(bundle.mlp, dims=(3, 2))
+    with pytest.raises(BundleError, match=r"mlp\.mean and mlp\.scale: expected"):
+        dataclasses.replace(bundle.mlp, features=(1, 1, 1))
     with pytest.raises(BundleError, match=r"mlp\.dims"):
         dataclasses.replace(bundle, mlp=dataclasses.replace(bundle.mlp, dims=(2, 3, 2)))
 
