@@ -135,16 +135,14 @@ def run(args: argparse.Namespace) -> int:
         for chunk_frames, *_ in played:
             frames.extend(chunk_frames)
         wins, trials, decisions, agreed = (sum(p[i] for p in played) for i in range(1, 5))
-        spec, weights = fit_student(
-            frames, models.dims, models.features, hidden=args.hidden, seed=k
-        )
+        fitted = fit_student(frames, models.dims, models.features, hidden=args.hidden, seed=k)
         student = student_bundle(
             robot=models.robot,
             task=models.task,
             version=k + 1,
             estimators=models.estimators,
-            spec=spec,
-            out_weights=weights,
+            spec=fitted.spec,
+            out_weights=fitted.out_weights,
             hold=DEPLOYED_RULE,
             width_px=width_px,
             metrics={"dagger_round": k, "frames": len(frames.labels)},
@@ -155,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
                 "driver": "teacher" if k == 0 else "student",
                 "own_rollouts": {"successes": wins, "trials": trials},
                 "agreement": agreed / max(1, decisions),
+                "held_out_accuracy": fitted.held_out_accuracy,
                 "frames": len(frames.labels),
             }
         )
@@ -232,11 +231,19 @@ def _report(
             r["driver"],
             str(Rate(r["own_rollouts"]["successes"], r["own_rollouts"]["trials"])),
             f"{r['agreement']:.2f}",
+            f"{r['held_out_accuracy']:.2f}",
             str(r["frames"]),
         )
         for r in rounds
     ]
-    columns = ("round", "driver", f"{figure} (own rollouts)", "agrees with teacher", "frames")
+    columns = (
+        "round",
+        "driver",
+        f"{figure} (own rollouts)",
+        "agrees (own rollouts)",
+        "fit: agrees (held out)",
+        "frames",
+    )
     score_rows = [(name, str(rate)) for name, rate in scores.items()]
     return "\n".join(
         [

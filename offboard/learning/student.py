@@ -35,7 +35,7 @@ from cvarl.shared.policy import HeldChoice, HoldConfig
 from cvarl.sim.fleet_game import Partner
 from cvarl.sim.world import World, features_to_arrays
 
-__all__ = ["DaggerPlayer", "StudentFrames", "fit_student", "student_bundle"]
+__all__ = ["DaggerPlayer", "FittedStudent", "StudentFrames", "fit_student", "student_bundle"]
 
 #: A class the network never saw scores this far below every other.
 _ABSENT_BIAS = -1e6
@@ -59,6 +59,22 @@ class StudentFrames:
         self.labels += other.labels
 
 
+@dataclass(frozen=True)
+class FittedStudent:
+    """A fitted network.
+
+    Attributes:
+        spec: The network but its output weights.
+        out_weights: Its output weights (the bundle's ``q_table``).
+        held_out_accuracy: Agreement with the labels on the tenth of the frames held out
+            for early stopping (NaN when too few frames to hold any out).
+    """
+
+    spec: MlpSpec
+    out_weights: NDArray[np.float64]
+    held_out_accuracy: float
+
+
 def fit_student(
     frames: StudentFrames,
     dims: Sequence[int],
@@ -67,8 +83,8 @@ def fit_student(
     hidden: Sequence[int] = (64, 64),
     seed: int = 0,
     max_iter: int = 100,
-) -> tuple[MlpSpec, NDArray[np.float64]]:
-    """Fit the network to the frames; return its spec and output weights (the q_table).
+) -> FittedStudent:
+    """Fit the network to the frames.
 
     Args:
         frames: The decision frames.
@@ -100,7 +116,7 @@ def fit_student(
         bias = np.full(n_actions, _ABSENT_BIAS)
         bias[classes[0]] = 0.0
         spec = MlpSpec(tuple(dims), tuple(features), mean, scale, tuple(layers), bias)
-        return spec, np.zeros((width, n_actions))
+        return FittedStudent(spec, np.zeros((width, n_actions)), 1.0)
     net = MLPClassifier(
         hidden_layer_sizes=tuple(hidden),
         max_iter=max_iter,
@@ -124,7 +140,9 @@ def fit_student(
     else:
         out_w[:, classes] = net.coefs_[-1]
         bias[classes] = net.intercepts_[-1]
-    return MlpSpec(tuple(dims), tuple(features), mean, scale, layers, bias), out_w
+    spec = MlpSpec(tuple(dims), tuple(features), mean, scale, layers, bias)
+    held_out = float(net.best_validation_score_) if net.early_stopping else float("nan")
+    return FittedStudent(spec, out_w, held_out)
 
 
 def student_bundle(

@@ -50,14 +50,14 @@ def _teacher_frames(seeds=SEEDS):
 
 
 def _bundle(frames, version=1, seed=0):
-    spec, weights = fit_student(frames, DIMS, FEATURES, hidden=(16, 8), seed=seed, max_iter=60)
+    fitted = fit_student(frames, DIMS, FEATURES, hidden=(16, 8), seed=seed, max_iter=60)
     return student_bundle(
         robot="r2",
         task="shoot",
         version=version,
         estimators=ESTIMATORS,
-        spec=spec,
-        out_weights=weights,
+        spec=fitted.spec,
+        out_weights=fitted.out_weights,
         hold=EVERY_FRAME,
         width_px=640,
     )
@@ -85,8 +85,9 @@ def test_the_exported_network_maps_the_classes_it_saw_onto_all_seven_actions(cla
     x = rng.normal(size=(2000, n_in))
     labels = np.asarray(classes)[np.argmax(x[:, : len(classes)], axis=1)]
     frames = StudentFrames(list(x), labels.tolist())
-    spec, weights = fit_student(frames, DIMS, FEATURES, hidden=(32,), seed=0, max_iter=200)
-    picked = spec.values(x, weights).argmax(axis=1)
+    fitted = fit_student(frames, DIMS, FEATURES, hidden=(32,), seed=0, max_iter=200)
+    picked = fitted.spec.values(x, fitted.out_weights).argmax(axis=1)
+    assert 0.8 <= fitted.held_out_accuracy <= 1.0
     assert set(picked.tolist()) <= set(classes)  # an action never seen is never picked
     assert (picked == labels).mean() >= 0.9
 
@@ -170,4 +171,4 @@ def test_the_quick_experiment_runs_rounds_and_scores_the_student(tmp_path, capsy
     assert results["rounds"][1]["frames"] > results["rounds"][0]["frames"]
     assert set(results["scores"]) == {"student", "hand-coded"}
     assert decode_bundle((out / "student.bundle").read_bytes()).policy == "mlp"
-    assert "agrees with teacher" in capsys.readouterr().out
+    assert "agrees (own rollouts)" in capsys.readouterr().out
