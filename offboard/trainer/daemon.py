@@ -15,7 +15,8 @@
    - collects finished jobs: signs and registers the version
      (:class:`~cvarl.offboard.trainer.registry.Registry`), then pushes it when the gate
      passes (the robot's active version, asked of the robot, was evaluated in the same
-     job on the same starts), recording every step in ``deployments``.
+     job on the same starts) and no operator pinned the robot
+     (:mod:`~cvarl.offboard.trainer.pins`), recording every step in ``deployments``.
 
 Every ``status_interval_s`` (30 s) one status line goes to the log: the robots heard from
 since start, the samples stored and payloads refused since the last line, and the refits
@@ -53,6 +54,7 @@ from cvarl.offboard.trainer.health import (
 from cvarl.offboard.trainer.ingest import Ingest
 from cvarl.offboard.trainer.keyfiles import load_signing_key
 from cvarl.offboard.trainer.learning import RefitJob, RefitResult, run_refit
+from cvarl.offboard.trainer.pins import current_pin, release_hint
 from cvarl.offboard.trainer.progress import read_progress
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import (
@@ -384,6 +386,16 @@ class TrainerDaemon:
                 row.version,
                 self.config.refit.gate,
             )
+            return
+        held = current_pin(store, job.robot)
+        if held is not None:
+            self.counters.held.append(row.version)
+            why = (
+                f"passed gate {self.config.refit.gate}, not pushed: {job.robot} is pinned at "
+                f"{version_name(held.version)}; {release_hint(job.robot)}"
+            )
+            end_refit(store, job.refit_id, "held", why)
+            logger.info("trainer: %s v%d kept unpushed: %s", job.robot, row.version, why)
             return
         try:
             reply = client.push(store, registry, job.robot, row.version)

@@ -192,7 +192,7 @@ class FleetClient:
         """
         reply = self._granted(store, robot, to, ModelQuery(op="rollback", version=to))
         store.add_deployment(robot, reply.active_version, "rolled_back", reply.reason)
-        logger.info("robot %s: rolled back to %s", robot, version_name(reply.active_version))
+        logger.info("robot %s: switched to %s", robot, version_name(reply.active_version))
         return reply
 
     def _granted(

@@ -16,9 +16,12 @@ Tables (schema version :data:`SCHEMA_VERSION`, forward migrations in :data:`MIGR
 - ``deployments``: every push, install, rejection and rollback per robot, with the reason;
 - ``telemetry`` (version 2): the last Telemetry payload of each robot and when it came;
 - ``rejections`` (version 2): refused payloads per robot and category;
-- ``refits`` (version 2): every refit the daemon started, its sample count and outcome.
+- ``refits`` (version 2): every refit the daemon started, its sample count and outcome;
+- ``pins`` (version 3): every pin and unpin an operator set on a robot, with the reason;
+  the trainer never pushes to a robot whose last row pins it.
 
-The version 2 tables are read and written by :mod:`cvarl.offboard.trainer.health`.
+The version 2 tables are read and written by :mod:`cvarl.offboard.trainer.health`, the
+version 3 one by :mod:`cvarl.offboard.trainer.pins`.
 
 Durability: each :meth:`Store.insert_batch` is one transaction, committed with
 ``synchronous = FULL`` (the WAL is fsynced at commit), and it moves the acks in the same
@@ -161,9 +164,20 @@ CREATE TABLE refits (
 );
 """
 
+_V3 = """
+CREATE TABLE pins (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot TEXT NOT NULL,
+    version INTEGER,
+    time_s REAL NOT NULL,
+    pinned INTEGER NOT NULL CHECK (pinned IN (0, 1)),
+    reason TEXT NOT NULL
+);
+"""
+
 #: MIGRATIONS[i] takes a store from schema version i to i + 1; a store of an older cvarl
 #: is brought forward when opened, its rows untouched.
-MIGRATIONS: tuple[str, ...] = (_V1, _V2)
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 

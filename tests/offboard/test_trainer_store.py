@@ -142,7 +142,7 @@ def test_a_version_1_store_is_migrated_with_its_rows_kept(tmp_path):
     db.close()
     with Store(path) as store:
         version = store.db.execute("SELECT version FROM schema_version").fetchone()[0]
-        assert version == SCHEMA_VERSION == 2
+        assert version == SCHEMA_VERSION == 3
         assert store.robots()[0]["rejected"] == 3 and store.models()[0].version == 4
         assert samples_at_last_refit(store) == {"r1": 700}  # from the model, no refit rows
         assert rejections_by_category(store) == {} and last_telemetry(store) == {}
