@@ -4,9 +4,12 @@ Every command but ``keys init`` reads the trainer's TOML config (``--config``, d
 /etc/cvarl/trainer.toml) for the store, the bundles and the Zenoh session. The ``model``
 and ``fleet`` commands open a Zenoh session of their own and talk to the robots' model
 queryables; ``model push`` and ``rollback`` record what happened in the store's
-``deployments`` table. The ``model`` commands exit 1, with the robot's reason, when a
-robot is offline, gives no reply or an unreadable one, a version is unknown or a push or
-rollback is refused, and 2 on a usage error.
+``deployments`` table, ``model pin``, ``unpin`` and ``rollback`` (which pins by default)
+the robot's pin in its ``pins`` table (:mod:`cvarl.offboard.trainer.pins`). The ``model``
+commands exit 1, with the robot's reason, when a robot is offline, gives no reply or an
+unreadable one, a version is unknown or a push or rollback is refused (a pinned robot's
+push too), and 2 on a usage error. A version is a number or its name in the tables
+(``v3``). ``fleet status`` exits 1 when a robot is offline, stale or failing.
 
 Examples:
     cvarl keys init /etc/cvarl/keys
@@ -14,7 +17,9 @@ Examples:
     cvarl model list --robot r1
     cvarl model push 7 --robot r1
     cvarl model push latest --all
-    cvarl model rollback --robot r1 --to 5
+    cvarl model rollback --robot r1 --to v5
+    cvarl model pin --robot r1 v5
+    cvarl model unpin --robot r1
     cvarl model status
     cvarl fleet status
     cvarl data export --robot r1 --format npz --object ball --out r1-ball.npz
@@ -42,25 +47,45 @@ from cvarl.offboard.trainer.fleet_status import (
     status_rows,
 )
 from cvarl.offboard.trainer.keyfiles import init_keys
+from cvarl.offboard.trainer.pins import Pin, current_pin, pin, release_hint, unpin
 from cvarl.offboard.trainer.registry import Registry, UnknownVersionError
 from cvarl.offboard.trainer.remote import (
     FleetClient,
     NoValidReplyError,
     PushRefusedError,
     RobotOfflineError,
+    version_name,
 )
 from cvarl.offboard.trainer.snapshots import SnapshotStore
 from cvarl.offboard.trainer.store import Store
-from cvarl.shared.cli_args import int_in
+from cvarl.offboard.trainer.verdicts import HealthRules
+from cvarl.shared.cli_args import float_above, int_in
 from cvarl.shared.errors import CvarlError
 from cvarl.shared.keys import Keys
 from cvarl.shared.zenoh_config import open_now
 
-__all__ = ["format_table", "register"]
+__all__ = ["format_table", "parse_version", "register"]
 
 logger = logging.getLogger(__name__)
-#: A model version: the store's versions count from 1 and are SQLite integers.
-VERSION = int_in(1, 2**63 - 1)
+#: A model version number: the store's versions count from 1 and are SQLite integers.
+_VERSION_NUMBER = int_in(1, 2**63 - 1)
+
+
+def parse_version(text: str) -> int:
+    """Parse a model version as a number (``3``) or as the tables name it (``v3``).
+
+    Raises:
+        argparse.ArgumentTypeError: If it is neither.
+    """
+    number = text[1:] if len(text) > 1 and text[0] in "vV" else text
+    try:
+        return _VERSION_NUMBER(number)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer from 1 to {2**63 - 1} or its name (v1, v2, ...), got {text!r}"
+        ) from None
+
+
 #: What a robot or the registry refuses: a ``model`` command prints it and exits 1.
 REFUSALS = (PushRefusedError, NoValidReplyError, UnknownVersionError)
 
@@ -179,6 +204,11 @@ def _push(args: argparse.Namespace) -> int:
             return 1
         failed, rows = 0, []
         for robot, version in targets:
+            held = current_pin(store, robot)
+            if held is not None:
+                failed += 1
+                rows.append((robot, version, "pinned", None, _pinned_refusal(held, version)))
+                continue
             try:
                 reply = client.push(store, registry, robot, version)
                 rows.append((robot, version, "installed", reply.active_version, reply.reason))
@@ -189,6 +219,15 @@ def _push(args: argparse.Namespace) -> int:
         return 1 if failed else 0
 
     return _with_fleet(args, work)
+
+
+def _pinned_refusal(held: Pin, version: int) -> str:
+    """Why a push to a pinned robot is refused, and the two ways on."""
+    return (
+        f"pinned at {version_name(held.version)} since {_stamp(held.time_s)}: "
+        f"'cvarl model pin --robot {held.robot} v{version}' moves the pin there, "
+        f"{release_hint(held.robot)}"
+    )
 
 
 class NothingToPushError(CvarlError, LookupError):
@@ -224,7 +263,7 @@ def _push_targets(store: Store, args: argparse.Namespace) -> list[tuple[str, int
 
 def _version(text: str) -> int:
     try:
-        return VERSION(text)
+        return parse_version(text)
     except argparse.ArgumentTypeError as err:
         raise CvarlError(f"model push: VERSION: {err}, or 'latest'") from err
 
@@ -256,15 +295,83 @@ def _rollback(args: argparse.Namespace) -> int:
             versions = [] if reply is None else list(reply.versions)
             print(format_table(headers, [(args.robot, _result(err), _active(err), versions, err)]))
             return 1
-        reason, after = reply.reason, reply.active_version
-        if before is not None and after is not None and after > before:
-            reason += f" (forward from v{before}: --to named a newer installed version)"
-            logger.warning("model rollback: robot %s moved forward from v%d", args.robot, before)
-        row = (args.robot, "rolled back", reply.active_version, list(reply.versions), reason)
-        print(format_table(headers, [row]))
+        after = reply.active_version
+        result, reason = _switched(before, after, reply.reason)
+        if result == "moved forward":
+            logger.warning("model rollback: robot %s %s", args.robot, reason)
+        print(format_table(headers, [(args.robot, result, after, list(reply.versions), reason)]))
+        print(_pin_after_rollback(store, args, after))
         return 0
 
     return _with_fleet(args, work)
+
+
+def _switched(before: int | None, after: int | None, said: str) -> tuple[str, str]:
+    """Return what a rollback did (the result column) and its reason, from the versions."""
+    if before is None or after is None or after == before:
+        return ("rolled back" if before is None else "unchanged"), said
+    if after < before:
+        return "rolled back", said
+    return "moved forward", (
+        f"moved forward from v{before} to v{after}: --to named a newer installed version"
+    )
+
+
+def _pin_after_rollback(store: Store, args: argparse.Namespace, active: int | None) -> str:
+    """Pin the robot at ``active`` (unless --no-pin and it had no pin); say what holds it."""
+    robot = args.robot
+    held = current_pin(store, robot)
+    if not args.pin and held is None:
+        return (
+            f"\n{robot} is not pinned (--no-pin): the trainer may push it the next version "
+            "that passes its gate"
+        )
+    pin(store, robot, active, f"model rollback to {version_name(active)}")
+    moved = "" if held is None else f" (the pin moved from {version_name(held.version)})"
+    return (
+        f"\n{robot} pinned at {version_name(active)}{moved}: the trainer pushes it no new "
+        f"version; {release_hint(robot)}"
+    )
+
+
+def _pin(args: argparse.Namespace) -> int:
+    def work(store: Store, registry: Registry, client: FleetClient) -> int:
+        headers = ("robot", "result", "active", "installed", "reason")
+        try:
+            reply = client.status(args.robot)
+            if args.version is not None and args.version != reply.active_version:
+                if args.version in reply.versions:
+                    reply = client.rollback(store, args.robot, args.version)
+                else:
+                    reply = client.push(store, registry, args.robot, args.version)
+        except REFUSALS as err:
+            print(format_table(headers, [(args.robot, _result(err), _active(err), [], err)]))
+            return 1
+        held = pin(store, args.robot, reply.active_version, f"model pin: {reply.reason}")
+        print(
+            f"{args.robot} pinned at {version_name(held.version)}: the trainer pushes it no new "
+            f"version; {release_hint(args.robot)}"
+        )
+        return 0
+
+    return _with_fleet(args, work)
+
+
+def _unpin(args: argparse.Namespace) -> int:
+    store = _store(_config(args))
+    try:
+        released = unpin(store, args.robot, "model unpin")
+    finally:
+        store.close()
+    if released is None:
+        print(f"{args.robot} is not pinned; nothing to release")
+    else:
+        print(
+            f"{args.robot} released from {version_name(released.version)} (pinned since "
+            f"{_stamp(released.time_s)}): the trainer pushes it the next version that passes "
+            "its gate"
+        )
+    return 0
 
 
 def _status(args: argparse.Namespace) -> int:
@@ -319,8 +426,12 @@ def _status(args: argparse.Namespace) -> int:
 def _fleet_status(args: argparse.Namespace) -> int:
     config = _config(args)
 
+    rules = HealthRules(stale_after_s=args.stale_after_s, loop_target_hz=args.loop_target_hz)
+
     def work(store: Store, registry: Registry, client: FleetClient) -> int:
-        status = collect_status(store, client, config.refit, config.tasks, robot=args.robot)
+        status = collect_status(
+            store, client, config.refit, config.tasks, robot=args.robot, rules=rules
+        )
         if args.json:
             print(json.dumps(status.to_json(), indent=2))
         elif not status.robots:
@@ -336,7 +447,7 @@ def _fleet_status(args: argparse.Namespace) -> int:
                 print(format_table(REFUSAL_HEADERS, refusals))
             else:
                 print("\npayloads the trainer refused: none")
-        return 0 if status.robots and all(r.online for r in status.robots) else 1
+        return 0 if status.robots and all(r.healthy for r in status.robots) else 1
 
     return _with_fleet(args, work, config)
 
@@ -435,16 +546,54 @@ def register(subparsers: Any) -> None:
     rollback = sub.add_parser(
         "rollback",
         help="switch a robot back to an installed version",
-        description="Activate --to VERSION on the robot, or the version below its active one. "
-        "--to may name a newer installed version (after an earlier rollback); the output "
-        "then says the robot moved forward.",
+        description="Activate --to VERSION on the robot, or the version below its active one, "
+        "and pin the robot there (the trainer pushes it no new version until 'cvarl model "
+        "unpin'; --no-pin leaves an unpinned robot unpinned, and a pinned one's pin moves "
+        "with it). --to may name a newer installed version (after an earlier rollback); the "
+        "result then says 'moved forward'.",
     )
     rollback.add_argument("--robot", required=True, help="the robot")
     rollback.add_argument(
-        "--to", type=VERSION, help="an installed version (default: the one below the active one)"
+        "--to",
+        type=parse_version,
+        help="an installed version, 5 or v5 (default: the one below the active one)",
+    )
+    rollback.add_argument(
+        "--no-pin",
+        dest="pin",
+        action="store_false",
+        help="do not pin the robot at the version rolled back to",
     )
     _add_config(rollback)
     rollback.set_defaults(handler=_rollback)
+    pinning = sub.add_parser(
+        "pin",
+        help="hold a robot at a version: the trainer pushes it nothing",
+        description="Pin --robot R at VERSION (default: the version it runs), activating "
+        "VERSION first (a rollback if installed, else a push). The trainer keeps every "
+        "version that passes its gate unpushed while R is pinned, and 'cvarl model push' "
+        "refuses it; the pin is kept in the trainer's store, across restarts, until 'cvarl "
+        "model unpin'.",
+    )
+    pinning.add_argument("--robot", required=True, help="the robot")
+    pinning.add_argument(
+        "version",
+        metavar="VERSION",
+        nargs="?",
+        type=parse_version,
+        help="a registered version of the robot, 5 or v5 (default: the one it runs)",
+    )
+    _add_config(pinning)
+    pinning.set_defaults(handler=_pin)
+    unpinning = sub.add_parser(
+        "unpin",
+        help="release a robot's pin",
+        description="Release --robot R's pin: the trainer pushes it the next version that "
+        "passes its gate.",
+    )
+    unpinning.add_argument("--robot", required=True, help="the robot")
+    _add_config(unpinning)
+    unpinning.set_defaults(handler=_unpin)
     status = sub.add_parser(
         "status",
         help="ask each live robot what it runs",
@@ -464,14 +613,32 @@ def register(subparsers: Any) -> None:
     fleet_status = fsub.add_parser(
         "status",
         help="each robot's state, health, data and models; the trainer's refusals",
-        description="Per robot: online, or offline with the reason (no liveliness token, no "
-        "queryable, no reply, unreadable reply); from its last telemetry the loop rate, "
-        "camera, link, mode, spool backlog and ack lag; samples since its last refit "
-        "against what starts the next; its active and latest versions; its last refit. "
-        "Then the payloads the trainer refused, by category. Exits 1 when a robot is "
-        "offline or none is known.",
+        description="Per robot: online (it answers and its telemetry is fresh), stale (it "
+        "answers, but its last telemetry is older than --stale-after-s or never came), or "
+        "offline with the reason (no liveliness token, no queryable, no reply, unreadable "
+        "reply); from its last telemetry the loop rate, camera, link, mode, spool backlog "
+        "and ack lag (its steps the trainer has not acked, timed on the robot's clock); "
+        "samples since its last refit against what starts the next; its active version, "
+        "pin and latest version; its last refit; warnings (failsafe, camera stalled, link "
+        "fault, a loop below 80% of --loop-target-hz). Then the payloads the trainer "
+        "refused, by category. Exits 0 when every robot is online with no warning, 1 when "
+        "a robot is offline, stale or failing, or none is known.",
     )
     fleet_status.add_argument("--robot", help="only this robot")
+    fleet_status.add_argument(
+        "--stale-after-s",
+        type=float_above(0),
+        default=HealthRules.stale_after_s,
+        metavar="S",
+        help=f"telemetry older than this is stale (default {HealthRules.stale_after_s:g})",
+    )
+    fleet_status.add_argument(
+        "--loop-target-hz",
+        type=float_above(0),
+        default=HealthRules.loop_target_hz,
+        metavar="HZ",
+        help=f"the robots' control rate, their camera.fps (default {HealthRules.loop_target_hz:g})",
+    )
     fleet_status.add_argument("--json", action="store_true", help="print one JSON object")
     _add_config(fleet_status)
     fleet_status.set_defaults(handler=_fleet_status)

@@ -27,7 +27,7 @@ from cvarl.shared.messages import Telemetry, decode
 __all__ = [
     "REFIT_OUTCOMES",
     "RefitRow",
-    "acked_sample_time",
+    "ack_lag",
     "end_refit",
     "last_refits",
     "last_telemetry",
@@ -97,14 +97,38 @@ def rejections_by_category(store: Store) -> dict[str, Counter[str]]:
     return found
 
 
-def acked_sample_time(store: Store, robot: str, boot: str) -> float | None:
-    """Return the robot-clock time (``t_s``) of the boot's acked sample, ``None`` if none."""
-    row = store.db.execute(
-        "SELECT s.t_s FROM boots b JOIN samples s ON s.robot = b.robot AND s.boot = b.boot "
-        "AND s.seq = b.acked_seq WHERE b.robot = ? AND b.boot = ?",
-        (robot, boot),
-    ).fetchone()
-    return None if row is None else float(row[0])
+def ack_lag(store: Store, telemetry: Telemetry) -> tuple[int | None, float | None]:
+    """Return how far the trainer's ack of the boot is behind the robot's report.
+
+    The report's ``frames`` (steps since boot) makes seq ``frames - 1`` the robot's newest
+    step then; the steps behind are those above the boot's contiguous ack. In seconds, on
+    one clock of the robot's: the newest step's ``t_s`` less the acked sample's (both
+    ObsAction frame times: the monotonic clock on a robot, the simulator's in the simulated
+    fleet) when the trainer stored both; else the steps at the robot's measured loop rate
+    (``loop_hz``, its monotonic clock), ``None`` when its loop is stopped. Telemetry's
+    ``t_s`` is never set against a sample's: the two may be different clocks.
+
+    Returns:
+        (steps, seconds); (None, None) when nothing of the boot is acked.
+    """
+    db = store.db
+    key = (telemetry.robot, telemetry.boot)
+    row = db.execute("SELECT acked_seq FROM boots WHERE robot = ? AND boot = ?", key).fetchone()
+    if row is None or row[0] < 0:
+        return None, None
+    acked, newest = int(row[0]), telemetry.frames - 1
+    steps = max(newest - acked, 0)
+    if steps == 0:
+        return 0, 0.0
+    times = dict(
+        db.execute(
+            "SELECT seq, t_s FROM samples WHERE robot = ? AND boot = ? AND seq IN (?, ?)",
+            (*key, acked, newest),
+        ).fetchall()
+    )
+    if acked in times and newest in times:
+        return steps, max(float(times[newest]) - float(times[acked]), 0.0)
+    return steps, steps / telemetry.loop_hz if telemetry.loop_hz > 0 else None
 
 
 def start_refit(store: Store, robot: str, version: int | None, samples: int) -> int:

@@ -26,6 +26,7 @@ from cvarl.offboard.trainer.health import (
 )
 from cvarl.offboard.trainer.ingest import Ingest
 from cvarl.offboard.trainer.keyfiles import load_signing_key
+from cvarl.offboard.trainer.pins import pin
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.bundle import encode_bundle
@@ -36,7 +37,10 @@ from cvarl.shared.messages import ModelReply, encode
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(120)]
 KEYS = Keys()
 SETTINGS = "[refit]\nmin_samples = 100\nmin_new_samples = 70\nreply_timeout_s = 1.0"
-TELEMETRY = telemetry(boot="b1", t_s=2.0, loop_hz=29.5, spool_records=7, stop_reason=None)
+#: r1 at step 59 (frames 60) of boot b1, of which the trainer has 0..49: 10 steps unacked.
+TELEMETRY = telemetry(
+    boot="b1", t_s=2.0, frames=60, loop_hz=29.5, spool_records=7, stop_reason=None
+)
 
 
 def wait(predicate, timeout_s=10.0):
@@ -73,6 +77,7 @@ def fleet(tmp_path, router, client):
                 evaluation={"success": 0.5, "active_success": None},
             )
         end_refit(store, start_refit(store, "r1", 2, 30), "held", "gate no_worse")
+        pin(store, "r1", 2, "test: r1 held at v2")
     reply = ModelReply(
         robot="r1", op="status", ok=True, reason="active", active_version=2, versions=(1, 2)
     )
@@ -119,6 +124,8 @@ def test_fleet_status_json_tells_each_robot_state_and_why(fleet, capsys):
     assert sorted(robots) == ["r1", "r2", "r3", "r4"]
     r1 = robots["r1"]
     assert r1["online"] and r1["offline_reason"] is None and r1["active_version"] == 2
+    assert r1["state"] == "online" and r1["warnings"] == ["link fault"]
+    assert r1["pin"]["version"] == 2 and r1["pin"]["reason"] == "test: r1 held at v2"
     assert (r1["loop_hz"], r1["camera_ok"], r1["link_ok"], r1["mode"]) == (
         29.5,
         True,
@@ -126,7 +133,8 @@ def test_fleet_status_json_tells_each_robot_state_and_why(fleet, capsys):
         "explore",
     )
     assert r1["spool_records"] == 7
-    assert r1["ack_lag_s"] == pytest.approx(2.0 - 49 / 30)  # telemetry to the acked seq 49
+    # steps 50..59 are not stored: timed at the robot's loop rate, never t_s against t_s
+    assert (r1["ack_lag_steps"], r1["ack_lag_s"]) == (10, pytest.approx(10 / 29.5))
     assert 0 <= r1["telemetry_age_s"] < 60
     # the last refit started at 30 samples: 20 new of the 70 that start the next
     assert (r1["samples"], r1["samples_since_refit"], r1["samples_for_refit"]) == (50, 20, 70)
@@ -140,6 +148,7 @@ def test_fleet_status_json_tells_each_robot_state_and_why(fleet, capsys):
     assert robots["r4"]["offline_reason"] == "unreadable reply"
     assert "disk gone" in robots["r4"]["detail"]
     assert robots["r4"]["samples_for_refit"] is None  # not in [tasks]
+    assert robots["r4"]["state"] == "offline" and robots["r4"]["pin"] is None
     assert view["refusal_totals"] == {"not_msgpack": 1, "wrong_robot": 1}
     (refused,) = view["refusals"]
     assert refused["robot"] == "r1" and "on the key of robot 'r1'" in refused["last_reason"]
@@ -151,6 +160,8 @@ def test_fleet_status_table_shows_the_same(fleet, capsys):
     robots, refused = out.split("payloads the trainer refused:")
     lines = {line.split()[0]: line for line in robots.splitlines()[2:] if line}
     assert "online" in lines["r1"] and "29.5 Hz" in lines["r1"] and "fault" in lines["r1"]
+    assert "0.34 s" in lines["r1"] and "link fault" in lines["r1"]
+    assert lines["r1"].split()[14:17] == ["v2", "v2", "(0"]  # active v2, pinned at v2
     assert "20/70" in lines["r1"] and "v2 held" in lines["r1"]
     assert "offline: no reply" in lines["r2"]
     assert "offline: no token" in lines["r3"] and "never" in lines["r3"]

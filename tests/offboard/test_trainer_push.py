@@ -6,6 +6,7 @@ from bundle_factory import random_bundle
 from trainer_helpers import write_trainer_toml
 
 from cvarl.offboard.trainer.keyfiles import load_signing_key
+from cvarl.offboard.trainer.pins import current_pin
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.store import Store
 from cvarl.shared.bundle import encode_bundle, load_public_key
@@ -64,7 +65,9 @@ def test_push_rollback_status_keep_the_table_and_the_robot_in_agreement(fleet, c
     assert code == 0 and "r1" in out and "yes" in out, out
     code, out = run(capsys, "model", "rollback", "--robot", "r1", "--to", "2", *c)
     assert code == 0 and agree(db, robot) == (2, 2, 2)
-    assert "rolled back to v2 (forward from v1: --to named a newer installed version)" in out
+    assert out.splitlines()[2].split()[:4] == ["r1", "moved", "forward", "2"], out
+    assert "moved forward from v1 to v2: --to named a newer installed version" in out
+    assert "rolled back" not in out.splitlines()[2]
     code, out = run(capsys, "model", "list", *c)
     assert code == 0 and all(f"\n{v} " in out for v in (1, 2, 3)), out
     with Store(db) as store:
@@ -135,6 +138,9 @@ def test_a_push_of_an_installed_older_version_points_to_rollback(fleet, capsys):
         (("push", "1"), 2, "one of the arguments --robot --all is required"),
         (("push", "1", "--robot", "r1", "--all"), 2, "not allowed with argument"),
         (("rollback", "--robot", "r1", "--to", "0"), 2, "argument --to: expected an integer"),
+        (("rollback", "--robot", "r1", "--to", "v0"), 2, "from 1 to 9223372036854775807 or"),
+        (("pin", "--robot", "r1", "vx"), 2, "argument VERSION: expected an integer from 1"),
+        (("pin", "v1"), 2, "the following arguments are required: --robot"),
     ],
 )
 def test_model_commands_exit_1_on_a_refusal_and_2_on_usage(fleet, capsys, argv, code, said):
@@ -145,3 +151,37 @@ def test_model_commands_exit_1_on_a_refusal_and_2_on_usage(fleet, capsys, argv, 
         got, out = err.code, capsys.readouterr().err
     assert got == code and said in out, out
     assert "vNone" not in out and "None" not in out
+
+
+def test_a_rollback_pins_the_robot_until_unpin_and_a_push_to_it_is_refused(fleet, capsys):
+    config, robot, db = fleet
+    c = ("--config", str(config))
+    assert run(capsys, "model", "push", "v1", "--robot", "r1", *c)[0] == 0  # v1: a version
+    assert run(capsys, "model", "push", "2", "--robot", "r1", *c)[0] == 0
+    code, out = run(capsys, "model", "rollback", "--robot", "r1", "--to", "v1", *c)
+    assert code == 0 and agree(db, robot) == (1, 1, 1), out
+    assert out.splitlines()[2].split()[:3] == ["r1", "rolled", "back"], out
+    assert (
+        "r1 pinned at v1: the trainer pushes it no new version; "
+        "'cvarl model unpin --robot r1' releases it" in out
+    )
+    with Store(db) as store:  # the pin is in the store: it outlives the trainer
+        assert current_pin(store, "r1").version == 1
+    code, out = run(capsys, "model", "push", "latest", "--robot", "r1", *c)
+    assert code == 1 and agree(db, robot) == (1, 1, 1), out
+    assert out.splitlines()[2].split()[:3] == ["r1", "2", "pinned"], out
+    assert "'cvarl model pin --robot r1 v2' moves the pin there" in out
+    code, out = run(capsys, "model", "pin", "--robot", "r1", "v2", *c)  # installed: activated
+    assert code == 0 and agree(db, robot) == (2, 2, 2), out
+    assert "r1 pinned at v2" in out
+    code, out = run(capsys, "model", "unpin", "--robot", "r1", *c)
+    assert code == 0 and "r1 released from v2" in out, out
+    code, out = run(capsys, "model", "unpin", "--robot", "r1", *c)
+    assert code == 0 and "r1 is not pinned; nothing to release" in out
+    code, out = run(capsys, "model", "rollback", "--robot", "r1", "--no-pin", *c)
+    assert code == 0 and agree(db, robot) == (1, 1, 1), out
+    assert "r1 is not pinned (--no-pin)" in out
+    with Store(db) as store:
+        assert current_pin(store, "r1") is None
+        pins = store.db.execute("SELECT version, pinned FROM pins ORDER BY id").fetchall()
+    assert pins == [(1, 1), (2, 1), (2, 0)]
