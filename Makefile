@@ -50,8 +50,11 @@ chromium:
 # pytest exits 5 when it collects nothing; that is a failure here too.
 # The slow tests (full-scale fault injection, load and fuzzing) are left to `make reliability`;
 # their quick forms run here, and so do every bench's (tests/test_benches.py).
+# Two pytest-xdist workers, one per core; loadgroup keeps the tests that share a
+# module-scoped fixture on one worker (tests/conftest.py), so it is built once.
+PYTEST_WORKERS ?= 2
 test: lint systemd-tools chromium
-	$(BIN)/python -m pytest -q -m 'not slow'
+	$(BIN)/python -m pytest -q -m 'not slow' -n $(PYTEST_WORKERS) --dist loadgroup
 
 # Full-scale fault injection, load, fuzzing and security; the figures go to RELIABILITY.md.
 RELIABILITY_OUT := runs/reliability/figures.jsonl

@@ -2,6 +2,11 @@
 
 This folder is on sys.path, so suites share helpers such as ``bundle_factory``; every test
 file has a unique basename (pytest's default import mode needs it).
+
+``make test`` runs the tests on two pytest-xdist workers with ``--dist loadgroup``: a test
+goes to whichever worker is free, except that the tests of one module that use a
+module-scoped fixture are kept on one worker (:func:`pytest_collection_modifyitems`), so
+the fixture is built once and not once per worker.
 """
 
 import logging
@@ -11,6 +16,27 @@ import zenoh
 from zenoh_helpers import free_port, zconf
 
 from cvarl.shared.bundle import generate_keypair
+
+SHARED_SCOPES = {"module", "class", "package"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under ``--dist loadgroup``, put a module's tests that share a fixture in one group.
+
+    pytest-xdist builds a module-scoped fixture once per worker that runs any test using
+    it; some are minutes of training (Table 2's quick run). A test that uses a fixture of
+    module, class or package scope gets the ``xdist_group`` mark of its module, so all of
+    them run on one worker; every other test is scheduled on its own.
+    """
+    if getattr(config.option, "dist", "no") != "loadgroup":
+        return
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        if info is None:
+            continue
+        defs = (d for defs in info.name2fixturedefs.values() for d in defs)
+        if any(d.scope in SHARED_SCOPES for d in defs):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
 
 
 @pytest.fixture(autouse=True)

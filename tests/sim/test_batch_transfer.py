@@ -4,9 +4,13 @@ Tabular Q-learning over the robot's CVA states (ball, goal, line; l <= 2, leadin
 states each), trained in the batched Shoot task with Learning from Easy Missions, then
 its greedy policy scored on the same starts in both worlds, ties broken at random in
 both as the robot's policy breaks them. Issue 28: the loss when scored in pymunk is at
-most 3 points. The quick form trains 1M steps and scores 200 easy starts (difficulty
-0) and 100 at the difficulty training reached; the slow form trains 3M steps and scores
-1,000 starts at that difficulty and at the default starts.
+most 3 points. The smaller form trains 1M steps and scores 200 easy starts (difficulty
+0) and 100 at the difficulty training reached; the larger trains 3M steps and scores
+1,000 starts at that difficulty and at the default starts. Both are training runs (the
+smaller one 60-80 s on 2 cores under two pytest workers), so both are marked ``slow``
+and run in ``make reliability``; ``make test`` keeps the same transfer check on the
+trainer's own learner (``test_batch_fleet.py``: 320 guided episodes, greedy success in
+both worlds within 3 points).
 """
 
 import numpy as np
@@ -61,6 +65,7 @@ def scores(estimators, q, n_starts, difficulty):
     return {"batched": float(batched.mean()), "pymunk": pymunk}
 
 
+@pytest.mark.slow
 def test_a_policy_trained_in_the_batched_world_scores_alike_in_pymunk(estimators):
     q, stats = train(estimators, 512, 2000)
     assert stats.episodes > 0 and stats.successes > 0
