@@ -23,6 +23,7 @@ __all__ = [
     "SEED",
     "FloatRange",
     "IntRange",
+    "VersionNumber",
     "float_above",
     "float_at_least",
     "float_in",
@@ -122,6 +123,25 @@ class FloatRange:
 
 #: A random seed: numpy's and Gymnasium's seeds are non-negative; 32 bits keep it portable.
 SEED = IntRange(0, 2**32 - 1)
+
+
+@dataclass(frozen=True)
+class VersionNumber(IntRange):
+    """A model version: an integer in range, or its name as the tables print it (``v3``)."""
+
+    def __call__(self, text: str) -> int:
+        """Parse ``3`` or ``v3`` as an integer in range.
+
+        Raises:
+            argparse.ArgumentTypeError: If ``text`` is neither, or out of range.
+        """
+        number = text[1:] if len(text) > 1 and text[0] in "vV" else text
+        try:
+            return super().__call__(number)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(
+                f"expected {self.expected} or its name (v1, v2, ...), got {text!r}"
+            ) from None
 
 
 def int_at_least(lo: int) -> IntRange:

@@ -23,8 +23,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.neural_network import MLPClassifier
 
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, make_bundle
@@ -117,6 +115,11 @@ def fit_student(
         bias[classes[0]] = 0.0
         spec = MlpSpec(tuple(dims), tuple(features), mean, scale, tuple(layers), bias)
         return FittedStudent(spec, np.zeros((width, n_actions)), 1.0)
+    # Imported here: every cvarl process builds the whole command parser, and scikit-learn
+    # pulls in scipy.stats (a second of start-up), which only a fit needs.
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.neural_network import MLPClassifier
+
     net = MLPClassifier(
         hidden_layer_sizes=tuple(hidden),
         max_iter=max_iter,

@@ -59,7 +59,7 @@ from cvarl.offboard.trainer.remote import (
 from cvarl.offboard.trainer.snapshots import SnapshotStore
 from cvarl.offboard.trainer.store import Store
 from cvarl.offboard.trainer.verdicts import HealthRules
-from cvarl.shared.cli_args import float_above, int_in
+from cvarl.shared.cli_args import VersionNumber, float_above
 from cvarl.shared.errors import CvarlError
 from cvarl.shared.keys import Keys
 from cvarl.shared.zenoh_config import open_now
@@ -67,23 +67,9 @@ from cvarl.shared.zenoh_config import open_now
 __all__ = ["format_table", "parse_version", "register"]
 
 logger = logging.getLogger(__name__)
-#: A model version number: the store's versions count from 1 and are SQLite integers.
-_VERSION_NUMBER = int_in(1, 2**63 - 1)
-
-
-def parse_version(text: str) -> int:
-    """Parse a model version as a number (``3``) or as the tables name it (``v3``).
-
-    Raises:
-        argparse.ArgumentTypeError: If it is neither.
-    """
-    number = text[1:] if len(text) > 1 and text[0] in "vV" else text
-    try:
-        return _VERSION_NUMBER(number)
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(
-            f"expected an integer from 1 to {2**63 - 1} or its name (v1, v2, ...), got {text!r}"
-        ) from None
+#: A model version, ``3`` or ``v3``: the store's versions count from 1 and are SQLite
+#: integers.
+parse_version = VersionNumber(1, 2**63 - 1)
 
 
 #: What a robot or the registry refuses: a ``model`` command prints it and exits 1.

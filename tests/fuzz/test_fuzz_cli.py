@@ -30,7 +30,7 @@ from hypothesis import strategies as st
 from reliability import SCALES, record
 
 from cvarl.shared.cli import build_parser
-from cvarl.shared.cli_args import FloatRange, IntRange
+from cvarl.shared.cli_args import FloatRange, IntRange, VersionNumber
 
 pytestmark = [pytest.mark.reliability, pytest.mark.timeout(900)]
 
@@ -116,6 +116,8 @@ VALUES = {argument.name: _values(argument) for argument in ARGUMENTS}
 
 def oracle(kind: IntRange | FloatRange, text: str) -> bool:
     """Whether ``text`` is a valid value, judged by Python's own parsing and the bounds."""
+    if isinstance(kind, VersionNumber) and len(text) > 1 and text[0] in "vV":
+        text = text[1:]  # a version may be given by its name, v3
     try:
         value = int(text) if isinstance(kind, IntRange) else float(text)
     except ValueError:
