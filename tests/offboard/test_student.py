@@ -22,6 +22,7 @@ from cvarl.shared.policies import MlpPolicy, make_policy
 from cvarl.shared.policy import HoldConfig
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_eval import make_player, play_trials
+from cvarl.sim.world import features_to_arrays
 
 CONFIG = SimConfig()
 ESTIMATORS = (
@@ -36,15 +37,15 @@ EVERY_FRAME = HoldConfig(enabled=False)
 SEEDS = (20_000_000, 20_000_001)
 
 
+def _dagger(student=None):
+    """A DAgger shooter labelled by the hand-coded one; it drives unless ``student``."""
+    teacher = make_player("hand-coded", "shooter", CONFIG)
+    return DaggerPlayer(teacher, ESTIMATORS, DIMS, width_px=640, hold=EVERY_FRAME, student=student)
+
+
 def _teacher_frames(seeds=SEEDS):
     """Frames of the hand-coded shooter driving, labelled by itself."""
-    player = DaggerPlayer(
-        make_player("hand-coded", "shooter", CONFIG),
-        ESTIMATORS,
-        DIMS,
-        width_px=640,
-        hold=EVERY_FRAME,
-    )
+    player = _dagger()
     play_trials(make_player("hand-coded", "passer", CONFIG), player, seeds)
     return player
 
@@ -122,39 +123,27 @@ def test_a_mis_shaped_network_is_refused_with_its_reason(teacher):
 
 def test_the_robots_decisions_match_the_trainers_to_1e_9_on_recorded_frames(teacher):
     bundle = decode_bundle(encode_bundle(_bundle(teacher.frames)))
-    robot = make_policy(bundle)
-    trainer = DaggerPlayer(
-        make_player("hand-coded", "shooter", CONFIG),
-        ESTIMATORS,
-        DIMS,
-        width_px=640,
-        hold=EVERY_FRAME,
-        student=bundle,
-    )
-    frames = []
+    trainer = _dagger(student=bundle)
+    recorded = []  # (the robot's features, the action applied) per frame
 
     def record(trial, world, commands, calls):
         if commands is not None:
-            frames.append(trainer.frames.x[-1])
+            ys = features_to_arrays(world.observe_tuples(1, trainer.objects))
+            recorded.append((ys, commands[1]))
 
     play_trials(make_player("hand-coded", "passer", CONFIG), trainer, SEEDS[:1], on_frame=record)
-    # Replay the robot's own view of the same frames: the student's inputs and values.
-    assert len(frames) > 50
-    values = bundle.mlp.values(np.asarray(frames), bundle.q_table)
-    robot_values = [robot._mlp.values(x, bundle.q_table) for x in frames]
-    np.testing.assert_allclose(robot_values, values, rtol=0, atol=1e-9)
+    assert len(recorded) == len(trainer.frames.x) > 50
+    trained = bundle.mlp.values(np.asarray(trainer.frames.x), bundle.q_table)
+    # The robot replays the frames with its own code: its history, view and network.
+    robot = make_policy(bundle)
+    for (ys, applied), expected in zip(recorded, trained, strict=True):
+        assert robot.act(ys) == applied == int(np.argmax(expected))
+        np.testing.assert_allclose(robot.insight().q, expected, rtol=0, atol=1e-9)
+        robot.push(applied, ys)
 
 
 def test_a_dagger_round_scores_the_student_on_its_own_rollouts(teacher):
-    student = _bundle(teacher.frames)
-    player = DaggerPlayer(
-        make_player("hand-coded", "shooter", CONFIG),
-        ESTIMATORS,
-        DIMS,
-        width_px=640,
-        hold=EVERY_FRAME,
-        student=student,
-    )
+    player = _dagger(student=_bundle(teacher.frames))
     results = play_trials(make_player("hand-coded", "passer", CONFIG), player, SEEDS)
     # Every frame of the student's own trials is a decision, labelled by the teacher there.
     assert player.decisions == len(player.frames.labels) == sum(r.steps for r in results)
