@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Mapping
 
 import numpy as np
@@ -29,7 +30,7 @@ from cvarl.shared.tiles import TileCoder
 __all__ = ["MlpPolicy", "TilePolicy", "make_policy"]
 
 
-class _CanonicalPolicy(BundlePolicy):
+class _CanonicalPolicy(BundlePolicy, ABC):
     """A policy over each object's leading canonical states (current frame in) and codes.
 
     Args:
@@ -53,9 +54,9 @@ class _CanonicalPolicy(BundlePolicy):
         self._weights = bundle.q_table
         self._codes: tuple[int, ...] | None = None
 
+    @abstractmethod
     def values(self, codes: tuple[int, ...]) -> NDArray[np.float64]:
         """Return every action's value at the state last observed (its visibility ``codes``)."""
-        raise NotImplementedError
 
     def act(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
         """Return this frame's action (held, or the greedy one); does not push."""
