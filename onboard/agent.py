@@ -15,7 +15,8 @@ One step per frame (:meth:`Agent.step`):
    queue put: spooling and Zenoh happen on the stream's threads), with the reward and
    event of any referee events received since the last step (the outcome of the last
    action, seen in this frame); at ``agent.telemetry_hz`` also a Telemetry. A referee
-   event that resets the world (a trial's end) restarts the policy's history. Every
+   event that resets the world (a trial's end) restarts the policy's history; the next
+   ObsAction says so (``restart``), as the first one after the failsafe does. Every
    ``agent.status_interval_s`` (30 s) one status line goes to the log: loop rate, mode,
    camera, link, spool backlog, ack lag (how long the oldest record not yet heard of has
    waited for an ack) and the active model.
@@ -175,6 +176,8 @@ class Agent:
         self.camera_ok = True
         self.link_ok = True
         self.last_obs: ObsAction | None = None
+        #: The history was cleared since the last ObsAction (its ``restart`` flag).
+        self._restart = False
         self._link_drops = (0, 0)  # spans the link dropped, MCU reports of RX_ERRORS
         self.snapshots = (
             Snapshotter(config.snapshot, stream.publish_snapshot)
@@ -222,6 +225,7 @@ class Agent:
         if self._policy is not None:
             self._policy.reset()
         self._history.clear()
+        self._restart = True
         self._maybe_telemetry(now_s)
 
     def step(self) -> ObsAction | None:
@@ -288,7 +292,9 @@ class Agent:
             objects={n: ObjectFeatures.from_array(self._kinds[n], y) for n, y in ys.items()},
             reward=reward,
             event=event,
+            restart=self._restart and self.seq > 0,
         )
+        self._restart = reset  # the next record is the first on the cleared history
         if self.stream is not None:
             self.stream.submit_obs(self.boot, self.seq, encode(obs))
         if snapshot and self.snapshots is not None:

@@ -287,5 +287,8 @@ class ModelManager:
             self.rejected += 1
             logger.warning("%s: %s rejected: %s", self.store, query.op, err)
             return self._reply(query.op, False, f"rejected: {err}")
-        self.policy = self._policy(bundle)
+        if bundle.version != self.active_version:
+            # A rollback to the version running keeps its policy: a bundle becomes active
+            # only when the version changes, which its stream shows (docs/WIRE.md §4, §8).
+            self.policy = self._policy(bundle)
         return self._reply(query.op, True, reason)

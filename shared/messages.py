@@ -14,10 +14,13 @@ ObsAction (``cvarl/robot/<id>/obs``), one per control step::
      "reward": null, "event": null, "resend": false}
 
 ``resend`` is true on a record sent again from the robot's spool (after the trainer's ack
-stopped advancing); the first send has it false. A receiver stores a (robot, boot, seq) once
-whichever copy comes first. ``y`` holds q finite numbers in image pixels (q of the kind, see
-:mod:`cvarl.shared.features`) or nil when the object is not visible. ``seq`` counts from 0
-per ``boot`` (a random id drawn when the agent starts), without gaps.
+stopped advancing); the first send has it false. ``restart`` (sent only when true) marks
+the first record after the robot cleared its policy's history (a referee reset, the
+failsafe), so a recording says where a replay of the policy starts afresh. A receiver
+stores a (robot, boot, seq) once whichever copy comes first. ``y`` holds q finite numbers
+in image pixels (q of the kind, see :mod:`cvarl.shared.features`) or nil when the object
+is not visible. ``seq`` counts from 0 per ``boot`` (a random id drawn when the agent
+starts), without gaps.
 
 A receiver calls :func:`decode`; it raises :class:`SchemaError` on an unknown version (any
 ``v`` but the int 1), a wrong type tag, a missing field, a wrong type or shape, or a
@@ -277,6 +280,11 @@ class ObsAction(Message):
         reward: Optional reward of the step.
         event: Optional event name (for example ``goal``).
         resend: True on a copy resent from the spool, false on the first send.
+        restart: True when the robot cleared its policy's history and its replay buffer
+            since its previous record of this boot (a referee reset taken at that step, or
+            the failsafe since): this step's action was decided afresh (docs/WIRE.md §8).
+            False on a boot's first record. Encoded only when true, so every other
+            record is byte for byte what a sender without the field sends.
     """
 
     TYPE: ClassVar[str] = "obs"
@@ -292,6 +300,7 @@ class ObsAction(Message):
         "reward": "float?",
         "event": "str?",
         "resend": "bool",
+        "restart": "bool",
     }
 
     robot: str
@@ -307,6 +316,7 @@ class ObsAction(Message):
     reward: float | None = None
     event: str | None = None
     resend: bool = False
+    restart: bool = False
 
     def _check(self) -> None:
         for name in ("seq", "action", "model_version"):  # one fault, one reason
@@ -347,6 +357,8 @@ class ObsAction(Message):
     def _to_wire(self) -> dict[str, Any]:
         wire = super()._to_wire()
         wire["objects"] = {n: {"kind": o.kind, "y": o.y} for n, o in self.objects.items()}
+        if not self.restart:
+            del wire["restart"]
         return wire
 
     @classmethod

@@ -2,8 +2,9 @@
 
 It imports nothing of cvarl (tests/test_third_party_robot.py checks that on the AST). It
 serves model queries on ``<p>/robot/<id>/model`` (§7), installs a pushed bundle after the
-checks of §7 and §8, and runs either policy kind of §8 on a stream of per-frame features,
-so its actions and states can be compared with the real agent's ObsAction records.
+checks of §7 and §8, and replays a recording of a robot's ObsAction records (§4,
+"Replaying a recording": restarts, activations, either policy kind of §8), so its actions
+and states can be compared with the real agent's.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from cryptography.hazmat.primitives.serialization import load_pem_public_key
 
 #: §4: the action table, (v, phi) per index.
 ACTIONS = [[1, 0], [1, 1], [1, -1], [0, 0], [-1, 0], [-1, 1], [-1, -1]]
+#: §8: the robot's buffer of its last steps' (action, features), replayed on an activation.
+BUFFER = 32
 VISIBLE, WARMING_UP, NEVER_SEEN, LOST_LEFT, LOST_CENTRE, LOST_RIGHT = range(6)
 _MASK = (1 << 64) - 1
 _BASIS, _PRIME, _SHIFT = 0xCBF29CE484222325, 0x100000001B3, 29
@@ -275,12 +278,36 @@ class ThirdPartyRobot:
         self.active = self.highest = bundle["version"]
         return self.active
 
-    def replay(self, frames: Iterable[Mapping[str, list[float] | None]]) -> list[tuple[int, int]]:
-        """Run the active bundle's policy over frames of features; return (action, state)."""
-        policy = WirePolicy(self.installed[self.active])
-        out = []
-        for ys in frames:
-            action, state = policy.act(ys)
-            policy.push(action, ys)
-            out.append((action, state))
+    def replay(self, records: Iterable[Mapping[str, Any]]) -> list[tuple[int, int | None]]:
+        """Replay a recording of one boot (§4, "Replaying a recording"); return (action, state).
+
+        Args:
+            records: Decoded ObsAction maps, one per seq, in seq order; every version they
+                name is installed here.
+
+        Returns:
+            Per record, the policy's action and state, or the record's own action and
+            None where the robot ran no model (explore, stop).
+        """
+        buffer: deque[tuple[int, dict[str, list[float] | None]]] = deque(maxlen=BUFFER)
+        policy, version = None, 0
+        out: list[tuple[int, int | None]] = []
+        for record in records:
+            ys = {name: obj["y"] for name, obj in record["objects"].items()}
+            if record.get("restart", False):
+                buffer.clear()
+                if policy is not None:
+                    policy.reset()
+            if record["model_version"] != version:
+                version, policy = record["model_version"], None
+                if version:  # 0: no model
+                    policy = WirePolicy(self.installed[version])
+                    for action, past in buffer:
+                        policy.push(action, past)
+            if policy is None:
+                out.append((record["action"], None))
+            else:
+                out.append(policy.act(ys))
+                policy.push(record["action"], ys)
+            buffer.append((record["action"], ys))
         return out

@@ -129,6 +129,7 @@ LEGAL: dict[str, dict[str, tuple[Check, bool]]] = {
         "reward": (_optional(_num()), False),
         "event": (_optional(_one_of(EVENTS)), False),
         "resend": (_bool, False),
+        "restart": (_bool, False),
     },
     "telemetry": {
         "robot": (_str, True),

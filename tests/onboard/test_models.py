@@ -129,6 +129,17 @@ def test_manager_queries(tmp_path, keys):
     assert not bad.ok and "bad query" in bad.reason
 
 
+def test_a_rollback_to_the_active_version_keeps_its_policy(tmp_path, keys):
+    # A new policy would restart the agent's history with no mark in its stream: a
+    # bundle becomes active only when the version changes (docs/WIRE.md §4, §7).
+    manager = ModelManager(store_at(tmp_path, keys), rng=np.random.default_rng(0))
+    manager.handle(ModelQuery(op="push", bundle=signed(keys, 3)))
+    running = manager.policy
+    reply = manager.handle(ModelQuery(op="rollback", version=3))
+    assert (reply.ok, reply.reason, reply.active_version) == (True, "rolled back to v3", 3)
+    assert manager.policy is running
+
+
 # Cases the fuzz suite (tests/fuzz/test_fuzz_bundle.py) found.
 def test_a_signed_bundle_with_another_action_table_is_refused(tmp_path, keys):
     store = store_at(tmp_path, keys)

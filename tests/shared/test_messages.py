@@ -1,4 +1,5 @@
 import contextlib
+import dataclasses
 import math
 
 import msgpack
@@ -20,6 +21,7 @@ from cvarl.shared.messages import (
     Telemetry,
     decode,
     encode,
+    mark_resend,
 )
 
 
@@ -32,6 +34,7 @@ TELEMETRY = telemetry()
 MESSAGES = [
     obs(),
     obs(reward=1.0, event="goal", state=None),
+    obs(restart=True),
     TELEMETRY,
     Ack(robot="r1", boot="b0", seq=7),
     ModelQuery(op="status"),
@@ -58,6 +61,31 @@ def test_obs_wire_layout_is_documented():
         "goal": {"kind": "goal", "y": None},
     }
     assert raw["u"] == [1.0, 1.0] and raw["seq"] == 41
+
+
+#: An ObsAction as encoded before ``restart`` existed (docs/WIRE.md §4's example).
+BEFORE_RESTART = msgpack.packb(
+    {
+        "v": 1, "type": "obs", "robot": "r1", "boot": "5f0c9a1e2b3d4c5e", "seq": 41,
+        "t_s": 1712.25, "action": 1, "u": [1.0, 1.0], "mode": "greedy", "model_version": 3,
+        "state": 17, "objects": {"ball": {"kind": "ball", "y": [320.5, 240.1]},
+                                 "goal": {"kind": "goal", "y": None}},
+        "reward": None, "event": None, "resend": False,
+    }
+)  # fmt: skip
+
+
+def test_restart_is_sent_only_when_true_so_other_records_keep_their_bytes():
+    message = decode(BEFORE_RESTART, ObsAction)
+    assert message.restart is False
+    assert encode(message) == BEFORE_RESTART
+    flagged = msgpack.unpackb(encode(dataclasses.replace(message, restart=True)))
+    assert flagged == {**msgpack.unpackb(BEFORE_RESTART), "restart": True}
+    assert decode(mark_resend(encode(dataclasses.replace(message, restart=True))), ObsAction) == (
+        dataclasses.replace(message, restart=True, resend=True)
+    )
+    with pytest.raises(SchemaError, match=r"ObsAction.restart: expected a bool"):
+        decode(msgpack.packb({**msgpack.unpackb(BEFORE_RESTART), "restart": 1}), ObsAction)
 
 
 def test_features_array_round_trip():
