@@ -85,8 +85,10 @@ def main_run(args: argparse.Namespace) -> int:
         raise UsageError("cvarl onboard: --config ROBOT.toml is required to run the agent")
     config = load_config(args.config)
     logger.info("onboard config: %s", to_mapping(config))
-    # A missing or bad zenoh.config_file, or another robot's certificate, stops here.
-    check_certificate(open_config(config.zenoh), config.robot)
+    # A missing or bad zenoh.config_file, or TLS files the router would refuse, stop here.
+    checked = check_certificate(open_config(config.zenoh), config.robot)
+    if checked is not None:
+        logger.info("onboard: %s", checked)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     key = load_public_key(config.models.trainer_public_key)
