@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import datetime
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from cryptography import x509
 from cryptography.exceptions import InvalidSignature
@@ -27,6 +28,7 @@ from cvarl.shared.errors import ConfigError
 
 __all__ = ["certificate_names", "check_certificate", "expected_name"]
 
+T = TypeVar("T")
 _TLS = "transport/link/tls"
 #: Where a robot's zenoh config file names each TLS file (deploy/zenoh/robot-tls.json5).
 _WHERE = "in its zenoh config file"
@@ -37,14 +39,24 @@ def expected_name(robot: str) -> str:
     return f"robot-{robot}"
 
 
-def _load_certificate(path: str) -> x509.Certificate:
+def _load_pem(path: str, load: Callable[[bytes], T], what: str, expected: str, key: str) -> T:
+    """Read and parse a PEM file the zenoh config names under ``key``; refuse it naming both."""
     try:
-        return x509.load_pem_x509_certificate(Path(path).read_bytes())
+        return load(Path(path).read_bytes())
     except (OSError, ValueError) as err:
         raise ConfigError(
-            f"TLS certificate {path}: {err}; expected this robot's PEM certificate "
-            f"(transport.link.tls.connect_certificate {_WHERE})"
+            f"TLS {what} {path}: {err}; expected {expected} (transport.link.tls.{key} {_WHERE})"
         ) from err
+
+
+def _load_certificate(path: str) -> x509.Certificate:
+    return _load_pem(
+        path,
+        x509.load_pem_x509_certificate,
+        "certificate",
+        "this robot's PEM certificate",
+        "connect_certificate",
+    )
 
 
 def _names(cert: x509.Certificate) -> tuple[list[str], list[str]]:
@@ -71,13 +83,13 @@ def _common_name(name: x509.Name) -> str:
 
 
 def _load_cas(path: str) -> list[x509.Certificate]:
-    try:
-        return x509.load_pem_x509_certificates(Path(path).read_bytes())
-    except (OSError, ValueError) as err:
-        raise ConfigError(
-            f"TLS CA certificate {path}: {err}; expected the fleet's CA certificate in PEM "
-            f"(transport.link.tls.root_ca_certificate {_WHERE})"
-        ) from err
+    return _load_pem(
+        path,
+        x509.load_pem_x509_certificates,
+        "CA certificate",
+        "the fleet's CA certificate in PEM",
+        "root_ca_certificate",
+    )
 
 
 def _check_validity(cert: x509.Certificate, path: str, now: datetime.datetime) -> None:
