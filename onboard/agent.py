@@ -22,12 +22,16 @@ One step per frame (:meth:`Agent.step`):
    waited for an ack) and the active model.
 
 Failsafe: no frame within the stall timeout, or a link fault, commands STOP, sets the mode
-to ``failsafe`` and puts the reason in telemetry (``stop_reason``) and the log (the link's
-reason says what is wrong: no reply from the MCU, an MCU of another protocol version, the
-port held by another process). The robot resumes when frames and the link are back; the
-policy's history restarts (warming up) after a gap. Frames the link dropped from the MCU
-(by reason) and the MCU's reports of frames it dropped (RX_ERRORS, which stops nothing) are
-logged at the telemetry rate when they grew.
+to ``failsafe`` and puts the reason in telemetry (``stop_reason``, which ``cvarl fleet
+status`` shows as a warning) and the log, one line per cause (the link's reason says what
+is wrong: no reply from the MCU, an MCU of another protocol version, the port held by
+another process; the camera's, its last error: it would not open, or gave no frame). A
+camera that is not there at start is opened by the loop, and tried again every second
+(:data:`~cvarl.onboard.camera.REOPEN_S`), so the robot joins the fleet, stopped, and
+says why, as it does for a link that is not there. The robot resumes when frames and the
+link are back (and logs so); the policy's history restarts (warming up) after a gap.
+Frames the link dropped from the MCU (by reason) and the MCU's reports of frames it
+dropped (RX_ERRORS, which stops nothing) are logged at the telemetry rate when they grew.
 
 A model swap (push or rollback, done on the stream's model thread) replaces the manager's
 ``policy`` reference; the loop sees it at its next frame and replays its last few (action,
@@ -52,7 +56,7 @@ from numpy.typing import NDArray
 
 from cvarl.firmware_bridge.stats import LinkStats
 from cvarl.onboard.blobs import BlobExtractor
-from cvarl.onboard.camera import Camera, CameraError, FrameGrabber, StallDetector
+from cvarl.onboard.camera import REOPEN_S, Camera, CameraError, FrameGrabber, StallDetector
 from cvarl.onboard.config import OnboardConfig
 from cvarl.onboard.models import ModelManager
 from cvarl.onboard.snapshot import Snapshotter
@@ -118,7 +122,8 @@ class Agent:
 
     Args:
         config: The robot's config.
-        camera: An opened camera.
+        camera: The camera; opened by the loop if it is not (again every second while it
+            will not open: the failsafe holds the robot stopped and says why).
         motors: The motor link (opened).
         models: The model manager (its ``policy`` is the active model).
         stream: The Zenoh stream (started), or ``None`` to run without a network.
@@ -178,6 +183,9 @@ class Agent:
         self.last_obs: ObsAction | None = None
         #: The history was cleared since the last ObsAction (its ``restart`` flag).
         self._restart = False
+        #: What the failsafe logged last (``None`` while driving): one line per cause.
+        self._failsafe_cause: str | None = None
+        self._camera_error: str | None = None  # the lockstep camera's last error
         self._link_drops = (0, 0)  # spans the link dropped, MCU reports of RX_ERRORS
         self.snapshots = (
             Snapshotter(config.snapshot, stream.publish_snapshot)
@@ -211,14 +219,26 @@ class Agent:
         if self._grabber is not None:
             return self._grabber.next(self._stall_s)
         try:
-            return self.camera.read()
+            got = self.camera.open().read()
         except CameraError as err:
-            logger.warning("%s: %s", self, err)
+            self._camera_error = str(err)
+            if not self.camera.is_open:
+                time.sleep(REOPEN_S)  # before it is tried again
             return None
+        self._camera_error = None
+        return got
 
-    def _failsafe(self, reason: str, now_s: float) -> None:
-        if self.stop_reason != reason:
+    @property
+    def camera_error(self) -> str | None:
+        """The camera's last error (it would not open, or gave no frame); None after a frame."""
+        return self._grabber.error if self._grabber is not None else self._camera_error
+
+    def _failsafe(self, reason: str, now_s: float, *, cause: str | None = None) -> None:
+        """Command STOP and restart the policy; log once per cause (``reason`` by default)."""
+        cause = cause or reason
+        if self._failsafe_cause != cause:
             logger.warning("%s: failsafe STOP: %s", self, reason)
+            self._failsafe_cause = cause
         self.stop_reason = reason
         self.mode = "failsafe"
         self._stop_motors()
@@ -236,7 +256,10 @@ class Agent:
             self.camera_ok = not self._stall.stalled(now_s)
             if not self.camera_ok:
                 gap_ms = self._stall.gap_s(now_s) * 1000
-                self._failsafe(f"camera: no frame for {gap_ms:.0f} ms", now_s)
+                error = self.camera_error
+                why = f" ({error})" if error else ""
+                reason = f"camera: no frame for {gap_ms:.0f} ms{why}"
+                self._failsafe(reason, now_s, cause=f"camera{why}")
             return None
         frame, t_s = got
         start_s = self._clock()
@@ -278,6 +301,9 @@ class Agent:
             if policy is not None:
                 policy.push(action, ys)
             self._history.append((action, ys))
+        if self._failsafe_cause is not None:
+            logger.info("%s: failsafe over, driving again (it was: %s)", self, self.stop_reason)
+            self._failsafe_cause = None
         self.mode, self.stop_reason = mode, None
         obs = ObsAction(
             robot=self.robot,

@@ -14,7 +14,9 @@ time since the last good frame into a camera-health flag.
 - :class:`SimSocketCamera` (``camera.source = "sim"``): this robot's frames from the
   simulated fleet (``cvarl sim fleet``) over a Unix socket.
 
-:func:`open_camera` picks one from ``camera.source``.
+:func:`open_camera` picks one from ``camera.source``. A camera that will not open is
+tried again every :data:`REOPEN_S` by whoever reads it (the agent's loop, its frame
+grabber), so a robot whose camera is not there at start runs, stopped, and says why.
 
 The fleet's frame protocol (``sim/fleet.py`` serves it) is
 :mod:`cvarl.shared.frame_socket`'s. In lockstep the fleet steps the
@@ -43,6 +45,7 @@ from cvarl.shared.errors import CvarlError
 from cvarl.shared.frame_socket import FRAME_HEADER, FRAME_REQUEST
 
 __all__ = [
+    "REOPEN_S",
     "Camera",
     "CameraError",
     "FolderCamera",
@@ -58,6 +61,8 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+#: How long a camera that would not open waits before it is tried again.
+REOPEN_S = 1.0
 
 
 class CameraError(CvarlError, OSError):
@@ -89,6 +94,11 @@ class Camera(abc.ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.config.source!r})"
+
+    @property
+    def is_open(self) -> bool:
+        """Whether :meth:`open` succeeded (and :meth:`close` has not been called since)."""
+        return self._open
 
     def open(self) -> Camera:
         """Open the device; idempotent."""
@@ -322,7 +332,8 @@ class FrameGrabber:
     which sees no frame within its timeout and stops the motors.
 
     Args:
-        camera: An opened camera.
+        camera: The camera; opened here if it is not (again every :data:`REOPEN_S`
+            while it will not open).
     """
 
     def __init__(self, camera: Camera) -> None:
@@ -349,10 +360,10 @@ class FrameGrabber:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                frame = self.camera.read()
+                frame = self.camera.open().read()
             except CameraError as err:
                 self.error = str(err)
-                self._stop.wait(0.05)
+                self._stop.wait(0.05 if self.camera.is_open else REOPEN_S)
                 continue
             with self._cond:
                 self._latest = frame

@@ -8,6 +8,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import signal
@@ -116,7 +117,8 @@ def main_run(args: argparse.Namespace) -> int:
             models=models,
         ) as stream,
         MotorLink(link_cfg) as link,
-        open_camera(config.camera) as camera,
+        # Opened by the agent's loop: a camera that is not there yet is reported, not fatal.
+        contextlib.closing(open_camera(config.camera)) as camera,
     ):
         # The simulated fleet serves a frame per ask, so it is read on the loop's thread.
         threaded = config.camera.source != "sim"

@@ -1,17 +1,24 @@
-"""``cvarl fleet status`` on a real agent: ack lag on the robot's own clock, then stale.
+"""``cvarl fleet status`` on a real agent: ack lag on the robot's own clock, then stale; why.
 
 The agent's frames come from the simulator (ObsAction ``t_s`` is sim time from 0) while
 its telemetry is stamped on the host's monotonic clock: an ack lag that set one against
-the other read the host's uptime.
+the other read the host's uptime. A robot whose camera is not there at start (``cvarl
+onboard`` in a process of its own, its MCU emulated on a pty) joins stopped, and fleet
+status names the camera and its error until the camera comes.
 """
 
 import json
+import subprocess
+import sys
 import time
 
+import cv2
+import numpy as np
 import pytest
 from agent_rig import Rig
 from trainer_helpers import wait, write_trainer_toml
 
+from cvarl.firmware_bridge.emulator import Emulator
 from cvarl.offboard.trainer.health import last_telemetry
 from cvarl.offboard.trainer.ingest import Ingest
 from cvarl.offboard.trainer.store import Store
@@ -68,3 +75,79 @@ def test_current_acks_lag_under_a_second_and_stopped_telemetry_is_stale(
     finally:
         robot.close()
         ingest.stop()
+
+
+def samples(db):
+    with Store(db) as store:
+        return store.sample_count("r1")
+
+
+def robot_toml(folder, endpoint, camera, port, keys_dir):
+    """A robot config for ``cvarl onboard``: its camera a video file, its MCU on ``port``."""
+    path = folder / "r1.toml"
+    path.write_text(
+        f'robot = "r1"\n[camera]\nsource = "{camera}"\nstall_timeout_ms = 500\n'
+        f'[link]\nport = "{port}"\n[zenoh]\nconnect = ["{endpoint}"]\nretry_s = 0.2\n'
+        f'[models]\ndir = "{folder / "models"}"\n'
+        f'trainer_public_key = "{keys_dir / "trainer.pub"}"\n'
+        f'[spool]\ndir = "{folder / "spool"}"\n[agent]\ntelemetry_hz = 5\n[snapshot]\nhz = 0\n'
+    )
+    return path
+
+
+def write_video(path, frames=60):
+    """An MJPG video of green frames, renamed into place whole."""
+    part = path.with_suffix(".part.avi")
+    writer = cv2.VideoWriter(str(part), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
+    for _ in range(frames):
+        writer.write(np.full((480, 640, 3), (40, 140, 40), np.uint8))
+    writer.release()
+    part.rename(path)
+
+
+@pytest.mark.timeout(90)
+def test_a_robot_whose_camera_will_not_open_joins_stopped_and_fleet_status_says_why(
+    tmp_path, router, client, capsys
+):
+    config = write_trainer_toml(tmp_path, router[0], extra="[refit]\nreply_timeout_s = 2.0")
+    db = tmp_path / "trainer.db"
+    robot_dir = tmp_path / "robot"
+    robot_dir.mkdir()
+    camera = robot_dir / "camera.avi"  # not there yet: a camera unplugged at boot
+    ingest = Ingest(client, db, keys=Keys()).start()
+    mcu = Emulator(link_path=str(robot_dir / "ttyMCU"))
+    mcu.start()
+    toml = robot_toml(robot_dir, router[0], camera, mcu.port_path, tmp_path / "keys")
+    log = (robot_dir / "agent.log").open("w")
+    agent = subprocess.Popen(
+        [sys.executable, "-m", "cvarl.shared.cli", "onboard", "--config", str(toml)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+
+        def warned():
+            code, out = status(capsys, config, "--json", "--loop-target-hz", "1")
+            (r1,) = json.loads(out)["robots"]
+            return (code, r1) if any("camera" in w for w in r1["warnings"]) else None
+
+        assert wait(warned, 30.0), "no telemetry of the failsafe reached fleet status"
+        code, r1 = warned()
+        assert code == 1 and r1["state"] == "online" and r1["mode"] == "failsafe", r1
+        said = f"(OpenCVCamera('{camera}'): cannot open; check the device index or path"
+        assert r1["warnings"][0].startswith("failsafe: camera: no frame for "), r1
+        assert said in r1["warnings"][0] and r1["camera_ok"] is False, r1
+        code, out = status(capsys, config, "--loop-target-hz", "1")
+        assert code == 1 and said in out, out
+        write_video(camera)  # plugged in: the agent opens it within a second and streams
+        assert wait(lambda: samples(db) > 0, 20.0), "no frame was streamed"
+    finally:
+        agent.terminate()
+        agent.wait(timeout=20)
+        log.close()
+        mcu.stop()
+        ingest.stop()
+    lines = (robot_dir / "agent.log").read_text().splitlines()
+    stops = [line for line in lines if "failsafe STOP: camera" in line and "cannot open" in line]
+    assert len(stops) == 1, "\n".join(lines[-30:])  # one line per cause, not one per step
+    assert any("failsafe over, driving again" in line for line in lines), "\n".join(lines[-30:])
