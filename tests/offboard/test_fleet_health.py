@@ -3,11 +3,12 @@
 The agent's frames come from the simulator (ObsAction ``t_s`` is sim time from 0) while
 its telemetry is stamped on the host's monotonic clock: an ack lag that set one against
 the other read the host's uptime. A robot whose camera is not there at start (``cvarl
-onboard`` in a process of its own, its MCU emulated on a pty) joins stopped, and fleet
-status names the camera and its error until the camera comes.
+onboard`` in a process of its own, its MCU emulated on a pty), or whose MCU is not, joins
+stopped, and fleet status names the part and its error until it comes.
 """
 
 import json
+import re
 import subprocess
 import sys
 import time
@@ -100,24 +101,54 @@ def write_video(path, frames=60):
     part = path.with_suffix(".part.avi")
     writer = cv2.VideoWriter(str(part), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
     for _ in range(frames):
-        writer.write(np.full((480, 640, 3), (40, 140, 40), np.uint8))
+        writer.write(GREEN)
     writer.release()
     part.rename(path)
 
 
+GREEN = np.full((480, 640, 3), (40, 140, 40), np.uint8)
+
+
+class Missing:
+    """The robot's camera and MCU, one of them not there when the agent starts."""
+
+    def __init__(self, folder, part):
+        self.part = folder, part
+        self.mcu = Emulator(link_path=str(folder / "ttyMCU"))
+        self.camera = folder / ("camera.avi" if part == "camera" else "frames")
+        if part == "camera":
+            self.mcu.start()  # the camera file is written later
+        else:
+            self.camera.mkdir()
+            cv2.imwrite(str(self.camera / "0.png"), GREEN)  # a folder, looped
+        #: What fleet status and the log must say: the part's own error.
+        self.said = (
+            f"camera: no frame for .* ms \\(OpenCVCamera\\('{self.camera}'\\): cannot open; "
+            "check the device index or path"
+            if part == "camera"
+            else f"link: cannot open {folder / 'ttyMCU'}: .*; check the cable and the path"
+        )
+
+    def plug_in(self):
+        if self.part[1] == "camera":
+            write_video(self.camera)
+        else:
+            self.mcu.start()
+
+
 @pytest.mark.timeout(90)
-def test_a_robot_whose_camera_will_not_open_joins_stopped_and_fleet_status_says_why(
-    tmp_path, router, client, capsys
+@pytest.mark.parametrize("part", ["camera", "link"])
+def test_a_robot_missing_its_camera_or_mcu_joins_stopped_and_fleet_status_says_why(
+    tmp_path, router, client, capsys, part
 ):
     config = write_trainer_toml(tmp_path, router[0], extra="[refit]\nreply_timeout_s = 2.0")
     db = tmp_path / "trainer.db"
     robot_dir = tmp_path / "robot"
     robot_dir.mkdir()
-    camera = robot_dir / "camera.avi"  # not there yet: a camera unplugged at boot
+    missing = Missing(robot_dir, part)  # unplugged at boot
     ingest = Ingest(client, db, keys=Keys()).start()
-    mcu = Emulator(link_path=str(robot_dir / "ttyMCU"))
-    mcu.start()
-    toml = robot_toml(robot_dir, router[0], camera, mcu.port_path, tmp_path / "keys")
+    port = robot_dir / "ttyMCU"
+    toml = robot_toml(robot_dir, router[0], missing.camera, port, tmp_path / "keys")
     log = (robot_dir / "agent.log").open("w")
     agent = subprocess.Popen(
         [sys.executable, "-m", "cvarl.shared.cli", "onboard", "--config", str(toml)],
@@ -129,25 +160,24 @@ def test_a_robot_whose_camera_will_not_open_joins_stopped_and_fleet_status_says_
         def warned():
             code, out = status(capsys, config, "--json", "--loop-target-hz", "1")
             (r1,) = json.loads(out)["robots"]
-            return (code, r1) if any("camera" in w for w in r1["warnings"]) else None
+            said = [w for w in r1["warnings"] if re.match("failsafe: " + missing.said, w)]
+            return (code, r1) if said else None
 
         assert wait(warned, 30.0), "no telemetry of the failsafe reached fleet status"
         code, r1 = warned()
         assert code == 1 and r1["state"] == "online" and r1["mode"] == "failsafe", r1
-        said = f"(OpenCVCamera('{camera}'): cannot open; check the device index or path"
-        assert r1["warnings"][0].startswith("failsafe: camera: no frame for "), r1
-        assert said in r1["warnings"][0] and r1["camera_ok"] is False, r1
+        assert r1[f"{part}_ok"] is False, r1
         code, out = status(capsys, config, "--loop-target-hz", "1")
-        assert code == 1 and said in out, out
-        write_video(camera)  # plugged in: the agent opens it within a second and streams
+        assert code == 1 and re.search(missing.said, out), out
+        missing.plug_in()  # the agent opens it within a second and streams
         assert wait(lambda: samples(db) > 0, 20.0), "no frame was streamed"
     finally:
         agent.terminate()
         agent.wait(timeout=20)
         log.close()
-        mcu.stop()
+        missing.mcu.stop()
         ingest.stop()
     lines = (robot_dir / "agent.log").read_text().splitlines()
-    stops = [line for line in lines if "failsafe STOP: camera" in line and "cannot open" in line]
+    stops = [line for line in lines if re.search("failsafe STOP: " + missing.said, line)]
     assert len(stops) == 1, "\n".join(lines[-30:])  # one line per cause, not one per step
     assert any("failsafe over, driving again" in line for line in lines), "\n".join(lines[-30:])
