@@ -6,8 +6,10 @@ threads of its own (docs/DESIGN.md, "Measured pitfalls": never block a Zenoh cal
 slow queryable serialises later queries, BLOCK can hold a put for 5 s):
 
 - *connector*: opens the session (retrying every ``zenoh.retry_s`` while no router
-  answers: a client cannot open without one) and declares the publishers, the ack
-  subscriber, the model queryable and, last, the liveliness token ``<p>/robot/<id>/alive``;
+  answers: a client cannot open without one; what a TLS handshake of the robot's own with
+  the router shows is logged as the reason, :mod:`cvarl.onboard.handshake`) and declares
+  the publishers, the ack subscriber, the model queryable and, last, the liveliness token
+  ``<p>/robot/<id>/alive``;
 - *worker*: appends each submitted ObsAction to the :class:`~cvarl.onboard.spool.Spool`
   (before publishing it), publishes it with congestion control BLOCK, applies acks
   (releasing spool segments), fsyncs the spool once a second, and resends (below);
@@ -63,13 +65,14 @@ from typing import Any
 import zenoh
 
 from cvarl.onboard.config import SpoolConfig
+from cvarl.onboard.handshake import EXPLAIN_EVERY_S, explain_refusal
 from cvarl.onboard.models import ModelManager
 from cvarl.onboard.spool import Spool, SpoolStats
 from cvarl.shared.errors import ConfigError, SchemaError
 from cvarl.shared.keys import Keys
 from cvarl.shared.logs import LogThrottle
 from cvarl.shared.messages import Ack, RefereeEvent, decode, encode, mark_resend, show
-from cvarl.shared.zenoh_config import ZenohConfig, open_session
+from cvarl.shared.zenoh_config import ZenohConfig, open_config, open_session
 
 __all__ = ["Stream"]
 
@@ -243,7 +246,12 @@ class Stream:
         while not self._stop.is_set():
             session = None
             try:
-                session = open_session(self._zcfg, stop=self._stop)
+                session = open_session(
+                    self._zcfg,
+                    stop=self._stop,
+                    explain=lambda: explain_refusal(open_config(self._zcfg)),
+                    explain_every_s=EXPLAIN_EVERY_S,
+                )
                 self._declare(session)
             except (ConfigError, zenoh.ZError) as err:
                 if session is not None:

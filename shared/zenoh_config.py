@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import re
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -229,15 +231,19 @@ def zenoh_reason(err: Exception) -> str:
     return _RUST_LOCATION.sub("", str(err)).strip().rstrip("!.") or type(err).__name__
 
 
-def connect_error(cfg: ZenohConfig, err: Exception) -> str:
+def connect_error(cfg: ZenohConfig, err: Exception, found: str | None = None) -> str:
     """Return one line saying which endpoints a session could not reach, and the likely causes.
 
     Args:
         cfg: The session's settings.
         err: Zenoh's error.
+        found: What a check of the caller's own found (a TLS handshake's outcome), said
+            instead of the likely causes.
     """
     reason = zenoh_reason(err)
     endpoints = ", ".join(cfg.connect) or f"the endpoints of {cfg.config_file or 'the config'}"
+    if found:
+        return f"zenoh: cannot connect to {endpoints} ({reason}): {found}"
     causes = ["the router is not running or not reachable there"]
     if any(e.startswith("tcp/") for e in cfg.connect):
         causes.append("a TLS router listens there (connect with tls/ and a client certificate)")
@@ -266,17 +272,26 @@ def open_now(cfg: ZenohConfig) -> Any:
 
 
 def open_session(
-    cfg: ZenohConfig, *, stop: threading.Event | None = None, timeout_s: float | None = None
+    cfg: ZenohConfig,
+    *,
+    stop: threading.Event | None = None,
+    timeout_s: float | None = None,
+    explain: Callable[[], str | None] | None = None,
+    explain_every_s: float = 30.0,
 ) -> Any:
     """Open a session, retrying every ``cfg.retry_s`` while no router answers.
 
     A client cannot open without a router, and a router may start after its clients (a
-    machine booting, a router restarted).
+    machine booting, a router restarted). The first failure is logged with its likely
+    causes, or with what ``explain`` found; a retry is logged only when that changes.
 
     Args:
         cfg: The session's settings.
         stop: Give up when it is set (a daemon stopping).
         timeout_s: Give up after this long; ``None`` retries until ``stop``.
+        explain: Says why the session failed, from a check of the caller's own (the
+            robot's TLS handshake with the router), or ``None`` when it cannot tell.
+        explain_every_s: Call ``explain`` at most this often.
 
     Raises:
         ConfigError: If the config file is unusable, or on giving up, naming the endpoints.
@@ -284,7 +299,9 @@ def open_session(
     import zenoh
 
     deadline = None if timeout_s is None else time.monotonic() + timeout_s
-    failed = False  # the first failure is logged, with its likely causes; the retries not
+    said: str | None = None  # the failure line last logged
+    found: str | None = None
+    explained_s = -math.inf
     while True:
         try:
             return zenoh.open(open_config(cfg))
@@ -293,10 +310,13 @@ def open_session(
                 deadline is not None and time.monotonic() > deadline
             )
             if gave_up:
-                raise ConfigError(connect_error(cfg, err)) from None
-            if not failed:
-                logger.warning("%s; retrying every %.1f s", connect_error(cfg, err), cfg.retry_s)
-            failed = True
+                raise ConfigError(connect_error(cfg, err, found)) from None
+            if explain is not None and time.monotonic() - explained_s >= explain_every_s:
+                found, explained_s = explain(), time.monotonic()
+            line = connect_error(cfg, err, found)
+            if line != said:
+                logger.warning("%s; retrying every %.1f s", line, cfg.retry_s)
+                said = line
             if stop is not None:
                 stop.wait(cfg.retry_s)
             else:

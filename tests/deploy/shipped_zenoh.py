@@ -148,6 +148,17 @@ def declared():
         entity.undeclare()
 
 
+def robot_tls_file(folder, ca_path, cert, key):
+    """Write the shipped robot-tls.json5 with the test's CA and certificate; return its path."""
+    text = (DEPLOY / "robot-tls.json5").read_text()
+    for name, path in (("ca.pem", ca_path), ("robot-cert.pem", cert), ("robot-key.pem", key)):
+        assert f"/etc/cvarl/tls/{name}" in text
+        text = text.replace(f"/etc/cvarl/tls/{name}", str(path))
+    path = folder / "zenoh-robot.json5"
+    path.write_text(text)
+    return path
+
+
 def robot_stream(folder, public_key, config_file, endpoint, *, segment_records=100):
     """Robot r1's stream through a robot Zenoh config file, its spool and models in folder."""
     store = ModelStore(folder / "models", robot="r1", public_key=public_key).open()

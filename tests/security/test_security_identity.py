@@ -13,7 +13,7 @@ import re
 
 import pytest
 import zenoh
-from shipped_zenoh import DEPLOY, mtls_conf, running_router
+from shipped_zenoh import mtls_conf, robot_tls_file, running_router
 from tls_certs import TestCA
 from zenoh_helpers import free_port
 
@@ -27,20 +27,10 @@ def ca(tmp_path_factory):
     return TestCA(tmp_path_factory.mktemp("tls"))
 
 
-def robot_zenoh_file(folder, ca, cert, key):
-    """The shipped robot-tls.json5 with the test's CA and certificate."""
-    text = (DEPLOY / "robot-tls.json5").read_text()
-    for name, path in (("ca.pem", ca.ca_path), ("robot-cert.pem", cert), ("robot-key.pem", key)):
-        text = text.replace(f"/etc/cvarl/tls/{name}", str(path))
-    path = folder / "zenoh-robot.json5"
-    path.write_text(text)
-    return path
-
-
 def test_onboard_refuses_another_robots_certificate(ca, tmp_path, capsys):
     cert, key = ca.issue("robot-r1")
     config = tmp_path / "r2.toml"
-    zenoh_file = robot_zenoh_file(tmp_path, ca, cert, key)
+    zenoh_file = robot_tls_file(tmp_path, ca.ca_path, cert, key)
     config.write_text(f'robot = "r2"\n[zenoh]\nconfig_file = "{zenoh_file}"\n')
     assert main(["onboard", "--config", str(config)]) == 1
     message = capsys.readouterr().err
@@ -54,7 +44,7 @@ def test_a_certificate_naming_the_robot_in_its_cn_or_san_is_accepted(
     ca, tmp_path, common_name, names
 ):
     cert, key = ca.issue(common_name, names=names, file_stem=f"ok-{len(names or ())}")
-    conf = zenoh.Config.from_file(str(robot_zenoh_file(tmp_path, ca, cert, key)))
+    conf = zenoh.Config.from_file(str(robot_tls_file(tmp_path, ca.ca_path, cert, key)))
     check_certificate(conf, "r2")
     with pytest.raises(
         ConfigError,
@@ -109,9 +99,7 @@ REFUSALS = {
 def test_onboard_refuses_tls_files_the_router_would_refuse_naming_the_file(
     pki, tmp_path, capsys, case
 ):
-    ca_path, cert, key = pki[1][case]
-    zenoh_file = robot_zenoh_file(tmp_path, pki[0], cert, key)
-    zenoh_file.write_text(zenoh_file.read_text().replace(str(pki[0].ca_path), str(ca_path)))
+    zenoh_file = robot_tls_file(tmp_path, *pki[1][case])
     assert main(["onboard", "--config", str(robot_toml(tmp_path, zenoh_file))]) == 1
     (line,) = [line for line in capsys.readouterr().err.splitlines() if " ERROR " in line]
     assert re.search(r"cvarl.shared.cli: onboard: " + REFUSALS[case], line), line
