@@ -11,6 +11,7 @@ camera into the failsafe and is rolled back to the version it runs.
 
 import ast
 import dataclasses
+import json
 import sys
 import time
 from pathlib import Path
@@ -22,9 +23,13 @@ import zenoh
 from agent_rig import Rig
 from bundle_factory import random_estimator
 from cryptography.hazmat.primitives import serialization
+from mcap.reader import make_reader
 from third_party_robot import ThirdPartyRobot
 from zenoh_helpers import wait_token, zconf
 
+from cvarl.offboard.trainer.export import export_mcap
+from cvarl.offboard.trainer.ingest import Ingest
+from cvarl.offboard.trainer.store import Store
 from cvarl.shared.bundle import encode_bundle, layout_state_count, make_bundle, sign_bundle
 from cvarl.shared.keys import Keys
 from cvarl.shared.messages import ModelQuery, ModelReply, RefereeEvent, decode, encode
@@ -164,6 +169,21 @@ def test_it_installs_a_pushed_bundle_and_acts_as_the_agent(tmp_path, keys, route
     assert len({a for a, _ in expected}) > 1 and len({s for _, s in expected}) > 3
 
 
+def stored(db, boot):
+    """The trainer's contiguous ack of the boot (-1 before any)."""
+    with Store(db) as store:
+        return store.acks().get(("r1", boot), -1)
+
+
+def exported_records(db, path):
+    """``cvarl data export --format mcap``'s obs messages of r1, in the file's (stream) order."""
+    with Store(db) as store:
+        export_mcap(store, "r1", path, object_name=None)
+    with open(path, "rb") as f:
+        messages = make_reader(f).iter_messages(topics=["/cvarl/r1/obs"], log_time_order=False)
+        return [json.loads(message.data) for _, _, message in messages]
+
+
 class StallingSource:
     """A frame source that fails while ``until_s`` (monotonic) is ahead: a camera stall."""
 
@@ -183,6 +203,8 @@ def test_it_replays_a_recorded_boot_with_restarts_and_activations_exactly(
     tmp_path, keys, router, client
 ):
     bundles = {3: bundle_of("tabular", keys[0], 3), 4: bundle_of("tiles", keys[0], 4)}
+    db = tmp_path / "trainer.db"
+    ingest = Ingest(client, db, keys=KEYS).start()  # the trainer's recording: the store
     rig = Rig(tmp_path, keys, router[0])
     camera = StallingSource(rig.camera.source)
     rig.camera.source = camera
@@ -217,9 +239,18 @@ def test_it_replays_a_recorded_boot_with_restarts_and_activations_exactly(
         assert (rolled.ok, rolled.reason, rolled.active_version) == (True, "rolled back to v4", 4)
         run(30)  # v4 runs on: the rollback to the active version changed nothing
         records = recorder.records(frames)
+        deadline = time.monotonic() + 20
+        while stored(db, rig.agent.boot) < frames - 1:
+            assert time.monotonic() < deadline, "the trainer did not store the whole boot"
+            time.sleep(0.05)
     finally:
         referee.undeclare()
         rig.close()
+        ingest.stop()
+    exported = exported_records(db, tmp_path / "r1.mcap")
+    assert [(r["seq"], r.get("restart", False)) for r in records] == [
+        (r["seq"], r["restart"]) for r in exported
+    ]
 
     restarts = [r["seq"] for r in records if r.get("restart", False)]
     after_reset = [s for s in restarts if records[s - 1]["event"] == "goal"]
@@ -233,11 +264,13 @@ def test_it_replays_a_recorded_boot_with_restarts_and_activations_exactly(
             for data in bundles.values():
                 assert push(client, data).ok
             picked = robot.replay(records)
+            from_export = robot.replay(exported)
             blind = robot.replay([{**r, "restart": False} for r in records])
         finally:
             robot.close()
     expected = [(r["action"], r["state"]) for r in records]
     assert picked == expected
+    assert from_export == expected  # the trainer's MCAP export replays as exactly
     # The flag is what makes it exact: without it the replay goes wrong after a restart.
     wrong = [i for i, (got, want) in enumerate(zip(blind, expected, strict=True)) if got != want]
     assert wrong and wrong[0] >= restarts[0], (wrong[:5], restarts)

@@ -71,6 +71,10 @@ _SCHEMA = {
         "objects": {"type": "object", "description": "name -> {kind, y (px) or null}"},
         "reward": {"type": ["number", "null"]},
         "event": {"type": ["string", "null"]},
+        "restart": {
+            "type": "boolean",
+            "description": "the robot's history restarted since the previous record",
+        },
     },
 }
 
@@ -219,6 +223,7 @@ def export_mcap(
                 "objects": objects,
                 "reward": row["reward"],
                 "event": row["event"],
+                "restart": bool(row["restart"]),
             }
             stamp_ns = int(row["received_s"] * 1e9)
             writer.add_message(

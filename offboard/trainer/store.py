@@ -18,7 +18,9 @@ Tables (schema version :data:`SCHEMA_VERSION`, forward migrations in :data:`MIGR
 - ``rejections`` (version 2): refused payloads per robot and category;
 - ``refits`` (version 2): every refit the daemon started, its sample count and outcome;
 - ``pins`` (version 3): every pin and unpin an operator set on a robot, with the reason;
-  the trainer never pushes to a robot whose last row pins it.
+  the trainer never pushes to a robot whose last row pins it;
+- ``samples.restart`` (version 4): the ObsAction's ``restart`` flag (docs/WIRE.md §4), so
+  an export replays the robot's history restarts; rows stored before read 0.
 
 The version 2 tables are read and written by :mod:`cvarl.offboard.trainer.health`, the
 version 3 one by :mod:`cvarl.offboard.trainer.pins`.
@@ -175,9 +177,13 @@ CREATE TABLE pins (
 );
 """
 
+_V4 = """
+ALTER TABLE samples ADD COLUMN restart INTEGER NOT NULL DEFAULT 0 CHECK (restart IN (0, 1));
+"""
+
 #: MIGRATIONS[i] takes a store from schema version i to i + 1; a store of an older cvarl
 #: is brought forward when opened, its rows untouched.
-MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4)
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
@@ -461,9 +467,10 @@ class Store:
                     _objects_blob(obs),
                     obs.reward,
                     obs.event,
+                    int(obs.restart),
                 )
             )
-        db.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
+        db.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
         for robot in set(stored) | set(dupes):
             db.execute(
                 "UPDATE robots SET stored = stored + ?, duplicates = duplicates + ? "
@@ -619,7 +626,7 @@ class Store:
         """
         query = (
             "SELECT s.boot, s.seq, s.t_s, s.received_s, s.action, s.v, s.phi, s.mode, "
-            "s.model_version, s.state, s.objects, s.reward, s.event FROM samples s "
+            "s.model_version, s.state, s.objects, s.reward, s.event, s.restart FROM samples s "
             "JOIN boots b ON b.robot = s.robot AND b.boot = s.boot WHERE s.robot = ?"
         )
         args: list[Any] = [robot]

@@ -138,11 +138,16 @@ def test_a_version_1_store_is_migrated_with_its_rows_kept(tmp_path):
         "INSERT INTO robots (robot, first_seen_s, last_seen_s, rejected) VALUES ('r1', 1, 2, 3);"
         "INSERT INTO models VALUES (4, 'r1', NULL, 1.0, 'pass', '{}', '{\"samples\": 700}', "
         "'{}', 0.5, 'ab', 'p');"
+        "INSERT INTO boots (robot, boot, first_seen_s) VALUES ('r1', 'b0', 1);"
+        "INSERT INTO samples VALUES ('r1', 'b0', 0, 0.5, 1.0, 3, 0.0, 0.0, 'stop', 0, NULL, "
+        "X'80', NULL, NULL);"
     )
     db.close()
     with Store(path) as store:
         version = store.db.execute("SELECT version FROM schema_version").fetchone()[0]
-        assert version == SCHEMA_VERSION == 3
+        assert version == SCHEMA_VERSION == 4
+        (sample,) = store.iter_samples("r1")  # stored before ObsAction.restart: read 0
+        assert (sample["seq"], sample["mode"], sample["restart"]) == (0, "stop", 0)
         assert store.robots()[0]["rejected"] == 3 and store.models()[0].version == 4
         assert samples_at_last_refit(store) == {"r1": 700}  # from the model, no refit rows
         assert rejections_by_category(store) == {} and last_telemetry(store) == {}
