@@ -7,8 +7,8 @@ connects, streams, and every put is dropped in silence; one whose certificate ha
 is not of the fleet's CA or does not match its key is refused by the router with nothing
 but "Unable to connect" on the robot's side. So the agent checks its TLS files at start
 (:func:`check_certificate`), refuses to run with one the router would refuse and says
-which file and why, and logs what it checked, so that a later connection failure is known
-to lie with the router or the network.
+which file and why, and logs what it checked; what lies between the robot and the router
+is found by :mod:`cvarl.onboard.handshake`.
 """
 
 from __future__ import annotations
@@ -161,7 +161,8 @@ def check_certificate(conf: Any, robot: str, *, now: datetime.datetime | None = 
     certificate (``connect_certificate``) reads, is valid now, is signed by a CA of that
     file, belongs to its private key (``connect_private_key``) and names ``robot-<id>`` (CN
     or DNS SAN). What the router refuses beyond this (a fleet CA other than the robot's
-    file, a revoked certificate) only the router's log can say.
+    file, a revoked certificate) shows when the session will not open, in a handshake of
+    the robot's own (:mod:`cvarl.onboard.handshake`).
 
     Args:
         conf: The robot's ``zenoh.Config`` (``cvarl.shared.zenoh_config.open_config``).
