@@ -353,7 +353,7 @@ class Fleet:
         ):
             while not channel.wait_ask(0.2):
                 if proc is not None and proc.poll() is not None:
-                    raise ConfigError(f"{self}: agent {robot.id} exited with {proc.returncode}")
+                    raise ConfigError(self._exited(robot, proc))
                 if time.monotonic() > deadline:
                     raise ConfigError(f"{self}: agent {robot.id} did not ask for a frame")
         logger.info(
@@ -451,7 +451,17 @@ class Fleet:
     def _check_agents(self) -> None:
         for robot, proc in zip(self.config.robots, self._procs(), strict=True):
             if proc is not None and proc.poll() is not None:
-                raise RuntimeError(f"{self}: agent {robot.id} exited with {proc.returncode}")
+                raise RuntimeError(self._exited(robot, proc))
+
+    def _exited(self, robot: FleetRobot, proc: subprocess.Popen[bytes]) -> str:
+        """Say that an agent exited, with why: its log's last line, or where its error went."""
+        said = f"{self}: agent {robot.id} exited with {proc.returncode}"
+        if not self.config.log_dir:
+            return f"{said} (its own error is printed above, on this command's stderr)"
+        path = Path(self.config.log_dir) / f"{robot.id}.log"
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+        last = next((line for line in reversed(lines) if line.strip()), "(the log is empty)")
+        return f"{said}; its log {path} ends: {last}"
 
     def _announce(self, calls: Iterable[Call]) -> None:
         for call in calls:

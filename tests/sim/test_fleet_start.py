@@ -4,6 +4,7 @@ import sys
 
 import pytest
 
+from cvarl.shared.errors import ConfigError
 from cvarl.shared.zenoh_config import ZenohConfig
 from cvarl.sim import fleet as fleet_module
 from cvarl.sim.fleet import Fleet, FleetConfig, FleetRobot
@@ -37,3 +38,36 @@ def test_ctrl_c_while_the_agents_come_up_stops_them(router, tmp_path, monkeypatc
     assert len(started) == 2
     assert all(proc.poll() is not None for proc in started)  # stopped, not left running
     assert fleet.agents == [] and fleet.emulators == [] and fleet.channels == []
+
+
+#: Stands in for ``cvarl``: an agent that refuses to start, saying why on stderr.
+REFUSER = [
+    sys.executable,
+    "-c",
+    "import sys; print('starting', file=sys.stderr); "
+    "print('onboard: tls.ca_file /etc/cvarl/ca.pem: no such file', file=sys.stderr); "
+    "sys.exit(1)",
+]
+
+
+@pytest.mark.parametrize("logged", [True, False], ids=["log_dir", "stderr"])
+def test_an_agent_that_exits_at_start_is_reported_with_its_reason(router, tmp_path, logged):
+    config = FleetConfig(
+        robots=(
+            FleetRobot(id="r1", role="passer", config=str(tmp_path / "r1.toml")),
+            FleetRobot(id="r2", role="shooter"),
+        ),
+        run_dir=str(tmp_path / "run"),
+        lockstep=True,
+        log_dir=str(tmp_path / "logs") if logged else "",
+        zenoh=ZenohConfig(connect=(router[0],)),
+    )
+    with pytest.raises(ConfigError) as refused, Fleet(config, cli=REFUSER):
+        pytest.fail("the fleet started")
+    said = str(refused.value)
+    assert "agent r1 exited with 1" in said
+    if logged:
+        log = tmp_path / "logs" / "r1.log"
+        assert f"its log {log} ends: onboard: tls.ca_file /etc/cvarl/ca.pem: no such file" in said
+    else:
+        assert "printed above" in said
