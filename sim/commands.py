@@ -253,7 +253,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.description = (
         "Play the fleet's trials (its start draw, world and referee) in lockstep in this "
         "process, each robot a model bundle on its own camera features, the hand-coded "
-        "controller or the planning teacher on true state, or the exploring policy; print "
+        "controller or the planning teacher on true state, the hand-coded shooter told only "
+        "what its camera has shown (sighted), or the exploring policy; print "
         "passes and goals with Wilson 95% intervals. The trial seeds are SEED .. SEED + TRIALS - 1."
     )
     player_help = f"one of {', '.join(PLAYER_KINDS)}, or a model bundle file"

@@ -30,6 +30,7 @@ from cvarl.sim.fleet import TrialResult
 from cvarl.sim.fleet_game import BehaviorPartner, FleetStarts, Partner, PolicyPartner
 from cvarl.sim.planner import PlanningPartner
 from cvarl.sim.referee import Call, Referee
+from cvarl.sim.sighted import SightedShooter
 from cvarl.sim.world import World
 
 __all__ = [
@@ -46,7 +47,7 @@ __all__ = [
 #: ``play_trials``'s per-frame hook: (trial, world, commands or None, calls).
 FrameHook = Callable[[int, World, "dict[int, int] | None", "list[Call]"], None]
 #: Players by name; anything else is a bundle file.
-PLAYER_KINDS = ("hand-coded", "explore", "planner")
+PLAYER_KINDS = ("hand-coded", "explore", "planner", "sighted")
 _Z95 = 1.959963984540054
 
 
@@ -128,7 +129,9 @@ def make_player(
 
     Args:
         spec: ``hand-coded``, ``explore``, ``planner`` (the planning teacher on true state,
-            :mod:`cvarl.sim.planner`), or the path of a model bundle.
+            :mod:`cvarl.sim.planner`), ``sighted`` (the hand-coded shooter told only what
+            its camera has shown, :mod:`cvarl.sim.sighted`; the shooter only), or the
+            path of a model bundle.
         role: ``passer`` or ``shooter`` (whose hand-coded controller or planner).
         config: The simulator's settings.
         seed: Seeds the explorer and a bundle's tie-breaking.
@@ -143,6 +146,10 @@ def make_player(
         return ExplorerPartner(seed)
     if spec == "planner":
         return PlanningPartner(role, config, trial_steps=trial_steps)
+    if spec == "sighted":
+        if role != "shooter":
+            raise ConfigError(f"{role} 'sighted': only the shooter has a sighted player")
+        return SightedShooter(config)
     path = Path(spec)
     if not path.is_file():
         raise ConfigError(f"{role} {spec!r}: expected one of {PLAYER_KINDS} or a model bundle file")

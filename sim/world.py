@@ -546,6 +546,31 @@ class World:
         Returns:
             Object name -> features in the order of ``FEATURE_NAMES`` (pixels), or ``None``.
         """
+        out = self._exact_features(robot_id, objects, other_id)
+        noise = self.cameras[robot_id].config.noise_px
+        if noise > 0:
+            for name, feats in out.items():
+                if feats is not None:
+                    out[name] = tuple(
+                        float(v) for v in np.add(feats, self.rng.normal(0.0, noise, len(feats)))
+                    )
+        return out
+
+    def in_view(
+        self, robot_id: int, objects: Sequence[str] = OBJECTS, other_id: int | None = None
+    ) -> dict[str, bool]:
+        """Return which objects robot ``robot_id``'s camera sees now.
+
+        The same answer as :meth:`observe_tuples` (a feature vector or ``None``), without
+        drawing its pixel noise, so asking does not change the trial's noise stream.
+        """
+        features = self._exact_features(robot_id, objects, other_id)
+        return {name: feats is not None for name, feats in features.items()}
+
+    def _exact_features(
+        self, robot_id: int, objects: Sequence[str], other_id: int | None
+    ) -> dict[str, tuple[float, ...] | None]:
+        """The camera model's features before pixel noise (see :meth:`observe_tuples`)."""
         self._require_reset()
         cam = self.cameras[robot_id]
         cam.set_pose(*self._poses[robot_id])
@@ -567,13 +592,6 @@ class World:
                 out[name] = None if box is None else cam.robot(*box)
             else:
                 raise KeyError(f"objects: {name!r}: expected some of {OBJECTS}")
-        noise = cam.config.noise_px
-        if noise > 0:
-            for name, feats in out.items():
-                if feats is not None:
-                    out[name] = tuple(
-                        float(v) for v in np.add(feats, self.rng.normal(0.0, noise, len(feats)))
-                    )
         return out
 
     def observe(

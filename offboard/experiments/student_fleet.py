@@ -104,7 +104,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/student"), help="run folder")
     parser.add_argument("--role", choices=ROLES, default="shooter", help="the student's role")
     parser.add_argument(
-        "--teacher", choices=("planner", "hand-coded"), default="planner", help="who labels"
+        "--teacher",
+        choices=("planner", "hand-coded", "sighted"),
+        default="planner",
+        help="who labels: the planning teacher or the hand-coded controller on true state, or "
+        "the hand-coded shooter told only what its camera has shown (sighted)",
     )
     parser.add_argument(
         "--view",
