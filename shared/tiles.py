@@ -125,6 +125,10 @@ class TileCoder:
 
     Args:
         spec: The tile coding.
+
+    Attributes:
+        inv_width: Per tiling, 1 / its cell width, shape (n_active, 1).
+        mask: Per tiling, the z columns of its group's objects, shape (n_active, sum(dims)).
     """
 
     def __init__(self, spec: TileSpec) -> None:
@@ -135,13 +139,13 @@ class TileCoder:
         self._starts = starts
         per_group = len(spec.widths) * spec.n_tilings
         inv = np.repeat(1.0 / np.asarray(spec.widths), spec.n_tilings)
-        self._inv_width = np.tile(inv, len(spec.groups))[:, None]
+        self.inv_width = np.tile(inv, len(spec.groups))[:, None]
         # Each tiling sees its group's columns only: the others are masked to 0.
         mask = np.zeros((self.n_active, int(starts[-1])), dtype=bool)
         for g, group in enumerate(spec.groups):
             for i in group:
                 mask[g * per_group : (g + 1) * per_group, starts[i] : starts[i + 1]] = True
-        self._mask = mask
+        self.mask = mask
 
     def active(self, z: NDArray[np.float64], visibility: Sequence[int]) -> NDArray[np.intp]:
         """Return one table row per tiling, shape (n_active,).
@@ -159,14 +163,14 @@ class TileCoder:
             z: The states' canonical states, shape (N, sum(dims)).
             codes: Each state's visibility code per object, shape (N, objects).
         """
-        cells = np.floor(z[:, None, :] * self._inv_width + self.spec.offsets).astype(np.int64)
+        cells = np.floor(z[:, None, :] * self.inv_width + self.spec.offsets).astype(np.int64)
         for i in range(len(self.spec.dims)):
             lost = codes[:, i] != VISIBLE
             if lost.any():
                 cells[lost, :, self._starts[i] : self._starts[i + 1]] = (
                     _CODE_BASE - codes[lost, i, None, None]
                 )
-        cells[:, ~self._mask] = 0
+        cells[:, ~self.mask] = 0
         n = len(z)
         tilings = np.broadcast_to(np.arange(self.n_active)[None, :, None], (n, self.n_active, 1))
         flat = np.concatenate([tilings, cells], axis=2).reshape(n * self.n_active, -1)

@@ -8,6 +8,10 @@ product over the envs whose state is ready, the visibility code (visible, warmin
 where in the image it was last seen), and the key (the 3-bin quantization of z followed
 by the codes, the hold's discrete state). ``tests/sim/test_batch_tiles.py`` checks it
 against the single-robot class frame by frame.
+
+Per frame, each object's codes, readiness and past vectors are one compiled pass
+(numba, :func:`_window_rows`), its canonical states one numpy matrix product, and the
+keys of every env one more pass; pushing a frame is one pass per object.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from cvarl.shared.actions import ACTION_TABLE
@@ -32,6 +37,100 @@ from cvarl.shared.visibility import (
 __all__ = ["BatchCanonicalState"]
 
 _U = np.asarray(ACTION_TABLE, dtype=np.float64)
+
+
+@njit(cache=True, inline="always")
+def _any_nan(row: NDArray[np.float64]) -> bool:
+    for v in row:  # noqa: SIM110 (a loop numba compiles; any() of a generator it does not)
+        if np.isnan(v):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _window_rows(
+    y_now: NDArray[np.float64],
+    rows: NDArray[np.int64],
+    third_px: float,
+    count: NDArray[np.int64],
+    visible: NDArray[np.bool_],
+    u: NDArray[np.float64],
+    y: NDArray[np.float64],
+    last_side: NDArray[np.int64],
+    p_mean: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.float64]]:
+    """One object's codes, readiness and ready past vectors of the envs ``rows``.
+
+    ``y_now`` holds the rows' features; a seen row's side is written to ``last_side``.
+    Returns the codes (k,), which are ready (k,) and the ready rows' p (ready, l (m + q)).
+    """
+    k, q = y_now.shape
+    past, m = u.shape[1], u.shape[2]
+    lm = (past + 1) * m
+    codes = np.empty(k, dtype=np.int64)
+    ready = np.zeros(k, dtype=np.bool_)
+    for j in range(k):
+        r = rows[j]
+        if _any_nan(y_now[j]):
+            codes[j] = last_side[r]
+            continue
+        third = np.floor(y_now[j, 0] / third_px)
+        last_side[r] = LOST_LEFT if third <= 0 else (LOST_RIGHT if third >= 2 else LOST_CENTRE)
+        ok = count[r] >= past
+        for s in range(past):
+            ok = ok and visible[r, s]
+        ready[j] = ok
+        codes[j] = VISIBLE if ok else WARMING_UP
+    p = np.empty((int(ready.sum()), lm + (past + 1) * q))
+    i = 0
+    for j in range(k):
+        if not ready[j]:
+            continue
+        r = rows[j]
+        p[i, :m] = p_mean[:m]
+        for s in range(past):
+            p[i, (s + 1) * m : (s + 2) * m] = u[r, s]
+            p[i, lm + (s + 1) * q : lm + (s + 2) * q] = y[r, s]
+        p[i, lm : lm + q] = y_now[j]
+        i += 1
+    return codes, ready, p
+
+
+@njit(cache=True)
+def _push_window(
+    u_hist: NDArray[np.float64],
+    y_hist: NDArray[np.float64],
+    visible: NDArray[np.bool_],
+    count: NDArray[np.int64],
+    u: NDArray[np.float64],
+    y: NDArray[np.float64],
+) -> None:
+    """Shift every env's last l-1 pairs one back and put (u, y) first."""
+    past = visible.shape[1]
+    for i in range(count.shape[0]):
+        if past > 0:
+            for s in range(past - 1, 0, -1):
+                u_hist[i, s] = u_hist[i, s - 1]
+                y_hist[i, s] = y_hist[i, s - 1]
+                visible[i, s] = visible[i, s - 1]
+            u_hist[i, 0] = u[i]
+            y_hist[i, 0] = y[i]
+            visible[i, 0] = not _any_nan(y[i])
+        count[i] = min(count[i] + 1, past)
+
+
+@njit(cache=True)
+def _keys(z: NDArray[np.float64], codes: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Per row, the 3-bin quantization of z (edges -1, 1) then the codes, as one integer."""
+    key = np.zeros(z.shape[0], dtype=np.int64)
+    for i in range(z.shape[0]):
+        k = 0
+        for c in range(z.shape[1]):
+            k = 3 * k + (z[i, c] >= -1.0) + (z[i, c] >= 1.0)
+        for c in range(codes.shape[1]):
+            k = k * 8 + codes[i, c]
+        key[i] = k
+    return key
 
 
 class _ObjectWindow:
@@ -59,32 +158,21 @@ class _ObjectWindow:
         self, y_now: NDArray[np.float64], rows: NDArray[np.int64]
     ) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.float64]]:
         """Return the rows' codes, which are ready, and mu of the ready ones (k, dim)."""
-        seen = ~np.isnan(y_now).any(axis=1)
-        third = np.floor(y_now[:, 0] / self._third_px)
-        side = np.where(third <= 0, LOST_LEFT, np.where(third >= 2, LOST_RIGHT, LOST_CENTRE))
-        self.last_side[rows[seen]] = side[seen]
-        codes = np.where(seen, VISIBLE, self.last_side[rows])
-        ready = seen & (self.count[rows] >= self.l - 1) & self.visible[rows].all(axis=1)
-        codes[seen & ~ready] = WARMING_UP
-        m, q, l = self.m, self.q, self.l
-        k = int(ready.sum())
-        p = np.empty((k, l * (m + q)))
-        p[:, :m] = self.p_mean[:m]
-        which = rows[ready]
-        p[:, m : l * m] = self.u[which].reshape(k, (l - 1) * m)
-        p[:, l * m : l * m + q] = y_now[ready]
-        p[:, l * m + q :] = self.y[which].reshape(k, (l - 1) * q)
+        codes, ready, p = _window_rows(
+            y_now,
+            rows,
+            self._third_px,
+            self.count,
+            self.visible,
+            self.u,
+            self.y,
+            self.last_side,
+            self.p_mean,
+        )
         return codes, ready, (p - self.p_mean) @ self.U_T
 
     def push(self, u: NDArray[np.float64], y: NDArray[np.float64]) -> None:
-        if self.l > 1:
-            self.u[:, 1:] = self.u[:, :-1].copy()
-            self.y[:, 1:] = self.y[:, :-1].copy()
-            self.visible[:, 1:] = self.visible[:, :-1].copy()
-            self.u[:, 0] = u
-            self.y[:, 0] = y
-            self.visible[:, 0] = ~np.isnan(y).any(axis=1)
-        np.minimum(self.count + 1, self.l - 1, out=self.count)
+        _push_window(self.u, self.y, self.visible, self.count, u, y)
 
 
 class BatchCanonicalState:
@@ -147,16 +235,12 @@ class BatchCanonicalState:
         rows = self._all if index is None else np.asarray(index, dtype=np.int64)
         codes = np.empty((len(rows), len(self.objects)), dtype=np.int64)
         for i, o in enumerate(self.objects):
-            code, ready, mu = o.observe(ys[o.name][rows], rows)
+            y_now = ys[o.name] if index is None else ys[o.name][rows]
+            code, ready, mu = o.observe(y_now, rows)
             self.z[rows[ready], self._starts[i] : self._starts[i + 1]] = mu
             codes[:, i] = code
         z = self.z[rows]
-        key = np.zeros(len(rows), dtype=np.int64)
-        for column in z.T:
-            key = 3 * key + (column >= -1.0).astype(np.int64) + (column >= 1.0)
-        for column in codes.T:
-            key = key * 8 + column
-        return z, codes, key
+        return z, codes, _keys(z, codes)
 
     def push(self, actions: ArrayLike, ys: Mapping[str, NDArray[np.float64]]) -> None:
         """Append (u(t), y(t)) of every env: its action index and its frame's features."""

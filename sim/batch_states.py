@@ -10,6 +10,10 @@ each env the state index the robot's pipeline gives. :func:`greedy_rows` is the
 robot's greedy choice (ties broken uniformly) for a batch of Q rows. The learners that
 train on these states live in :mod:`cvarl.offboard.learning.learners`.
 
+Per frame, each object's readiness is one compiled pass (numba), its canonical states
+one numpy matrix product, their quantization another pass; pushing a frame is one pass
+per object, and the greedy choice one pass over the rows and their random draws.
+
 Example:
     states = BatchStates(estimators, n_envs=1024)
     s = states.state(envs.unwrapped.features())
@@ -22,6 +26,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from cvarl.shared.actions import ACTION_TABLE
@@ -35,8 +40,100 @@ _U = np.asarray(ACTION_TABLE, dtype=np.float64)
 
 def greedy_rows(q: NDArray[np.float64], rng: np.random.Generator) -> NDArray[np.int64]:
     """Return argmax_a q[i, a] per row, ties broken uniformly at random."""
-    best = q == q.max(axis=1, keepdims=True)
-    return np.argmax(best * rng.random(q.shape), axis=1)
+    return _argmax_drawn(q, rng.random(q.shape))
+
+
+@njit(cache=True)
+def _argmax_drawn(q: NDArray[np.float64], draws: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Per row, the first a of the largest draws[i, a] among the a where q[i] is largest.
+
+    A row's other actions count as 0.0 (``argmax((q == max) * draws)``); a NaN in a row
+    makes its largest NaN, equal to none: action 0.
+    """
+    out = np.zeros(q.shape[0], dtype=np.int64)
+    for i in range(q.shape[0]):
+        top = q[i, 0]
+        for a in range(1, q.shape[1]):
+            if q[i, a] > top or np.isnan(q[i, a]):
+                top = q[i, a]
+        best = draws[i, 0] if q[i, 0] == top else 0.0
+        for a in range(1, q.shape[1]):
+            drawn = draws[i, a] if q[i, a] == top else 0.0
+            if drawn > best:
+                best, out[i] = drawn, a
+    return out
+
+
+@njit(cache=True)
+def _ready_values(
+    y_now: NDArray[np.float64],
+    count: NDArray[np.int64],
+    visible: NDArray[np.bool_],
+    not_visible: int,
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Per env, "not visible" or "warming up", and whether its state is ready instead."""
+    n, q = y_now.shape
+    value = np.empty(n, dtype=np.int64)
+    use = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        hidden = False
+        for c in range(q):
+            if np.isnan(y_now[i, c]):
+                hidden = True
+        value[i] = not_visible if hidden else not_visible + 1
+        ready = count[i] == visible.shape[1]
+        for s in range(visible.shape[1]):
+            ready = ready and visible[i, s]
+        use[i] = ready and not hidden
+    return value, use
+
+
+@njit(cache=True)
+def _quantize(
+    mu: NDArray[np.float64],
+    edges: NDArray[np.float64],
+    radix: NDArray[np.int64],
+    value: NDArray[np.int64],
+    use: NDArray[np.bool_],
+) -> None:
+    """Write the ready envs' bin index (``bisect_right`` per state, mixed radix) to value."""
+    j = 0
+    for i in range(value.shape[0]):
+        if use[i]:
+            index = 0
+            for d in range(mu.shape[1]):
+                index += np.searchsorted(edges[d], mu[j, d], side="right") * radix[d]
+            value[i] = index
+            j += 1
+
+
+@njit(cache=True)
+def _push_past(
+    p: NDArray[np.float64],
+    visible: NDArray[np.bool_],
+    count: NDArray[np.int64],
+    u: NDArray[np.float64],
+    y: NDArray[np.float64],
+) -> None:
+    """Shift every env's past vector one step back and put (u, y) newest."""
+    l, m, q = visible.shape[1], u.shape[1], y.shape[1]
+    lm = l * m
+    for i in range(p.shape[0]):
+        for c in range(lm - 1, m - 1, -1):
+            p[i, c] = p[i, c - m]
+        for c in range(lm + l * q - 1, lm + q - 1, -1):
+            p[i, c] = p[i, c - q]
+        seen = True
+        for c in range(m):
+            p[i, c] = u[i, c]
+        for c in range(q):
+            p[i, lm + c] = y[i, c]
+            if np.isnan(y[i, c]):
+                seen = False
+        for s in range(l - 1, 0, -1):
+            visible[i, s] = visible[i, s - 1]
+        visible[i, 0] = seen
+        count[i] = min(count[i] + 1, l)
 
 
 class _ObjectHistory:
@@ -56,28 +153,14 @@ class _ObjectHistory:
         self.count = np.zeros(n_envs, dtype=np.int64)
 
     def value(self, y_now: NDArray[np.float64]) -> NDArray[np.int64]:
-        hidden = np.isnan(y_now).any(axis=1)
-        ready = (self.count == self.l) & self.visible.all(axis=1)
-        value = np.where(hidden, self.not_visible, self.not_visible + 1)
-        use = ready & ~hidden
+        value, use = _ready_values(y_now, self.count, self.visible, self.not_visible)
         if use.any():
             mu = (self.p[use] - self.p_mean) @ self.U_n_T
-            index = np.zeros(mu.shape[0], dtype=np.int64)
-            for i in range(self.n):
-                index += np.searchsorted(self.edges[i], mu[:, i], side="right") * self.radix[i]
-            value[use] = index
+            _quantize(mu, self.edges, self.radix, value, use)
         return value
 
     def push(self, u: NDArray[np.float64], y: NDArray[np.float64]) -> None:
-        m, q, l = self.m, self.q, self.l
-        p, lm = self.p, l * m
-        p[:, m:lm] = p[:, : lm - m].copy()
-        p[:, :m] = u
-        p[:, lm + q :] = p[:, lm : lm + (l - 1) * q].copy()
-        p[:, lm : lm + q] = y
-        self.visible[:, 1:] = self.visible[:, :-1].copy()
-        self.visible[:, 0] = ~np.isnan(y).any(axis=1)
-        np.minimum(self.count + 1, l, out=self.count)
+        _push_past(self.p, self.visible, self.count, u, y)
 
 
 class BatchStates:

@@ -5,6 +5,10 @@
 - :class:`BatchTilePolicy`: a ``tiles`` bundle's greedy policy for N robots, as
   :class:`~cvarl.shared.policies.TilePolicy` runs it on one (ties broken uniformly at
   random, by this module's draw).
+- :func:`tile_rows`: :meth:`TileCoder.active_many <cvarl.shared.tiles.TileCoder.active_many>`
+  as one compiled pass over the states (numba; the same cells, hash and rows), and
+  :func:`tile_values`: ``W[x].sum(axis=1)``, the rows' values summed in numpy's order.
+  ``tests/sim/test_batch_tiles.py`` checks both equal to the numpy forms, bit for bit.
 """
 
 from __future__ import annotations
@@ -12,16 +16,101 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import HoldConfig, bundle_hold
 from cvarl.shared.tiles import TileCoder
+from cvarl.shared.visibility import VISIBLE
 from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_states import greedy_rows
 
-__all__ = ["BatchHold", "BatchTilePolicy"]
+__all__ = ["BatchHold", "BatchTilePolicy", "tile_rows", "tile_values"]
+
+# The constants of cvarl.shared.tiles.hash_cells and its lost objects' cells.
+_PRIME = np.uint64(0x100000001B3)
+_BASIS = np.uint64(0xCBF29CE484222325)
+_SHIFT = np.uint64(29)
+_CODE_BASE = -1_000_000
+
+
+@njit(cache=True)
+def _active_rows(
+    z: NDArray[np.float64],
+    codes: NDArray[np.int64],
+    inv_width: NDArray[np.float64],
+    offsets: NDArray[np.float64],
+    mask: NDArray[np.bool_],
+    column_object: NDArray[np.int64],
+    size: int,
+) -> NDArray[np.intp]:
+    n, n_active = z.shape[0], offsets.shape[0]
+    modulus = np.uint64(size)
+    out = np.empty((n, n_active), dtype=np.intp)
+    for i in range(n):
+        for t in range(n_active):
+            h = _BASIS
+            h ^= np.uint64(t)
+            h *= _PRIME
+            h ^= h >> _SHIFT
+            for c in range(z.shape[1]):
+                code = codes[i, column_object[c]]
+                if not mask[t, c]:
+                    cell = np.int64(0)
+                elif code != VISIBLE:
+                    cell = np.int64(_CODE_BASE - code)
+                else:
+                    cell = np.int64(np.floor(z[i, c] * inv_width[t] + offsets[t, c]))
+                h ^= np.uint64(cell)
+                h *= _PRIME
+                h ^= h >> _SHIFT
+            out[i, t] = np.intp(h % modulus)
+    return out
+
+
+def tile_rows(
+    coder: TileCoder, z: NDArray[np.float64], codes: NDArray[np.int64]
+) -> NDArray[np.intp]:
+    """Return ``coder.active_many(z, codes)``, compiled: the rows of N states (N, active).
+
+    Args:
+        coder: The tile coder.
+        z: The states' canonical states, shape (N, sum(dims)).
+        codes: Each state's visibility code per object, shape (N, objects).
+    """
+    column_object = np.repeat(np.arange(len(coder.spec.dims)), coder.spec.dims)
+    return _active_rows(
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(codes, dtype=np.int64),
+        coder.inv_width[:, 0],
+        coder.spec.offsets,
+        coder.mask,
+        column_object,
+        coder.size,
+    )
+
+
+@njit(cache=True)
+def tile_values(W: NDArray[np.float64], x: NDArray[np.intp]) -> NDArray[np.float64]:
+    """Return ``W[x].sum(axis=1)``: each state's value per action, shape (k, actions).
+
+    The rows are added first to last, as numpy sums that axis.
+
+    Args:
+        W: The weight table, shape (rows, actions).
+        x: Each state's active rows, shape (k, active).
+    """
+    k, n_active = x.shape
+    out = np.empty((k, W.shape[1]))
+    for i in range(k):
+        for a in range(W.shape[1]):
+            out[i, a] = W[x[i, 0], a]
+        for r in range(1, n_active):
+            for a in range(W.shape[1]):
+                out[i, a] += W[x[i, r], a]
+    return out
 
 
 class BatchHold:
@@ -94,8 +183,8 @@ class BatchTilePolicy:
         deciding = self.hold.deciding(key)
         index = np.flatnonzero(deciding)
         if len(index):
-            x = self.coder.active_many(z[index], codes[index])
-            greedy = greedy_rows(self.weights[x].sum(axis=1), self.rng)
+            x = tile_rows(self.coder, z[index], codes[index])
+            greedy = greedy_rows(tile_values(self.weights, x), self.rng)
             self.hold.decide(index, greedy, key[index])
         actions = self.hold.step()
         self.state.push(actions, ys)

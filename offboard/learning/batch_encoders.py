@@ -16,7 +16,8 @@ are then played unchanged by the single-env learner in pymunk.
   observation): :class:`BatchCurrentObservation`.
 
 Feature maps: :class:`~cvarl.offboard.learning.encoders.TileFeatures` through
-:meth:`~cvarl.shared.tiles.TileCoder.active_many`,
+:meth:`~cvarl.shared.tiles.TileCoder.active_many` (compiled:
+:func:`~cvarl.sim.batch_tiles.tile_rows`),
 :class:`~cvarl.offboard.learning.encoders.TabularFeatures` by the same hash of the key.
 """
 
@@ -42,6 +43,7 @@ from cvarl.shared.visibility import (
 )
 from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_states import BatchStates
+from cvarl.sim.batch_tiles import tile_rows
 
 __all__ = ["BatchCurrentObservation", "BatchRepresentation", "batch_representation"]
 
@@ -182,7 +184,7 @@ class BatchRepresentation:
     ) -> NDArray[np.intp]:
         """Return the active feature rows of states, shape (k, active)."""
         if self.coder is not None:
-            return self.coder.active_many(z, codes)
+            return tile_rows(self.coder, z, codes)
         return ((key % _HASH_MODULUS) % self.table_size).astype(np.intp)[:, None]
 
     def push(self, actions: ArrayLike, ys: Frames) -> None:

@@ -31,11 +31,13 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch_states import greedy_rows
+from cvarl.sim.batch_tiles import tile_values
 
 __all__ = ["BatchQ", "BatchTileQ", "epsilon_greedy", "move_cells"]
 
@@ -47,6 +49,64 @@ def epsilon_greedy(
     explore = rng.random(greedy.shape[0]) < epsilon
     greedy[explore] = rng.integers(0, n_actions, int(explore.sum()))
     return greedy
+
+
+@njit(cache=True)
+def _group_cells(
+    cells: NDArray[np.int64], order: NDArray[np.intp], changes: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+    """Return the distinct cells (ascending), their changes' sums and counts.
+
+    ``order`` sorts ``cells``. Each sum adds its changes in their order in ``cells``, from
+    0.0, as ``np.bincount`` does.
+    """
+    unique = np.empty(len(cells), dtype=np.int64)
+    group = np.empty(len(cells), dtype=np.int64)
+    counts = np.zeros(len(cells), dtype=np.int64)
+    g = -1
+    for i in order:
+        if g < 0 or cells[i] != unique[g]:
+            g += 1
+            unique[g] = cells[i]
+        group[i] = g
+        counts[g] += 1
+    total = np.zeros(g + 1)
+    for i in range(len(cells)):
+        total[group[i]] += changes[i]
+    return unique[: g + 1], total, counts[: g + 1]
+
+
+@njit(cache=True)
+def _td_errors(
+    W: NDArray[np.float64],
+    x: NDArray[np.intp],
+    a: NDArray[np.int64],
+    r: NDArray[np.float64],
+    discount: NDArray[np.float64],
+    x_next: NDArray[np.intp],
+    terminal: NDArray[np.bool_],
+    action_gap: float,
+) -> NDArray[np.float64]:
+    """The TD errors of :meth:`BatchTileQ.update`, every transition from the same W.
+
+    target = r + discount max Q(x') (0 where terminal), less ``action_gap`` times the
+    action gap (persistent advantage learning); the error is target - Q(x, a).
+    """
+    q, q_next = tile_values(W, x), tile_values(W, x_next)
+    delta = np.empty(len(a))
+    for i in range(len(a)):
+        q_a = q[i, a[i]]
+        v_next = 0.0 if terminal[i] else q_next[i].max()
+        target = r[i] + discount[i] * v_next
+        if action_gap != 0.0:
+            gap = q[i].max() - q_a
+            if not terminal[i]:
+                # np.minimum: the first unless the second is smaller (or the first NaN).
+                other = v_next - q_next[i, a[i]]
+                gap = gap if gap < other or np.isnan(gap) else other
+            target -= action_gap * gap
+        delta[i] = target - q_a
+    return delta
 
 
 def move_cells(
@@ -66,10 +126,12 @@ def move_cells(
         alpha: The step size the changes were taken with.
 
     Returns:
-        The distinct cells moved and how far each moved.
+        The distinct cells moved (ascending) and how far each moved.
     """
-    unique, which, counts = np.unique(cells, return_inverse=True, return_counts=True)
-    total = np.bincount(which, weights=changes)
+    cells = np.asarray(cells, dtype=np.int64)
+    unique, total, counts = _group_cells(
+        cells, np.argsort(cells), np.asarray(changes, dtype=np.float64)
+    )
     moved = total * ((1.0 - (1.0 - alpha) ** counts) / (alpha * counts))
     table.reshape(-1)[unique] += moved
     return unique, moved
@@ -187,7 +249,7 @@ class BatchTileQ:
 
     def values(self, x: NDArray[np.intp]) -> NDArray[np.float64]:
         """Return Q(x_i, .) of every state, shape (k, actions), from rows x (k, active)."""
-        return self.W[x].sum(axis=1)
+        return tile_values(self.W, x)
 
     def choose(self, x: NDArray[np.intp], epsilon: float) -> NDArray[np.int64]:
         """Return epsilon-greedy actions: uniform with probability ``epsilon``."""
@@ -213,15 +275,16 @@ class BatchTileQ:
             x_next: Rows at the next decision (not read where ``terminal``).
             terminal: The episode ended in a terminal state (no bootstrap).
         """
-        k = np.arange(len(a))
-        q, q_next = self.values(x), self.values(x_next)
-        v_next = np.where(terminal, 0.0, q_next.max(axis=1))
-        target = r + self.gamma ** np.asarray(tau) * v_next
-        if self.action_gap:
-            gap = q.max(axis=1) - q[k, a]
-            gap = np.where(terminal, gap, np.minimum(gap, v_next - q_next[k, a]))
-            target -= self.action_gap * gap
-        delta = target - q[k, a]
+        delta = _td_errors(
+            self.W,
+            x,
+            np.asarray(a, dtype=np.int64),
+            np.asarray(r, dtype=np.float64),
+            self.gamma ** np.asarray(tau),
+            x_next,
+            np.asarray(terminal, dtype=np.bool_),
+            float(self.action_gap),
+        )
         self._add(x, a, self.alpha / x.shape[1] * delta)
         return delta
 

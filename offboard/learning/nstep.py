@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from cvarl.offboard.learning.learners import BatchTileQ
@@ -64,6 +65,80 @@ def back_up(q: BatchTileQ, t: Transitions) -> None:
     """Apply the transitions' Q-learning updates to ``q`` (nothing when there are none)."""
     if len(t):
         q.update(t.x, t.a, t.r, t.tau, t.x_next, t.terminal)
+
+
+@njit(cache=True)
+def _decide(
+    index: NDArray[np.int64],
+    x: NDArray[np.intp],
+    a: NDArray[np.int64],
+    xs: NDArray[np.intp],
+    actions: NDArray[np.int64],
+    g: NDArray[np.float64],
+    tau: NDArray[np.int64],
+    discount: NDArray[np.float64],
+    waiting: NDArray[np.bool_],
+    head: NDArray[np.int64],
+    count: NDArray[np.int64],
+) -> tuple[
+    NDArray[np.intp], NDArray[np.int64], NDArray[np.float64], NDArray[np.int64], NDArray[np.intp]
+]:
+    """:meth:`NStepReturns.decide` on its slots: the oldest decisions out, the new ones in.
+
+    Returns (x, a, G, tau, x_next) of the envs of ``index`` that had n decisions waiting,
+    in the order of ``index``.
+    """
+    n = waiting.shape[1]
+    full = 0
+    for e in index:
+        full += count[e] == n
+    x_old = np.empty((full, x.shape[1]), dtype=np.intp)
+    a_old = np.empty(full, dtype=np.int64)
+    g_old = np.empty(full)
+    tau_old = np.empty(full, dtype=np.int64)
+    x_next = np.empty((full, x.shape[1]), dtype=np.intp)
+    i = 0
+    for j, e in enumerate(index):
+        if count[e] == n:
+            slot = head[e]
+            x_old[i] = xs[e, slot]
+            a_old[i] = actions[e, slot]
+            g_old[i] = g[e, slot]
+            tau_old[i] = tau[e, slot]
+            x_next[i] = x[j]
+            waiting[e, slot] = False
+            head[e] = (slot + 1) % n
+            count[e] -= 1
+            i += 1
+        new = (head[e] + count[e]) % n
+        xs[e, new] = x[j]
+        actions[e, new] = a[j]
+        g[e, new] = 0.0
+        tau[e, new] = 0
+        discount[e, new] = 1.0
+        waiting[e, new] = True
+        count[e] += 1
+    return x_old, a_old, g_old, tau_old, x_next
+
+
+@njit(cache=True)
+def _reward(
+    rewards: NDArray[np.float64],
+    gamma: float,
+    g: NDArray[np.float64],
+    tau: NDArray[np.int64],
+    discount: NDArray[np.float64],
+    waiting: NDArray[np.bool_],
+) -> None:
+    """:meth:`NStepReturns.reward` on its slots: a waiting decision's G, tau and discount move."""
+    for e in range(waiting.shape[0]):
+        for s in range(waiting.shape[1]):
+            if waiting[e, s]:
+                g[e, s] += discount[e, s] * rewards[e]
+                tau[e, s] += 1
+                discount[e, s] *= gamma
+            else:
+                g[e, s] += 0.0  # as np.where's 0.0 added: a -0.0 becomes 0.0
 
 
 class NStepReturns:
@@ -110,30 +185,31 @@ class NStepReturns:
             One transition per env of ``index`` that had n decisions waiting: its oldest,
             with ``x`` of this decision as ``x_next``.
         """
-        index = np.asarray(index, dtype=np.int64)
-        full = self._count[index] == self.n
-        envs, which = index[full], np.flatnonzero(full)
-        slot = self._head[envs]
-        done = self._backed_up(envs, slot, x[which], np.zeros(len(envs), dtype=np.bool_))
-        self._waiting[envs, slot] = False
-        self._head[envs] = (slot + 1) % self.n
-        self._count[envs] -= 1
-        new = (self._head[index] + self._count[index]) % self.n
-        self._x[index, new] = x
-        self._a[index, new] = a
-        self._g[index, new] = 0.0
-        self._tau[index, new] = 0
-        self._discount[index, new] = 1.0
-        self._waiting[index, new] = True
-        self._count[index] += 1
-        return done
+        x_old, a_old, g, tau, x_next = _decide(
+            np.asarray(index, dtype=np.int64),
+            x,
+            np.asarray(a, dtype=np.int64),
+            self._x,
+            self._a,
+            self._g,
+            self._tau,
+            self._discount,
+            self._waiting,
+            self._head,
+            self._count,
+        )
+        return Transitions(x_old, a_old, g, tau, x_next, np.zeros(len(a_old), dtype=np.bool_))
 
     def reward(self, rewards: NDArray[np.float64]) -> None:
         """Add one control step's rewards (every env's) to every waiting decision."""
-        w = self._waiting
-        self._g += np.where(w, self._discount * rewards[:, None], 0.0)
-        self._tau += w
-        self._discount = np.where(w, self._discount * self.gamma, self._discount)
+        _reward(
+            np.asarray(rewards, dtype=np.float64),
+            self.gamma,
+            self._g,
+            self._tau,
+            self._discount,
+            self._waiting,
+        )
 
     def end(
         self, index: NDArray[np.int64], terminal: NDArray[np.bool_], x_last: NDArray[np.intp]

@@ -40,7 +40,7 @@ from cvarl.shared.policies import make_policy
 from cvarl.shared.policy import HoldConfig, StatePipeline
 from cvarl.sim.batch_env import EVENTS
 from cvarl.sim.batch_states import BatchStates, greedy_rows
-from cvarl.sim.batch_tiles import BatchHold, BatchTilePolicy
+from cvarl.sim.batch_tiles import BatchHold, BatchTilePolicy, tile_values
 from cvarl.sim.fleet_game import LEARNER_SUCCESS
 
 __all__ = [
@@ -177,7 +177,7 @@ class RepresentationPolicy:
         deciding = np.flatnonzero(self.hold.deciding(key))
         if len(deciding):
             x = self.rep.rows(z[deciding], codes[deciding], key[deciding])
-            greedy = greedy_rows(self.weights[x].sum(axis=1), self.rng)
+            greedy = greedy_rows(tile_values(self.weights, x), self.rng)
             self.hold.decide(deciding, greedy, key[deciding])
         actions = self.hold.step()
         self.rep.push(actions, ys)

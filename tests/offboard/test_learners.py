@@ -5,13 +5,13 @@ import pytest
 
 from cvarl.offboard.cva import fit_cva
 from cvarl.offboard.identification.export import estimator_from_model
-from cvarl.offboard.learning.learners import BatchQ
+from cvarl.offboard.learning.learners import BatchQ, move_cells
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.shared.policy import StatePipeline
 from cvarl.sim.batch_check import explore
-from cvarl.sim.batch_states import BatchStates
+from cvarl.sim.batch_states import BatchStates, greedy_rows
 
 N_ENVS, N_STEPS = 6, 300
 
@@ -112,6 +112,34 @@ def test_a_batch_with_repeats_moves_each_cell_as_updates_in_a_row_to_their_mean_
     for (si, ai), moves in updates.items():
         expected[si, ai] += (1 - 0.7 ** len(moves)) * np.mean(moves) / 0.3
     np.testing.assert_allclose(q.Q, expected, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("n", [1, 7, 64, 5000])
+def test_moved_cells_are_the_unique_and_bincount_forms_bit_for_bit(n):
+    rng = np.random.default_rng(n)
+    for n_cells in (3, 1 << 20):
+        cells = rng.integers(0, n_cells, n)
+        cells[: n // 3] = cells[0]  # a cell many changes fall on
+        changes = rng.normal(0, 1, n)
+        table, want = (rng.normal(0, 1, (n_cells, 1)) for _ in range(2))
+        want[:] = table
+        unique, which, counts = np.unique(cells, return_inverse=True, return_counts=True)
+        moved = np.bincount(which, weights=changes) * ((1 - 0.7**counts) / (0.3 * counts))
+        want.reshape(-1)[unique] += moved
+        got_cells, got_moved = move_cells(table, cells, changes, 0.3)
+        np.testing.assert_array_equal(got_cells, unique)
+        assert got_moved.tobytes() == moved.tobytes()
+        assert table.tobytes() == want.tobytes()
+
+
+def test_the_greedy_choice_is_the_argmax_of_the_best_actions_draws():
+    rng = np.random.default_rng(5)
+    q = rng.integers(-1, 2, (2000, len(ACTION_TABLE))).astype(np.float64)
+    q[rng.random(q.shape) < 0.01] = np.nan  # a NaN row chooses action 0, as numpy's form
+    q[q == 0] = -0.0
+    draws = np.random.default_rng(6).random(q.shape)
+    want = np.argmax((q == q.max(axis=1, keepdims=True)) * draws, axis=1)
+    np.testing.assert_array_equal(greedy_rows(q, np.random.default_rng(6)), want)
 
 
 def test_a_thousand_envs_in_one_state_do_not_make_the_table_diverge():

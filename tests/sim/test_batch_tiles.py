@@ -16,7 +16,7 @@ from cvarl.shared.policies import TilePolicy
 from cvarl.shared.tiles import TileCoder, TileSpec
 from cvarl.sim.batch_canonical import BatchCanonicalState
 from cvarl.sim.batch_check import explore
-from cvarl.sim.batch_tiles import BatchTilePolicy
+from cvarl.sim.batch_tiles import BatchTilePolicy, tile_rows, tile_values
 
 N_ENVS, N_STEPS, WIDTH_PX = 6, 300, 320
 DIMS = (2, 1, 2)
@@ -81,6 +81,26 @@ def test_tile_rows_of_a_batch_are_each_states_rows():
     assert rows.shape == (50, coder.n_active)
     for i in range(50):
         np.testing.assert_array_equal(rows[i], coder.active(z[i], tuple(codes[i])))
+
+
+@pytest.mark.parametrize(
+    ("dims", "groups", "size"),
+    [((2, 3), [(0, 1), (1,)], 4096), ((1,), [(0,)], 1), ((2, 1, 2), [(0, 1, 2)], 1 << 20)],
+    ids=["two_groups", "one_row", "the_default_size"],
+)
+def test_the_compiled_tile_rows_and_values_are_numpys_bit_for_bit(dims, groups, size):
+    coder = TileCoder(
+        TileSpec.random(dims, n_tilings=6, widths=(0.5, 2.0), size=size, seed=4, groups=groups)
+    )
+    rng = np.random.default_rng(1)
+    for scale in (1e-3, 1.0, 1e3):
+        z = rng.normal(0, scale, (200, sum(dims)))
+        codes = rng.choice([VISIBLE, VISIBLE, 1, 2, 3, 5], size=(200, len(dims)))
+        rows = tile_rows(coder, z, codes)
+        assert rows.dtype == np.intp
+        np.testing.assert_array_equal(rows, coder.active_many(z, codes))
+        W = rng.normal(0, 1, (size, len(ACTION_TABLE)))
+        assert tile_values(W, rows).tobytes() == W[rows].sum(axis=1).tobytes()
 
 
 def sparse_q(n_rows, W, margin=0.0, gap=0.0):
