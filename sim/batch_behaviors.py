@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cvarl.shared.errors import ConfigError
 from cvarl.sim import behaviors as bh
-from cvarl.sim.batch_kinematics import hypot, intercept, nonzero
+from cvarl.sim.batch_kinematics import hypot, intercept, nonzero, select
 from cvarl.sim.batch_passer import BatchPasser
 from cvarl.sim.batch_truth import BatchBehavior, BatchController, BatchTruth
 from cvarl.sim.behaviors import (
@@ -233,7 +233,7 @@ class BatchKicker(BatchController):
         c = self.contact_m
         lined = (abs(heading_err) < bh._ALIGN_RAD) & (abs(lateral) < bh._ALIGN_M)
         carrot = np.maximum(behind - bh._LOOKAHEAD_M, c + 1.5 * abs(lateral))
-        return np.select(
+        return select(
             [behind < 0.6 * c, lined],
             [
                 bh._go_round(pose.T, bx, by, ex, ey, lateral, c),

@@ -50,6 +50,7 @@ from numpy.typing import ArrayLike, NDArray
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch import COLUMNS, BatchWorld
+from cvarl.sim.batch_kinematics import select
 from cvarl.sim.batch_truth import BatchTruth, world_truth
 from cvarl.sim.behaviors import (
     Behavior,
@@ -423,8 +424,8 @@ class BatchPassEnv(BatchSoccerEnv):
         collision = DRIVES[actions] & events.collided[:, 0]
         rolling = ball_rolling_at(ball_before.T, receiver[:, 0], receiver[:, 1])
         passed = self._touched & events.touches[:, 1] & rolling
-        codes = np.select([collision, passed, events.ball_out], [_COLLISION, _PASS, _OUT], 0)
-        rewards = np.select([collision, passed], [COLLISION_REWARD, 1.0], 0.0)
+        codes = select([collision, passed, events.ball_out], [_COLLISION, _PASS, _OUT], 0)
+        rewards = select([collision, passed], [COLLISION_REWARD, 1.0], 0.0)
         return rewards, codes
 
 

@@ -6,22 +6,41 @@ an early exit every candidate at once. ``math.hypot`` is (nearly always) correct
 rounded; ``np.hypot`` differs in the last bit once in about 200 pairs, which can flip a
 controller's threshold. :func:`hypot` is CPython's algorithm, compiled (numba, as the
 world's kernels are), since as numpy calls it would cost more than the rest of a step.
+:func:`select` is ``np.select`` as nested ``np.where``: the same values, without
+``np.select``'s checks and broadcasting (7 against 32 us a call at 64 envs).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numba import njit
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cvarl.sim import behaviors as bh
 
-__all__ = ["Rolling", "hypot", "intercept", "nonzero", "roll_time"]
+__all__ = ["Rolling", "hypot", "intercept", "nonzero", "roll_time", "select"]
 
 #: The smallest normal float (C's DBL_MIN).
 _DBL_MIN = float(np.finfo(np.float64).tiny)
+
+
+def select(
+    conditions: Sequence[NDArray[np.bool_]], choices: Sequence[ArrayLike], default: ArrayLike
+) -> NDArray:
+    """Return ``np.select(conditions, choices, default)``: per element, the first true choice.
+
+    Args:
+        conditions: Masks, each of shape (k,).
+        choices: One array of shape (k,) or scalar per mask.
+        default: Where no mask is true.
+    """
+    out = default
+    for condition, choice in zip(reversed(conditions), reversed(choices), strict=True):
+        out = np.where(condition, choice, out)
+    return np.asarray(out)
 
 
 @njit(cache=True)

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.sim import behaviors as bh
-from cvarl.sim.batch_kinematics import Rolling, hypot, nonzero, roll_time
+from cvarl.sim.batch_kinematics import Rolling, hypot, nonzero, roll_time, select
 from cvarl.sim.batch_truth import BatchController, BatchTruth
 from cvarl.sim.behaviors import (
     BACKWARD,
@@ -298,7 +298,7 @@ class BatchPasser(BatchController):
         done = (abs(heading_err) < 0.7 * bh._ALIGN_RAD) & (room > 2.0 * np.sqrt(0.3 * abs(lateral)))
         backing &= ~(lined | ~ahead | (d_ball > c + bh._BACKOFF_MAX_M) | done)
         carrot = np.maximum(behind - bh._LOOKAHEAD_M, c + 1.5 * abs(lateral))
-        action = np.select(
+        action = select(
             [backing, behind < 0.6 * c, lined],
             [
                 np.where(heading_err > 0, BACKWARD_RIGHT, BACKWARD_LEFT),

@@ -20,7 +20,7 @@ from cvarl.shared.errors import ConfigError
 from cvarl.sim.batch_behaviors import batch_behavior, make_batch_behavior
 from cvarl.sim.batch_env import BatchPassEnv, BatchPassMovingEnv
 from cvarl.sim.batch_fleet import BatchFleetEnv, BehaviorPartners
-from cvarl.sim.batch_kinematics import hypot
+from cvarl.sim.batch_kinematics import hypot, select
 from cvarl.sim.batch_truth import BatchTruth, world_truth
 from cvarl.sim.behaviors import make_behavior, remembers
 
@@ -240,6 +240,19 @@ def test_the_batched_hypot_is_math_hypot_bit_for_bit():
     want = np.array([math.hypot(a, b) for a, b in zip(x.tolist(), y.tolist(), strict=True)])
     assert (np.hypot(x, y) != want).sum() > 100
     np.testing.assert_array_equal(hypot(x, y), want)
+
+
+def test_the_nested_select_is_numpys_select():
+    rng = np.random.default_rng(8)
+    masks = [rng.random(300) < p for p in (0.2, 0.5, 0.3)]
+    choices = [rng.integers(0, 7, 300), 4, rng.integers(0, 7, 300)]
+    for default in (0, rng.integers(0, 7, 300)):
+        want = np.select(masks, choices, default)
+        got = select(masks, choices, default)
+        assert got.dtype == want.dtype
+        np.testing.assert_array_equal(got, want)
+    floats = select(masks[:2], [-0.8, 1.0], 0.0)
+    np.testing.assert_array_equal(floats, np.select(masks[:2], [-0.8, 1.0], 0.0))
 
 
 @pytest.mark.parametrize(
