@@ -4,13 +4,18 @@ A student copying a teacher (:mod:`cvarl.offboard.learning.student`) acts on the
 :func:`student_input`: each object's leading canonical states z (current frame in,
 :class:`~cvarl.shared.canonical_state.CanonicalState`), each object's visibility code
 one-hot (visible, warming up, never seen, lost left, centre or right), and each object's
-current features as the camera gives them (0 where the object is not visible).
+current features as the camera gives them (0 where the object is not visible), and, for a
+network with ``memory``, the robot's own motion since each object was last in view
+(:class:`~cvarl.shared.ego_motion.EgoMotion`, from its commands and the bundle's
+:class:`~cvarl.shared.ego_motion.Kinematics`).
 The input is standardized (``(x - mean) / scale``), passed through ReLU hidden layers,
 and the bundle's ``q_table`` (last hidden width x actions) plus ``out_bias`` gives one
 score per action; the robot takes the highest (:class:`~cvarl.shared.policy.HeldGreedy`).
 
 Stored in the bundle's policy map as ``mlp`` {dims, features, mean, scale, hidden:
-[{W, b}, ...], out_bias}, every array a packed float64 array (:mod:`cvarl.shared.packed_arrays`).
+[{W, b}, ...], out_bias}, every array a packed float64 array (:mod:`cvarl.shared.packed_arrays`),
+and ``memory`` {step_m, yaw_step_rad} only for a network that reads the robot's motion (a
+network without it encodes as before).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.shared.ego_motion import MEMORY_FEATURES, Kinematics
 from cvarl.shared.errors import BundleError
 from cvarl.shared.packed_arrays import pack_array, unpack_array
 from cvarl.shared.visibility import VISIBILITY_CODES
@@ -33,7 +39,10 @@ N_CODES = VISIBILITY_CODES
 
 
 def student_input(
-    z: NDArray[np.float64], codes: Sequence[int], ys: Sequence[NDArray[np.float64]]
+    z: NDArray[np.float64],
+    codes: Sequence[int],
+    ys: Sequence[NDArray[np.float64]],
+    memory: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """Return the student's input: z, each object's visibility code one-hot, its features.
 
@@ -41,11 +50,14 @@ def student_input(
         z: The objects' leading canonical states, concatenated.
         codes: Each object's visibility code (0 .. N_CODES - 1).
         ys: Each object's current features, in object order (NaN: not visible, given as 0).
+        memory: The robot's motion since each object was last in view
+            (:meth:`~cvarl.shared.ego_motion.EgoMotion.features`), appended; ``None``: none.
     """
     onehot = np.zeros(len(codes) * N_CODES)
     onehot[np.arange(len(codes)) * N_CODES + np.asarray(codes, dtype=np.int64)] = 1.0
     raw = np.nan_to_num(np.concatenate([np.asarray(y, dtype=np.float64) for y in ys]), nan=0.0)
-    return np.concatenate([z, onehot, raw])
+    parts = [z, onehot, raw] if memory is None else [z, onehot, raw, memory]
+    return np.concatenate(parts)
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,6 +71,8 @@ class MlpSpec:
         scale: Input scaling (> 0), shape (n_inputs,).
         hidden: (W, b) per hidden layer: W (fan_in, width), b (width,).
         out_bias: The output layer's bias, one per action.
+        memory: How the robot's commands move it, for a network that reads its motion
+            since each object was last in view; ``None``: the network does not.
     """
 
     dims: tuple[int, ...]
@@ -67,6 +81,7 @@ class MlpSpec:
     scale: NDArray[np.float64]
     hidden: tuple[tuple[NDArray[np.float64], NDArray[np.float64]], ...]
     out_bias: NDArray[np.float64]
+    memory: Kinematics | None = None
 
     def __post_init__(self) -> None:
         dims = tuple(self.dims)
@@ -77,12 +92,16 @@ class MlpSpec:
             raise BundleError(
                 f"mlp.features: expected an int >= 1 per object ({len(dims)}), got {features}"
             )
+        if self.memory is not None and not isinstance(self.memory, Kinematics):
+            raise BundleError(f"mlp.memory: expected Kinematics or None, got {self.memory!r}")
         n_in = sum(dims) + len(dims) * N_CODES + sum(features)
+        n_in += len(dims) * MEMORY_FEATURES if self.memory is not None else 0
         mean, scale = _vector("mlp.mean", self.mean), _vector("mlp.scale", self.scale)
         if mean.shape != (n_in,) or scale.shape != (n_in,) or not (scale > 0).all():
             raise BundleError(
                 f"mlp.mean and mlp.scale: expected {n_in} values each (scale > 0) for dims "
-                f"{dims} and features {features}, got {mean.shape} and {scale.shape}"
+                f"{dims}, features {features} and memory {self.memory is not None}, got "
+                f"{mean.shape} and {scale.shape}"
             )
         if not self.hidden:
             raise BundleError("mlp.hidden: expected at least one hidden layer")
@@ -131,8 +150,8 @@ def _vector(name: str, value: Any) -> NDArray[np.float64]:
 
 
 def mlp_fields(spec: MlpSpec) -> dict[str, Any]:
-    """Return the spec as the bundle's ``policy.mlp`` map."""
-    return {
+    """Return the spec as the bundle's ``policy.mlp`` map (``memory`` only when it has one)."""
+    fields = {
         "dims": list(spec.dims),
         "features": list(spec.features),
         "mean": pack_array(spec.mean),
@@ -140,6 +159,9 @@ def mlp_fields(spec: MlpSpec) -> dict[str, Any]:
         "hidden": [{"W": pack_array(W), "b": pack_array(b)} for W, b in spec.hidden],
         "out_bias": pack_array(spec.out_bias),
     }
+    if spec.memory is not None:
+        fields["memory"] = spec.memory.fields()
+    return fields
 
 
 def decode_mlp(raw: Any) -> MlpSpec:
@@ -149,8 +171,11 @@ def decode_mlp(raw: Any) -> MlpSpec:
         BundleError: If the map's keys, arrays or shapes are not an MlpSpec's.
     """
     keys = {"dims", "features", "mean", "scale", "hidden", "out_bias"}
-    if not isinstance(raw, Mapping) or set(raw) != keys:
-        raise BundleError(f"bundle.policy.mlp: expected a map of {sorted(keys)}")
+    if not isinstance(raw, Mapping) or set(raw) - {"memory"} != keys:
+        raise BundleError(
+            f"bundle.policy.mlp: expected a map of {sorted(keys)}, and memory if the network "
+            "reads the robot's motion"
+        )
     layers = raw["hidden"]
     if (
         not isinstance(raw["dims"], list)
@@ -174,4 +199,5 @@ def decode_mlp(raw: Any) -> MlpSpec:
             for i, layer in enumerate(layers)
         ),
         out_bias=unpack_array("bundle.policy.mlp.out_bias", raw["out_bias"]),
+        memory=Kinematics.decode(raw["memory"]) if "memory" in raw else None,
     )

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.canonical_state import VISIBLE, CanonicalState
+from cvarl.shared.ego_motion import EgoMotion
 from cvarl.shared.errors import BundleError
 from cvarl.shared.mlp import student_input
 from cvarl.shared.policy import BundlePolicy, Insight, Policy
@@ -62,7 +63,11 @@ class _CanonicalPolicy(BundlePolicy, ABC):
         """Return this frame's action (held, or the greedy one); does not push."""
         key, codes = self.state.observe(ys)
         self.last_state, self._codes = key, codes
+        self._observed(ys)
         return self._rule.act_greedy(key, lambda: self.values(codes))
+
+    def _observed(self, ys: Mapping[str, NDArray[np.float64]]) -> None:
+        """Take note of the frame just observed, beyond its canonical state (every frame)."""
 
     def insight(self) -> Insight:
         """Return the values and each object's leading canonical states last acted on.
@@ -120,16 +125,41 @@ class MlpPolicy(_CanonicalPolicy):
         super().__init__(bundle, bundle.mlp.dims, rng)
         self._mlp = bundle.mlp
         self._ys: list[NDArray[np.float64]] = []
+        memory = bundle.mlp.memory
+        self._ego = None if memory is None else EgoMotion(len(self.state.names), memory)
+        self._moved: NDArray[np.float64] | None = None
+        self._acted = False
 
-    def act(self, ys: Mapping[str, NDArray[np.float64]]) -> int:
-        """Return this frame's action (held, or the network's best); does not push."""
+    def _observed(self, ys: Mapping[str, NDArray[np.float64]]) -> None:
+        """Keep the frame's features and, for a network with memory, the robot's motion."""
         self._ys = [ys[name] for name in self.state.names]
-        return super().act(ys)
+        self._acted = True
+        if self._ego is not None:
+            self._moved = self._ego.features(self.state.lost.frames_unseen())
 
     def values(self, codes: tuple[int, ...]) -> NDArray[np.float64]:
         """Return the network's score of every action at the frame last observed."""
-        x = student_input(self.state.z, codes, self._ys)
+        x = student_input(self.state.z, codes, self._ys, self._moved)
         return self._mlp.values(x, self._weights)
+
+    def reset(self) -> None:
+        """Forget the history and the robot's motion (start of an episode)."""
+        super().reset()
+        self._acted = False
+        if self._ego is not None:
+            self._ego.reset()
+
+    def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
+        """Append (u(t), y(t)) after the action of step t was applied.
+
+        The robot's motion counts only the frames this policy acted on: the pairs replayed
+        into its history when it becomes active (before its first frame) leave it at zero,
+        as an episode starts in training.
+        """
+        super().push(action, ys)
+        if self._ego is not None and self._acted:
+            self._ego.moved(self.action_vector(action))
+        self._acted = False
 
 
 def make_policy(

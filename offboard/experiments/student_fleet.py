@@ -4,10 +4,11 @@
 (:mod:`~cvarl.offboard.experiments.fleet_models`), then runs DAgger
 (:mod:`~cvarl.offboard.learning.student`) for one role on the fleet's trials, the other
 role's hand-coded controller as its partner: round 0 lets the teacher (``planner`` or
-``hand-coded``, on true state) drive, held by the deployed action rule; every later round
-lets the student's network drive under the same rule while the teacher labels each
-decision. Each round is reported on the student's own rollouts (successes, agreement with
-the teacher). Each round's fit is scored on ``--checkpoint-trials`` trials of its own
+``hand-coded`` on true state, or ``sighted``, the hand-coded shooter told only what its
+camera has shown, :mod:`~cvarl.sim.sighted`) drive, held by the deployed action rule;
+every later round lets the student's network drive under the same rule while the teacher
+labels each decision. Each round is reported on the student's own rollouts (successes,
+agreement with the teacher). Each round's fit is scored on ``--checkpoint-trials`` trials of its own
 (training starts, apart from the teacher's and the evaluation's) and the best is kept: the
 students of successive rounds differ by more than their intervals. The kept student, the
 teacher under the same rule and the hand-coded controller are scored on ``--trials``
@@ -15,6 +16,8 @@ evaluation trials, with Wilson 95% intervals.
 
 ``--view camera`` (the default) copies from what the robot sees: the student is scored as
 the robot runs it, from its ``mlp`` bundle (unsigned, written to the run folder).
+``--view memory`` adds the robot's own motion since each object was last in view, from its
+commands (:mod:`~cvarl.shared.ego_motion`; the bundle carries the kinematics).
 ``--view truth`` copies from the true state
 (:class:`~cvarl.offboard.learning.student_views.TrueStateView`), which no robot can run:
 the gap between the two students is what the camera view lacks.
@@ -39,11 +42,18 @@ from cvarl.offboard.learning.student import (
     fit_student,
     student_bundle,
 )
-from cvarl.offboard.learning.student_views import VIEWS, CameraView, StudentView, TrueStateView
+from cvarl.offboard.learning.student_views import (
+    VIEWS,
+    CameraView,
+    StudentView,
+    TrueStateView,
+    robot_kinematics,
+)
 from cvarl.offboard.plotting import plot_rates
 from cvarl.offboard.trainer.commands import format_table
 from cvarl.shared.bundle import ModelBundle, write_bundle
 from cvarl.shared.cli_args import int_at_least
+from cvarl.shared.ego_motion import Kinematics
 from cvarl.shared.policy import EVERY_FRAME
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_eval import Rate, make_player, play_trials
@@ -62,7 +72,17 @@ def _view(name: str, models: FleetModels) -> StudentView:
     """The student's view by name, over the robot's models."""
     if name == "truth":
         return TrueStateView([est.object for est in models.estimators])
-    return CameraView(models.estimators, models.dims, width_px=SimConfig().camera.width_px)
+    return CameraView(
+        models.estimators,
+        models.dims,
+        width_px=SimConfig().camera.width_px,
+        memory=_memory(name),
+    )
+
+
+def _memory(view: str) -> Kinematics | None:
+    """The kinematics a camera view reads the robot's motion with (``memory``), or none."""
+    return robot_kinematics(SimConfig()) if view == "memory" else None
 
 
 @dataclass(frozen=True)
@@ -114,8 +134,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--view",
         choices=VIEWS,
         default="camera",
-        help="what the student sees: the robot's camera view (deploys) or the true state "
-        "(a diagnostic of what the camera view lacks)",
+        help="what the student sees: the robot's camera view, the camera view with the "
+        "robot's own motion since each object was last in view (memory; both deploy), or the "
+        "true state (a diagnostic of what the camera view lacks)",
     )
     parser.add_argument(
         "--split", choices=sorted(SPLITS), default="validation", help="the starts scored"
@@ -264,7 +285,7 @@ def _as_played(
     view: str, models: FleetModels, student: FittedStudent, *, version: int, frames: int
 ) -> ModelBundle | _TrueStateStudent:
     """What plays the student: a camera view's bundle, as the robot runs it, or the network."""
-    if view != "camera":
+    if view == "truth":
         return _TrueStateStudent(student, tuple(est.object for est in models.estimators))
     return student_bundle(
         robot=models.robot,
@@ -275,6 +296,7 @@ def _as_played(
         student=student,
         hold=DEPLOYED_RULE,
         width_px=SimConfig().camera.width_px,
+        memory=_memory(view),
         metrics={"dagger_round": version - 1, "frames": frames},
     )
 

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from cvarl.offboard.learning.student_views import StudentView
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, make_bundle
+from cvarl.shared.ego_motion import Kinematics
 from cvarl.shared.mlp import MlpSpec
 from cvarl.shared.policy import HeldChoice, HoldConfig
 from cvarl.sim.fleet_game import Partner
@@ -98,18 +99,27 @@ class FittedStudent:
         """Return the highest-scoring action at input ``x``."""
         return int(np.argmax(self.values(x)))
 
-    def spec(self, dims: Sequence[int], features: Sequence[int]) -> MlpSpec:
+    def spec(
+        self, dims: Sequence[int], features: Sequence[int], memory: Kinematics | None = None
+    ) -> MlpSpec:
         """Return the network as an ``mlp`` bundle carries it, for a camera view's layout.
 
         Args:
             dims: Leading canonical states per object.
             features: Current features per object.
+            memory: The view's kinematics, if it reads the robot's motion.
 
         Raises:
             BundleError: If the network's input does not fit that layout.
         """
         return MlpSpec(
-            tuple(dims), tuple(features), self.mean, self.scale, self.hidden, self.out_bias
+            tuple(dims),
+            tuple(features),
+            self.mean,
+            self.scale,
+            self.hidden,
+            self.out_bias,
+            memory=memory,
         )
 
 
@@ -190,9 +200,12 @@ def student_bundle(
     student: FittedStudent,
     hold: HoldConfig,
     width_px: int,
+    memory: Kinematics | None = None,
     metrics: dict[str, float | int | str] | None = None,
 ) -> ModelBundle:
     """Return a camera view's student as an unsigned ``mlp`` bundle, holding as it was trained.
+
+    ``memory`` is the view's kinematics when its input has the robot's motion.
 
     Raises:
         BundleError: If the network's input does not fit the estimators' and ``dims``'
@@ -208,7 +221,7 @@ def student_bundle(
         policy="mlp",
         **hold.bundle_fields(),
         width_px=width_px,
-        mlp=student.spec(dims, [est.q for est in estimators]),
+        mlp=student.spec(dims, [est.q for est in estimators], memory),
     )
 
 

@@ -5,7 +5,8 @@ action rule compares), and is told each action applied:
 
 - :class:`CameraView`: what the robot sees, as an ``mlp`` bundle's network reads it
   (:func:`~cvarl.shared.mlp.student_input` over the robot's own camera features and its
-  identified models). The only view that deploys.
+  identified models), with ``memory`` also the robot's own motion since each object was
+  last in view (:class:`~cvarl.shared.ego_motion.EgoMotion`). The only view that deploys.
 - :class:`TrueStateView`: the true state in the robot's own frame and the robot's pose on
   the field. No robot can run it; a student copying through it shows how much of the
   teacher's skill a copy keeps when nothing is hidden, so the gap to the camera view's
@@ -24,13 +25,16 @@ from numpy.typing import NDArray
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator
 from cvarl.shared.canonical_state import CanonicalState
+from cvarl.shared.ego_motion import EgoMotion, Kinematics
 from cvarl.shared.mlp import student_input
+from cvarl.sim.config import SimConfig
 from cvarl.sim.world import World, features_to_arrays
 
-__all__ = ["VIEWS", "CameraView", "StudentView", "TrueStateView"]
+__all__ = ["VIEWS", "CameraView", "StudentView", "TrueStateView", "robot_kinematics"]
 
-#: The views by name: the camera's (deploys) and the true state's (a diagnostic).
-VIEWS = ("camera", "truth")
+#: The views by name: the camera's, the camera's with the robot's motion since each
+#: object was last in view (both deploy), and the true state's (a diagnostic).
+VIEWS = ("camera", "memory", "truth")
 
 
 class StudentView(Protocol):
@@ -49,6 +53,13 @@ class StudentView(Protocol):
         """Take note of the action applied at the frame last observed."""
 
 
+def robot_kinematics(config: SimConfig) -> Kinematics:
+    """Return how far one frame's command moves the simulator's robot."""
+    robot, hz = config.robot, config.physics.control_hz
+    yaw_rps = 2.0 * robot.max_speed_mps * math.tan(robot.max_steer_rad) / robot.wheelbase_m
+    return Kinematics(step_m=robot.max_speed_mps / hz, yaw_step_rad=yaw_rps / hz)
+
+
 class CameraView:
     """What the robot sees: each object's leading canonical states, codes and features.
 
@@ -56,30 +67,49 @@ class CameraView:
         estimators: The robot's identified models (the objects, in the network's order).
         dims: Leading canonical states per object.
         width_px: The camera's image width.
+        memory: How the robot's commands move it, to add its motion since each object was
+            last in view; ``None``: the view without it.
     """
 
     deploys = True
 
-    def __init__(self, estimators: Sequence[Estimator], dims: Sequence[int], *, width_px: int):
+    def __init__(
+        self,
+        estimators: Sequence[Estimator],
+        dims: Sequence[int],
+        *,
+        width_px: int,
+        memory: Kinematics | None = None,
+    ):
         self.objects = tuple(est.object for est in estimators)
         self.state = CanonicalState(
             estimators, width_px=width_px, leading=list(dims), current_frame=True
         )
+        self.memory = memory
+        self._ego = None if memory is None else EgoMotion(len(self.objects), memory)
         self._ys: dict[str, NDArray[np.float64]] = {}
 
     def reset(self) -> None:
-        """Forget the history."""
+        """Forget the history and the robot's motion."""
         self.state.reset()
+        if self._ego is not None:
+            self._ego.reset()
 
     def observe(self, world: World, robot: int) -> tuple[int, NDArray[np.float64]]:
         """Return the canonical state's key and the network's input at this frame."""
         self._ys = features_to_arrays(world.observe_tuples(robot, self.objects))
         key, codes = self.state.observe(self._ys)
-        return key, student_input(self.state.z, codes, [self._ys[name] for name in self.objects])
+        ys = [self._ys[name] for name in self.objects]
+        if self._ego is None:
+            return key, student_input(self.state.z, codes, ys)
+        moved = self._ego.features(self.state.lost.frames_unseen())
+        return key, student_input(self.state.z, codes, ys, moved)
 
     def executed(self, action: int) -> None:
-        """Append the frame and its action to the history."""
+        """Append the frame and its action to the history; move the robot."""
         self.state.push(ACTION_TABLE[action], self._ys)
+        if self._ego is not None:
+            self._ego.moved(ACTION_TABLE[action])
 
 
 class TrueStateView:

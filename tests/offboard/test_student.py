@@ -14,12 +14,14 @@ from cvarl.offboard.learning.student import (
     fit_student,
     student_bundle,
 )
-from cvarl.offboard.learning.student_views import CameraView, TrueStateView
+from cvarl.offboard.learning.student_views import CameraView, TrueStateView, robot_kinematics
 from cvarl.onboard.models import ModelManager, ModelStore
+from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import decode_bundle, encode_bundle, sign_bundle, verify_bundle
 from cvarl.shared.cli import main
+from cvarl.shared.ego_motion import EgoMotion
 from cvarl.shared.errors import BundleError
-from cvarl.shared.mlp import N_CODES, student_input
+from cvarl.shared.mlp import N_CODES, mlp_fields, student_input
 from cvarl.shared.policies import MlpPolicy, make_policy
 from cvarl.shared.policy import EVERY_FRAME
 from cvarl.sim.config import SimConfig
@@ -36,18 +38,19 @@ DIMS = (3, 2, 2)
 FEATURES = tuple(est.q for est in ESTIMATORS)
 OBSERVED = {"ball": "ball", "goal": "goal", "line": "line"}
 SEEDS = (20_000_000, 20_000_001)
+KINEMATICS = robot_kinematics(CONFIG)
 
 
-def _dagger(student=None):
+def _dagger(student=None, memory=None):
     """A DAgger shooter labelled by the hand-coded one; it drives unless ``student``."""
     teacher = make_player("hand-coded", "shooter", CONFIG)
-    view = CameraView(ESTIMATORS, DIMS, width_px=640)
+    view = CameraView(ESTIMATORS, DIMS, width_px=640, memory=memory)
     return DaggerPlayer(teacher, view, hold=EVERY_FRAME, student=student)
 
 
-def _teacher_frames(seeds=SEEDS):
+def _teacher_frames(seeds=SEEDS, memory=None):
     """Frames of the hand-coded shooter driving, labelled by itself."""
-    player = _dagger()
+    player = _dagger(memory=memory)
     play_trials(make_player("hand-coded", "passer", CONFIG), player, seeds)
     return player
 
@@ -56,7 +59,7 @@ def _fit(frames, seed=0):
     return fit_student(frames, hidden=(16, 8), seed=seed, max_iter=60)
 
 
-def _bundle(student, version=1):
+def _bundle(student, version=1, memory=None):
     return student_bundle(
         robot="r2",
         task="shoot",
@@ -66,12 +69,19 @@ def _bundle(student, version=1):
         student=student,
         hold=EVERY_FRAME,
         width_px=640,
+        memory=memory,
     )
 
 
 @pytest.fixture(scope="module")
 def teacher():
     return _teacher_frames()
+
+
+@pytest.fixture(scope="module")
+def memory_teacher():
+    """Frames of the view with the robot's motion since each object was last in view."""
+    return _teacher_frames(memory=KINEMATICS)
 
 
 def test_the_student_input_is_the_states_each_objects_code_one_hot_then_its_features():
@@ -102,9 +112,10 @@ def test_the_exported_network_maps_the_classes_it_saw_onto_all_seven_actions(cla
 
 
 def test_an_mlp_bundle_round_trips_through_sign_verify_install_and_rollback(
-    teacher, keys, tmp_path
+    teacher, memory_teacher, keys, tmp_path
 ):
-    first, second = _bundle(_fit(teacher.frames), 1), _bundle(_fit(teacher.frames, seed=1), 2)
+    first = _bundle(_fit(teacher.frames), 1)
+    second = _bundle(_fit(memory_teacher.frames, seed=1), 2, memory=KINEMATICS)
     store = ModelStore(tmp_path, robot="r2", public_key=keys[1], observed=OBSERVED).open()
     for bundle in (first, second):
         data = encode_bundle(sign_bundle(bundle, keys[0]))
@@ -133,10 +144,15 @@ def test_a_mis_shaped_network_is_refused_with_its_reason(teacher):
         dataclasses.replace(bundle, mlp=dataclasses.replace(bundle.mlp, dims=(2, 3, 2)))
 
 
-def test_the_robots_decisions_match_the_trainers_to_1e_9_on_recorded_frames(teacher):
-    student = _fit(teacher.frames)
-    bundle = decode_bundle(encode_bundle(_bundle(student)))
-    trainer = _dagger(student=student)
+@pytest.mark.parametrize("memory", [False, True], ids=["camera", "memory"])
+def test_the_robots_decisions_match_the_trainers_to_1e_9_on_recorded_frames(
+    memory, teacher, memory_teacher
+):
+    kinematics = KINEMATICS if memory else None
+    student = _fit((memory_teacher if memory else teacher).frames)
+    bundle = decode_bundle(encode_bundle(_bundle(student, memory=kinematics)))
+    assert ("memory" in mlp_fields(bundle.mlp)) == memory  # none: the map as before
+    trainer = _dagger(student=student, memory=kinematics)
     recorded = []  # (the robot's features, the action applied) per frame
 
     def record(trial, world, commands, calls):
@@ -147,6 +163,9 @@ def test_the_robots_decisions_match_the_trainers_to_1e_9_on_recorded_frames(teac
     play_trials(make_player("hand-coded", "passer", CONFIG), trainer, SEEDS[:1], on_frame=record)
     assert len(recorded) == len(trainer.frames.x) > 50
     trained = student.values(np.asarray(trainer.frames.x))
+    if memory:  # the robot's motion is in the input and changes along the trial
+        moved = np.asarray(trainer.frames.x)[:, -6 * len(DIMS) :]
+        assert np.ptp(moved, axis=0).max() > 0.1
     # The robot replays the frames with its own code: its history, view and network.
     robot = make_policy(bundle)
     for (ys, applied), expected in zip(recorded, trained, strict=True):
@@ -164,7 +183,7 @@ def test_a_dagger_round_scores_the_student_on_its_own_rollouts(teacher):
     assert 0 < player.agreed < player.decisions  # the student does not, on its own states
 
 
-@pytest.mark.parametrize("view", ["camera", "truth"])
+@pytest.mark.parametrize("view", ["camera", "memory", "truth"])
 def test_the_quick_experiment_runs_rounds_and_scores_the_student(view, tmp_path, capsys):
     out = tmp_path / "student"
     assert main(["experiment", "student", "--quick", "--view", view, "--out", str(out)]) == 0
@@ -177,9 +196,11 @@ def test_the_quick_experiment_runs_rounds_and_scores_the_student(view, tmp_path,
     assert [r["checkpoint"]["trials"] for r in results["rounds"]] == [4, 4]
     assert checkpoints[results["kept_round"]] == max(checkpoints)
     assert set(results["scores"]) == {"student", "hand-coded"}
-    # Only the camera view's student deploys.
-    if view == "camera":
-        assert decode_bundle((out / "student.bundle").read_bytes()).policy == "mlp"
+    # Only the camera views' students deploy; the memory view's bundle carries its kinematics.
+    if view != "truth":
+        bundle = decode_bundle((out / "student.bundle").read_bytes())
+        assert bundle.policy == "mlp"
+        assert bundle.mlp.memory == (KINEMATICS if view == "memory" else None)
     else:
         assert not (out / "student.bundle").exists()
     assert "agrees (own rollouts)" in capsys.readouterr().out
@@ -235,3 +256,27 @@ def test_a_true_state_student_drives_from_its_network_alone():
     play_trials(make_player("hand-coded", "passer", CONFIG), driver, SEEDS[:1], on_frame=record)
     assert len(chosen) > 50
     assert all(student.act(x) == applied for x, applied in chosen)
+
+
+def test_pairs_replayed_at_activation_leave_the_robots_motion_at_zero(memory_teacher):
+    """The buffer's pairs update the history only: the motion counts from the first frame."""
+    bundle = _bundle(_fit(memory_teacher.frames), memory=KINEMATICS)
+    recorded = []
+
+    def record(trial, world, commands, calls):
+        if commands is not None:
+            recorded.append((features_to_arrays(world.observe_tuples(1, OBSERVED)), commands[1]))
+
+    play_trials(make_player("hand-coded", "passer", CONFIG), _dagger(), SEEDS[:1], on_frame=record)
+    buffer, (frame, _) = recorded[40:72], recorded[72]
+    moved = EgoMotion(1, KINEMATICS)
+    for _, action in buffer:
+        moved.moved(ACTION_TABLE[action])
+    assert np.abs(moved.features([1])[1:4]).max() > 0.05  # the replayed drive moved the robot
+    activated, history_only = make_policy(bundle), make_policy(bundle)
+    for ys, action in buffer:
+        activated.push(action, ys)  # as the agent replays its buffer into a new policy
+        history_only.state.push(ACTION_TABLE[action], ys)
+    activated.act(frame)
+    history_only.act(frame)
+    np.testing.assert_array_equal(activated.insight().q, history_only.insight().q)
