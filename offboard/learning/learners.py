@@ -132,7 +132,11 @@ def move_cells(
     unique, total, counts = _group_cells(
         cells, np.argsort(cells), np.asarray(changes, dtype=np.float64)
     )
-    moved = total * ((1.0 - (1.0 - alpha) ** counts) / (alpha * counts))
+    if not len(counts):
+        return unique, total
+    # The share of each count k, found once per k (the same numbers per cell, fewer powers).
+    k = np.arange(1, counts.max() + 1)
+    moved = total * ((1.0 - (1.0 - alpha) ** k) / (alpha * k))[counts - 1]
     table.reshape(-1)[unique] += moved
     return unique, moved
 
