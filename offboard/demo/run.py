@@ -2,8 +2,8 @@
 
 Phases, each with a progress bar:
 
-1. **start**: ``cvarl router`` and ``cvarl trainer`` as child processes, the fleet (its two
-   agents are ``cvarl onboard`` child processes) in this one, lockstep;
+1. **start**: ``cvarl router`` and, once it listens, ``cvarl trainer`` as child processes,
+   the fleet (its two agents are ``cvarl onboard`` child processes) in this one, lockstep;
 2. **explore and record**: the agents have no model, so they explore (random actions held
    for random durations); the first trials are the evaluation starts (the exploring
    policy's score), then more trials until the trainer holds ``samples`` of each robot;
@@ -135,6 +135,18 @@ class _Children:
         self.procs.clear()
 
 
+def _host_port(endpoint: str) -> tuple[str, int]:
+    """Return the host and port of a ``tcp/HOST:PORT`` endpoint.
+
+    Raises:
+        UsageError: If the endpoint is not of that form.
+    """
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    if not endpoint.startswith("tcp/") or not port.isdigit():
+        raise UsageError(f"demo --endpoint {endpoint!r}: expected tcp/HOST:PORT")
+    return host, int(port)
+
+
 def _check_free(endpoint: str) -> None:
     """Refuse an endpoint whose port is taken (another router would serve the demo).
 
@@ -147,18 +159,27 @@ def _check_free(endpoint: str) -> None:
         UsageError: If the endpoint is not ``tcp/HOST:PORT``.
         CvarlError: If something listens on the port.
     """
-    host, _, port = endpoint.partition("/")[2].rpartition(":")
-    if not endpoint.startswith("tcp/") or not port.isdigit():
-        raise UsageError(f"demo --endpoint {endpoint!r}: expected tcp/HOST:PORT")
     with socket.socket() as probe:
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
-            probe.bind((host, int(port)))
+            probe.bind(_host_port(endpoint))
         except OSError as err:
             raise CvarlError(
                 f"demo --endpoint {endpoint}: {err.strerror}; stop what listens there (an "
                 "earlier demo or router) or pass another --endpoint"
             ) from err
+
+
+def _listening(endpoint: str) -> bool:
+    """Whether a router accepts TCP connections at ``endpoint``.
+
+    The probe is a bare TCP connection, which Zenoh drops without a log line.
+    """
+    try:
+        socket.create_connection(_host_port(endpoint), timeout=1.0).close()
+    except OSError:
+        return False
+    return True
 
 
 def _stored(db: Path) -> dict[str, int]:
@@ -205,6 +226,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"demo: run folder {paths.out}; logs in {paths.logs}")
         print(watch_text(paths, args.endpoint, _launcher()), flush=True)
         children.start("router", [*cli, "router", "--listen", args.endpoint])
+        # The trainer and this session connect once the router listens: a first attempt
+        # before it would log "cannot connect ... the router is not running" at every start.
+        _wait("the router's start", lambda: _listening(args.endpoint), children.check, 60.0)
         children.start("trainer", [*cli, "trainer", "--config", str(paths.trainer_toml)])
         zcfg = ZenohConfig(connect=(args.endpoint,), retry_s=0.5)
         session = stack.enter_context(open_session(zcfg, timeout_s=60.0))

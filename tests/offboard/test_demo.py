@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -125,28 +126,47 @@ def test_a_failing_demo_leaves_no_process_behind(tmp_path):
     assert no_children_left(out)
 
 
-def watch_commands(demo):
-    """The commands the demo prints at its start to watch it, read from its output."""
+def read_start(demo):
+    """The demo's output up to the fleet's start: (commands it printed to watch it, all of it)."""
     lines = []
     for raw in demo.stdout:
-        line = raw.decode()
-        lines.append(line)
-        if " view --connect " in line:
-            return [x.strip() for x in lines if x.startswith("  ")]
-    raise AssertionError(f"no commands to watch it printed: {''.join(lines)}")
+        lines.append(raw.decode())
+        if lines[-1].startswith("demo: starting the fleet"):
+            commands = [x.strip().split() for x in lines if x.startswith("  ")]
+            assert commands, f"no commands to watch it printed: {''.join(lines)}"
+            return {" ".join(c[1:3]): c for c in commands}, "".join(lines)
+    raise AssertionError(f"the fleet did not start: {''.join(lines)}")
+
+
+def view_shows(command, seconds):
+    """Run the ``cvarl view`` command the demo printed for ``seconds``; the snapshots it showed."""
+    ports = ["--web-port", str(free_port()), "--grpc-port", str(free_port())]
+    view = subprocess.run(
+        [*command, *ports, "--memory-mib", "64", "--seconds", str(seconds)],
+        capture_output=True,
+        text=True,
+        timeout=seconds + 60,
+    )
+    assert view.returncode == 0, view.stderr
+    return int(re.search(r"showing \{'snapshot': (\d+)", view.stderr).group(1))
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_stops_the_demo_and_every_child(tmp_path, signum, capsys):
     out = tmp_path / "demo"
     demo = start_demo(out)
-    commands = watch_commands(demo)
+    commands, start = read_start(demo)
+    # The trainer and the demo connect once its router listens: no "cannot connect" first.
+    assert "cannot connect" not in start, start
+    assert b"cannot connect" not in (out / "logs" / "trainer.log").read_bytes()
     assert wait_for(lambda: len(processes_naming(f"{out}/state/r")) == 2, 120)  # both agents
-    # The fleet status it printed works while it runs: both robots, from the demo's trainer.
-    (status,) = [c.split()[1:] for c in commands if " fleet status -c " in c]
-    assert main([*status, "--json"]) in (0, 1), capsys.readouterr().err
+    # Each command it printed works while it runs: fleet status lists both robots from the
+    # demo's trainer, model list reads its store, the view shows the robots' snapshots.
+    assert main([*commands["fleet status"][1:], "--json"]) in (0, 1), capsys.readouterr().err
     robots = {r["robot"] for r in json.loads(capsys.readouterr().out)["robots"]}
     assert robots == {"r1", "r2"}
+    assert main(commands["model list"][1:]) == 0, capsys.readouterr().err
+    assert view_shows(commands["view --connect"], seconds=4) > 0
     demo.send_signal(signum)
     demo.communicate(timeout=120)
     assert demo.returncode == 128 + signum  # 130 after Ctrl-C, 143 after SIGTERM
