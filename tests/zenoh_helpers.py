@@ -44,10 +44,13 @@ def wait_token(session, key, timeout):
 
 
 def write_minimal_trainer_toml(folder, endpoint, tasks=None):
-    """Write ``folder/trainer.toml``: a store, a bundle folder, one router endpoint; its path.
+    """Write ``folder/trainer.toml`` (an empty store, a bundle folder, a router); its path.
 
     ``tasks`` (robot -> task) fills its ``[tasks]`` table when given.
     """
+    from cvarl.offboard.trainer.store import Store
+
+    Store(folder / "t.db").open().close()  # a command opens a store only where one is
     text = (
         f'[store]\npath = "{folder / "t.db"}"\n[bundles]\ndir = "{folder / "b"}"\n'
         f'[zenoh]\nconnect = ["{endpoint}"]\n'

@@ -62,7 +62,7 @@ from cvarl.offboard.trainer.remote import (
     version_name,
 )
 from cvarl.offboard.trainer.snapshots import SnapshotStore
-from cvarl.offboard.trainer.store import Store
+from cvarl.offboard.trainer.store import Store, StoreError
 from cvarl.offboard.trainer.verdicts import HealthRules
 from cvarl.shared.cli_args import VersionNumber, float_above
 from cvarl.shared.errors import CvarlError
@@ -109,7 +109,20 @@ def _config(args: argparse.Namespace) -> TrainerConfig:
 
 
 def _store(config: TrainerConfig) -> Store:
-    return Store(config.store.path, rules=config.episodes.rules()).open()
+    """Open the trainer's store for an operator's command, which never creates one.
+
+    Raises:
+        StoreError: If no file is at ``[store] path``: a config that is not the trainer's
+            would otherwise show an empty store just made ("no models registered").
+    """
+    path = Path(config.store.path)
+    if not path.is_file():
+        raise StoreError(
+            f"trainer store {path}: no such file; the trainer makes it at its first start "
+            "('cvarl trainer --config CONFIG'): pass the config of the trainer that runs "
+            "(--config), or start that trainer first"
+        )
+    return Store(path, rules=config.episodes.rules()).open()
 
 
 def _with_fleet(

@@ -147,6 +147,32 @@ def test_data_export_refuses_an_object_it_cannot_give_and_writes_nothing(
     assert out.exists()
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("model", "list"),
+        ("model", "push", "v1", "--robot", "r1"),
+        ("model", "rollback", "--robot", "r1"),
+        ("model", "pin", "--robot", "r1"),
+        ("model", "unpin", "--robot", "r1"),
+        ("model", "status"),
+        ("fleet", "status"),
+        ("data", "export", "--robot", "r1"),
+    ],
+    ids=" ".join,
+)
+def test_an_operators_command_makes_no_store_where_the_config_names_none(tmp_path, capsys, argv):
+    db = tmp_path / "var" / "trainer.db"
+    config = tmp_path / "trainer.toml"
+    config.write_text(
+        f'[store]\npath = "{db}"\n[zenoh]\nconnect = ["tcp/127.0.0.1:9"]\n', encoding="utf-8"
+    )
+    assert main([*argv, "--config", str(config)]) == 1
+    said = f"trainer store {db}: no such file; the trainer makes it at its first start"
+    assert said in capsys.readouterr().err
+    assert not db.parent.exists()  # nothing made: not the store, not its folder
+
+
 def test_mcap_export_holds_every_sample_as_json(tmp_path, store):
     path = tmp_path / "r1.mcap"
     assert export_mcap(store, "r1", path, object_name=None) == (1500, 0)
