@@ -68,6 +68,7 @@ from cvarl.offboard.trainer.progress import ProgressFile
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import Estimator, ModelBundle, decode_bundle, encode_bundle
 from cvarl.shared.errors import ConfigError, IdentificationError
+from cvarl.shared.features import FEATURE_NAMES
 from cvarl.shared.policy import EVERY_FRAME, HoldConfig, StatePipeline
 from cvarl.sim.batch_behaviors import make_batch_behavior
 from cvarl.sim.batch_fleet import BatchFleetEnv, BundlePartners
@@ -222,6 +223,9 @@ class TrainSettings(LearningSettings):
             "restarts",
         )
         for name, dims in self.state_dims_max.items():
+            if name not in FEATURE_NAMES:  # a misspelt object would be left uncapped
+                objects = ", ".join(FEATURE_NAMES)
+                raise self._error("state_dims_max", f"object names ({objects}) as keys", name)
             if isinstance(dims, bool) or not isinstance(dims, int) or dims < 1:
                 raise self._error(f"state_dims_max.{name}", "an int >= 1", dims)
         if not self.td and not self.imitation_margin > 0:

@@ -38,6 +38,11 @@ def test_the_shipped_trainer_config_loads():
         ("[training]\nworld = 'gpu'\n", "training.world: expected one of"),
         ("[training]\nlearner = 'tabular'\n", "set training.world = 'pymunk'"),
         ("[training]\nbatch_envs = 0\n", "training.batch_envs: expected an int >= 1"),
+        (
+            "[training.state_dims_max]\nbal = 4\n",
+            r"training.state_dims_max: expected object names \(ball, goal, line, robot\) as keys, "
+            "got 'bal'",
+        ),
         ("[training]\nn_step = 0\n", "training.n_step: expected an int >= 1"),
         ("[training]\nworld = 'pymunk'\nn_step = 4\n", "n-step returns are the batched world's"),
         ("[training.by_task.goalie]\nlem = true\n", "training.by_task: expected tasks among"),
