@@ -7,7 +7,8 @@ one-hot (visible, warming up, never seen, lost left, centre or right), and each 
 current features as the camera gives them (0 where the object is not visible), and, for a
 network with ``memory``, the robot's own motion since each object was last in view
 (:class:`~cvarl.shared.ego_motion.EgoMotion`, from its commands and the bundle's
-:class:`~cvarl.shared.ego_motion.Kinematics`).
+:class:`~cvarl.shared.ego_motion.Kinematics`). A network with ``belief`` acts instead on
+the robot's belief of the ball and the goal (:class:`~cvarl.shared.belief.Belief`).
 The input is standardized (``(x - mean) / scale``), passed through ReLU hidden layers,
 and the bundle's ``q_table`` (last hidden width x actions) plus ``out_bias`` gives one
 score per action; the robot takes the highest (:class:`~cvarl.shared.policy.HeldGreedy`).
@@ -15,7 +16,8 @@ score per action; the robot takes the highest (:class:`~cvarl.shared.policy.Held
 Stored in the bundle's policy map as ``mlp`` {dims, features, mean, scale, hidden:
 [{W, b}, ...], out_bias}, every array a packed float64 array (:mod:`cvarl.shared.packed_arrays`),
 and ``memory`` {step_m, yaw_step_rad} only for a network that reads the robot's motion (a
-network without it encodes as before).
+network without it encodes as before), or ``belief`` (:class:`~cvarl.shared.belief.BeliefModel`)
+for a network whose input is the robot's belief of the ball and the goal.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.shared.belief import BELIEF_FEATURES, BeliefModel
 from cvarl.shared.ego_motion import MEMORY_FEATURES, Kinematics
 from cvarl.shared.errors import BundleError
 from cvarl.shared.packed_arrays import pack_array, unpack_array
@@ -73,6 +76,9 @@ class MlpSpec:
         out_bias: The output layer's bias, one per action.
         memory: How the robot's commands move it, for a network that reads its motion
             since each object was last in view; ``None``: the network does not.
+        belief: For a network whose input is the robot's belief of the ball and the goal
+            (:class:`~cvarl.shared.belief.Belief`) in place of the camera input, what the
+            belief is computed with; ``None``: the camera input.
     """
 
     dims: tuple[int, ...]
@@ -82,6 +88,7 @@ class MlpSpec:
     hidden: tuple[tuple[NDArray[np.float64], NDArray[np.float64]], ...]
     out_bias: NDArray[np.float64]
     memory: Kinematics | None = None
+    belief: BeliefModel | None = None
 
     def __post_init__(self) -> None:
         dims = tuple(self.dims)
@@ -94,13 +101,19 @@ class MlpSpec:
             )
         if self.memory is not None and not isinstance(self.memory, Kinematics):
             raise BundleError(f"mlp.memory: expected Kinematics or None, got {self.memory!r}")
+        if self.belief is not None and not isinstance(self.belief, BeliefModel):
+            raise BundleError(f"mlp.belief: expected BeliefModel or None, got {self.belief!r}")
+        if self.belief is not None and self.memory is not None:
+            raise BundleError("mlp: a network reads the belief or the memory, not both")
         n_in = sum(dims) + len(dims) * N_CODES + sum(features)
         n_in += len(dims) * MEMORY_FEATURES if self.memory is not None else 0
+        n_in = BELIEF_FEATURES if self.belief is not None else n_in
         mean, scale = _vector("mlp.mean", self.mean), _vector("mlp.scale", self.scale)
         if mean.shape != (n_in,) or scale.shape != (n_in,) or not (scale > 0).all():
             raise BundleError(
                 f"mlp.mean and mlp.scale: expected {n_in} values each (scale > 0) for dims "
-                f"{dims}, features {features} and memory {self.memory is not None}, got "
+                f"{dims}, features {features}, memory {self.memory is not None} and belief "
+                f"{self.belief is not None}, got "
                 f"{mean.shape} and {scale.shape}"
             )
         if not self.hidden:
@@ -161,6 +174,8 @@ def mlp_fields(spec: MlpSpec) -> dict[str, Any]:
     }
     if spec.memory is not None:
         fields["memory"] = spec.memory.fields()
+    if spec.belief is not None:
+        fields["belief"] = spec.belief.fields()
     return fields
 
 
@@ -171,10 +186,10 @@ def decode_mlp(raw: Any) -> MlpSpec:
         BundleError: If the map's keys, arrays or shapes are not an MlpSpec's.
     """
     keys = {"dims", "features", "mean", "scale", "hidden", "out_bias"}
-    if not isinstance(raw, Mapping) or set(raw) - {"memory"} != keys:
+    if not isinstance(raw, Mapping) or set(raw) - {"memory", "belief"} != keys:
         raise BundleError(
-            f"bundle.policy.mlp: expected a map of {sorted(keys)}, and memory if the network "
-            "reads the robot's motion"
+            f"bundle.policy.mlp: expected a map of {sorted(keys)}, and memory or belief if "
+            "the network reads the robot's motion or its belief"
         )
     layers = raw["hidden"]
     if (
@@ -200,4 +215,5 @@ def decode_mlp(raw: Any) -> MlpSpec:
         ),
         out_bias=unpack_array("bundle.policy.mlp.out_bias", raw["out_bias"]),
         memory=Kinematics.decode(raw["memory"]) if "memory" in raw else None,
+        belief=BeliefModel.decode(raw["belief"]) if "belief" in raw else None,
     )

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.shared.belief import Belief
 from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.canonical_state import VISIBLE, CanonicalState
 from cvarl.shared.ego_motion import EgoMotion
@@ -128,37 +129,59 @@ class MlpPolicy(_CanonicalPolicy):
         memory = bundle.mlp.memory
         self._ego = None if memory is None else EgoMotion(len(self.state.names), memory)
         self._moved: NDArray[np.float64] | None = None
+        self._belief = None if bundle.mlp.belief is None else Belief(bundle.mlp.belief)
+        self._believed: NDArray[np.float64] | None = None
+        if self._belief is not None:
+            kinds = {est.kind: est.object for est in bundle.objects}
+            if "ball" not in kinds or "goal" not in kinds:
+                raise ValueError(
+                    f"MlpPolicy: a belief network needs a ball and a goal, the bundle has "
+                    f"{sorted(kinds)}"
+                )
+            self._belief_objects = (kinds["ball"], kinds["goal"])
         self._acted = False
 
     def _observed(self, ys: Mapping[str, NDArray[np.float64]]) -> None:
-        """Keep the frame's features and, for a network with memory, the robot's motion."""
+        """Keep the frame's features and the robot's motion or belief, as the network reads."""
         self._ys = [ys[name] for name in self.state.names]
         self._acted = True
         if self._ego is not None:
             self._moved = self._ego.features(self.state.lost.frames_unseen())
+        if self._belief is not None:
+            ball, goal = self._belief_objects
+            self._believed = self._belief.observe(ys[ball], ys[goal])
 
     def values(self, codes: tuple[int, ...]) -> NDArray[np.float64]:
         """Return the network's score of every action at the frame last observed."""
+        if self._believed is not None:
+            return self._mlp.values(self._believed, self._weights)
         x = student_input(self.state.z, codes, self._ys, self._moved)
         return self._mlp.values(x, self._weights)
 
     def reset(self) -> None:
-        """Forget the history and the robot's motion (start of an episode)."""
+        """Forget the history, the robot's motion and its belief (start of an episode)."""
         super().reset()
         self._acted = False
+        self._believed = None
         if self._ego is not None:
             self._ego.reset()
+        if self._belief is not None:
+            self._belief.reset()
 
     def push(self, action: int, ys: Mapping[str, NDArray[np.float64]]) -> None:
         """Append (u(t), y(t)) after the action of step t was applied.
 
-        The robot's motion counts only the frames this policy acted on: the pairs replayed
-        into its history when it becomes active (before its first frame) leave it at zero,
-        as an episode starts in training.
+        The robot's motion and belief count only the frames this policy acted on: the pairs
+        replayed into its history when it becomes active (before its first frame) leave
+        them as an episode starts in training.
         """
         super().push(action, ys)
-        if self._ego is not None and self._acted:
-            self._ego.moved(self.action_vector(action))
+        if self._acted:
+            u = self.action_vector(action)
+            if self._ego is not None:
+                self._ego.moved(u)
+            if self._belief is not None:
+                self._belief.moved(u)
         self._acted = False
 
 

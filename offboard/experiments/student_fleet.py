@@ -17,7 +17,10 @@ evaluation trials, with Wilson 95% intervals.
 ``--view camera`` (the default) copies from what the robot sees: the student is scored as
 the robot runs it, from its ``mlp`` bundle (unsigned, written to the run folder).
 ``--view memory`` adds the robot's own motion since each object was last in view, from its
-commands (:mod:`~cvarl.shared.ego_motion`; the bundle carries the kinematics).
+commands (:mod:`~cvarl.shared.ego_motion`; the bundle carries the kinematics). ``--view
+belief`` gives the network the robot's belief of the ball and the goal in its own frame
+(:mod:`~cvarl.shared.belief`: ground positions from the camera's geometry, dead
+reckoning; the bundle carries the camera, the motion and the ball).
 ``--view truth`` copies from the true state
 (:class:`~cvarl.offboard.learning.student_views.TrueStateView`), which no robot can run:
 the gap between the two students is what the camera view lacks.
@@ -44,9 +47,11 @@ from cvarl.offboard.learning.student import (
 )
 from cvarl.offboard.learning.student_views import (
     VIEWS,
+    BeliefView,
     CameraView,
     StudentView,
     TrueStateView,
+    belief_model,
     robot_kinematics,
 )
 from cvarl.offboard.plotting import plot_rates
@@ -72,10 +77,15 @@ def _view(name: str, models: FleetModels) -> StudentView:
     """The student's view by name, over the robot's models."""
     if name == "truth":
         return TrueStateView([est.object for est in models.estimators])
+    width_px = SimConfig().camera.width_px
+    if name == "belief":
+        return BeliefView(
+            models.estimators, models.dims, width_px=width_px, model=belief_model(SimConfig())
+        )
     return CameraView(
         models.estimators,
         models.dims,
-        width_px=SimConfig().camera.width_px,
+        width_px=width_px,
         memory=_memory(name),
     )
 
@@ -135,8 +145,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=VIEWS,
         default="camera",
         help="what the student sees: the robot's camera view, the camera view with the "
-        "robot's own motion since each object was last in view (memory; both deploy), or the "
-        "true state (a diagnostic of what the camera view lacks)",
+        "robot's own motion since each object was last in view (memory), the robot's belief "
+        "of the ball and the goal from its camera's geometry and its motion (belief; these "
+        "deploy), or the true state (a diagnostic of what the camera view lacks)",
     )
     parser.add_argument(
         "--split", choices=sorted(SPLITS), default="validation", help="the starts scored"
@@ -297,6 +308,7 @@ def _as_played(
         hold=DEPLOYED_RULE,
         width_px=SimConfig().camera.width_px,
         memory=_memory(view),
+        belief=belief_model(SimConfig()) if view == "belief" else None,
         metrics={"dagger_round": version - 1, "frames": frames},
     )
 

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from cvarl.offboard.learning.student_views import StudentView
 from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.belief import BeliefModel
 from cvarl.shared.bundle import Estimator, ModelBundle, make_bundle
 from cvarl.shared.ego_motion import Kinematics
 from cvarl.shared.mlp import MlpSpec
@@ -100,7 +101,11 @@ class FittedStudent:
         return int(np.argmax(self.values(x)))
 
     def spec(
-        self, dims: Sequence[int], features: Sequence[int], memory: Kinematics | None = None
+        self,
+        dims: Sequence[int],
+        features: Sequence[int],
+        memory: Kinematics | None = None,
+        belief: BeliefModel | None = None,
     ) -> MlpSpec:
         """Return the network as an ``mlp`` bundle carries it, for a camera view's layout.
 
@@ -108,6 +113,7 @@ class FittedStudent:
             dims: Leading canonical states per object.
             features: Current features per object.
             memory: The view's kinematics, if it reads the robot's motion.
+            belief: What the view's belief is computed with, if it is a belief view.
 
         Raises:
             BundleError: If the network's input does not fit that layout.
@@ -120,6 +126,7 @@ class FittedStudent:
             self.hidden,
             self.out_bias,
             memory=memory,
+            belief=belief,
         )
 
 
@@ -201,11 +208,13 @@ def student_bundle(
     hold: HoldConfig,
     width_px: int,
     memory: Kinematics | None = None,
+    belief: BeliefModel | None = None,
     metrics: dict[str, float | int | str] | None = None,
 ) -> ModelBundle:
     """Return a camera view's student as an unsigned ``mlp`` bundle, holding as it was trained.
 
-    ``memory`` is the view's kinematics when its input has the robot's motion.
+    ``memory`` is the view's kinematics when its input has the robot's motion, ``belief``
+    what a belief view's belief is computed with.
 
     Raises:
         BundleError: If the network's input does not fit the estimators' and ``dims``'
@@ -221,7 +230,7 @@ def student_bundle(
         policy="mlp",
         **hold.bundle_fields(),
         width_px=width_px,
-        mlp=student.spec(dims, [est.q for est in estimators], memory),
+        mlp=student.spec(dims, [est.q for est in estimators], memory, belief),
     )
 
 

@@ -6,7 +6,10 @@ action rule compares), and is told each action applied:
 - :class:`CameraView`: what the robot sees, as an ``mlp`` bundle's network reads it
   (:func:`~cvarl.shared.mlp.student_input` over the robot's own camera features and its
   identified models), with ``memory`` also the robot's own motion since each object was
-  last in view (:class:`~cvarl.shared.ego_motion.EgoMotion`). The only view that deploys.
+  last in view (:class:`~cvarl.shared.ego_motion.EgoMotion`).
+- :class:`BeliefView`: the robot's belief of the ball and the goal in its own frame,
+  from its camera's geometry and its own motion (:class:`~cvarl.shared.belief.Belief`).
+  It deploys too: an ``mlp`` bundle carries what the robot computes it with.
 - :class:`TrueStateView`: the true state in the robot's own frame and the robot's pose on
   the field. No robot can run it; a student copying through it shows how much of the
   teacher's skill a copy keeps when nothing is hidden, so the gap to the camera view's
@@ -23,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.belief import Belief, BeliefModel, CameraGeometry
 from cvarl.shared.bundle import Estimator
 from cvarl.shared.canonical_state import CanonicalState
 from cvarl.shared.ego_motion import EgoMotion, Kinematics
@@ -30,11 +34,20 @@ from cvarl.shared.mlp import student_input
 from cvarl.sim.config import SimConfig
 from cvarl.sim.world import World, features_to_arrays
 
-__all__ = ["VIEWS", "CameraView", "StudentView", "TrueStateView", "robot_kinematics"]
+__all__ = [
+    "VIEWS",
+    "BeliefView",
+    "CameraView",
+    "StudentView",
+    "TrueStateView",
+    "belief_model",
+    "robot_kinematics",
+]
 
 #: The views by name: the camera's, the camera's with the robot's motion since each
-#: object was last in view (both deploy), and the true state's (a diagnostic).
-VIEWS = ("camera", "memory", "truth")
+#: object was last in view, the robot's belief of the ball and the goal (these deploy),
+#: and the true state's (a diagnostic).
+VIEWS = ("camera", "memory", "belief", "truth")
 
 
 class StudentView(Protocol):
@@ -58,6 +71,27 @@ def robot_kinematics(config: SimConfig) -> Kinematics:
     robot, hz = config.robot, config.physics.control_hz
     yaw_rps = 2.0 * robot.max_speed_mps * math.tan(robot.max_steer_rad) / robot.wheelbase_m
     return Kinematics(step_m=robot.max_speed_mps / hz, yaw_step_rad=yaw_rps / hz)
+
+
+def belief_model(config: SimConfig) -> BeliefModel:
+    """Return what the simulator's robot computes its belief with: its camera, motion, ball."""
+    camera = config.camera
+    geometry = CameraGeometry(
+        width_px=camera.width_px,
+        height_px=camera.height_px,
+        hfov_rad=camera.hfov_rad,
+        vfov_rad=camera.vfov_rad,
+        tilt_down_rad=camera.tilt_down_rad,
+        height_m=camera.height_m,
+        offset_m=camera.offset_m,
+    )
+    return BeliefModel(
+        camera=geometry,
+        kinematics=robot_kinematics(config),
+        frame_s=1.0 / config.physics.control_hz,
+        ball_radius_m=config.ball.radius_m,
+        ball_decel_mps2=config.ball.rolling_decel_mps2,
+    )
 
 
 class CameraView:
@@ -110,6 +144,61 @@ class CameraView:
         self.state.push(ACTION_TABLE[action], self._ys)
         if self._ego is not None:
             self._ego.moved(ACTION_TABLE[action])
+
+
+class BeliefView:
+    """The robot's belief of the ball and the goal, as a ``belief`` network reads it.
+
+    Its hold key is the canonical state's, as on the robot.
+
+    Args:
+        estimators: The robot's identified models (a ball's and a goal's among them).
+        dims: Leading canonical states per object (for the hold key).
+        width_px: The camera's image width.
+        model: What the belief is computed with.
+
+    Raises:
+        ValueError: If the estimators have no ball or no goal.
+    """
+
+    deploys = True
+
+    def __init__(
+        self,
+        estimators: Sequence[Estimator],
+        dims: Sequence[int],
+        *,
+        width_px: int,
+        model: BeliefModel,
+    ):
+        kinds = {est.kind: est.object for est in estimators}
+        if "ball" not in kinds or "goal" not in kinds:
+            raise ValueError(f"BeliefView: needs a ball and a goal, got {sorted(kinds)}")
+        self.objects = tuple(est.object for est in estimators)
+        self.model = model
+        self._ball_goal = (kinds["ball"], kinds["goal"])
+        self.state = CanonicalState(
+            estimators, width_px=width_px, leading=list(dims), current_frame=True
+        )
+        self.belief = Belief(model)
+        self._ys: dict[str, NDArray[np.float64]] = {}
+
+    def reset(self) -> None:
+        """Forget the history and the belief."""
+        self.state.reset()
+        self.belief.reset()
+
+    def observe(self, world: World, robot: int) -> tuple[int, NDArray[np.float64]]:
+        """Return the canonical state's key and the belief's features at this frame."""
+        self._ys = features_to_arrays(world.observe_tuples(robot, self.objects))
+        key, _ = self.state.observe(self._ys)
+        ball, goal = self._ball_goal
+        return key, self.belief.observe(self._ys[ball], self._ys[goal])
+
+    def executed(self, action: int) -> None:
+        """Append the frame and its action to the history; move the robot."""
+        self.state.push(ACTION_TABLE[action], self._ys)
+        self.belief.moved(ACTION_TABLE[action])
 
 
 class TrueStateView:

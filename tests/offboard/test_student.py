@@ -14,7 +14,13 @@ from cvarl.offboard.learning.student import (
     fit_student,
     student_bundle,
 )
-from cvarl.offboard.learning.student_views import CameraView, TrueStateView, robot_kinematics
+from cvarl.offboard.learning.student_views import (
+    BeliefView,
+    CameraView,
+    TrueStateView,
+    belief_model,
+    robot_kinematics,
+)
 from cvarl.onboard.models import ModelManager, ModelStore
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import decode_bundle, encode_bundle, sign_bundle, verify_bundle
@@ -39,18 +45,22 @@ FEATURES = tuple(est.q for est in ESTIMATORS)
 OBSERVED = {"ball": "ball", "goal": "goal", "line": "line"}
 SEEDS = (20_000_000, 20_000_001)
 KINEMATICS = robot_kinematics(CONFIG)
+BELIEF = belief_model(CONFIG)
 
 
-def _dagger(student=None, memory=None):
+def _dagger(student=None, memory=None, belief=None):
     """A DAgger shooter labelled by the hand-coded one; it drives unless ``student``."""
     teacher = make_player("hand-coded", "shooter", CONFIG)
-    view = CameraView(ESTIMATORS, DIMS, width_px=640, memory=memory)
+    if belief is not None:
+        view = BeliefView(ESTIMATORS, DIMS, width_px=640, model=belief)
+    else:
+        view = CameraView(ESTIMATORS, DIMS, width_px=640, memory=memory)
     return DaggerPlayer(teacher, view, hold=EVERY_FRAME, student=student)
 
 
-def _teacher_frames(seeds=SEEDS, memory=None):
+def _teacher_frames(seeds=SEEDS, memory=None, belief=None):
     """Frames of the hand-coded shooter driving, labelled by itself."""
-    player = _dagger(memory=memory)
+    player = _dagger(memory=memory, belief=belief)
     play_trials(make_player("hand-coded", "passer", CONFIG), player, seeds)
     return player
 
@@ -59,7 +69,7 @@ def _fit(frames, seed=0):
     return fit_student(frames, hidden=(16, 8), seed=seed, max_iter=60)
 
 
-def _bundle(student, version=1, memory=None):
+def _bundle(student, version=1, memory=None, belief=None):
     return student_bundle(
         robot="r2",
         task="shoot",
@@ -70,6 +80,7 @@ def _bundle(student, version=1, memory=None):
         hold=EVERY_FRAME,
         width_px=640,
         memory=memory,
+        belief=belief,
     )
 
 
@@ -82,6 +93,12 @@ def teacher():
 def memory_teacher():
     """Frames of the view with the robot's motion since each object was last in view."""
     return _teacher_frames(memory=KINEMATICS)
+
+
+@pytest.fixture(scope="module")
+def belief_teacher():
+    """Frames of the view of the robot's belief of the ball and the goal."""
+    return _teacher_frames(belief=BELIEF)
 
 
 def test_the_student_input_is_the_states_each_objects_code_one_hot_then_its_features():
@@ -112,19 +129,20 @@ def test_the_exported_network_maps_the_classes_it_saw_onto_all_seven_actions(cla
 
 
 def test_an_mlp_bundle_round_trips_through_sign_verify_install_and_rollback(
-    teacher, memory_teacher, keys, tmp_path
+    teacher, memory_teacher, belief_teacher, keys, tmp_path
 ):
     first = _bundle(_fit(teacher.frames), 1)
     second = _bundle(_fit(memory_teacher.frames, seed=1), 2, memory=KINEMATICS)
+    third = _bundle(_fit(belief_teacher.frames, seed=2), 3, belief=BELIEF)
     store = ModelStore(tmp_path, robot="r2", public_key=keys[1], observed=OBSERVED).open()
-    for bundle in (first, second):
+    for bundle in (first, second, third):
         data = encode_bundle(sign_bundle(bundle, keys[0]))
         again = decode_bundle(data)
         assert again == sign_bundle(bundle, keys[0]) and again.policy == "mlp"
         verify_bundle(again, keys[1], robot="r2")
         store.install(data)
     assert isinstance(ModelManager(store).policy, MlpPolicy)
-    assert store.rollback().version == 1
+    assert store.rollback().version == 2
     assert isinstance(ModelManager(store).policy, MlpPolicy)
 
 
@@ -140,19 +158,25 @@ def test_a_mis_shaped_network_is_refused_with_its_reason(teacher):
         dataclasses.replace(bundle.mlp, dims=(3, 2))
     with pytest.raises(BundleError, match=r"mlp\.mean and mlp\.scale: expected"):
         dataclasses.replace(bundle.mlp, features=(1, 1, 1))
+    with pytest.raises(BundleError, match="reads the belief or the memory, not both"):
+        dataclasses.replace(bundle.mlp, memory=KINEMATICS, belief=BELIEF)
     with pytest.raises(BundleError, match=r"mlp\.dims"):
         dataclasses.replace(bundle, mlp=dataclasses.replace(bundle.mlp, dims=(2, 3, 2)))
 
 
-@pytest.mark.parametrize("memory", [False, True], ids=["camera", "memory"])
+@pytest.mark.parametrize("view", ["camera", "memory", "belief"])
 def test_the_robots_decisions_match_the_trainers_to_1e_9_on_recorded_frames(
-    memory, teacher, memory_teacher
+    view, teacher, memory_teacher, belief_teacher
 ):
-    kinematics = KINEMATICS if memory else None
-    student = _fit((memory_teacher if memory else teacher).frames)
-    bundle = decode_bundle(encode_bundle(_bundle(student, memory=kinematics)))
+    memory = view == "memory"
+    inputs = {"memory": KINEMATICS if memory else None}
+    inputs["belief"] = BELIEF if view == "belief" else None
+    frames = {"camera": teacher, "memory": memory_teacher, "belief": belief_teacher}[view]
+    student = _fit(frames.frames)
+    bundle = decode_bundle(encode_bundle(_bundle(student, **inputs)))
     assert ("memory" in mlp_fields(bundle.mlp)) == memory  # none: the map as before
-    trainer = _dagger(student=student, memory=kinematics)
+    assert bundle.mlp.belief == inputs["belief"]
+    trainer = _dagger(student=student, **inputs)
     recorded = []  # (the robot's features, the action applied) per frame
 
     def record(trial, world, commands, calls):
@@ -183,7 +207,7 @@ def test_a_dagger_round_scores_the_student_on_its_own_rollouts(teacher):
     assert 0 < player.agreed < player.decisions  # the student does not, on its own states
 
 
-@pytest.mark.parametrize("view", ["camera", "memory", "truth"])
+@pytest.mark.parametrize("view", ["camera", "memory", "belief", "truth"])
 def test_the_quick_experiment_runs_rounds_and_scores_the_student(view, tmp_path, capsys):
     out = tmp_path / "student"
     assert main(["experiment", "student", "--quick", "--view", view, "--out", str(out)]) == 0
@@ -201,6 +225,7 @@ def test_the_quick_experiment_runs_rounds_and_scores_the_student(view, tmp_path,
         bundle = decode_bundle((out / "student.bundle").read_bytes())
         assert bundle.policy == "mlp"
         assert bundle.mlp.memory == (KINEMATICS if view == "memory" else None)
+        assert bundle.mlp.belief == (BELIEF if view == "belief" else None)
     else:
         assert not (out / "student.bundle").exists()
     assert "agrees (own rollouts)" in capsys.readouterr().out
