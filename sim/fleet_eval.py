@@ -22,7 +22,7 @@ import numpy as np
 
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.bundle import read_bundle
-from cvarl.shared.errors import BundleError, ConfigError
+from cvarl.shared.errors import BundleError, ConfigError, UsageError
 from cvarl.shared.explore import Explorer
 from cvarl.sim.behaviors import make_behavior
 from cvarl.sim.config import SimConfig
@@ -138,6 +138,7 @@ def make_player(
         trial_steps: The trial's length (the planner's rollouts time out with it).
 
     Raises:
+        UsageError: If ``spec`` is ``sighted`` for the passer (``cvarl`` exits 2).
         ConfigError: If ``spec`` is neither a player kind nor a readable bundle.
     """
     if spec == "hand-coded":
@@ -148,7 +149,10 @@ def make_player(
         return PlanningPartner(role, config, trial_steps=trial_steps)
     if spec == "sighted":
         if role != "shooter":
-            raise ConfigError(f"{role} 'sighted': only the shooter has a sighted player")
+            raise UsageError(
+                f"{role} 'sighted': only the shooter has a sighted player; pick one of "
+                f"{[kind for kind in PLAYER_KINDS if kind != 'sighted']} or a model bundle file"
+            )
         return SightedShooter(config)
     path = Path(spec)
     if not path.is_file():

@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from cvarl.shared.errors import ConfigError
+from cvarl.shared.cli import EXIT_USAGE, main
+from cvarl.shared.errors import ConfigError, UsageError
 from cvarl.sim.behaviors import FORWARD_LEFT
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_eval import make_player, play_trials
@@ -63,8 +64,10 @@ def test_knowing_less_it_scores_no_more_than_the_true_state_shooter():
     assert scores["hand-coded"] >= 2  # the trials have goals to lose
 
 
-def test_only_the_shooter_has_a_sighted_player_and_searches_are_checked():
-    with pytest.raises(ConfigError, match="only the shooter"):
+def test_only_the_shooter_has_a_sighted_player_and_searches_are_checked(capsys):
+    with pytest.raises(UsageError, match="only the shooter"):
         make_player("sighted", "passer", SimConfig())
+    assert main(["sim", "fleet-eval", "--passer", "sighted", "--trials", "1"]) == EXIT_USAGE
+    assert "passer 'sighted': only the shooter has a sighted player" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="search: expected one of"):
         SightedShooter(search="spin")
