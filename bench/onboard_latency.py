@@ -11,7 +11,9 @@ and the other robot in view in most of them) and cycled. Stages:
 - ``action_tiles`` (not in the total): the same for a ``tiles`` bundle
   (:class:`cvarl.shared.policies.TilePolicy`), deciding every frame;
 - ``action_mlp`` (not in the total): the same for an ``mlp`` bundle (the student,
-  :class:`cvarl.shared.policies.MlpPolicy`, two hidden layers of 64), deciding every frame.
+  :class:`cvarl.shared.policies.MlpPolicy`, two hidden layers of 64), deciding every frame;
+- ``action_belief`` (not in the total): the same for an ``mlp`` bundle over the robot's
+  belief of the ball and the goal (:mod:`cvarl.shared.belief`).
 
 Snapshots (``--paced-frames``): the loop paced at 30 Hz as on the robot, timed frame to
 DRIVE with the operator's view's snapshots off, then on (the real
@@ -40,9 +42,11 @@ import cv2
 import numpy as np
 
 from cvarl.firmware_bridge.protocol import Drive, encode_frame
+from cvarl.offboard.learning.student_views import belief_model
 from cvarl.onboard.blobs import BlobExtractor, BlobsConfig, hsv_mask
 from cvarl.onboard.snapshot import SnapshotConfig, Snapshotter
 from cvarl.shared.actions import ACTION_TABLE
+from cvarl.shared.belief import BELIEF_FEATURES
 from cvarl.shared.bundle import Estimator, layout_state_count, make_bundle
 from cvarl.shared.features import FEATURE_NAMES
 from cvarl.shared.messages import ObjectFeatures, ObsAction, encode
@@ -50,6 +54,7 @@ from cvarl.shared.mlp import N_CODES, MlpSpec
 from cvarl.shared.policies import MlpPolicy, TilePolicy
 from cvarl.shared.policy import Policy
 from cvarl.shared.tiles import TileSpec
+from cvarl.sim.config import SimConfig
 from cvarl.sim.world import World
 
 
@@ -74,7 +79,8 @@ def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy | MlpPo
 
     ``tiles``: the trainer's default tile coding (12 tilings of width 2, 2^16 rows) over
     4 ball and 2 goal states, re-deciding every frame (hold cap 1: the costliest);
-    ``mlp``: a network over the same states and the visibility codes, hidden 64 x 64.
+    ``mlp``: a network over the same states and the visibility codes, hidden 64 x 64;
+    ``belief``: the same network over the robot's belief of the ball and the goal.
     """
     rng = np.random.default_rng(seed)
     objects = []
@@ -94,9 +100,10 @@ def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy | MlpPo
             version=1, robot="bench", task="shoot", objects=objects, q_table=q_table
         )
         return Policy(bundle, rng=rng)
-    if kind == "mlp":
+    if kind in ("mlp", "belief"):
         features = tuple(est.q for est in objects)
-        n_in = 4 + 2 + 2 * N_CODES + sum(features)
+        belief = belief_model(SimConfig()) if kind == "belief" else None
+        n_in = BELIEF_FEATURES if belief else 4 + 2 + 2 * N_CODES + sum(features)
         spec = MlpSpec(
             (4, 2),
             features,
@@ -105,6 +112,7 @@ def make_policy(seed: int, kind: str = "tabular") -> Policy | TilePolicy | MlpPo
             ((rng.normal(size=(n_in, 64)), rng.normal(size=64)),
              (rng.normal(size=(64, 64)), rng.normal(size=64))),
             rng.normal(size=len(ACTION_TABLE)),
+            belief=belief,
         )  # fmt: skip
         bundle = make_bundle(
             version=1,
@@ -224,6 +232,7 @@ def main() -> None:
     policy = make_policy(args.seed)
     tile_policy = make_policy(args.seed, "tiles")
     mlp_policy = make_policy(args.seed, "mlp")
+    belief_policy = make_policy(args.seed, "belief")
     kinds = {name: c.kind for name, c in config.colors().items()}
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
     stages: dict[str, list[float]] = {
@@ -233,6 +242,7 @@ def main() -> None:
         "record": [],
         "action_tiles": [],
         "action_mlp": [],
+        "action_belief": [],
     }
     totals, naive = [], []
     clock = time.perf_counter
@@ -263,6 +273,9 @@ def main() -> None:
         t6 = clock()
         mlp_policy.push(mlp_policy.act(ys), ys)
         stages["action_mlp"].append((clock() - t6) * 1e3)
+        t7 = clock()
+        belief_policy.push(belief_policy.act(ys), ys)
+        stages["action_belief"].append((clock() - t7) * 1e3)
         totals.append((t3 - t0) * 1e3)
         if i % 5 == 0:
             n0 = clock()
@@ -292,8 +305,8 @@ def main() -> None:
     print(f"{'naive features (peer)':<22}{n['median']:>10.3f}{n['p99']:>10.3f}")
     print(f"features speed-up vs naive: {figures['features_speedup_vs_naive']:.2f}x (median)")
     print(
-        "(action: a tabular bundle; action_tiles and action_mlp, not in the total: a tiles "
-        "and an mlp bundle)"
+        "(action: a tabular bundle; action_tiles, action_mlp and action_belief, not in the "
+        "total: a tiles bundle, an mlp bundle, and an mlp bundle over the belief)"
     )
     print(
         f"paced at 30 Hz, frame->DRIVE: snapshots off {snap_off['median']:.3f} / "
