@@ -94,6 +94,44 @@ RUNTIME: dict[str, tuple[str, ...]] = {
 }
 
 
+#: What each runtime failure says (on stderr; firmware ping reports on stdout), so a row
+#: fails for the cause it names and not another one.
+CAUSE: dict[str, str] = {
+    "router": f"router config {MISSING}: No such file",
+    "trainer": f"trainer config {MISSING}: no such file",
+    "model list": f"trainer config {MISSING}: no such file",
+    "model push": "zenoh: cannot connect to {router}",
+    "model rollback": "zenoh: cannot connect to {router}",
+    "model pin": "zenoh: cannot connect to {router}",
+    "model unpin": f"trainer config {MISSING}: no such file",
+    "model status": "zenoh: cannot connect to {router}",
+    "fleet status": "zenoh: cannot connect to {router}",
+    "data export": "data export: robot r9 has no stored samples",
+    "keys init": f"File exists: '{FILE}'",
+    "referee": "zenoh: cannot connect to {router}",
+    "identify": f"No such file or directory: '{MISSING}'",
+    "identify-demo": "not even l = 1 fits the data (5 rows",
+    "demo": f"demo --endpoint {BUSY}: Address already in use",
+    "view": "zenoh: cannot connect to {router}",
+    "experiment table1": f"--out {FILE}/run: cannot make the run folder (Not a directory",
+    "experiment table2": f"{MISSING}: no tuned settings",
+    "experiment table2-tune": f"--out {FILE}/run: cannot make the run folder (Not a directory",
+    "experiment fleet": f"--out {FILE}/run: cannot make the run folder (Not a directory",
+    "experiment action-rules": f"--out {FILE}/run: cannot make the run folder (Not a directory",
+    "experiment student": f"--out {FILE}/run: cannot make the run folder (Not a directory",
+    "onboard": f"{MISSING}: cannot read the config",
+    "onboard calibrate": f"{MISSING}: not an image OpenCV can read",
+    "sim collect": f"{MISSING}: cannot read the config",
+    "sim render": f"{MISSING}: cannot read the config",
+    "sim score": f"{MISSING}: cannot read the config",
+    "sim view": f"{MISSING}: cannot read the config",
+    "sim fleet": f"{MISSING}: cannot read the config",
+    "sim fleet-eval": f"{MISSING}: cannot read the config",
+    "firmware emulate": "No such file or directory: '/dev/pts/",
+    "firmware ping": f"no MCU on {MISSING}: cannot open",
+}
+
+
 def _leaf_commands(parser: argparse.ArgumentParser, prefix: tuple[str, ...] = ()):
     """Yield every command that runs a handler, as its words."""
     subparsers = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
@@ -108,6 +146,7 @@ def test_the_tables_name_every_command():
     leaves = set(_leaf_commands(build_parser()))
     assert set(USAGE) == leaves, sorted(leaves ^ set(USAGE))
     assert set(RUNTIME) == leaves, sorted(leaves ^ set(RUNTIME))
+    assert set(CAUSE) == leaves, sorted(leaves ^ set(CAUSE))
 
 
 @pytest.fixture
@@ -132,30 +171,35 @@ def paths(tmp_path):
         }
 
 
-def _run(argv: tuple[str, ...], paths: dict[str, str], capsys) -> tuple[int, str]:
-    """Run ``cvarl`` in this process; return (exit status, stderr)."""
-    words = []
-    for word in argv:
-        for placeholder, value in paths.items():
-            word = word.replace(placeholder, value)
-        words.append(word)
+def _fill(text: str, paths: dict[str, str]) -> str:
+    """Replace the placeholders in ``text`` by their values."""
+    for placeholder, value in paths.items():
+        text = text.replace(placeholder, value)
+    return text
+
+
+def _run(argv: tuple[str, ...], paths: dict[str, str], capsys) -> tuple[int, str, str]:
+    """Run ``cvarl`` in this process; return (exit status, stderr, stdout)."""
     try:
-        status = main(words)
+        status = main([_fill(word, paths) for word in argv])
     except SystemExit as exit_info:  # argparse's refusals
         status = exit_info.code
-    return status, capsys.readouterr().err
+    captured = capsys.readouterr()
+    return status, captured.err, captured.out
 
 
 @pytest.mark.parametrize("command", sorted(USAGE))
 def test_a_usage_error_exits_2(command, paths, capsys):
-    status, err = _run(USAGE[command], paths, capsys)
+    status, err, _ = _run(USAGE[command], paths, capsys)
     assert status == EXIT_USAGE, err
     assert "Traceback" not in err
 
 
 @pytest.mark.parametrize("command", sorted(RUNTIME))
 def test_a_runtime_failure_exits_1_in_one_line(command, paths, capsys):
-    status, err = _run(RUNTIME[command], paths, capsys)
+    status, err, out = _run(RUNTIME[command], paths, capsys)
     assert status == EXIT_FAILURE, err
+    assert _fill(CAUSE[command], paths) in err + out, err + out
     assert "Traceback" not in err and "usage:" not in err, err
+    assert err.count(" ERROR ") <= 1, err  # one line, not the same failure twice
     assert ".rs:" not in err, err  # Zenoh's Rust source locations are left out

@@ -24,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from cvarl.offboard.pools import kill_workers
+from cvarl.shared.errors import ConfigError
 
 __all__ = [
     "default_processes",
@@ -71,8 +72,17 @@ def prepare_run_folder(out: Path, experiment: str, config: Mapping[str, Any]) ->
 
     Returns:
         The folder.
+
+    Raises:
+        ConfigError: If the folder cannot be made there (a file in its path, no permission).
     """
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(
+            f"--out {out}: cannot make the run folder ({err.strerror}: {err.filename}); "
+            "pass a folder you can write"
+        ) from err
     write_json(
         out / "config.json",
         {
