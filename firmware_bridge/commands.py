@@ -143,7 +143,7 @@ def run_emulate(args: argparse.Namespace) -> int:
     mcu = Emulator(config, link_path=args.link)
     try:
         mcu.start()
-    except (LinkConfigError, OSError) as err:  # a path refused, or a folder that is missing
+    except (LinkConfigError, OSError) as err:  # a path refused, or the pty will not open
         logger.error("firmware emulate: %s", err)
         return 1
     try:

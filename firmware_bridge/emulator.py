@@ -169,11 +169,18 @@ def check_link_path(path: str) -> None:
 
     Raises:
         LinkConfigError: If ``path`` is a regular file, a folder, a device, a fifo or a
-            socket, or a symlink whose target is not a pty; the message says which.
+            socket, or a symlink whose target is not a pty, or its folder is missing; the
+            message says which.
     """
     try:
         info = os.lstat(path)
     except FileNotFoundError:
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise LinkConfigError(
+                f"link path {path}: its folder {folder} does not exist; make it or pass "
+                "another path"
+            ) from None
         return
     except OSError as err:
         raise LinkConfigError(f"link path {path}: cannot inspect it ({err})") from err

@@ -127,7 +127,7 @@ CAUSE: dict[str, str] = {
     "sim view": f"{MISSING}: cannot read the config",
     "sim fleet": f"{MISSING}: cannot read the config",
     "sim fleet-eval": f"{MISSING}: cannot read the config",
-    "firmware emulate": "No such file or directory: '/dev/pts/",
+    "firmware emulate": f"link path {MISSING}/ttyMCU: its folder {MISSING} does not exist",
     "firmware ping": f"no MCU on {MISSING}: cannot open",
 }
 

@@ -139,6 +139,9 @@ def test_emulate_refuses_a_folder_and_a_symlink_to_a_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "it exists and is a folder" in err
     assert f"it exists and is a symlink to {target}, which is not a pty" in err
+    assert _emulate(tmp_path / "missing" / "ttyMCU") == 1
+    said = f"its folder {tmp_path / 'missing'} does not exist; make it or pass another path"
+    assert said in capsys.readouterr().err
 
 
 def test_emulate_replaces_a_dangling_pty_link_and_removes_only_its_own(tmp_path, capsys):
