@@ -107,7 +107,7 @@ CAUSE: dict[str, str] = {
     "model status": "zenoh: cannot connect to {router}",
     "fleet status": "zenoh: cannot connect to {router}",
     "data export": "data export: robot r9 has no stored samples",
-    "keys init": f"File exists: '{FILE}'",
+    "keys init": f"keys init {FILE}: cannot make the folder (File exists: {FILE})",
     "referee": "zenoh: cannot connect to {router}",
     "identify": f"No such file or directory: '{MISSING}'",
     "identify-demo": "not even l = 1 fits the data (5 rows",

@@ -47,10 +47,17 @@ def init_keys(directory: str | Path, *, force: bool = False) -> tuple[Path, Path
         The private and public key paths.
 
     Raises:
-        ConfigError: If a pair exists and ``force`` is not set.
+        ConfigError: If a pair exists and ``force`` is not set, or the folder cannot be
+            made there (a file in its path, no permission).
     """
     folder = Path(directory)
-    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(
+            f"keys init {folder}: cannot make the folder ({err.strerror}: {err.filename}); "
+            "pass a folder you can write (made 0700 if missing)"
+        ) from err
     private_path, public_path = folder / PRIVATE_NAME, folder / PUBLIC_NAME
     if not force and (private_path.exists() or public_path.exists()):
         raise ConfigError(
