@@ -27,9 +27,9 @@ robot's in :class:`cvarl.shared.policies.MlpPolicy`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,7 +37,10 @@ from numpy.typing import NDArray
 from cvarl.shared.ego_motion import Kinematics
 from cvarl.shared.errors import BundleError
 
-__all__ = ["BELIEF_FEATURES", "Belief", "BeliefModel", "CameraGeometry"]
+if TYPE_CHECKING:  # the bundle carries the belief's model: a run-time import would loop
+    from cvarl.shared.bundle import Estimator
+
+__all__ = ["BELIEF_FEATURES", "Belief", "BeliefModel", "CameraGeometry", "ball_and_goal"]
 
 #: Values of the belief's features (see the module docstring).
 BELIEF_FEATURES = 11
@@ -167,6 +170,20 @@ class BeliefModel:
             ball_radius_m=raw["ball_radius_m"],
             ball_decel_mps2=raw["ball_decel_mps2"],
         )
+
+
+def ball_and_goal(estimators: Sequence[Estimator]) -> tuple[str, str]:
+    """Return the names of the estimators' ball and goal objects (by their kind).
+
+    Raises:
+        ValueError: If there is no ball or no goal among them.
+    """
+    names = {est.kind: est.object for est in estimators}
+    if "ball" not in names or "goal" not in names:
+        raise ValueError(
+            f"a belief needs a ball and a goal object, the models are of {sorted(names)}"
+        )
+    return names["ball"], names["goal"]
 
 
 class Belief:

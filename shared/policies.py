@@ -20,7 +20,7 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.shared.belief import Belief
+from cvarl.shared.belief import Belief, ball_and_goal
 from cvarl.shared.bundle import ModelBundle
 from cvarl.shared.canonical_state import VISIBLE, CanonicalState
 from cvarl.shared.ego_motion import EgoMotion
@@ -132,13 +132,7 @@ class MlpPolicy(_CanonicalPolicy):
         self._belief = None if bundle.mlp.belief is None else Belief(bundle.mlp.belief)
         self._believed: NDArray[np.float64] | None = None
         if self._belief is not None:
-            kinds = {est.kind: est.object for est in bundle.objects}
-            if "ball" not in kinds or "goal" not in kinds:
-                raise ValueError(
-                    f"MlpPolicy: a belief network needs a ball and a goal, the bundle has "
-                    f"{sorted(kinds)}"
-                )
-            self._belief_objects = (kinds["ball"], kinds["goal"])
+            self._belief_objects = ball_and_goal(bundle.objects)
         self._acted = False
 
     def _observed(self, ys: Mapping[str, NDArray[np.float64]]) -> None:

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.shared.actions import ACTION_TABLE
-from cvarl.shared.belief import Belief, BeliefModel, CameraGeometry
+from cvarl.shared.belief import Belief, BeliefModel, CameraGeometry, ball_and_goal
 from cvarl.shared.bundle import Estimator
 from cvarl.shared.canonical_state import CanonicalState
 from cvarl.shared.ego_motion import EgoMotion, Kinematics
@@ -146,7 +146,7 @@ class CameraView:
             self._ego.moved(ACTION_TABLE[action])
 
 
-class BeliefView:
+class BeliefView(CameraView):
     """The robot's belief of the ball and the goal, as a ``belief`` network reads it.
 
     Its hold key is the canonical state's, as on the robot.
@@ -161,8 +161,6 @@ class BeliefView:
         ValueError: If the estimators have no ball or no goal.
     """
 
-    deploys = True
-
     def __init__(
         self,
         estimators: Sequence[Estimator],
@@ -171,21 +169,13 @@ class BeliefView:
         width_px: int,
         model: BeliefModel,
     ):
-        kinds = {est.kind: est.object for est in estimators}
-        if "ball" not in kinds or "goal" not in kinds:
-            raise ValueError(f"BeliefView: needs a ball and a goal, got {sorted(kinds)}")
-        self.objects = tuple(est.object for est in estimators)
-        self.model = model
-        self._ball_goal = (kinds["ball"], kinds["goal"])
-        self.state = CanonicalState(
-            estimators, width_px=width_px, leading=list(dims), current_frame=True
-        )
+        super().__init__(estimators, dims, width_px=width_px)
+        self._ball_goal = ball_and_goal(estimators)
         self.belief = Belief(model)
-        self._ys: dict[str, NDArray[np.float64]] = {}
 
     def reset(self) -> None:
         """Forget the history and the belief."""
-        self.state.reset()
+        super().reset()
         self.belief.reset()
 
     def observe(self, world: World, robot: int) -> tuple[int, NDArray[np.float64]]:
@@ -197,7 +187,7 @@ class BeliefView:
 
     def executed(self, action: int) -> None:
         """Append the frame and its action to the history; move the robot."""
-        self.state.push(ACTION_TABLE[action], self._ys)
+        super().executed(action)
         self.belief.moved(ACTION_TABLE[action])
 
 
