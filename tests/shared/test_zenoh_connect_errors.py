@@ -87,3 +87,24 @@ def test_every_endpoint_option_refuses_one_without_its_protocol(argv, capsys):
     said = "'127.0.0.1:7447': no protocol; expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
     assert said in err
     assert "Json5" not in err and "router is not running" not in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "mode", "side"),
+    [
+        (("router", "--config"), "router", "listen"),
+        (("view", "--zenoh-config"), "client", "connect"),
+    ],
+    ids=["router", "view"],
+)
+def test_an_endpoint_without_its_protocol_in_a_zenoh_file_is_refused_saying_the_form(
+    tmp_path, capsys, argv, mode, side
+):
+    # A Zenoh JSON5 file is Zenoh's to parse: its refusal names the form, and the command
+    # reports it as the file's contents, not as a router that is not running.
+    path = tmp_path / "zenoh.json5"
+    path.write_text(f'{{ mode: "{mode}", {side}: {{ endpoints: ["127.0.0.1:7447"] }} }}\n')
+    assert main([*argv, str(path)]) == 1  # the file's contents: a runtime failure
+    err = capsys.readouterr().err
+    assert f"{path}: JSON error" in err and "Endpoints must be of the form <protocol>/" in err
+    assert "router is not running" not in err and ".rs:" not in err
