@@ -177,7 +177,10 @@ def load_trainer_config(path: str | Path) -> TrainerConfig:
         ConfigError: If the file is missing, not TOML, or holds an unknown or invalid key.
     """
     if not Path(path).exists():
-        raise ConfigError(f"trainer config {path}: no such file; start from deploy/trainer.toml")
+        raise ConfigError(
+            f"trainer config {path}: no such file; name the trainer's with --config ('cvarl "
+            "demo' prints its own at its start), or write one from deploy/trainer.toml"
+        )
     try:
         return load_toml(path, TrainerConfig)
     except ConfigError:

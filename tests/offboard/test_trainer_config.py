@@ -71,9 +71,13 @@ def test_a_tasks_knobs_change_its_robots_settings_only(tmp_path):
     assert passer.by_task == {} == shooter.by_task
 
 
-def test_a_missing_config_says_where_to_start(tmp_path):
+def test_a_missing_config_says_where_to_start(tmp_path, capsys):
     with pytest.raises(ConfigError, match=r"deploy/trainer\.toml"):
         load_trainer_config(tmp_path / "nope.toml")
+    # An operator's command without --config during the demo: where the demo's config is said.
+    assert main(["fleet", "status", "--config", str(tmp_path / "nope.toml")]) == 1
+    said = "no such file; name the trainer's with --config ('cvarl demo' prints its own"
+    assert said in capsys.readouterr().err
 
 
 def test_keys_init_makes_a_private_key_only_the_owner_reads(tmp_path, capsys):
