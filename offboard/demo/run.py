@@ -223,8 +223,7 @@ def run(args: argparse.Namespace) -> int:
         children = _Children(paths.logs)
         stack.callback(children.stop)
         cli = [sys.executable, "-m", "cvarl.shared.cli", "--log-level", "info"]
-        print(f"demo: run folder {paths.out}; logs in {paths.logs}")
-        print(watch_text(paths, args.endpoint, _launcher()), flush=True)
+        print(f"demo: run folder {paths.out}; logs in {paths.logs}", flush=True)
         children.start("router", [*cli, "router", "--listen", args.endpoint])
         # The trainer and this session connect once the router listens: a first attempt
         # before it would log "cannot connect ... the router is not running" at every start.
@@ -234,6 +233,8 @@ def run(args: argparse.Namespace) -> int:
         session = stack.enter_context(open_session(zcfg, timeout_s=60.0))
         client = FleetClient(session, Keys(), timeout_s=5.0)
         _wait("the trainer's start", lambda: _trainer_up(session), children.check, 120.0)
+        # Printed once what they read is there: the router, the trainer and its store.
+        print(watch_text(paths, args.endpoint, _launcher()), flush=True)
         fleet_config = FleetConfig(
             robots=tuple(
                 FleetRobot(id=robot, role=role, config=str(paths.robot_toml(robot)))

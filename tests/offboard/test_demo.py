@@ -127,14 +127,21 @@ def test_a_failing_demo_leaves_no_process_behind(tmp_path):
 
 
 def read_start(demo):
-    """The demo's output up to the fleet's start: (commands it printed to watch it, all of it)."""
-    lines = []
+    """Read the demo's output up to the fleet's start.
+
+    Returns:
+        The commands it printed to watch it (by their first two words), all of the output,
+        and the exit status of its ``model list`` run at once as it was printed.
+    """
+    lines, listed = [], None
     for raw in demo.stdout:
         lines.append(raw.decode())
+        if " model list -c " in lines[-1]:
+            listed = main(lines[-1].split()[1:])
         if lines[-1].startswith("demo: starting the fleet"):
             commands = [x.strip().split() for x in lines if x.startswith("  ")]
             assert commands, f"no commands to watch it printed: {''.join(lines)}"
-            return {" ".join(c[1:3]): c for c in commands}, "".join(lines)
+            return {" ".join(c[1:3]): c for c in commands}, "".join(lines), listed
     raise AssertionError(f"the fleet did not start: {''.join(lines)}")
 
 
@@ -155,17 +162,19 @@ def view_shows(command, seconds):
 def test_a_signal_stops_the_demo_and_every_child(tmp_path, signum, capsys):
     out = tmp_path / "demo"
     demo = start_demo(out)
-    commands, start = read_start(demo)
+    commands, start, listed = read_start(demo)
     # The trainer and the demo connect once its router listens: no "cannot connect" first.
     assert "cannot connect" not in start, start
     assert b"cannot connect" not in (out / "logs" / "trainer.log").read_bytes()
+    # Each command it printed works while it runs: model list reads the trainer's store the
+    # moment it is printed (the trainer is up first), fleet status lists both robots once
+    # their agents run, the view shows the robots' snapshots.
+    assert listed == 0, capsys.readouterr().err
+    capsys.readouterr()  # its table
     assert wait_for(lambda: len(processes_naming(f"{out}/state/r")) == 2, 120)  # both agents
-    # Each command it printed works while it runs: fleet status lists both robots from the
-    # demo's trainer, model list reads its store, the view shows the robots' snapshots.
     assert main([*commands["fleet status"][1:], "--json"]) in (0, 1), capsys.readouterr().err
     robots = {r["robot"] for r in json.loads(capsys.readouterr().out)["robots"]}
     assert robots == {"r1", "r2"}
-    assert main(commands["model list"][1:]) == 0, capsys.readouterr().err
     assert view_shows(commands["view --connect"], seconds=4) > 0
     demo.send_signal(signum)
     demo.communicate(timeout=120)
