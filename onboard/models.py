@@ -44,7 +44,7 @@ from cvarl.shared.messages import ModelQuery, ModelReply, decode, show
 from cvarl.shared.policies import TilePolicy, make_policy
 from cvarl.shared.policy import Policy
 
-__all__ = ["ModelManager", "ModelStore", "write_atomic"]
+__all__ = ["ModelManager", "ModelStore", "bundle_file", "write_atomic"]
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +52,11 @@ _NAME = re.compile(r"^v(\d{6,})\.bundle$")
 _STATE = "active.json"
 #: Longest reason a reply carries (a refusal quotes what it refused).
 _REASON_MAX = 1000
+
+
+def bundle_file(directory: str | Path, version: int) -> Path:
+    """Return where a robot's model folder keeps an installed version (``v000003.bundle``)."""
+    return Path(directory) / f"v{version:06d}.bundle"
 
 
 class ModelStore:
@@ -88,7 +93,7 @@ class ModelStore:
         return f"ModelStore({str(self.directory)!r}, robot={self.robot!r})"
 
     def _path(self, version: int) -> Path:
-        return self.directory / f"v{version:06d}.bundle"
+        return bundle_file(self.directory, version)
 
     def versions(self) -> tuple[int, ...]:
         """Return the installed versions, ascending."""

@@ -63,6 +63,7 @@ from cvarl.offboard.trainer.commands import format_table
 from cvarl.offboard.trainer.registry import Registry
 from cvarl.offboard.trainer.remote import FleetClient
 from cvarl.offboard.trainer.store import Store
+from cvarl.onboard.models import bundle_file
 from cvarl.shared.bundle import decode_bundle
 from cvarl.shared.cli_args import SEED, int_in, zenoh_endpoint
 from cvarl.shared.errors import CvarlError, UsageError
@@ -259,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
         print("demo: identify and learn (the trainer, from each robot's own data)")
         _wait_models(paths.db, children.check)
         _print_identification(paths.db)
-        versions = _push(client, paths.db, paths.bundles)
+        versions = _push(client, paths)
         fleet.on_step = strip.capture
         learned = _trials(fleet, eval_seeds, "evaluate: learned policies", children.check)
         fleet.on_step = None
@@ -317,13 +318,13 @@ def _wait_models(db: Path, check: Callable[[], None]) -> None:
         _wait("both robots' models", both, check, _TRAINING_TIMEOUT_S)
 
 
-def _push(client: FleetClient, db: Path, bundles: Path) -> dict[str, int]:
+def _push(client: FleetClient, paths: DemoPaths) -> dict[str, int]:
     """Push each robot its newest version, as ``cvarl model push latest --all`` does."""
-    with Store(db) as store:
-        registry = Registry(bundles, store, None)
+    with Store(paths.db) as store:
+        registry = Registry(paths.bundles, store, None)
         for robot in ROBOTS:
             client.push(store, registry, robot, store.models(robot)[-1].version)
-    return _print_push(client, db)
+    return _print_push(client, paths)
 
 
 def _game_trials(
@@ -352,16 +353,19 @@ def _print_identification(db: Path) -> None:
             print(format_table(IDENTIFICATION_COLUMNS, rows))
 
 
-def _print_push(client: FleetClient, db: Path) -> dict[str, int]:
+def _print_push(client: FleetClient, paths: DemoPaths) -> dict[str, int]:
+    """Print each robot's active version and the file it installed; return the versions."""
     versions = {}
     rows = []
-    with Store(db) as store:
+    with Store(paths.db) as store:
         for robot in ROBOTS:
             reply = client.status(robot)
             versions[robot] = int(reply.active_version or 0)
             model = store.model(versions[robot])
             success = "" if model is None else f"{100 * (model.success or 0):.1f}%"
-            rows.append((robot, reply.active_version, model.sha256[:12] if model else "", success))
+            installed = bundle_file(paths.models(robot), versions[robot]) if model else ""
+            sha256 = model.sha256[:12] if model else ""
+            rows.append((robot, reply.active_version, sha256, success, installed))
     print("\npushed (signed, verified and installed by each robot):")
-    print(format_table(("robot", "version", "sha256", "sim success"), rows))
+    print(format_table(("robot", "version", "sha256", "sim success", "installed"), rows))
     return versions

@@ -13,6 +13,7 @@ import pytest
 from child_signals import default_sigint
 from zenoh_helpers import free_port
 
+from cvarl.onboard.models import bundle_file
 from cvarl.shared.cli import main
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(600)]
@@ -104,6 +105,9 @@ def test_quick_demo_learns_pushes_and_beats_the_exploring_policy(tmp_path):
     ):
         assert (out / name).stat().st_size > 0
     assert "pushed (signed, verified and installed by each robot)" in text
+    for robot, entry in zip(("r1", "r2"), entries, strict=True):  # it says where each is
+        installed = bundle_file(out.resolve() / "state" / robot / "models", entry["version"])
+        assert f" {installed}\n" in text and installed.is_file(), text[-2000:]
 
 
 def test_a_failing_demo_leaves_no_process_behind(tmp_path):
