@@ -59,6 +59,7 @@ from cvarl.offboard.trainer.commands import format_table
 from cvarl.shared.bundle import ModelBundle, write_bundle
 from cvarl.shared.cli_args import int_at_least
 from cvarl.shared.ego_motion import Kinematics
+from cvarl.shared.errors import UsageError
 from cvarl.shared.policy import EVERY_FRAME
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_eval import Rate, make_player, play_trials
@@ -185,7 +186,15 @@ def _chunks(seeds: range, size: int) -> list[tuple[int, ...]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Identify, run the DAgger rounds, score (see the module docstring); print the tables."""
+    """Identify, run the DAgger rounds, score (see the module docstring); print the tables.
+
+    Raises:
+        UsageError: If the teacher or the view does not exist for the role.
+    """
+    if args.teacher == "sighted" and args.role != "shooter":
+        raise UsageError("--teacher sighted: only the shooter has a sighted teacher")
+    if args.view == "belief" and args.role != "shooter":
+        raise UsageError("--view belief: the belief is of the ball and the goal, the shooter's")
     if args.quick:
         args.teacher, args.samples, args.rounds, args.round_trials = "hand-coded", 1500, 2, 3
         args.trials, args.hidden = min(args.trials, 6), [16]

@@ -305,3 +305,11 @@ def test_pairs_replayed_at_activation_leave_the_robots_motion_at_zero(memory_tea
     activated.act(frame)
     history_only.act(frame)
     np.testing.assert_array_equal(activated.insight().q, history_only.insight().q)
+
+
+@pytest.mark.parametrize("option", [["--teacher", "sighted"], ["--view", "belief"]])
+def test_the_shooters_own_teacher_and_view_are_refused_for_the_passer(option, tmp_path, capsys):
+    out = tmp_path / "student"
+    assert main(["experiment", "student", "--role", "passer", *option, "--out", str(out)]) == 2
+    assert "shooter" in capsys.readouterr().err
+    assert not out.exists()  # refused before anything ran
