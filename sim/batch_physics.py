@@ -164,14 +164,7 @@ def motion_table(config: SimConfig) -> NDArray[np.float64]:
     """Return (speed_mps, yaw_rate_rad_s) per action index, shape (7, 2), as the World's."""
     r = config.robot
     return np.array(
-        [
-            (
-                v * r.max_speed_mps,
-                2.0 * v * r.max_speed_mps * math.tan(phi * r.max_steer_rad) / r.wheelbase_m,
-            )
-            for v, phi in ACTION_TABLE
-        ],
-        dtype=np.float64,
+        [(v * r.max_speed_mps, r.yaw_rate(v, phi)) for v, phi in ACTION_TABLE], dtype=np.float64
     )
 
 

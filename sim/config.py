@@ -182,6 +182,10 @@ class RobotConfig:
         if not 0 <= self.elasticity <= 1:
             raise ConfigError(f"robot.elasticity: expected 0..1, got {self.elasticity}")
 
+    def yaw_rate(self, v: float, phi: float) -> float:
+        """Return the yaw rate (rad/s) of the command u = [v, phi] (class docstring)."""
+        return 2.0 * v * self.max_speed_mps * math.tan(phi * self.max_steer_rad) / self.wheelbase_m
+
 
 @dataclass(frozen=True, kw_only=True)
 class CameraConfig:

@@ -151,13 +151,7 @@ class World:
         self._dt = 1.0 / config.physics.control_hz
         self._dt_sub = self._dt / config.physics.substeps
         self._substeps = config.physics.substeps
-        self._motion = tuple(
-            (
-                v * r.max_speed_mps,
-                2.0 * v * r.max_speed_mps * math.tan(phi * r.max_steer_rad) / r.wheelbase_m,
-            )
-            for v, phi in ACTION_TABLE
-        )
+        self._motion = tuple((v * r.max_speed_mps, r.yaw_rate(v, phi)) for v, phi in ACTION_TABLE)
         self._radius = config.ball.radius_m
         self._decel_step = config.ball.rolling_decel_mps2 * self._dt
         self._rest_speed = config.ball.rest_speed_mps

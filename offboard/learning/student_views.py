@@ -69,8 +69,7 @@ class StudentView(Protocol):
 def robot_kinematics(config: SimConfig) -> Kinematics:
     """Return how far one frame's command moves the simulator's robot."""
     robot, hz = config.robot, config.physics.control_hz
-    yaw_rps = 2.0 * robot.max_speed_mps * math.tan(robot.max_steer_rad) / robot.wheelbase_m
-    return Kinematics(step_m=robot.max_speed_mps / hz, yaw_step_rad=yaw_rps / hz)
+    return Kinematics(step_m=robot.max_speed_mps / hz, yaw_step_rad=robot.yaw_rate(1.0, 1.0) / hz)
 
 
 def belief_model(config: SimConfig) -> BeliefModel:
