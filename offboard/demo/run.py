@@ -226,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
         cli = [sys.executable, "-m", "cvarl.shared.cli", "--log-level", "info"]
         print(f"demo: run folder {paths.out}; logs in {paths.logs}", flush=True)
         children.start("router", [*cli, "router", "--listen", args.endpoint])
-        # The trainer and this session connect once the router listens: a first attempt
+        # The trainer and the demo's Zenoh client connect once the router listens: a first attempt
         # before it would log "cannot connect ... the router is not running" at every start.
         _wait("the router's start", lambda: _listening(args.endpoint), children.check, 60.0)
         children.start("trainer", [*cli, "trainer", "--config", str(paths.trainer_toml)])

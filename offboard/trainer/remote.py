@@ -171,7 +171,7 @@ class FleetClient:
         """Return whether the robot's liveliness token is up (the router answers at once).
 
         A token is asked for again for up to ``TOKEN_SETTLE_S`` before it is called
-        absent: a liveliness get sent just after a token reached this session was seen to
+        absent: a liveliness get sent just after a token reached this client was seen to
         come back empty (1 of 3 fresh-clone test runs).
         """
         deadline = time.monotonic() + TOKEN_SETTLE_S
