@@ -34,13 +34,20 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.shared.ego_motion import Kinematics
+from cvarl.shared.ego_motion import Kinematics, checked_number
 from cvarl.shared.errors import BundleError
 
 if TYPE_CHECKING:  # the bundle carries the belief's model: a run-time import would loop
     from cvarl.shared.bundle import Estimator
 
-__all__ = ["BELIEF_FEATURES", "Belief", "BeliefModel", "CameraGeometry", "ball_and_goal"]
+__all__ = [
+    "BELIEF_FEATURES",
+    "Belief",
+    "BeliefModel",
+    "CameraGeometry",
+    "ball_and_goal",
+    "roll_ahead",
+]
 
 #: Values of the belief's features (see the module docstring).
 BELIEF_FEATURES = 11
@@ -48,16 +55,6 @@ BELIEF_FEATURES = 11
 _UNSEEN_CAP_S = 3.0
 #: A new sighting within this many frames of the last one gives a velocity estimate.
 _VELOCITY_GAP_FRAMES = 3
-
-
-def _number(where: str, value: Any, *, zero_allowed: bool = False) -> float:
-    """Return ``value`` as a float if it is a finite number > 0 (or >= 0), else refuse it."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise BundleError(f"{where}: expected a number, got {value!r}")
-    if not math.isfinite(value) or value < 0 or (value == 0 and not zero_allowed):
-        bound = ">= 0" if zero_allowed else "> 0"
-        raise BundleError(f"{where}: expected a finite number {bound}, got {value}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -85,7 +82,7 @@ class CameraGeometry:
     def __post_init__(self) -> None:
         for f in fields(self):
             zero_allowed = f.name in ("tilt_down_rad", "offset_m")
-            value = _number(
+            value = checked_number(
                 f"belief.camera.{f.name}", getattr(self, f.name), zero_allowed=zero_allowed
             )
             object.__setattr__(self, f.name, value)
@@ -132,7 +129,7 @@ class BeliefModel:
         if not isinstance(self.kinematics, Kinematics):
             raise BundleError(f"belief.kinematics: expected Kinematics, got {self.kinematics!r}")
         for name in ("frame_s", "ball_radius_m", "ball_decel_mps2"):
-            object.__setattr__(self, name, _number(f"belief.{name}", getattr(self, name)))
+            object.__setattr__(self, name, checked_number(f"belief.{name}", getattr(self, name)))
 
     def fields(self) -> dict[str, Any]:
         """Return the model as a bundle's ``policy.mlp.belief`` map."""
@@ -170,6 +167,20 @@ class BeliefModel:
             ball_radius_m=raw["ball_radius_m"],
             ball_decel_mps2=raw["ball_decel_mps2"],
         )
+
+
+def roll_ahead(
+    ball: Sequence[float], t_s: float, decel_mps2: float
+) -> tuple[float, float, float, float]:
+    """Return a ball's state (x, y, vx, vy) after rolling ``t_s`` at constant deceleration."""
+    bx, by, vx, vy = ball
+    speed = math.hypot(vx, vy)
+    if speed < 1e-6:
+        return bx, by, 0.0, 0.0
+    rolling = min(t_s, speed / decel_mps2)
+    travel = speed * rolling - 0.5 * decel_mps2 * rolling * rolling
+    slowed = max(0.0, speed - decel_mps2 * t_s) / speed
+    return bx + vx / speed * travel, by + vy / speed * travel, vx * slowed, vy * slowed
 
 
 def ball_and_goal(estimators: Sequence[Estimator]) -> tuple[str, str]:
@@ -249,15 +260,7 @@ class Belief:
         if self._ball is None:
             return [0.0, 0.0, 0.0, 0.0, _UNSEEN_CAP_S, 0.0]
         t = (self._frame - self._ball_frame) * self.model.frame_s
-        x, y, vx, vy = self._ball
-        speed = math.hypot(vx, vy)
-        if speed > 1e-6:
-            decel = self.model.ball_decel_mps2
-            rolling = min(t, speed / decel)
-            travel = speed * rolling - 0.5 * decel * rolling * rolling
-            x, y = x + vx / speed * travel, y + vy / speed * travel
-            slowed = max(0.0, speed - decel * t) / speed
-            vx, vy = vx * slowed, vy * slowed
+        x, y, vx, vy = roll_ahead(self._ball, t, self.model.ball_decel_mps2)
         ahead, left = self._to_robot(x, y)
         c, s = math.cos(self._pose[2]), math.sin(self._pose[2])
         return [ahead, left, vx * c + vy * s, -vx * s + vy * c, min(t, _UNSEEN_CAP_S), 1.0]

@@ -27,7 +27,14 @@ from numpy.typing import NDArray
 
 from cvarl.shared.errors import BundleError
 
-__all__ = ["FRAMES_CAP", "FRAMES_SCALE", "MEMORY_FEATURES", "EgoMotion", "Kinematics"]
+__all__ = [
+    "FRAMES_CAP",
+    "FRAMES_SCALE",
+    "MEMORY_FEATURES",
+    "EgoMotion",
+    "Kinematics",
+    "checked_number",
+]
 
 #: Features per object (see the module docstring).
 MEMORY_FEATURES = 6
@@ -35,6 +42,20 @@ MEMORY_FEATURES = 6
 FRAMES_CAP = 90
 #: ... and divided by this (1 s at 30 Hz).
 FRAMES_SCALE = 30.0
+
+
+def checked_number(where: str, value: Any, *, zero_allowed: bool = False) -> float:
+    """Return a bundle field as a float if it is a finite number > 0 (or >= 0).
+
+    Raises:
+        BundleError: Naming ``where``, if it is not.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise BundleError(f"{where}: expected a number, got {value!r}")
+    if not math.isfinite(value) or value < 0 or (value == 0 and not zero_allowed):
+        bound = ">= 0" if zero_allowed else "> 0"
+        raise BundleError(f"{where}: expected a finite number {bound}, got {value}")
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -52,12 +73,7 @@ class Kinematics:
 
     def __post_init__(self) -> None:
         for name in ("step_m", "yaw_step_rad"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise BundleError(f"memory.{name}: expected a number, got {value!r}")
-            if not math.isfinite(value) or value <= 0:
-                raise BundleError(f"memory.{name}: expected a finite number > 0, got {value}")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, checked_number(f"memory.{name}", getattr(self, name)))
 
     def fields(self) -> dict[str, float]:
         """Return the kinematics as a bundle's ``policy.mlp.memory`` map."""

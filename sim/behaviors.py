@@ -53,7 +53,6 @@ __all__ = [
     "make_behavior",
     "patrol_action",
     "play_episode",
-    "roll_ahead",
     "steer_to",
 ]
 
@@ -127,19 +126,6 @@ def _roll(ball: Sequence[float], t_s: float, decel_mps2: float) -> tuple[float, 
     t = min(t_s, speed / decel_mps2)
     travel = speed * t - 0.5 * decel_mps2 * t * t
     return bx + vx / speed * travel, by + vy / speed * travel
-
-
-def roll_ahead(
-    ball: Sequence[float], t_s: float, decel_mps2: float
-) -> tuple[float, float, float, float]:
-    """Return a ball's state (x, y, vx, vy) after rolling ``t_s`` at constant deceleration."""
-    bx, by, vx, vy = ball
-    speed = math.hypot(vx, vy)
-    if speed < 1e-6:
-        return bx, by, 0.0, 0.0
-    x, y = _roll(ball, t_s, decel_mps2)
-    slowed = max(0.0, speed - decel_mps2 * t_s) / speed
-    return x, y, vx * slowed, vy * slowed
 
 
 #: Fixed-point steps of the interception estimate (it settles within a few).

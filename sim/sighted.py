@@ -23,8 +23,9 @@ recover this player's goals.
 
 from __future__ import annotations
 
+from cvarl.shared.belief import roll_ahead
 from cvarl.shared.errors import ConfigError
-from cvarl.sim.behaviors import FORWARD_LEFT, make_behavior, roll_ahead, steer_to
+from cvarl.sim.behaviors import FORWARD_LEFT, make_behavior, steer_to
 from cvarl.sim.config import SimConfig
 from cvarl.sim.world import World
 
