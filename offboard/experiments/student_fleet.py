@@ -29,105 +29,35 @@ the gap between the two students is what the camera view lacks.
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cvarl.offboard.experiments.fleet_models import FleetModels, identify_fleet
+from cvarl.offboard.experiments.fleet_models import identify_fleet
 from cvarl.offboard.experiments.protocol import SPLITS, Split
 from cvarl.offboard.experiments.runs import parallel_map, prepare_run_folder, write_json
-from cvarl.offboard.learning.student import (
-    DaggerPlayer,
-    FittedStudent,
-    StudentFrames,
-    StudentPlayer,
-    fit_student,
-    student_bundle,
+from cvarl.offboard.learning.dagger import (
+    DEPLOYED_RULE,
+    TRIAL_SUCCESS,
+    DaggerRound,
+    DaggerSetup,
+    chunked,
+    run_dagger,
 )
-from cvarl.offboard.learning.student_views import (
-    VIEWS,
-    BeliefView,
-    CameraView,
-    StudentView,
-    TrueStateView,
-    belief_model,
-    robot_kinematics,
-)
+from cvarl.offboard.learning.student import FittedStudent, StudentPlayer
+from cvarl.offboard.learning.student_views import VIEWS, TrueStateView
 from cvarl.offboard.plotting import plot_rates
 from cvarl.offboard.trainer.commands import format_table
 from cvarl.shared.bundle import ModelBundle, write_bundle
 from cvarl.shared.cli_args import int_at_least
-from cvarl.shared.ego_motion import Kinematics
 from cvarl.shared.errors import UsageError
-from cvarl.shared.policy import EVERY_FRAME
 from cvarl.sim.config import SimConfig
-from cvarl.sim.fleet_eval import Rate, make_player, play_trials
+from cvarl.sim.fleet_eval import Rate, make_player
 from cvarl.sim.fleet_game import OTHER_ROLE, ROLES, Partner, PolicyPartner
 
-__all__ = ["DEPLOYED_RULE", "add_arguments", "run"]
-
-#: The action rule the student runs: re-decide every frame, the rule that keeps all of the
-#: teacher's skill in ``cvarl experiment action-rules`` (fixed 2 frames keeps >= 90% too).
-DEPLOYED_RULE = EVERY_FRAME
-#: The trial flag that is each role's success.
-_FIGURE = {"passer": "passed", "shooter": "goal"}
-
-
-def _view(name: str, models: FleetModels) -> StudentView:
-    """The student's view by name, over the robot's models."""
-    if name == "truth":
-        return TrueStateView([est.object for est in models.estimators])
-    width_px = SimConfig().camera.width_px
-    if name == "belief":
-        return BeliefView(
-            models.estimators, models.dims, width_px=width_px, model=belief_model(SimConfig())
-        )
-    return CameraView(
-        models.estimators,
-        models.dims,
-        width_px=width_px,
-        memory=_memory(name),
-    )
-
-
-def _memory(view: str) -> Kinematics | None:
-    """The kinematics a camera view reads the robot's motion with (``memory``), or none."""
-    return robot_kinematics(SimConfig()) if view == "memory" else None
-
-
-@dataclass(frozen=True)
-class _TrueStateStudent:
-    """A true-state student: its network and the objects its view reads."""
-
-    network: FittedStudent
-    objects: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class _Chunk:
-    """Some trials of one DAgger round, played in a worker."""
-
-    role: str
-    teacher: str
-    view: str
-    models: FleetModels
-    student: FittedStudent | None
-    seeds: tuple[int, ...]
-    trial_steps: int
-
-
-def _play_chunk(chunk: _Chunk) -> tuple[StudentFrames, int, int, int, int]:
-    """Play a chunk; return its frames, successes, trials, decisions and agreements."""
-    config = SimConfig()
-    teacher = make_player(chunk.teacher, chunk.role, config, trial_steps=chunk.trial_steps)
-    view = _view(chunk.view, chunk.models)
-    player = DaggerPlayer(teacher, view, hold=DEPLOYED_RULE, student=chunk.student)
-    partner = make_player("hand-coded", OTHER_ROLE[chunk.role], config)
-    pair = (player, partner) if chunk.role == "passer" else (partner, player)
-    results = play_trials(*pair, chunk.seeds, config=config, trial_steps=chunk.trial_steps)
-    wins = sum(bool(getattr(r, _FIGURE[chunk.role])) for r in results)
-    return player.frames, wins, len(results), player.decisions, player.agreed
+__all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -181,10 +111,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _chunks(seeds: range, size: int) -> list[tuple[int, ...]]:
-    return [tuple(seeds[i : i + size]) for i in range(0, len(seeds), size)]
-
-
 def run(args: argparse.Namespace) -> int:
     """Identify, run the DAgger rounds, score (see the module docstring); print the tables.
 
@@ -215,48 +141,55 @@ def run(args: argparse.Namespace) -> int:
     out = prepare_run_folder(args.out, "student", {k: getattr(args, k) for k in keys})
     started = time.monotonic()
     models = identify_fleet(args.samples, split, args.trial_steps)[args.role]
-    frames, rounds = StudentFrames(), []
-    student: FittedStudent | None = None
+    setup = DaggerSetup(
+        args.role,
+        args.teacher,
+        args.view,
+        models.estimators,
+        trial_steps=args.trial_steps,
+        hidden=tuple(args.hidden),
+    )
+    mapper = functools.partial(_in_workers, processes=args.processes)
+    checkpoints: list[Rate | None] = []
     kept: tuple[float, int, ModelBundle | _TrueStateStudent] | None = None
-    per_worker = max(1, -(-args.round_trials // args.processes))
-    for k in range(args.rounds):
-        seeds = split.teacher[k * args.round_trials : (k + 1) * args.round_trials]
-        chunks = [
-            _Chunk(args.role, args.teacher, args.view, models, student, c, args.trial_steps)
-            for c in _chunks(seeds, per_worker)
-        ]
-        played = parallel_map(_play_chunk, chunks, processes=args.processes, desc=f"round {k}")
-        for chunk_frames, *_ in played:
-            frames.extend(chunk_frames)
-        wins, trials, decisions, agreed = (sum(p[i] for p in played) for i in range(1, 5))
-        student = fit_student(frames, hidden=args.hidden, seed=k)
-        playing = _as_played(args.view, models, student, version=k + 1, frames=len(frames.labels))
-        checkpoint = None
-        if args.checkpoint_trials:
-            starts = split.training[: args.checkpoint_trials]
-            checkpoint = _score(args, playing, starts, ["student"])["student"]
-            if kept is None or checkpoint.rate >= kept[0]:  # a tie: the later, on more frames
-                kept = (checkpoint.rate, k, playing)
-        rounds.append(
-            {
-                "round": k,
-                "driver": "teacher" if k == 0 else "student",
-                "own_rollouts": {"successes": wins, "trials": trials},
-                "agreement": agreed / max(1, decisions),
-                "held_out_accuracy": student.held_out_accuracy,
-                "frames": len(frames.labels),
-                "checkpoint": None
-                if checkpoint is None
-                else {"successes": checkpoint.successes, "trials": checkpoint.trials},
-            }
-        )
-    if kept is None:  # no checkpoints: the last round's student (rounds >= 1)
-        kept = (float("nan"), args.rounds - 1, playing)
+
+    def checkpoint(report: DaggerRound, student: FittedStudent) -> None:
+        nonlocal kept
+        playing = _as_played(setup, models.robot, models.task, student, report)
+        if not args.checkpoint_trials:
+            checkpoints.append(None)
+            kept = (float("nan"), report.round, playing)  # the last round's
+            return
+        starts = split.training[: args.checkpoint_trials]
+        rate = _score(args, setup, playing, starts, ["student"])["student"]
+        checkpoints.append(rate)
+        if kept is None or rate.rate >= kept[0]:  # a tie: the later, on more frames
+            kept = (rate.rate, report.round, playing)
+
+    r = args.round_trials
+    round_seeds = [split.teacher[k * r : (k + 1) * r] for k in range(args.rounds)]
+    _, reports = run_dagger(
+        setup,
+        round_seeds,
+        chunk_size=max(1, -(-r // args.processes)),
+        mapper=mapper,
+        on_round=checkpoint,
+    )
+    assert kept is not None  # every round reported
     _, kept_round, chosen = kept
+    rounds = [
+        {
+            **report.as_dict(),
+            "checkpoint": None
+            if rate is None
+            else {"successes": rate.successes, "trials": rate.trials},
+        }
+        for report, rate in zip(reports, checkpoints, strict=True)
+    ]
     if isinstance(chosen, ModelBundle):
         write_bundle(out / "student.bundle", chosen)
     players = ["student", args.teacher] + (["hand-coded"] if args.teacher != "hand-coded" else [])
-    scores = _score(args, chosen, split.evaluation[: args.trials], players)
+    scores = _score(args, setup, chosen, split.evaluation[: args.trials], players)
     wall_s = time.monotonic() - started
     text = _report(args, rounds, kept_round, scores, wall_s)
     (out / "student.txt").write_text(text + "\n", encoding="utf-8")
@@ -265,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
         out / "results.json",
         {"rounds": rounds, "kept_round": kept_round, "scores": figures, "wall_s": wall_s},
     )
-    plot_rates(scores, out / "student.png", xlabel=f"{_FIGURE[args.role]} (Wilson 95%)")
+    plot_rates(scores, out / "student.png", xlabel=f"{TRIAL_SUCCESS[args.role]} (Wilson 95%)")
     print(text)
     bundled = isinstance(chosen, ModelBundle)
     written = "results.json, student.txt, student.png" + (" and student.bundle" if bundled else "")
@@ -273,20 +206,32 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _in_workers(fn: Any, tasks: Any, desc: str, *, processes: int) -> list[Any]:
+    """The experiment's mapper: the tasks over ``processes`` workers, with a progress bar."""
+    return parallel_map(fn, tasks, processes=processes, desc=desc)
+
+
+@dataclass(frozen=True)
+class _TrueStateStudent:
+    """A true-state student: its network and the objects its view reads."""
+
+    network: FittedStudent
+    objects: tuple[str, ...]
+
+
 @dataclass(frozen=True)
 class _Scoring:
     """Some evaluation trials of one player of the final table, played in a worker."""
 
-    role: str
+    setup: DaggerSetup
     player: str
     student: ModelBundle | _TrueStateStudent
     seeds: tuple[int, ...]
-    trial_steps: int
 
 
 def _score_chunk(task: _Scoring) -> list[bool]:
-    """Play the chunk's trials; return each one's success."""
-    config = SimConfig()
+    """Play the chunk's trials (the hand-coded partner); return each one's success."""
+    setup = task.setup
     player: Partner
     if task.player == "student" and isinstance(task.student, ModelBundle):
         player = PolicyPartner(task.student)  # as the robot runs it
@@ -294,36 +239,23 @@ def _score_chunk(task: _Scoring) -> list[bool]:
         view = TrueStateView(task.student.objects)
         player = StudentPlayer(view, task.student.network, hold=DEPLOYED_RULE)
     else:  # the deployed rule re-decides every frame: the teacher under it plays free
-        player = make_player(task.player, task.role, config, trial_steps=task.trial_steps)
-    partner = make_player("hand-coded", OTHER_ROLE[task.role], config)
-    pair = (player, partner) if task.role == "passer" else (partner, player)
-    results = play_trials(*pair, task.seeds, config=config, trial_steps=task.trial_steps)
-    return [bool(getattr(r, _FIGURE[task.role])) for r in results]
+        player = make_player(task.player, setup.role, SimConfig(), trial_steps=setup.trial_steps)
+    return setup.play((player, setup.make_partner()), task.seeds)
 
 
 def _as_played(
-    view: str, models: FleetModels, student: FittedStudent, *, version: int, frames: int
+    setup: DaggerSetup, robot: str, task: str, student: FittedStudent, report: DaggerRound
 ) -> ModelBundle | _TrueStateStudent:
     """What plays the student: a camera view's bundle, as the robot runs it, or the network."""
-    if view == "truth":
-        return _TrueStateStudent(student, tuple(est.object for est in models.estimators))
-    return student_bundle(
-        robot=models.robot,
-        task=models.task,
-        version=version,
-        estimators=models.estimators,
-        dims=models.dims,
-        student=student,
-        hold=DEPLOYED_RULE,
-        width_px=SimConfig().camera.width_px,
-        memory=_memory(view),
-        belief=belief_model(SimConfig()) if view == "belief" else None,
-        metrics={"dagger_round": version - 1, "frames": frames},
-    )
+    if setup.view == "truth":
+        return _TrueStateStudent(student, tuple(est.object for est in setup.estimators))
+    metrics = {"dagger_round": report.round, "frames": report.frames}
+    return setup.bundle(student, robot=robot, task=task, version=report.round + 1, metrics=metrics)
 
 
 def _score(
     args: argparse.Namespace,
+    setup: DaggerSetup,
     student: ModelBundle | _TrueStateStudent,
     seeds: range,
     players: list[str],
@@ -331,9 +263,9 @@ def _score(
     """Score the players (``student``, the teacher, ``hand-coded``) on the same trials."""
     per_worker = max(1, -(-len(seeds) // args.processes))
     tasks = [
-        _Scoring(args.role, player, student, chunk, args.trial_steps)
+        _Scoring(setup, player, student, chunk)
         for player in players
-        for chunk in _chunks(seeds, per_worker)
+        for chunk in chunked(seeds, per_worker)
     ]
     played = parallel_map(_score_chunk, tasks, processes=args.processes, desc="scoring")
     outcomes: dict[str, list[bool]] = {player: [] for player in players}
@@ -350,7 +282,7 @@ def _report(
     wall_s: float,
 ) -> str:
     """The rounds' table and the final scores' table, with a header."""
-    figure = _FIGURE[args.role]
+    figure = TRIAL_SUCCESS[args.role]
     header = (
         f"student ({args.role}, teacher {args.teacher}, {args.view} view, network "
         f"{args.hidden}), {args.split} "
