@@ -29,9 +29,11 @@ class DemoSettings:
         samples: Samples per robot before the trainer fits (exploring).
         eval_trials: Trials of each policy, exploring then learned, on the same starts.
         trial_steps: Steps before a trial times out.
-        train_episodes: Simulator training episodes of the shooter.
-        passer_episodes: Those of the passer, which learns from reward alone (it needs
-            more, and its batched world runs them faster).
+        dagger_rounds: The shooter's DAgger rounds (its student copies the sighted
+            shooter through its belief, deploying the last round's network).
+        dagger_trials: Fleet trials per DAgger round.
+        passer_episodes: Simulator training episodes of the passer, which learns from
+            reward alone.
         sim_eval_episodes: The trainer's evaluation episodes per model.
         validation_episodes: The trainer's validation starts per checkpoint.
         seed: Seeds the trial starts and training.
@@ -40,7 +42,8 @@ class DemoSettings:
     samples: int
     eval_trials: int
     trial_steps: int
-    train_episodes: int
+    dagger_rounds: int
+    dagger_trials: int
     passer_episodes: int
     sim_eval_episodes: int
     validation_episodes: int
@@ -51,7 +54,8 @@ FULL = DemoSettings(
     samples=6000,
     eval_trials=30,
     trial_steps=450,
-    train_episodes=1500,
+    dagger_rounds=12,
+    dagger_trials=20,
     passer_episodes=15000,
     sim_eval_episodes=200,
     validation_episodes=200,
@@ -60,7 +64,8 @@ QUICK = DemoSettings(
     samples=1500,
     eval_trials=60,
     trial_steps=240,
-    train_episodes=300,
+    dagger_rounds=2,
+    dagger_trials=4,
     passer_episodes=3000,
     sim_eval_episodes=100,
     validation_episodes=40,
@@ -192,7 +197,6 @@ gate = "never"                 # registered only: the demo pushes once the explo
 [training]
 scenario = "fleet"
 trial_steps = {settings.trial_steps}
-episodes = {settings.train_episodes}
 eval_episodes = {settings.sim_eval_episodes}
 validation_episodes = {settings.validation_episodes}
 seed = {settings.seed}
@@ -205,6 +209,12 @@ n_step = 4
 hold_cap_steps = 3
 episodes = {settings.passer_episodes}
 batch_envs = 256
+
+[training.by_task.shoot]       # the shooter's student (deploy/trainer.toml)
+learner = "student"
+world = "pymunk"
+dagger_rounds = {settings.dagger_rounds}
+dagger_trials = {settings.dagger_trials}
 
 [executor]
 workers = 2

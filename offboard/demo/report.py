@@ -373,7 +373,9 @@ def kept_checkpoint(training: Mapping[str, Any]) -> dict[str, Any] | None:
 def _plot_curves(summary: Summary, path: Path) -> None:
     """Per robot and restart, validation and training success at each checkpoint.
 
-    The kept checkpoint (the one deployed) is a star, labelled with the version.
+    The kept checkpoint (the one deployed) is a star, labelled with the version. A
+    student's curve (``learner = "student"``) is its DAgger rounds' success on their own
+    rollouts, the last round's network deployed.
     """
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -382,11 +384,17 @@ def _plot_curves(summary: Summary, path: Path) -> None:
         curve = training.get("curve", [])
         if not curve:
             continue
+        student = training.get("learner") == "student"
         colour = None
         for restart in sorted({c.get("restart", 0) for c in curve}):
             rows = [c for c in curve if c.get("restart", 0) == restart]
             x = [c["episodes"] for c in rows]
             first = colour is None
+            if student:
+                label = f"{robot} ({model['task']}), DAgger rounds, own rollouts"
+                (line,) = ax.plot(x, [c["train_success"] for c in rows], marker="o", label=label)
+                colour = line.get_color()
+                continue
             (line,) = ax.plot(
                 x,
                 [c.get("validation_success", float("nan")) for c in rows],
@@ -406,7 +414,7 @@ def _plot_curves(summary: Summary, path: Path) -> None:
         if kept is not None:
             ax.plot(
                 [kept["episodes"]],
-                [kept["validation_success"]],
+                [kept["train_success" if student else "validation_success"]],
                 marker="*",
                 markersize=16,
                 markeredgecolor="black",

@@ -89,8 +89,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--quick",
         action="store_true",
         help=f"a smaller run: {QUICK.samples} samples per robot (not {FULL.samples}), "
-        f"{QUICK.train_episodes} and {QUICK.passer_episodes} training episodes (not "
-        f"{FULL.train_episodes} and {FULL.passer_episodes})",
+        f"{QUICK.passer_episodes} passer training episodes (not {FULL.passer_episodes}) and "
+        f"{QUICK.dagger_rounds} shooter DAgger rounds of {QUICK.dagger_trials} trials (not "
+        f"{FULL.dagger_rounds} of {FULL.dagger_trials})",
     )
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder")
     parser.add_argument(

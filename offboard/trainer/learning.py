@@ -46,6 +46,7 @@ from cvarl.offboard.cva import DegenerateDataError, identify
 from cvarl.offboard.identification.export import estimator_from_model
 from cvarl.offboard.learning.batch_encoders import batch_representation
 from cvarl.offboard.learning.batch_training import BatchTraining
+from cvarl.offboard.learning.dagger import DaggerRound, DaggerSetup, run_dagger
 from cvarl.offboard.learning.encoders import CvaEncoder, TabularFeatures, TileFeatures
 from cvarl.offboard.learning.episodes import Curriculum
 from cvarl.offboard.learning.export_policy import bundle_from_learner
@@ -54,6 +55,7 @@ from cvarl.offboard.learning.pymunk_training import PymunkTraining
 from cvarl.offboard.learning.qlearning import LearnerConfig, SparseQ, Transition, learn_offline
 from cvarl.offboard.learning.scoring import bundle_success, evaluate_bundle
 from cvarl.offboard.learning.settings import LearningSettings
+from cvarl.offboard.learning.student import FittedStudent
 from cvarl.offboard.learning.tasks import (
     ROLES,
     SCENARIOS,
@@ -90,7 +92,12 @@ __all__ = [
 ]
 
 TRAIN_MODES = ("sim", "offline")
-LEARNERS = ("tabular", "tiles")
+LEARNERS = ("tabular", "tiles", "student")
+#: A student's teachers and views (:mod:`~cvarl.offboard.learning.dagger`); ``sighted``
+#: and ``belief`` are the shooter's only.
+STUDENT_TEACHERS = ("sighted", "hand-coded", "planner")
+STUDENT_VIEWS = ("belief", "camera", "memory")
+_SHOOTER_ONLY = {"sighted", "belief"}
 #: Evaluation starts: disjoint from the training starts (the two streams' seeds).
 EVAL_SEED_BASE = 60_000_000
 _TRAIN_SEED_BASE = 70_000_000
@@ -133,8 +140,20 @@ class TrainSettings(LearningSettings):
         gamma: Discount per control step.
         epsilon: Exploration rate.
         offline_sweeps: Passes over the logged transitions in ``offline`` mode.
-        learner: ``tabular`` (Q-table over the 3-bin states, the paper's) or ``tiles``
-            (tile-coded Q over the current-frame canonical states); the bundle carries it.
+        learner: ``tabular`` (Q-table over the 3-bin states, the paper's), ``tiles``
+            (tile-coded Q over the current-frame canonical states), or ``student`` (DAgger
+            in the pymunk fleet game: a network copies ``student_teacher`` through
+            ``student_view`` under the every-frame rule, :mod:`~cvarl.offboard.learning.dagger`;
+            an ``mlp`` bundle); the bundle carries it.
+        student_teacher: Student: who labels, ``sighted`` (the hand-coded shooter told
+            only what its camera has shown; the shooter's), ``hand-coded`` or ``planner``
+            (on true state).
+        student_view: Student: what the network reads, ``belief`` (the robot's belief of
+            the ball and the goal; the shooter's), ``camera`` or ``memory``.
+        dagger_rounds: Student: DAgger rounds; the last round's fit is deployed (keeping
+            the last of 20 scored better on validation than keeping the best checkpoint,
+            docs/results ``student_sighted_belief_20_rounds_last.txt``).
+        dagger_trials: Student: fleet trials per round.
         tile_width: Tiles: cell width in canonical-state units.
         n_tilings: Tiles: number of tilings.
         tile_rows: Tiles: rows of the hashed weight table (the bundle carries
@@ -187,6 +206,10 @@ class TrainSettings(LearningSettings):
     tile_rows: int = 1 << 16
     lem_window: int = 40
     shaping: float = 0.0
+    student_teacher: str = "sighted"
+    student_view: str = "belief"
+    dagger_rounds: int = 20
+    dagger_trials: int = 30
     by_task: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -195,6 +218,16 @@ class TrainSettings(LearningSettings):
             raise self._error("mode", f"one of {TRAIN_MODES}", self.mode)
         if self.learner not in LEARNERS:
             raise self._error("learner", f"one of {LEARNERS}", self.learner)
+        if self.student_teacher not in STUDENT_TEACHERS:
+            raise self._error("student_teacher", f"one of {STUDENT_TEACHERS}", self.student_teacher)
+        if self.student_view not in STUDENT_VIEWS:
+            raise self._error("student_view", f"one of {STUDENT_VIEWS}", self.student_view)
+        if self.learner == "student" and (self.mode, self.scenario) != ("sim", "fleet"):
+            raise ConfigError(
+                f"training.learner = 'student' plays DAgger rounds in the simulator's fleet "
+                f"game, got mode {self.mode!r}, scenario {self.scenario!r}: set "
+                "training.mode = 'sim' and training.scenario = 'fleet'"
+            )
         if not self.tile_width > 0:
             raise self._error("tile_width", "> 0", self.tile_width)
         if not self.shaping >= 0:
@@ -221,6 +254,8 @@ class TrainSettings(LearningSettings):
             "tile_rows",
             "lem_window",
             "restarts",
+            "dagger_rounds",
+            "dagger_trials",
         )
         for name, dims in self.state_dims_max.items():
             if name not in FEATURE_NAMES:  # a misspelt object would be left uncapped
@@ -260,10 +295,29 @@ class TrainSettings(LearningSettings):
                     f"knobs of [training]"
                 )
             try:
-                self.for_task(task)  # its values are checked as [training]'s are
+                self.for_task(task).check_student(task)  # checked as [training]'s are
             except ConfigError as err:
                 raise ConfigError(f"{self.KEY_PREFIX}by_task.{task}: {err}") from None
         object.__setattr__(self, "by_task", {t: dict(o) for t, o in self.by_task.items()})
+
+    def check_student(self, task: str) -> None:
+        """Refuse a student's teacher or view that ``task``'s role has not got.
+
+        Raises:
+            ConfigError: If the learner is ``student`` with the shooter's teacher or view
+                (``sighted``, ``belief``) for another task.
+        """
+        if self.learner != "student" or task == "shoot":
+            return
+        for knob, kinds in (("student_teacher", STUDENT_TEACHERS), ("student_view", STUDENT_VIEWS)):
+            value = getattr(self, knob)
+            if value in _SHOOTER_ONLY:
+                others = [kind for kind in kinds if kind not in _SHOOTER_ONLY]
+                raise ConfigError(
+                    f"{self.KEY_PREFIX}{knob} = {value!r} is the shooter's, and task {task!r} "
+                    f"has no shooter: set [training.by_task.{task}] learner to 'tiles' or "
+                    f"'tabular', or {knob} to one of {others}"
+                )
 
     def for_task(self, task: str) -> TrainSettings:
         """Return the settings the robots of ``task`` train with (``by_task`` applied)."""
@@ -564,7 +618,7 @@ def sim_training(
 
 def _train_in_sim(
     job: RefitJob, estimators: list[Estimator], progress: ProgressFile | None = None
-) -> tuple[_Learner, dict[str, Any]]:
+) -> tuple[ModelBundle, dict[str, Any]]:
     """Learn in the simulator; keep the checkpoint whose greedy policy validates best.
 
     The greedy policy under LEM and guidance swings between checkpoints (the guided
@@ -625,7 +679,7 @@ def _train_in_sim(
     }
     if settings.world == "batched":
         figures["validation_success_pymunk"] = _greedy_success(job, estimators, learner, env)
-    return learner, figures
+    return _bundle(job, estimators, learner), figures
 
 
 def _with_weights(learner: _Learner, weights: NDArray[np.float64]) -> _Learner:
@@ -668,7 +722,7 @@ def offline_transitions(
 
 def _train_offline(
     job: RefitJob, estimators: list[Estimator], progress: ProgressFile | None = None
-) -> tuple[_Learner, dict[str, Any]]:
+) -> tuple[ModelBundle, dict[str, Any]]:
     """Learn from the logged one-step transitions (the robot re-decided every frame)."""
     settings = job.settings
     features = TabularFeatures()
@@ -685,23 +739,100 @@ def _train_offline(
         "train_s": time.perf_counter() - started,
     }
     encoder = CvaEncoder(estimators, width_px=1)  # a tabular learner reads no image width
-    return _Learner(agent, features, encoder, EVERY_FRAME), figures
+    return _bundle(job, estimators, _Learner(agent, features, encoder, EVERY_FRAME)), figures
+
+
+def _train_student(
+    job: RefitJob, estimators: list[Estimator], progress: ProgressFile | None = None
+) -> tuple[ModelBundle, dict[str, Any]]:
+    """Copy the teacher by DAgger in the pymunk fleet game; deploy the last round's fit.
+
+    Round k plays the fleet's trials from training seed 70,000,000 + k x ``dagger_trials``
+    with the partner robot's active bundle (its hand-coded controller while it has none).
+    The learning curve is each round's success on its own rollouts (round 0: the teacher's
+    under the every-frame rule).
+
+    """
+    settings = job.settings
+    setup = DaggerSetup(
+        ROLES[job.task],
+        settings.student_teacher,
+        settings.student_view,
+        tuple(estimators),
+        partner=job.partner,
+        trial_steps=settings.trial_steps,
+        seed=settings.seed,
+    )
+    n, planned = settings.dagger_trials, settings.dagger_rounds * settings.dagger_trials
+    seeds = [
+        range(_TRAIN_SEED_BASE + k * n, _TRAIN_SEED_BASE + (k + 1) * n)
+        for k in range(settings.dagger_rounds)
+    ]
+    curve: list[dict[str, Any]] = []
+
+    def report(done: DaggerRound, student: FittedStudent) -> None:
+        curve.append(
+            {
+                "episodes": (done.round + 1) * n,
+                "train_success": done.successes / done.trials,
+                "agreement": done.agreement,
+                "frames": done.frames,
+            }
+        )
+        if progress is not None:
+            progress.report("train", (done.round + 1) * n, planned)
+
+    started = time.perf_counter()
+    student, rounds = run_dagger(setup, seeds, chunk_size=n, on_round=report)
+    train_s = time.perf_counter() - started
+    figures = {
+        "mode": "sim",
+        "world": "pymunk",
+        "scenario": "fleet",
+        "learner": "student",
+        "teacher": settings.student_teacher,
+        "view": settings.student_view,
+        "rounds": len(rounds),
+        "episodes": planned,
+        "chosen_restart": 0,
+        "chosen_episodes": planned,
+        "frames": rounds[-1].frames,
+        "held_out_accuracy": rounds[-1].held_out_accuracy,
+        "train_s": train_s,
+        "episodes_per_s": planned / train_s,
+        "curve": curve,
+    }
+    bundle = setup.bundle(student, robot=job.robot, task=job.task, version=job.version)
+    return bundle, figures
+
+
+def _trainer(
+    settings: TrainSettings,
+) -> Callable[[RefitJob, list[Estimator], ProgressFile | None], tuple[ModelBundle, dict[str, Any]]]:
+    """The settings' way of learning: offline, a student, or a Q-learner in the simulator."""
+    if settings.mode == "offline":
+        return _train_offline
+    return _train_student if settings.learner == "student" else _train_in_sim
 
 
 def run_refit(job: RefitJob) -> RefitResult:
-    """Identify, learn and evaluate one robot's model (see the module docstring)."""
+    """Identify, learn and evaluate one robot's model (see the module docstring).
+
+    Raises:
+        ConfigError: If the settings' student has the shooter's teacher or view and the
+            task is not the shooter's (before anything is identified).
+    """
+    job.settings.check_student(job.task)
     progress = None if job.progress_path is None else ProgressFile(job.progress_path)
     with threadpool_limits(limits=1):
         if progress is not None:
             progress.report("identify")
         estimators, orders = identify_objects(job)
-        train = _train_in_sim if job.settings.mode == "sim" else _train_offline
         if progress is not None:
             progress.report("train")
-        learner, training = train(job, estimators, progress)
+        bundle, training = _trainer(job.settings)(job, estimators, progress)
         if progress is not None:
             progress.report("evaluate")
-        bundle = _bundle(job, estimators, learner)
         episodes = job.settings.eval_episodes
         env = job_env(job)
         success = evaluate_bundle(

@@ -113,6 +113,25 @@ def test_the_learning_curve_marks_the_kept_checkpoint(tmp_path, drawn):
     assert "kept checkpoint (v3" in stars[0][2]["label"]
 
 
+def test_a_students_curve_is_its_rounds_own_rollouts_and_the_last_round_is_starred(
+    tmp_path, drawn
+):
+    plots, _ = drawn
+    curve = [
+        {"episodes": e, "train_success": v, "agreement": 0.5, "frames": e * 100}
+        for e, v in [(20, 0.3), (40, 0.1), (60, 0.25)]
+    ]
+    training = {"learner": "student", "curve": curve, "chosen_episodes": 60}
+    summary = types.SimpleNamespace(
+        models={"r2": {"task": "shoot", "version": 2, "training": training}}
+    )
+    _plot_curves(summary, tmp_path / "curve.png")
+    lines = [(x, y) for x, y, kw in plots if kw.get("marker") == "o"]
+    assert lines == [([20, 40, 60], [0.3, 0.1, 0.25])]
+    stars = [(x, y) for x, y, kw in plots if kw.get("marker") == "*"]
+    assert stars == [([60], [0.25])]
+
+
 def test_the_success_plot_draws_each_fleet_rate_with_its_interval(tmp_path, drawn):
     _, errors = drawn
     intervals = {
