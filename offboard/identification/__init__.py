@@ -8,6 +8,11 @@ Modules:
     model: the identified model, :class:`CVAModel`.
     flags: what makes an identification unusable (refused) or doubtful (flagged).
     result: what :func:`identify` returns, its table and its choice.
+    lagfit: the canonical analysis of one lag and the windows it uses.
+    orders: in-sample order scores log|R(n)| and the criterion on them.
+    folds: held-out and out-of-fold order scores.
+    support: the largest lag the data supports, and why the next one is not.
+    build: the chosen order's state-space model of one lag.
     search: :func:`fit_cva` and the paper's §2.3 lag/order procedure :func:`identify`.
     scan: every lag's order scores on common samples, for comparing rules offline.
 """

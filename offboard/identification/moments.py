@@ -1,6 +1,6 @@
 """Sample moments of lagged windows: the one pass over the data that CVA needs.
 
-Every quantity of :mod:`~cvarl.offboard.identification.search` (the canonical analysis,
+Every quantity of :mod:`~cvarl.offboard.identification` (the canonical analysis,
 the order regressions, the model's least squares) is a function of the mean and
 covariance of the stacked window h(t) = [x(t+first); ...; x(t+last)], x(t) = [u(t); y(t)],
 over a set of rows t. This module computes them in one pass (lagged products of contiguous

@@ -25,13 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from cvarl.offboard.identification.folds import scored_logdets
+from cvarl.offboard.identification.lagfit import analyse_lag, regression_rows
 from cvarl.offboard.identification.moments import Channels, lagged_moments
-from cvarl.offboard.identification.search import (
-    _analyse_lag,
-    _regression_rows,
-    _scored_logdets,
-    _supported_lag,
-)
+from cvarl.offboard.identification.support import supported_lag
 from cvarl.offboard.identification.threads import BlasThreads, blas_threads_for, limited_blas
 from cvarl.offboard.identification.windows import check_record
 from cvarl.shared.errors import IdentificationError, SingularDataError
@@ -126,7 +123,7 @@ def scan_lags(
     if l_max < 1:
         raise IdentificationError(f"l_max: expected >= 1, got {l_max}")
     record = check_record(u, y, episode)
-    l_top, shortfall = _supported_lag(record, l_max, k, scoring)
+    l_top, shortfall = supported_lag(record, l_max, k, scoring)
     if l_top == 0:
         raise IdentificationError(f"scan_lags: not even l = 1 fits the data: {shortfall}")
     k_top = l_top if k is None else k
@@ -135,12 +132,12 @@ def scan_lags(
     )
     with limited_blas(limit):
         channels = Channels.of(record)
-        common = lagged_moments(channels, _regression_rows(record, l_top), -l_top, 0)
+        common = lagged_moments(channels, regression_rows(record, l_top), -l_top, 0)
         lags: list[LagScore] = []
         for l in range(1, l_top + 1):
             try:
-                fit = _analyse_lag(record, channels, l, l if k is None else k, variant)
-                logdets, n_scored = _scored_logdets(
+                fit = analyse_lag(record, channels, l, l if k is None else k, variant)
+                logdets, n_scored = scored_logdets(
                     record, channels, fit, common, l_top, variant, scoring
                 )
             except SingularDataError:
