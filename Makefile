@@ -61,10 +61,17 @@ test: lint systemd-tools chromium tesseract
 	$(BIN)/python -m pytest -q -m 'not slow' -n $(PYTEST_WORKERS) --dist loadgroup
 
 # Full-scale fault injection, load, fuzzing and security; the figures go to RELIABILITY.md.
+# Two passes: the tests that may share the machine on two workers (the longest first, see
+# tests/conftest.py), then those marked `alone` (the load tests) one at a time. Both run
+# even when the first fails; the table is rewritten only when both pass.
 RELIABILITY_OUT := runs/reliability/figures.jsonl
+RELIABILITY_PYTEST := CVARL_RELIABILITY_OUT=$(CURDIR)/$(RELIABILITY_OUT) $(BIN)/python -m pytest -q
 reliability: $(STAMP)
 	mkdir -p runs/reliability && rm -f $(RELIABILITY_OUT)
-	CVARL_RELIABILITY_OUT=$(CURDIR)/$(RELIABILITY_OUT) $(BIN)/python -m pytest -q -m 'slow or reliability'
+	shared=0; $(RELIABILITY_PYTEST) -m '(slow or reliability) and not alone' \
+	  -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder --durations=25 || shared=$$?; \
+	$(RELIABILITY_PYTEST) -m '(slow or reliability) and alone' --durations=5 \
+	  && test $$shared = 0
 	$(BIN)/python tests/reliability_report.py $(RELIABILITY_OUT) RELIABILITY.md
 
 bench: $(STAMP)

@@ -1,9 +1,17 @@
-"""Load: 20 and 100 robots at 30 Hz through one router into one trainer for 5 minutes.
+"""Load: 100 robots at 30 Hz through one router into one trainer for 5 minutes, 20 for 2.
 
 Runs ``bench/trainer_ingest.py`` (``cvarl router``, ``cvarl trainer``, the simulated robots
 spread over two publisher processes, and one real ``cvarl onboard`` agent with an MCU
 emulator among them) as a subprocess and reads the figures from its ``--json`` line.
-``CVARL_LOAD_SECONDS`` shortens the run for trying it (the promise's text then says so).
+``CVARL_LOAD_SECONDS`` sets both runs' length for trying it (the promise's text says it).
+
+The 20-robot run is 2 minutes (:data:`SECONDS`): it is the same code at a fifth of the
+rate, and what only a long run shows, RSS growth over minutes, the 100-robot run shows at
+five times the records a second. Two minutes still give 72,000 records for its loss count
+and ack lag percentiles, and a 30 s warm-up and last stretch for its RSS check.
+
+Both are marked ``alone``: ``make reliability`` runs them after the other tests, one at a
+time, since they measure the trainer's throughput and latency and need both cores.
 
 Asserted and recorded per fleet size:
 
@@ -12,8 +20,8 @@ Asserted and recorded per fleet size:
 - ack lag p50/p99, from publishing seq s to the robot holding an ack >= s; p99 must stay
   under :data:`ACK_P99_LIMIT_MS`;
 - trainer CPU (median share of one core after the warm-up) and RSS: the largest RSS of the
-  last minute within :data:`RSS_GROWTH_MIB` or :data:`RSS_GROWTH_SHARE` of the RSS after
-  the warm-up (the first minute);
+  last warm-up-long stretch within :data:`RSS_GROWTH_MIB` or :data:`RSS_GROWTH_SHARE` of
+  the RSS after the warm-up (the first quarter of the run, at most a minute);
 - onboard loop jitter: the simulated robots' 30 Hz send-loop lateness p50/p99, and the real
   agent's control-loop step time and deadline misses (share under :data:`MISS_SHARE`).
 """
@@ -31,10 +39,14 @@ from pathlib import Path
 import pytest
 from reliability import FULL, record
 
-pytestmark = [pytest.mark.slow, pytest.mark.zenoh]
+pytestmark = [pytest.mark.slow, pytest.mark.alone, pytest.mark.zenoh]
 
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "trainer_ingest.py"
-SECONDS = float(os.environ.get("CVARL_LOAD_SECONDS", "300"))
+#: Each fleet size's run in seconds, unless ``CVARL_LOAD_SECONDS`` sets both.
+SECONDS = {
+    robots: float(os.environ.get("CVARL_LOAD_SECONDS", default))
+    for robots, default in ((20, "120"), (100, "300"))
+}
 #: Start-up (router, trainer, publishers, agent: 35 s at load 10), drain (at most 120 s)
 #: and stop (up to 30 s per process), on a loaded machine.
 OVERHEAD_S = 420.0
@@ -57,7 +69,7 @@ MISS_SHARE = 0.2
 OFFERED_SHARE = 0.98
 
 
-def run_bench(robots: int, workdir: Path) -> dict:
+def run_bench(robots: int, seconds: float, workdir: Path) -> dict:
     """Run the benchmark for one fleet size and return its figures."""
     command = [
         sys.executable,
@@ -65,7 +77,7 @@ def run_bench(robots: int, workdir: Path) -> dict:
         "--robots",
         str(robots),
         "--seconds",
-        str(SECONDS),
+        str(seconds),
         "--publishers",
         str(PUBLISHERS),
         "--agents",
@@ -78,7 +90,7 @@ def run_bench(robots: int, workdir: Path) -> dict:
         command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
     try:
-        out, err = proc.communicate(timeout=SECONDS + OVERHEAD_S)
+        out, err = proc.communicate(timeout=seconds + OVERHEAD_S)
     finally:
         with contextlib.suppress(ProcessLookupError):  # whatever of its group is left
             os.killpg(proc.pid, signal.SIGKILL)
@@ -92,18 +104,19 @@ def run_bench(robots: int, workdir: Path) -> dict:
     return json.loads(lines[-1])["trainer_ingest"][0]
 
 
-@pytest.mark.timeout(SECONDS + OVERHEAD_S + 60)
+@pytest.mark.timeout(max(SECONDS.values()) + OVERHEAD_S + 60)
 @pytest.mark.parametrize("robots", [20, 100])
 def test_load(robots, tmp_path):
-    fig = run_bench(robots, tmp_path)
-    minutes = f"{SECONDS / 60:g} min"
+    seconds = SECONDS[robots]
+    fig = run_bench(robots, seconds, tmp_path)
+    minutes = f"{seconds / 60:g} min"
     promise = f"load: {robots} robots at 30 Hz into one trainer for {minutes}, none lost"
     load = " ".join(fig["loadavg"])
 
     def put(figure, value, unit="", limit="", ok=True):
         record(promise, figure, value, unit=unit, limit=limit, ok=ok, scale=FULL)
 
-    offered = fig["produced"] / (fig["simulated"] * 30.0 * SECONDS)
+    offered = fig["produced"] / (fig["simulated"] * 30.0 * seconds)
     lost_ok = fig["loss"] == 0 and fig["unacked_robots"] == 0
     put("samples produced / stored", f"{fig['produced']} / {fig['stored']}", ok=lost_ok)
     put("loss", fig["loss"], "samples", "= 0", lost_ok)

@@ -67,11 +67,15 @@ def no_children_left(out):
     return wait_for(lambda: not processes_naming(str(out)), 20.0)
 
 
-@pytest.mark.slow  # about 3.5 minutes on 2 cores: make reliability runs it, make demo is it
+# About 3.5 minutes on 2 cores alone: make reliability runs it, make demo is it. Beside
+# another pytest worker and other work on the machine (load 5-15) it took over 540 s; the
+# timeouts only catch a hang.
+@pytest.mark.slow
+@pytest.mark.timeout(960)
 def test_quick_demo_learns_pushes_and_beats_the_exploring_policy(tmp_path):
     out = tmp_path / "demo"
     demo = start_demo(out)
-    output, _ = demo.communicate(timeout=540)
+    output, _ = demo.communicate(timeout=900)
     text = output.decode(errors="replace")
     assert demo.returncode == 0, text[-4000:]
     assert no_children_left(out)

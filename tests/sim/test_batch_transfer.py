@@ -66,6 +66,7 @@ def scores(estimators, q, n_starts, difficulty):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # 137 s seen beside another worker and other work on the machine
 def test_a_policy_trained_in_the_batched_world_scores_alike_in_pymunk(estimators):
     q, stats = train(estimators, 512, 2000)
     assert stats.episodes > 0 and stats.successes > 0
@@ -77,6 +78,7 @@ def test_a_policy_trained_in_the_batched_world_scores_alike_in_pymunk(estimators
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # over the default 300 s beside another worker under load 5-15
 def test_a_policy_trained_on_3m_steps_loses_at_most_3_points_in_pymunk(estimators):
     q, stats = train(estimators, 1024, 3000)
     for difficulty in (stats.difficulty, 1.0):
