@@ -113,9 +113,7 @@ def test_the_learning_curve_marks_the_kept_checkpoint(tmp_path, drawn):
     assert "kept checkpoint (v3" in stars[0][2]["label"]
 
 
-def test_a_students_curve_is_its_rounds_own_rollouts_and_the_last_round_is_starred(
-    tmp_path, drawn
-):
+def test_a_students_curve_is_its_rounds_own_rollouts_and_the_last_round_is_starred(tmp_path, drawn):
     plots, _ = drawn
     curve = [
         {"episodes": e, "train_success": v, "agreement": 0.5, "frames": e * 100}

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from trainer_helpers import collected_job
 
 from cvarl.offboard.cva import identify
 from cvarl.offboard.learning.encoders import TabularFeatures
@@ -64,21 +65,10 @@ def test_a_refit_on_stored_data_finds_the_orders_identify_finds_on_the_arrays(tm
 
 
 def _job(data, **settings):
-    n = len(data.u)
-    return RefitJob(
-        robot="r1",
-        task="shoot",
-        version=4,
-        u=data.u,
-        y=data.y,
-        episode=data.episode,
-        reward=np.zeros(n),
-        terminal=np.zeros(n, bool),
-        actions=data.actions,
-        settings=TrainSettings(
-            episodes=30, eval_episodes=5, checkpoints=2, validation_episodes=3, **settings
-        ),
+    settings = TrainSettings(
+        episodes=30, eval_episodes=5, checkpoints=2, validation_episodes=3, **settings
     )
+    return collected_job(data, settings, version=4)
 
 
 def _check(result, job):

@@ -1,9 +1,9 @@
 """The trainer's student learner: DAgger in the fleet game, deployed as an ``mlp`` bundle."""
 
-import numpy as np
 import pytest
+from trainer_helpers import collected_job
 
-from cvarl.offboard.trainer.learning import RefitJob, TrainSettings, run_refit
+from cvarl.offboard.trainer.learning import TrainSettings, run_refit
 from cvarl.shared.bundle import decode_bundle
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.collect import collect
@@ -23,25 +23,10 @@ def shoot_data():
 
 
 def _job(data, task="shoot", **settings):
-    n = len(data.u)
-    return RefitJob(
-        robot="r2",
-        task=task,
-        version=3,
-        u=data.u,
-        y=data.y,
-        episode=data.episode,
-        reward=np.zeros(n),
-        terminal=np.zeros(n, bool),
-        actions=data.actions,
-        settings=TrainSettings(
-            learner="student",
-            world="pymunk",
-            trial_steps=TRIAL_STEPS,
-            eval_episodes=2,
-            **settings,
-        ),
+    settings = TrainSettings(
+        learner="student", world="pymunk", trial_steps=TRIAL_STEPS, eval_episodes=2, **settings
     )
+    return collected_job(data, settings, robot="r2", task=task, version=3)
 
 
 def test_a_shooters_student_deploys_a_belief_network_after_rounds_whose_first_is_the_teacher(

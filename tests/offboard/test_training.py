@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from trainer_helpers import collected_job
 
 import cvarl.offboard.experiments.fleet_learning as fleet_learning
 import cvarl.offboard.experiments.table2_work as table2_work
@@ -13,7 +14,7 @@ from cvarl.offboard.experiments.table2 import run_streams
 from cvarl.offboard.experiments.table2_setup import identify_task
 from cvarl.offboard.learning.batch_training import TrainingProgress
 from cvarl.offboard.learning.training import Schedule, train
-from cvarl.offboard.trainer.learning import RefitJob, TrainSettings
+from cvarl.offboard.trainer.learning import TrainSettings
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.collect import collect
 
@@ -140,23 +141,10 @@ def spy(monkeypatch):
 
 
 def _refit_job(world):
-    data = collect(1500, seed=3, other=None)
-    n = len(data.u)
     settings = TrainSettings(
         episodes=12, eval_episodes=2, checkpoints=2, validation_episodes=2, world=world
     )
-    return RefitJob(
-        robot="r1",
-        task="shoot",
-        version=1,
-        u=data.u,
-        y=data.y,
-        episode=data.episode,
-        reward=np.zeros(n),
-        terminal=np.zeros(n, bool),
-        actions=data.actions,
-        settings=settings,
-    )
+    return collected_job(collect(1500, seed=3, other=None), settings)
 
 
 def test_the_trainer_table2_and_the_fleet_experiment_all_train_through_one_train(spy):

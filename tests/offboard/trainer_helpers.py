@@ -5,6 +5,9 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
+
+from cvarl.offboard.trainer.learning import RefitJob, TrainSettings
 from cvarl.shared.actions import ACTION_TABLE
 from cvarl.shared.messages import ObjectFeatures, ObsAction
 
@@ -83,3 +86,22 @@ def write_trainer_toml(folder, endpoint, *, tasks=None, extra=""):
     path = folder / "trainer.toml"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def collected_job(
+    data, settings: TrainSettings, *, robot: str = "r1", task: str = "shoot", version: int = 1
+) -> RefitJob:
+    """A refit job of rows from ``sim.collect`` (no rewards or terminal events logged)."""
+    n = len(data.u)
+    return RefitJob(
+        robot=robot,
+        task=task,
+        version=version,
+        u=data.u,
+        y=data.y,
+        episode=data.episode,
+        reward=np.zeros(n),
+        terminal=np.zeros(n, bool),
+        actions=data.actions,
+        settings=settings,
+    )
