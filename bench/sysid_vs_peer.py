@@ -31,11 +31,13 @@ Both run with default settings: this script sets no thread variables. cvarl limi
 to the thread count fastest for the problem's size by itself (``blas_threads="auto"``:
 one thread at these sizes; :mod:`cvarl.offboard.identification.threads`); SIPPY runs
 with whatever BLAS does by default. The machine is shared, so figures are medians over
-cases. Goal (issue 20): cvarl >= 20x faster than SIPPY at q = 8, N = 1e4 for the full
-order search, with default settings.
+cases, and the load average at the start and end of the run is printed (SIPPY's
+two-thread BLAS slows far more than cvarl under load, which inflates the ratio). Goal
+(issue 42): the full order search (``fit_cva``, default held-out scoring) >= 100x faster
+than SIPPY at q = 8, N = 1e4, median of 5 cases, in the same run.
 
 Example:
-    .venv/bin/python bench/sysid_vs_peer.py --sizes 1000 10000 --cases 16 --json
+    .venv/bin/python bench/sysid_vs_peer.py --sizes 10000 --cases 5 --min-cases 5 --json
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import statistics
 import sys
 import time
@@ -201,6 +204,8 @@ def figures(result: SizeResult, args: argparse.Namespace) -> dict[str, float | i
         "cvarl_identify_median_s": medians["cvarl_identify"],
         "cvarl_in_sample_median_s": medians["cvarl_fit_in_sample"],
         "speed_ratio": medians["sippy"] / medians["cvarl_fit"],
+        "speed_ratio_in_sample": medians["sippy"] / medians["cvarl_fit_in_sample"],
+        "speed_ratio_identify": medians["sippy"] / medians["cvarl_identify"],
         "cvarl_over_under": misses(result, "cvarl_fit"),
         "cvarl_in_sample_over_under": misses(result, "cvarl_fit_in_sample"),
         "sippy_over_under": misses(result, "sippy"),
@@ -233,6 +238,10 @@ def format_table(results: list[SizeResult], args: argparse.Namespace) -> str:
     return "\n".join(lines)
 
 
+def _loads(loads: tuple[float, float, float]) -> str:
+    return ", ".join(f"{value:.2f}" for value in loads)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Parse the command line."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -262,6 +271,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print the table (and the JSON line with ``--json``)."""
     args = parse_args(argv)
+    load_start = os.getloadavg()
     warm_u, warm_y = make_case(1000, 2, 0.05, 999_999, args)
     for fit in fitters(args).values():  # imports and first-call costs stay out of the timings
         timed(fit, warm_u, warm_y)
@@ -272,6 +282,11 @@ def main(argv: list[str] | None = None) -> int:
         "default settings (no thread variables set)"
     )
     print(format_table(results, args))
+    load_end = os.getloadavg()
+    print(
+        f"load average (1, 5, 15 min) at start {_loads(load_start)}, at end {_loads(load_end)} "
+        f"on {os.cpu_count()} CPUs"
+    )
     if args.json:
         print(
             json.dumps(
@@ -282,6 +297,8 @@ def main(argv: list[str] | None = None) -> int:
                     "k": args.k,
                     "max_order": args.max_order,
                     "per_n": {str(r.n_samples): figures(r, args) for r in results},
+                    "load_average_start": list(load_start),
+                    "load_average_end": list(load_end),
                 }
             )
         )

@@ -16,10 +16,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from cvarl.offboard.identification.folds import scored_logdets
-from cvarl.offboard.identification.lagfit import LagFit, regression_rows
+from cvarl.offboard.identification.folds import scored_logdets, scoring_rows
+from cvarl.offboard.identification.lagfit import LagFit
 from cvarl.offboard.identification.model import CVAModel
-from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
+from cvarl.offboard.identification.moments import Channels, LaggedMoments
 from cvarl.offboard.identification.orders import criterion_values, selection
 from cvarl.offboard.identification.rank import checked_cholesky, residual_logdet
 from cvarl.offboard.identification.windows import Record
@@ -118,8 +118,8 @@ def fit_lag(
     scoring: str,
 ) -> CVAModel:
     """Score every order of one lag on its regression rows and build the chosen model."""
-    moments = lagged_moments(channels, regression_rows(record, fit.l), -fit.l, 0)
-    logdets, n_scored = scored_logdets(record, channels, fit, moments, fit.l, variant, scoring)
+    rows = scoring_rows(record, channels, fit.l, scoring, fit)
+    logdets, n_scored = scored_logdets(record, channels, fit, rows, variant, scoring)
     values = criterion_values(fit, logdets, criterion, n_scored, record.m, record.q, scoring)
     chosen = min(values, key=values.__getitem__) if n is None else n
-    return build_model(fit, moments, channels, chosen, criterion, variant, values)
+    return build_model(fit, rows.moments, channels, chosen, criterion, variant, values)

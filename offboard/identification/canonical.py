@@ -36,13 +36,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.offboard.identification.rank import RANK_TOL, range_inverse_sqrt
+from cvarl.offboard.identification.rank import (
+    RANK_TOL,
+    full_range_inverse_factor,
+    range_inverse_sqrt,
+)
 from cvarl.shared.errors import SingularDataError
 
-__all__ = ["CanonicalAnalysis", "canonical_analysis", "canonical_weights"]
+__all__ = ["DEAD_RATIO", "CanonicalAnalysis", "canonical_analysis", "canonical_weights"]
 
 #: A column is dead when its variance is at most this times its mean square.
-_DEAD_RATIO = 1e-14
+DEAD_RATIO = 1e-14
 
 
 @dataclass(frozen=True)
@@ -65,11 +69,11 @@ class CanonicalAnalysis:
 def _dead_columns(variance: NDArray[np.float64], second: NDArray[np.float64]) -> NDArray[np.intp]:
     """Return the columns whose variance is at rounding level of their mean square.
 
-    A variance below ``_DEAD_RATIO`` times the column's mean square (a standard deviation
+    A variance below ``DEAD_RATIO`` times the column's mean square (a standard deviation
     below about 1e-7 of its RMS) is what a constant column leaves after centring, or a
     column inside the span of the future inputs after the projection.
     """
-    return np.flatnonzero(variance <= _DEAD_RATIO * second)
+    return np.flatnonzero(variance <= DEAD_RATIO * second)
 
 
 def _raise_dead(dead: NDArray[np.intp], what: str) -> None:
@@ -81,6 +85,15 @@ def _raise_dead(dead: NDArray[np.intp], what: str) -> None:
         )
 
 
+def _cholesky_whitening(S: NDArray[np.float64], tol: float) -> NDArray[np.float64]:
+    """Return L^-1 when S has full numerical range, else :func:`range_inverse_sqrt`'s W."""
+    if S.shape[0]:
+        inverse = full_range_inverse_factor(S, tol)
+        if inverse is not None:
+            return inverse
+    return range_inverse_sqrt(S, tol)
+
+
 def canonical_weights(
     cov: NDArray[np.float64],
     second: NDArray[np.float64],
@@ -89,11 +102,22 @@ def canonical_weights(
     future_inputs: NDArray[np.intp] | None = None,
     *,
     rank_tol: float = RANK_TOL,
+    whitening: str = "eigh",
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Canonical analysis from the covariance of stacked [past; future; future inputs].
 
     The projection onto the orthogonal complement of the future inputs is the Schur
     complement S - S_.u Suu^+ S_u. (Suu^+ the pseudo-inverse on Suu's numerical range).
+
+    ``whitening="eigh"`` (default) whitens each block by its eigendecomposition;
+    ``"cholesky"`` by the inverse Cholesky factor wherever
+    :func:`~cvarl.offboard.identification.rank.full_range_inverse_factor` proves the
+    block has full numerical range (the eigendecomposition otherwise), a fifth of the
+    cost. Both give the same canonical correlations and the same nested subspaces of
+    variates (any whitening W S W^T = I differs by an orthogonal factor, which the SVD
+    absorbs), to rounding (tests/offboard/test_cva_fast.py: 1e-10), but the signs of
+    the weights' rows are the SVD's choice on a different matrix, so only the held-out
+    folds, which use the variates' subspaces and not their signs, take ``"cholesky"``.
 
     Args:
         cov: Covariance of the stacked vectors over the windows, shape (D, D).
@@ -102,6 +126,7 @@ def canonical_weights(
         future: Columns holding the future outputs f(t) (kq of them).
         future_inputs: Columns holding the future inputs, or None for plain CCA.
         rank_tol: Relative eigenvalue tolerance of the numerical ranges.
+        whitening: ``"eigh"`` or ``"cholesky"``, as above.
 
     Returns:
         (J, correlations): weights, shape (rank_p, r), in the coordinates of cov's
@@ -113,15 +138,14 @@ def canonical_weights(
         SingularDataError: If a past or future column has no variance (after removing
             the future inputs' effect).
     """
+    whiten = _cholesky_whitening if whitening == "cholesky" else range_inverse_sqrt
     both = np.concatenate([past, future])
     S = cov[np.ix_(both, both)]
     if future_inputs is not None:
         u_var = np.diag(cov)[future_inputs]
         u_std = np.sqrt(np.where(u_var > 0, u_var, 1.0))
         Suu = cov[np.ix_(future_inputs, future_inputs)] / np.outer(u_std, u_std)
-        explained = range_inverse_sqrt(Suu, rank_tol) @ (
-            cov[np.ix_(future_inputs, both)] / u_std[:, None]
-        )
+        explained = whiten(Suu, rank_tol) @ (cov[np.ix_(future_inputs, both)] / u_std[:, None])
         S = S - explained.T @ explained
         past_what = "past vector (after removing the future inputs' effect)"
     else:
@@ -132,8 +156,8 @@ def canonical_weights(
     _raise_dead(_dead_columns(variance[r:], second[future]), "future outputs")
     std = np.sqrt(variance)
     Sn = S / np.outer(std, std)
-    Wp = range_inverse_sqrt(Sn[:r, :r], rank_tol)
-    Wf = range_inverse_sqrt(Sn[r:, r:], rank_tol)
+    Wp = whiten(Sn[:r, :r], rank_tol)
+    Wf = whiten(Sn[r:, r:], rank_tol)
     Uaux, s, _ = np.linalg.svd(Wp @ Sn[:r, r:] @ Wf.T)
     J = (Uaux.T @ Wp) / std[:r]
     return J, np.clip(s, 0.0, 1.0)

@@ -22,7 +22,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cvarl.offboard.identification.canonical import canonical_weights
-from cvarl.offboard.identification.moments import Channels, LaggedMoments, lagged_moments
+from cvarl.offboard.identification.moments import (
+    Channels,
+    LaggedMoments,
+    block_moments,
+    lagged_moments,
+    pooled,
+)
 from cvarl.offboard.identification.windows import Record, window_mask
 from cvarl.shared.errors import IdentificationError
 
@@ -56,6 +62,9 @@ class LagFit:
         n_bound: min(l(m+q), kq), the paper's bound on n.
         windows: Moments of the CVA windows the analysis was run on.
         window_rows: Their rows t.
+        window_blocks: The same moments split by time block (the held-out folds'
+            blocks, :func:`~cvarl.offboard.identification.folds.fold_edges`), whose pooled
+            moments are ``windows``; empty when the analysis was asked for no blocks.
     """
 
     l: int
@@ -68,6 +77,7 @@ class LagFit:
     n_bound: int
     windows: LaggedMoments
     window_rows: NDArray[np.intp]
+    window_blocks: tuple[LaggedMoments, ...] = ()
 
     @property
     def orders(self) -> tuple[int, ...]:
@@ -110,20 +120,49 @@ def window_rows(record: Record, l: int, k: int) -> NDArray[np.intp]:
     return rows
 
 
-def analyse_lag(record: Record, channels: Channels, l: int, k: int, variant: str) -> LagFit:
-    """Run the canonical analysis for lag l and future horizon k on all usable windows."""
+def analyse_lag(
+    record: Record,
+    channels: Channels,
+    l: int,
+    k: int,
+    variant: str,
+    edges: NDArray[np.intp] | None = None,
+) -> LagFit:
+    """Run the canonical analysis for lag l and future horizon k on all usable windows.
+
+    With time-block ``edges`` the windows' moments are summed block by block in the one
+    pass (the held-out folds take each block's from the fit, ``LagFit.window_blocks``).
+    """
     rows = window_rows(record, l, k)
-    return analyse_windows(lagged_moments(channels, rows, -l, k - 1), rows, l, k, variant)
+    if edges is None:
+        return analyse_windows(lagged_moments(channels, rows, -l, k - 1), rows, l, k, variant)
+    blocks = block_moments(channels, rows, -l, k - 1, edges)
+    return analyse_windows(pooled(blocks), rows, l, k, variant, window_blocks=blocks)
 
 
 def analyse_windows(
-    moments: LaggedMoments, rows: NDArray[np.intp], l: int, k: int, variant: str
+    moments: LaggedMoments,
+    rows: NDArray[np.intp],
+    l: int,
+    k: int,
+    variant: str,
+    *,
+    window_blocks: tuple[LaggedMoments, ...] = (),
+    whitening: str = "eigh",
 ) -> LagFit:
-    """Run the canonical analysis from the moments of the windows at ``rows``."""
+    """Run the canonical analysis from the moments of the windows at ``rows``.
+
+    ``whitening`` is that of :func:`~cvarl.offboard.identification.canonical.canonical_weights`.
+    """
     past = moments.past(l)
     future_inputs = moments.columns(range(k), True) if variant == "larimore" else None
     J, correlations = canonical_weights(
-        moments.cov, moments.second, past, moments.columns(range(k), False), future_inputs
+        moments.cov,
+        moments.second,
+        past,
+        moments.columns(range(k), False),
+        future_inputs,
+        whitening=whitening,
     )
     q = moments.d - moments.m
     return LagFit(
@@ -137,6 +176,7 @@ def analyse_windows(
         n_bound=min(l * moments.d, k * q),
         windows=moments,
         window_rows=rows,
+        window_blocks=window_blocks,
     )
 
 

@@ -14,6 +14,9 @@ image features in pixels.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +24,7 @@ from numpy.typing import NDArray
 
 from cvarl.offboard.identification.windows import Record
 
-__all__ = ["Channels", "LaggedMoments", "lagged_moments"]
+__all__ = ["Channels", "LaggedMoments", "block_moments", "lagged_moments", "pooled"]
 
 
 @dataclass(frozen=True)
@@ -72,15 +75,18 @@ class LaggedMoments:
 
     Column ``(lag - first) * d + c`` of h holds channel c of x(t + lag).
 
+    The moments keep the sums over their rows (which add and subtract exactly as the
+    row sets do: :meth:`minus`, :func:`pooled`); the mean and covariance are taken from
+    them when first asked for.
+
     Attributes:
         first: Offset of the first lag in the window.
         last: Offset of the last lag.
         d: Channels per lag.
         m: Inputs among the channels (channels 0 .. m-1 are u, the rest y).
         n_rows: Number of rows t the moments are taken over.
-        mean: Mean of h, shape (D,).
-        cov: Covariance of h (normalised by ``n_rows``), shape (D, D).
-        second: Mean of h h^T's diagonal, shape (D,): the scale of each column.
+        gram: Sum of h h^T over the rows, shape (D, D).
+        total: Sum of h over the rows, shape (D,).
     """
 
     first: int
@@ -88,9 +94,24 @@ class LaggedMoments:
     d: int
     m: int
     n_rows: int
-    mean: NDArray[np.float64]
-    cov: NDArray[np.float64]
-    second: NDArray[np.float64]
+    gram: NDArray[np.float64]
+    total: NDArray[np.float64]
+
+    @functools.cached_property
+    def mean(self) -> NDArray[np.float64]:
+        """Mean of h, shape (D,)."""
+        return self.total / max(self.n_rows, 1)
+
+    @functools.cached_property
+    def cov(self) -> NDArray[np.float64]:
+        """Covariance of h (normalised by ``n_rows``), shape (D, D)."""
+        cov = self.gram / max(self.n_rows, 1) - np.outer(self.mean, self.mean)
+        return (cov + cov.T) / 2
+
+    @functools.cached_property
+    def second(self) -> NDArray[np.float64]:
+        """Mean of h h^T's diagonal, shape (D,): the scale of each column."""
+        return np.diag(self.gram) / max(self.n_rows, 1)
 
     def columns(self, lags: range | list[int], inputs: bool) -> NDArray[np.intp]:
         """Return the columns of the inputs (or outputs) at the given lags, lag-major.
@@ -113,12 +134,23 @@ class LaggedMoments:
         Sums are additive over rows, so leaving rows out costs a pass over those rows
         only: the out-of-fold scoring takes each fold's fitting moments this way.
         """
-        n_rows = self.n_rows - part.n_rows
-        total = self.n_rows * self.mean - part.n_rows * part.mean
-        gram = self.n_rows * (self.cov + np.outer(self.mean, self.mean)) - part.n_rows * (
-            part.cov + np.outer(part.mean, part.mean)
+        return dataclasses.replace(
+            self,
+            n_rows=self.n_rows - part.n_rows,
+            gram=self.gram - part.gram,
+            total=self.total - part.total,
         )
-        return _from_sums(self.first, self.last, self.d, self.m, n_rows, gram, total)
+
+    def plus(self, part: LaggedMoments) -> LaggedMoments:
+        """Return the moments over these rows and the rows of ``part`` (disjoint from them)."""
+        return pooled((self, part))
+
+    def restricted(self, first: int, last: int) -> LaggedMoments:
+        """Return the moments of the lags first .. last only (within this window's)."""
+        cols = slice((first - self.first) * self.d, (last - self.first + 1) * self.d)
+        return dataclasses.replace(
+            self, first=first, last=last, gram=self.gram[cols, cols], total=self.total[cols]
+        )
 
     def mapped(
         self, M: NDArray[np.float64], offset: NDArray[np.float64]
@@ -147,9 +179,14 @@ def _gram(
     one product per lag j of the row-weighted channels w(s) x(s) (w the indicator of the
     window starts s = t+first) with the channels shifted by j: contiguous slices, so no
     window is ever copied out. The other block rows cost two products over the run ends
-    each, so the pass costs about 2/span of forming h^T h.
+    each, so the pass costs about 2/span of forming h^T h. At most ``span`` rows are
+    summed from their stacked windows instead (the margins and edges of the held-out
+    folds), which is ten times cheaper there.
     """
     d = x.shape[1]
+    if rows.size <= span:  # a few rows: their windows, stacked, are the cheaper way
+        h = _window_view(x, span)[rows + first]
+        return h.T @ h, h.sum(axis=0)
     lo, hi = int(rows[0]) + first, int(rows[-1]) + first + 1
     # Channels-major copies: BLAS takes their column slices without copying them again.
     xt = np.ascontiguousarray(x[lo : hi + span - 1].T)
@@ -199,28 +236,36 @@ def lagged_moments(
     else:
         width = (last - first + 1) * channels.d
         gram, total = np.zeros((width, width)), np.zeros(width)
-    return _from_sums(first, last, channels.d, channels.m, int(rows.size), gram, total)
-
-
-def _from_sums(
-    first: int,
-    last: int,
-    d: int,
-    m: int,
-    n_rows: int,
-    gram: NDArray[np.float64],
-    total: NDArray[np.float64],
-) -> LaggedMoments:
-    """Return the moments of ``n_rows`` windows from their sums of h h^T and of h."""
-    mean = total / max(n_rows, 1)
-    cov = gram / max(n_rows, 1) - np.outer(mean, mean)
     return LaggedMoments(
         first=first,
         last=last,
-        d=d,
-        m=m,
-        n_rows=n_rows,
-        mean=mean,
-        cov=(cov + cov.T) / 2,
-        second=np.diag(gram) / max(n_rows, 1),
+        d=channels.d,
+        m=channels.m,
+        n_rows=int(rows.size),
+        gram=gram,
+        total=total,
     )
+
+
+def block_moments(
+    channels: Channels, rows: NDArray[np.intp], first: int, last: int, edges: NDArray[np.intp]
+) -> tuple[LaggedMoments, ...]:
+    """Return the moments of h(t) over the rows in each block edges[b] <= t < edges[b+1].
+
+    The blocks partition the rows (given every row lies in edges[0] .. edges[-1] - 1), so
+    :func:`pooled` of the result is the moments over all ``rows``, from the same one pass
+    over the data: the held-out scorings need each time block's moments and all of them.
+    """
+    cuts = np.searchsorted(rows, edges)
+    return tuple(
+        lagged_moments(channels, rows[a:b], first, last) for a, b in itertools.pairwise(cuts)
+    )
+
+
+def pooled(parts: tuple[LaggedMoments, ...] | list[LaggedMoments]) -> LaggedMoments:
+    """Return the moments over the union of the (disjoint) row sets of ``parts``."""
+    gram, total = parts[0].gram, parts[0].total
+    for part in parts[1:]:
+        gram, total = gram + part.gram, total + part.total
+    n_rows = sum(part.n_rows for part in parts)
+    return dataclasses.replace(parts[0], n_rows=n_rows, gram=gram, total=total)

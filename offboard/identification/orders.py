@@ -19,7 +19,7 @@ from scipy.linalg import solve_triangular
 from cvarl.offboard.identification.criteria import information_criterion, parameter_count
 from cvarl.offboard.identification.lagfit import LagFit
 from cvarl.offboard.identification.moments import Channels, LaggedMoments
-from cvarl.offboard.identification.rank import checked_cholesky, residual_logdet
+from cvarl.offboard.identification.rank import checked_cholesky, residual_logdets
 from cvarl.shared.errors import IdentificationError
 
 __all__ = [
@@ -85,7 +85,7 @@ def logdets_in_units(sums: NDArray[np.float64], channels: Channels) -> NDArray[n
     An exact fit (:func:`~cvarl.offboard.identification.rank.is_exact`) is -inf.
     """
     log_units = 2.0 * float(np.log(channels.scale[channels.m :]).sum())
-    return np.array([residual_logdet(R, log_units) for R in sums])
+    return residual_logdets(np.ascontiguousarray(sums), log_units)
 
 
 def order_logdets(fit: LagFit, moments: LaggedMoments, channels: Channels) -> NDArray[np.float64]:
@@ -127,8 +127,9 @@ def criterion_values(
     they add to AIC.
     """
     values = {}
+    orders = set(fit.orders)
     for n, ld in enumerate(logdets, start=1):
-        if n not in fit.orders and n != len(logdets):  # the largest order scored stays
+        if n not in orders and n != len(logdets):  # the largest order scored stays
             continue
         n_params = parameter_count(n, m, q)
         value = information_criterion(criterion, n_samples, float(ld), n_params)

@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dtrtri
 
 from cvarl.shared.errors import SingularDataError
 
@@ -34,9 +35,11 @@ __all__ = [
     "EXACT_TOL",
     "RANK_TOL",
     "checked_cholesky",
+    "full_range_inverse_factor",
     "is_exact",
     "range_inverse_sqrt",
     "residual_logdet",
+    "residual_logdets",
 ]
 
 #: Relative eigenvalue tolerance of every rank decision (on unit-diagonal matrices).
@@ -63,6 +66,37 @@ def range_inverse_sqrt(S: NDArray[np.float64], tol: float = RANK_TOL) -> NDArray
     w, V = np.linalg.eigh(S)
     keep = w > tol * max(float(w[-1]), np.finfo(float).tiny)
     return (V[:, keep] / np.sqrt(w[keep])).T
+
+
+def full_range_inverse_factor(
+    S: NDArray[np.float64], tol: float = RANK_TOL
+) -> NDArray[np.float64] | None:
+    """Return L^-1 (S = L L^T) when S provably has full numerical range, else None.
+
+    The proof costs a Cholesky factor and its inverse instead of an eigendecomposition:
+    trace(S^-1) = ||L^-1||_F^2 >= 1/lambda_min and lambda_max <= trace(S), so
+    1/||L^-1||_F^2 > 2 tol trace(S) (the 2 a margin far above rounding) means every
+    eigenvalue is above ``tol`` times the largest: the range that
+    :func:`range_inverse_sqrt` keeps is all of S, and :func:`checked_cholesky` accepts
+    S. None (a failed factor, or a bound that does not decide) leaves the decision to
+    the eigenvalues.
+
+    Args:
+        S: Symmetric positive semi-definite matrix, shape (d, d), d >= 1.
+        tol: Relative eigenvalue tolerance.
+    """
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return None
+    inverse, info = dtrtri(L, lower=1)
+    if info != 0:
+        return None
+    inverse = np.tril(inverse)
+    bound = float(np.einsum("ij,ij->", inverse, inverse))
+    if not np.isfinite(bound) or bound * 2.0 * tol * float(np.trace(S)) >= 1.0:
+        return None
+    return inverse
 
 
 def checked_cholesky(
@@ -93,6 +127,8 @@ def checked_cholesky(
             f"more data"
         )
     corr = S / np.outer(std, std)
+    if full_range_inverse_factor(corr) is not None:  # decided without the eigenvalues
+        return np.linalg.cholesky(S)
     w, V = np.linalg.eigh(corr)
     if w[0] <= RANK_TOL * w[-1]:
         weights = np.abs(V[:, 0])
@@ -135,3 +171,24 @@ def residual_logdet(R_scaled: NDArray[np.float64], log_units: float = 0.0) -> fl
         return -math.inf
     sign, logdet = np.linalg.slogdet(R_scaled)
     return float(logdet) + log_units if sign > 0 else -math.inf
+
+
+def residual_logdets(R_scaled: NDArray[np.float64], log_units: float = 0.0) -> NDArray[np.float64]:
+    """Return :func:`residual_logdet` of each of a stack of residual covariances.
+
+    One batched eigenvalue and one batched determinant call for the whole stack (every
+    order's R(n) at once), each matrix given to the same LAPACK routines as one at a time.
+
+    Args:
+        R_scaled: Residual covariances of unit-variance outputs, shape (n, q, q).
+        log_units: As for :func:`residual_logdet`.
+
+    Returns:
+        log|R| of each, shape (n,), -inf where :func:`is_exact` holds.
+    """
+    if R_scaled.shape[0] == 0:
+        return np.zeros(0)
+    smallest = np.linalg.eigvalsh((R_scaled + R_scaled.transpose(0, 2, 1)) / 2)[:, 0]
+    sign, logdet = np.linalg.slogdet(R_scaled)
+    exact = (smallest <= EXACT_TOL) | (sign <= 0)
+    return np.where(exact, -math.inf, logdet + log_units)

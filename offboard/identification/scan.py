@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from cvarl.offboard.identification.folds import scored_logdets
-from cvarl.offboard.identification.lagfit import analyse_lag, regression_rows
-from cvarl.offboard.identification.moments import Channels, lagged_moments
+from cvarl.offboard.identification.folds import fold_edges, scored_logdets, scoring_rows
+from cvarl.offboard.identification.lagfit import analyse_lag
+from cvarl.offboard.identification.moments import Channels
 from cvarl.offboard.identification.support import supported_lag
 from cvarl.offboard.identification.threads import BlasThreads, blas_threads_for, limited_blas
 from cvarl.offboard.identification.windows import check_record
@@ -132,14 +132,13 @@ def scan_lags(
     )
     with limited_blas(limit):
         channels = Channels.of(record)
-        common = lagged_moments(channels, regression_rows(record, l_top), -l_top, 0)
+        rows = scoring_rows(record, channels, l_top, scoring)
+        edges = None if scoring == "in_sample" else fold_edges(record)
         lags: list[LagScore] = []
         for l in range(1, l_top + 1):
             try:
-                fit = analyse_lag(record, channels, l, l if k is None else k, variant)
-                logdets, n_scored = scored_logdets(
-                    record, channels, fit, common, l_top, variant, scoring
-                )
+                fit = analyse_lag(record, channels, l, l if k is None else k, variant, edges)
+                logdets, n_scored = scored_logdets(record, channels, fit, rows, variant, scoring)
             except SingularDataError:
                 if l == 1:
                     raise

@@ -50,7 +50,7 @@ from cvarl.offboard.identification.flags import (
     record_flags,
     scoring_fallback,
 )
-from cvarl.offboard.identification.folds import scored_logdets
+from cvarl.offboard.identification.folds import fold_edges, scored_logdets, scoring_rows
 from cvarl.offboard.identification.lagfit import LagFit, analyse_lag, regression_rows
 from cvarl.offboard.identification.model import CVAModel
 from cvarl.offboard.identification.moments import Channels, lagged_moments
@@ -138,9 +138,10 @@ def fit_cva(
             270 validation systems of bench/identify_recovery.py (orders 1-8, q 2-8,
             N 500-10 000, SNR 2-100) exact recovery was 0.79 held out, 0.75 out of
             fold, 0.68 in sample (docs/results/identification_benchmark.md). Held-out
-            scoring costs about 3x the in-sample time (each fold's moments are the
-            all-rows moments minus the dropped rows'). Only the choice of n changes:
-            the model returned is fitted on all data.
+            scoring costs about 1.5-2x the in-sample time (the window moments are summed
+            by block in the one pass, and each fold's are the pooled moments less its
+            block's; the folds are analysed as one stacked computation). Only the choice
+            of n changes: the model returned is fitted on all data.
         blas_threads: ``"auto"`` (default) runs BLAS on the thread count that is fastest
             for the problem's size (one thread up to far beyond N = 1e5, see
             :mod:`~cvarl.offboard.identification.threads`), None leaves BLAS as
@@ -167,7 +168,8 @@ def fit_cva(
     limit = blas_threads_for(blas_threads, record.u.shape[0], (l + k) * (record.m + record.q))
     with limited_blas(limit):
         channels = Channels.of(record)
-        fit = analyse_lag(record, channels, l, k, variant)
+        edges = None if scoring == "in_sample" else fold_edges(record)
+        fit = analyse_lag(record, channels, l, k, variant, edges)
         return fit_lag(record, channels, fit, n, criterion, variant, scoring)
 
 
@@ -369,7 +371,9 @@ class _Search:
         record, l_max, k, criterion = self.record, self.l_max, self.k, self.criterion
         lag_rule, variant, n_deployed_max = self.lag_rule, self.variant, self.n_deployed_max
         channels = Channels.of(record)
-        common = lagged_moments(channels, regression_rows(record, l_top), -l_top, 0)
+        rows = scoring_rows(record, channels, l_top, scoring)
+        common = rows.moments
+        edges = None if scoring == "in_sample" else fold_edges(record)
         table: list[TableRow] = []
         fits: dict[int, LagFit] = {}
         best: tuple[float, int, int] | None = None
@@ -378,10 +382,8 @@ class _Search:
         tied: list[tuple[int, int]] = []
         for l in range(1, l_top + 1):
             try:
-                fit = analyse_lag(record, channels, l, l if k is None else k, variant)
-                logdets, n_scored = scored_logdets(
-                    record, channels, fit, common, l_top, variant, scoring
-                )
+                fit = analyse_lag(record, channels, l, l if k is None else k, variant, edges)
+                logdets, n_scored = scored_logdets(record, channels, fit, rows, variant, scoring)
             except SingularDataError as err:
                 if l == 1:
                     raise

@@ -83,8 +83,8 @@ def check_record(
         raise IdentificationError(
             f"u and y: expected at least one column each, got shapes {u_arr.shape}, {y_arr.shape}"
         )
-    bad_u = ~np.isfinite(u_arr).all(axis=1)
-    if bad_u.any():
+    if not np.isfinite(u_arr).all():  # the row-wise checks only once a check fails
+        bad_u = ~np.isfinite(u_arr).all(axis=1)
         raise IdentificationError(
             f"u: expected finite inputs, got NaN or inf in {int(bad_u.sum())} row(s), first at "
             f"row {int(np.argmax(bad_u))}; every step needs the command that was applied"
@@ -95,7 +95,8 @@ def check_record(
             f"y: expected finite features or an all-NaN row for 'not visible', got inf at row {row}"
         )
     nan = np.isnan(y_arr)
-    partial = nan.any(axis=1) & ~nan.all(axis=1)
+    any_nan = nan.any(axis=1) if nan.any() else np.zeros(y_arr.shape[0], dtype=bool)
+    partial = any_nan & ~nan.all(axis=1) if any_nan.any() else any_nan
     if partial.any():
         row = int(np.argmax(partial))
         raise IdentificationError(
@@ -113,7 +114,7 @@ def check_record(
         if not np.issubdtype(ep.dtype, np.integer):
             raise IdentificationError(f"episode: expected integer ids, got dtype {ep.dtype}")
         ep = ep.astype(np.int64)
-    return Record(u=u_arr, y=y_arr, episode=ep, visible=~nan.any(axis=1))
+    return Record(u=u_arr, y=y_arr, episode=ep, visible=~any_nan)
 
 
 def window_mask(record: Record, first: int, last: int) -> NDArray[np.bool_]:
