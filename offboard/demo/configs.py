@@ -29,13 +29,11 @@ class DemoSettings:
         samples: Samples per robot before the trainer fits (exploring).
         eval_trials: Trials of each policy, exploring then learned, on the same starts.
         trial_steps: Steps before a trial times out.
-        dagger_rounds: The shooter's DAgger rounds (its student copies the sighted
-            shooter through its belief, deploying the last round's network).
+        dagger_rounds: Each robot's DAgger rounds: its student copies a teacher (the
+            passer's hand-coded controller through its camera view, the sighted shooter
+            through its belief), deploying the last round's network.
         dagger_trials: Fleet trials per DAgger round.
-        passer_episodes: Simulator training episodes of the passer, which learns from
-            reward alone.
         sim_eval_episodes: The trainer's evaluation episodes per model.
-        validation_episodes: The trainer's validation starts per checkpoint.
         seed: Seeds the trial starts and training.
     """
 
@@ -44,9 +42,7 @@ class DemoSettings:
     trial_steps: int
     dagger_rounds: int
     dagger_trials: int
-    passer_episodes: int
     sim_eval_episodes: int
-    validation_episodes: int
     seed: int = 0
 
 
@@ -54,11 +50,9 @@ FULL = DemoSettings(
     samples=6000,
     eval_trials=30,
     trial_steps=450,
-    dagger_rounds=12,
-    dagger_trials=20,
-    passer_episodes=15000,
-    sim_eval_episodes=200,
-    validation_episodes=200,
+    dagger_rounds=15,
+    dagger_trials=15,
+    sim_eval_episodes=100,
 )
 QUICK = DemoSettings(
     samples=1500,
@@ -66,9 +60,7 @@ QUICK = DemoSettings(
     trial_steps=240,
     dagger_rounds=2,
     dagger_trials=4,
-    passer_episodes=3000,
     sim_eval_episodes=100,
-    validation_episodes=40,
 )
 
 
@@ -198,21 +190,21 @@ gate = "never"                 # registered only: the demo pushes once the explo
 scenario = "fleet"
 trial_steps = {settings.trial_steps}
 eval_episodes = {settings.sim_eval_episodes}
-validation_episodes = {settings.validation_episodes}
 seed = {settings.seed}
 
-[training.by_task.pass]        # the passer from reward alone (deploy/trainer.toml)
-lem = true
-guide_rate = 0.0
-imitation_margin = 0.0
-n_step = 4
-hold_cap_steps = 3
-episodes = {settings.passer_episodes}
-batch_envs = 256
-
-[training.by_task.shoot]       # the shooter's student (deploy/trainer.toml)
+[training.by_task.pass]        # each robot's student (deploy/trainer.toml)
 learner = "student"
 world = "pymunk"
+student_teacher = "hand-coded"
+student_view = "camera"
+dagger_rounds = {settings.dagger_rounds}
+dagger_trials = {settings.dagger_trials}
+
+[training.by_task.shoot]
+learner = "student"
+world = "pymunk"
+student_teacher = "sighted"
+student_view = "belief"
 dagger_rounds = {settings.dagger_rounds}
 dagger_trials = {settings.dagger_trials}
 

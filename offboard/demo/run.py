@@ -80,7 +80,9 @@ logger = logging.getLogger(__name__)
 #: Trial seeds: evaluation starts, and exploration starts after them.
 EVAL_SEED_BASE = 1_000
 EXPLORE_SEED_BASE = 100_000
-_TRAINING_TIMEOUT_S = 900.0
+#: How long the trainer may take for both models before the demo gives up: a hang guard,
+#: several times what the two refits (DAgger rounds, then evaluation) take on 2 quiet cores.
+_TRAINING_TIMEOUT_S = 1800.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -89,8 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--quick",
         action="store_true",
         help=f"a smaller run: {QUICK.samples} samples per robot (not {FULL.samples}), "
-        f"{QUICK.passer_episodes} passer training episodes (not {FULL.passer_episodes}) and "
-        f"{QUICK.dagger_rounds} shooter DAgger rounds of {QUICK.dagger_trials} trials (not "
+        f"{QUICK.dagger_rounds} DAgger rounds of {QUICK.dagger_trials} trials per robot (not "
         f"{FULL.dagger_rounds} of {FULL.dagger_trials})",
     )
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="run folder")

@@ -140,6 +140,14 @@ def _refit(job: RefitJob) -> tuple[str, str, bytes, dict[str, Any]]:
     return job.robot, job.settings.mode, result.bundle, {**result.training, "orders": result.orders}
 
 
+def _by_task_text(by_task: dict[str, dict[str, Any]]) -> str:
+    """The per-task knobs as the header names them: ``; pass: learner=student, ...``."""
+    return "".join(
+        f"; {task}: " + ", ".join(f"{knob}={value}" for knob, value in knobs.items())
+        for task, knobs in by_task.items()
+    )
+
+
 def _learned(bundle: bytes, seed: int) -> Partner:
     return PolicyPartner(decode_bundle(bundle), seed=seed)
 
@@ -306,8 +314,8 @@ def run(args: argparse.Namespace) -> int:
         f"fleet learning, {args.split} split: {args.samples} exploring rows per robot, lags "
         f"searched to {args.l_max}, "
         f"{args.episodes} sim episodes ({args.learner}, actions held by the {args.hold_rule} rule "
-        f"up to {args.hold_cap_steps} frames), {args.trials} fleet trials per "
-        f"pairing, Wilson 95% intervals; {wall_s:.0f} s"
+        f"up to {args.hold_cap_steps} frames){_by_task_text(by_task)}, {args.trials} fleet "
+        f"trials per pairing, Wilson 95% intervals; {wall_s:.0f} s"
     )
     text = header + "\n" + format_table(("pairing", "passes", "goals"), rows)
     (out / "fleet.txt").write_text(text + "\n", encoding="utf-8")

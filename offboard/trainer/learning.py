@@ -19,7 +19,10 @@ returns a :class:`RefitResult`:
    starts and referee and the partner robot's active bundle (its hand-coded controller
    while it has none). With ``mode = "offline"``, the same update swept over the robot's logged
    transitions and rewards (:func:`~cvarl.offboard.learning.qlearning.learn_offline`), no
-   simulator.
+   simulator. With ``learner = "student"``, no Q-learning: a network copies a teacher by
+   DAgger in the pymunk fleet game (:func:`~cvarl.offboard.learning.dagger.run_dagger`;
+   the shipped configs give both roles one), and the last round's network deploys as an
+   ``mlp`` bundle.
 3. **Evaluate** the new bundle and the robot's active one (when it has one) with the
    robot's own code (:class:`~cvarl.shared.policy.Policy`) on the same simulator starts,
    so the push gate compares like with like.
