@@ -49,17 +49,27 @@ class Channels:
     def of(cls, record: Record) -> Channels:
         """Return the scaled channels of a record."""
         x = np.concatenate([record.u, record.y], axis=1)
-        x[~record.visible] = 0.0
-        weight = record.visible / max(int(record.visible.sum()), 1)
+        hidden = ~record.visible
+        some_hidden = bool(hidden.any())
+        if some_hidden:
+            x[hidden] = 0.0
+        n_visible = int(record.visible.sum())
+        weight = record.visible / max(n_visible, 1)
         offset = weight @ x
         scaled = x - offset
-        scaled[~record.visible] = 0.0
+        if some_hidden:
+            scaled[hidden] = 0.0
         scale = np.sqrt(weight @ (scaled * scaled))
         # A constant channel (up to rounding of its mean) becomes exactly zero, so the
-        # canonical analysis sees it as constant and says so.
-        constant = scale <= 1e-12 * np.maximum(np.abs(x).max(axis=0, initial=0.0), 1e-300)
-        scaled[:, constant] = 0.0
-        scale = np.where(constant, 1.0, scale)
+        # canonical analysis sees it as constant and says so. max|x| <= sqrt(sum x^2) =
+        # sqrt(N (scale^2 + offset^2)): where twice that bound already passes the test,
+        # the channel is not constant, and the slow column maximum is not needed.
+        bound = 2.0 * np.sqrt(max(n_visible, 1) * (scale * scale + offset * offset))
+        if np.any(scale <= 1e-12 * np.maximum(bound, 1e-300)):
+            largest = np.abs(x).max(axis=0, initial=0.0)
+            constant = scale <= 1e-12 * np.maximum(largest, 1e-300)
+            scaled[:, constant] = 0.0
+            scale = np.where(constant, 1.0, scale)
         scaled /= scale
         return cls(x=np.ascontiguousarray(scaled), offset=offset, scale=scale, m=record.m)
 
@@ -167,6 +177,18 @@ def _window_view(x: NDArray[np.float64], span: int) -> NDArray[np.float64]:
     )
 
 
+def _edge_products(
+    x: NDArray[np.float64], starts: NDArray[np.intp], span: int
+) -> NDArray[np.float64]:
+    """Return sum_r x(s_ir)^T [x(s_ir); ...; x(s_ir + span - 1)] for each row i of ``starts``.
+
+    Shape (i, d, span * d); rows of the window past the end of x are clipped to its last.
+    """
+    rows = np.minimum(starts[:, :, None] + np.arange(span), x.shape[0] - 1)
+    windows = x[rows].reshape(*starts.shape, -1)  # (i, runs, span * d)
+    return np.matmul(x[starts].transpose(0, 2, 1), windows)
+
+
 def _gram(
     x: NDArray[np.float64], rows: NDArray[np.intp], first: int, span: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -204,14 +226,20 @@ def _gram(
     run_ends = rows[np.r_[np.diff(rows) != 1, True]] + first
     gram = np.zeros((span * d, span * d))
     gram[:d] = top
-    for i in range(1, span):
-        width = (span - i) * d
-        tail = _window_view(x, span - i)  # lags i .. span-1 of the window
-        into = x[run_ends + i].T @ tail[run_ends + i]
-        out = x[run_starts + i - 1].T @ tail[run_starts + i - 1]
-        gram[i * d : (i + 1) * d, i * d :] = (
-            gram[(i - 1) * d : i * d, (i - 1) * d : (i - 1) * d + width] + into - out
-        )
+    if span > 1:
+        # The products at every run end and start for every block row i at once, each
+        # the same (d x runs) @ (runs x width) product as row by row; columns past a row's
+        # width (clipped rows of x) are computed and never used.
+        steps = np.arange(1, span)[:, None]
+        into = _edge_products(x, run_ends + steps, span)
+        out = _edge_products(x, run_starts + steps - 1, span)
+        for i in range(1, span):
+            width = (span - i) * d
+            gram[i * d : (i + 1) * d, i * d :] = (
+                gram[(i - 1) * d : i * d, (i - 1) * d : (i - 1) * d + width]
+                + into[i - 1, :, :width]
+                - out[i - 1, :, :width]
+            )
     for i in range(span - 1):
         gram[(i + 1) * d :, i * d : (i + 1) * d] = gram[i * d : (i + 1) * d, (i + 1) * d :].T
     return gram, total
