@@ -164,6 +164,25 @@ seed = {seed}
 """
 
 
+#: Each task's student in the demo (deploy/trainer.toml): its teacher and its view.
+_STUDENTS = {"pass": ("hand-coded", "camera"), "shoot": ("sighted", "belief")}
+
+
+def _students_toml(settings: DemoSettings) -> str:
+    """The trainer.toml tables that train each task's robots as a student."""
+    return "\n".join(
+        f"""[training.by_task.{task}]
+learner = "student"
+world = "pymunk"
+student_teacher = "{teacher}"
+student_view = "{view}"
+dagger_rounds = {settings.dagger_rounds}
+dagger_trials = {settings.dagger_trials}
+"""
+        for task, (teacher, view) in _STUDENTS.items()
+    )
+
+
 def _trainer_toml(paths: DemoPaths, endpoint: str, settings: DemoSettings) -> str:
     tasks = "\n".join(f'{robot} = "{task}"' for robot, task in TASKS.items())
     return f"""# The demo's trainer; see deploy/trainer.toml for every key.
@@ -192,22 +211,7 @@ trial_steps = {settings.trial_steps}
 eval_episodes = {settings.sim_eval_episodes}
 seed = {settings.seed}
 
-[training.by_task.pass]        # each robot's student (deploy/trainer.toml)
-learner = "student"
-world = "pymunk"
-student_teacher = "hand-coded"
-student_view = "camera"
-dagger_rounds = {settings.dagger_rounds}
-dagger_trials = {settings.dagger_trials}
-
-[training.by_task.shoot]
-learner = "student"
-world = "pymunk"
-student_teacher = "sighted"
-student_view = "belief"
-dagger_rounds = {settings.dagger_rounds}
-dagger_trials = {settings.dagger_trials}
-
+{_students_toml(settings)}
 [executor]
 workers = 2
 
