@@ -48,7 +48,7 @@ class DemoSettings:
 
 FULL = DemoSettings(
     samples=6000,
-    eval_trials=30,
+    eval_trials=60,
     trial_steps=450,
     dagger_rounds=15,
     dagger_trials=15,
