@@ -595,7 +595,13 @@ def sim_training(
         restart: Which of the job's learners: each has its own seed (``seed + restart``)
             and trains on its own starts (restart k's begin at trial seed
             70,000,000 + k x 1,000,000).
+
+    Raises:
+        ValueError: If the settings' learner is ``student``, which has no Q-learner
+            (:func:`run_refit` trains it by DAgger).
     """
+    if job.settings.learner == "student":
+        raise ValueError("sim_training: learner 'student' has no Q-learner; run_refit copies it")
     settings = dataclasses.replace(job.settings, seed=job.settings.seed + restart)
     job = dataclasses.replace(job, settings=settings)
     learner = _sim_learner(settings, estimators, env.config.camera.width_px)

@@ -3,7 +3,7 @@
 import pytest
 from trainer_helpers import collected_job
 
-from cvarl.offboard.trainer.learning import TrainSettings, run_refit
+from cvarl.offboard.trainer.learning import TrainSettings, job_env, run_refit, sim_training
 from cvarl.shared.bundle import decode_bundle
 from cvarl.shared.errors import ConfigError
 from cvarl.sim.collect import collect
@@ -89,3 +89,9 @@ def test_a_student_outside_the_fleet_game_or_out_of_range_is_refused(settings, n
 def test_a_student_in_the_batched_world_is_told_to_play_in_pymunk():
     with pytest.raises(ConfigError, match=r"set training\.world = 'pymunk'"):
         TrainSettings(learner="student")
+
+
+def test_a_student_has_no_q_learner_to_train(shoot_data):
+    job = _job(shoot_data)
+    with pytest.raises(ValueError, match="learner 'student' has no Q-learner"):
+        sim_training(job, [], job_env(job))
