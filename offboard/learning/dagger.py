@@ -35,7 +35,9 @@ from cvarl.offboard.learning.student_views import (
     belief_model,
     robot_kinematics,
 )
+from cvarl.shared.belief import BeliefModel
 from cvarl.shared.bundle import Estimator, ModelBundle
+from cvarl.shared.ego_motion import Kinematics
 from cvarl.shared.policy import EVERY_FRAME
 from cvarl.sim.config import SimConfig
 from cvarl.sim.fleet_eval import make_player, play_trials
@@ -100,18 +102,23 @@ class DaggerSetup:
         """Leading canonical states per object: every deployed one."""
         return tuple(est.n for est in self.estimators)
 
+    def _memory(self) -> Kinematics | None:
+        """The kinematics a ``memory`` view reads the robot's motion with, else none."""
+        return robot_kinematics(SimConfig()) if self.view == "memory" else None
+
+    def _belief(self) -> BeliefModel | None:
+        """What a ``belief`` view computes its belief with, else none."""
+        return belief_model(SimConfig()) if self.view == "belief" else None
+
     def make_view(self) -> StudentView:
         """Return a fresh view of this setup's kind over the robot's models."""
-        config = SimConfig()
         if self.view == "truth":
             return TrueStateView([est.object for est in self.estimators])
-        width_px = config.camera.width_px
-        if self.view == "belief":
-            return BeliefView(
-                self.estimators, self.dims, width_px=width_px, model=belief_model(config)
-            )
-        memory = robot_kinematics(config) if self.view == "memory" else None
-        return CameraView(self.estimators, self.dims, width_px=width_px, memory=memory)
+        width_px = SimConfig().camera.width_px
+        belief = self._belief()
+        if belief is not None:
+            return BeliefView(self.estimators, self.dims, width_px=width_px, model=belief)
+        return CameraView(self.estimators, self.dims, width_px=width_px, memory=self._memory())
 
     def make_partner(self) -> Partner:
         """Return the player of the other role."""
@@ -135,7 +142,6 @@ class DaggerSetup:
         """
         if self.view == "truth":
             raise ValueError("DaggerSetup.bundle: a true-state student has no bundle")
-        config = SimConfig()
         return student_bundle(
             robot=robot,
             task=task,
@@ -144,9 +150,9 @@ class DaggerSetup:
             dims=self.dims,
             student=student,
             hold=DEPLOYED_RULE,
-            width_px=config.camera.width_px,
-            memory=robot_kinematics(config) if self.view == "memory" else None,
-            belief=belief_model(config) if self.view == "belief" else None,
+            width_px=SimConfig().camera.width_px,
+            memory=self._memory(),
+            belief=self._belief(),
             metrics=dict(metrics or {}),
         )
 
